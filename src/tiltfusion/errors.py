@@ -1,0 +1,35 @@
+"""Errors a user can cause, each rendered as one line that says where and what."""
+
+from __future__ import annotations
+
+
+class TiltfusionError(Exception):
+    """Base of the errors the command line turns into one line and exit code 2."""
+
+
+class InputError(TiltfusionError):
+    """A defect in a user's file: which file, which row and column, and what is wrong.
+
+    ``row`` is the 1-based line number in the file (the header is line 1), so an
+    editor's "go to line" lands on it.
+    """
+
+    def __init__(self, file: str | None, message: str, row: int | None = None,
+                 column: str | None = None):
+        self.file = file
+        self.row = row
+        self.column = column
+        self.message = message
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        where = str(self.file) if self.file is not None else "<input>"
+        if self.row is not None:
+            where += f":{self.row}"
+        if self.column is not None:
+            where += f": column '{self.column}'"
+        return f"{where}: {self.message}"
+
+
+class ParameterError(TiltfusionError, ValueError):
+    """A parameter (of a sensor, a filter, a scenario) that cannot be right."""

@@ -1,0 +1,26 @@
+"""Tilt estimators behind one interface (see :mod:`tiltfusion.estimators.base`)."""
+
+from .base import Estimate, Estimates, Estimator
+from .baselines import Complementary, GyroIntegration, InclinometerOnly
+from .kalman import KalmanParams, TiltKalman, kalman_step
+
+__all__ = ["Estimate", "Estimates", "Estimator", "TiltKalman", "KalmanParams", "kalman_step",
+           "InclinometerOnly", "GyroIntegration", "Complementary", "ESTIMATORS", "make_estimator"]
+
+#: estimators by the name used on the command line and in tables
+ESTIMATORS = {
+    "kalman": TiltKalman,
+    "inclinometer": InclinometerOnly,
+    "gyro": GyroIntegration,
+    "complementary": Complementary,
+}
+
+
+def make_estimator(name: str, **kwargs) -> Estimator:
+    from ..errors import ParameterError
+
+    try:
+        cls = ESTIMATORS[name]
+    except KeyError:
+        raise ParameterError(f"unknown estimator '{name}' (known: {', '.join(ESTIMATORS)})") from None
+    return cls(**kwargs)

@@ -1,0 +1,147 @@
+"""The interface every tilt estimator shares: a streaming ``update`` and a batch ``run``.
+
+``update(gyro, incl, dt)`` is for a control loop: one sample in, one :class:`Estimate`
+out. ``run(t, gyro, incl)`` is for a log: arrays in, an :class:`Estimates` of arrays out.
+Both continue from the estimator's current state, so a long log can be fed to ``run``
+in chunks and the result is the same as one call, and the same as calling ``update``
+on every row.
+
+Units everywhere: angles in degrees, rates in degrees per second, time in seconds.
+A missing inclinometer sample is ``nan`` (or ``None`` in ``update``): the estimator
+then predicts from the gyro alone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from ..errors import ParameterError
+
+__all__ = ["Estimate", "Estimates", "Estimator", "time_steps"]
+
+_NAN = float("nan")
+
+
+class Estimate(NamedTuple):
+    """One sample's estimate.
+
+    angle:           tilt angle [deg]
+    rate:            tilt rate, the gyro reading less the estimated drift [deg/s]
+    drift:           gyro drift (zero-rate offset) [deg/s]
+    angle_var:       variance of the angle estimate [deg^2] (nan where the estimator has none)
+    drift_var:       variance of the drift estimate [(deg/s)^2]
+    innovation:      inclinometer reading less the predicted angle [deg]; nan if no reading was used
+    innovation_var:  the innovation's predicted variance [deg^2]
+    """
+
+    angle: float
+    rate: float
+    drift: float
+    angle_var: float = _NAN
+    drift_var: float = _NAN
+    innovation: float = _NAN
+    innovation_var: float = _NAN
+
+    @property
+    def angle_std(self) -> float:
+        """Standard deviation of the angle estimate [deg]."""
+        return math.sqrt(self.angle_var)
+
+    @property
+    def drift_std(self) -> float:
+        """Standard deviation of the drift estimate [deg/s]."""
+        return math.sqrt(self.drift_var)
+
+
+@dataclass
+class Estimates:
+    """A run's estimates, one element per input sample; fields as in :class:`Estimate`."""
+
+    t: np.ndarray
+    angle: np.ndarray
+    rate: np.ndarray
+    drift: np.ndarray
+    angle_var: np.ndarray
+    drift_var: np.ndarray
+    innovation: np.ndarray
+    innovation_var: np.ndarray
+
+    @property
+    def angle_std(self) -> np.ndarray:
+        return np.sqrt(self.angle_var)
+
+    @property
+    def drift_std(self) -> np.ndarray:
+        return np.sqrt(self.drift_var)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @classmethod
+    def empty(cls, n: int) -> "Estimates":
+        return cls(*(np.full(n, np.nan) for _ in range(8)))
+
+    @classmethod
+    def concatenate(cls, parts: list["Estimates"]) -> "Estimates":
+        names = ("t", "angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in names))
+
+
+def time_steps(t: np.ndarray, t_prev: float | None) -> np.ndarray:
+    """Step lengths for samples at times ``t``; the first step is 0 with no previous time,
+    so the first sample is a measurement update only."""
+    t = np.asarray(t, dtype=float)
+    dt = np.empty_like(t)
+    if len(t):
+        dt[0] = 0.0 if t_prev is None else t[0] - t_prev
+        np.subtract(t[1:], t[:-1], out=dt[1:])
+        if not np.all(dt >= 0) or (t_prev is not None and dt[0] <= 0):
+            k = int(np.argmax(~(dt >= 0))) if not np.all(dt >= 0) else 0
+            raise ParameterError(f"time stamps must increase: t[{k}] = {t[k]!r} after {t[k - 1] if k else t_prev!r}")
+    return dt
+
+
+class Estimator:
+    """Base of all estimators. Subclasses implement ``update`` and ``reset``; the batch
+    ``run`` here loops over ``update``, and fast estimators replace it with a compiled
+    loop over the same arithmetic."""
+
+    #: short name used in tables, figures and on the command line
+    name: str = "estimator"
+
+    def __init__(self) -> None:
+        self._t_prev: float | None = None
+
+    def reset(self) -> None:
+        self._t_prev = None
+
+    def update(self, gyro: float, incl: float | None, dt: float) -> Estimate:  # pragma: no cover
+        raise NotImplementedError
+
+    def run(self, t, gyro, incl) -> Estimates:
+        t = np.asarray(t, dtype=float)
+        gyro = np.asarray(gyro, dtype=float)
+        incl = np.asarray(incl, dtype=float)
+        _check_lengths(t, gyro, incl)
+        dt = time_steps(t, self._t_prev)
+        out = Estimates.empty(len(t))
+        out.t[:] = t
+        cols = (out.angle, out.rate, out.drift, out.angle_var, out.drift_var, out.innovation, out.innovation_var)
+        update = self.update
+        for i in range(len(t)):
+            e = update(float(gyro[i]), float(incl[i]), float(dt[i]))
+            for c, v in zip(cols, e):
+                c[i] = v
+        if len(t):
+            self._t_prev = float(t[-1])
+        return out
+
+
+def _check_lengths(t, gyro, incl) -> None:
+    if not (t.ndim == gyro.ndim == incl.ndim == 1 and len(t) == len(gyro) == len(incl)):
+        raise ParameterError(f"t, gyro and incl must be 1-D arrays of one length, got shapes "
+                             f"{t.shape}, {gyro.shape}, {incl.shape}")

@@ -1,0 +1,299 @@
+"""The paper's Kalman filter: state [angle, drift], gyro as input, inclinometer as measurement.
+
+Model, for a step of length dt (the paper's eq. (6)-(7) with Ts replaced by each step's dt):
+
+    angle(k) = angle(k-1) + dt * (gyro - drift(k-1))
+    drift(k) = a * drift(k-1) + a * dt * (C1 + C2) / T,     a = T / (T + dt)
+    incl(k)  = angle(k) + v,                                 v ~ N(0, r)
+
+so F = [[1, -dt], [0, a]]. With T = inf (the default) a = 1 and the drift is a random walk,
+eq. (5); with a finite T it relaxes towards C1 + C2, eq. (7) (the backward-Euler
+discretisation the paper uses, exact as dt/T -> 0). The process noise is
+Qd = diag(q_angle * dt, q_drift * dt): q_angle and q_drift are spectral densities, so the
+same values serve any sampling rate. This is the convention of the common Arduino
+angle+bias filter, whose defaults Q_angle = 0.001, Q_bias = 0.003, R = 0.03 mean the same here.
+
+Timing: by default (``gyro_timing="current"``) the gyro sample that arrives with row k
+covers (t[k-1], t[k]] and is integrated in step k. ``"previous"`` integrates the sample
+of row k-1, the paper's eq. (6)-(7) read literally; with a gyro that lags (the CRS03's
+10 Hz bandwidth) that adds a delay of one step and costs a factor 2-4 in angle error on
+moving scenarios (``benchmarks/run.py`` measures it).
+
+One core: :func:`kalman_step` is plain Python on floats. The streaming ``update`` calls it
+as it is; the batch ``run`` calls the same function compiled by numba in a loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from ..errors import ParameterError
+from .base import Estimate, Estimates, Estimator, _check_lengths, time_steps
+
+__all__ = ["KalmanParams", "TiltKalman", "kalman_step"]
+
+_NAN = float("nan")
+_new_estimate = tuple.__new__
+
+
+@dataclass(frozen=True)
+class KalmanParams:
+    """Tuning and model of :class:`TiltKalman`.
+
+    q_angle:      spectral density of the angle process noise [deg^2/s]: how far the
+                  gyro-integrated angle may wander per second (gyro white noise, scale
+                  error). Default 0.001, the Arduino convention's value.
+    q_drift:      spectral density of the drift process noise [(deg/s)^2/s]: how fast the
+                  drift may change. Larger follows drift changes faster, noisier rate.
+    r:            variance of the inclinometer noise [deg^2]. The default 0.03 is
+                  (0.17 deg)^2, about the WQ90's noise on the paper's robot.
+    drift_T_s:    time constant T of the first-order drift model, eq. (2)/(7) [s];
+                  ``inf`` (default) is the random-walk model, eq. (5).
+    drift_c1_dps, drift_c2_dps: C1, C2 of eq. (2) [deg/s]; the drift relaxes towards
+                  C1 + C2. Unused with drift_T_s = inf.
+    gyro_timing:  ``"current"`` (default) or ``"previous"`` (eq. (6) literally); see module doc.
+    angle0_deg, drift0_dps: initial state [deg], [deg/s].
+    p0_angle, p0_drift: initial variances [deg^2], [(deg/s)^2]. The default angle
+                  variance (10 deg)^2 lets the first inclinometer reading set the angle; the
+                  drift variance (5 deg/s)^2 covers the CRS03's zero drift.
+    """
+
+    q_angle: float = 0.001
+    q_drift: float = 0.003
+    r: float = 0.03
+    drift_T_s: float = math.inf
+    drift_c1_dps: float = 0.0
+    drift_c2_dps: float = 0.0
+    gyro_timing: str = "current"
+    angle0_deg: float = 0.0
+    drift0_dps: float = 0.0
+    p0_angle: float = 100.0
+    p0_drift: float = 25.0
+
+    def __post_init__(self):
+        for name in ("q_angle", "q_drift", "p0_angle", "p0_drift"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ParameterError(f"{name} must be a finite number >= 0, got {v!r}")
+        if not (math.isfinite(self.r) and self.r > 0):
+            raise ParameterError(f"r must be a finite number > 0 (the inclinometer variance, deg^2), got {self.r!r}")
+        if not (self.drift_T_s > 0):
+            raise ParameterError(f"drift_T_s must be > 0 (inf for a random-walk drift), got {self.drift_T_s!r}")
+        for name in ("drift_c1_dps", "drift_c2_dps", "angle0_deg", "drift0_dps"):
+            if not math.isfinite(getattr(self, name)):
+                raise ParameterError(f"{name} must be finite")
+        if self.gyro_timing not in ("current", "previous"):
+            raise ParameterError(f"gyro_timing must be 'current' or 'previous', got {self.gyro_timing!r}")
+
+    @classmethod
+    def arduino(cls) -> "KalmanParams":
+        """The defaults of the widely copied Arduino angle+bias filter (TKJ Electronics)."""
+        return cls(q_angle=0.001, q_drift=0.003, r=0.03)
+
+    @classmethod
+    def paper(cls, gyro=None) -> "KalmanParams":
+        """The paper's filter, eq. (7): the first-order drift model with the gyro's T, C1, C2
+        (fitted to the measured drift, as the paper does; here taken from a
+        :class:`~tiltfusion.sensors.GyroModel`, the ``paper`` preset's by default), the drift
+        started at b(0) = C2, and Q, R set by hand on the paper-like simulation the way the
+        paper set them "by experiment". R is larger than the WQ90's noise variance because
+        that noise is correlated and the inclinometer lags: trusting it less is what works.
+        """
+        if gyro is None:
+            from ..sensors import GyroModel
+
+            gyro = GyroModel()
+        return cls(q_angle=1e-4, q_drift=1e-5, r=0.1, drift_T_s=gyro.drift_T_s,
+                   drift_c1_dps=gyro.drift_c1_dps, drift_c2_dps=gyro.drift_c2_dps,
+                   drift0_dps=gyro.drift_c2_dps)
+
+    def replace(self, **changes) -> "KalmanParams":
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def kalman_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,
+                inv_T, drift_target, q_angle, q_drift, r, use_prev):
+    """One predict + update of the [angle, drift] filter on plain floats.
+
+    ``inv_T`` is 1/T (0 for the random-walk drift), ``drift_target`` is C1 + C2,
+    ``use_prev`` selects the paper's literal timing. A ``nan`` inclinometer reading
+    skips the update. Returns the new state and the innovation and its variance.
+    """
+    g = gyro_prev if use_prev else gyro
+    a = 1.0 / (1.0 + dt * inv_T)
+    angle = angle + dt * (g - drift)
+    drift = a * drift + a * dt * inv_T * drift_target
+    # P <- F P F' + Qd with F = [[1, -dt], [0, a]]
+    p01_dt = p01 - dt * p11
+    p00 = p00 - dt * (p01 + p01_dt) + q_angle * dt
+    p01 = a * p01_dt
+    p11 = a * a * p11 + q_drift * dt
+    if incl == incl:
+        y = incl - angle
+        s = p00 + r
+        k0 = p00 / s
+        k1 = p01 / s
+        angle = angle + k0 * y
+        drift = drift + k1 * y
+        p11 = p11 - k1 * p01
+        p01 = p01 * (1.0 - k0)
+        p00 = p00 * (1.0 - k0)
+    else:
+        y = incl
+        s = p00 + r
+    return angle, drift, p00, p01, p11, y, s
+
+
+def _build_batch_kernel():
+    """Compile the batch loop around :func:`kalman_step` (cached on disk by numba)."""
+    import numba
+
+    step = numba.njit(cache=True, inline="always")(kalman_step)
+
+    @numba.njit(cache=True)
+    def run_kernel(dt, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                   angle_out, drift_out, p00_out, p11_out, innov_out, s_out):
+        angle, drift, p00, p01, p11, gyro_prev = state[0], state[1], state[2], state[3], state[4], state[5]
+        for i in range(dt.shape[0]):
+            g = gyro[i]
+            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
+                                                     dt[i], inv_T, drift_target, q_angle, q_drift, r, use_prev)
+            gyro_prev = g
+            angle_out[i] = angle
+            drift_out[i] = drift
+            p00_out[i] = p00
+            p11_out[i] = p11
+            innov_out[i] = y
+            s_out[i] = s
+        state[0], state[1], state[2], state[3], state[4], state[5] = angle, drift, p00, p01, p11, gyro_prev
+
+    return run_kernel
+
+
+_batch_kernel = None
+
+
+def _kernel():
+    global _batch_kernel
+    if _batch_kernel is None:
+        _batch_kernel = _build_batch_kernel()
+    return _batch_kernel
+
+
+class TiltKalman(Estimator):
+    """The paper's Kalman filter (Gao et al. 2010, eq. (5)-(7)) for one tilt axis.
+
+    >>> kf = TiltKalman(KalmanParams(q_angle=0.001, q_drift=0.003, r=0.03))
+    >>> e = kf.update(gyro=1.2, incl=0.4, dt=0.02)       # streaming, in a control loop
+    >>> est = TiltKalman().run(t, gyro, incl)            # batch, a whole log  # doctest: +SKIP
+
+    ``params`` may also be given as keyword arguments: ``TiltKalman(r=0.05)``.
+    The state is exposed (``angle``, ``drift``, ``P``) so a user can see what it did.
+    """
+
+    name = "kalman"
+
+    def __init__(self, params: KalmanParams | None = None, **kwargs):
+        super().__init__()
+        if params is None:
+            params = KalmanParams(**kwargs)
+        elif kwargs:
+            params = params.replace(**kwargs)
+        self.params = params
+        p = params
+        self._inv_T = 0.0 if math.isinf(p.drift_T_s) else 1.0 / p.drift_T_s
+        self._target = p.drift_c1_dps + p.drift_c2_dps
+        self._use_prev = p.gyro_timing == "previous"
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the initial state and covariance."""
+        super().reset()
+        p = self.params
+        self._s = (p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0)
+
+    @property
+    def angle(self) -> float:
+        return self._s[0]
+
+    @property
+    def drift(self) -> float:
+        return self._s[1]
+
+    @property
+    def P(self) -> np.ndarray:
+        """Current 2x2 state covariance [[deg^2, deg^2/s], [deg^2/s, (deg/s)^2]]."""
+        _, _, p00, p01, p11, _ = self._s
+        return np.array([[p00, p01], [p01, p11]])
+
+    def update(self, gyro: float, incl: float | None, dt: float) -> Estimate:
+        """Advance by ``dt`` seconds with this gyro reading [deg/s] and inclinometer
+        reading [deg] (``None`` or nan: no reading, predict only)."""
+        if incl is None:
+            incl = _NAN
+        angle, drift, p00, p01, p11, gp = self._s
+        angle, drift, p00, p01, p11, y, s = kalman_step(
+            angle, drift, p00, p01, p11, gp, gyro, incl, dt,
+            self._inv_T, self._target, self.params.q_angle, self.params.q_drift, self.params.r, self._use_prev)
+        self._s = (angle, drift, p00, p01, p11, gyro)
+        return _new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
+
+    def run(self, t, gyro, incl) -> Estimates:
+        """Filter a whole log: time stamps [s], gyro [deg/s], inclinometer [deg] (nan where
+        missing). Continues from the current state; the first sample of a fresh filter is
+        a measurement update only."""
+        t = np.ascontiguousarray(t, dtype=float)
+        gyro = np.ascontiguousarray(gyro, dtype=float)
+        incl = np.ascontiguousarray(incl, dtype=float)
+        _check_lengths(t, gyro, incl)
+        dt = time_steps(t, self._t_prev)
+        return self._run_dt(t, dt, gyro, incl)
+
+    def run_dt(self, dt, gyro, incl) -> Estimates:
+        """Like :meth:`run`, with step lengths instead of time stamps (``t`` is their sum)."""
+        dt = np.ascontiguousarray(dt, dtype=float)
+        if np.any(~(dt >= 0)):
+            raise ParameterError("dt must be >= 0 and not nan")
+        t0 = 0.0 if self._t_prev is None else self._t_prev
+        return self._run_dt(t0 + np.cumsum(dt), dt, np.ascontiguousarray(gyro, dtype=float),
+                            np.ascontiguousarray(incl, dtype=float))
+
+    def _run_dt(self, t, dt, gyro, incl) -> Estimates:
+        n = len(t)
+        out = Estimates.empty(n)
+        out.t[:] = t
+        p00_out = out.angle_var
+        p11_out = out.drift_var
+        state = np.array(self._s, dtype=float)
+        p = self.params
+        _kernel()(dt, gyro, incl, state, self._inv_T, self._target, p.q_angle, p.q_drift, p.r,
+                  self._use_prev, out.angle, out.drift, p00_out, p11_out, out.innovation, out.innovation_var)
+        np.subtract(gyro, out.drift, out=out.rate)
+        self._s = tuple(float(v) for v in state)
+        if n:
+            self._t_prev = float(t[-1])
+        return out
+
+    def steady_state_gain(self, dt: float) -> np.ndarray:
+        """Kalman gain [angle, drift] the filter converges to at a constant step ``dt`` [s],
+        from the discrete algebraic Riccati equation: what a fixed-gain filter on a
+        microcontroller would use."""
+        from scipy.linalg import solve_discrete_are
+
+        F, Qd = self.transition(dt)
+        H = np.array([[1.0, 0.0]])
+        P = solve_discrete_are(F.T, H.T, Qd, np.array([[self.params.r]]))
+        return (P @ H.T / (H @ P @ H.T + self.params.r)).ravel()
+
+    def transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """F and Qd for a step of ``dt`` seconds."""
+        a = 1.0 / (1.0 + dt * self._inv_T)
+        F = np.array([[1.0, -dt], [0.0, a]])
+        Qd = np.diag([self.params.q_angle * dt, self.params.q_drift * dt])
+        return F, Qd
