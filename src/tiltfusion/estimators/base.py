@@ -99,8 +99,11 @@ def time_steps(t: np.ndarray, t_prev: float | None) -> np.ndarray:
     if len(t):
         dt[0] = 0.0 if t_prev is None else t[0] - t_prev
         np.subtract(t[1:], t[:-1], out=dt[1:])
-        if not np.all(dt >= 0) or (t_prev is not None and dt[0] <= 0):
-            k = int(np.argmax(~(dt >= 0))) if not np.all(dt >= 0) else 0
+        ok = dt > 0
+        if t_prev is None:
+            ok[0] = True
+        if not np.all(ok):
+            k = int(np.argmin(ok))
             raise ParameterError(f"time stamps must increase: t[{k}] = {t[k]!r} after {t[k - 1] if k else t_prev!r}")
     return dt
 
