@@ -43,6 +43,12 @@ from .sensors import SensorProfile
 __all__ = ["atomic_write", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w"):
     """Open a temporary file beside ``path``; on success rename it over ``path``, on any
@@ -52,6 +58,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "w"):
     if not directory.is_dir():
         raise InputError(str(path), f"cannot write: directory '{directory}' does not exist")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a user expects an ordinary file
     try:
         with os.fdopen(fd, mode, **({"newline": ""} if "b" not in mode else {})) as f:
             yield f

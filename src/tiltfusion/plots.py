@@ -62,7 +62,7 @@ def _band(ax, t, center, half, color, label):
         ax.fill_between(t, c - h, c + h, color=color, alpha=0.2, lw=0, label=label)
 
 
-def _finish(ax, ylabel, title=None, xlabel=None, ylim=None, legend_loc="best", ncol=1):
+def _finish(ax, ylabel, title=None, xlabel=None, ylim=None, legend_loc="best", ncol=1, legend=True):
     ax.set_ylabel(ylabel)
     if xlabel:
         ax.set_xlabel(xlabel)
@@ -71,7 +71,19 @@ def _finish(ax, ylabel, title=None, xlabel=None, ylim=None, legend_loc="best", n
     if ylim is not None:
         ax.set_ylim(*ylim)
     ax.grid(True, alpha=0.3)
-    ax.legend(loc=legend_loc, fontsize=8, ncol=ncol, framealpha=0.85)
+    if legend:
+        ax.legend(loc=legend_loc, fontsize=8, ncol=ncol, framealpha=0.85)
+
+
+def _figure_legend(fig, axes, title, ncol=4):
+    """The figure's name on top and one legend for all panels at the bottom, outside the axes."""
+    seen = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(lab, h)
+    fig.suptitle(title, fontsize=12)
+    fig.legend(list(seen.values()), list(seen), loc="outside lower center", ncol=ncol, fontsize=8.5,
+               frameon=False)
 
 
 def _save(fig, path: str | os.PathLike) -> None:
@@ -90,7 +102,7 @@ def fig6a_static_angle(path, t, true_angle, incl_angle, gyro_angle, kalman_angle
                        ok_deg: float = 0.1) -> None:
     """Fig. 6(a), robot at rest: angle by the inclinometer alone, gyro integration alone and
     Kalman fusion. Top: full scale (the integrated gyro runs away); bottom: zoomed to
-    +-``zoom_deg`` with the +-``ok_deg`` band the paper's fused error stays within."""
+    ±``zoom_deg`` with the ±``ok_deg`` band the paper's fused error stays within."""
     fig, (a1, a2) = _figure(2)
     for ax in (a1, a2):
         _line(ax, t, incl_angle, "incl")
@@ -98,10 +110,10 @@ def fig6a_static_angle(path, t, true_angle, incl_angle, gyro_angle, kalman_angle
         _line(ax, t, kalman_angle, "kalman")
         _line(ax, t, true_angle, "truth")
     a1.axhline(57.3, color="tab:red", lw=0.6, ls=":", label="57.3 deg (1 rad)")
-    _finish(a1, "angle [deg]", "Fig. 6(a) static test: tilt angle (full scale)", legend_loc="upper left")
-    a2.axhspan(-ok_deg, ok_deg, color="tab:blue", alpha=0.08, label=f"+-{ok_deg:g} deg")
-    _finish(a2, "angle [deg]", f"Fig. 6(a) zoomed to +-{zoom_deg:g} deg", xlabel=_T,
-            ylim=(-zoom_deg, zoom_deg), legend_loc="lower right", ncol=3)
+    _finish(a1, "angle [deg]", "full scale", legend=False)
+    a2.axhspan(-ok_deg, ok_deg, color="tab:blue", alpha=0.08, label=f"±{ok_deg:g} deg")
+    _finish(a2, "angle [deg]", f"zoomed to ±{zoom_deg:g} deg", xlabel=_T, ylim=(-zoom_deg, zoom_deg), legend=False)
+    _figure_legend(fig, (a1, a2), "Fig. 6(a) static test: tilt angle", ncol=6)
     _save(fig, path)
 
 
@@ -109,109 +121,115 @@ def fig6b_static_rate(path, t, true_rate, gyro_rate, incl_rate, kalman_rate, zoo
                       ok_dps: float = 3.0) -> None:
     """Fig. 6(b), robot at rest: rate by the gyro alone (with its zero drift), the
     differentiated inclinometer and the Kalman filter (gyro less estimated drift). Bottom
-    panel zoomed to +-``zoom_dps`` with the +-``ok_dps`` band."""
+    panel zoomed to ±``zoom_dps`` with the ±``ok_dps`` band."""
     fig, (a1, a2) = _figure(2)
     for ax in (a1, a2):
-        _line(ax, t, incl_rate, "incl_rate")
+        _line(ax, t, incl_rate, "incl_rate", lw=0.6, alpha=0.6)
         _line(ax, t, gyro_rate, "gyro_rate")
         _line(ax, t, kalman_rate, "kalman")
         _line(ax, t, true_rate, "truth")
-    _finish(a1, "rate [deg/s]", "Fig. 6(b) static test: tilt rate (full scale)", legend_loc="upper right", ncol=2)
-    a2.axhspan(-ok_dps, ok_dps, color="tab:blue", alpha=0.08, label=f"+-{ok_dps:g} deg/s")
-    _finish(a2, "rate [deg/s]", f"Fig. 6(b) zoomed to +-{zoom_dps:g} deg/s", xlabel=_T,
-            ylim=(-zoom_dps, zoom_dps), legend_loc="lower right", ncol=3)
+    _finish(a1, "rate [deg/s]", "full scale", legend=False)
+    a2.axhspan(-ok_dps, ok_dps, color="tab:blue", alpha=0.08, label=f"±{ok_dps:g} deg/s")
+    _finish(a2, "rate [deg/s]", f"zoomed to ±{zoom_dps:g} deg/s", xlabel=_T, ylim=(-zoom_dps, zoom_dps),
+            legend=False)
+    _figure_legend(fig, (a1, a2), "Fig. 6(b) static test: tilt rate", ncol=5)
     _save(fig, path)
 
 
 def fig7a_dynamic_angle(path, t, true_angle, incl_angle, gyro_angle, kalman_angle, comp_angle=None,
                         err_zoom_deg: float = 6.0) -> None:
     """Fig. 7(a), a large tilt given by hand: angle estimates (top) and their errors
-    against the truth (bottom, zoomed to +-``err_zoom_deg``)."""
+    against the truth (bottom, zoomed to ±``err_zoom_deg``)."""
     fig, (a1, a2) = _figure(2)
-    _line(a1, t, incl_angle, "incl")
-    _line(a1, t, gyro_angle, "gyro")
-    if comp_angle is not None:
-        _line(a1, t, comp_angle, "comp")
-    _line(a1, t, kalman_angle, "kalman")
+    series = [("incl", incl_angle), ("gyro", gyro_angle), ("comp", comp_angle), ("kalman", kalman_angle)]
+    for key, y in series:
+        if y is not None:
+            _line(a1, t, y, key)
+            _line(a2, t, np.asarray(y) - true_angle, key)
     _line(a1, t, true_angle, "truth")
+    a2.axhline(0.0, color="black", lw=0.6)
     lo = min(np.min(true_angle), np.min(incl_angle)) - 5
     hi = max(np.max(true_angle), np.max(incl_angle)) + 5
-    _finish(a1, "angle [deg]", "Fig. 7(a) dynamic test: tilt angle (integrated gyro leaves the top)",
-            ylim=(lo, hi), legend_loc="lower left", ncol=3)
-    _line(a2, t, incl_angle - true_angle, "incl")
-    _line(a2, t, gyro_angle - true_angle, "gyro")
-    if comp_angle is not None:
-        _line(a2, t, comp_angle - true_angle, "comp")
-    _line(a2, t, kalman_angle - true_angle, "kalman")
-    a2.axhline(0.0, color="black", lw=0.6)
-    _finish(a2, "angle error [deg]", "Fig. 7(a) error: estimate - truth", xlabel=_T,
-            ylim=(-err_zoom_deg, err_zoom_deg), legend_loc="lower left", ncol=4)
+    _finish(a1, "angle [deg]", "angle (the integrated gyro leaves the top)", ylim=(lo, hi), legend=False)
+    _finish(a2, "angle error [deg]", f"error: estimate - truth, zoomed to ±{err_zoom_deg:g} deg", xlabel=_T,
+            ylim=(-err_zoom_deg, err_zoom_deg), legend=False)
+    _figure_legend(fig, (a1, a2), "Fig. 7(a) dynamic test: tilt angle", ncol=5)
     _save(fig, path)
 
 
 def fig7b_dynamic_rate(path, t, true_rate, gyro_rate, incl_rate, kalman_rate, comp_rate=None,
                        err_zoom_dps: float = 30.0) -> None:
     """Fig. 7(b), a large tilt given by hand: rate estimates (top) and their errors (bottom,
-    zoomed to +-``err_zoom_dps``). The complementary filter's rate is the raw gyro, so where
+    zoomed to ±``err_zoom_dps``). The complementary filter's rate is the raw gyro, so where
     it equals ``gyro_rate`` it shares that line."""
     same = comp_rate is not None and np.array_equal(np.asarray(comp_rate), np.asarray(gyro_rate))
     glabel = "gyro alone (= complementary filter's rate)" if same else _STYLE["gyro_rate"]["label"]
     fig, (a1, a2) = _figure(2)
-    _line(a1, t, incl_rate, "incl_rate")
-    _line(a1, t, gyro_rate, "gyro_rate", label=glabel)
-    if comp_rate is not None and not same:
-        _line(a1, t, comp_rate, "comp")
-    _line(a1, t, kalman_rate, "kalman")
+    series = [("incl_rate", incl_rate, {"lw": 0.6, "alpha": 0.6}), ("gyro_rate", gyro_rate, {"label": glabel}),
+              ("comp", None if same else comp_rate, {}), ("kalman", kalman_rate, {})]
+    for key, y, kw in series:
+        if y is not None:
+            _line(a1, t, y, key, **kw)
+            _line(a2, t, np.asarray(y) - true_rate, key, **kw)
     _line(a1, t, true_rate, "truth")
-    _finish(a1, "rate [deg/s]", "Fig. 7(b) dynamic test: tilt rate", legend_loc="lower left", ncol=2)
-    _line(a2, t, incl_rate - true_rate, "incl_rate")
-    _line(a2, t, gyro_rate - true_rate, "gyro_rate", label=glabel)
-    if comp_rate is not None and not same:
-        _line(a2, t, comp_rate - true_rate, "comp")
-    _line(a2, t, kalman_rate - true_rate, "kalman")
     a2.axhline(0.0, color="black", lw=0.6)
-    _finish(a2, "rate error [deg/s]", "Fig. 7(b) error: estimate - truth", xlabel=_T,
-            ylim=(-err_zoom_dps, err_zoom_dps), legend_loc="lower left", ncol=3)
+    _finish(a1, "rate [deg/s]", "rate", legend=False)
+    _finish(a2, "rate error [deg/s]", f"error: estimate - truth, zoomed to ±{err_zoom_dps:g} deg/s", xlabel=_T,
+            ylim=(-err_zoom_dps, err_zoom_dps), legend=False)
+    _figure_legend(fig, (a1, a2), "Fig. 7(b) dynamic test: tilt rate", ncol=4)
     _save(fig, path)
 
 
 def fig8_drift(path, t_static, drift_static, true_drift_static, t_dynamic, drift_dynamic, true_drift_dynamic,
                drift_std_static=None, drift_std_dynamic=None) -> None:
     """Fig. 8: the Kalman filter's gyro-drift estimate against the true drift, static test
-    (top) and dynamic test (bottom), with a +-2 sigma band where the std is given."""
+    (top) and dynamic test (bottom), with a ±2 sigma band where the std is given."""
     fig, axes = _figure(2)
     panels = (("static", t_static, drift_static, true_drift_static, drift_std_static),
               ("dynamic", t_dynamic, drift_dynamic, true_drift_dynamic, drift_std_dynamic))
     for ax, (name, t, d, td, sd) in zip(axes, panels):
         if sd is not None:
-            _band(ax, t, np.asarray(d), 2 * np.asarray(sd), "tab:blue", "+-2 sigma")
+            _band(ax, t, np.asarray(d), 2 * np.asarray(sd), "tab:blue", "±2 sigma")
         _line(ax, t, d, "kalman", label="Kalman drift estimate")
         _line(ax, t, td, "truth", label="true drift")
-        lo = min(np.nanmin(td), np.nanmin(d[len(d) // 20:])) - 1.0
-        hi = max(np.nanmax(td), np.nanmax(d[len(d) // 20:])) + 1.0
-        _finish(ax, "drift [deg/s]", f"Fig. 8 gyro drift, {name} test", ylim=(lo, hi),
-                xlabel=_T if name == "dynamic" else None, legend_loc="lower right", ncol=3)
+        lo = min(np.nanmin(td), np.nanmin(d)) - 0.5
+        hi = max(np.nanmax(td), np.nanmax(d)) + 0.5
+        _finish(ax, "drift [deg/s]", f"{name} test", ylim=(lo, hi), xlabel=_T if name == "dynamic" else None,
+                legend=False)
+    _figure_legend(fig, axes, "Fig. 8: gyro drift estimated by the Kalman filter", ncol=3)
     _save(fig, path)
 
 
 def plot_estimates(path, t, gyro, incl, est, truth_angle=None, title=None) -> None:
-    """Three panels for one estimator's run on a log: angle with a +-2 sigma band (where the
+    """Three panels for one estimator's run on a log: angle with a ±2 sigma band (where the
     estimator has a variance) over the raw inclinometer, rate over the raw gyro, and drift.
 
     t [s], gyro [deg/s], incl [deg] (nan where missing), est: an :class:`~tiltfusion.Estimates`;
     truth_angle [deg] is drawn when given (simulated logs)."""
     t = np.asarray(t, dtype=float)
-    fig, (a1, a2, a3) = _figure(3, height=2.6)
+    fig, (a1, a2, a3) = _figure(3, height=2.6, width=10.0)
     _line(a1, t, incl, "incl", label="inclinometer reading")
-    _band(a1, t, est.angle, 2 * est.angle_std, "tab:blue", "+-2 sigma")
+    _band(a1, t, est.angle, 2 * est.angle_std, "tab:blue", "±2 sigma")
     _line(a1, t, est.angle, "kalman", label="angle estimate")
     if truth_angle is not None:
         _line(a1, t, truth_angle, "truth")
-    _finish(a1, "angle [deg]", title or "tilt estimate", legend_loc="best", ncol=2)
     _line(a2, t, gyro, "gyro_rate", label="gyro reading", alpha=0.6)
-    _line(a2, t, est.rate, "kalman", label="rate estimate (gyro - drift)")
-    _finish(a2, "rate [deg/s]", legend_loc="best", ncol=2)
-    _band(a3, t, est.drift, 2 * est.drift_std, "tab:blue", "+-2 sigma")
+    _line(a2, t, est.rate, "kalman", label="rate estimate\n(gyro - drift)")
+    _band(a3, t, est.drift, 2 * est.drift_std, "tab:blue", "±2 sigma")
     _line(a3, t, est.drift, "kalman", label="drift estimate")
-    _finish(a3, "drift [deg/s]", xlabel=_T, legend_loc="best")
+    # the start-up variances (p0) would set the scale: limit each axis to the lines plus the
+    # band's typical width
+    for ax, y, half in ((a1, [est.angle, incl], 2 * est.angle_std), (a3, [est.drift], 2 * est.drift_std)):
+        lo = min(np.nanmin(v) for v in y) if len(t) else 0.0
+        hi = max(np.nanmax(v) for v in y) if len(t) else 1.0
+        h = float(np.nanmedian(half)) if np.any(np.isfinite(half)) else 0.0
+        pad = max(h, 0.05 * (hi - lo), 0.1)
+        ax.set_ylim(lo - pad, hi + pad)
+    if not np.any(np.isfinite(est.drift_var)):
+        a3.text(0.5, 0.75, "this estimator has no drift model", transform=a3.transAxes, ha="center",
+                va="center", color="gray")
+    for ax, ylabel in ((a1, "angle [deg]"), (a2, "rate [deg/s]"), (a3, "drift [deg/s]")):
+        _finish(ax, ylabel, xlabel=_T if ax is a3 else None, legend=False)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    fig.suptitle(title or "tilt estimate", fontsize=12)
     _save(fig, path)

@@ -74,6 +74,11 @@ class KalmanParams:
     p0_drift: float = 25.0
 
     def __post_init__(self):
+        for name in ("q_angle", "q_drift", "r", "drift_T_s", "drift_c1_dps", "drift_c2_dps",
+                     "angle0_deg", "drift0_dps", "p0_angle", "p0_drift"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ParameterError(f"{name} must be a number, got {v!r}")
         for name in ("q_angle", "q_drift", "p0_angle", "p0_drift"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):

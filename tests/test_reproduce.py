@@ -1,0 +1,79 @@
+"""The paper reproduction (Figs. 6-8): files written, numbers as the paper reports them."""
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from tiltfusion.reproduce import FIGURES, run_reproduce
+
+ROW_KEYS = ("incl_angle_err", "gyro_57_3_time", "kalman_angle_err", "gyro_zero_drift", "incl_rate_noise",
+            "kalman_rate_err", "lock_on_time")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro")
+    lines = []
+    results = run_reproduce(out, seed=0, progress=lines.append)
+    return out, results, lines
+
+
+def test_files_written(run):
+    out, results, lines = run
+    names = list(FIGURES) + ["results.md", "results.json"]
+    assert sorted(Path(f).name for f in results["files"]) == sorted(names)
+    for name in names:
+        p = out / name
+        assert p.is_file() and p.stat().st_size > 0, name
+        if name.endswith(".png"):
+            assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+            assert p.stat().st_size > 20_000, name  # a drawn figure, not an empty canvas
+    assert (out / "results.md").read_text().startswith("# ")
+    assert not list(out.glob(".*.tmp")), "temporary files left behind"
+    for name in names:
+        assert any(line == f"wrote {out / name}" for line in lines), name
+
+
+def test_json_parses_and_matches_return(run):
+    out, results, _ = run
+    data = json.loads((out / "results.json").read_text())
+    assert data == results
+    assert data["seed"] == 0
+    assert [r["key"] for r in data["paper_comparison"]] == list(ROW_KEYS)
+    for r in data["paper_comparison"]:
+        assert isinstance(r["measured"], float) and math.isfinite(r["measured"])
+        assert r["verdict"] in ("agrees", "differs")
+    for sc in ("static", "dynamic"):
+        assert set(data["estimators"][sc]) == {"inclinometer", "gyro", "complementary", "kalman_arduino",
+                                               "kalman_paper"}
+
+
+@pytest.mark.parametrize("key", ROW_KEYS)
+def test_paper_row_agrees(run, key):
+    _, results, _ = run
+    row = next(r for r in results["paper_comparison"] if r["key"] == key)
+    assert row["verdict"] == "agrees", (f"{row['quantity']}: measured {row['measured']:.4g} {row['unit']}, "
+                                        f"paper {row['paper']} {row['unit']}, tolerance {row['tolerance']} "
+                                        f"({row['detail']})")
+
+
+@pytest.mark.parametrize("scenario", ["static", "dynamic"])
+def test_paper_kalman_beats_either_sensor_alone(run, scenario):
+    table = run[1]["estimators"][scenario]
+    k = table["kalman_paper"]["rms_angle_err_deg"]
+    assert k < table["inclinometer"]["rms_angle_err_deg"]
+    assert k < table["gyro"]["rms_angle_err_deg"]
+
+
+def test_consistency_note(run):
+    out, results, _ = run
+    md = (out / "results.md").read_text()
+    assert "## Consistency note" in md and "WHITE" in md and "noise_corr_s = 0" in md
+    c = results["consistency"]
+    assert c["white_ratio_theory_per_s"] == pytest.approx(70.7, abs=0.05)
+    assert c["white_ratio_per_s"] == pytest.approx(70.7, rel=0.2)
+    assert c["white_rms_ratio_per_s"] == pytest.approx(70.7, rel=0.05)
+    assert c["correlated_rms_ratio_per_s"] == pytest.approx(46, rel=0.1)
+    assert f"{c['white_ratio_per_s']:.1f}" in md and "70.7" in md
