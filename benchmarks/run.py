@@ -1,11 +1,12 @@
 """tiltfusion benchmarks: speed against peers and a C loop, and the gyro timing convention.
 
-    python benchmarks/run.py                  # 1,000,000 samples, a few minutes at most
+    python benchmarks/run.py                  # 1,000,000 samples, well under a minute
     python benchmarks/run.py --quick          # ~20,000 samples, a smoke run
     python benchmarks/run.py --json out.json  # also write the results as JSON
 
 Timings on a shared 2-core machine are noisy, so every figure is the best of a few
-repeats and every target is a ratio to a reference measured in the same run.
+repeats and every target but one (update <= 1 us) is a ratio to a reference measured
+in the same run.
 See benchmarks/README.md for what each row means.
 """
 
@@ -25,9 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltfusion import KalmanParams, TiltKalman, simulate
+from tiltfusion import Estimates, KalmanParams, TiltKalman, simulate
 from tiltfusion.estimators.base import time_steps
-from tiltfusion.estimators.kalman import _kernel
+
+try:  # private: only for the informational "numba loop alone" row
+    from tiltfusion.estimators.kalman import _kernel
+except ImportError:
+    _kernel = None
 
 HERE = Path(__file__).resolve().parent
 BUILD = HERE / "_build"
@@ -47,15 +52,18 @@ def make_input(n: int, seed: int = 0):
     return np.arange(n) * DT, gyro, incl
 
 
-def best_of(fn, repeats: int) -> float:
-    """Best wall time of ``repeats`` calls [s], with the garbage collector off, as timeit does."""
-    best = math.inf
+def race(fns: dict, repeats: int) -> dict:
+    """Best wall time [s] of each callable over ``repeats`` rounds. The callables take
+    turns within a round, so a burst of load from elsewhere on the machine hits them
+    alike rather than one of them; the garbage collector is off, as in timeit."""
+    best = dict.fromkeys(fns, math.inf)
     gc.disable()
     try:
         for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            best = min(best, time.perf_counter() - t0)
+            for key, fn in fns.items():
+                t0 = time.perf_counter()
+                fn()
+                best[key] = min(best[key], time.perf_counter() - t0)
     finally:
         gc.enable()
     return best
@@ -66,43 +74,44 @@ def best_of(fn, repeats: int) -> float:
 # The same arithmetic as kalman_step, in the same order, on doubles; the same six outputs
 # as the numba kernel. No -ffast-math, so the compiler may not reorder it.
 C_SOURCE = r"""
-void run_kernel(long n, const double *dt, const double *gyro, const double *incl,
+void run_kernel(long n, const double *t, const double *gyro, const double *incl,
                 double *state, double inv_T, double drift_target,
                 double q_angle, double q_drift, double r, int use_prev,
-                double *angle_out, double *drift_out, double *p00_out, double *p11_out,
-                double *innov_out, double *s_out)
+                double *angle_out, double *rate_out, double *drift_out, double *p00_out,
+                double *p11_out, double *innov_out, double *s_out)
 {
     double angle = state[0], drift = state[1], p00 = state[2], p01 = state[3],
-           p11 = state[4], gyro_prev = state[5];
+           p11 = state[4], gyro_prev = state[5], t_prev = state[6];
     for (long i = 0; i < n; i++) {
+        double d = (t_prev == t_prev) ? t[i] - t_prev : 0.0;
+        t_prev = t[i];
         double g = use_prev ? gyro_prev : gyro[i];
-        double d = dt[i], z = incl[i], y, s;
+        double z = incl[i], y;
         double a = 1.0 / (1.0 + d * inv_T);
         angle = angle + d * (g - drift);
-        drift = a * drift + a * d * inv_T * drift_target;
+        drift = a * (drift + d * inv_T * drift_target);
         double p01_dt = p01 - d * p11;
-        p00 = p00 - d * (p01 + p01_dt) + q_angle * d;
+        p00 = p00 + d * (q_angle - p01 - p01_dt);
         p01 = a * p01_dt;
         p11 = a * a * p11 + q_drift * d;
+        double s = p00 + r;
         if (z == z) {
             y = z - angle;
-            s = p00 + r;
             double k0 = p00 / s, k1 = p01 / s;
             angle = angle + k0 * y;
             drift = drift + k1 * y;
             p11 = p11 - k1 * p01;
-            p01 = p01 * (1.0 - k0);
-            p00 = p00 * (1.0 - k0);
+            p00 = k0 * r;
+            p01 = k1 * r;
         } else {
             y = z;
-            s = p00 + r;
         }
         gyro_prev = gyro[i];
-        angle_out[i] = angle; drift_out[i] = drift; p00_out[i] = p00; p11_out[i] = p11;
-        innov_out[i] = y; s_out[i] = s;
+        angle_out[i] = angle; rate_out[i] = gyro[i] - drift; drift_out[i] = drift;
+        p00_out[i] = p00; p11_out[i] = p11; innov_out[i] = y; s_out[i] = s;
     }
     state[0] = angle; state[1] = drift; state[2] = p00; state[3] = p01; state[4] = p11;
-    state[5] = gyro_prev;
+    state[5] = gyro_prev; state[6] = t_prev;
 }
 """
 
@@ -121,199 +130,242 @@ def build_c():
     so = ctypes.CDLL(str(lib))
     f = so.run_kernel
     arr = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
-    f.argtypes = [ctypes.c_long, arr, arr, arr, arr] + [ctypes.c_double] * 5 + [ctypes.c_int] + [arr] * 6
+    f.argtypes = [ctypes.c_long, arr, arr, arr, arr] + [ctypes.c_double] * 5 + [ctypes.c_int] + [arr] * 7
     f.restype = None
     return f, subprocess.run([gcc, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
 
 
-def kernel_args(kf: TiltKalman):
-    p = kf.params
-    return (np.array(kf._s, dtype=float), kf._inv_T, kf._target, p.q_angle, p.q_drift, p.r, kf._use_prev)
+def kernel_args(p: KalmanParams):
+    """Initial state and constants of a fresh filter, from the public parameters: the
+    arguments after the three input arrays, shared by the numba kernel and the C loop."""
+    inv_T = 0.0 if math.isinf(p.drift_T_s) else 1.0 / p.drift_T_s
+    state = np.array([p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0, math.nan])
+    return (state, inv_T, p.drift_c1_dps + p.drift_c2_dps, p.q_angle, p.q_drift, p.r, p.gyro_timing == "previous")
+
+
+OUTPUTS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
+
+
+def max_diff(a, b) -> float:
+    """Max |a - b|, nan matching nan (a missing reading's innovation); inf if they don't."""
+    a, b = np.asarray(a), np.asarray(b)
+    if not np.array_equal(np.isnan(a), np.isnan(b)):
+        return math.inf
+    return float(np.nanmax(np.abs(a - b), initial=0.0))
+
+
+def max_diff_vs_updates(est, updates: list, start: int = 0) -> float:
+    """Max difference of angle, drift, angle_var between ``run``'s output from ``start``
+    on and a list of ``update`` results."""
+    u = np.array([e[:4] for e in updates])
+    sl = slice(start, start + len(u))
+    return max(max_diff(u[:, j], getattr(est, f)[sl]) for j, f in ((0, "angle"), (2, "drift"), (3, "angle_var")))
 
 
 # ----------------------------------------------------------------------------- section 1: speed
 
 
 def speed(n: int, quick: bool) -> dict:
-    params = KalmanParams.paper()  # the finite-T drift model: every term of the step is live
+    # the default filter (random-walk drift), as most users run it; the paper's first-order
+    # drift model costs a few more operations per step and has an info row of its own
+    params = KalmanParams()
     t, gyro, incl = make_input(n)
-    dt = time_steps(t, None)
+    dt = time_steps(t, None)  # what run() integrates: dt[0] = 0, then 0.02
     G, I, D = gyro.tolist(), incl.tolist(), dt.tolist()
-    rep_slow, rep_fast = (2, 3) if quick else (3, 7)
-    rows, checks, info = [], {}, {}
+    rep_slow, rep_fast = (2 if quick else 3), 11  # a fast repeat costs 20-40 ms at 1M samples
+    slow, fast, samples, checks, info = {}, {}, {}, {}, {}  # slow: Python loops, fast: compiled
 
-    def row(name, ns, ref=None, ref_name="", target=None, cmp="", samples=n):
-        ratio = None if ref is None or ns is None else ns / ref
-        ok = None
-        if target is not None and ratio is not None:
-            ok = ratio <= target if cmp == "<=" else (1 / ratio) >= target
-        rows.append(dict(name=name, ns_per_sample=ns, samples=samples, ref=ref_name, ratio=ratio,
-                         target=(f"{cmp} {target:g}" if target is not None else ""), passed=ok))
-
-    # --- TiltKalman.update in a CPython loop
+    # --- TiltKalman.update in a CPython loop, on Python floats as a control loop has them
     def loop_update():
         u = TiltKalman(params).update
         for g, i, d in zip(G, I, D):
             u(g, i, d)
-    ns_update = best_of(loop_update, rep_slow) / n * 1e9
+    slow["update"] = loop_update
 
-    # --- TiltKalman.run, numba compiled; warm-up first so compilation (or cache load) is excluded
+    def loop_update_first_order():
+        u = TiltKalman(KalmanParams.paper()).update
+        for g, i, d in zip(G, I, D):
+            u(g, i, d)
+    slow["update_fo"] = loop_update_first_order
+
+    # --- TiltKalman.run; a warm-up call first so numba's compilation (or cache load) is excluded
     TiltKalman(params).run(t[:100], gyro[:100], incl[:100])
-    ns_run = best_of(lambda: TiltKalman(params).run(t, gyro, incl), rep_fast) / n * 1e9
     est = TiltKalman(params).run(t, gyro, incl)
-
-    # the kernel alone on preallocated outputs: separates the loop from run()'s allocation
-    outs = [np.empty(n) for _ in range(6)]
-    kern = _kernel()
-    kf0 = TiltKalman(params)
-    ns_kernel = best_of(lambda: kern(dt, gyro, incl, *kernel_args(kf0), *outs), rep_fast) / n * 1e9
-
+    # outputs reused (out=), like the C loop's: the loop against the loop
+    run_out = Estimates.empty(n)
+    fast["run"] = lambda: TiltKalman(params).run(t, gyro, incl, out=run_out)
+    # fresh outputs each call: adds first-touch page faults of 7 new arrays, as c_fresh does
+    fast["run_fresh"] = lambda: TiltKalman(params).run(t, gyro, incl)
     # irregular dt (+-10 % jitter): the same loop, for information
     tj = np.cumsum(DT * np.random.default_rng(1).uniform(0.9, 1.1, n))
-    ns_run_jit = best_of(lambda: TiltKalman(params).run(tj, gyro, incl), rep_fast) / n * 1e9
+    fast["run_irregular"] = lambda: TiltKalman(params).run(tj, gyro, incl)
+    # run's compiled loop alone on preallocated outputs: separates the loop from run()'s allocations
+    if _kernel is not None:
+        outs, kern = [np.empty(n) for _ in OUTPUTS], _kernel()
+        fast["kernel"] = lambda: kern(t, False, gyro, incl, *kernel_args(params), *outs)
 
-    # --- run == per-sample update, checked in chunks to keep memory small
-    kf = TiltKalman(params)
-    diff = 0.0
-    step = 100_000
+    # --- run == per-sample update, compared in chunks to keep memory small
+    kf, diff, step = TiltKalman(params), 0.0, 100_000
     for k in range(0, n, step):
-        e = np.array([kf.update(g, i, d)[:4] for g, i, d in zip(G[k:k + step], I[k:k + step], D[k:k + step])])
-        sl = slice(k, k + len(e))
-        diff = max(diff, np.max(np.abs(e[:, 0] - est.angle[sl])), np.max(np.abs(e[:, 2] - est.drift[sl])),
-                   np.max(np.abs(e[:, 3] - est.angle_var[sl])))
-    checks["run_vs_update_max_abs_diff"] = float(diff)
+        e = [kf.update(g, i, d) for g, i, d in zip(G[k:k + step], I[k:k + step], D[k:k + step])]
+        diff = max(diff, max_diff_vs_updates(est, e, k))
+    checks["run_vs_update"] = diff
 
-    # --- the plain C loop
-    cfun, cinfo = build_c()
-    info["c_compiler"] = cinfo
+    # --- the plain C loop, on preallocated outputs as a C caller would have them
+    cfun, info["c_compiler"] = build_c()
     if cfun is not None:
-        c_outs = [np.empty(n) for _ in range(6)]
-        ns_c = best_of(lambda: cfun(n, dt, gyro, incl, *kernel_args(TiltKalman(params)), *c_outs), rep_fast) / n * 1e9
-        cdiff = max(float(np.max(np.abs(c_outs[j] - getattr(est, f)))) for j, f in
-                    enumerate(("angle", "drift", "angle_var", "drift_var", "innovation", "innovation_var")))
-        checks["c_vs_run_max_abs_diff"] = cdiff
-    else:
-        ns_c = None
+        c_outs = [np.empty(n) for _ in OUTPUTS]
+        fast["c"] = lambda: cfun(n, t, gyro, incl, *kernel_args(params), *c_outs)
+        fast["c"]()
+        checks["c_vs_run"] = max(max_diff(c, getattr(est, f)) for c, f in zip(c_outs, OUTPUTS))
+        # the same with fresh outputs each call, as run() has to make them: first-touch page faults
+        fast["c_fresh"] = lambda: cfun(n, t, gyro, incl, *kernel_args(params), *(np.empty(n) for _ in OUTPUTS))
 
-    # --- filterpy: the same F, B, Q, H, R; fixed dt so F, B and Q are set once
-    m_fp = min(n, 5_000 if quick else 20_000)
-    try:
+    # --- the branches the timed data leaves out: missing readings (nan), the random-walk
+    # drift (1/T = 0) and the "previous" timing; run vs update and C vs run once more
+    m = min(n, 20_000)
+    p2 = KalmanParams.arduino().replace(gyro_timing="previous")
+    incl2 = incl[:m].copy()
+    incl2[::7] = np.nan
+    est2 = TiltKalman(p2).run(t[:m], gyro[:m], incl2)
+    kf2 = TiltKalman(p2)
+    checks["run_vs_update_branches"] = max_diff_vs_updates(
+        est2, [kf2.update(g, i, d) for g, i, d in zip(G[:m], incl2.tolist(), D[:m])])
+    if cfun is not None:
+        c2 = [np.empty(m) for _ in OUTPUTS]
+        cfun(m, t[:m], gyro[:m], incl2, *kernel_args(p2), *c2)
+        checks["c_vs_run_branches"] = max(max_diff(c, getattr(est2, f)) for c, f in zip(c2, OUTPUTS))
+
+    # --- filterpy with the same F, B, Q, H, R; a fixed dt, so they are set once
+    samples["filterpy"] = m_fp = min(n, 5_000 if quick else 20_000)
+    info["filterpy"] = _version("filterpy")
+    if info["filterpy"]:
         from filterpy.kalman import KalmanFilter
-    except ImportError:
-        ns_fp = None
-    else:
-        kf_ref = TiltKalman(params)
-        F, Qd = kf_ref.transition(DT)
-        a = F[1, 1]
+
+        F, Qd = TiltKalman(params).transition(DT)
+        _, inv_T, target = kernel_args(params)[:3]
 
         def make_fp():
             f = KalmanFilter(dim_x=2, dim_z=1, dim_u=2)
             f.F, f.Q, f.H, f.R = F, Qd, np.array([[1.0, 0.0]]), np.array([[params.r]])
-            # u = [gyro, 1]: the gyro into the angle, the drift's pull towards C1 + C2 into the drift
-            f.B = np.array([[DT, 0.0], [0.0, a * DT * kf_ref._inv_T * kf_ref._target]])
+            # u = [gyro, 1]: the gyro drives the angle, the constant the drift's pull towards C1 + C2
+            f.B = np.array([[DT, 0.0], [0.0, F[1, 1] * DT * inv_T * target]])
             f.x = np.array([[params.angle0_deg], [params.drift0_dps]])
             f.P = np.diag([params.p0_angle, params.p0_drift])
             return f
 
-        U = [np.array([[g], [1.0]]) for g in G[:m_fp]]
-        Z = I[:m_fp]
+        U, Z = [np.array([[g], [1.0]]) for g in G[:m_fp]], I[:m_fp]
 
-        def loop_fp():
+        def loop_fp(keep=None):
             f = make_fp()
             for u, z in zip(U, Z):
                 f.predict(u=u)
                 f.update(z)
-        ns_fp = best_of(loop_fp, rep_slow) / m_fp * 1e9
-        # agreement on the same fixed-dt steps (our dt[0] = 0 step differs, so use run_dt)
-        f = make_fp()
+                if keep is not None:
+                    keep.append(f.x[0, 0])
+        slow["filterpy"] = loop_fp
         xs = []
-        for u, z in zip(U, Z):
-            f.predict(u=u)
-            f.update(z)
-            xs.append(f.x[0, 0])
+        loop_fp(xs)
+        # run_dt with dt = 0.02 throughout: filterpy has no dt = 0 first step
         ours = TiltKalman(params).run_dt(np.full(m_fp, DT), gyro[:m_fp], incl[:m_fp]).angle
-        checks["filterpy_vs_ours_max_abs_diff_angle"] = float(np.max(np.abs(np.array(xs) - ours)))
+        checks["filterpy_vs_ours"] = max_diff(xs, ours)
 
-    # --- vqf: C++ 9-D orientation filter, per-sample from Python with 3-element float64 arrays
-    m_vqf = min(n, 200_000)
-    try:
+    # --- vqf: a C++ 9-D orientation filter, called per sample with 3-element float64 arrays
+    samples["vqf"] = m_vqf = min(n, 200_000)
+    info["vqf"] = _version("vqf")
+    if info["vqf"]:
         from vqf import VQF
-    except ImportError:
-        ns_vqf = ns_vqf_batch = None
-    else:
-        # a tilt about x: gyro [rad/s] on x, gravity [m/s^2] in the y-z plane
+
+        # a tilt about x: the gyro [rad/s] on x, gravity [m/s^2] in the y-z plane
         gyr = np.zeros((n, 3))
         gyr[:, 0] = np.radians(gyro)
         th = np.radians(incl)
         acc = np.stack([np.zeros(n), 9.81 * np.sin(th), 9.81 * np.cos(th)], axis=1)
-        GY, AC = list(gyr[:m_vqf]), list(acc[:m_vqf])  # row views built beforehand: time only the calls
+        GY, AC = list(gyr[:m_vqf]), list(acc[:m_vqf])  # the row arrays made beforehand: time the calls only
 
         def loop_vqf():
             u = VQF(DT).update
-            for g, ac in zip(GY, AC):
-                u(g, ac)
-        ns_vqf = best_of(loop_vqf, rep_slow) / m_vqf * 1e9
-        ns_vqf_batch = best_of(lambda: VQF(DT).updateBatch(gyr, acc), rep_fast) / n * 1e9
-        info["vqf_version"] = _version("vqf")
-    info["filterpy_version"] = _version("filterpy")
+            for g, a in zip(GY, AC):
+                u(g, a)
+        slow["vqf"] = loop_vqf
+        GF = [tuple(r) for r in gyr[:m_vqf].tolist()]
+        AF = [tuple(r) for r in acc[:m_vqf].tolist()]
 
-    # --- the table
-    row("TiltKalman.update, Python loop", ns_update, ns_c, "C loop")
-    row("filterpy KalmanFilter predict+update", ns_fp, ns_update, "update", samples=m_fp)
-    rows[-1]["ratio"] = None if ns_fp is None else ns_fp / ns_update
-    rows[-1]["target"], rows[-1]["passed"] = ">= 30", None if ns_fp is None else ns_fp / ns_update >= 30
-    row("vqf VQF.update, Python loop", ns_vqf, ns_update, "update", samples=m_vqf)
-    rows[-1]["ratio"] = None if ns_vqf is None else ns_vqf / ns_update
-    rows[-1]["target"], rows[-1]["passed"] = ">= 1", None if ns_vqf is None else ns_vqf / ns_update >= 1
-    row("vqf VQF.updateBatch (info)", ns_vqf_batch, ns_c, "C loop")
-    row("TiltKalman.run (numba)", ns_run, ns_c, "C loop", 1.5, "<=")
-    row("TiltKalman.run, irregular dt (info)", ns_run_jit, ns_c, "C loop")
-    row("numba kernel, preallocated out (info)", ns_kernel, ns_c, "C loop")
-    row("C loop, gcc -O3, ctypes", ns_c, ns_c, "C loop")
-    return dict(n=n, params="KalmanParams.paper()", rows=rows, checks=checks, info=info)
+        def loop_vqf_floats():
+            # a loop that reads floats (as from a serial line) must make vqf's arrays itself
+            u, arr = VQF(DT).update, np.array
+            for g, a in zip(GF, AF):
+                u(arr(g), arr(a))
+        slow["vqf_floats"] = loop_vqf_floats
+        samples["vqf_floats"] = m_vqf
+        fast["vqf_batch"] = lambda: VQF(DT).updateBatch(gyr, acc)
+
+    ns = {k: sec / samples.get(k, n) * 1e9 for k, sec in (race(slow, rep_slow) | race(fast, rep_fast)).items()}
+
+    # --- the table. Our rows: ns / C loop. Peer rows: peer ns / update ns, i.e. how many times
+    # faster update is. ``ok`` tests the ratio, or the ns figure where the target is absolute.
+    def row(key, name, ref, target=None, ok=None, absolute=False):
+        v, r = ns.get(key), ns.get(ref)
+        ratio = v / r if v is not None and r is not None else None
+        x = v if absolute else ratio
+        return dict(key=key, name=name, ns_per_sample=v, samples=samples.get(key, n), ratio=ratio,
+                    ratio_of="ns / C loop" if ref == "c" else "peer / update", target=target,
+                    passed=None if ok is None or x is None else bool(ok(x)))
+
+    rows = [
+        row("update", "TiltKalman.update, Python loop", "c", "<= 1000 ns", lambda v: v <= 1000, absolute=True),
+        row("update_fo", "update, eq. (7) drift model (info)", "c"),
+        row("filterpy", "filterpy KalmanFilter predict+update", "update", ">= 30", lambda r: r >= 30),
+        row("vqf", "vqf VQF.update, Python loop", "update", ">= 1", lambda r: r >= 1),
+        row("vqf_floats", "vqf update, arrays per call (info)", "update"),
+        row("vqf_batch", "vqf VQF.updateBatch (info)", "c"),
+        row("run", "TiltKalman.run, out= reused", "c", "<= 1.5", lambda r: r <= 1.5),
+        row("run_fresh", "TiltKalman.run, fresh outputs (info)", "c"),
+        row("run_irregular", "TiltKalman.run, irregular dt (info)", "c"),
+        row("kernel", "run's numba loop, preallocated (info)", "c"),
+        row("c_fresh", "C loop, fresh outputs each call (info)", "c"),
+        row("c", "C loop, gcc -O3, via ctypes", "c"),
+    ]
+    return dict(n=n, params="KalmanParams()", rows=rows, checks=checks, info=info)
 
 
-def _version(mod: str) -> str | None:
+def _version(dist: str) -> str | None:
     from importlib.metadata import PackageNotFoundError, version
 
     try:
-        return version(mod)
+        return version(dist)
     except PackageNotFoundError:
         return None
 
 
+CHECKS = {  # key: (what, tolerance)
+    "run_vs_update": ("run vs per-sample update, angle, drift, angle_var", 1e-12),
+    "c_vs_run": ("C loop vs run, all six outputs", 1e-9),
+    "run_vs_update_branches": ("with nan, 1/T = 0, 'previous': run vs update", 1e-12),
+    "c_vs_run_branches": ("with nan, 1/T = 0, 'previous': C loop vs run", 1e-9),
+    "filterpy_vs_ours": ("filterpy vs ours (same F, B, Q, H, R), angle", 1e-9),
+}
+
+
 def print_speed(res: dict) -> None:
     print(f"\n== 1. Speed: {res['n']:,} samples of the tiled 'balance' scenario, dt = {DT} s, {res['params']}")
-    print("   (ratio: for update and run, ns / reference; for peers, peer ns / update ns, i.e. how many times faster update is)")
-    hdr = f"{'':40s} {'ns/sample':>10s} {'samples':>9s} {'ratio':>8s}  {'to':8s} {'target':>7s}  result"
+    hdr = f"{'':38s} {'ns/sample':>10s} {'samples':>9s} {'ratio':>7s} {'(of)':13s} {'target':>10s}  result"
     print(hdr)
     print("-" * len(hdr))
     for r in res["rows"]:
         if r["ns_per_sample"] is None:
-            print(f"{r['name']:40s} {'not installed' if 'C loop' not in r['name'] else 'no gcc':>10s}")
+            why = "no C compiler" if r["key"].startswith("c") else "n/a" if r["key"] == "kernel" else "not installed"
+            print(f"{r['name']:38s} {why:>10s}")
             continue
-        ratio = "" if r["ratio"] is None else f"{r['ratio']:8.2f}"
+        ratio, of = ("", "") if r["ratio"] is None else (f"{r['ratio']:7.2f}", r["ratio_of"])
         result = "" if r["passed"] is None else ("PASS" if r["passed"] else "MISS")
-        print(f"{r['name']:40s} {r['ns_per_sample']:10.1f} {r['samples']:9,d} {ratio:>8s}  {r['ref']:8s} "
-              f"{r['target']:>7s}  {result}")
-    u = next(r for r in res["rows"] if r["name"].startswith("TiltKalman.update"))
-    ok = u["ns_per_sample"] <= 1000
-    print(f"{'TiltKalman.update absolute':40s} {u['ns_per_sample']:10.1f} {'':9s} {'':8s}  {'':8s} {'<= 1000':>7s}  "
-          f"{'PASS' if ok else 'MISS'}")
-    u["abs_target"], u["abs_passed"] = "<= 1000 ns", ok
-    c = res["checks"]
-    print("\nchecks:")
-    d = c["run_vs_update_max_abs_diff"]
-    print(f"  run vs per-sample update, max |diff| of angle, drift, angle_var: {d:.3g}  "
-          f"({'PASS' if d <= 1e-12 else 'FAIL'}, <= 1e-12)")
-    if "c_vs_run_max_abs_diff" in c:
-        d = c["c_vs_run_max_abs_diff"]
-        print(f"  C loop vs run, max |diff| of all six outputs:                  {d:.3g}  "
-              f"({'PASS' if d <= 1e-9 else 'FAIL'}, <= 1e-9)")
-    if "filterpy_vs_ours_max_abs_diff_angle" in c:
-        d = c["filterpy_vs_ours_max_abs_diff_angle"]
-        print(f"  filterpy vs ours (same F, B, Q, H, R), max |diff| of angle:    {d:.3g}  "
-              f"({'PASS' if d <= 1e-9 else 'FAIL'}, <= 1e-9)")
+        print(f"{r['name']:38s} {r['ns_per_sample']:10.1f} {r['samples']:9,d} {ratio:>7s} {of:13s} "
+              f"{r['target'] or '':>10s}  {result}")
+    print("\nchecks (max |difference|):")
+    for key, (what, tol) in CHECKS.items():
+        if key in res["checks"]:
+            d = res["checks"][key]
+            print(f"  {what:52s} {d:9.3g}  {'PASS' if d <= tol else 'FAIL'} (<= {tol:g})")
 
 
 # ----------------------------------------------------------------------------- section 2: timing convention
@@ -391,7 +443,8 @@ def main(argv=None) -> int:
         meta = dict(python=platform.python_version(), numpy=np.__version__, numba=numba.__version__,
                     machine=platform.machine(), cpus=_cpus(), quick=args.quick)
         Path(args.json).write_text(json.dumps(dict(meta=meta, speed=sp, timing=tc), indent=2) + "\n")
-    return 0
+    # timing targets are reported, not enforced; a failed agreement check is an error
+    return 0 if all(sp["checks"][k] <= tol for k, (_, tol) in CHECKS.items() if k in sp["checks"]) else 1
 
 
 def _cpus() -> int:

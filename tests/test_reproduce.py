@@ -32,8 +32,7 @@ def test_files_written(run):
             assert p.stat().st_size > 20_000, name  # a drawn figure, not an empty canvas
     assert (out / "results.md").read_text().startswith("# ")
     assert not list(out.glob(".*.tmp")), "temporary files left behind"
-    for name in names:
-        assert any(line == f"wrote {out / name}" for line in lines), name
+    assert lines[-1] == f"wrote {len(names)} files into {out}"
 
 
 def test_json_parses_and_matches_return(run):
@@ -54,9 +53,12 @@ def test_json_parses_and_matches_return(run):
 def test_paper_row_agrees(run, key):
     _, results, _ = run
     row = next(r for r in results["paper_comparison"] if r["key"] == key)
-    assert row["verdict"] == "agrees", (f"{row['quantity']}: measured {row['measured']:.4g} {row['unit']}, "
-                                        f"paper {row['paper']} {row['unit']}, tolerance {row['tolerance']} "
-                                        f"({row['detail']})")
+    why = (f"{row['quantity']}: median {row['median']:.4g} {row['unit']} over {row['seeds']} seeds, "
+           f"paper {row['paper']} {row['unit']}, tolerance {row['tolerance']}")
+    assert row["verdict"] == "agrees", why
+    # the figure holds on most single seeds, not only in the median
+    assert row["seeds_agreeing"] >= 0.75 * row["seeds"], why
+    assert row["min"] <= row["median"] <= row["max"]
 
 
 @pytest.mark.parametrize("scenario", ["static", "dynamic"])

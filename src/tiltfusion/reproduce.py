@@ -3,7 +3,7 @@
 :func:`run_reproduce` simulates the static and the dynamic test with the ``paper`` sensor
 preset, runs every estimator on both, measures what the paper reports, and writes the
 figures, ``results.md`` and ``results.json`` into one directory, each file whole or not
-at all. ``python -m tiltfusion.reproduce [OUT_DIR] [--seed N]`` does the same.
+at all. ``tiltfusion reproduce [--out DIR] [--seed N]`` runs it.
 
 Metric definitions (also written into results.md): see :data:`METRIC_DEFINITIONS`.
 """
@@ -33,6 +33,8 @@ ANGLE_OK_DEG = 0.1
 RATE_OK_DPS = 3.0
 #: crossover time constant of the complementary filter [s]
 COMPLEMENTARY_TAU_S = 0.5
+#: static tests (consecutive seeds from the given one) over which each figure's scatter is measured
+SPREAD_SEEDS = 20
 #: the key of THE Kalman filter of the paper comparison
 PAPER_KALMAN = "kalman_paper"
 
@@ -121,13 +123,39 @@ def paper_comparison(static, runs: dict) -> list[dict]:
     }
     rows = []
     for key, quantity, unit, paper_text, paper_value, lo, hi, definition in _ROWS:
-        m = float(measured[key])
-        agrees = math.isfinite(m) and (lo is None or m >= lo) and m <= hi
-        rows.append({"key": key, "quantity": quantity, "unit": unit, "paper": paper_text,
-                     "paper_value": paper_value, "measured": m, "tolerance": _tolerance_text(lo, hi, unit),
-                     "tolerance_lo": lo, "tolerance_hi": hi, "verdict": "agrees" if agrees else "differs",
-                     "definition": definition, "detail": detail.get(key, "")})
+        row = {"key": key, "quantity": quantity, "unit": unit, "paper": paper_text,
+               "paper_value": paper_value, "measured": float(measured[key]),
+               "tolerance": _tolerance_text(lo, hi, unit), "tolerance_lo": lo, "tolerance_hi": hi,
+               "definition": definition, "detail": detail.get(key, "")}
+        row["verdict"] = "agrees" if _within(row["measured"], row) else "differs"
+        rows.append(row)
     return rows
+
+
+def _add_seed_spread(rows: list[dict], profile, seed: int) -> None:
+    """Add each quantity's median and range over SPREAD_SEEDS seeded static tests, and how
+    many of them agree; the verdict is the median's. One 20-s test's peak error scatters
+    from seed to seed, so one seed alone can land on either side of a bound."""
+    values: dict[str, list[float]] = {r["key"]: [] for r in rows}
+    for s in range(seed, seed + SPREAD_SEEDS):
+        log = simulate("static", profile=profile, seed=s)
+        runs = {key: est.run(log.t, log.gyro, log.incl) for key, _, est in _estimators(profile)
+                if key in ("inclinometer", "gyro", PAPER_KALMAN)}
+        for r in paper_comparison(log, runs):
+            values[r["key"]].append(r["measured"])
+    for r in rows:
+        v = np.array(values[r["key"]])
+        ok = np.isfinite(v) & (v <= r["tolerance_hi"])
+        if r["tolerance_lo"] is not None:
+            ok &= v >= r["tolerance_lo"]
+        med = float(np.median(v))
+        r.update(median=med, min=float(np.min(v)), max=float(np.max(v)), seeds=len(v),
+                 seeds_agreeing=int(ok.sum()), verdict="agrees" if _within(med, r) else "differs")
+
+
+def _within(m: float, row: dict) -> bool:
+    lo, hi = row["tolerance_lo"], row["tolerance_hi"]
+    return math.isfinite(m) and (lo is None or m >= lo) and m <= hi
 
 
 def _rms(x) -> float:
@@ -218,18 +246,25 @@ def _markdown(results: dict) -> str:
     L = [f"# tiltfusion: reproduction of Gao et al. 2010, Figs. 6-8 (seed {seed})", "",
          "Simulated sensors (`paper` preset: CRS03 gyro, WQ90 inclinometer, 12-bit ADC at Ts = "
          f"{results['settings']['sensors']['adc']['ts_s']:g} s); regenerate with "
-         f"`python -m tiltfusion.reproduce OUT_DIR --seed {seed}`. "
+         f"`tiltfusion reproduce --out DIR --seed {seed}`. "
          "The Kalman filter of the comparison is the paper's eq. (7) filter, "
          "`TiltKalman(KalmanParams.paper(profile.gyro))`.", "",
          "## Paper vs measured (static test)", "",
-         "| quantity | paper | measured | tolerance | verdict | note |", "|---|---|---|---|---|---|"]
+         f"The figures are drawn from seed {seed}. Each quantity is also measured on {SPREAD_SEEDS} static "
+         f"tests (seeds {seed} to {seed + SPREAD_SEEDS - 1}): a peak over one 20-s test scatters from seed to seed, "
+         "so the verdict is that of the median, and the last column counts the seeds that agree on their own.", "",
+         f"| quantity | paper | seed {seed} | median over seeds (range) | tolerance | verdict | seeds agreeing |",
+         "|---|---|---|---|---|---|---|"]
     for r in results["paper_comparison"]:
         L.append(f"| {r['quantity']} | {r['paper']} {r['unit']} | {_fmt(r['measured'], 4)} {r['unit']} "
-                 f"| {r['tolerance']} | {r['verdict']} | {r['detail']} |")
+                 f"| {_fmt(r['median'], 3)} ({_fmt(r['min'], 3)} to {_fmt(r['max'], 3)}) {r['unit']} "
+                 f"| {r['tolerance']} | {r['verdict']} | {r['seeds_agreeing']}/{r['seeds']} |")
     differ = [r["quantity"] for r in results["paper_comparison"] if r["verdict"] != "agrees"]
-    L += ["", ("Every row agrees with the paper within its tolerance." if not differ else
-               f"Rows that differ with this seed: {', '.join(differ)}. The values are reported as measured; "
+    L += ["", ("Every quantity's median agrees with the paper within its tolerance." if not differ else
+               f"Quantities whose median differs: {', '.join(differ)}. The values are reported as measured; "
                f"nothing was tuned to pass.")]
+    notes = [r for r in results["paper_comparison"] if r["detail"]]
+    L += ["", f"Seed {seed}: " + "; ".join(f"{r['quantity']}: {r['detail']}" for r in notes) + "."]
     L += ["", "Definitions:", ""]
     L += [f"- **{r['quantity']}**: {r['definition']}." for r in results["paper_comparison"]]
     L += ["", "## All estimators", "",
@@ -329,6 +364,9 @@ def run_reproduce(out_dir="tiltfusion-results", seed: int = 0, progress: Callabl
 
     progress("measuring the paper's quantities")
     rows = paper_comparison(logs["static"], runs["static"])
+    progress(f"repeating the static test over {SPREAD_SEEDS} seeds ({seed}..{seed + SPREAD_SEEDS - 1}) "
+             f"to see how much each figure scatters")
+    _add_seed_spread(rows, profile, seed)
     tables = {sc: estimator_table(logs[sc], runs[sc], labels) for sc in logs}
 
     progress("re-simulating the static test with white inclinometer noise (consistency note)")
@@ -371,21 +409,5 @@ def run_reproduce(out_dir="tiltfusion-results", seed: int = 0, progress: Callabl
     text = json.dumps(results, indent=2, allow_nan=False) + "\n"
     with atomic_write(files[6], "w") as f:
         f.write(text)
-    for f in files:
-        progress(f"wrote {f}")
+    progress(f"wrote {len(files)} files into {out}")
     return results
-
-
-def main(argv=None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(prog="python -m tiltfusion.reproduce", description=__doc__.splitlines()[0])
-    ap.add_argument("out_dir", nargs="?", default="tiltfusion-results")
-    ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args(argv)
-    run_reproduce(a.out_dir, seed=a.seed)
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

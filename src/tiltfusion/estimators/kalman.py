@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ..errors import ParameterError
-from .base import Estimate, Estimates, Estimator, _check_lengths, time_steps
+from .base import Estimate, Estimates, Estimator, _check_lengths
 
 __all__ = ["KalmanParams", "TiltKalman", "kalman_step"]
 
@@ -122,37 +122,98 @@ class KalmanParams:
         return asdict(self)
 
 
+# The arithmetic of one step, written once. It becomes five functions (see _generate):
+# kalman_step (general, on plain floats: the reference, and what numba compiles for the
+# batch loop) and four closures for the streaming path, specialised for the gyro timing
+# and for the random-walk drift, where 1/T = 0 drops the multiplications by a = 1 and the
+# additions of 0. Those are exact in IEEE arithmetic, so every variant gives the same
+# bits (the tests check it).
+_STEP = """\
+{g}
+{a}
+angle = angle + dt * (g - drift)
+{drift}
+# P <- F P F' + Qd,  F = [[1, -dt], [0, a]]
+p01_dt = p01 - dt * p11
+p00 = p00 + dt * (q_angle - p01 - p01_dt)
+p01 = {a_}p01_dt
+p11 = {aa_}p11 + q_drift * dt
+s = p00 + r
+if incl == incl:
+    y = incl - angle
+    k0 = p00 / s
+    k1 = p01 / s
+    angle = angle + k0 * y
+    drift = drift + k1 * y
+    p11 = p11 - k1 * p01
+    p00 = k0 * r
+    p01 = k1 * r
+else:
+    y = incl
+"""
+
+_GENERAL = dict(g="g = gyro_prev if use_prev else gyro", a="a = 1.0 / (1.0 + dt * inv_T)",
+                drift="drift = a * (drift + dt * inv_T * drift_target)", a_="a * ", aa_="a * a * ")
+
+_STEP_FUNCTION = """
 def kalman_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,
                 inv_T, drift_target, q_angle, q_drift, r, use_prev):
-    """One predict + update of the [angle, drift] filter on plain floats.
+    '''One predict + update of the [angle, drift] filter on plain floats.
 
     ``inv_T`` is 1/T (0 for the random-walk drift), ``drift_target`` is C1 + C2,
     ``use_prev`` selects the paper's literal timing. A ``nan`` inclinometer reading
-    skips the update. Returns the new state and the innovation and its variance.
-    """
-    g = gyro_prev if use_prev else gyro
-    a = 1.0 / (1.0 + dt * inv_T)
-    angle = angle + dt * (g - drift)
-    drift = a * drift + a * dt * inv_T * drift_target
-    # P <- F P F' + Qd with F = [[1, -dt], [0, a]]
-    p01_dt = p01 - dt * p11
-    p00 = p00 - dt * (p01 + p01_dt) + q_angle * dt
-    p01 = a * p01_dt
-    p11 = a * a * p11 + q_drift * dt
-    if incl == incl:
-        y = incl - angle
-        s = p00 + r
-        k0 = p00 / s
-        k1 = p01 / s
-        angle = angle + k0 * y
-        drift = drift + k1 * y
-        p11 = p11 - k1 * p01
-        p01 = p01 * (1.0 - k0)
-        p00 = p00 * (1.0 - k0)
-    else:
-        y = incl
-        s = p00 + r
+    skips the update. Returns the new state, the innovation and its variance.
+    '''
+{body}
     return angle, drift, p00, p01, p11, y, s
+"""
+
+_STREAM_FACTORY = """
+def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_angle, q_drift, r):
+    def update(gyro, incl, dt):
+        nonlocal angle, drift, p00, p01, p11, gyro_prev
+        if incl is None:
+            incl = _NAN
+{body}
+        {keep_prev}
+        return _new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
+
+    def get_state():
+        return angle, drift, p00, p01, p11, gyro_prev
+
+    def set_state(state):
+        nonlocal angle, drift, p00, p01, p11, gyro_prev
+        angle, drift, p00, p01, p11, gyro_prev = state
+
+    return update, get_state, set_state
+"""
+
+
+def _generate(first_order: bool, use_prev: bool | None):
+    """Compile one variant of _STEP; ``use_prev=None`` is the general kalman_step."""
+    import textwrap
+
+    if use_prev is None:
+        src = _STEP_FUNCTION.format(body=textwrap.indent(_STEP.format(**_GENERAL), "    "))
+        name = "kalman_step"
+    else:
+        parts = dict(_GENERAL, g="g = gyro_prev" if use_prev else "g = gyro")
+        if not first_order:
+            parts.update(a="", drift="", a_="", aa_="")
+        body = textwrap.indent(_STEP.format(**parts), "        ")
+        src = _STREAM_FACTORY.format(body=body, keep_prev="gyro_prev = gyro" if use_prev else "pass")
+        name = "make_update"
+    namespace = {"_NAN": _NAN, "_new_estimate": _new_estimate, "Estimate": Estimate}
+    # compiled under this file's name so that numba's on-disk cache can locate it
+    exec(compile(src, __file__, "exec"), namespace)
+    fn = namespace[name]
+    fn.__module__ = __name__
+    fn.source = src  # for the curious: the code that runs
+    return fn
+
+
+kalman_step = _generate(first_order=True, use_prev=None)
+_STREAM_FACTORIES = {(fo, prev): _generate(fo, prev) for fo in (False, True) for prev in (False, True)}
 
 
 def _build_batch_kernel():
@@ -162,26 +223,48 @@ def _build_batch_kernel():
     step = numba.njit(cache=True, inline="always")(kalman_step)
 
     @numba.njit(cache=True)
-    def run_kernel(dt, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev,
-                   angle_out, drift_out, p00_out, p11_out, innov_out, s_out):
-        angle, drift, p00, p01, p11, gyro_prev = state[0], state[1], state[2], state[3], state[4], state[5]
-        for i in range(dt.shape[0]):
+    def run_kernel(t, steps_given, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                   angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out):
+        """Filter every sample; ``t`` holds time stamps, or step lengths if ``steps_given``.
+        Returns -1, or the index of the first time stamp that does not increase (the
+        state is then left as it was)."""
+        angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
+        gyro_prev, t_prev = state[5], state[6]
+        for i in range(t.shape[0]):
+            if steps_given:
+                dt = t[i]
+                if not dt >= 0.0:
+                    return i
+            else:
+                if t_prev == t_prev:
+                    dt = t[i] - t_prev
+                    if not dt > 0.0:
+                        return i
+                elif t[i] == t[i]:
+                    dt = 0.0  # the first sample of a fresh filter: an update only
+                else:
+                    return i
+                t_prev = t[i]
             g = gyro[i]
             angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
-                                                     dt[i], inv_T, drift_target, q_angle, q_drift, r, use_prev)
+                                                     dt, inv_T, drift_target, q_angle, q_drift, r, use_prev)
             gyro_prev = g
             angle_out[i] = angle
+            rate_out[i] = g - drift
             drift_out[i] = drift
             p00_out[i] = p00
             p11_out[i] = p11
             innov_out[i] = y
             s_out[i] = s
-        state[0], state[1], state[2], state[3], state[4], state[5] = angle, drift, p00, p01, p11, gyro_prev
+        state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
+        state[5], state[6] = gyro_prev, t_prev
+        return -1
 
     return run_kernel
 
 
 _batch_kernel = None
+_OUT_FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
 
 
 def _kernel():
@@ -221,67 +304,84 @@ class TiltKalman(Estimator):
         """Back to the initial state and covariance."""
         super().reset()
         p = self.params
-        self._s = (p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0)
+        make = _STREAM_FACTORIES[(self._inv_T != 0.0, self._use_prev)]
+        # the streaming step is a closure over the state: no attribute look-ups per sample
+        self.update, self._get_state, self._set_state = make(
+            p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0,
+            self._inv_T, self._target, p.q_angle, p.q_drift, p.r)
 
     @property
     def angle(self) -> float:
-        return self._s[0]
+        """Current angle estimate [deg]."""
+        return self._get_state()[0]
 
     @property
     def drift(self) -> float:
-        return self._s[1]
+        """Current drift estimate [deg/s]."""
+        return self._get_state()[1]
 
     @property
     def P(self) -> np.ndarray:
         """Current 2x2 state covariance [[deg^2, deg^2/s], [deg^2/s, (deg/s)^2]]."""
-        _, _, p00, p01, p11, _ = self._s
+        _, _, p00, p01, p11, _ = self._get_state()
         return np.array([[p00, p01], [p01, p11]])
 
-    def update(self, gyro: float, incl: float | None, dt: float) -> Estimate:
+    def update(self, gyro: float, incl: float | None, dt: float) -> Estimate:  # replaced in reset()
         """Advance by ``dt`` seconds with this gyro reading [deg/s] and inclinometer
-        reading [deg] (``None`` or nan: no reading, predict only)."""
-        if incl is None:
-            incl = _NAN
-        angle, drift, p00, p01, p11, gp = self._s
-        angle, drift, p00, p01, p11, y, s = kalman_step(
-            angle, drift, p00, p01, p11, gp, gyro, incl, dt,
-            self._inv_T, self._target, self.params.q_angle, self.params.q_drift, self.params.r, self._use_prev)
-        self._s = (angle, drift, p00, p01, p11, gyro)
-        return _new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
+        reading [deg] (``None`` or nan: no reading, predict only).
 
-    def run(self, t, gyro, incl) -> Estimates:
+        With ``gyro_timing="previous"`` the first call integrates nothing of the gyro
+        (there is no previous sample): give it ``dt=0``."""
+        raise AssertionError("reset() binds the streaming step")  # pragma: no cover
+
+    def run(self, t, gyro, incl, out: Estimates | None = None) -> Estimates:
         """Filter a whole log: time stamps [s], gyro [deg/s], inclinometer [deg] (nan where
-        missing). Continues from the current state; the first sample of a fresh filter is
-        a measurement update only."""
-        t = np.ascontiguousarray(t, dtype=float)
+        missing). Continues from the current state. The first sample of a fresh filter is
+        a measurement update only; after an earlier ``run`` the first step is measured
+        from that run's last time stamp (``update`` carries no time stamps: after it the
+        first sample is again an update only). ``Estimates.t`` is ``t`` itself.
+
+        ``out``: an :class:`Estimates` of the same length to write into (its ``t`` is
+        replaced), so a caller filtering chunk after chunk reuses its buffers."""
+        return self._run(np.ascontiguousarray(t, dtype=float), False, gyro, incl, out)
+
+    def run_dt(self, dt, gyro, incl, out: Estimates | None = None) -> Estimates:
+        """Like :meth:`run`, with step lengths dt[k] = t[k] - t[k-1] >= 0 [s] instead of time
+        stamps; ``Estimates.t`` is their running sum from the last time stamp (or 0)."""
+        dt = np.ascontiguousarray(dt, dtype=float)
+        out = self._run(dt, True, gyro, incl, out)
+        out.t = (0.0 if self._t_prev is None else self._t_prev) + np.cumsum(dt)
+        if len(dt):
+            self._t_prev = float(out.t[-1])
+        return out
+
+    def _run(self, t, steps_given, gyro, incl, out) -> Estimates:
         gyro = np.ascontiguousarray(gyro, dtype=float)
         incl = np.ascontiguousarray(incl, dtype=float)
         _check_lengths(t, gyro, incl)
-        dt = time_steps(t, self._t_prev)
-        return self._run_dt(t, dt, gyro, incl)
-
-    def run_dt(self, dt, gyro, incl) -> Estimates:
-        """Like :meth:`run`, with step lengths instead of time stamps (``t`` is their sum)."""
-        dt = np.ascontiguousarray(dt, dtype=float)
-        if np.any(~(dt >= 0)):
-            raise ParameterError("dt must be >= 0 and not nan")
-        t0 = 0.0 if self._t_prev is None else self._t_prev
-        return self._run_dt(t0 + np.cumsum(dt), dt, np.ascontiguousarray(gyro, dtype=float),
-                            np.ascontiguousarray(incl, dtype=float))
-
-    def _run_dt(self, t, dt, gyro, incl) -> Estimates:
         n = len(t)
-        out = Estimates.empty(n)
-        out.t[:] = t
-        p00_out = out.angle_var
-        p11_out = out.drift_var
-        state = np.array(self._s, dtype=float)
+        if out is None:
+            out = Estimates(t, *(np.empty(n) for _ in range(7)))
+        else:
+            out.t = t
+            for name in _OUT_FIELDS:
+                a = getattr(out, name)
+                if not (isinstance(a, np.ndarray) and a.shape == (n,) and a.dtype == np.float64
+                        and a.flags.c_contiguous and a.flags.writeable):
+                    raise ParameterError(f"out.{name} must be a writeable contiguous float64 array of length {n}")
+        t_prev = _NAN if self._t_prev is None or steps_given else self._t_prev
+        state = np.array(self._get_state() + (t_prev,), dtype=float)
         p = self.params
-        _kernel()(dt, gyro, incl, state, self._inv_T, self._target, p.q_angle, p.q_drift, p.r,
-                  self._use_prev, out.angle, out.drift, p00_out, p11_out, out.innovation, out.innovation_var)
-        np.subtract(gyro, out.drift, out=out.rate)
-        self._s = tuple(float(v) for v in state)
-        if n:
+        bad = _kernel()(t, steps_given, gyro, incl, state, self._inv_T, self._target, p.q_angle, p.q_drift, p.r,
+                        self._use_prev, out.angle, out.rate, out.drift, out.angle_var, out.drift_var,
+                        out.innovation, out.innovation_var)
+        if bad >= 0:
+            if steps_given:
+                raise ParameterError(f"dt must be >= 0 and not nan: dt[{bad}] = {t[bad]!r}")
+            before = t[bad - 1] if bad else self._t_prev
+            raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")
+        self._set_state(tuple(float(v) for v in state[:6]))
+        if n and not steps_given:
             self._t_prev = float(t[-1])
         return out
 
