@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import dataclasses
 import gc
 import json
 import math
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltfusion import Estimates, KalmanParams, TiltKalman, simulate
+from tiltfusion import PRESETS, Estimates, KalmanParams, TiltKalman, simulate
 from tiltfusion.estimators.base import time_steps
 
 try:  # private: only for the informational "numba loop alone" row
@@ -384,11 +385,18 @@ def rmse(a, b) -> float:
 
 def timing_convention() -> dict:
     rows = []
+    # the WQ90's lag and sine law are errors of their own that can hide the gyro's; the same
+    # sensors with a quick, linear inclinometer show what the timing alone does in the filter
+    quick_incl = dataclasses.replace(PRESETS["paper"], name="paper, quick linear inclinometer",
+                                     inclinometer=dataclasses.replace(PRESETS["paper"].inclinometer, lag_s=0.0,
+                                                                      sensitivity_law="linear"))
     for scen in ("dynamic", "balance"):
         logs = [simulate(scen, seed=s) for s in SEEDS]
-        for name, p in SETTINGS.items():
+        quick_logs = [simulate(scen, quick_incl, seed=s) for s in SEEDS]
+        for name, p, lgs in [(n, p, logs) for n, p in SETTINGS.items()] + \
+                [("paper(), quick linear inclinometer", KalmanParams.paper(), quick_logs)]:
             cur, prev = (np.mean([rmse(TiltKalman(p.replace(gyro_timing=tm)).run(lg.t, lg.gyro, lg.incl).angle,
-                                       lg.true_angle) for lg in logs]) for tm in ("current", "previous"))
+                                       lg.true_angle) for lg in lgs]) for tm in ("current", "previous"))
             rows.append(dict(scenario=scen, setting=name, current=float(cur), previous=float(prev)))
         # the pure timing effect: the gyro with the true drift removed, integrated from the true start
         # as a right Riemann sum (sample k over (t[k-1], t[k]]) and as a left one (sample k-1)

@@ -15,12 +15,14 @@ angle+bias filter, whose defaults Q_angle = 0.001, Q_bias = 0.003, R = 0.03 mean
 
 Timing: by default (``gyro_timing="current"``) the gyro sample that arrives with row k
 covers (t[k-1], t[k]] and is integrated in step k. ``"previous"`` integrates the sample
-of row k-1, the paper's eq. (6)-(7) read literally; with a gyro that lags (the CRS03's
-10 Hz bandwidth) that adds a delay of one step and costs a factor 2-4 in angle error on
-moving scenarios (``benchmarks/run.py`` measures it).
+of row k-1, the paper's eq. (6)-(7) read literally. A band-limited gyro's sample already
+lags the rate (the CRS03's 10 Hz low-pass: 16 ms), so "previous" adds a second step of
+delay: about 4 times the angle error wherever the gyro's error dominates; with the WQ90's
+lag dominating instead, the two are within 10 % (``benchmarks/run.py`` measures both).
 
-One core: :func:`kalman_step` is plain Python on floats. The streaming ``update`` calls it
-as it is; the batch ``run`` calls the same function compiled by numba in a loop.
+One core: the arithmetic of a step is written once (``_STEP``) and compiled into the
+general :func:`kalman_step` on plain floats, which numba compiles for the batch ``run``,
+and into the streaming ``update`` closures (no numpy, no attribute look-ups per sample).
 """
 
 from __future__ import annotations
