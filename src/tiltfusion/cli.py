@@ -56,7 +56,7 @@ def reproduce(out_dir, seed):
 @click.argument("scenario")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Log file to write (CSV).")
 @click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--sensors", "sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml")
+@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml")
 @click.option("--duration", type=float, default=None, help="Length in s (default: the scenario's).")
 def simulate(scenario, out, seed, sensors, duration):
     """Simulate SCENARIO (static, dynamic, balance) and write it as a log, with the
@@ -88,22 +88,7 @@ def _filter_params(profile_path: str | None, overrides: dict):
         _fail(str(e))
 
 
-def load_filter_section(path: str) -> dict:
-    """The [filter] table of a profile: KalmanParams field names and values."""
-    import tomllib
-
-    from .estimators import KalmanParams
-
-    with open(path, "rb") as f:
-        data = tomllib.load(f)
-    section = data.get("filter", {})
-    known = {f.name for f in dataclasses.fields(KalmanParams)}
-    for key, value in section.items():
-        if key not in known:
-            raise InputError(path, f"unknown key '{key}' in [filter] (known: {', '.join(sorted(known))})")
-        if key != "gyro_timing" and (isinstance(value, bool) or not isinstance(value, (int, float))):
-            raise InputError(path, f"[filter] {key} = {value!r} is not a number")
-    return dict(section)
+from .profile import load_filter_section  # noqa: E402  (the whole profile lives in profile.py)
 
 
 def _positive(ctx, param, value):
@@ -134,7 +119,11 @@ def _positive(ctx, param, value):
               help="Also draw angle (with 2-sigma band), rate and drift to this PNG.")
 @click.option("--chunk-rows", type=click.IntRange(min=1), default=65536, show_default=True,
               help="Rows read and filtered at a time (memory stays constant).")
-def filter_cmd(log, out, sensors, plot, chunk_rows, **options):
+@click.option("--no-tune", is_flag=True, help="Without a profile [filter] table or --q-angle/--q-drift/--r, "
+              "use the plain defaults instead of tuning on the log first.")
+@click.option("--smooth", is_flag=True, help="Write the Rauch-Tung-Striebel smoothed estimates (offline "
+              "post-processing; holds the whole log in memory).")
+def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order."""
     import numpy as np
@@ -147,6 +136,11 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, **options):
         _fail("--out must not be the input log")
     profile = get_profile(sensors)
     params = _filter_params(sensors, options)
+    if not no_tune and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
+            and not (Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors)):
+        params = _tune_before_filter(log, sensors, options)
+    if smooth:
+        return _smooth_log(log, out, profile, params, plot)
     kf = TiltKalman(params)
     report = LogReport(file=log)
     keep = [] if plot else None
@@ -176,6 +170,304 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, **options):
         click.echo(f"wrote {plot}")
 
 
+# ---------------------------------------------------------------------------- stream, export-c
+
+# `filter`'s own option objects, shared so that the three commands read a tuning alike
+_FILTER_OPTION_NAMES = ("sensors", "q_angle", "q_drift", "r", "drift_T_s", "drift_c1_dps", "drift_c2_dps",
+                        "gyro_timing")
+
+
+def _with_filter_options(cmd: click.Command) -> click.Command:
+    """Give ``cmd`` the --sensors/--profile and filter options of `tiltfusion filter`."""
+    cmd.params.extend(p for p in filter_cmd.params if p.name in _FILTER_OPTION_NAMES)
+    return cmd
+
+
+@_with_filter_options
+@cli.command("stream")
+@click.option("--port", metavar="PORT", help="Serial port of the microcontroller (/dev/ttyUSB0, /dev/ttyACM0, COM3).")
+@click.option("--replay", type=click.Path(dir_okay=False), help="Feed this recorded log instead of a port.")
+@click.option("--baud", type=click.IntRange(min=50), default=115200, show_default=True, help="Serial baud rate.")
+@click.option("--protocol", type=click.Choice(["auto", "csv", "binary"]), default="auto", show_default=True,
+              help="Wire protocol (docs/stream.md); auto picks the first that decodes.")
+@click.option("--columns", default="t,gyro,incl", show_default=True,
+              help="CSV columns until the device sends a header line.")
+@click.option("--timestamps", type=click.Choice(["auto", "device", "host"]), default="auto", show_default=True,
+              help="Time stamps from the device's frames or the host's clock (auto: the device's if it sends them).")
+@click.option("--record", type=click.Path(dir_okay=False), default=None,
+              help="Record the raw samples as a log (written to FILE.part, renamed when the stream ends).")
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
+              help="Write the estimates, in `tiltfusion filter`'s format.")
+@click.option("--speed", type=float, default=1.0, show_default=True,
+              help="Replay speed: 1 real time, 0 as fast as possible.")
+@click.option("--duration", type=click.FloatRange(min=0), default=None, help="Stop after this many seconds.")
+@click.option("--reconnect-timeout", type=click.FloatRange(min=0), default=None,
+              help="Give up reconnecting a vanished port after this many seconds (default: keep trying).")
+@click.option("--view/--no-view", default=True, show_default=True, help="Serve the live view on 127.0.0.1.")
+@click.option("--view-port", type=click.IntRange(0, 65535), default=8765, show_default=True,
+              help="Port of the live view (0: any free port).")
+@click.option("--readout/--no-readout", default=True, show_default=True, help="The terminal read-out.")
+def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, speed, duration,
+               reconnect_timeout, view, view_port, readout, sensors, **options):
+    """Read the sensors live from a serial port (or replay a log), run the filter on each
+    sample as it arrives, show it (live web page, terminal read-out), and record the raw
+    log. Ctrl-C ends it cleanly, with the files complete."""
+    from . import stream as st
+    from .estimators import TiltKalman
+    from .sensors import get_profile
+
+    if (port is None) == (replay is None):
+        _fail("give either --port PORT or --replay LOG")
+    if replay is not None and record is not None:
+        _fail("--record records a port; a replayed log is already recorded (use --out for its estimates)")
+    for path in (record, out):
+        if path is not None and replay is not None and Path(path).resolve() == Path(replay).resolve():
+            _fail("--out must not be the replayed log")
+    profile = get_profile(sensors)
+    kf = TiltKalman(_filter_params(sensors, options))
+    untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
+        Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
+    if replay is not None:
+        source = st.ReplaySource(replay, profile, speed=speed)
+    else:
+        cols = tuple(c.strip() for c in columns.split(","))
+        source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
+                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout))
+    shown = st.Readout() if readout else None
+    sinks = [] if shown is None else [shown]
+
+    def notify(msg: str) -> None:
+        if shown is not None:
+            shown.clear()
+        _echo_err(f"tiltfusion stream: {msg}")
+
+    if view:
+        from .liveview import LiveView
+
+        sinks.append(LiveView(view_port, source=source.describe()))
+        notify(f"live view on {sinks[-1].url}")
+    if record is not None:
+        sinks.append(st.RecordSink(record))
+    if out is not None:
+        sinks.append(st.EstimateSink(out))
+    if untuned:
+        p = kf.params
+        notify(f"no filter tuning given: the defaults q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g} "
+               f"(as `filter --no-tune`); record a log, tune it, and pass --profile")
+    notify(f"reading {source.describe()} (Ctrl-C to stop)")
+    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration)
+    for w in summary.warnings:
+        _echo_err(f"warning: {w}")
+    _echo_err(summary.line())
+    for f in summary.files:
+        click.echo(f"wrote {f}")
+
+
+@_with_filter_options
+@cli.command("export-c")
+@click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
+              type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
+def export_c_cmd(out_dir, sensors, **options):
+    """Write the tuned filter as dependency-free C99 (float32, no malloc) with a header,
+    a frame encoder for `tiltfusion stream`, a host-side log filter and an Arduino
+    example, with the parameters of --profile's [filter] table and the options."""
+    from .export_c import export_c
+    from .sensors import get_profile
+
+    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors)):
+        click.echo(f"wrote {f}")
+
+
+# ---------------------------------------------------------------------------- calibrate, tune
+
+#: `filter` tunes itself on at most this much of the start of a log [s]
+AUTO_TUNE_WINDOW_S = 300.0
+
+
+def _read_window(log: str, profile, seconds: float | None, extra: tuple[str, ...] = ()):
+    """The first ``seconds`` of a log (all of it for None), read chunk by chunk, so a log
+    larger than memory is never held whole; returns the rows and whether it was cut."""
+    import numpy as np
+
+    from .logio import LogChunk, LogReport, read_log_chunks
+
+    parts, report, cut = [], LogReport(file=log), False
+    for chunk in read_log_chunks(log, profile, extra_columns=extra, report=report):
+        if seconds is not None and parts and chunk.t[0] >= parts[0].t[0] + seconds:
+            cut = True
+            break
+        parts.append(chunk)
+        if seconds is not None and chunk.t[-1] >= parts[0].t[0] + seconds:
+            cut = True
+            break
+    t = np.concatenate([p.t for p in parts])
+    keep = slice(None) if seconds is None else t < t[0] + seconds
+    cut = cut or (seconds is not None and not np.all(keep))
+    data = LogChunk(parts[0].first_row, t[keep], np.concatenate([p.gyro for p in parts])[keep],
+                    np.concatenate([p.incl for p in parts])[keep],
+                    {k: np.concatenate([p.extra[k] for p in parts])[keep] for k in extra})
+    return data, report, cut
+
+
+def _tune_summary(res) -> str:
+    p = res.params
+    drift = "random-walk drift" if math.isinf(p.drift_T_s) else \
+        f"drift T={p.drift_T_s:.4g} s, C1={p.drift_c1_dps:.4g}, C2={p.drift_c2_dps:.4g} deg/s"
+    return (f"q_angle={p.q_angle:.4g} deg^2/s, q_drift={p.q_drift:.4g} (deg/s)^2/s, r={p.r:.4g} deg^2, {drift}; "
+            f"NIS mean {res.filter_consistency.mean:.3g}, {100 * res.filter_consistency.inside_95:.0f} % inside "
+            f"the 95 % bounds; {res.seconds:.2f} s")
+
+
+def _tune_before_filter(log: str, sensors: str, options: dict):
+    """`filter` with nothing to say how to filter: tune on (the start of) the log first."""
+    from .profile import read_profile, tuning_inputs
+    from .tuning import TuningError, tune
+
+    prof = read_profile(sensors)
+    data, _, cut = _read_window(log, prof.sensors, AUTO_TUNE_WINDOW_S)
+    span = f"the first {AUTO_TUNE_WINDOW_S:g} s of the log" if cut else "the log"
+    try:
+        res = tune(data.t, data.gyro, data.incl, **tuning_inputs(prof))
+    except TuningError as e:
+        _echo_err(f"warning: cannot tune on {span} ({e}); filtered with the defaults (give --q-angle, "
+                  f"--q-drift, --r or a tuned profile)")
+        return _filter_params(None, options)
+    _echo_err(f"no filter tuning given (no [filter] table, --q-angle, --q-drift or --r): tuned on {span}: "
+              f"{_tune_summary(res)} (--no-tune uses the defaults)")
+    fixed = {k: v for k, v in options.items() if v is not None and k not in ("q_angle", "q_drift", "r")}
+    try:
+        return res.params.replace(**fixed)
+    except ParameterError as e:
+        _fail(str(e))
+
+
+def _smooth_log(log: str, out: str, profile, params, plot: str | None) -> None:
+    """`filter --smooth`: the whole log through the RTS smoother."""
+    from .logio import write_csv
+    from .smoothing import smooth
+
+    data, report, _ = _read_window(log, profile, None)
+    est = smooth(params, data.t, data.gyro, data.incl)
+    write_csv(out, {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
+                    "angle_std": est.angle_std, "drift_std": est.drift_std},
+              ("t", "angle", "rate", "drift", "angle_std", "drift_std"))
+    for w in report.warnings():
+        _echo_err(f"warning: {w}")
+    _echo_err(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; q_angle={params.q_angle:g}, "
+              f"q_drift={params.q_drift:g}, r={params.r:g})")
+    click.echo(f"wrote {out}")
+    if plot:
+        from .plots import plot_estimates
+
+        plot_estimates(plot, est.t, data.gyro, data.incl, est, title=f"{Path(log).name} (smoothed)")
+        click.echo(f"wrote {plot}")
+
+
+@cli.command()
+@click.argument("log", type=click.Path(dir_okay=False))
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
+              help="Profile to write (TOML): the sensors with the calibrated values and a [calibration] table.")
+@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True,
+              metavar="PRESET|PROFILE.toml", help="Profile to start from (its scales convert gyro_v/incl_v).")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
+              help="Also draw the Allan deviations with their fitted slopes and the drift fit to this PNG.")
+def calibrate(log, out, sensors, plot):
+    """Calibrate the sensors from a static LOG (the robot held still at balance, a minute
+    or more): zero offsets, noise levels, the drift model and the Allan deviation."""
+    from .calibration import apply_calibration, calibrate as run_calibration
+    from .profile import Profile, calibration_table, read_profile, write_profile
+
+    base = read_profile(sensors)
+    data, report, _ = _read_window(log, base.sensors, None)
+    cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
+    prof = Profile(apply_calibration(base.sensors, cal), calibration=calibration_table(cal, log))
+    write_profile(prof, out)
+    for w in report.warnings() + cal.notes:
+        _echo_err(f"note: {w}")
+    if base.filter:
+        _echo_err(f"note: the [filter] table of '{sensors}' was not carried over: tune again on a run")
+    d, ag, ai = cal.drift, cal.allan_gyro, cal.allan_incl
+    drift = "constant" if d.constant else \
+        f"T = {d.T_s.value:.4g} +- {d.T_s.std:.2g} s, C1 = {d.c1_dps.value:.4g} +- {d.c1_dps.std:.2g}, " \
+        f"C2 = {d.c2_dps.value:.4g} +- {d.c2_dps.std:.2g} deg/s"
+    click.echo(f"still part: {cal.still_from_s:g}-{cal.still_to_s:g} s, {cal.samples} samples at {cal.ts_s:g} s")
+    click.echo(f"inclinometer zero: {cal.incl_zero_v.value:.5f} +- {cal.incl_zero_v.std:.2g} V "
+               f"(offset {cal.incl_offset_deg.value:.4f} +- {cal.incl_offset_deg.std:.2g} deg)")
+    click.echo(f"gyro mean output at rest: {cal.gyro_mean_v.value:.5f} +- {cal.gyro_mean_v.std:.2g} V "
+               f"({cal.gyro_offset_dps.value:.4f} deg/s from the datasheet zero)")
+    click.echo(f"noise: gyro {cal.gyro_noise_std_dps.value:.4g} deg/s, inclinometer {cal.incl_noise_std_deg.value:.4g}"
+               f" deg (correlation {cal.incl_corr_s.value:.3g} s)")
+    click.echo(f"drift b(t) = C1 + C2 - C1 exp(-t/T): {drift}; residual {d.rms_residual_dps:.4g} deg/s RMS")
+    click.echo(f"Allan, gyro: angle random walk {ag.white_density:.4g} deg/sqrt(s) ({60 * ag.white_density:.3g} "
+               f"deg/sqrt(h)), bias instability {ag.bias_instability:.3g} deg/s at {ag.tau_min_s:.3g} s, rate random "
+               f"walk {'' if ag.resolved_random_walk else '<= '}{ag.random_walk:.3g} deg/s/sqrt(s)")
+    click.echo(f"Allan, inclinometer: white {ai.white_density:.4g} deg sqrt(s), floor {ai.bias_instability:.3g} deg "
+               f"at {ai.tau_min_s:.3g} s, random walk {'' if ai.resolved_random_walk else '<= '}"
+               f"{ai.random_walk:.3g} deg/sqrt(s)")
+    click.echo(f"wrote {out}")
+    if plot:
+        from .tuning_plots import plot_calibration
+
+        plot_calibration(plot, cal, title=Path(log).name)
+        click.echo(f"wrote {plot}")
+
+
+@cli.command()
+@click.argument("log", type=click.Path(dir_okay=False))
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
+              help="Profile to write (TOML): the sensors, [filter] and a [tuning] table (may be --profile's file).")
+@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True,
+              metavar="PRESET|PROFILE.toml", help="Profile to start from; a calibrated one gives the drift model.")
+@click.option("--truth", "truth", default=None, metavar="COLUMN",
+              help="Tune for minimum angle RMSE against this column of reference angles [deg] (motion capture).")
+@click.option("--drift", "drift", type=click.Choice(["auto", "fit", "random-walk", "profile"]), default=None,
+              help="Drift model: fit T, C1, C2 to the log, a random walk, the calibrated profile's, or "
+                   "auto (default: the profile's if calibrated, else fitted where the log shows it).")
+@click.option("--window", "window_s", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Tune on the first WINDOW seconds only (default: the whole log).")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
+              help="Also draw the normalised innovations (NIS) over time to this PNG.")
+def tune(log, out, sensors, truth, drift, window_s, plot):
+    """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
+    likelihood of the innovations, without ground truth (or with --truth)."""
+    from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
+    from .tuning import tune as run_tune
+
+    base = read_profile(sensors)
+    data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else ())
+    inputs = tuning_inputs(base)
+    if drift == "profile":
+        if inputs["drift"] == "auto":
+            _fail(f"--drift profile: '{sensors}' has no calibrated drift model (run `tiltfusion calibrate` first)")
+    elif drift is not None:
+        inputs["drift"] = drift
+    res = run_tune(data.t, data.gyro, data.incl, truth=data.extra[truth] if truth else None, **inputs)
+    base.filter = filter_table(res.params)
+    base.tuning = tuning_table(res, log)
+    base.sensors = dataclasses.replace(base.sensors, source="tuned" if base.sensors.source == "preset"
+                                       else base.sensors.source)
+    write_profile(base, out)
+    for w in report.warnings() + res.notes:
+        _echo_err(f"note: {w}")
+    click.echo(f"tuned on {data.t[-1] - data.t[0]:.4g} s ({len(data.t)} rows"
+               f"{', the first ' + format(window_s, 'g') + ' s' if cut else ''}) by "
+               f"{'minimum RMSE against ' + repr(truth) if truth else 'the innovation likelihood'}")
+    click.echo(f"filter: {_tune_summary(res)}")
+    if res.identified is not None:
+        for k, e in res.identified.estimates.items():
+            ci = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else \
+                ("held fixed" if e.fixed else "not determined by this log")
+            click.echo(f"  identified {k} = {e.value:.4g} {e.unit} ({ci})")
+        c = res.identified.consistency
+        click.echo(f"  sensor-error model NIS: mean {c.mean:.3g}, {100 * c.inside_95:.1f} % inside the 95 % bounds")
+    click.echo(f"wrote {out}")
+    if plot:
+        from .tuning_plots import plot_nis
+
+        plot_nis(plot, res, title=Path(log).name)
+        click.echo(f"wrote {plot}")
+
+
 # ---------------------------------------------------------------------------- sensors
 
 @cli.command()
@@ -195,6 +487,43 @@ def sensors(preset, out):
         click.echo(f"wrote {out}")
     else:
         click.echo(tomli_w.dumps(profile.to_dict()), nl=False)
+
+
+# ---------------------------------------------------------------------------- balance
+
+def _names(values: tuple[str, ...]) -> list[str]:
+    """Repeated options and comma-separated lists alike: --estimator kalman,gyro --estimator pid."""
+    return [n.strip() for v in values for n in v.split(",") if n.strip()]
+
+
+@cli.command()
+@click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
+              help="stand, push, drive, dropout, warmup; repeat or separate by commas (default: all).")
+@click.option("--estimator", "estimators", multiple=True, metavar="NAME",
+              help="kalman, complementary, inclinometer, gyro; repeat or separate by commas (default: all).")
+@click.option("--controller", default="lqr", show_default=True, metavar="lqr|pid",
+              help="Balance controller: LQR on the sampled linear model, or the hobby cascaded PID.")
+@click.option("--out", "out_dir", default="tiltfusion-balance", show_default=True,
+              type=click.Path(file_okay=False), help="Folder for metrics.json, table.md, plots and the GIF.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the sensor noise.")
+@click.option("--robot", default="small", show_default=True, metavar="PRESET|ROBOT.toml",
+              help="Robot parameters (the folder gets the robot.toml used, to edit and pass back).")
+@click.option("--sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml",
+              help="Sensor profile (gyro, inclinometer, ADC; its ADC period is the control period).")
+@click.option("--animate", default="auto", show_default=True, metavar="auto|none|SCENARIO",
+              help="Scenario to animate as a GIF (auto: push if run, else the first).")
+def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, animate):
+    """Balance the simulated two-wheeled robot with each estimator in turn and show which
+    keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
+    from .robot.report import run_balance
+
+    anim = {"auto": True, "none": False}.get(animate, animate)
+    res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
+                      controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
+                      progress=_echo_err)
+    click.echo(res["table"], nl=False)
+    for f in res["files"]:
+        click.echo(f"wrote {f}")
 
 
 # ---------------------------------------------------------------------------- entry point

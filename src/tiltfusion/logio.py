@@ -33,14 +33,15 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import Iterator, NamedTuple
 
 import numpy as np
 
 from .errors import InputError
 from .sensors import SensorProfile
 
-__all__ = ["atomic_write", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter"]
+__all__ = ["atomic_write", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
+           "ValueLimits", "value_limits"]
 
 
 def _umask() -> int:
@@ -106,6 +107,36 @@ class LogReport:
         return out
 
 
+class ValueLimits(NamedTuple):
+    """The values a log column may hold under a profile (what ``read_log_chunks`` checks,
+    also used by the live stream): the gyro's and the inclinometer's range in the
+    column's unit, and the inclinometer readings [deg] at or beyond which it is saturated."""
+
+    g_lo: float
+    g_hi: float
+    g_unit: str
+    i_lo: float
+    i_hi: float
+    i_unit: str
+    sat_lo_deg: float
+    sat_hi_deg: float
+
+
+def value_limits(profile: SensorProfile, gname: str, iname: str) -> ValueLimits:
+    """Limits for the gyro column ``gname`` (gyro, gyro_v) and inclinometer column ``iname``."""
+    g, inc, adc = profile.gyro, profile.inclinometer, profile.adc
+    if gname == "gyro":
+        g_lims = (-g.range_dps, g.range_dps, "deg/s")
+    else:
+        g_lims = (0.0, adc.vref_v, "V")
+    if iname == "incl":
+        i_lims = (-inc.range_deg, inc.range_deg, "deg")
+    else:
+        i_lims = (min(inc.v_min_v, 0.0), max(inc.v_max_v, adc.vref_v), "V")
+    # the inclinometer saturates at its range: readings there carry no information
+    return ValueLimits(*g_lims, *i_lims, -inc.range_deg + 1e-9, inc.range_deg - 1e-9)
+
+
 def _pick(header: list[str], file: str, names: tuple[str, ...], what: str) -> tuple[str, int]:
     for n in names:
         if n in header:
@@ -144,17 +175,8 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
             if name not in header:
                 raise InputError(file, f"missing column '{name}'", row=1)
             xi.append((name, header.index(name)))
-        g, inc, adc = profile.gyro, profile.inclinometer, profile.adc
-        if gname == "gyro":
-            g_lo, g_hi, g_unit = -g.range_dps, g.range_dps, "deg/s"
-        else:
-            g_lo, g_hi, g_unit = 0.0, adc.vref_v, "V"
-        if iname == "incl":
-            i_lo, i_hi, i_unit = -inc.range_deg, inc.range_deg, "deg"
-        else:
-            i_lo, i_hi, i_unit = min(inc.v_min_v, 0.0), max(inc.v_max_v, adc.vref_v), "V"
-        # the inclinometer saturates at its range: readings there carry no information
-        sat_lo, sat_hi = -inc.range_deg + 1e-9, inc.range_deg - 1e-9
+        g, inc = profile.gyro, profile.inclinometer
+        g_lo, g_hi, g_unit, i_lo, i_hi, i_unit, sat_lo, sat_hi = value_limits(profile, gname, iname)
         ncols = len(header)
         t_prev = None
         steps: list[float] = []  # a running sample of steps for the gap test

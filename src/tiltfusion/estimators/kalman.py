@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import ParameterError
 from .base import Estimate, Estimates, Estimator, _check_lengths
 
-__all__ = ["KalmanParams", "TiltKalman", "kalman_step"]
+__all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step"]
 
 _NAN = float("nan")
 _new_estimate = tuple.__new__
@@ -276,6 +276,63 @@ def _kernel():
     return _batch_kernel
 
 
+def _build_record_kernel():
+    """A batch loop that also records each step's prior (predicted) state and covariance
+    and the posterior P01, for the Rauch-Tung-Striebel smoother. It calls the same
+    :func:`kalman_step` twice per sample: once with no reading (the prediction), then
+    with dt = 0 (an exact identity prediction in IEEE arithmetic) and the reading, so
+    its posterior is the batch ``run``'s to the bit."""
+    import numba
+
+    step = numba.njit(cache=True, inline="always")(kalman_step)
+
+    @numba.njit(cache=True)
+    def record_kernel(t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev, post, prior):
+        angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
+        gyro_prev, t_prev = state[5], state[6]
+        for i in range(t.shape[0]):
+            if t_prev == t_prev:
+                dt = t[i] - t_prev
+                if not dt > 0.0:
+                    return i
+            else:
+                dt = 0.0
+            t_prev = t[i]
+            g = gyro[i]
+            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
+                                                     dt, inv_T, drift_target, q_angle, q_drift, r, use_prev)
+            prior[i, 0], prior[i, 1], prior[i, 2], prior[i, 3], prior[i, 4] = angle, drift, p00, p01, p11
+            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
+                                                     0.0, inv_T, drift_target, q_angle, q_drift, r, use_prev)
+            gyro_prev = g
+            post[i, 0], post[i, 1], post[i, 2], post[i, 3], post[i, 4] = angle, drift, p00, p01, p11
+            post[i, 5], post[i, 6] = y, s
+        state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
+        state[5], state[6] = gyro_prev, t_prev
+        return -1
+
+    return record_kernel
+
+
+_record_kernel = None
+
+
+@dataclass
+class FilterRecord:
+    """What a smoother needs from a filter run, one row per sample.
+
+    prior:      predicted state and covariance before the sample's reading:
+                columns angle [deg], drift [deg/s], P00 [deg^2], P01 [deg^2/s], P11 [(deg/s)^2]
+    posterior:  the same after the reading (what ``run`` reports), plus the innovation
+                [deg] and its variance [deg^2] in columns 5 and 6
+    dt:         step lengths [s] (0 for the first sample of a fresh filter)
+    """
+
+    prior: np.ndarray
+    posterior: np.ndarray
+    dt: np.ndarray
+
+
 class TiltKalman(Estimator):
     """The paper's Kalman filter (Gao et al. 2010, eq. (5)-(7)) for one tilt axis.
 
@@ -386,6 +443,31 @@ class TiltKalman(Estimator):
         if n and not steps_given:
             self._t_prev = float(t[-1])
         return out
+
+    def run_record(self, t, gyro, incl) -> FilterRecord:
+        """Like :meth:`run` from a fresh filter (it resets first), recording priors and
+        posteriors for a smoother (see :mod:`tiltfusion.smoothing`)."""
+        global _record_kernel
+        if _record_kernel is None:
+            _record_kernel = _build_record_kernel()
+        self.reset()
+        t = np.ascontiguousarray(t, dtype=float)
+        gyro = np.ascontiguousarray(gyro, dtype=float)
+        incl = np.ascontiguousarray(incl, dtype=float)
+        _check_lengths(t, gyro, incl)
+        n = len(t)
+        post, prior = np.empty((n, 7)), np.empty((n, 5))
+        state = np.array(self._get_state() + (_NAN,), dtype=float)
+        p = self.params
+        bad = _record_kernel(t, gyro, incl, state, self._inv_T, self._target, p.q_angle, p.q_drift, p.r,
+                             self._use_prev, post, prior)
+        if bad >= 0:
+            raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {t[bad - 1]!r}")
+        self._set_state(tuple(float(v) for v in state[:6]))
+        if n:
+            self._t_prev = float(t[-1])
+        dt = np.diff(t, prepend=t[0] if n else 0.0)
+        return FilterRecord(prior=prior, posterior=post, dt=dt)
 
     def steady_state_gain(self, dt: float) -> np.ndarray:
         """Kalman gain [angle, drift] the filter converges to at a constant step ``dt`` [s],

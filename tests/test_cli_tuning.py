@@ -1,0 +1,112 @@
+"""calibrate, tune and the self-tuning filter end to end, in a subprocess."""
+
+import tomllib
+
+import numpy as np
+import pytest
+
+from test_cli import one_error_line, read_csv, run
+from tiltfusion import KalmanParams, simulate
+from tiltfusion.smoothing import smooth
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tune")
+    assert run("simulate", "static", "--duration", 60, "--seed", 7, "--out", d / "still.csv").returncode == 0
+    assert run("simulate", "balance", "--duration", 30, "--seed", 8, "--out", d / "run.csv").returncode == 0
+    return d
+
+
+def test_calibrate_tune_filter_workflow(logs, tmp_path):
+    prof = tmp_path / "robot.toml"
+    res = run("calibrate", logs / "still.csv", "--out", prof, "--plot", tmp_path / "cal.png")
+    assert res.returncode == 0, res.stderr
+    assert "drift b(t)" in res.stdout and (tmp_path / "cal.png").read_bytes()[:4] == b"\x89PNG"
+    data = tomllib.loads(prof.read_text())
+    assert data["profile"]["source"] == "calibrated"
+    assert data["calibration"]["incl_zero_v"]["unit"] == "V"
+    assert data["calibration"]["incl_zero_v"]["source"] == "calibrated" and "date" in data["calibration"]
+    res = run("tune", logs / "run.csv", "--profile", prof, "--out", prof, "--plot", tmp_path / "nis.png")
+    assert res.returncode == 0, res.stderr
+    assert "NIS" in res.stdout and "drift model held at the calibration" in res.stderr
+    data = tomllib.loads(prof.read_text())
+    assert {"calibration", "tuning", "filter"} <= set(data)
+    assert data["tuning"]["r"]["source"] == "tuned" and data["tuning"]["identified"]["incl_var"]["unit"] == "deg^2"
+    params = KalmanParams(**data["filter"])
+    res = run("filter", logs / "run.csv", "--profile", prof, "--out", tmp_path / "est.csv")
+    assert res.returncode == 0 and "tuned on" not in res.stderr
+    header, sim = read_csv(logs / "run.csv")
+    _, est = read_csv(tmp_path / "est.csv")
+    truth = sim[:, header.index("true_angle")]
+    err = np.sqrt(np.mean((est[50:, 1] - truth[50:]) ** 2))
+    arduino = KalmanParams.arduino()
+    from tiltfusion import TiltKalman
+
+    e0 = TiltKalman(arduino).run(sim[:, 0], sim[:, 1], sim[:, 2]).angle
+    assert err < 0.6 * np.sqrt(np.mean((e0[50:] - truth[50:]) ** 2))
+    assert params.r > 0
+
+
+def test_filter_tunes_itself_and_no_tune(logs, tmp_path):
+    res = run("filter", logs / "run.csv", "--out", tmp_path / "a.csv")
+    assert res.returncode == 0, res.stderr
+    assert "tuned on the log" in res.stderr
+    res = run("filter", logs / "run.csv", "--out", tmp_path / "b.csv", "--no-tune")
+    assert res.returncode == 0 and "tuned on" not in res.stderr and "q_angle=0.001," in res.stderr
+
+
+def test_filter_smooth_matches_api(logs, tmp_path):
+    res = run("filter", logs / "run.csv", "--out", tmp_path / "s.csv", "--smooth", "--q-angle", 1e-4,
+              "--q-drift", 1e-4, "--r", 0.1)
+    assert res.returncode == 0, res.stderr
+    _, est = read_csv(tmp_path / "s.csv")
+    sim = simulate("balance", seed=8, duration_s=30)
+    ref = smooth(KalmanParams(q_angle=1e-4, q_drift=1e-4, r=0.1), sim.t, sim.gyro, sim.incl)
+    np.testing.assert_allclose(est[:, 1], ref.angle, atol=1e-6)
+
+
+def test_tune_with_truth(logs, tmp_path):
+    res = run("tune", logs / "run.csv", "--truth", "true_angle", "--out", tmp_path / "t.toml")
+    assert res.returncode == 0, res.stderr
+    assert tomllib.loads((tmp_path / "t.toml").read_text())["tuning"]["method"] == "truth"
+
+
+def _bad(tmp_path, name, text=None):
+    p = tmp_path / name
+    if text is not None:
+        p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("case", ["moving", "short_cal", "short_tune", "no_column", "no_transient",
+                                  "no_profile_drift", "flat"])
+def test_bad_input_one_line_no_output(logs, tmp_path, case):
+    out = tmp_path / "out.toml"
+    if case == "moving":
+        assert run("simulate", "dynamic", "--out", tmp_path / "dyn.csv").returncode == 0
+        args, words = ["calibrate", tmp_path / "dyn.csv"], ["not static", "held still"]
+    elif case == "short_cal":
+        assert run("simulate", "static", "--duration", 3, "--out", tmp_path / "s.csv").returncode == 0
+        args, words = ["calibrate", tmp_path / "s.csv"], ["too short", "at least 10 s"]
+    elif case == "short_tune":
+        assert run("simulate", "balance", "--duration", 4, "--out", tmp_path / "s.csv").returncode == 0
+        args, words = ["tune", tmp_path / "s.csv"], ["too short", "at least 10 s"]
+    elif case == "no_column":
+        args, words = ["tune", logs / "run.csv", "--truth", "mocap"], ["missing column", "mocap"]
+    elif case == "no_transient":
+        prof = tmp_path / "flat.toml"
+        assert run("sensors", "paper", "--out", prof).returncode == 0
+        prof.write_text(prof.read_text().replace("drift_c1_dps = 1.5", "drift_c1_dps = 0.0"))
+        assert run("simulate", "balance", "--duration", 20, "--sensors", prof, "--out", tmp_path / "f.csv").returncode == 0
+        args, words = ["tune", tmp_path / "f.csv", "--drift", "fit"], ["no drift transient", "power-on"]
+    elif case == "no_profile_drift":
+        args, words = ["tune", logs / "run.csv", "--drift", "profile"], ["no calibrated drift model", "calibrate"]
+    else:
+        header, data = read_csv(logs / "run.csv")
+        from tiltfusion.logio import write_csv
+
+        write_csv(tmp_path / "flat.csv", {"t": data[:, 0], "gyro": data[:, 1], "incl": 0 * data[:, 2]})
+        args, words = ["tune", tmp_path / "flat.csv"], ["did not converge", "inclinometer"]
+    one_error_line(run(*args, "--out", out), *words)
+    assert not out.exists()
