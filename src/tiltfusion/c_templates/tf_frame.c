@@ -1,0 +1,46 @@
+/* tf_frame.c - the binary frame of `tiltfusion stream`; see tf_frame.h. */
+#include "tf_frame.h"
+
+uint16_t tf_frame_crc16(const uint8_t *data, unsigned n)
+{
+    uint16_t crc = 0xFFFF;
+    unsigned i;
+    int b;
+    for (i = 0; i < n; i++) {
+        crc ^= (uint16_t)((uint16_t)data[i] << 8);
+        for (b = 0; b < 8; b++)
+            crc = (crc & 0x8000) ? (uint16_t)((crc << 1) ^ 0x1021) : (uint16_t)(crc << 1);
+    }
+    return crc;
+}
+
+static void put_u32(uint8_t *out, uint32_t v)
+{
+    out[0] = (uint8_t)v;
+    out[1] = (uint8_t)(v >> 8);
+    out[2] = (uint8_t)(v >> 16);
+    out[3] = (uint8_t)(v >> 24);
+}
+
+static void put_f32(uint8_t *out, float x)
+{
+    union { float f; uint32_t u; } v;  /* IEEE single: its bits, written little-endian */
+    v.f = x;
+    put_u32(out, v.u);
+}
+
+unsigned tf_frame_encode(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us, float gyro, float incl)
+{
+    uint16_t crc;
+    out[0] = 0xA5;
+    out[1] = 0x5A;
+    out[2] = kind;
+    out[3] = seq;
+    put_u32(out + 4, t_us);
+    put_f32(out + 8, gyro);
+    put_f32(out + 12, incl);
+    crc = tf_frame_crc16(out + 2, 14);
+    out[16] = (uint8_t)crc;
+    out[17] = (uint8_t)(crc >> 8);
+    return TF_FRAME_SIZE;
+}

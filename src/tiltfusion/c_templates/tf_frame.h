@@ -1,0 +1,37 @@
+/* tf_frame.h - the binary frame that `tiltfusion stream` reads (docs/stream.md), exported
+ * by tiltfusion. 18 bytes, little-endian:
+ *
+ *   0  2  sync 0xA5 0x5A
+ *   2  1  kind: TF_FRAME_UNITS (gyro deg/s, incl deg) or TF_FRAME_VOLTS (both in V)
+ *   3  1  seq: a frame counter mod 256 (the host counts the gaps as dropped frames)
+ *   4  4  t_us: device time [us], uint32 (micros(); its wrap is handled)
+ *   8  4  gyro, float32
+ *   12 4  incl, float32 (NaN: no reading)
+ *   16 2  CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) of bytes 2..15
+ *
+ * C99, no malloc, no libm; byte order is written explicitly, so any CPU will do.
+ */
+#ifndef TF_FRAME_H
+#define TF_FRAME_H
+
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define TF_FRAME_SIZE 18
+#define TF_FRAME_UNITS 1
+#define TF_FRAME_VOLTS 2
+
+/* CRC-16/CCITT-FALSE of n bytes. */
+uint16_t tf_frame_crc16(const uint8_t *data, unsigned n);
+
+/* Write one frame into out[TF_FRAME_SIZE]; returns TF_FRAME_SIZE. */
+unsigned tf_frame_encode(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us, float gyro, float incl);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* TF_FRAME_H */

@@ -1,0 +1,150 @@
+"""The wire protocol: frames round-trip, the parsers resynchronise and count what they skip,
+and a stream that cannot be decoded is diagnosed."""
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from tiltfusion.errors import ParameterError
+from tiltfusion.protocol import (FRAME_SIZE, KIND_VOLTS, US_WRAP_S, AutoParser, BinaryParser, CsvParser, crc16,
+                                 diagnose, encode_binary, encode_csv, make_parser)
+
+
+def frames(n, start=0):
+    return b"".join(encode_binary(5000 * i, 0.5 * i, -0.25 * i, seq=i) for i in range(start, start + n))
+
+
+def test_crc_is_ccitt_false():
+    assert crc16(b"123456789") == 0x29B1  # the standard check value
+
+
+def test_binary_layout_is_the_documented_one():
+    f = encode_binary(123456, 1.5, float("nan"), seq=7, kind=KIND_VOLTS)
+    assert len(f) == FRAME_SIZE and f[:2] == b"\xa5\x5a"
+    kind, seq, t_us, g, i = struct.unpack_from("<BBIff", f, 2)
+    assert (kind, seq, t_us, g) == (KIND_VOLTS, 7, 123456, 1.5) and math.isnan(i)
+    assert struct.unpack_from("<H", f, 16)[0] == crc16(f[2:16])
+
+
+def test_binary_round_trip_in_pieces():
+    data = frames(50)
+    p = BinaryParser()
+    out = []
+    for k in range(0, len(data), 7):  # bytes arrive in arbitrary pieces
+        out += p.feed(data[k:k + 7])
+    assert [f.t_s for f in out] == [5000 * i / 1e6 for i in range(50)]
+    assert [f.gyro for f in out] == [0.5 * i for i in range(50)]
+    assert out[0].columns == ("gyro", "incl") and out[0].wrap_s == US_WRAP_S
+    assert (p.stats.frames, p.stats.garbled, p.stats.dropped) == (50, 0, 0)
+
+
+def test_binary_frame_ending_in_a_sync_byte():
+    f = next(f for i in range(5000) if (f := encode_binary(i, 1.0, 2.0, seq=i))[-1] == 0xA5)
+    p = BinaryParser()
+    for piece in (f[:1], f[1:], f[:1], f[1:]):  # as pyserial's read(1) + read(in_waiting) deliver them
+        p.feed(piece)
+    assert (p.stats.frames, p.stats.garbled) == (2, 0)
+
+
+def test_binary_resyncs_after_garbage_and_counts():
+    good = frames(3)
+    bad = bytearray(encode_binary(1, 1.0, 2.0, seq=3))
+    bad[9] ^= 0x10  # a flipped bit in the payload
+    junk = b"\x00\xa5\x13\xa5\x5a\xff" + bytes(range(40))
+    stream = good + junk + bytes(bad) + frames(2, start=4)[:FRAME_SIZE + 5]
+    p = BinaryParser()
+    out = p.feed(stream)
+    out += p.feed(frames(2, start=4)[FRAME_SIZE + 5:])
+    assert [f.gyro for f in out] == [0.0, 0.5, 1.0, 2.0, 2.5]
+    assert p.stats.garbled == 1  # one run of junk, including the bad frame
+    assert p.stats.dropped == 1  # seq 3 never arrived intact
+    assert p.stats.bytes_skipped == len(junk) + FRAME_SIZE
+
+
+def test_binary_nan_incl_is_no_reading_and_nan_gyro_is_garbled():
+    p = BinaryParser()
+    out = p.feed(encode_binary(0, 1.0, float("nan"), seq=0) + encode_binary(5, float("nan"), 1.0, seq=1))
+    assert len(out) == 1 and math.isnan(out[0].incl)
+    assert p.stats.garbled == 1
+
+
+def test_csv_lines_header_comments_and_garbage():
+    p = CsvParser()
+    text = (b"# firmware 1.2 booting\r\n"
+            b"t,gyro_v,incl\r\n"
+            b"0.00,2.5,0.1\r\n"
+            b"0.01,2.6,\n"          # empty incl: no reading
+            b"0.0\xff2,2.6,1\n"       # non-text
+            b"0.03,abc,1\n"         # not a number
+            b"0.04,2.5\n"           # a field short
+            b"0.05,2.4,nan\n")
+    out = []
+    for k in range(0, len(text), 5):
+        out += p.feed(text[k:k + 5])
+    assert [(f.t_s, f.gyro) for f in out] == [(0.0, 2.5), (0.01, 2.6), (0.05, 2.4)]
+    assert out[0].columns == ("gyro_v", "incl") and out[0].incl == 0.1
+    assert math.isnan(out[1].incl) and math.isnan(out[2].incl)
+    assert p.stats.garbled == 1  # three bad lines in a row: one place out of step
+    assert p.stats.comments == 2 and p.stats.frames == 3
+
+
+def test_csv_without_time_and_extra_columns():
+    p = CsvParser(columns=("gyro", "incl"))
+    out = p.feed(b"1.5,2.5\ngyro,incl,temp\n1.0,2.0,25.5\n")
+    assert [(f.t_s, f.gyro, f.incl) for f in out] == [(None, 1.5, 2.5), (None, 1.0, 2.0)]
+
+
+def test_csv_junk_without_newline_is_bounded():
+    p = CsvParser()
+    p.feed(b"x" * 5000)
+    assert p.stats.garbled == 1 and len(p._buf) == 0
+    assert [f.gyro for f in p.feed(b"\n0.1,1,2\n")] == [1.0]
+
+
+def test_csv_encoder_round_trip():
+    line = encode_csv((0.1, -3.25, float("nan")))
+    assert line == b"0.1,-3.25,\n"
+    (f,) = CsvParser().feed(line)
+    assert (f.t_s, f.gyro) == (0.1, -3.25) and math.isnan(f.incl)
+
+
+def test_auto_picks_the_encoding_that_decodes():
+    a = AutoParser()
+    assert len(a.feed(b"\x00\x01" + frames(3))) == 3 and a.chosen.name == "binary"
+    c = AutoParser()
+    assert len(c.feed(b"boot\n0.1,1,2\n")) == 1 and c.chosen.name == "csv"
+    assert c.stats.garbled == 1
+
+
+def test_reset_counts_a_partial_frame():
+    p = BinaryParser()
+    p.feed(frames(1) + frames(1, start=1)[:9])
+    p.reset()
+    assert p.stats.garbled == 1
+    assert len(p.feed(frames(2, start=2))) == 2
+
+
+def test_bad_columns_and_protocol():
+    with pytest.raises(ParameterError, match="gyro"):
+        CsvParser(columns=("t", "x", "incl"))
+    with pytest.raises(ParameterError, match="protocol"):
+        make_parser("morse")
+
+
+@pytest.mark.parametrize("protocol, data, words", [
+    ("auto", b"", ["no data"]),
+    ("auto", bytes(np.random.default_rng(3).integers(0, 256, 400, dtype=np.uint8)).replace(b"\xa5", b"\x00"),
+     ["wrong baud rate", "--baud 115200"]),
+    ("csv", frames(10), ["binary frames", "--protocol binary"]),
+    ("binary", b"0.1;1;2\n" * 30, ["text lines", "--protocol csv"]),
+    ("csv", b"angle=1.0 rate=2.0\n" * 30, ["text lines", "header line", "--columns"]),
+    ("binary", b"\xa5\x5a" + b"\x00" * 40, ["checksum", "export-c"]),
+])
+def test_diagnose_says_what_was_seen_and_what_to_try(protocol, data, words):
+    p = make_parser(protocol)
+    assert p.feed(data) == []
+    msg = diagnose(p.stats, protocol)
+    for w in words:
+        assert w in msg, msg
