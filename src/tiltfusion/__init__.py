@@ -4,6 +4,7 @@ of an inclinometer (or accelerometer) with a rate gyro (after Gao et al. 2010)."
 from .errors import InputError, ParameterError, TiltfusionError
 from .estimators import (ESTIMATORS, Complementary, Estimate, Estimates, Estimator, GyroIntegration,
                          InclinometerOnly, KalmanParams, TiltKalman, make_estimator)
+from .estimators import AdaptiveTiltKalman, Tilt3D, Tilt3DParams
 from .scenarios import SCENARIOS, Scenario, SimLog, simulate
 from .sensors import ADC, PRESETS, GyroModel, InclinometerModel, SensorProfile, get_profile, load_profile, save_profile
 
@@ -15,4 +16,5 @@ __all__ = [
     "GyroModel", "InclinometerModel", "ADC", "SensorProfile", "PRESETS", "get_profile", "load_profile",
     "save_profile", "Scenario", "SCENARIOS", "SimLog", "simulate",
     "InputError", "ParameterError", "TiltfusionError", "__version__",
+    "AdaptiveTiltKalman", "Tilt3D", "Tilt3DParams",
 ]

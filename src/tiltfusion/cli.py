@@ -97,6 +97,34 @@ def _positive(ctx, param, value):
     return value
 
 
+def _imu_options(f):
+    """`filter`'s options for 6-axis logs (t, gx, gy, gz, ax, ay, az): see tiltfusion.imu_filter."""
+    opts = [
+        click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
+                     help="6-axis log: the single-axis filter on the accelerometer's tilt about this sensor axis."),
+        click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+                     help="With --axis: the sensor axis that points up at zero tilt."),
+        click.option("--tilt2d", is_flag=True, help="6-axis log: pitch and roll for any 3-D motion "
+                     "(with --smooth: the offline smoother)."),
+        click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
+                     help="6-axis log: unit of ax, ay, az."),
+        click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
+                     help="6-axis log: unit of gx, gy, gz."),
+        click.option("--bad-acc", type=click.Choice(["refuse", "predict"]), default="refuse", show_default=True,
+                     help="6-axis log: a row whose accelerometer reads nan or zero is refused, or filtered by "
+                          "the gyro alone."),
+        click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
+                     "magnitude test, no chi-square gate)."),
+        click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fixed_r", "no_rest")
+
+
 @cli.command("filter")
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
@@ -123,9 +151,22 @@ def _positive(ctx, param, value):
               "use the plain defaults instead of tuning on the log first.")
 @click.option("--smooth", is_flag=True, help="Write the Rauch-Tung-Striebel smoothed estimates (offline "
               "post-processing; holds the whole log in memory).")
+@_imu_options
 def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
-    incl [deg] or incl_v [V]) and write one estimate per row, in input order."""
+    incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
+    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md)."""
+    imu = {k: options.pop(k) for k in _IMU_OPTIONS}
+    from .imu import is_imu_header
+
+    if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
+        from .imu_filter import filter_imu_log
+
+        rest = not imu.pop("no_rest")
+        for f in filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
+                                kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err, **imu):
+            click.echo(f"wrote {f}")
+        return
     import numpy as np
 
     from .estimators import Estimates, TiltKalman
@@ -465,6 +506,39 @@ def tune(log, out, sensors, truth, drift, window_s, plot):
         from .tuning_plots import plot_nis
 
         plot_nis(plot, res, title=Path(log).name)
+        click.echo(f"wrote {plot}")
+
+
+# ---------------------------------------------------------------------------- bench
+
+@cli.group()
+def bench():
+    """Benchmarks on public data, tiltfusion beside its peers in the same run."""
+
+
+@bench.command("broad")
+@click.argument("paths", nargs=-1, required=True, type=click.Path())
+@click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Also write the results as JSON.")
+@click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, help="Also draw a bar chart (PNG).")
+@click.option("--estimators", default=None, metavar="A,B,...",
+              help="Only these (tiltfusion, tiltfusion-offline, vqf, offlineVQF, imufusion, madgwick).")
+@click.option("--all-samples", is_flag=True, help="Score files without a movement mask over every sample.")
+@click.option("--no-timing", is_flag=True, help="Skip the batch-cost comparison with vqf's updateBatch.")
+def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
+    """Inclination RMSE on BROAD trials (HDF5 files, or folders of them) for tiltfusion's
+    online filter and smoother and, where installed (pip install 'tiltfusion[peers]'),
+    vqf, offlineVQF, imufusion and ahrs' Madgwick; with the batch cost beside vqf's."""
+    from .broad import format_table, plot_bars, run_benchmark, write_json
+
+    names = None if estimators is None else [e.strip() for e in estimators.split(",") if e.strip()]
+    res = run_benchmark(paths, names, all_samples=all_samples, timing=not no_timing,
+                        progress=lambda m: _echo_err(f"tiltfusion bench broad: {m}"))
+    click.echo(format_table(res))
+    if json_out:
+        write_json(res, json_out)
+        click.echo(f"wrote {json_out}")
+    if plot:
+        plot_bars(res, plot)
         click.echo(f"wrote {plot}")
 
 

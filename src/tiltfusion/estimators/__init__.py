@@ -3,9 +3,12 @@
 from .base import Estimate, Estimates, Estimator
 from .baselines import Complementary, GyroIntegration, InclinometerOnly
 from .kalman import KalmanParams, TiltKalman, kalman_step
+from .adaptive import AdaptiveTiltKalman  # noqa: E402  (after kalman, whose template it uses)
+from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
 
 __all__ = ["Estimate", "Estimates", "Estimator", "TiltKalman", "KalmanParams", "kalman_step",
-           "InclinometerOnly", "GyroIntegration", "Complementary", "ESTIMATORS", "make_estimator"]
+           "InclinometerOnly", "GyroIntegration", "Complementary", "ESTIMATORS", "make_estimator",
+           "AdaptiveTiltKalman", "Tilt3D", "Tilt3DParams", "TiltEstimates", "TiltSample"]
 
 #: estimators by the name used on the command line and in tables
 ESTIMATORS = {

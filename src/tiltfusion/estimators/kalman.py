@@ -141,7 +141,7 @@ p00 = p00 + dt * (q_angle - p01 - p01_dt)
 p01 = {a_}p01_dt
 p11 = {aa_}p11 + q_drift * dt
 s = p00 + r
-if incl == incl:
+{gate}if incl == incl:
     y = incl - angle
     k0 = p00 / s
     k1 = p01 / s
@@ -155,7 +155,8 @@ else:
 """
 
 _GENERAL = dict(g="g = gyro_prev if use_prev else gyro", a="a = 1.0 / (1.0 + dt * inv_T)",
-                drift="drift = a * (drift + dt * inv_T * drift_target)", a_="a * ", aa_="a * a * ")
+                drift="drift = a * (drift + dt * inv_T * drift_target)", a_="a * ", aa_="a * a * ",
+                gate="")  # the opt-in variant of estimators/adaptive.py fills this; "" here changes nothing
 
 _STEP_FUNCTION = """
 def kalman_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,

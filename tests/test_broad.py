@@ -1,0 +1,127 @@
+"""The BROAD loader and benchmark (tiltfusion.broad): always on synthetic trials written in
+BROAD's layout, and on the real sample trials in ../shared/data/broad when they are there
+(or where $TILTFUSION_BROAD_DIR points). BROAD: Laidig et al., Data 6(7):72, 2021, CC BY 4.0."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+h5py = pytest.importorskip("h5py")
+
+from tiltfusion.broad import (ATTRIBUTION, find_trials, format_table, inclination_error_deg,  # noqa: E402
+                              load_trial, run_benchmark)
+from tiltfusion.errors import InputError  # noqa: E402
+from tiltfusion.imu_sim import ImuMotion, quat_exp, quat_mul, simulate_imu  # noqa: E402
+
+BROAD_DIR = Path(os.environ.get("TILTFUSION_BROAD_DIR", Path(__file__).resolve().parents[2] / "shared/data/broad"))
+REAL = sorted(BROAD_DIR.glob("*.hdf5")) if BROAD_DIR.is_dir() else []
+needs_real = pytest.mark.skipif(not REAL, reason=f"no BROAD sample trials in {BROAD_DIR}")
+
+
+def run(*args, cwd=None):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    return subprocess.run([sys.executable, "-m", "tiltfusion", *map(str, args)], cwd=cwd, capture_output=True,
+                          text=True, env=env, timeout=600)
+
+
+def write_trial(path, seed=0, movement=True, n_s=20.0):
+    """A synthetic trial in BROAD's layout (rad/s, m/s^2, opt_quat with gaps, movement)."""
+    log = simulate_imu(n_s, 286.0, ImuMotion(rate_dps=60, sway_mps2=0.5, gyro_bias_dps=(0.3, -0.2, 0.1),
+                                             gyro_noise_dps_per_sqrt_hz=0.01, acc_noise_mps2_per_sqrt_hz=0.002),
+                       seed=seed)
+    quat = log.quat.copy()
+    quat[100:120] = np.nan
+    with h5py.File(path, "w") as h:
+        h["imu_gyr"] = np.radians(log.gyro)
+        h["imu_acc"] = log.acc
+        h["imu_mag"] = np.zeros_like(log.acc)
+        h["opt_quat"] = quat
+        h["opt_pos"] = np.zeros_like(log.acc)
+        if movement:
+            h["movement"] = log.t > 2.0
+        h.attrs["sampling_rate"] = 286.0
+    return log
+
+
+def test_inclination_error_ignores_heading_and_measures_tilt():
+    rng = np.random.default_rng(0)
+    q = rng.standard_normal((50, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    heading = quat_exp(np.array([0, 0, 1.0]) * rng.uniform(-3, 3, (50, 1)))
+    np.testing.assert_allclose(inclination_error_deg(quat_mul(heading, q), q), 0, atol=1e-5)
+    tilt = quat_exp(np.array([1.0, 0, 0]) * math.radians(7.0) * np.ones((50, 1)))
+    np.testing.assert_allclose(inclination_error_deg(quat_mul(tilt, q), q), 7.0, atol=1e-9)
+
+
+def test_synthetic_trials_loaded_and_benchmarked(tmp_path):
+    write_trial(tmp_path / "01_synthetic_a.hdf5", seed=1)
+    write_trial(tmp_path / "02_synthetic_b.hdf5", seed=2)
+    tr = load_trial(tmp_path / "01_synthetic_a.hdf5")
+    assert tr.rate_hz == 286.0 and tr.gyro.shape == (len(tr), 3)
+    assert not tr.scored[100:120].any() and not tr.scored[:10].any()
+    res = run_benchmark([tmp_path], ["tiltfusion", "tiltfusion-offline"], timing=False)
+    assert res.trials == ["01_synthetic_a", "02_synthetic_b"]
+    for lab in ("tiltfusion", "tiltfusion-offline"):
+        assert 0 < res.mean(lab) < 0.3
+    d = res.to_dict()
+    assert d["data"] == ATTRIBUTION and "mean_rmse_deg" in d
+    assert ATTRIBUTION in format_table(res)
+
+
+def test_missing_movement_mask(tmp_path):
+    write_trial(tmp_path / "x.hdf5", movement=False, n_s=3)
+    with pytest.raises(InputError, match="--all-samples"):
+        load_trial(tmp_path / "x.hdf5")
+    assert load_trial(tmp_path / "x.hdf5", all_samples=True).movement.all()
+    res = run("bench", "broad", tmp_path / "x.hdf5", "--estimators", "tiltfusion", "--no-timing",
+              "--json", tmp_path / "r.json")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "movement" in lines[0] and "--all-samples" in lines[0], res.stderr
+    assert not (tmp_path / "r.json").exists()
+    res = run("bench", "broad", tmp_path / "x.hdf5", "--estimators", "tiltfusion", "--no-timing", "--all-samples")
+    assert res.returncode == 0, res.stderr
+
+
+def test_bad_files(tmp_path):
+    (tmp_path / "junk.hdf5").write_text("not hdf5")
+    with pytest.raises(InputError, match="HDF5"):
+        load_trial(tmp_path / "junk.hdf5")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no BROAD trial"):
+        find_trials([tmp_path / "empty"])
+    res = run("bench", "broad", tmp_path / "nowhere")
+    assert res.returncode == 2 and "no such file" in res.stderr
+
+
+@needs_real
+def test_real_trials_targets():
+    """One set of defaults on the four sample trials: the online filter beats VQF's online
+    6D mean, the smoother beats offlineVQF's (when vqf is installed; else the numbers
+    measured with it, 0.576 and 0.524)."""
+    res = run_benchmark(REAL, ["tiltfusion", "tiltfusion-offline", "vqf", "offlineVQF"], timing=False)
+    online, offline = res.mean("tiltfusion"), res.mean("tiltfusion-offline")
+    vqf_on = res.mean("vqf") if res.mean("vqf") is not None else 0.576
+    vqf_off = res.mean("offlineVQF") if res.mean("offlineVQF") is not None else 0.524
+    assert online < vqf_on, format_table(res)
+    assert offline < vqf_off, format_table(res)
+    for name, v in res.rmse["tiltfusion"].items():
+        assert v < 1.2, (name, v)
+
+
+@needs_real
+def test_bench_cli_on_a_real_trial(tmp_path):
+    one = [p for p in REAL if p.name.startswith("25_")] or REAL[:1]
+    res = run("bench", "broad", one[0], "--estimators", "tiltfusion,vqf", "--json", tmp_path / "b.json",
+              "--plot", tmp_path / "b.png")
+    assert res.returncode == 0, res.stderr
+    assert "| tiltfusion |" in res.stdout and "Laidig" in res.stdout
+    d = json.loads((tmp_path / "b.json").read_text())
+    assert "Laidig" in d["data"] and d["timing"]["tiltfusion_run_ns"] > 0
+    assert (tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"

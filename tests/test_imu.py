@@ -1,0 +1,241 @@
+"""6-axis logs (tiltfusion.imu), the adaptive single-axis filter, and `tiltfusion filter`
+on 6-axis logs end to end, bad input included."""
+
+import csv
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tiltfusion import KalmanParams, TiltKalman
+from tiltfusion.errors import ParameterError
+from tiltfusion.estimators.adaptive import AdaptiveTiltKalman
+from tiltfusion.estimators.tilt3d import Tilt3D
+from tiltfusion.imu import TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks
+from tiltfusion.imu_sim import ImuMotion, quat_exp, quat_up, simulate_imu
+from tiltfusion.logio import write_csv
+
+AXES = "xyz"
+
+
+def run(*args, cwd=None):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    return subprocess.run([sys.executable, "-m", "tiltfusion", *map(str, args)], cwd=cwd, capture_output=True,
+                          text=True, env=env, timeout=600)
+
+
+def one_error_line(res, *words):
+    assert res.returncode == 2, res
+    assert "Traceback" not in res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, res.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def write_imu(path, t, gyro, acc, **extra):
+    cols = {"t": t, "gx": gyro[:, 0], "gy": gyro[:, 1], "gz": gyro[:, 2],
+            "ax": acc[:, 0], "ay": acc[:, 1], "az": acc[:, 2], **extra}
+    write_csv(path, cols)
+
+
+def read(path):
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+def turned_about(axis, up, angle_deg):
+    """Accelerometer rows of a sensor whose axis ``up`` points up at 0 and that is then
+    turned by ``angle_deg`` about its axis ``axis`` (at rest: it reads the up vector)."""
+    e_up = np.eye(3)[AXES.index(up)]
+    e_ax = np.eye(3)[AXES.index(axis)]
+    # the sensor's attitude: R0 takes sensor 'up' to earth z, then the turn about the sensor axis
+    r0 = np.cross(e_up, [0, 0, 1.0])
+    th0 = math.atan2(np.linalg.norm(r0), e_up[2])
+    q0 = quat_exp(r0 / np.linalg.norm(r0) * th0) if np.linalg.norm(r0) > 0 else np.array([1.0, 0, 0, 0])
+    if e_up[2] < -0.5:
+        q0 = np.array([0.0, 1.0, 0, 0])
+    from tiltfusion.imu_sim import quat_mul
+
+    q = quat_mul(np.broadcast_to(q0, (len(angle_deg), 4)), quat_exp(np.radians(angle_deg)[:, None] * e_ax))
+    return 9.81 * quat_up(q)
+
+
+@pytest.mark.parametrize("axis,up", [(a, u) for a in AXES for u in AXES if a != u])
+def test_accel_tilt_over_the_full_circle(axis, up):
+    angle = np.linspace(-179.0, 179.0, 73)
+    got = accel_tilt_deg(turned_about(axis, up, angle), axis, up)
+    np.testing.assert_allclose(got, angle, atol=1e-9)
+
+
+def test_unwrapped_in_chunks_beyond_half_a_turn():
+    angle = np.linspace(-400.0, 500.0, 901)
+    acc = turned_about("y", "z", angle)
+    u = TiltUnwrapper()
+    got = np.concatenate([u(accel_tilt_deg(acc[a:b], "y")) for a, b in ((0, 10), (10, 500), (500, 901))])
+    np.testing.assert_allclose(got, angle - 360 * round(angle[0] / 360), atol=1e-9)
+    with pytest.raises(ParameterError, match="up"):
+        accel_tilt_deg(acc, "z", "z")
+
+
+def test_disturbance_variance():
+    assert disturbance_var_deg2(np.array([[0, 0, 9.81]]))[0] == 0.0
+    np.testing.assert_allclose(disturbance_var_deg2(np.array([[0, 0, 2 * 9.81]])), [math.degrees(1) ** 2])
+
+
+def test_adaptive_filter_is_tiltkalman_without_gate_and_streams_like_batch(synth):
+    t, gyro, incl, _, _ = synth(1500, seed=2, dt=None, missing=0.1)
+    for p in (KalmanParams(), KalmanParams.paper(), KalmanParams(gyro_timing="previous")):
+        a = TiltKalman(p).run(t, gyro, incl)
+        b = AdaptiveTiltKalman(p, chi2_gate=math.inf).run(t, gyro, incl)
+        for k in ("angle", "drift", "angle_var", "drift_var", "innovation", "innovation_var"):
+            assert np.array_equal(getattr(a, k), getattr(b, k), equal_nan=True), k
+    extra = np.random.default_rng(0).uniform(0, 3, len(t))
+    b = AdaptiveTiltKalman(KalmanParams.paper()).run(t, gyro, incl, extra_var=extra)
+    k = AdaptiveTiltKalman(KalmanParams.paper())
+    dt = np.diff(t, prepend=t[0])
+    s = np.array([k.update(gyro[i], incl[i], dt[i], extra[i]) for i in range(len(t))])
+    assert np.array_equal(s[:, 0], b.angle) and np.array_equal(s[:, 3], b.angle_var)
+
+
+def accel_axis_log(seed, bumps=True):
+    """A robot tilting about y, its accelerometer disturbed by bumps (3-D velocity pulses)."""
+    m = ImuMotion(rate_dps=0.0, bumps_per_s=0.5 if bumps else 0.0, bump_mps=0.5, gyro_noise_dps_per_sqrt_hz=0.05,
+                  acc_noise_mps2_per_sqrt_hz=0.005, q0=(1, 0, 0, 0))
+    log = simulate_imu(60, 200, m, seed=seed)
+    rng = np.random.default_rng(seed)
+    angle = 20 * np.sin(2 * np.pi * 0.2 * log.t) + 8 * np.sin(2 * np.pi * 0.7 * log.t + 1)
+    rate = np.diff(angle, prepend=angle[0]) / np.diff(log.t, prepend=log.t[0] - 1)  # exact over each step
+    rot = quat_exp(np.radians(angle)[:, None] * np.array([0, 1.0, 0]))
+    up = quat_up(rot)
+    # specific force in the sensor frame: gravity plus the bumps of the earth-frame log
+    c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+    lin = log.lin_acc
+    lin_sensor = np.stack([c * lin[:, 0] - s * lin[:, 2], lin[:, 1], s * lin[:, 0] + c * lin[:, 2]], 1)
+    acc = 9.81 * up + lin_sensor + rng.standard_normal((len(log), 3)) * 0.005 * math.sqrt(200)
+    gyro = np.zeros((len(log), 3))
+    gyro[:, 1] = rate + 0.5 + rng.standard_normal(len(log)) * 0.05 * math.sqrt(200)
+    return log.t, gyro, acc, angle
+
+
+def test_single_axis_nees_near_one_with_disturbances_fixed_r_many_times_over():
+    r = (0.005 * math.sqrt(200) / 9.81 * 180 / math.pi) ** 2  # the accelerometer's own noise, deg^2
+    p = KalmanParams(q_angle=(0.05 ** 2), q_drift=1e-4, r=r)
+    for seed in (0, 1):
+        t, gyro, acc, angle = accel_axis_log(seed)
+        incl = accel_tilt_deg(acc, "y")
+        adaptive = AdaptiveTiltKalman(p).run(t, gyro[:, 1], incl, extra_var=disturbance_var_deg2(acc))
+        fixed = TiltKalman(p).run(t, gyro[:, 1], incl)
+        late = t > 2
+        nees_a = np.mean((adaptive.angle - angle)[late] ** 2 / adaptive.angle_var[late])
+        nees_f = np.mean((fixed.angle - angle)[late] ** 2 / fixed.angle_var[late])
+        assert 0.5 < nees_a < 1.6, nees_a
+        assert nees_f > 100, nees_f
+
+
+@pytest.fixture(scope="module")
+def imu_logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("imu")
+    log = simulate_imu(10, 200, ImuMotion(rate_dps=60, sway_mps2=0.5, gyro_bias_dps=(0.5, -0.3, 0.2),
+                                          gyro_noise_dps_per_sqrt_hz=0.01, acc_noise_mps2_per_sqrt_hz=0.002,
+                                          q0=(1, 0, 0, 0)), seed=3)
+    write_imu(d / "imu.csv", log.t, log.gyro, log.acc)
+    return d, log
+
+
+def test_cli_tilt2d_matches_the_python_api(imu_logs, tmp_path):
+    d, log = imu_logs
+    res = run("filter", d / "imu.csv", "--tilt2d", "--out", tmp_path / "e.csv", "--chunk-rows", 300,
+              "--plot", tmp_path / "e.png")
+    assert res.returncode == 0, res.stderr
+    header, data = read(tmp_path / "e.csv")
+    assert header[:6] == ["t", "pitch", "roll", "up_x", "up_y", "up_z"]
+    assert len(data) == len(log)
+    est = Tilt3D().run(log.t, log.gyro, log.acc)
+    np.testing.assert_allclose(data[:, 3:6], est.up, atol=1e-8)
+    np.testing.assert_allclose(data[:, 1], est.pitch, atol=1e-6)
+    assert (tmp_path / "e.png").read_bytes()[:4] == b"\x89PNG"
+    res = run("filter", d / "imu.csv", "--tilt2d", "--smooth", "--out", tmp_path / "s.csv")
+    assert res.returncode == 0 and "smoother" in res.stderr
+    _, sm = read(tmp_path / "s.csv")
+    np.testing.assert_allclose(sm[:, 3:6], Tilt3D().smooth(log.t, log.gyro, log.acc).up, atol=1e-8)
+
+
+def test_cli_axis_full_circle_in_g(tmp_path):
+    t = np.arange(4001) * 0.005
+    angle = 400 * np.sin(2 * np.pi * 0.1 * t)
+    acc = turned_about("y", "z", angle) / 9.80665
+    gyro = np.zeros((len(t), 3))
+    gyro[:, 1] = np.gradient(angle, t)
+    write_imu(tmp_path / "y.csv", t, gyro, acc)
+    res = run("filter", tmp_path / "y.csv", "--axis", "y", "--acc-unit", "g", "--out", tmp_path / "e.csv")
+    assert res.returncode == 0, res.stderr
+    header, data = read(tmp_path / "e.csv")
+    assert header == ["t", "angle", "rate", "drift", "angle_std", "drift_std"]
+    assert np.abs(data[:, 1] - angle).max() < 0.2
+
+
+def test_cli_bad_acc_predict_repairs_with_a_warning(imu_logs, tmp_path):
+    d, log = imu_logs
+    acc = log.acc.copy()
+    acc[100] = np.nan
+    acc[200] = 0.0
+    write_imu(tmp_path / "bad.csv", log.t, log.gyro, acc)
+    res = run("filter", tmp_path / "bad.csv", "--tilt2d", "--bad-acc", "predict", "--out", tmp_path / "e.csv")
+    assert res.returncode == 0, res.stderr
+    assert "2 row(s)" in res.stderr and "gyro alone" in res.stderr
+    assert len(read(tmp_path / "e.csv")[1]) == len(log)
+
+
+def _rows(n=400, acc=(0.0, 0.0, 9.81), gyro=(0.0, 0.0, 0.0)):
+    t = np.arange(n) * 0.01
+    return t, np.tile(gyro, (n, 1)), np.tile(acc, (n, 1))
+
+
+def _bad_cases(tmp_path):
+    t, g, a = _rows()
+    cases = {}
+    a0 = a.copy()
+    a0[5] = 0.0
+    cases["zero"] = ((t, g, a0), ["--tilt2d"], ["bad.csv:7", "reads zero", "--bad-acc predict"])
+    an = a.copy()
+    an[9, 1] = np.nan
+    cases["nan"] = ((t, g, an), ["--axis", "y"], ["bad.csv:11", "no reading", "--bad-acc predict"])
+    cases["in_g"] = ((t, g, a / 9.81), ["--tilt2d"], ["looks like it is in g", "--acc-unit g"])
+    cases["in_ms2_said_g"] = ((t, g, a), ["--tilt2d", "--acc-unit", "g"], ["--acc-unit m/s2"])
+    cases["counts"] = ((t, g, a * 1670), ["--tilt2d"], ["neither", "raw counts"])
+    # turning about x at 90 deg/s, the gyro written in rad/s
+    ang = np.radians(90 * t)
+    turn = np.stack([np.zeros_like(t), 9.81 * np.sin(ang), 9.81 * np.cos(ang)], 1)
+    rad = np.zeros((len(t), 3))
+    rad[:, 0] = math.radians(90)
+    cases["rad_s"] = ((t, rad, turn), ["--tilt2d"], ["looks like rad/s", "--gyro-unit rad/s"])
+    cases["no_mode"] = ((t, g, a), [], ["--axis", "--tilt2d"])
+    cases["axis_up"] = ((t, g, a), ["--axis", "z"], ["--up"])
+    cases["both"] = ((t, g, a), ["--axis", "x", "--tilt2d"], ["exclude"])
+    tb = t.copy()
+    tb[20] = tb[19]
+    cases["time"] = ((tb, g, a), ["--tilt2d"], ["bad.csv:22", "'t'", "repeats"])
+    cases["smooth_axis"] = ((t, g, a), ["--axis", "y", "--smooth"], ["--tilt2d --smooth"])
+    return cases
+
+
+@pytest.mark.parametrize("case", ["zero", "nan", "in_g", "in_ms2_said_g", "counts", "rad_s", "no_mode",
+                                  "axis_up", "both", "time", "smooth_axis"])
+def test_cli_bad_input_one_line_no_output(tmp_path, case):
+    (t, g, a), args, words = _bad_cases(tmp_path)[case]
+    write_imu(tmp_path / "bad.csv", t, g, a)
+    out = tmp_path / "e.csv"
+    one_error_line(run("filter", tmp_path / "bad.csv", *args, "--out", out), *words)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["bad.csv"]  # no output, no temporary
+
+
+def test_reader_names_missing_columns(tmp_path):
+    (tmp_path / "m.csv").write_text("t,gx,gy,gz,ax,ay\n0,0,0,0,0,0\n")
+    with pytest.raises(Exception, match="'az'"):
+        list(read_imu_chunks(tmp_path / "m.csv"))
+    one_error_line(run("filter", tmp_path / "m.csv", "--tilt2d", "--out", tmp_path / "e.csv"), "missing column", "az")

@@ -1,0 +1,160 @@
+"""The 3-D tilt filter (tiltfusion.estimators.tilt3d) on synthetic IMU data with exact truth."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tiltfusion.errors import ParameterError
+from tiltfusion.estimators.tilt3d import Tilt3D, Tilt3DParams, pitch_roll_deg
+from tiltfusion.imu_sim import ImuMotion, quat_mul, quat_up, simulate_imu, tilt_error_deg
+
+NOISY = ImuMotion(rate_dps=60, gyro_bias_dps=(0.5, -0.3, 0.2), gyro_noise_dps_per_sqrt_hz=0.01,
+                  acc_noise_mps2_per_sqrt_hz=0.002, gyro_bias_rw_dps_per_sqrt_s=0.001)
+# the classic direction-only filter (no velocity model) with the accelerometer's true noise:
+# where the adaptive weight carries the whole burden of the body's accelerations
+MEKF = dict(vel_noise_mps_per_sqrt_hz=math.inf, acc_tilt_noise_deg_per_sqrt_hz=0.012)
+
+
+def tilt_error_vec(est_quat, true_quat):
+    """Rotation (earth x, y) [rad] taking the estimate onto the truth."""
+    dq = quat_mul(true_quat, est_quat * np.array([1, -1, -1, -1]))
+    dq *= np.sign(dq[:, :1])
+    sn = np.linalg.norm(dq[:, 1:], axis=1)
+    f = np.where(sn > 1e-15, 2 * np.arctan2(sn, dq[:, 0]) / np.maximum(sn, 1e-300), 2.0)
+    return dq[:, 1:3] * f[:, None]
+
+
+def nees(est, log, skip_s=2.0):
+    """Mean normalised estimation error squared of the tilt, per degree of freedom."""
+    d = tilt_error_vec(est.quat, log.quat)
+    c = est.tilt_cov
+    det = c[:, 0] * c[:, 2] - c[:, 1] ** 2
+    val = (d[:, 0] ** 2 * c[:, 2] - 2 * d[:, 0] * d[:, 1] * c[:, 1] + d[:, 1] ** 2 * c[:, 0]) / det / 2
+    return float(val[log.t > skip_s].mean())
+
+
+@pytest.mark.parametrize("q0", [None, (0.0, 1.0, 0.0, 0.0), (0.0, 0.6, 0.8, 0.0), (0.3, 0.0, 0.0, 0.95)])
+def test_exact_for_any_rotation_large_angles_upside_down_irregular_dt(q0):
+    log = simulate_imu(20, 200, ImuMotion(rate_dps=300, jitter=0.4, q0=q0), seed=1)
+    assert np.ptp(log.up[:, 2]) > 0.9  # far round (and the q0 of a half turn starts upside down)
+    est = Tilt3D().run(log.t, log.gyro, log.acc)
+    assert tilt_error_deg(est.up, log.up).max() < 1e-8
+    np.testing.assert_allclose(est.up, quat_up(est.quat), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(est.up, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(est.pitch_roll, pitch_roll_deg(log.up), atol=1e-6)
+
+
+def test_streaming_equals_batch_bit_for_bit_and_chunks():
+    log = simulate_imu(8, 250, ImuMotion(rate_dps=80, sway_mps2=1.0, bumps_per_s=1.0, jitter=0.3,
+                                         gyro_bias_dps=(1, -2, 0.5), gyro_noise_dps_per_sqrt_hz=0.01,
+                                         acc_noise_mps2_per_sqrt_hz=0.002), seed=2)
+    log.acc[50] = np.nan
+    log.acc[60] = 0.0
+    log.gyro[:400] = log.gyro[:400] * 0.01 + np.array([1, -2, 0.5])  # a still start: the rest detector acts
+    log.acc[:400] = log.acc[0]
+    est = Tilt3D().run(log.t, log.gyro, log.acc)
+    assert est.at_rest.any()
+    f = Tilt3D()
+    dt = np.diff(log.t, prepend=log.t[0])
+    s = np.array([f.update(*log.gyro[i], *log.acc[i], dt[i])[:14] for i in range(len(log))])
+    assert np.array_equal(s[:, 5:9], est.quat)
+    assert np.array_equal(s[:, 2:5], est.up)
+    assert np.array_equal(s[:, 0:2], est.pitch_roll)
+    assert np.array_equal(s[:, 9:12], est.bias)
+    r2d = 180 / math.pi
+    assert np.array_equal(s[:, 12], (est.tilt_cov[:, 0] + est.tilt_cov[:, 2]) * r2d * r2d)
+    g = Tilt3D()
+    parts = [g.run(log.t[a:b], log.gyro[a:b], log.acc[a:b]) for a, b in ((0, 1), (1, 333), (333, len(log)))]
+    assert np.array_equal(np.concatenate([p.quat for p in parts]), est.quat)
+    np.testing.assert_array_equal(g.P, f.P)
+
+
+def test_bias_converges_in_motion():
+    log = simulate_imu(60, 200, NOISY, seed=3)
+    est = Tilt3D(rest=False).run(log.t, log.gyro, log.acc)
+    late = log.t > 40
+    assert np.abs(est.bias[late] - log.bias[late]).max() < 0.08
+    assert np.sqrt(np.mean(tilt_error_deg(est.up, log.up)[late] ** 2)) < 0.15
+
+
+def test_rest_detection_learns_the_bias_of_every_axis():
+    m = ImuMotion(rate_dps=0.0, gyro_bias_dps=(0.5, -0.4, 0.3), gyro_noise_dps_per_sqrt_hz=0.01,
+                  acc_noise_mps2_per_sqrt_hz=0.002, q0=(1, 0, 0, 0))
+    log = simulate_imu(8, 200, m, seed=4)
+    on = Tilt3D().run(log.t, log.gyro, log.acc)
+    off = Tilt3D(rest=False).run(log.t, log.gyro, log.acc)
+    assert on.at_rest[-1] and not off.at_rest.any()
+    np.testing.assert_allclose(on.bias[-1], [0.5, -0.4, 0.3], atol=0.02)
+    assert abs(off.bias[-1, 2]) < 0.05  # about the up axis, gravity cannot tell
+    assert on.bias_std[-1, 2] < 0.1 * off.bias_std[-1, 2]
+
+
+def test_sampling_rate_does_not_change_the_tuning():
+    errs = []
+    for rate in (100, 400):
+        log = simulate_imu(40, rate, NOISY, seed=5)
+        est = Tilt3D().run(log.t, log.gyro, log.acc)
+        errs.append(np.sqrt(np.mean(tilt_error_deg(est.up, log.up)[log.t > 10] ** 2)))
+    assert max(errs) < 2.0 * min(errs)
+
+
+def test_nees_near_one_with_disturbances_where_fixed_r_understates_many_times():
+    m = ImuMotion(rate_dps=60, bumps_per_s=0.5, bump_mps=0.5, gyro_bias_dps=(0.5, -0.3, 0.2),
+                  gyro_noise_dps_per_sqrt_hz=0.01, acc_noise_mps2_per_sqrt_hz=0.002)
+    for seed in (0, 1):
+        log = simulate_imu(60, 200, m, seed=seed)
+        adaptive = Tilt3D(Tilt3DParams(**MEKF)).run(log.t, log.gyro, log.acc)
+        fixed = Tilt3D(Tilt3DParams.fixed_r(**MEKF)).run(log.t, log.gyro, log.acc)
+        assert 0.4 < nees(adaptive, log) < 2.0
+        assert nees(fixed, log) > 100
+        e_a = np.sqrt(np.mean(tilt_error_deg(adaptive.up, log.up) ** 2))
+        e_f = np.sqrt(np.mean(tilt_error_deg(fixed.up, log.up) ** 2))
+        assert e_a < 0.1 * e_f  # nor does it follow the bumps
+
+
+def test_consistent_without_disturbances():
+    log = simulate_imu(60, 200, NOISY, seed=6)
+    assert 0.4 < nees(Tilt3D(Tilt3DParams(**MEKF)).run(log.t, log.gyro, log.acc), log) < 2.0
+
+
+def test_smoother_exact_and_better_than_the_filter():
+    log = simulate_imu(10, 200, ImuMotion(rate_dps=200, jitter=0.2, q0=(0, 1, 0, 0)), seed=7)
+    s = Tilt3D().smooth(log.t, log.gyro, log.acc)
+    assert tilt_error_deg(s.up, log.up).max() < 1e-7
+    log = simulate_imu(40, 200, ImuMotion(rate_dps=60, sway_mps2=0.5, gyro_bias_dps=(0.5, -0.3, 0.2),
+                                          gyro_noise_dps_per_sqrt_hz=0.02, acc_noise_mps2_per_sqrt_hz=0.01),
+                       seed=8)
+    f = Tilt3D().run(log.t, log.gyro, log.acc)
+    s = Tilt3D().smooth(log.t, log.gyro, log.acc)
+    rms = [np.sqrt(np.mean(tilt_error_deg(e.up, log.up) ** 2)) for e in (f, s)]
+    assert rms[1] < 0.7 * rms[0]
+    assert np.all(s.tilt_std <= f.tilt_std + 1e-12)
+    assert s.P.shape == (len(log), 7, 7)
+    np.testing.assert_allclose(s.P[:, 0, 0], s.tilt_cov[:, 0])
+
+
+def test_no_accelerometer_first_rows_and_full_cov():
+    log = simulate_imu(2, 100, ImuMotion(rate_dps=30), seed=9)
+    log.acc[:5] = np.nan
+    est = Tilt3D().run(log.t, log.gyro, log.acc, full_cov=True)
+    assert np.isnan(est.up[:5]).all() and np.isfinite(est.up[5:]).all()
+    assert est.P.shape == (len(log), 7, 7)
+    with pytest.raises(ParameterError, match="full covariance"):
+        _ = Tilt3D().run(log.t, log.gyro, log.acc).P
+
+
+@pytest.mark.parametrize("kwargs", [dict(gyro_noise_dps_per_sqrt_hz=0), dict(vel_tau_s=-1), dict(acc_gate=0),
+                                    dict(rest="yes"), dict(acc_mag_weight=math.nan), dict(gravity_mps2=math.inf)])
+def test_bad_parameters(kwargs):
+    with pytest.raises(ParameterError):
+        Tilt3DParams(**kwargs)
+
+
+def test_time_stamps_must_increase():
+    with pytest.raises(ParameterError, match="increase"):
+        Tilt3D().run([0, 1, 1], np.zeros((3, 3)), np.tile([0, 0, 9.81], (3, 1)))
+    f = Tilt3D()
+    f.update(0, 0, 0, 0, 0, 9.81, 0.0)
+    with pytest.raises(ParameterError, match="dt"):
+        f.update(0, 0, 0, 0, 0, 9.81, 0.0)
