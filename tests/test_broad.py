@@ -5,8 +5,6 @@ BROAD's layout, and on the real sample trials in ../shared/data/broad when they 
 import json
 import math
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +12,7 @@ import pytest
 
 h5py = pytest.importorskip("h5py")
 
+from test_cli import run  # noqa: E402
 from tiltfusion.broad import (ATTRIBUTION, find_trials, format_table, inclination_error_deg,  # noqa: E402
                               load_trial, run_benchmark)
 from tiltfusion.errors import InputError  # noqa: E402
@@ -23,11 +22,6 @@ BROAD_DIR = Path(os.environ.get("TILTFUSION_BROAD_DIR", Path(__file__).resolve()
 REAL = sorted(BROAD_DIR.glob("*.hdf5")) if BROAD_DIR.is_dir() else []
 needs_real = pytest.mark.skipif(not REAL, reason=f"no BROAD sample trials in {BROAD_DIR}")
 
-
-def run(*args, cwd=None):
-    env = dict(os.environ, PYTHONWARNINGS="ignore")
-    return subprocess.run([sys.executable, "-m", "tiltfusion", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, env=env, timeout=600)
 
 
 def write_trial(path, seed=0, movement=True, n_s=20.0):

@@ -3,13 +3,11 @@ on 6-axis logs end to end, bad input included."""
 
 import csv
 import math
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+from test_cli import one_error_line, run
 from tiltfusion import KalmanParams, TiltKalman
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators.adaptive import AdaptiveTiltKalman
@@ -21,19 +19,6 @@ from tiltfusion.logio import write_csv
 AXES = "xyz"
 
 
-def run(*args, cwd=None):
-    env = dict(os.environ, PYTHONWARNINGS="ignore")
-    return subprocess.run([sys.executable, "-m", "tiltfusion", *map(str, args)], cwd=cwd, capture_output=True,
-                          text=True, env=env, timeout=600)
-
-
-def one_error_line(res, *words):
-    assert res.returncode == 2, res
-    assert "Traceback" not in res.stderr
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, res.stderr
-    for w in words:
-        assert w in lines[0], lines[0]
 
 
 def write_imu(path, t, gyro, acc, **extra):

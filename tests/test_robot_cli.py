@@ -1,29 +1,21 @@
 """`tiltfusion balance` end to end, in a subprocess, as a user runs it."""
 
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 from PIL import Image
 
+import test_cli
+
 
 def run(*args, cwd=None):
-    env = dict(os.environ, PYTHONWARNINGS="ignore", MPLBACKEND="Agg")
-    return subprocess.run([sys.executable, "-m", "tiltfusion", "balance", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, env=env, timeout=600)
+    return test_cli.run("balance", *args, cwd=cwd)
 
 
 def one_error_line(res, *words):
-    assert res.returncode == 2, res
-    assert "Traceback" not in res.stderr
-    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith("tiltfusion balance: error: "), lines[0]
-    for w in words:
-        assert w in lines[0], lines[0]
-    return lines[0]
+    line = test_cli.one_error_line(res, *words)
+    assert line.startswith("tiltfusion balance: error: "), line
+    return line
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,8 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import InputError, ParameterError, TiltfusionError
+from .errors import ParameterError, TiltfusionError
+from .profile import load_filter_section
 
 EXIT_USAGE = 2
 
@@ -86,9 +87,6 @@ def _filter_params(profile_path: str | None, overrides: dict):
         return KalmanParams(**values)
     except ParameterError as e:
         _fail(str(e))
-
-
-from .profile import load_filter_section  # noqa: E402  (the whole profile lives in profile.py)
 
 
 def _positive(ctx, param, value):

@@ -4,7 +4,6 @@ drift fit, and the normalised innovations over time. Same conventions as
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
