@@ -43,7 +43,7 @@ from typing import Iterator
 import numpy as np
 
 from .errors import InputError, ParameterError
-from .logio import _number
+from .logio import _number, open_csv
 
 __all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuReport", "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
@@ -105,20 +105,7 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
                              f"bad_acc 'refuse' or 'predict'")
     file = str(path)
     rep = report if report is not None else ImuReport(file=file)
-    try:
-        fh = open(path, newline="", encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise InputError(file, "no such file") from None
-    except IsADirectoryError:
-        raise InputError(file, "is a directory, not a log file") from None
-    with fh:
-        reader = csv.reader(fh)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise InputError(file, "empty file: expected a header line with t, gx, gy, gz, ax, ay, az") from None
-        except (csv.Error, UnicodeDecodeError) as e:
-            raise InputError(file, f"not a CSV text file ({e})", row=1) from None
+    with open_csv(path, "t, gx, gy, gz, ax, ay, az") as (reader, header):
         names = ("t",) + GYRO_COLUMNS + ACC_COLUMNS
         missing = [n for n in names if n not in header]
         if missing:

@@ -40,7 +40,7 @@ import numpy as np
 from .errors import InputError
 from .sensors import SensorProfile
 
-__all__ = ["atomic_write", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
+__all__ = ["atomic_write", "open_csv", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
            "ValueLimits", "value_limits"]
 
 
@@ -145,12 +145,11 @@ def _pick(header: list[str], file: str, names: tuple[str, ...], what: str) -> tu
                      f"the header has {', '.join(repr(h) for h in header) or 'nothing'}", row=1)
 
 
-def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows: int = 65536,
-                    extra_columns: tuple[str, ...] = (), report: LogReport | None = None,
-                    gap_factor: float = 5.0) -> Iterator[LogChunk]:
-    """Read and check a log chunk by chunk; see the module doc for what is checked."""
+@contextlib.contextmanager
+def open_csv(path: str | os.PathLike, expected: str):
+    """Open a CSV log and read its header line (stripped names); ``expected`` names the
+    columns for the message about an empty file. Yields ``(reader, header)``."""
     file = str(path)
-    rep = report if report is not None else LogReport(file=file)
     try:
         fh = open(path, newline="", encoding="utf-8-sig")
     except FileNotFoundError:
@@ -160,12 +159,21 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
     with fh:
         reader = csv.reader(fh)
         try:
-            header = next(reader)
+            header = [h.strip() for h in next(reader)]
         except StopIteration:
-            raise InputError(file, "empty file: expected a header line with t, gyro, incl") from None
+            raise InputError(file, f"empty file: expected a header line with {expected}") from None
         except (csv.Error, UnicodeDecodeError) as e:
             raise InputError(file, f"not a CSV text file ({e})", row=1) from None
-        header = [h.strip() for h in header]
+        yield reader, header
+
+
+def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows: int = 65536,
+                    extra_columns: tuple[str, ...] = (), report: LogReport | None = None,
+                    gap_factor: float = 5.0) -> Iterator[LogChunk]:
+    """Read and check a log chunk by chunk; see the module doc for what is checked."""
+    file = str(path)
+    rep = report if report is not None else LogReport(file=file)
+    with open_csv(path, "t, gyro, incl") as (reader, header):
         tname, ti = _pick(header, file, ("t",), "time stamps in s")
         gname, gi = _pick(header, file, ("gyro", "gyro_v"), "gyro rate in deg/s or gyro output in V")
         iname, ii = _pick(header, file, ("incl", "incl_v"), "inclinometer angle in deg or output in V")
