@@ -44,10 +44,9 @@ def test_identified_noise_levels(tuned):
         assert est["drift_T_s"].value == pytest.approx(PAPER.gyro.drift_T_s, rel=0.10)
 
 
+@pytest.mark.parametrize("tuned", ["balance"], indirect=True)  # one scenario is enough
 def test_truth_tuning_is_no_worse(tuned):
     log, res = tuned
-    if log.scenario != "balance":
-        pytest.skip("one scenario is enough")
     tr = tune(log.t, log.gyro, log.incl, truth=log.true_angle, **INPUTS)
     err = lambda p: angle_rmse(p, log.t, log.gyro, log.incl, log.true_angle)
     assert tr.method == "truth"
