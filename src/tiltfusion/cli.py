@@ -306,14 +306,19 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
 @cli.command("export-c")
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
-def export_c_cmd(out_dir, sensors, **options):
-    """Write the tuned filter as dependency-free C99 (float32, no malloc) with a header,
-    a frame encoder for `tiltfusion stream`, a host-side log filter and an Arduino
-    example, with the parameters of --profile's [filter] table and the options."""
+@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d"]), default="all", show_default=True,
+              help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
+                   "(Tilt3DParams defaults); all: both.")
+def export_c_cmd(out_dir, sensors, which, **options):
+    """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
+    a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
+    the single-axis filter with the parameters of --profile's [filter] table and the
+    options, the 3-D tilt filter (6-axis IMU) with Tilt3DParams' defaults (docs/export-c.md)."""
     from .export_c import export_c
     from .sensors import get_profile
 
-    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors)):
+    filters = ("tilt", "tilt3d") if which == "all" else (which,)
+    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
         click.echo(f"wrote {f}")
 
 

@@ -1,4 +1,4 @@
-"""``tiltfusion export-c``: the tuned filter as dependency-free C99 for a microcontroller.
+"""``tiltfusion export-c``: the tuned filters as dependency-free C99 for a microcontroller.
 
 The C sources are templates shipped as package data (``tiltfusion/c_templates``); the
 tuned values and the sensor profile are filled in with :class:`string.Template`
@@ -6,19 +6,23 @@ tuned values and the sensor profile are filled in with :class:`string.Template`
 (flat layout) that also builds with any C99 compiler:
 
     OUT/tf_tilt.h, tf_tilt.c        the single-axis filter, tuned values in tf_tilt.h
+    OUT/tf_tilt3d.h, tf_tilt3d.c    the 3-D tilt filter (6-axis IMU), its values in tf_tilt3d.h
     OUT/tf_frame.h, tf_frame.c      the binary frame encoder of `tiltfusion stream`
     OUT/library.properties          makes OUT an Arduino library
-    OUT/examples/tiltfusion_tilt/tiltfusion_tilt.ino   the Arduino example
-    OUT/extras/tf_log_filter.c      runs the filter on a log on the PC, to check an export
+    OUT/examples/tiltfusion_tilt/tiltfusion_tilt.ino       the Arduino example (analog sensors)
+    OUT/examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino   the Arduino example (MPU-6050)
+    OUT/extras/tf_log_filter.c, tf_log_filter3d.c          run a filter on a log on the PC
 
 Each exportable filter is a :class:`CFilter` in ``FILTERS``: its templates and the
-function turning its parameters into C. The 3-D tilt filter
-(``tiltfusion.estimators.tilt3d``) is pending; it will be one more entry. Decisions
-(float32 numerics, the compensated angle): ``docs/export-c.md``.
+function turning its parameters into C. The 3-D filter's step is not a port: it is
+translated (``tiltfusion.c_codegen``) from the source text that numba compiles for
+``Tilt3D``, with the state that collects rounding errors kept as two floats. Decisions
+(float32 numerics, compensated sums): ``docs/export-c.md``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import math
 import os
@@ -29,7 +33,7 @@ from string import Template
 from typing import Any, Callable
 
 from .errors import ParameterError
-from .estimators import KalmanParams
+from .estimators import KalmanParams, Tilt3DParams
 from .logio import atomic_write
 from .sensors import SensorProfile
 
@@ -86,12 +90,144 @@ def _tilt_values(p: KalmanParams, profile: SensorProfile) -> dict[str, str]:
     }
 
 
+def _c_value(x) -> str:
+    """A parameter as C: a float32 literal, INFINITY, or 0/1 for a flag."""
+    if isinstance(x, bool):
+        return "1" if x else "0"
+    if x == math.inf:
+        return "INFINITY"
+    return c_float(x)
+
+
+# Tilt3DParams.constants() in C: the step's constants (tilt3d._CONSTS) from the parameters
+# p (tf_tilt3d_params) with d2 = (pi/180)^2, in the same operations
+_TILT3D_CONSTS = {
+    "q_gyro": "p->gyro_noise_dps_per_sqrt_hz * p->gyro_noise_dps_per_sqrt_hz * d2",
+    "q_bias": "p->bias_rw_dps_per_sqrt_s * p->bias_rw_dps_per_sqrt_s * d2",
+    "q_vel": "p->acc_noise_mps2_per_sqrt_hz * p->acc_noise_mps2_per_sqrt_hz",
+    "r_acc": "p->acc_tilt_noise_deg_per_sqrt_hz * p->acc_tilt_noise_deg_per_sqrt_hz * d2",
+    "k_mag": "p->acc_mag_weight",
+    "gate_acc": "p->acc_gate",
+    "r_vel": "p->vel_noise_mps_per_sqrt_hz < INFINITY ? p->vel_noise_mps_per_sqrt_hz * p->vel_noise_mps_per_sqrt_hz "
+             ": 0.0f",
+    "use_vel": "p->vel_noise_mps_per_sqrt_hz < INFINITY",
+    "inv_tau_v": "1.0f / p->vel_tau_s",
+    "gate_vel": "p->vel_gate",
+    "g0": "p->gravity_mps2",
+    "use_rest": "p->rest != 0",
+    "rest_g2": "(p->rest_gyro_dps * TF3_D2R) * (p->rest_gyro_dps * TF3_D2R)",
+    "rest_a2": "p->rest_acc_mps2 * p->rest_acc_mps2",
+    "rest_time": "p->rest_time_s",
+    "rest_tau": "p->rest_tau_s",
+    "p0_tilt": "(p->tilt0_std_deg * TF3_D2R) * (p->tilt0_std_deg * TF3_D2R)",
+    "p0_bias": "(p->bias0_std_dps * TF3_D2R) * (p->bias0_std_dps * TF3_D2R)",
+}
+_TILT3D_INT_CONSTS = ("use_vel", "use_rest")
+_TILT3D_INPUTS = ("gx", "gy", "gz", "ax", "ay", "az", "dt")
+_TILT3D_OUTPUTS = ("pitch", "roll", "upx", "upy", "upz", "nis", "rest_now")
+# kept as two floats (hi + lo) in C: the state that takes a small increment every sample
+# and would collect its float32 rounding (the quaternion and its products, the gyro bias,
+# the bias block of the covariance), with the locals that carry them (docs/export-c.md)
+_TILT3D_WIDE = frozenset({"qw", "qx", "qy", "qz", "nw", "nx", "ny", "nz", "c", "s", "bx", "by", "bz",
+                          "upx", "upy", "upz", "p22", "p23", "p24", "p33", "p34", "p44",
+                          "n22", "n23", "n24", "n33", "n34", "n44"})
+
+
+def _tilt3d_step_c():
+    """The C of Tilt3D's step: its source text (``_STEP`` and ``_EULER``) translated."""
+    from .c_codegen import to_c
+    from .estimators import tilt3d as t3
+
+    if tuple(_TILT3D_CONSTS) != t3._CONSTS:
+        raise AssertionError(f"Tilt3D's constants changed: {t3._CONSTS}; update export_c._TILT3D_CONSTS")
+    src = t3._STEP.format(record_prior="") + t3._EULER
+    consts = set(t3._CONSTS)
+    return to_c(src, names={"NAN": "NAN", "INF": "INFINITY", "D2R": "TF3_D2R", "R2D": "TF3_R2D",
+                            "P0_VEL": "TF3_P0_VEL"},
+                functions={"sqrt": "sqrtf", "atan2": "atan2f", "sin": "tf3_sinf", "cos": "tf3_cosf",
+                           "exp": "tf3_expf"},
+                keep=set(t3._STATE) | set(_TILT3D_OUTPUTS), bool_names=set(_TILT3D_INT_CONSTS),
+                external=set(t3._STATE) | consts | set(_TILT3D_INPUTS), wide=_TILT3D_WIDE,
+                wide_type="tf3_f2", wide_prefix="tf3_")
+
+
+def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
+    from .estimators import tilt3d as t3
+
+    fields = [f.name for f in dataclasses.fields(p)]
+    width = max(len(n) for n in fields)
+    docs = _TILT3D_FIELD_DOCS
+    step = _tilt3d_step_c()
+    state = t3._STATE
+    consts = t3._CONSTS
+    wide = [n for n in state if n in _TILT3D_WIDE]
+    flat = [n for n in state if n not in _TILT3D_WIDE]
+
+    def rows(names, fmt, per, sep=" "):
+        return ["    " + sep.join(fmt(n) for n in names[k:k + per]) for k in range(0, len(names), per)]
+
+    load = [f"    tf3_f2 {line.strip()};" for line in rows(wide, lambda n: f"{n} = f->x.{n}", 6, ", ")]
+    load += [f"    float {line.strip()};" for line in rows(flat, lambda n: f"{n} = f->x.{n}", 6, ", ")]
+    load += [f"    const {'int' if n in _TILT3D_INT_CONSTS else 'float'} {n} = f->k.{n};" for n in consts]
+    store = rows(state, lambda n: f"f->x.{n} = {n};", 6)
+    init_state = rows(state, lambda n: f"f->x.{n} = tf3_of({'1.0f' if n == 'qw' else '0.0f'});" if n in wide
+                      else f"f->x.{n} = 0.0f;", 4)
+    hi = {n: f"{n}.hi" if n in _TILT3D_WIDE else n for n in state + _TILT3D_OUTPUTS}
+    outputs = [f"    f->{n} = {hi[n]};" for n in ("pitch", "roll", "nis")]
+    outputs += [f"    f->up[{k}] = {hi[n]};" for k, n in enumerate(("upx", "upy", "upz"))]
+    outputs.append(f"    f->at_rest = {hi['rest_now']};")
+    outputs += [f"    f->q[{k}] = {hi[n]};" for k, n in enumerate(("qw", "qx", "qy", "qz"))]
+    outputs += [f"    f->bias[{k}] = {hi[n]} * TF3_R2D;" for k, n in enumerate(("bx", "by", "bz"))]
+    outputs.append(f"    f->tilt_var = ({hi['p00']} + {hi['p11']}) * (TF3_R2D * TF3_R2D);")
+    state_lines = ["        tf_tilt3d_f2 " + ", ".join(wide[k:k + 10]) + ";" for k in range(0, len(wide), 10)]
+    state_lines += ["        float " + ", ".join(flat[k:k + 10]) + ";" for k in range(0, len(flat), 10)]
+    return {
+        "param_macros": "\n".join(f"#define TF_TILT3D_{n.upper():<{width}} {_c_value(getattr(p, n))}  /* {docs[n]} */"
+                                   for n in fields),
+        "param_fields": "\n".join(f"    {'int' if n == 'rest' else 'float'} {n};" for n in fields),
+        "param_list": ", ".join(f"TF_TILT3D_{n.upper()}" for n in fields),
+        "const_fields": "\n".join(f"        {'int' if n in _TILT3D_INT_CONSTS else 'float'} {n};" for n in consts),
+        "state_fields": "\n".join(state_lines), "outputs": "\n".join(outputs),
+        "p22": "f->x." + hi["p22"], "p33": "f->x." + hi["p33"], "p44": "f->x." + hi["p44"],
+        "init_consts": "\n".join(f"    f->k.{n} = {e};" for n, e in _TILT3D_CONSTS.items()),
+        "init_state": "\n".join(init_state),
+        "load": "\n".join(load), "store": "\n".join(store),
+        "locals": step.declarations(), "step": step.body,
+        "d2r": c_float(math.pi / 180.0), "r2d": c_float(180.0 / math.pi), "p0_vel": c_float(t3.P0_VEL),
+    }
+
+
+# the header's comment of each Tilt3DParams field
+_TILT3D_FIELD_DOCS = {
+    "gyro_noise_dps_per_sqrt_hz": "gyro white noise [deg/s/sqrt(Hz)]",
+    "bias_rw_dps_per_sqrt_s": "gyro bias random walk [deg/s/sqrt(s)]",
+    "bias0_std_dps": "initial bias uncertainty [deg/s]",
+    "tilt0_std_deg": "uncertainty of the first tilt [deg]",
+    "acc_noise_mps2_per_sqrt_hz": "accelerometer white noise [m/s^2/sqrt(Hz)]",
+    "acc_tilt_noise_deg_per_sqrt_hz": "accelerometer direction as a tilt reading [deg/sqrt(Hz)]",
+    "acc_mag_weight": "extra variance per ((|f| - g)/g)^2 [rad^2]; 0: off",
+    "acc_gate": "chi-square gate (2 dof) on the direction; INFINITY: off",
+    "vel_noise_mps_per_sqrt_hz": "high-passed horizontal velocity [m/s/sqrt(Hz)]; INFINITY: no velocity model",
+    "vel_tau_s": "the velocity's high-pass time constant [s]",
+    "vel_gate": "chi-square gate (1 dof) on the velocity; INFINITY: off",
+    "gravity_mps2": "magnitude of gravity [m/s^2]",
+    "rest": "1: learn the bias from the gyro at rest",
+    "rest_gyro_dps": "at rest the gyro stays this close to its low-pass [deg/s]",
+    "rest_acc_mps2": "... and the accelerometer this close [m/s^2]",
+    "rest_time_s": "... for this long [s]",
+    "rest_tau_s": "time constant of those low-passes [s]",
+}
+
+
 FILTERS: dict[str, CFilter] = {
     "tilt": CFilter("tilt", (("tf_tilt.h", "tf_tilt.h"), ("tf_tilt.c", "tf_tilt.c"),
                              ("tf_log_filter.c", "extras/tf_log_filter.c"),
                              ("tiltfusion_tilt.ino", "examples/tiltfusion_tilt/tiltfusion_tilt.ino")),
                     _tilt_values, KalmanParams),
-    # "tilt3d": pending, with the 3-D filter (estimators/tilt3d.py): its templates and values here
+    "tilt3d": CFilter("tilt3d", (("tf_tilt3d.h", "tf_tilt3d.h"), ("tf_tilt3d.c", "tf_tilt3d.c"),
+                                 ("tf_log_filter3d.c", "extras/tf_log_filter3d.c"),
+                                 ("tiltfusion_tilt3d.ino", "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino")),
+                      _tilt3d_values, Tilt3DParams),
 }
 COMMON_FILES = (("tf_frame.h", "tf_frame.h"), ("tf_frame.c", "tf_frame.c"),
                 ("library.properties", "library.properties"))
@@ -102,26 +238,38 @@ def _template(name: str) -> Template:
 
 
 def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorProfile,
-             source: str | None = None, date: str | None = None) -> list[str]:
-    """Write the C export of the single-axis filter with ``params`` (and the sketch with
-    ``profile``'s sensors) into ``out_dir``; returns the files written. Only these files
-    are touched, each written whole or not at all. ``source`` names where the values came
-    from (default: the profile), for the files' headers."""
+             source: str | None = None, date: str | None = None, filters: tuple[str, ...] = ("tilt",),
+             tilt3d_params: Tilt3DParams | None = None) -> list[str]:
+    """Write the C export of the ``filters`` (names in :data:`FILTERS`) into ``out_dir``:
+    the single-axis filter with ``params`` (its sketch with ``profile``'s sensors), the 3-D
+    tilt filter with ``tilt3d_params`` (default: ``Tilt3DParams()``); returns the files
+    written. Only these files are touched, each written whole or not at all. ``source``
+    names where the values came from (default: the profile), for the files' headers."""
     from . import __version__
 
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ParameterError(f"{out}: exists and is not a folder")
+    unknown = [f for f in filters if f not in FILTERS]
+    if unknown or not filters:
+        raise ParameterError(f"unknown filter {unknown[0] if unknown else '(none)'!r} to export "
+                             f"(known: {', '.join(FILTERS)})")
     common = {"version": __version__, "date": date or _dt.date.today().isoformat(),
               "source": source or f"profile '{profile.name}'"}
+    common["source_3d"] = ("the Tilt3DParams defaults" if tilt3d_params is None else
+                           source or "Tilt3DParams given to export_c")
+    given = {"tilt": params, "tilt3d": tilt3d_params or Tilt3DParams()}
     jobs = [(tpl, rel, common) for tpl, rel in COMMON_FILES]
-    flt = FILTERS["tilt"]
-    values = dict(common, **flt.values(params, profile))
-    jobs += [(tpl, rel, values) for tpl, rel in flt.files]
+    for name in dict.fromkeys(filters):
+        flt = FILTERS[name]
+        p = given[name]
+        if not isinstance(p, flt.params):
+            raise ParameterError(f"the {name} filter takes {flt.params.__name__}, got {type(p).__name__}")
+        values = dict(common, **flt.values(p, profile))
+        jobs += [(tpl, rel, values) for tpl, rel in flt.files]
+    texts = [(_template(tpl).substitute(vals), out / rel) for tpl, rel, vals in jobs]  # all, before writing any
     written = []
-    for tpl, rel, vals in jobs:
-        text = _template(tpl).substitute(vals)
-        path = out / rel
+    for text, path in texts:
         path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(path) as f:
             f.write(text)
