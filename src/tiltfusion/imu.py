@@ -43,7 +43,7 @@ from typing import Iterator
 import numpy as np
 
 from .errors import InputError, ParameterError
-from .logio import _number, open_csv
+from .logio import _number, data_rows, open_csv
 
 __all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuReport", "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
@@ -119,23 +119,17 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
         first_chunk = True
         done = False
         line = 1
+        rows = data_rows(reader, file, ncols)
         while not done:
             data = np.empty((chunk_rows, 7))
             n = 0
             first = line + 1
             while n < chunk_rows:
                 try:
-                    row = next(reader)
+                    line, row = next(rows)
                 except StopIteration:
                     done = True
                     break
-                except (csv.Error, UnicodeDecodeError) as e:
-                    raise InputError(file, f"unreadable line ({e})", row=line + 1) from None
-                line = reader.line_num
-                if not row or (len(row) == 1 and not row[0].strip()):
-                    continue
-                if len(row) < ncols:
-                    raise InputError(file, f"has {len(row)} field(s), the header has {ncols}", row=line)
                 vals = [_number(row[j], file, line, names[k], allow_missing=k >= 4) for k, j in enumerate(idx)]
                 tv = vals[0]
                 if t_prev is not None and not tv > t_prev:

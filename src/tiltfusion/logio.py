@@ -40,7 +40,7 @@ import numpy as np
 from .errors import InputError
 from .sensors import SensorProfile
 
-__all__ = ["atomic_write", "open_csv", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
+__all__ = ["atomic_write", "open_csv", "data_rows", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
            "ValueLimits", "value_limits"]
 
 
@@ -167,6 +167,25 @@ def open_csv(path: str | os.PathLike, expected: str):
         yield reader, header
 
 
+def data_rows(reader, file: str, ncols: int) -> Iterator[tuple[int, list[str]]]:
+    """(file line, fields) of each data row after the header: blank lines are skipped, an
+    unreadable line or one with fewer fields than the header is refused."""
+    line = reader.line_num
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except (csv.Error, UnicodeDecodeError) as e:
+            raise InputError(file, f"unreadable line ({e})", row=line + 1) from None
+        line = reader.line_num
+        if not row or (len(row) == 1 and not row[0].strip()):
+            continue
+        if len(row) < ncols:
+            raise InputError(file, f"has {len(row)} field(s), the header has {ncols}", row=line)
+        yield line, row
+
+
 def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows: int = 65536,
                     extra_columns: tuple[str, ...] = (), report: LogReport | None = None,
                     gap_factor: float = 5.0) -> Iterator[LogChunk]:
@@ -190,6 +209,7 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
         steps: list[float] = []  # a running sample of steps for the gap test
         median_dt = None
         line = 1
+        rows = data_rows(reader, file, ncols)
         done = False
         while not done:
             n = 0
@@ -200,17 +220,10 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
             first = line + 1
             while n < chunk_rows:
                 try:
-                    row = next(reader)
+                    line, row = next(rows)
                 except StopIteration:
                     done = True
                     break
-                except (csv.Error, UnicodeDecodeError) as e:
-                    raise InputError(file, f"unreadable line ({e})", row=line + 1) from None
-                line = reader.line_num
-                if not row or (len(row) == 1 and not row[0].strip()):
-                    continue  # blank line
-                if len(row) < ncols:
-                    raise InputError(file, f"has {len(row)} field(s), the header has {ncols}", row=line)
                 tv = _number(row[ti], file, line, tname, allow_missing=False)
                 gv = _number(row[gi], file, line, gname, allow_missing=False)
                 iv = _number(row[ii], file, line, iname, allow_missing=True)
