@@ -88,3 +88,26 @@ def test_flat_inclinometer_does_not_converge():
     log = simulate("balance", PAPER, seed=1, duration_s=20)
     with pytest.raises(TuningError, match="did not converge"):
         identify(log.t, log.gyro, np.zeros(len(log)), **INPUTS)
+
+
+def test_tuned_filter_still_corrects_a_drift_the_model_did_not_see():
+    """Tuned without truth on a log its drift model explains exactly, the filter must keep
+    listening to the inclinometer (MAX_CORRECTION_S): a bias step after the tuning window is
+    corrected instead of integrated for ever."""
+    from tiltfusion import TiltKalman
+    from tiltfusion.tuning import MAX_CORRECTION_S
+
+    log = simulate("balance", PAPER, seed=5, duration_s=60)
+    tuning_window = log.t < 30
+    res = tune(log.t[tuning_window], log.gyro[tuning_window], log.incl[tuning_window], **INPUTS)
+    p = res.params
+    dt = 0.02
+    assert math.sqrt(p.r * dt / p.q_angle) <= MAX_CORRECTION_S * 1.0001
+    assert (p.r * dt / p.q_drift) ** 0.25 <= MAX_CORRECTION_S * 1.0001
+    gyro = log.gyro + np.where(log.t >= 30, 0.5, 0.0)  # the gyro's zero moves by 0.5 deg/s
+    est = TiltKalman(p).run(log.t, gyro, log.incl)
+    late = log.t >= 55
+    # integrated for the 25-30 s after the step the error would reach 12.5-15 deg, and the
+    # filter tuned without the bound leaves 8.7 deg (its eq. (7) model pulls the drift back
+    # to the fitted C1 + C2); with the 10-s bound 3.3 deg
+    assert np.max(np.abs(est.angle[late] - log.true_angle[late])) < 5.0

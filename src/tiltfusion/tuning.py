@@ -48,7 +48,8 @@ from .errors import ParameterError, TiltfusionError
 from .estimators.kalman import KalmanParams, TiltKalman
 
 __all__ = ["NoiseModel", "Identified", "Consistency", "TuneResult", "TuningError", "identify", "nis_stats",
-           "tune", "tune_to_truth", "naive_innovation_mle", "true_noise_reference", "angle_rmse", "SETTLE_S", "MIN_DURATION_S"]
+           "tune", "tune_to_truth", "naive_innovation_mle", "true_noise_reference", "angle_rmse", "SETTLE_S", "MIN_DURATION_S",
+           "MAX_CORRECTION_S"]
 
 #: the filter's lock-on time, left out of every angle-error figure [s]
 SETTLE_S = 1.0
@@ -544,12 +545,30 @@ def _rmse(params: KalmanParams, t, gyro, incl, target, keep) -> float:
 
 _FILTER_BOUNDS = {"q_angle": (1e-10, 1e2), "q_drift": (1e-12, 1e2), "r": (1e-6, 1e6)}
 
+#: the slowest the tuned filter may correct its angle and its drift from the inclinometer
+#: [s] when tuned without ground truth. On a log whose drift the identified model explains
+#: exactly (a simulation, say) the best filter nearly ignores the inclinometer; tuned on the
+#: first minutes and applied to hours, it would then never correct a drift that departs
+#: from the model. For the [angle, drift] filter the angle loop's time constant is
+#: sqrt(r*dt/q_angle) and the drift loop's (r*dt/q_drift)**(1/4) (r*dt: the inclinometer
+#: noise density), so the bound is q_angle >= r*dt/tau^2 and q_drift >= r*dt/tau^4.
+MAX_CORRECTION_S = 10.0
+
+
+def _bounded(q_angle: float, q_drift: float, r: float, dt: float, tau_s: float | None) -> tuple[float, float, float]:
+    if tau_s is None:
+        return q_angle, q_drift, r
+    density = r * dt
+    return max(q_angle, density / tau_s ** 2), max(q_drift, density / tau_s ** 4), r
+
 
 def tune_to_truth(t, gyro, incl, truth, base: KalmanParams = KalmanParams(),
-                  start: dict | None = None) -> tuple[KalmanParams, float, int]:
+                  start: dict | None = None, max_correction_s: float | None = None
+                  ) -> tuple[KalmanParams, float, int]:
     """The q_angle, q_drift, r (drift model and initial state as in ``base``) that minimise
-    the angle RMSE against ``truth`` [deg] after the lock-on time; returns the parameters,
-    that RMSE [deg] and the number of filter runs."""
+    the angle RMSE against ``truth`` [deg] after the lock-on time, with the filter's
+    correction time constants at most ``max_correction_s`` [s] if given; returns the
+    parameters, that RMSE [deg] and the number of filter runs."""
     from scipy.optimize import minimize
 
     t = np.ascontiguousarray(t, dtype=float)
@@ -564,11 +583,15 @@ def tune_to_truth(t, gyro, incl, truth, base: KalmanParams = KalmanParams(),
     lo = np.log([_FILTER_BOUNDS[k][0] for k in names])
     hi = np.log([_FILTER_BOUNDS[k][1] for k in names])
     runs = [0]
+    dt = float(np.median(np.diff(t)))
+
+    def params_of(theta) -> KalmanParams:
+        q = _bounded(*np.exp(np.clip(theta, lo, hi)), dt, max_correction_s)
+        return base.replace(**dict(zip(names, q)))
 
     def f(theta):
         runs[0] += 1
-        th = np.clip(theta, lo, hi)
-        return _rmse(base.replace(**dict(zip(names, np.exp(th)))), t, gyro, incl, truth, keep)
+        return _rmse(params_of(theta), t, gyro, incl, truth, keep)
 
     grid = [np.log([qa, qd, r]) for qa in (1e-6, 1e-4, 1e-2) for qd in (1e-8, 1e-5, 1e-2) for r in (1e-2, 1.0, 1e2)]
     if start:
@@ -579,8 +602,7 @@ def tune_to_truth(t, gyro, incl, truth, base: KalmanParams = KalmanParams(),
         res = minimize(f, x0, method="Nelder-Mead", options=dict(xatol=1e-3, fatol=1e-7, maxiter=600))
         if best is None or res.fun < best.fun:
             best = res
-    params = base.replace(**dict(zip(names, np.exp(np.clip(best.x, lo, hi)))))
-    return params, float(best.fun), runs[0]
+    return params_of(best.x), float(best.fun), runs[0]
 
 
 @dataclass
@@ -628,7 +650,7 @@ def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto"
                             drift0_dps=b0)
     start = {"q_angle": m.q_angle, "q_drift": max(m.q_drift, 1e-12), "r": m.white_equivalent_r(float(np.median(np.diff(t))))}
     if truth is None:
-        params, err, _ = tune_to_truth(t, gyro, incl, run.angle, base, start)
+        params, err, _ = tune_to_truth(t, gyro, incl, run.angle, base, start, MAX_CORRECTION_S)
         method, ident_out = "likelihood", ident
     else:
         params, err, _ = tune_to_truth(t, gyro, incl, truth, base, start)
