@@ -224,3 +224,27 @@ def test_reader_names_missing_columns(tmp_path):
     with pytest.raises(Exception, match="'az'"):
         list(read_imu_chunks(tmp_path / "m.csv"))
     one_error_line(run("filter", tmp_path / "m.csv", "--tilt2d", "--out", tmp_path / "e.csv"), "missing column", "az")
+
+
+def test_simulate_imu_log_filters_end_to_end(tmp_path):
+    """`tiltfusion simulate imu` writes a 6-axis log with truth that `filter --tilt2d` reads."""
+    log = tmp_path / "imu.csv"
+    res = run("simulate", "imu", "--out", log, "--duration", 10, "--seed", 2)
+    assert res.returncode == 0, res.stderr
+    with open(log) as f:
+        rows = list(csv.reader(f))
+    header, data = rows[0], np.array(rows[1:], dtype=float)
+    assert header[:7] == ["t", "gx", "gy", "gz", "ax", "ay", "az"] and "true_pitch" in header
+    assert len(data) == 1001
+    res = run("filter", log, "--tilt2d", "--out", tmp_path / "est.csv")
+    assert res.returncode == 0, res.stderr
+    with open(tmp_path / "est.csv") as f:
+        est_rows = list(csv.reader(f))
+    est = np.array(est_rows[1:], dtype=float)
+    h = est_rows[0]
+    settled = data[:, 0] > 2.0
+    for name in ("pitch", "roll"):
+        err = est[settled, h.index(name)] - data[settled, header.index("true_" + name)]
+        err = (err + 180.0) % 360.0 - 180.0
+        assert np.sqrt(np.mean(err ** 2)) < 2.0, name
+    one_error_line(run("simulate", "imu", "--out", tmp_path / "x.csv", "--duration", -1), "duration")

@@ -61,11 +61,27 @@ def reproduce(out_dir, seed):
 @click.option("--duration", type=float, default=None, help="Length in s (default: the scenario's).")
 def simulate(scenario, out, seed, sensors, duration):
     """Simulate SCENARIO (static, dynamic, balance) and write it as a log, with the
-    truth in the extra columns true_angle, true_rate, true_drift."""
+    truth in the extra columns true_angle, true_rate, true_drift; or `imu`: a 6-axis IMU
+    turning freely at 100 Hz (t, gx, gy, gz, ax, ay, az, with true_pitch, true_roll,
+    true_up_*, true_bias_*), for `filter --tilt2d` and `--axis`."""
     from .logio import write_csv
     from .scenarios import simulate as sim
     from .sensors import get_profile
 
+    from .scenarios import SCENARIOS
+
+    if scenario not in SCENARIOS and scenario != "imu":
+        _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu)")
+    if scenario == "imu":
+        from .imu_sim import simulate_imu
+
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            _fail(f"--duration must be a positive number of seconds, got {duration}")
+        imu = simulate_imu(20.0 if duration is None else duration, 100.0, seed=seed)
+        write_csv(out, imu.as_columns())
+        _echo_err(f"simulated 'imu' ({len(imu)} samples at 100 Hz, seed {seed})")
+        click.echo(f"wrote {out}")
+        return
     log = sim(scenario, get_profile(sensors), seed=seed, duration_s=duration)
     write_csv(out, log.as_columns())
     _echo_err(f"simulated '{log.scenario}' ({len(log)} samples, {log.t[-1] + log.profile.adc.ts_s:g} s, "

@@ -101,6 +101,21 @@ class ImuLog:
     def __len__(self) -> int:
         return len(self.t)
 
+    def as_columns(self) -> dict[str, np.ndarray]:
+        """The log in the 6-axis input format, with the truth in extra columns: true_pitch,
+        true_roll [deg] (the same Euler convention as Tilt3D), true_up_x/y/z, true_bias_x/y/z
+        [deg/s]."""
+        from .estimators.tilt3d import pitch_roll_deg
+
+        pr = pitch_roll_deg(self.up)
+        cols = {"t": self.t}
+        cols.update({f"g{a}": self.gyro[:, k] for k, a in enumerate("xyz")})
+        cols.update({f"a{a}": self.acc[:, k] for k, a in enumerate("xyz")})
+        cols.update(true_pitch=pr[:, 0], true_roll=pr[:, 1])
+        cols.update({f"true_up_{a}": self.up[:, k] for k, a in enumerate("xyz")})
+        cols.update({f"true_bias_{a}": self.bias[:, k] for k, a in enumerate("xyz")})
+        return cols
+
 
 def _sines(rng, t, n_axes, amp, f_lo, f_hi, k=3):
     """Sum of k sinusoids per axis with random frequencies and phases; returns value, derivative."""
