@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from .base import Estimate, Estimates, _check_lengths
-from .kalman import _GENERAL, _NAN, _OUT_FIELDS, _STEP, TiltKalman, _new_estimate
+from .kalman import _GENERAL, _NAN, _OUT_FIELDS, _STEP, TiltKalman, _new_estimate, next_dt
 
 __all__ = ["AdaptiveTiltKalman", "CHI2_1DOF_999"]
 
@@ -90,6 +90,7 @@ def _kernel():
         import numba
 
         step = numba.njit(cache=True, inline="always")(adaptive_step)
+        step_dt = numba.njit(cache=True, inline="always")(next_dt)
 
         @numba.njit(cache=True)
         def run_adaptive(t, steps_given, gyro, incl, extra, state, inv_T, drift_target, q_angle, q_drift, r,
@@ -98,20 +99,9 @@ def _kernel():
             angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
             gyro_prev, t_prev = state[5], state[6]
             for i in range(t.shape[0]):
-                if steps_given:
-                    dt = t[i]
-                    if not dt >= 0.0:
-                        return i
-                elif t_prev == t_prev:
-                    dt = t[i] - t_prev
-                    if not dt > 0.0:
-                        return i
-                elif t[i] == t[i]:
-                    dt = 0.0
-                else:
+                dt, t_prev, ok = step_dt(t[i], t_prev, steps_given)
+                if not ok:
                     return i
-                if not steps_given:
-                    t_prev = t[i]
                 g = gyro[i]
                 angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
                                                          inv_T, drift_target, q_angle, q_drift, r + extra[i],

@@ -219,11 +219,24 @@ kalman_step = _generate(first_order=True, use_prev=None)
 _STREAM_FACTORIES = {(fo, prev): _generate(fo, prev) for fo in (False, True) for prev in (False, True)}
 
 
+def next_dt(t_i, t_prev, steps_given):
+    """The step to sample ``t_i`` in a batch loop: ``(dt, t_prev, ok)``. ``t_i`` is a step
+    length if ``steps_given`` (ok if >= 0), else a time stamp (ok if after ``t_prev``);
+    the first time stamp of a fresh filter (``t_prev`` nan) gives dt = 0, an update only."""
+    if steps_given:
+        return t_i, t_prev, t_i >= 0.0
+    if t_prev == t_prev:
+        dt = t_i - t_prev
+        return dt, t_i, dt > 0.0
+    return 0.0, t_i, t_i == t_i
+
+
 def _build_batch_kernel():
     """Compile the batch loop around :func:`kalman_step` (cached on disk by numba)."""
     import numba
 
     step = numba.njit(cache=True, inline="always")(kalman_step)
+    step_dt = numba.njit(cache=True, inline="always")(next_dt)
 
     @numba.njit(cache=True)
     def run_kernel(t, steps_given, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev,
@@ -234,20 +247,9 @@ def _build_batch_kernel():
         angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
         gyro_prev, t_prev = state[5], state[6]
         for i in range(t.shape[0]):
-            if steps_given:
-                dt = t[i]
-                if not dt >= 0.0:
-                    return i
-            else:
-                if t_prev == t_prev:
-                    dt = t[i] - t_prev
-                    if not dt > 0.0:
-                        return i
-                elif t[i] == t[i]:
-                    dt = 0.0  # the first sample of a fresh filter: an update only
-                else:
-                    return i
-                t_prev = t[i]
+            dt, t_prev, ok = step_dt(t[i], t_prev, steps_given)
+            if not ok:
+                return i
             g = gyro[i]
             angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
                                                      dt, inv_T, drift_target, q_angle, q_drift, r, use_prev)
@@ -286,19 +288,16 @@ def _build_record_kernel():
     import numba
 
     step = numba.njit(cache=True, inline="always")(kalman_step)
+    step_dt = numba.njit(cache=True, inline="always")(next_dt)
 
     @numba.njit(cache=True)
     def record_kernel(t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev, post, prior):
         angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
         gyro_prev, t_prev = state[5], state[6]
         for i in range(t.shape[0]):
-            if t_prev == t_prev:
-                dt = t[i] - t_prev
-                if not dt > 0.0:
-                    return i
-            else:
-                dt = 0.0
-            t_prev = t[i]
+            dt, t_prev, ok = step_dt(t[i], t_prev, False)
+            if not ok:
+                return i
             g = gyro[i]
             angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
                                                      dt, inv_T, drift_target, q_angle, q_drift, r, use_prev)
