@@ -23,8 +23,8 @@ import textwrap
 import numpy as np
 
 from ..errors import ParameterError
-from .base import Estimate, Estimates, _check_lengths
-from .kalman import _GENERAL, _NAN, _OUT_FIELDS, _STEP, TiltKalman, _new_estimate, next_dt
+from .base import Estimate, Estimates
+from .kalman import _GENERAL, _STEP, _STREAM_FACTORY, TiltKalman, compile_generated, next_dt
 
 __all__ = ["AdaptiveTiltKalman", "CHI2_1DOF_999"]
 
@@ -47,40 +47,15 @@ def adaptive_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,
     return angle, drift, p00, p01, p11, y, s
 """
 
-_STREAM_FACTORY = """
-def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_angle, q_drift, r_base,
-                use_prev, chi2_gate):
-    def update(gyro, incl, dt, extra_var=0.0):
-        nonlocal angle, drift, p00, p01, p11, gyro_prev
-        if incl is None:
-            incl = _NAN
-        r = r_base + extra_var
-{body}
-        gyro_prev = gyro
-        return _new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
-
-    def get_state():
-        return angle, drift, p00, p01, p11, gyro_prev
-
-    def set_state(state):
-        nonlocal angle, drift, p00, p01, p11, gyro_prev
-        angle, drift, p00, p01, p11, gyro_prev = state
-
-    return update, get_state, set_state
-"""
-
 
 def _compile(src: str, name: str):
-    namespace = {"_NAN": _NAN, "_new_estimate": _new_estimate, "Estimate": Estimate}
-    exec(compile(src, __file__, "exec"), namespace)  # under this file's name: numba's cache finds it
-    fn = namespace[name]
-    fn.__module__ = __name__
-    fn.source = src
-    return fn
+    return compile_generated(src, name, __file__, __name__)  # this file's name: numba's cache finds it
 
 
 adaptive_step = _compile(_STEP_FUNCTION.format(body=textwrap.indent(_BODY, "    ")), "adaptive_step")
-_make_update = _compile(_STREAM_FACTORY.format(body=textwrap.indent(_BODY, "        ")), "make_update")
+_make_update = _compile(_STREAM_FACTORY.format(
+    body=textwrap.indent(_BODY, "        "), keep_prev="gyro_prev = gyro", r="r_base", params=", use_prev, chi2_gate",
+    args=", extra_var=0.0", r_line="        r = r_base + extra_var\n"), "make_update")
 _batch_kernel = None
 
 
@@ -153,30 +128,14 @@ class AdaptiveTiltKalman(TiltKalman):
         raise ParameterError("the adaptive filter has no smoother record; smooth with TiltKalman")
 
     def _run(self, t, steps_given, gyro, incl, out, extra_var=None) -> Estimates:
-        gyro = np.ascontiguousarray(gyro, dtype=float)
-        incl = np.ascontiguousarray(incl, dtype=float)
-        _check_lengths(t, gyro, incl)
         n = len(t)
         extra = np.zeros(n) if extra_var is None else np.ascontiguousarray(extra_var, dtype=float)
         if extra.shape != (n,) or not np.all(extra >= 0):
             raise ParameterError(f"extra_var must be {n} numbers >= 0")
-        if out is None:
-            out = Estimates(t, *(np.empty(n) for _ in range(7)))
-        else:
-            out.t = t
-            for name in _OUT_FIELDS:
-                if getattr(out, name).shape != (n,):
-                    raise ParameterError(f"out.{name} must have length {n}")
-        t_prev = _NAN if self._t_prev is None or steps_given else self._t_prev
-        state = np.array(self._get_state() + (t_prev,), dtype=float)
+        return super()._run(t, steps_given, gyro, incl, out, extra)
+
+    def _batch(self, t, steps_given, gyro, incl, state, out, extra) -> int:
         p = self.params
-        bad = _kernel()(t, steps_given, gyro, incl, extra, state, self._inv_T, self._target, p.q_angle,
-                        p.q_drift, p.r, self._use_prev, self.chi2_gate, out.angle, out.rate, out.drift,
-                        out.angle_var, out.drift_var, out.innovation, out.innovation_var)
-        if bad >= 0:
-            before = t[bad - 1] if bad else self._t_prev
-            raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")
-        self._set_state(tuple(float(v) for v in state[:6]))
-        if n and not steps_given:
-            self._t_prev = float(t[-1])
-        return out
+        return _kernel()(t, steps_given, gyro, incl, extra, state, self._inv_T, self._target, p.q_angle,
+                         p.q_drift, p.r, self._use_prev, self.chi2_gate, out.angle, out.rate, out.drift,
+                         out.angle_var, out.drift_var, out.innovation, out.innovation_var)

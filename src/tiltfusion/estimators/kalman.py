@@ -171,13 +171,15 @@ def kalman_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,
     return angle, drift, p00, p01, p11, y, s
 """
 
+# {r}, {params}, {args} and {r_line} are filled by variants with a per-reading variance
+# (estimators/adaptive.py); TiltKalman's own leave them plain.
 _STREAM_FACTORY = """
-def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_angle, q_drift, r):
-    def update(gyro, incl, dt):
+def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_angle, q_drift, {r}{params}):
+    def update(gyro, incl, dt{args}):
         nonlocal angle, drift, p00, p01, p11, gyro_prev
         if incl is None:
             incl = _NAN
-{body}
+{r_line}{body}
         {keep_prev}
         return _new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
 
@@ -204,13 +206,19 @@ def _generate(first_order: bool, use_prev: bool | None):
         if not first_order:
             parts.update(a="", drift="", a_="", aa_="")
         body = textwrap.indent(_STEP.format(**parts), "        ")
-        src = _STREAM_FACTORY.format(body=body, keep_prev="gyro_prev = gyro" if use_prev else "pass")
+        src = _STREAM_FACTORY.format(body=body, keep_prev="gyro_prev = gyro" if use_prev else "pass",
+                                     r="r", params="", args="", r_line="")
         name = "make_update"
+    return compile_generated(src, name, __file__, __name__)
+
+
+def compile_generated(src: str, name: str, filename: str, module: str):
+    """Compile generated source and return its function ``name``. It is compiled under
+    ``filename`` (a real file) so that numba's on-disk cache can locate it."""
     namespace = {"_NAN": _NAN, "_new_estimate": _new_estimate, "Estimate": Estimate}
-    # compiled under this file's name so that numba's on-disk cache can locate it
-    exec(compile(src, __file__, "exec"), namespace)
+    exec(compile(src, filename, "exec"), namespace)
     fn = namespace[name]
-    fn.__module__ = __name__
+    fn.__module__ = module
     fn.source = src  # for the curious: the code that runs
     return fn
 
@@ -414,7 +422,7 @@ class TiltKalman(Estimator):
             self._t_prev = float(out.t[-1])
         return out
 
-    def _run(self, t, steps_given, gyro, incl, out) -> Estimates:
+    def _run(self, t, steps_given, gyro, incl, out, extra=None) -> Estimates:
         gyro = np.ascontiguousarray(gyro, dtype=float)
         incl = np.ascontiguousarray(incl, dtype=float)
         _check_lengths(t, gyro, incl)
@@ -430,10 +438,7 @@ class TiltKalman(Estimator):
                     raise ParameterError(f"out.{name} must be a writeable contiguous float64 array of length {n}")
         t_prev = _NAN if self._t_prev is None or steps_given else self._t_prev
         state = np.array(self._get_state() + (t_prev,), dtype=float)
-        p = self.params
-        bad = _kernel()(t, steps_given, gyro, incl, state, self._inv_T, self._target, p.q_angle, p.q_drift, p.r,
-                        self._use_prev, out.angle, out.rate, out.drift, out.angle_var, out.drift_var,
-                        out.innovation, out.innovation_var)
+        bad = self._batch(t, steps_given, gyro, incl, state, out, extra)
         if bad >= 0:
             if steps_given:
                 raise ParameterError(f"dt must be >= 0 and not nan: dt[{bad}] = {t[bad]!r}")
@@ -443,6 +448,13 @@ class TiltKalman(Estimator):
         if n and not steps_given:
             self._t_prev = float(t[-1])
         return out
+
+    def _batch(self, t, steps_given, gyro, incl, state, out, extra) -> int:
+        """Run the compiled loop over the samples (``extra``: a subclass's per-sample input)."""
+        p = self.params
+        return _kernel()(t, steps_given, gyro, incl, state, self._inv_T, self._target, p.q_angle, p.q_drift, p.r,
+                         self._use_prev, out.angle, out.rate, out.drift, out.angle_var, out.drift_var,
+                         out.innovation, out.innovation_var)
 
     def run_record(self, t, gyro, incl) -> FilterRecord:
         """Like :meth:`run` from a fresh filter (it resets first), recording priors and
