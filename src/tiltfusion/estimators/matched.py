@@ -14,10 +14,11 @@ filter"):
   the angle's, and the inclinometer pulls the estimate back.
 * **an accelerometer on a moving body**: its tilt reads the motion too. At a lever arm L
   from the centre of rotation the tangential acceleration L*alpha and the centripetal
-  L*omega^2 tilt the measured specific force by, to first order,
-  (L/g) (alpha cos(angle) - omega^2 sin(angle)) [rad]; omega comes from the gyro,
-  alpha from its differences. ``lever_arm_m`` (identified by likelihood) puts that term
+  L*omega^2 add to the specific force: it reads atan2(g sin(angle) + L alpha,
+  g cos(angle) + L omega^2); omega comes from the gyro, alpha from its differences. ``lever_arm_m`` (identified by likelihood) puts that term
   into the measurement.
+* **vibration**: a body in motion shakes its accelerometer; ``motion_var`` adds a white
+  measurement variance that grows with the squared gyro rate.
 * **a robust update**: what is left can be heavy-tailed. With ``robust_k`` finite, a
   normalised innovation |y|/sqrt(s) > k gets the Huber weight k sqrt(s)/|y|, applied as
   an inflated innovation variance s |y| / (k sqrt(s)). The correction is then bounded by
@@ -68,6 +69,8 @@ class MatchedParams:
     gyro_range_dps:   the gyro's range: a sample at or beyond it is clipped [deg/s]; inf: never
     clip_rate_std_dps: scale of the true rate's excess over the range while clipped [deg/s]
     lever_arm_m:      distance of an accelerometer inclinometer from the centre of rotation [m]; 0: none
+    motion_var:       white measurement variance per squared gyro rate [deg^2/(deg/s)^2]: the
+                      vibration of a body in motion; 0: none
     robust_k:         Huber threshold in innovation sigmas; inf: the plain Gaussian update
     angle0_deg, drift0_dps, p0_angle, p0_drift: initial state [deg], [deg/s] and variances
     """
@@ -84,6 +87,7 @@ class MatchedParams:
     gyro_range_dps: float = math.inf
     clip_rate_std_dps: float = 0.0
     lever_arm_m: float = 0.0
+    motion_var: float = 0.0
     robust_k: float = math.inf
     angle0_deg: float = 0.0
     drift0_dps: float = 0.0
@@ -99,7 +103,7 @@ class MatchedParams:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
                 raise ParameterError(f"{name} must be a number, got {v!r}")
         for name in ("q_angle", "q_drift", "incl_corr_s", "incl_lag_s", "quant_var", "clip_rate_std_dps",
-                     "lever_arm_m", "p0_angle", "p0_drift"):
+                     "lever_arm_m", "motion_var", "p0_angle", "p0_drift"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -134,7 +138,7 @@ class MatchedParams:
         return (self.q_angle, self.q_drift, self.incl_var, inv(self.incl_corr_s), inv(self.incl_lag_s),
                 0.0 if math.isinf(self.drift_T_s) else 1.0 / self.drift_T_s, self.drift_target_dps,
                 1.0 if self.sine_law else 0.0, self.quant_var, self.gyro_range_dps,
-                self.clip_rate_std_dps, self.lever_arm_m / G0, self.robust_k)
+                self.clip_rate_std_dps, self.lever_arm_m / G0, self.motion_var, self.robust_k)
 
     def initial_state(self) -> tuple:
         p0 = self.p0_angle
@@ -144,7 +148,7 @@ class MatchedParams:
 
 
 _CONSTS = ("qa", "qd", "var", "inv_tc", "inv_lag", "inv_T", "target", "sine", "quant", "grange", "clip_std",
-           "kl", "rk")
+           "kl", "mv", "rk")
 _PAIRS = [(i, j) for i in range(4) for j in range(i, 4)]
 _P = tuple(f"p{i}{j}" for i, j in _PAIRS)
 # th angle, b drift, l lagged indicated angle, n correlated noise, gp the previous gyro
@@ -181,7 +185,7 @@ def _covariance_code() -> str:
 def _update_code() -> str:
     """The scalar measurement with H = [h0, 0, 1, 1]: ph = P H', s = H P H' + quant."""
     lines = [f"ph{i} = h0 * {_p(i, 0)} + {_p(i, 2)} + {_p(i, 3)}" for i in range(4)]
-    lines += ["s = h0 * ph0 + ph2 + ph3 + quant"]
+    lines += ["s = h0 * ph0 + ph2 + ph3 + (quant + mv * gyro * gyro)"]
     return "\n".join(lines)
 
 
@@ -243,15 +247,19 @@ y = NAN
 s = NAN
 s0 = NAN
 if incl == incl:
-    # an accelerometer's tilt at lever arm L: (L/g) (alpha cos - omega^2 sin) [rad] in deg
+    # an accelerometer's tilt at lever arm L reads atan2(g sin + L alpha, g cos + L omega^2):
+    # e is that less the angle [deg], h0 its derivative less 1
     e = 0.0
     h0 = 0.0
     if kl != 0.0:
         sn = sin(th * D2R)
         cs = cos(th * D2R)
-        w2 = gyro * gyro * D2R
-        e = kl * (alpha * cs - w2 * sn)
-        h0 = -(kl * (alpha * sn + w2 * cs) * D2R)
+        ta = kl * alpha * D2R
+        rc = kl * gyro * gyro * D2R * D2R
+        fa = sn + ta
+        fb = cs + rc
+        e = atan2(fa, fb) * R2D - th
+        h0 = (1.0 + ta * sn + rc * cs) / (fa * fa + fb * fb) - 1.0
     y = incl - l - n - e
 {update}
     s0 = s
@@ -312,7 +320,12 @@ def {name}(t, gyro_arr, incl_arr, state, {consts}, burn, angle_out, rate_out, dr
         if incl == incl:
             seen += 1
             if seen > burn:
-                nll += 0.5 * (log(2.0 * PI * s0) + y * y / s0)
+                # Gaussian, or with the Huber update Huber's density (its tails are exponential)
+                u = y * y / s0
+                if u > rk * rk:
+                    nll += 0.5 * log(2.0 * PI * s0) + rk * sqrt(u) - 0.5 * rk * rk
+                else:
+                    nll += 0.5 * (log(2.0 * PI * s0) + u)
         angle_out[i] = th
         rate_out[i] = gyro - b
         drift_out[i] = b
@@ -338,7 +351,7 @@ _RECORD_POST = "\n".join([f"rec_xf[i, {k}] = {v}" for k, v in enumerate(("th", "
 def _namespace() -> dict:
     from .kalman import next_dt
 
-    return {"sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "exp": math.exp, "log": math.log,
+    return {"sqrt": math.sqrt, "atan2": math.atan2, "sin": math.sin, "cos": math.cos, "exp": math.exp, "log": math.log,
             "NAN": _NAN, "PI": math.pi, "D2R": _D2R, "R2D": _R2D, "HNM": HALF_NORMAL_MEAN, "Estimate": Estimate,
             "new_estimate": tuple.__new__, "ParameterError": ParameterError, "next_dt": next_dt}
 
