@@ -127,16 +127,22 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
                      f"k = {ROBUST_K:g}")
     # the identification saw repeated readings, a clipped gyro or outliers as Gaussian
     # noise: where there are any, start also from the best of a coarse grid of plain
-    # models (no lag, white noise); the lever arm is tested against the best without it
+    # models (no lag, white noise, a vibration variance); the lever arm is tested
+    # against the best model without it
     starts = [p]
+    grid_l = []
     if held or math.isfinite(rng) or kurt > 6.0:
-        grid = [p.replace(incl_lag_s=0.0, incl_corr_s=0.0, q_angle=qa, q_drift=1e-4, incl_var=v)
-                for qa in (1e-4, 1e-2) for v in (0.1, 1.0, 10.0)]
-        starts.append(min(grid, key=lambda q: _nll(q, t, gyro, z)))
+        grid = [p.replace(incl_lag_s=0.0, incl_corr_s=0.0, q_angle=qa, q_drift=1e-4, incl_var=v, motion_var=mv,
+                          lever_arm_m=L)
+                for qa in (1e-4, 1e-2) for v in (0.1, 1.0) for mv in (1e-12, 1e-5, 1e-4)
+                for L in (0.0, 0.05, 0.15, 0.3, 0.6, 1.2)]
+        scored = sorted(grid, key=lambda q: _nll(q, t, gyro, z))
+        starts.append(next(q for q in scored if q.lever_arm_m == 0))
+        grid_l = [next(q for q in scored if q.lever_arm_m > 0)]
         starts = [_refit(q, t, gyro, z) for q in starts]
     p = min(starts, key=lambda q: _nll(q, t, gyro, z))
     nll0 = _nll(p, t, gyro, z)
-    with_lever = [q.replace(lever_arm_m=L) for q in starts for L in (0.05, 0.15, 0.3, 0.6, 1.2)]
+    with_lever = grid_l or [q.replace(lever_arm_m=L) for q in starts for L in (0.05, 0.15, 0.3, 0.6, 1.2)]
     best = _refit(min(with_lever, key=lambda q: _nll(q, t, gyro, z)), t, gyro, z)
     lr = 2 * (nll0 - _nll(best, t, gyro, z))
     if lr > _LR_99:
