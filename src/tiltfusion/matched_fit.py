@@ -132,9 +132,9 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
     starts = [p]
     grid_l = []
     if held or math.isfinite(rng) or kurt > 6.0:
-        grid = [p.replace(incl_lag_s=0.0, incl_corr_s=0.0, q_angle=qa, q_drift=1e-4, incl_var=v, motion_var=mv,
-                          lever_arm_m=L)
-                for qa in (1e-4, 1e-2) for v in (0.1, 1.0) for mv in (1e-12, 1e-5, 1e-4)
+        grid = [p.replace(incl_lag_s=0.0, incl_corr_s=tc, q_angle=qa, q_drift=1e-4, incl_var=v, motion_var=mv,
+                          lever_arm_m=L, quant_var=max(p.quant_var, 1e-2))
+                for qa in (1e-4, 1e-2) for v in (0.1, 1.0, 10.0) for mv in (1e-12, 1e-5, 1e-4) for tc in (0.0, 1.0)
                 for L in (0.0, 0.05, 0.15, 0.3, 0.6, 1.2)]
         scored = sorted(grid, key=lambda q: _nll(q, t, gyro, z))
         starts.append(next(q for q in scored if q.lever_arm_m == 0))
@@ -153,11 +153,12 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
 
 
 _REFIT = ("q_angle", "q_drift", "incl_var", "incl_corr_s", "incl_lag_s", "clip_rate_std_dps", "lever_arm_m",
-          "motion_var")
+          "motion_var", "quant_var")
 _FLOOR = {"q_angle": 1e-9, "q_drift": 1e-12, "incl_var": 1e-8, "incl_corr_s": 1e-3, "incl_lag_s": 1e-3,
-          "clip_rate_std_dps": 1e-2, "lever_arm_m": 1e-3, "motion_var": 1e-12}
+          "clip_rate_std_dps": 1e-2, "lever_arm_m": 1e-3, "motion_var": 1e-12,
+          "quant_var": 1e-8}
 _CEIL = {"q_angle": 1e2, "q_drift": 1e2, "incl_var": 1e3, "incl_corr_s": 5.0, "incl_lag_s": 5.0,
-         "clip_rate_std_dps": 1e4, "lever_arm_m": 5.0, "motion_var": 1.0}
+         "clip_rate_std_dps": 1e4, "lever_arm_m": 5.0, "motion_var": 1.0, "quant_var": 1e2}
 
 
 def _refit(p: MatchedParams, t, gyro, z) -> MatchedParams:
