@@ -17,7 +17,8 @@ So the tuner works in two steps (docs/tuning.md has the derivation):
 
        angle(k)  = angle(k-1) + dt (gyro(k) - drift(k-1)) + w,   var(w) = q_angle dt
        drift(k)  = a drift(k-1) + a dt (C1 + C2)/T + u,           var(u) = q_drift dt
-       lagged(k) = lagged(k-1) + (1 - exp(-dt/lag)) (S(angle(k)) - lagged(k-1))
+       lagged(k) = al lagged(k-1) + (1 - cl) S(angle(k)) + (cl - al) S(angle(k-1)),
+                   al = exp(-dt/lag), cl = (lag/dt)(1 - al)  (exact for S moving linearly in a step)
        noise(k)  = rho noise(k-1) + e,   rho = exp(-dt/tau_c),    var(noise) = sigma_i^2
        incl(k)   = lagged(k) + noise(k) + v,                      var(v) = quantisation
 
@@ -49,7 +50,7 @@ from .estimators.kalman import KalmanParams, TiltKalman
 
 __all__ = ["NoiseModel", "Identified", "Consistency", "TuneResult", "TuningError", "identify", "nis_stats",
            "tune", "tune_to_truth", "naive_innovation_mle", "true_noise_reference", "angle_rmse", "SETTLE_S", "MIN_DURATION_S",
-           "MAX_CORRECTION_S"]
+           "MAX_CORRECTION_S", "choose_filter", "Choice", "model_filter", "ModelFilterRun", "NIS_OK"]
 
 #: the filter's lock-on time, left out of every angle-error figure [s]
 SETTLE_S = 1.0
@@ -58,6 +59,8 @@ MIN_DURATION_S = 10.0
 MIN_SAMPLES = 200
 #: the chi-square(1) 95 % bounds of one normalised innovation y^2/s
 CHI2_1_95 = (0.000982069, 5.02389)
+#: chi-square(1) 99 %: the likelihood-ratio threshold of the nested-model tests
+CHI2_1_99 = 6.63
 _BURN = 3  # first measurements left out of the likelihood: the diffuse initial state
 
 
@@ -111,7 +114,7 @@ def _build_model_kernel():
     import numba
 
     @numba.njit(cache=True)
-    def kernel(t, gyro, incl, qa, qd, var, tc, lag, inv_T, target, sine, quant, p0_angle, p0_drift,
+    def kernel(t, gyro, incl, qa, qd, var, tc, lag, inv_T, target, sine, quant, p0_angle, p0_drift, drift0,
                burn, record, xp_out, Pp_out, xf_out, Pf_out, F_out, y_out, s_out):
         """Extended Kalman filter of the sensor-error model; returns (-log-likelihood, n)."""
         n = t.shape[0]
@@ -124,6 +127,7 @@ def _build_model_kernel():
         P[0, 0] += 1e-6
         P[1, 1] = p0_drift
         P[3, 3] = var
+        x[1] = drift0
         F = np.zeros((4, 4))
         Q = np.zeros((4, 4))
         W = np.zeros((4, 4))
@@ -144,26 +148,37 @@ def _build_model_kernel():
                 a = 1.0 / (1.0 + dt * inv_T)
                 th = x[0] + dt * (gyro[i] - x[1])
                 b = a * (x[1] + dt * inv_T * target)
-                al = 1.0 - math.exp(-dt / lag) if lag > 0 else 1.0
+                # the lag, exact for an indicated angle that moves linearly over the step:
+                # lagged(k) = al lagged(k-1) + (1 - cl) S(angle(k)) + (cl - al) S(angle(k-1))
+                if lag > 0:
+                    al = math.exp(-dt / lag)
+                    cl = lag / dt * (1.0 - al)
+                else:
+                    al = 0.0
+                    cl = 0.0
                 if sine:
                     ind = math.sin(th * d2r) / d2r
                     c = math.cos(th * d2r)
+                    ind0 = math.sin(x[0] * d2r) / d2r
+                    c0 = math.cos(x[0] * d2r)
                 else:
                     ind = th
                     c = 1.0
+                    ind0 = x[0]
+                    c0 = 1.0
                 rho = math.exp(-dt / tc) if tc > 0 else 0.0
                 F[0, 0] = 1.0
                 F[0, 1] = -dt
                 F[1, 1] = a
-                F[2, 0] = al * c
-                F[2, 1] = -al * c * dt
-                F[2, 2] = 1.0 - al
+                F[2, 0] = (1.0 - cl) * c + (cl - al) * c0
+                F[2, 1] = -(1.0 - cl) * c * dt
+                F[2, 2] = al
                 F[3, 3] = rho
-                x[2] = (1.0 - al) * x[2] + al * ind
+                x[2] = al * x[2] + (1.0 - cl) * ind + (cl - al) * ind0
                 x[0] = th
                 x[1] = b
                 x[3] = rho * x[3]
-                g = al * c
+                g = (1.0 - cl) * c
                 Q[0, 0] = qa * dt
                 Q[0, 2] = g * qa * dt
                 Q[2, 0] = g * qa * dt
@@ -231,7 +246,7 @@ _DUMMY1 = np.zeros(1)
 def _model_nll(m: NoiseModel, t, gyro, incl) -> tuple[float, int]:
     inv_T = 0.0 if math.isinf(m.drift_T_s) else 1.0 / m.drift_T_s
     return _kernel()(t, gyro, incl, m.q_angle, m.q_drift, m.incl_var, m.incl_corr_s, m.incl_lag_s, inv_T,
-                     m.drift_target_dps, m.sine_law, m.quant_var, 100.0, 25.0, _BURN, False,
+                     m.drift_target_dps, m.sine_law, m.quant_var, 100.0, 25.0, 0.0, _BURN, False,
                      _DUMMY2, _DUMMY3, _DUMMY2, _DUMMY3, _DUMMY3, _DUMMY1, _DUMMY1)
 
 
@@ -244,21 +259,49 @@ class ModelRun:
     drift: np.ndarray
     innovation: np.ndarray
     innovation_var: np.ndarray
+    drift_var0: float = math.nan  # the smoothed drift's variance at the first sample [(deg/s)^2]
+
+
+def _model_record(m: NoiseModel, t, gyro, incl, drift0: float = 0.0, p0_drift: float = 25.0):
+    n = len(t)
+    xp, xf = np.empty((n, 4)), np.empty((n, 4))
+    Pp, Pf, F = np.empty((n, 4, 4)), np.empty((n, 4, 4)), np.empty((n, 4, 4))
+    y, s = np.empty(n), np.empty(n)
+    inv_T = 0.0 if math.isinf(m.drift_T_s) else 1.0 / m.drift_T_s
+    _kernel()(np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(gyro, dtype=float),
+              np.ascontiguousarray(incl, dtype=float), m.q_angle, m.q_drift, m.incl_var, m.incl_corr_s,
+              m.incl_lag_s, inv_T, m.drift_target_dps, m.sine_law, m.quant_var, 100.0, p0_drift, drift0, _BURN, True,
+              xp, Pp, xf, Pf, F, y, s)
+    return xp, Pp, xf, Pf, F, y, s
 
 
 def smooth_model(m: NoiseModel, t, gyro, incl) -> ModelRun:
     """Filter and RTS-smooth a log with the sensor-error model."""
     from .smoothing import rts_backward
 
-    n = len(t)
-    xp, xf = np.empty((n, 4)), np.empty((n, 4))
-    Pp, Pf, F = np.empty((n, 4, 4)), np.empty((n, 4, 4)), np.empty((n, 4, 4))
-    y, s = np.empty(n), np.empty(n)
-    inv_T = 0.0 if math.isinf(m.drift_T_s) else 1.0 / m.drift_T_s
-    _kernel()(t, gyro, incl, m.q_angle, m.q_drift, m.incl_var, m.incl_corr_s, m.incl_lag_s, inv_T,
-              m.drift_target_dps, m.sine_law, m.quant_var, 100.0, 25.0, _BURN, True, xp, Pp, xf, Pf, F, y, s)
-    xs, _ = rts_backward(xf, Pf, xp, Pp, F)
-    return ModelRun(xs[:, 0], xs[:, 1], y, s)
+    xp, Pp, xf, Pf, F, y, s = _model_record(m, t, gyro, incl)
+    xs, Ps = rts_backward(xf, Pf, xp, Pp, F)
+    return ModelRun(xs[:, 0], xs[:, 1], y, s, float(Ps[0, 1, 1]))
+
+
+@dataclass
+class ModelFilterRun:
+    """The sensor-error model's own (causal) filter over a log: angle [deg] and its
+    variance [deg^2], drift [deg/s], innovations [deg] and their variances [deg^2]."""
+
+    angle: np.ndarray
+    angle_var: np.ndarray
+    drift: np.ndarray
+    innovation: np.ndarray
+    innovation_var: np.ndarray
+
+
+def model_filter(m: NoiseModel, t, gyro, incl, drift0: float = 0.0, p0_drift: float = 25.0) -> ModelFilterRun:
+    """Run the sensor-error model as a filter: the optimal causal estimator under ``m``
+    (for the simulations' true model: the exact-model filter of the benchmark), started
+    at drift ``drift0`` [deg/s] with variance ``p0_drift`` [(deg/s)^2]."""
+    _, _, xf, Pf, _, y, s = _model_record(m, t, gyro, incl, drift0, p0_drift)
+    return ModelFilterRun(xf[:, 0].copy(), Pf[:, 0, 0].copy(), xf[:, 1].copy(), y, s)
 
 
 # ----------------------------------------------------------------------------- identification
@@ -376,8 +419,9 @@ def _initial_guess(t, gyro, incl, ts: float) -> dict[str, float]:
             "incl_corr_s": 0.05, "incl_lag_s": 0.05}
 
 
-def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_law: bool = True,
-             quant_var: float = 1e-6, lag_s: float | None = None, start: dict | None = None) -> Identified:
+def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_law: bool | str = "auto",
+             quant_var: float = 1e-6, lag_s: float | None = None, start: dict | None = None,
+             structure_tests: bool = True) -> Identified:
     """Maximum-likelihood identification of the sensor-error model (module doc, step 1).
 
     drift:   ``"random-walk"``; ``"fit"`` (T and C1 + C2 by maximum likelihood; refused if
@@ -386,6 +430,9 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
              ``(T [s], C1 + C2 [deg/s])`` from a calibration.
     lag_s:   hold the inclinometer lag fixed [s] (default: fitted if the log moves, else
              held at 0, where it does not matter).
+    sine_law: True/False (the profile says), or ``"auto"``: the log decides by likelihood.
+    structure_tests: decide the lag and the noise correlation from the log by nested-model
+             likelihood-ratio tests (each kept only if chi-square(1) > 6.63, 1 %; else 0).
     """
     from scipy.optimize import minimize
 
@@ -406,8 +453,10 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
         notes.append(f"drift model held at the calibration's T = {drift[0]:.4g} s, C1 + C2 = {drift[1]:.4g} deg/s")
     else:
         raise ParameterError(f"drift must be 'auto', 'fit', 'random-walk' or (T, C1 + C2), got {drift!r}")
+    if sine_law not in (True, False, "auto"):
+        raise ParameterError(f"sine_law must be True, False or 'auto', got {sine_law!r}")
     base = NoiseModel(q_angle=1.0, q_drift=1.0, incl_var=1.0, incl_corr_s=1.0, incl_lag_s=1.0,
-                      sine_law=sine_law, quant_var=quant_var)
+                      sine_law=sine_law is True, quant_var=quant_var)
     counter = [0]
 
     def build(names, theta, fix):
@@ -416,7 +465,7 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
             vals[k] = v if k == "drift_target_dps" else math.exp(v)
         return replace(base, **vals)
 
-    def fit(names, fix, x0):
+    def fit(names, fix, x0, polish=True):
         lo = [math.log(_BOUNDS[k][0]) if k in _BOUNDS else -1e3 for k in names]
         hi = [math.log(_BOUNDS[k][1]) if k in _BOUNDS else 1e3 for k in names]
 
@@ -427,10 +476,11 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
 
         x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
         res = minimize(f, x0, method="L-BFGS-B", bounds=list(zip(lo, hi)), options=dict(maxiter=500))
-        # polish: Nelder-Mead copes with the flat valleys where L-BFGS-B's gradient is noise
-        res2 = minimize(f, res.x, method="Nelder-Mead",
-                        options=dict(xatol=1e-3, fatol=1e-3, maxiter=200 * len(names)))
-        best = res2 if res2.fun <= res.fun else res
+        best = res
+        if polish:  # Nelder-Mead copes with the flat valleys where L-BFGS-B's gradient is noise
+            res2 = minimize(f, res.x, method="Nelder-Mead",
+                            options=dict(xatol=1e-3, fatol=1e-3, maxiter=200 * len(names)))
+            best = res2 if res2.fun <= res.fun else res
         return np.clip(best.x, lo, hi), best.fun, lo, hi
 
     # a coarse grid first: from a poor start the optimiser can settle in a far, wrong
@@ -467,6 +517,30 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
                               f"three drift time constants, or use the random-walk drift")
         else:
             notes.append(f"drift model: random walk (no drift transient visible: likelihood ratio {lr:.3g} <= 9.2)")
+    if structure_tests:
+        # nested models: the lag and the correlated noise stay only where the log shows them
+        for name, what in (("incl_lag_s", "inclinometer lag"), ("incl_corr_s", "correlated inclinometer noise")):
+            if name not in names:
+                continue
+            names_r = [k for k in names if k != name]
+            fix_r = dict(fixed, **{name: 0.0})
+            th_r, nll_r, lo_r, hi_r = fit(names_r, fix_r, [theta[names.index(k)] for k in names_r], polish=False)
+            lr = 2 * (nll_r - nll)
+            if lr < CHI2_1_99:
+                theta, nll, lo, hi, names, fixed = th_r, min(nll_r, nll), lo_r, hi_r, names_r, fix_r
+                notes.append(f"no {what} (likelihood ratio {lr:.3g} <= {CHI2_1_99}): held at 0")
+    if sine_law == "auto":
+        # the sine law and the linear one have the same parameters: the likelihood picks,
+        # the sine law only on a clear margin (the linear law is the generic sensor's)
+        lin_nll = nll
+        base = replace(base, sine_law=True)
+        th_s, nll_s, lo_s, hi_s = fit(names, fixed, theta, polish=False)
+        lr = 2 * (lin_nll - nll_s)
+        if lr > CHI2_1_99:
+            theta, nll, lo, hi = th_s, nll_s, lo_s, hi_s
+            notes.append(f"inclinometer sensitivity: sine law (likelihood ratio {lr:.3g} > {CHI2_1_99} over linear)")
+        else:
+            base = replace(base, sine_law=False)
     model = build(names, theta, fixed)
     estimates = _intervals(lambda th: _model_nll(build(names, th, fixed), t, gyro, incl)[0], names, theta, lo, hi)
     for k in ("q_angle", "q_drift", "incl_var", "incl_corr_s", "incl_lag_s", "drift_T_s", "drift_target_dps"):
@@ -611,11 +685,23 @@ class TuneResult:
 
     params:       the tuned filter (put it in a profile's [filter] table)
     method:       "likelihood" (no ground truth) or "truth"
-    identified:   the sensor-error model with intervals (None with ``truth``)
+    identified:   the sensor-error model with intervals
     filter_consistency: NIS of the tuned filter on the log
-    reference_rmse_deg: the tuned filter's angle RMSE against the smoothed model angle
-                  (or the truth) after the lock-on time
+    reference_rmse_deg: the tuned filter's angle RMSE: expected under the identified model
+                  (likelihood), or against the truth, after the lock-on time
     seconds:      wall time of the tuning [s]
+    expected:     the chosen filter's expected error under the identified model
+                  (:class:`~tiltfusion.expected_error.ExpectedError`: MSE, NEES, NIS)
+    expected_mse_deg2: E(angle error^2) of the chosen [angle, drift] filter under the model [deg^2]
+    matched_mse_deg2:  the same for the optimal (model-matched) filter [deg^2]
+    cost_ratio:   expected_mse_deg2 / matched_mse_deg2: what the 2-state structure costs
+                  (1 where the model is the 2-state one; `filter` may use the model-matched
+                  filter where it exceeds 1.05)
+    scale:        the common factor applied to (q_angle, q_drift, r) so that the filter's own
+                  angle variance equals its expected error variance
+    choice:       "identified" (the model is the 2-state one: its values as they are),
+                  "expected-error" (minimised), "fallback" (see warnings) or "truth"
+    warnings:     one line each: a degenerate tuning and what data would pin it down
     """
 
     params: KalmanParams
@@ -626,16 +712,123 @@ class TuneResult:
     seconds: float
     window: tuple[float, float]
     notes: list[str] = field(default_factory=list)
+    expected: object = None
+    expected_mse_deg2: float = math.nan
+    matched_mse_deg2: float = math.nan
+    cost_ratio: float = math.nan
+    scale: float = 1.0
+    choice: str = ""
+    warnings: list[str] = field(default_factory=list)
 
 
-def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto", sine_law: bool = True,
+#: the filter NIS mean outside this range is reported as an inconsistent tuning
+NIS_OK = (0.5, 2.0)
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The [angle, drift] filter chosen under a model, with its expected error."""
+
+    params: KalmanParams
+    expected: object
+    scale: float
+    how: str
+    warnings: list
+
+
+def _scaled(p: KalmanParams, c: float) -> KalmanParams:
+    """All of the filter's variances times ``c``: its covariance is then ``c`` times as
+    large at every step and its gains, so its estimates, are unchanged."""
+    return p.replace(q_angle=p.q_angle * c, q_drift=p.q_drift * c, r=p.r * c, p0_angle=p.p0_angle * c,
+                     p0_drift=p.p0_drift * c)
+
+
+def choose_filter(m: NoiseModel, base: KalmanParams, t, incl, smoothed_angle,
+                  max_correction_s: float | None = MAX_CORRECTION_S, drift_var0: float | None = None) -> Choice:
+    """The [angle, drift] filter (drift model and initial state of ``base``) with the least
+    expected angle error under ``m`` (:mod:`tiltfusion.expected_error`), its common scale
+    then fixed so that its angle variance equals that error: honest by construction.
+    Where ``m`` is the 2-state model itself (no lag, white noise, linear law) the
+    identified values are used as they are. Degenerate outcomes (a search bound, worse
+    than the plain defaults' ratios) fall back to the best honest candidate, with a warning."""
+    from scipy.optimize import minimize
+
+    from .expected_error import expected_error, model_inputs
+
+    t = np.ascontiguousarray(t, dtype=float)
+    inputs = model_inputs(m, t, incl, smoothed_angle)
+    dt = float(np.median(np.diff(t)))
+    if drift_var0 is not None:  # the filter starts from the smoothed drift: this is how well it is known
+        base = base.replace(p0_drift=max(drift_var0, 1e-8))
+    prior = (base.p0_angle, base.p0_drift)
+    r_w = m.white_equivalent_r(dt) + m.quant_var
+    names = ("q_angle", "q_drift")
+    lo = np.log([_FILTER_BOUNDS[k][0] for k in names])
+    hi = np.log([_FILTER_BOUNDS[k][1] for k in names])
+
+    def params_of(qa, qd, r):
+        qa, qd, r = _bounded(qa, qd, r, dt, max_correction_s)
+        return base.replace(q_angle=float(qa), q_drift=float(qd), r=float(r))
+
+    def ee(p):
+        return expected_error(m, p, inputs, prior=prior)
+
+    def honest(p: KalmanParams):
+        e = ee(p)
+        c = e.mse_deg2 / e.filter_var_deg2
+        p2 = _scaled(p, c)
+        return p2, ee(p2), c
+
+    warnings: list[str] = []
+    ident = params_of(m.q_angle, max(m.q_drift, 1e-12), r_w)
+    exact = m.incl_lag_s == 0 and m.incl_corr_s == 0 and not m.sine_law
+    if exact:
+        p, e, c = honest(ident)
+        return Choice(p, e, c, "identified", warnings)
+
+    def f(theta):
+        th = np.clip(theta, lo, hi)
+        return ee(params_of(*np.exp(th), r_w)).mse_deg2
+
+    starts = [np.log([max(m.q_angle, 1e-10), max(m.q_drift, 1e-12)])] + \
+        [np.log([qa, qd]) for qa in (1e-5, 1e-3, 1e-1) for qd in (1e-8, 1e-5, 1e-2)]
+    x0 = min(starts, key=f)
+    res = minimize(f, x0, method="Nelder-Mead", options=dict(xatol=1e-3, fatol=1e-9, maxiter=400))
+    th = np.clip(res.x, lo, hi)
+    best = params_of(*np.exp(th), r_w)
+    raw = np.exp(th)
+    # a value lifted by the correction-time limit is held there on purpose, not by the search
+    at_bound = [k for k, v, a, b, x in zip(names, th, lo, hi, raw)
+                if (v - a < 1e-2 or b - v < 1e-2) and getattr(best, k) <= x * (1 + 1e-9)]
+    defaults = params_of(KalmanParams().q_angle, KalmanParams().q_drift, KalmanParams().r)
+    mse_best = ee(best).mse_deg2
+    mse_def = ee(defaults).mse_deg2
+    how = "expected-error"
+    if at_bound or mse_best > mse_def:
+        why = (f"{', '.join(at_bound)} at a search bound" if at_bound else
+               f"the minimum ({math.sqrt(mse_best):.3g} deg RMS) is worse than the plain defaults' "
+               f"({math.sqrt(mse_def):.3g} deg)")
+        cands = [ident, defaults] + ([] if at_bound else [best])
+        best = min(cands, key=lambda p: ee(p).mse_deg2)
+        how = "fallback"
+        warnings.append(f"degenerate tuning: {why}; using the "
+                        f"{'identified values' if best is ident else 'defaults' if best is defaults else 'minimum'}"
+                        f" made honest instead (a longer log with more motion, or a calibration, pins it down)")
+    p, e, c = honest(best)
+    return Choice(p, e, c, how, warnings)
+
+
+def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto", sine_law: bool | str = "auto",
          quant_var: float = 1e-6, base: KalmanParams | None = None) -> TuneResult:
     """Tune the filter on a log (module doc): without ``truth`` by the identified model's
-    likelihood and its smoothed angle, with ``truth`` [deg] by minimum angle RMSE.
+    likelihood and the expected error under it, with ``truth`` [deg] by minimum angle RMSE.
 
     ``drift`` as for :func:`identify` (with ``truth`` it picks the filter's drift model
-    the same way, from the likelihood). The result's filter uses the identified drift
-    model (T, C1, C2 with b(0) = C2 from the smoothed drift at the first sample)."""
+    the same way, from the likelihood); ``sine_law`` True/False or "auto" (decided by
+    likelihood). The result's filter uses the identified drift model (T, C1, C2 with
+    b(0) = C2 from the smoothed drift at the first sample)."""
+    from .expected_error import expected_error, matched_mse, model_inputs
+
     t0 = time.perf_counter()
     t, gyro, incl = _check_log(t, gyro, incl, "tune the filter")
     base = base or KalmanParams()
@@ -648,16 +841,33 @@ def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto"
     else:
         base = base.replace(drift_T_s=m.drift_T_s, drift_c1_dps=m.drift_target_dps - b0, drift_c2_dps=b0,
                             drift0_dps=b0)
-    start = {"q_angle": m.q_angle, "q_drift": max(m.q_drift, 1e-12), "r": m.white_equivalent_r(float(np.median(np.diff(t))))}
+    notes = list(ident.notes)
+    warnings: list[str] = []
     if truth is None:
-        params, err, _ = tune_to_truth(t, gyro, incl, run.angle, base, start, MAX_CORRECTION_S)
-        method, ident_out = "likelihood", ident
+        ch = choose_filter(m, base, t, incl, run.angle, drift_var0=run.drift_var0)
+        params, expected, scale, how = ch.params, ch.expected, ch.scale, ch.how
+        warnings += ch.warnings
+        err = math.sqrt(expected.mse_deg2)
+        method = "likelihood"
     else:
+        start = {"q_angle": m.q_angle, "q_drift": max(m.q_drift, 1e-12),
+                 "r": m.white_equivalent_r(float(np.median(np.diff(t))))}
         params, err, _ = tune_to_truth(t, gyro, incl, truth, base, start)
-        method, ident_out = "truth", ident
+        expected = expected_error(m, params, model_inputs(m, t, incl, run.angle))
+        scale, how, method = 1.0, "truth", "truth"
+    matched = matched_mse(m, t, gyro, incl, SETTLE_S, drift0=b0, p0_drift=params.p0_drift / scale)
     est = TiltKalman(params).run(t, gyro, incl)
-    return TuneResult(params, method, ident_out, nis_stats(t, est.innovation, est.innovation_var), err,
-                      time.perf_counter() - t0, (float(t[0]), float(t[-1])), list(ident.notes))
+    cons = nis_stats(t, est.innovation, est.innovation_var)
+    if truth is None and not (NIS_OK[0] <= cons.mean <= NIS_OK[1]):
+        cause = (f"the identified lag ({m.incl_lag_s:.3g} s) and noise correlation ({m.incl_corr_s:.3g} s) "
+                 f"are beyond the [angle, drift] filter, whose angle_std is kept honest instead; the "
+                 f"model-matched filter is consistent in both"
+                 if (m.incl_lag_s > 0 or m.incl_corr_s > 0) else
+                 "the log departs from the identified model (a longer log, or a calibration, pins it down)")
+        warnings.append(f"filter NIS mean {cons.mean:.3g} is outside [{NIS_OK[0]:g}, {NIS_OK[1]:g}]: {cause}")
+    return TuneResult(params, method, ident, cons, err, time.perf_counter() - t0, (float(t[0]), float(t[-1])),
+                      notes, expected, expected.mse_deg2, matched, expected.mse_deg2 / matched, scale, how,
+                      warnings)
 
 
 def true_noise_reference(profile) -> KalmanParams:
