@@ -216,23 +216,32 @@ if dt > 0.0:
         nc = 0.0
     alpha = (gyro - gp) / dt
     a = 1.0 / (1.0 + dt * inv_T)
+    th0 = th
     th = th + dt * (g - b)
     b = a * (b + dt * inv_T * target)
-    al = 1.0 - exp(-dt * inv_lag)
+    # the lag, exact for an indicated angle that moves linearly over the step (as the
+    # identification's): l = al l + (1 - cl) S(angle) + (cl - al) S(previous angle)
+    al = exp(-dt * inv_lag)
+    cl = (1.0 - al) / (dt * inv_lag)
     if sine != 0.0:
         ind = sin(th * D2R) * R2D
         c = cos(th * D2R)
+        ind0 = sin(th0 * D2R) * R2D
+        c0 = cos(th0 * D2R)
     else:
         ind = th
         c = 1.0
+        ind0 = th0
+        c0 = 1.0
     rho = exp(-dt * inv_tc)
-    l = l + al * (ind - l)
+    l = al * l + (1.0 - cl) * ind + (cl - al) * ind0
     n = rho * n
-    f20 = al * c
-    f21 = -(f20 * dt)
-    f22 = 1.0 - al
-    q02 = f20 * q0
-    q22 = f20 * q02 + 1e-9 * dt  # keeps Pp invertible for the smoother at lag 0
+    gc = (1.0 - cl) * c
+    f20 = gc + (cl - al) * c0
+    f21 = -(gc * dt)
+    f22 = al
+    q02 = gc * q0
+    q22 = gc * q02 + 1e-9 * dt  # keeps Pp invertible for the smoother at lag 0
     q33 = var * (1.0 - rho * rho)
 {covariance}
 else:
