@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .estimators.matched import MatchedFilter, MatchedParams, held_readings, looks_held
+from .estimators.matched import MatchedFilter, MatchedParams, looks_held
 from .tuning import SETTLE_S
 
 __all__ = ["MatchedFit", "fit_matched", "clip_range", "compare", "ROBUST_K", "MATCHED_GAIN"]
@@ -48,12 +48,10 @@ _LR_99 = 6.63
 
 @dataclass
 class MatchedFit:
-    """What :func:`fit_matched` found: the filter's parameters, whether the log holds its
-    inclinometer readings (``held``: use :func:`prepare` on its readings), the
-    negative log-likelihood, and notes on what was detected."""
+    """What :func:`fit_matched` found: the filter's parameters, the negative
+    log-likelihood, and notes on what was detected."""
 
     params: MatchedParams
-    held: bool
     nll: float
     notes: list[str] = field(default_factory=list)
 
@@ -61,11 +59,7 @@ class MatchedFit:
     def extended(self) -> bool:
         """Whether anything beyond the identified model was found."""
         p = self.params
-        return self.held or math.isfinite(p.gyro_range_dps) or p.lever_arm_m > 0 or math.isfinite(p.robust_k)
-
-
-def prepare(incl, held: bool) -> np.ndarray:
-    return held_readings(incl) if held else np.asarray(incl, dtype=float)
+        return p.held_readings or math.isfinite(p.gyro_range_dps) or p.lever_arm_m > 0 or math.isfinite(p.robust_k)
 
 
 def clip_range(gyro, range_dps: float | None = None) -> float:
@@ -104,11 +98,11 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
     t = np.ascontiguousarray(t, dtype=float)
     gyro = np.ascontiguousarray(gyro, dtype=float)
     notes: list[str] = []
-    held = looks_held(incl)
-    z = prepare(incl, held)
+    z = np.ascontiguousarray(incl, dtype=float)
+    held = looks_held(z)
     if held:
         notes.append("the inclinometer readings are held between samples: each is used once")
-    p = MatchedParams.from_model(model, drift0_dps=drift0_dps)
+    p = MatchedParams.from_model(model, drift0_dps=drift0_dps, held_readings=held)
     rng = clip_range(gyro, gyro_range_dps)
     if math.isfinite(rng):
         n_clip = int(np.count_nonzero(np.abs(gyro) >= rng))
@@ -149,7 +143,7 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
         p = best
         notes.append(f"the inclinometer reads the motion (an accelerometer at lever arm {p.lever_arm_m:.3g} m; "
                      f"likelihood ratio {lr:.3g} > {_LR_99})")
-    return MatchedFit(p, held, _nll(p, t, gyro, z), notes)
+    return MatchedFit(p, _nll(p, t, gyro, z), notes)
 
 
 _REFIT = ("q_angle", "q_drift", "incl_var", "incl_corr_s", "incl_lag_s", "clip_rate_std_dps", "lever_arm_m",
@@ -188,7 +182,7 @@ def compare(fit: MatchedFit, t, gyro, incl, two_state) -> tuple[float, float]:
     from .estimators import TiltKalman
 
     t = np.asarray(t, dtype=float)
-    z = prepare(incl, fit.held)
+    z = np.asarray(incl, dtype=float)
     sm = MatchedFilter(fit.params).smooth(t, gyro, z)
     keep = t >= t[0] + SETTLE_S
     floor = float(np.mean(sm.angle_var[keep]))

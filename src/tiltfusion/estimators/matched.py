@@ -72,6 +72,8 @@ class MatchedParams:
     motion_var:       white measurement variance per squared gyro rate [deg^2/(deg/s)^2]: the
                       vibration of a body in motion; 0: none
     robust_k:         Huber threshold in innovation sigmas; inf: the plain Gaussian update
+    held_readings:    the log holds a slower inclinometer's readings between its samples: a
+                      reading equal to the one before is no new measurement
     angle0_deg, drift0_dps, p0_angle, p0_drift: initial state [deg], [deg/s] and variances
     """
 
@@ -89,6 +91,7 @@ class MatchedParams:
     lever_arm_m: float = 0.0
     motion_var: float = 0.0
     robust_k: float = math.inf
+    held_readings: bool = False
     angle0_deg: float = 0.0
     drift0_dps: float = 0.0
     p0_angle: float = 100.0
@@ -96,9 +99,9 @@ class MatchedParams:
 
     def __post_init__(self):
         for name, v in asdict(self).items():
-            if name == "sine_law":
+            if name in ("sine_law", "held_readings"):
                 if not isinstance(v, bool):
-                    raise ParameterError(f"sine_law must be true or false, got {v!r}")
+                    raise ParameterError(f"{name} must be true or false, got {v!r}")
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
                 raise ParameterError(f"{name} must be a number, got {v!r}")
@@ -138,22 +141,23 @@ class MatchedParams:
         return (self.q_angle, self.q_drift, self.incl_var, inv(self.incl_corr_s), inv(self.incl_lag_s),
                 0.0 if math.isinf(self.drift_T_s) else 1.0 / self.drift_T_s, self.drift_target_dps,
                 1.0 if self.sine_law else 0.0, self.quant_var, self.gyro_range_dps,
-                self.clip_rate_std_dps, self.lever_arm_m / G0, self.motion_var, self.robust_k)
+                self.clip_rate_std_dps, self.lever_arm_m / G0, self.motion_var, self.robust_k,
+                1.0 if self.held_readings else 0.0)
 
     def initial_state(self) -> tuple:
         p0 = self.p0_angle
         # the lagged reading starts with the angle (fully correlated), the noise stationary
-        return (self.angle0_deg, self.drift0_dps, self.angle0_deg, 0.0, 0.0, 0.0,
+        return (self.angle0_deg, self.drift0_dps, self.angle0_deg, 0.0, 0.0, 0.0, _NAN,
                 p0 + 1e-6, 0.0, p0, 0.0, self.p0_drift, 0.0, 0.0, p0, 0.0, self.incl_var)
 
 
 _CONSTS = ("qa", "qd", "var", "inv_tc", "inv_lag", "inv_T", "target", "sine", "quant", "grange", "clip_std",
-           "kl", "mv", "rk")
+           "kl", "mv", "rk", "hold")
 _PAIRS = [(i, j) for i in range(4) for j in range(i, 4)]
 _P = tuple(f"p{i}{j}" for i, j in _PAIRS)
 # th angle, b drift, l lagged indicated angle, n correlated noise, gp the previous gyro
-# sample, nc the length of the current clipping episode (samples)
-_STATE = ("th", "b", "l", "n", "gp", "nc") + _P
+# sample, nc the length of the current clipping episode (samples), zp the last reading
+_STATE = ("th", "b", "l", "n", "gp", "nc", "zp") + _P
 _N_STATE = len(_STATE)
 _F_OUT = ("dt", "a", "f20", "f21", "f22", "rho")  # a step's transition, for the smoother
 
@@ -255,6 +259,12 @@ gp = gyro
 y = NAN
 s = NAN
 s0 = NAN
+if hold != 0.0:
+    # a held reading: only a change is a new measurement
+    if incl == zp:
+        incl = NAN
+    elif incl == incl:
+        zp = incl
 if incl == incl:
     # an accelerometer's tilt at lever arm L reads atan2(g sin + L alpha, g cos + L omega^2):
     # e is that less the angle [deg], h0 its derivative less 1
@@ -411,22 +421,12 @@ def _kernel(record: bool = False):
     return _KERNELS[record]
 
 
-def held_readings(incl) -> np.ndarray:
-    """``incl`` with a reading that repeats the one before it exactly set to nan, where
-    the log holds a slower sensor's samples between its updates (an accelerometer's tilt
-    at 25 Hz in a 100-Hz log): a repeated value is no new measurement, and counting it as
-    one would treat one error as several independent ones."""
-    z = np.array(incl, dtype=float)
-    same = np.zeros(len(z), dtype=bool)
-    same[1:] = z[1:] == z[:-1]
-    z[same] = np.nan
-    return z
-
-
 def looks_held(incl) -> bool:
-    """Whether the log holds its inclinometer between samples: most readings repeat the
-    one before and the changes come at a regular spacing (not the chance repeats of a
-    quantised sensor at rest)."""
+    """Whether the log holds its inclinometer between samples (an accelerometer's tilt at
+    25 Hz in a 100-Hz log): most readings repeat the one before and the changes come at
+    a regular spacing, not the chance repeats of a quantised sensor at rest. A repeated
+    value is then no new measurement; counting it as one would treat one error as
+    several independent ones (``MatchedParams.held_readings``)."""
     z = np.asarray(incl, dtype=float)
     ok = np.isfinite(z)
     z = z[ok]
@@ -485,7 +485,7 @@ class MatchedFilter(Estimator):
         st = self._get_state()
         out = np.empty((4, 4))
         for k, (i, j) in enumerate(_PAIRS):
-            out[i, j] = out[j, i] = st[6 + k]
+            out[i, j] = out[j, i] = st[7 + k]
         return out
 
     def run(self, t, gyro, incl, out: Estimates | None = None, burn: int = 3) -> Estimates:
