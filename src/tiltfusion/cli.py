@@ -165,8 +165,10 @@ _IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fix
               "use the plain defaults instead of tuning on the log first.")
 @click.option("--smooth", is_flag=True, help="Write the Rauch-Tung-Striebel smoothed estimates (offline "
               "post-processing; holds the whole log in memory).")
+@click.option("--two-state", is_flag=True, help="Always the paper's [angle, drift] filter, never the "
+              "model-matched one (a profile's [matched] table, or the one tuning picks).")
 @_imu_options
-def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
+def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, two_state, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
     log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md)."""
@@ -191,12 +193,13 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
         _fail("--out must not be the input log")
     profile = get_profile(sensors)
     params = _filter_params(sensors, options)
-    if not no_tune and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
+    matched = _matched_params(sensors, options, two_state)
+    if matched is None and not no_tune and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
             and not (Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors)):
-        params = _tune_before_filter(log, sensors, options)
+        params, matched = _tune_before_filter(log, sensors, options, two_state)
     if smooth:
-        return _smooth_log(log, out, profile, params, plot)
-    kf = TiltKalman(params)
+        return _smooth_log(log, out, profile, params, plot, matched)
+    kf = TiltKalman(params) if matched is None else _matched_filter(matched)
     report = LogReport(file=log)
     keep = [] if plot else None
     cols = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
@@ -212,9 +215,10 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
         _echo_err(f"warning: {w}")
     p = params
     model = "random-walk drift" if math.isinf(p.drift_T_s) else f"first-order drift T={p.drift_T_s:g} s"
+    what = _matched_summary(matched) if matched is not None else \
+        f"q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g}, {model}, {p.gyro_timing} gyro timing"
     _echo_err(f"filtered {report.rows} rows ({report.columns[1]}, {report.columns[2]}; sensors "
-              f"'{profile.name}'; q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g}, {model}, "
-              f"{p.gyro_timing} gyro timing)")
+              f"'{profile.name}'; {what})")
     click.echo(f"wrote {out}")
     if keep is not None:
         from .plots import plot_estimates
@@ -229,7 +233,7 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
 
 # `filter`'s own option objects, shared so that the three commands read a tuning alike
 _FILTER_OPTION_NAMES = ("sensors", "q_angle", "q_drift", "r", "drift_T_s", "drift_c1_dps", "drift_c2_dps",
-                        "gyro_timing")
+                        "gyro_timing", "two_state")
 
 
 def _with_filter_options(cmd: click.Command) -> click.Command:
@@ -279,8 +283,9 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
         if path is not None and replay is not None and Path(path).resolve() == Path(replay).resolve():
             _fail("--out must not be the replayed log")
     profile = get_profile(sensors)
-    kf = TiltKalman(_filter_params(sensors, options))
-    untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
+    matched = _matched_params(sensors, options, options.pop("two_state"))
+    kf = TiltKalman(_filter_params(sensors, options)) if matched is None else _matched_filter(matched)
+    untuned = matched is None and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
         Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
     if replay is not None:
         source = st.ReplaySource(replay, profile, speed=speed)
@@ -305,6 +310,8 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
         sinks.append(st.RecordSink(record))
     if out is not None:
         sinks.append(st.EstimateSink(out))
+    if matched is not None:
+        notify(f"filter: the profile's {_matched_summary(matched)}")
     if untuned:
         p = kf.params
         notify(f"no filter tuning given: the defaults q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g} "
@@ -322,9 +329,10 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
 @cli.command("export-c")
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
-@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d"]), default="all", show_default=True,
-              help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
-                   "(Tilt3DParams defaults); all: both.")
+@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d", "matched"]), default="all",
+              show_default=True, help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
+                   "(Tilt3DParams defaults); matched: the profile's model-matched filter ([matched]); all: "
+                   "each there is.")
 def export_c_cmd(out_dir, sensors, which, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
@@ -333,8 +341,15 @@ def export_c_cmd(out_dir, sensors, which, **options):
     from .export_c import export_c
     from .sensors import get_profile
 
+    matched = _matched_params(sensors, options, options.pop("two_state"))
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
-    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
+    if matched is not None and which in ("all", "matched"):
+        filters = filters + ("matched",) if which == "all" else filters
+    elif which == "matched":
+        _fail(f"--filter matched: '{sensors}' has no [matched] table (tune a log with `tiltfusion tune`, or "
+              f"drop --two-state)")
+    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
+                      matched_params=matched):
         click.echo(f"wrote {f}")
 
 
@@ -378,8 +393,58 @@ def _tune_summary(res) -> str:
             f"the 95 % bounds; {res.seconds:.2f} s")
 
 
-def _tune_before_filter(log: str, sensors: str, options: dict):
-    """`filter` with nothing to say how to filter: tune on (the start of) the log first."""
+def _matched_params(sensors: str, options: dict, two_state: bool):
+    """The profile's model-matched filter ([matched] table), unless --two-state or a 2-state
+    tuning (--q-angle, --q-drift, --r) is given."""
+    from .estimators.matched import MatchedParams
+    from .profile import load_matched_section
+
+    if two_state or any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
+            or Path(sensors).suffix.lower() != ".toml":
+        return None
+    table = load_matched_section(sensors)
+    if not table:
+        return None
+    try:
+        return MatchedParams(**table)
+    except ParameterError as e:
+        _fail(f"{sensors}: [matched]: {e}")
+
+
+def _matched_filter(p):
+    from .estimators.matched import MatchedFilter
+
+    return MatchedFilter(p)
+
+
+def _matched_summary(p) -> str:
+    parts = [f"model-matched filter: q_angle={p.q_angle:.4g}, q_drift={p.q_drift:.4g}, incl_var={p.incl_var:.4g}, "
+             f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"]
+    if math.isfinite(p.gyro_range_dps):
+        parts.append(f"gyro clips at {p.gyro_range_dps:.4g} deg/s")
+    if p.lever_arm_m > 0:
+        parts.append(f"lever arm {p.lever_arm_m:.3g} m")
+    if math.isfinite(p.robust_k):
+        parts.append(f"Huber k={p.robust_k:g}")
+    if p.held_readings:
+        parts.append("held readings")
+    return ", ".join(parts)
+
+
+def _choose_matched(data, res, prof, two_state: bool):
+    """After tuning: the model-matched filter where the 2-state one costs more than 5 % in
+    expected angle MSE (tiltfusion.matched_fit.choose), with the ratio and the fit's notes."""
+    from .matched_fit import MATCHED_GAIN, choose
+
+    fit, ratio = choose(res, data.t, data.gyro, data.incl, prof.sensors.gyro.range_dps)
+    if fit is None:
+        return None, ratio, []
+    return (fit.params if ratio > MATCHED_GAIN and not two_state else None), ratio, fit.notes
+
+
+def _tune_before_filter(log: str, sensors: str, options: dict, two_state: bool = False):
+    """`filter` with nothing to say how to filter: tune on (the start of) the log first;
+    returns the 2-state parameters and the model-matched filter's (None: not used)."""
     from .profile import read_profile, tuning_inputs
     from .tuning import TuningError, tune
 
@@ -391,30 +456,44 @@ def _tune_before_filter(log: str, sensors: str, options: dict):
     except TuningError as e:
         _echo_err(f"warning: cannot tune on {span} ({e}); filtered with the defaults (give --q-angle, "
                   f"--q-drift, --r or a tuned profile)")
-        return _filter_params(None, options)
+        return _filter_params(None, options), None
     _echo_err(f"no filter tuning given (no [filter] table, --q-angle, --q-drift or --r): tuned on {span}: "
               f"{_tune_summary(res)} (--no-tune uses the defaults)")
     fixed = {k: v for k, v in options.items() if v is not None and k not in ("q_angle", "q_drift", "r")}
     try:
-        return res.params.replace(**fixed)
+        params = res.params.replace(**fixed)
     except ParameterError as e:
         _fail(str(e))
+    matched, ratio, notes = (None, math.nan, []) if fixed else _choose_matched(data, res, prof, two_state)
+    for n in notes:
+        _echo_err(f"note: {n}")
+    if matched is not None:
+        _echo_err(f"using the model-matched filter: the 2-state filter's expected angle MSE is {ratio:.3g}x its "
+                  f"own under the identified model (> 1.05; --two-state forces the 2-state filter)")
+    elif math.isfinite(ratio) and ratio > 1.05:
+        _echo_err(f"note: the model-matched filter would cut the expected angle MSE by {ratio:.3g}x (--two-state given)")
+    return params, matched
 
 
-def _smooth_log(log: str, out: str, profile, params, plot: str | None) -> None:
-    """`filter --smooth`: the whole log through the RTS smoother."""
+def _smooth_log(log: str, out: str, profile, params, plot: str | None, matched=None) -> None:
+    """`filter --smooth`: the whole log through the RTS smoother (of the model-matched
+    filter's model where it is used)."""
     from .logio import write_csv
     from .smoothing import smooth
 
     data, report, _ = _read_window(log, profile, None)
-    est = smooth(params, data.t, data.gyro, data.incl)
+    if matched is not None:
+        est = _matched_filter(matched).smooth(data.t, data.gyro, data.incl)
+    else:
+        est = smooth(params, data.t, data.gyro, data.incl)
     write_csv(out, {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
                     "angle_std": est.angle_std, "drift_std": est.drift_std},
               ("t", "angle", "rate", "drift", "angle_std", "drift_std"))
     for w in report.warnings():
         _echo_err(f"warning: {w}")
-    _echo_err(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; q_angle={params.q_angle:g}, "
-              f"q_drift={params.q_drift:g}, r={params.r:g})")
+    what = _matched_summary(matched) if matched is not None else \
+        f"q_angle={params.q_angle:g}, q_drift={params.q_drift:g}, r={params.r:g}"
+    _echo_err(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; {what})")
     click.echo(f"wrote {out}")
     if plot:
         from .plots import plot_estimates

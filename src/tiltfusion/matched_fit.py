@@ -36,7 +36,7 @@ import numpy as np
 from .estimators.matched import MatchedFilter, MatchedParams, looks_held
 from .tuning import SETTLE_S
 
-__all__ = ["MatchedFit", "fit_matched", "clip_range", "compare", "ROBUST_K", "MATCHED_GAIN"]
+__all__ = ["MatchedFit", "fit_matched", "clip_range", "compare", "choose", "ROBUST_K", "MATCHED_GAIN"]
 
 #: the Huber threshold of the robust update [innovation sigmas]
 ROBUST_K = 2.0
@@ -189,3 +189,55 @@ def compare(fit: MatchedFit, t, gyro, incl, two_state) -> tuple[float, float]:
     m = MatchedFilter(fit.params).run(t, gyro, z).angle
     k = TiltKalman(two_state).run(t, gyro, np.asarray(incl, dtype=float)).angle
     return (float(np.mean((m - sm.angle)[keep] ** 2)) + floor, float(np.mean((k - sm.angle)[keep] ** 2)) + floor)
+
+
+def choose(res, t, gyro, incl, gyro_range_dps: float | None = None) -> tuple[MatchedFit | None, float]:
+    """After :func:`tiltfusion.tuning.tune` (``res``): the model-matched filter's fit and
+    the ratio of the 2-state filter's expected angle MSE to the matched filter's. The
+    ratio is the tuner's own (``res.cost_ratio``, exact propagation under the identified
+    model) where the fit found nothing beyond that model, else :func:`compare`'s. The
+    caller uses the matched filter where the ratio exceeds :data:`MATCHED_GAIN`."""
+    if res.identified is None:
+        return None, math.nan
+    fit = fit_matched(t, gyro, incl, res.identified.model, gyro_range_dps, res.params.drift0_dps)
+    ratio = getattr(res, "cost_ratio", math.nan)
+    if fit.extended or not math.isfinite(ratio):
+        m_mse, k_mse = compare(fit, t, gyro, incl, res.params)
+        ratio = k_mse / m_mse
+    return fit, ratio
+
+
+@dataclass
+class AutoFilter:
+    """What `tiltfusion filter` runs on a log with nothing given: the tuning result, the
+    model-matched fit and ratio, and the filter chosen (``matched`` None: the 2-state)."""
+
+    tune: object
+    fit: MatchedFit | None
+    ratio: float
+    matched: MatchedParams | None
+
+    def estimator(self):
+        from .estimators import TiltKalman
+
+        return TiltKalman(self.tune.params) if self.matched is None else MatchedFilter(self.matched)
+
+    def run(self, t, gyro, incl):
+        return self.estimator().run(t, gyro, incl)
+
+    def smooth(self, t, gyro, incl):
+        from .smoothing import smooth
+
+        if self.matched is None:
+            return smooth(self.tune.params, t, gyro, incl)
+        return MatchedFilter(self.matched).smooth(t, gyro, incl)
+
+
+def auto_filter(t, gyro, incl, gyro_range_dps: float | None = None, two_state: bool = False, **tune_kw) -> AutoFilter:
+    """Tune on a log and choose the filter as `tiltfusion filter` does (no profile)."""
+    from .tuning import tune
+
+    res = tune(t, gyro, incl, **tune_kw)
+    fit, ratio = choose(res, t, gyro, incl, gyro_range_dps)
+    use = fit is not None and ratio > MATCHED_GAIN and not two_state
+    return AutoFilter(res, fit, ratio, fit.params if use else None)

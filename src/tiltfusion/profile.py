@@ -3,6 +3,8 @@
     [profile]       name, source (preset, calibrated, tuned, file), created (date)
     [gyro], [inclinometer], [adc]   the sensor models (tiltfusion.sensors)
     [filter]        KalmanParams fields, read by every command that filters
+    [matched]       MatchedParams fields: the model-matched filter (estimators/matched.py),
+                    used instead of [filter] where present (unless --two-state)
     [calibration]   provenance of the calibrated values: log, date, still part, and one
                     table per value: value, unit, std (1 sigma), source = "calibrated"
     [tuning]        provenance of [filter]: log, date, method, window, NIS, and one table
@@ -27,7 +29,7 @@ from typing import Any
 from .errors import InputError
 from .sensors import PRESETS, SensorProfile, get_profile, save_profile
 
-__all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "calibration_table",
+__all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "load_matched_section", "calibration_table",
            "tuning_table", "filter_table", "tuning_inputs"]
 
 
@@ -39,6 +41,7 @@ class Profile:
     filter: dict[str, Any] = field(default_factory=dict)
     calibration: dict[str, Any] = field(default_factory=dict)
     tuning: dict[str, Any] = field(default_factory=dict)
+    matched: dict[str, Any] = field(default_factory=dict)
 
 
 def load_filter_section(path: str) -> dict:
@@ -56,6 +59,28 @@ def load_filter_section(path: str) -> dict:
         if key != "gyro_timing" and (isinstance(value, bool) or not isinstance(value, (int, float))):
             raise InputError(path, f"[filter] {key} = {value!r} is not a number")
     return dict(section)
+
+
+def load_matched_section(path: str) -> dict:
+    """The [matched] table of a profile (MatchedParams field names and values), {} if none."""
+    from .estimators.matched import MatchedParams
+
+    section = _read_toml(path).get("matched", {})
+    if not isinstance(section, dict):
+        raise InputError(path, "[matched] must be a table")
+    known = {f.name for f in dataclasses.fields(MatchedParams)}
+    flags = ("sine_law", "held_readings")
+    for key, value in section.items():
+        if key not in known:
+            raise InputError(path, f"unknown key '{key}' in [matched] (known: {', '.join(sorted(known))})")
+        if (key in flags) != isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(path, f"[matched] {key} = {value!r} is not {'true or false' if key in flags else 'a number'}")
+    return dict(section)
+
+
+def matched_table(params) -> dict[str, Any]:
+    """MatchedParams as a [matched] table (inf is valid TOML)."""
+    return {k: (v if isinstance(v, bool) else float(v)) for k, v in params.to_dict().items()}
 
 
 def _read_toml(path: str | Path) -> dict:
@@ -80,13 +105,14 @@ def read_profile(name_or_path: str | Path) -> Profile:
         tables[name] = data.get(name, {})
         if not isinstance(tables[name], dict):
             raise InputError(key, f"[{name}] must be a table")
-    return Profile(sensors, load_filter_section(key), tables["calibration"], tables["tuning"])
+    return Profile(sensors, load_filter_section(key), tables["calibration"], tables["tuning"],
+                   load_matched_section(key))
 
 
 def write_profile(profile: Profile, path: str | Path) -> None:
     """Write the profile as TOML, whole or not at all."""
     extra = {k: v for k, v in (("filter", profile.filter), ("calibration", profile.calibration),
-                                ("tuning", profile.tuning)) if v}
+                                ("tuning", profile.tuning), ("matched", profile.matched)) if v}
     save_profile(profile.sensors, path, extra=extra)
 
 
