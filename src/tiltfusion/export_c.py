@@ -11,7 +11,8 @@ tuned values and the sensor profile are filled in with :class:`string.Template`
     OUT/library.properties          makes OUT an Arduino library
     OUT/examples/tiltfusion_tilt/tiltfusion_tilt.ino       the Arduino example (analog sensors)
     OUT/examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino   the Arduino example (MPU-6050)
-    OUT/extras/tf_log_filter.c, tf_log_filter3d.c          run a filter on a log on the PC
+    OUT/tf_matched.h, tf_matched.c  the model-matched filter (a profile's [matched] table)
+    OUT/extras/tf_log_filter.c, tf_log_filter3d.c, tf_log_matched.c   run a filter on a log on the PC
 
 Each exportable filter is a :class:`CFilter` in ``FILTERS``: its templates and the
 function turning its parameters into C. The 3-D filter's step is not a port: it is
@@ -34,6 +35,7 @@ from typing import Any, Callable
 
 from .errors import ParameterError
 from .estimators import KalmanParams, Tilt3DParams
+from .estimators.matched import MatchedParams
 from .logio import atomic_write
 from .sensors import SensorProfile
 
@@ -219,6 +221,46 @@ _TILT3D_FIELD_DOCS = {
 }
 
 
+def _matched_step_c():
+    """The C of MatchedFilter's step: its source text (``matched._step``) translated."""
+    from .c_codegen import to_c
+    from .estimators import matched as m
+
+    return to_c(m._step(""), names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D", "HNM": "TFM_HNM"},
+                functions={"sqrt": "sqrtf", "sin": "sinf", "cos": "cosf", "exp": "expf", "atan2": "atan2f"},
+                keep=set(m._STATE) | {"y", "s"}, external=set(m._STATE) | set(m._CONSTS) | {"gyro", "incl", "dt"})
+
+
+def _matched_values(p, profile: SensorProfile) -> dict[str, str]:
+    from .estimators import matched as m
+
+    consts = p.constants()
+    step = _matched_step_c()
+    init = p.initial_state()
+    extras = [f"q_angle {p.q_angle:.4g} deg^2/s, q_drift {p.q_drift:.4g} (deg/s)^2/s, incl_var {p.incl_var:.4g} deg^2, "
+              f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"]
+    if math.isfinite(p.gyro_range_dps):
+        extras.append(f"gyro clips at {p.gyro_range_dps:g} deg/s")
+    if p.lever_arm_m > 0:
+        extras.append(f"lever arm {p.lever_arm_m:.3g} m")
+    if math.isfinite(p.robust_k):
+        extras.append(f"Huber k = {p.robust_k:g}")
+    if p.held_readings:
+        extras.append("held readings")
+    return {
+        "model": "Model: " + "; ".join(extras) + ".",
+        "const_macros": "\n".join(f"#define TF_MATCHED_{n.upper():<8} {_c_value(v) if math.isfinite(v) else 'INFINITY'}"
+                                   for n, v in zip(m._CONSTS, consts)),
+        "state_fields": "\n".join(f"    float {n};" for n in m._STATE),
+        "init_state": "\n".join(f"    f->{n} = {'NAN' if v != v else _c_value(float(v))};" for n, v in zip(m._STATE, init)),
+        "load": "\n".join([f"    float {n} = f->{n};" for n in m._STATE]
+                          + [f"    const float {n} = TF_MATCHED_{n.upper()};" for n in m._CONSTS]),
+        "store": "\n".join(f"    f->{n} = {n};" for n in m._STATE),
+        "locals": step.declarations(), "step": step.body,
+        "d2r": c_float(math.pi / 180.0), "r2d": c_float(180.0 / math.pi), "hnm": c_float(m.HALF_NORMAL_MEAN),
+    }
+
+
 FILTERS: dict[str, CFilter] = {
     "tilt": CFilter("tilt", (("tf_tilt.h", "tf_tilt.h"), ("tf_tilt.c", "tf_tilt.c"),
                              ("tf_log_filter.c", "extras/tf_log_filter.c"),
@@ -228,6 +270,9 @@ FILTERS: dict[str, CFilter] = {
                                  ("tf_log_filter3d.c", "extras/tf_log_filter3d.c"),
                                  ("tiltfusion_tilt3d.ino", "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino")),
                       _tilt3d_values, Tilt3DParams),
+    "matched": CFilter("matched", (("tf_matched.h", "tf_matched.h"), ("tf_matched.c", "tf_matched.c"),
+                                   ("tf_log_matched.c", "extras/tf_log_matched.c")),
+                       _matched_values, MatchedParams),
 }
 COMMON_FILES = (("tf_frame.h", "tf_frame.h"), ("tf_frame.c", "tf_frame.c"),
                 ("library.properties", "library.properties"))
@@ -239,10 +284,11 @@ def _template(name: str) -> Template:
 
 def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorProfile,
              source: str | None = None, date: str | None = None, filters: tuple[str, ...] = ("tilt",),
-             tilt3d_params: Tilt3DParams | None = None) -> list[str]:
+             tilt3d_params: Tilt3DParams | None = None, matched_params: MatchedParams | None = None) -> list[str]:
     """Write the C export of the ``filters`` (names in :data:`FILTERS`) into ``out_dir``:
     the single-axis filter with ``params`` (its sketch with ``profile``'s sensors), the 3-D
-    tilt filter with ``tilt3d_params`` (default: ``Tilt3DParams()``); returns the files
+    tilt filter with ``tilt3d_params`` (default: ``Tilt3DParams()``), the model-matched
+    filter with ``matched_params`` (``"matched"``: required); returns the files
     written. Only these files are touched, each written whole or not at all. ``source``
     names where the values came from (default: the profile), for the files' headers."""
     from . import __version__
@@ -258,7 +304,7 @@ def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorPr
               "source": source or f"profile '{profile.name}'"}
     common["source_3d"] = ("the Tilt3DParams defaults" if tilt3d_params is None else
                            source or "Tilt3DParams given to export_c")
-    given = {"tilt": params, "tilt3d": tilt3d_params or Tilt3DParams()}
+    given = {"tilt": params, "tilt3d": tilt3d_params or Tilt3DParams(), "matched": matched_params}
     jobs = [(tpl, rel, common) for tpl, rel in COMMON_FILES]
     for name in dict.fromkeys(filters):
         flt = FILTERS[name]
