@@ -63,15 +63,29 @@ def simulate(scenario, out, seed, sensors, duration):
     """Simulate SCENARIO (static, dynamic, balance) and write it as a log, with the
     truth in the extra columns true_angle, true_rate, true_drift; or `imu`: a 6-axis IMU
     turning freely at 100 Hz (t, gx, gy, gz, ax, ay, az, with true_pitch, true_roll,
-    true_up_*, true_bias_*), for `filter --tilt2d` and `--axis`."""
+    true_up_*, true_bias_*), for `filter --tilt2d` and `--axis`; or `pendulum` / `drive`:
+    an accelerometer's tilt on a swinging body / a driving robot (t, gyro, incl and the
+    truth; docs/tuning.md)."""
     from .logio import write_csv
     from .scenarios import simulate as sim
     from .sensors import get_profile
 
     from .scenarios import SCENARIOS
 
-    if scenario not in SCENARIOS and scenario != "imu":
-        _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu)")
+    from .sim_pendulum import BODY_SCENARIOS
+
+    if scenario not in SCENARIOS and scenario != "imu" and scenario not in BODY_SCENARIOS:
+        _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu, {', '.join(BODY_SCENARIOS)})")
+    if scenario in BODY_SCENARIOS:
+        try:
+            body = BODY_SCENARIOS[scenario](60.0 if duration is None else duration, seed=seed)
+        except ParameterError as e:
+            _fail(str(e))
+        write_csv(out, body.as_columns())
+        _echo_err(f"simulated '{scenario}' ({len(body)} samples at 100 Hz, accelerometer tilt at 25 Hz held, "
+                  f"+-500 deg/s gyro, seed {seed})")
+        click.echo(f"wrote {out}")
+        return
     if scenario == "imu":
         from .imu_sim import simulate_imu
 
@@ -569,7 +583,7 @@ def calibrate(log, out, sensors, plot):
 def tune(log, out, sensors, truth, drift, window_s, plot):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth)."""
-    from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
+    from .profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
 
     base = read_profile(sensors)
@@ -581,6 +595,8 @@ def tune(log, out, sensors, truth, drift, window_s, plot):
     elif drift is not None:
         inputs["drift"] = drift
     res = run_tune(data.t, data.gyro, data.incl, truth=data.extra[truth] if truth else None, **inputs)
+    matched, ratio, notes = (None, math.nan, []) if truth else _choose_matched(data, res, base, False)
+    base.matched = matched_table(matched) if matched is not None else {}
     base.filter = filter_table(res.params)
     base.tuning = tuning_table(res, log)
     base.sensors = dataclasses.replace(base.sensors, source="tuned" if base.sensors.source == "preset"
@@ -592,6 +608,11 @@ def tune(log, out, sensors, truth, drift, window_s, plot):
                f"{', the first ' + format(window_s, 'g') + ' s' if cut else ''}) by "
                f"{'minimum RMSE against ' + repr(truth) if truth else 'the innovation likelihood'}")
     click.echo(f"filter: {_tune_summary(res)}")
+    for n in notes:
+        click.echo(f"  {n}")
+    if matched is not None:
+        click.echo(f"model-matched filter ([matched], used by filter, stream and export-c; --two-state: the above): "
+                   f"{_matched_summary(matched)}; the 2-state filter's expected angle MSE is {ratio:.3g}x its own")
     if res.identified is not None:
         for k, e in res.identified.estimates.items():
             ci = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else \
