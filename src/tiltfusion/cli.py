@@ -446,14 +446,14 @@ def _matched_summary(p) -> str:
 
 
 def _choose_matched(data, res, prof, two_state: bool):
-    """After tuning: the model-matched filter where the 2-state one costs more than 5 % in
-    expected angle MSE (tiltfusion.matched_fit.choose), with the ratio and the fit's notes."""
-    from .matched_fit import MATCHED_GAIN, choose
+    """After tuning: the model-matched filter where it wins (tiltfusion.matched_fit.choose),
+    with the ratio of expected angle MSEs, the reason and the fit's notes."""
+    from .matched_fit import choose
 
-    fit, ratio = choose(res, data.t, data.gyro, data.incl, prof.sensors.gyro.range_dps)
+    fit, ratio, why = choose(res, data.t, data.gyro, data.incl, prof.sensors.gyro.range_dps)
     if fit is None:
-        return None, ratio, []
-    return (fit.params if ratio > MATCHED_GAIN and not two_state else None), ratio, fit.notes
+        return None, ratio, "", []
+    return (fit.params if why and not two_state else None), ratio, why, fit.notes
 
 
 def _tune_before_filter(log: str, sensors: str, options: dict, two_state: bool = False):
@@ -478,14 +478,13 @@ def _tune_before_filter(log: str, sensors: str, options: dict, two_state: bool =
         params = res.params.replace(**fixed)
     except ParameterError as e:
         _fail(str(e))
-    matched, ratio, notes = (None, math.nan, []) if fixed else _choose_matched(data, res, prof, two_state)
+    matched, ratio, why, notes = (None, math.nan, "", []) if fixed else _choose_matched(data, res, prof, two_state)
     for n in notes:
         _echo_err(f"note: {n}")
     if matched is not None:
-        _echo_err(f"using the model-matched filter: the 2-state filter's expected angle MSE is {ratio:.3g}x its "
-                  f"own under the identified model (> 1.05; --two-state forces the 2-state filter)")
-    elif math.isfinite(ratio) and ratio > 1.05:
-        _echo_err(f"note: the model-matched filter would cut the expected angle MSE by {ratio:.3g}x (--two-state given)")
+        _echo_err(f"using the model-matched filter: {why} (--two-state forces the 2-state filter)")
+    elif why:
+        _echo_err(f"note: the model-matched filter would be better: {why} (--two-state given)")
     return params, matched
 
 
@@ -595,7 +594,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot):
     elif drift is not None:
         inputs["drift"] = drift
     res = run_tune(data.t, data.gyro, data.incl, truth=data.extra[truth] if truth else None, **inputs)
-    matched, ratio, notes = (None, math.nan, []) if truth else _choose_matched(data, res, base, False)
+    matched, ratio, why, notes = (None, math.nan, "", []) if truth else _choose_matched(data, res, base, False)
     base.matched = matched_table(matched) if matched is not None else {}
     base.filter = filter_table(res.params)
     base.tuning = tuning_table(res, log)
@@ -612,7 +611,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot):
         click.echo(f"  {n}")
     if matched is not None:
         click.echo(f"model-matched filter ([matched], used by filter, stream and export-c; --two-state: the above): "
-                   f"{_matched_summary(matched)}; the 2-state filter's expected angle MSE is {ratio:.3g}x its own")
+                   f"{_matched_summary(matched)}; {why}")
     if res.identified is not None:
         for k, e in res.identified.estimates.items():
             ci = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else \

@@ -36,7 +36,8 @@ import numpy as np
 from .estimators.matched import MatchedFilter, MatchedParams, looks_held
 from .tuning import SETTLE_S
 
-__all__ = ["MatchedFit", "fit_matched", "clip_range", "compare", "choose", "ROBUST_K", "MATCHED_GAIN"]
+__all__ = ["MatchedFit", "AutoFilter", "fit_matched", "clip_range", "compare", "choose", "auto_filter", "ROBUST_K",
+           "MATCHED_GAIN", "NIS_BAND"]
 
 #: the Huber threshold of the robust update [innovation sigmas]
 ROBUST_K = 2.0
@@ -191,20 +192,39 @@ def compare(fit: MatchedFit, t, gyro, incl, two_state) -> tuple[float, float]:
     return (float(np.mean((m - sm.angle)[keep] ** 2)) + floor, float(np.mean((k - sm.angle)[keep] ** 2)) + floor)
 
 
-def choose(res, t, gyro, incl, gyro_range_dps: float | None = None) -> tuple[MatchedFit | None, float]:
-    """After :func:`tiltfusion.tuning.tune` (``res``): the model-matched filter's fit and
-    the ratio of the 2-state filter's expected angle MSE to the matched filter's. The
-    ratio is the tuner's own (``res.cost_ratio``, exact propagation under the identified
-    model) where the fit found nothing beyond that model, else :func:`compare`'s. The
-    caller uses the matched filter where the ratio exceeds :data:`MATCHED_GAIN`."""
+#: the NIS mean of a consistent filter lies in this band (on a log of a minute or more)
+NIS_BAND = (0.8, 1.25)
+
+
+def choose(res, t, gyro, incl, gyro_range_dps: float | None = None) -> tuple[MatchedFit | None, float, str]:
+    """After :func:`tiltfusion.tuning.tune` (``res``): the model-matched filter's fit, the
+    ratio of the 2-state filter's expected angle MSE to the matched filter's, and why to
+    use the matched one ("" if not). The ratio is the tuner's own (``res.cost_ratio``,
+    exact propagation under the identified model) where the fit found nothing beyond
+    that model, else :func:`compare`'s. The matched filter is used where the ratio
+    exceeds :data:`MATCHED_GAIN`, or where the 2-state filter's NIS mean is outside
+    :data:`NIS_BAND` and the matched filter's inside (correlated noise makes the 2-state
+    filter's innovations inconsistent however its scale is set)."""
     if res.identified is None:
-        return None, math.nan
+        return None, math.nan, ""
     fit = fit_matched(t, gyro, incl, res.identified.model, gyro_range_dps, res.params.drift0_dps)
     ratio = getattr(res, "cost_ratio", math.nan)
     if fit.extended or not math.isfinite(ratio):
         m_mse, k_mse = compare(fit, t, gyro, incl, res.params)
         ratio = k_mse / m_mse
-    return fit, ratio
+    if ratio > MATCHED_GAIN:
+        return fit, ratio, f"the 2-state filter's expected angle MSE is {ratio:.3g}x the matched filter's (> {MATCHED_GAIN:g})"
+    lo, hi = NIS_BAND
+    nis2 = res.filter_consistency.mean
+    if not lo <= nis2 <= hi and ratio >= 1.0:
+        t = np.asarray(t, dtype=float)
+        e = MatchedFilter(fit.params).run(t, gyro, incl)
+        ok = np.isfinite(e.innovation) & (t >= t[0] + SETTLE_S)
+        nism = float(np.mean(e.innovation[ok] ** 2 / e.innovation_var[ok]))
+        if lo <= nism <= hi:
+            return fit, ratio, (f"the 2-state filter's NIS mean is {nis2:.3g}, outside [{lo:g}, {hi:g}] (the matched "
+                                f"filter's: {nism:.3g}; expected angle MSE {ratio:.3g}x)")
+    return fit, ratio, ""
 
 
 @dataclass
@@ -216,6 +236,7 @@ class AutoFilter:
     fit: MatchedFit | None
     ratio: float
     matched: MatchedParams | None
+    why: str = ""
 
     def estimator(self):
         from .estimators import TiltKalman
@@ -238,6 +259,6 @@ def auto_filter(t, gyro, incl, gyro_range_dps: float | None = None, two_state: b
     from .tuning import tune
 
     res = tune(t, gyro, incl, **tune_kw)
-    fit, ratio = choose(res, t, gyro, incl, gyro_range_dps)
-    use = fit is not None and ratio > MATCHED_GAIN and not two_state
-    return AutoFilter(res, fit, ratio, fit.params if use else None)
+    fit, ratio, why = choose(res, t, gyro, incl, gyro_range_dps)
+    use = bool(why) and not two_state
+    return AutoFilter(res, fit, ratio, fit.params if use else None, why)
