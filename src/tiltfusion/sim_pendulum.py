@@ -128,12 +128,15 @@ def _sensors(name: str, seed: int, t: np.ndarray, angle: np.ndarray, fx: np.ndar
 
 
 def simulate_pendulum(duration_s: float = 60.0, seed: int = 0, lever_arm_m: float = 0.3,
-                      sensors: MotionSensors = MotionSensors()) -> BodyLog:
-    """The pendulum scenario (module doc): an IMU ``lever_arm_m`` [m] below the pivot."""
+                      sensors: MotionSensors = MotionSensors(), length_m: float = 0.4) -> BodyLog:
+    """The pendulum scenario (module doc): an IMU ``lever_arm_m`` [m] below the pivot of a
+    body that swings near the frequency of a ``length_m`` [m] pendulum."""
     _check(duration_s, lever_arm_m)
+    if not (math.isfinite(length_m) and 0.05 <= length_m <= 10.0):
+        raise ParameterError(f"length_m must be 0.05..10 m, got {length_m!r}")
     rng = np.random.default_rng(seed)
     t = np.arange(int(round(duration_s * _FINE_HZ))) / _FINE_HZ
-    freq = math.sqrt(_G / (lever_arm_m * 1.3)) / (2 * math.pi)  # a physical pendulum's frequency
+    freq = math.sqrt(_G / length_m) / (2 * math.pi)  # the swing's frequency
     angle = _bursts(t, rng, duration_s, (15.0, 60.0), (0.8 * freq, 1.2 * freq), (4.0, 9.0), (2.0, 5.0))
     angle += 3.0 * np.sin(2 * math.pi * 0.03 * t + rng.uniform(0, 6.3))  # where it hangs drifts a little
     dtf = 1.0 / _FINE_HZ
