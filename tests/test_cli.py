@@ -70,7 +70,7 @@ def test_filter_from_voltages_and_plot(dyn_log, tmp_path):
     volts = tmp_path / "volts.csv"
     write_csv(volts, {"t": data[:, 0], "gyro_v": data[:, header.index("gyro_v")],
                       "incl_v": data[:, header.index("incl_v")]})
-    res = run("filter", volts, "--out", tmp_path / "e.csv", "--plot", tmp_path / "e.png")
+    res = run("filter", volts, "--out", tmp_path / "e.csv", "--plot", tmp_path / "e.png", "--sensors", "paper")
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "e.png").read_bytes()[:4] == b"\x89PNG"
     _, est = read_csv(tmp_path / "e.csv")
@@ -106,7 +106,8 @@ def test_filter_repairs_missing_incl(tmp_path):
     ("", ["log.csv", "empty file"]),
     ("t,gyro,incl\n0,1,0\n0,1,0\n", ["log.csv:3", "'t'", "repeats"]),
     ("t,gyro,incl\n0,1,0\n-1,1,0\n", ["log.csv:3", "'t'", "backwards"]),
-    ("t,gyro,incl\n0,500,0\n", ["log.csv:2", "gyro", "range"]),
+    ("t,gyro,incl\n0,20000,0\n", ["log.csv:2", "gyro", "range"]),  # generic: beyond physical plausibility
+    ("t,gyro_v,incl\n0,2.5,0\n", ["log.csv:1", "gyro_v", "volts", "profile"]),
 ])
 def test_filter_bad_input_one_line_no_output(tmp_path, text, words):
     p = tmp_path / "log.csv"

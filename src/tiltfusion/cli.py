@@ -28,6 +28,18 @@ def _echo_err(msg: str) -> None:
     click.echo(msg, err=True)
 
 
+def _ranges_seen(profile, gyro, incl) -> None:
+    """With the generic profile nothing is refused for range: say what the log holds."""
+    import numpy as np
+
+    if profile.name != "generic" or not len(gyro):
+        return
+    ok = np.isfinite(incl)
+    inc = f"{np.min(incl[ok]):.4g} .. {np.max(incl[ok]):.4g} deg" if ok.any() else "no readings"
+    _echo_err(f"note: sensors 'generic' (no --sensors): the log's gyro spans {np.min(gyro):.4g} .. "
+              f"{np.max(gyro):.4g} deg/s, its inclinometer {inc}; name the sensors for range checks")
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="tiltfusion")
 def cli():
@@ -143,10 +155,11 @@ _IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fix
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
               help="Estimates to write (CSV: t,angle,rate,drift,angle_std,drift_std).")
-@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True,
+@click.option("--sensors", "--profile", "sensors", default="generic", show_default=True,
               metavar="PRESET|PROFILE.toml",
               help="Sensor profile: converts gyro_v/incl_v columns, sets the range checks; a TOML "
-                   "profile's [filter] table sets the filter parameters.")
+                   "profile's [filter] table sets the filter parameters (generic: unknown sensors, "
+                   "a linear inclinometer, the log decides the rest).")
 @click.option("--q-angle", type=float, callback=_positive, help="Angle process noise density [deg^2/s].")
 @click.option("--q-drift", type=float, callback=_positive, help="Drift process noise density [(deg/s)^2/s].")
 @click.option("--r", "r", type=float, callback=_positive, help="Inclinometer noise variance [deg^2].")
@@ -200,16 +213,22 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     report = LogReport(file=log)
     keep = [] if plot else None
     cols = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
+    seen = [math.inf, -math.inf, math.inf, -math.inf]
     with atomic_write(out) as f:
         writer = CsvWriter(f, cols)
         for chunk in read_log_chunks(log, profile, chunk_rows=chunk_rows, report=report):
             est = kf.run(chunk.t, chunk.gyro, chunk.incl)
+            seen[0], seen[1] = min(seen[0], float(np.min(chunk.gyro))), max(seen[1], float(np.max(chunk.gyro)))
+            if np.isfinite(chunk.incl).any():
+                seen[2] = min(seen[2], float(np.nanmin(chunk.incl)))
+                seen[3] = max(seen[3], float(np.nanmax(chunk.incl)))
             writer.write({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
                           "angle_std": est.angle_std, "drift_std": est.drift_std})
             if keep is not None:
                 keep.append((chunk, est))
     for w in report.warnings():
         _echo_err(f"warning: {w}")
+    _ranges_seen(profile, np.array(seen[:2]), np.array(seen[2:]))
     p = params
     model = "random-walk drift" if math.isinf(p.drift_T_s) else f"first-order drift T={p.drift_T_s:g} s"
     _echo_err(f"filtered {report.rows} rows ({report.columns[1]}, {report.columns[2]}; sensors "
@@ -233,8 +252,16 @@ _FILTER_OPTION_NAMES = ("sensors", "q_angle", "q_drift", "r", "drift_T_s", "drif
 
 
 def _with_filter_options(cmd: click.Command) -> click.Command:
-    """Give ``cmd`` the --sensors/--profile and filter options of `tiltfusion filter`."""
-    cmd.params.extend(p for p in filter_cmd.params if p.name in _FILTER_OPTION_NAMES)
+    """Give ``cmd`` the --sensors/--profile and filter options of `tiltfusion filter`
+    (--sensors defaulting to `paper`, the preset of the firmware and the stream)."""
+    import copy
+
+    for p in filter_cmd.params:
+        if p.name in _FILTER_OPTION_NAMES:
+            if p.name == "sensors":
+                p = copy.copy(p)
+                p.default = "paper"
+            cmd.params.append(p)
     return cmd
 
 
@@ -373,9 +400,12 @@ def _tune_summary(res) -> str:
     p = res.params
     drift = "random-walk drift" if math.isinf(p.drift_T_s) else \
         f"drift T={p.drift_T_s:.4g} s, C1={p.drift_c1_dps:.4g}, C2={p.drift_c2_dps:.4g} deg/s"
+    expected = "" if res.expected is None else (
+        f"expected angle RMSE {math.sqrt(res.expected_mse_deg2):.3g} deg under the identified model "
+        f"({res.cost_ratio:.3g}x the model-matched filter's MSE), NEES {res.expected.nees:.3g}; ")
     return (f"q_angle={p.q_angle:.4g} deg^2/s, q_drift={p.q_drift:.4g} (deg/s)^2/s, r={p.r:.4g} deg^2, {drift}; "
-            f"NIS mean {res.filter_consistency.mean:.3g}, {100 * res.filter_consistency.inside_95:.0f} % inside "
-            f"the 95 % bounds; {res.seconds:.2f} s")
+            f"{expected}NIS mean {res.filter_consistency.mean:.3g}, {100 * res.filter_consistency.inside_95:.0f} % "
+            f"inside the 95 % bounds; {res.seconds:.2f} s")
 
 
 def _tune_before_filter(log: str, sensors: str, options: dict):
@@ -388,6 +418,8 @@ def _tune_before_filter(log: str, sensors: str, options: dict):
     span = f"the first {AUTO_TUNE_WINDOW_S:g} s of the log" if cut else "the log"
     try:
         res = tune(data.t, data.gyro, data.incl, **tuning_inputs(prof))
+        for w in res.warnings:
+            _echo_err(f"warning: {w}")
     except TuningError as e:
         _echo_err(f"warning: cannot tune on {span} ({e}); filtered with the defaults (give --q-angle, "
                   f"--q-drift, --r or a tuned profile)")
@@ -413,6 +445,7 @@ def _smooth_log(log: str, out: str, profile, params, plot: str | None) -> None:
               ("t", "angle", "rate", "drift", "angle_std", "drift_std"))
     for w in report.warnings():
         _echo_err(f"warning: {w}")
+    _ranges_seen(profile, data.gyro, data.incl)
     _echo_err(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; q_angle={params.q_angle:g}, "
               f"q_drift={params.q_drift:g}, r={params.r:g})")
     click.echo(f"wrote {out}")
@@ -427,7 +460,7 @@ def _smooth_log(log: str, out: str, profile, params, plot: str | None) -> None:
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
               help="Profile to write (TOML): the sensors with the calibrated values and a [calibration] table.")
-@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True,
+@click.option("--sensors", "--profile", "sensors", default="generic", show_default=True,
               metavar="PRESET|PROFILE.toml", help="Profile to start from (its scales convert gyro_v/incl_v).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the Allan deviations with their fitted slopes and the drift fit to this PNG.")
@@ -442,6 +475,7 @@ def calibrate(log, out, sensors, plot):
     cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
     prof = Profile(apply_calibration(base.sensors, cal), calibration=calibration_table(cal, log))
     write_profile(prof, out)
+    _ranges_seen(base.sensors, data.gyro, data.incl)  # after the checks: an error stays one line
     for w in report.warnings() + cal.notes:
         _echo_err(f"note: {w}")
     if base.filter:
@@ -476,8 +510,9 @@ def calibrate(log, out, sensors, plot):
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
               help="Profile to write (TOML): the sensors, [filter] and a [tuning] table (may be --profile's file).")
-@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True,
-              metavar="PRESET|PROFILE.toml", help="Profile to start from; a calibrated one gives the drift model.")
+@click.option("--sensors", "--profile", "sensors", default="generic", show_default=True,
+              metavar="PRESET|PROFILE.toml", help="Profile to start from; a calibrated one gives the drift model "
+              "(generic: unknown sensors; the log decides sine law, lag and correlated noise).")
 @click.option("--truth", "truth", default=None, metavar="COLUMN",
               help="Tune for minimum angle RMSE against this column of reference angles [deg] (motion capture).")
 @click.option("--drift", "drift", type=click.Choice(["auto", "fit", "random-walk", "profile"]), default=None,
@@ -507,11 +542,14 @@ def tune(log, out, sensors, truth, drift, window_s, plot):
     base.sensors = dataclasses.replace(base.sensors, source="tuned" if base.sensors.source == "preset"
                                        else base.sensors.source)
     write_profile(base, out)
+    _ranges_seen(base.sensors, data.gyro, data.incl)
     for w in report.warnings() + res.notes:
         _echo_err(f"note: {w}")
+    for w in res.warnings:
+        _echo_err(f"warning: {w}")
     click.echo(f"tuned on {data.t[-1] - data.t[0]:.4g} s ({len(data.t)} rows"
                f"{', the first ' + format(window_s, 'g') + ' s' if cut else ''}) by "
-               f"{'minimum RMSE against ' + repr(truth) if truth else 'the innovation likelihood'}")
+               f"{'minimum RMSE against ' + repr(truth) if truth else 'the identified model: likelihood, then expected error'}")
     click.echo(f"filter: {_tune_summary(res)}")
     if res.identified is not None:
         for k, e in res.identified.estimates.items():

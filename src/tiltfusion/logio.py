@@ -202,6 +202,10 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
             if name not in header:
                 raise InputError(file, f"missing column '{name}'", row=1)
             xi.append((name, header.index(name)))
+        for name in (gname, iname):
+            if name.endswith("_v") and profile.name == "generic":  # no scale to convert volts honestly
+                raise InputError(file, f"column '{name}' is in volts and the generic profile has no scale "
+                                 f"for it: name the sensors' profile (a preset or a .toml file)", row=1, column=name)
         g, inc = profile.gyro, profile.inclinometer
         g_lo, g_hi, g_unit, i_lo, i_hi, i_unit, sat_lo, sat_hi = value_limits(profile, gname, iname)
         ncols = len(header)

@@ -150,6 +150,20 @@ def tuning_table(res, log_file: str, date: str | None = None) -> dict[str, Any]:
         "filter_nis_mean": res.filter_consistency.mean, "filter_nis_inside_95": res.filter_consistency.inside_95,
         "notes": list(res.notes),
     }
+    # the expected-error choice (added fields; older profiles simply lack them)
+    for key, value in (("choice", getattr(res, "choice", "")),
+                       ("expected_mse_deg2", getattr(res, "expected_mse_deg2", math.nan)),
+                       ("matched_mse_deg2", getattr(res, "matched_mse_deg2", math.nan)),
+                       ("two_state_cost_ratio", getattr(res, "cost_ratio", math.nan)),
+                       ("scale", getattr(res, "scale", math.nan))):
+        if value == value and value != "":
+            out[key] = value if isinstance(value, str) else float(value)
+    expected = getattr(res, "expected", None)
+    if expected is not None:
+        out["expected_nees"] = float(expected.nees)
+        out["expected_nis"] = float(expected.nis)
+    if getattr(res, "warnings", None):
+        out["warnings"] = list(res.warnings)
     for k, u in units.items():
         out[k] = {"value": float(getattr(p, k)), "unit": u, "source": "tuned"}
     if res.identified is not None:
@@ -169,7 +183,8 @@ def tuning_table(res, log_file: str, date: str | None = None) -> dict[str, Any]:
 
 def tuning_inputs(profile: Profile) -> dict[str, Any]:
     """What the tuner takes from a profile: the calibrated drift model where there is one
-    (a preset's drift constants are not this robot's), the sensitivity law, and the
+    (a preset's drift constants are not this robot's), the sensitivity law (``"auto"``,
+    decided by the log, for the generic profile), and the
     quantisation variance of the inclinometer reading [deg^2]."""
     s = profile.sensors
     inc, g = s.inclinometer, s.gyro
@@ -178,5 +193,7 @@ def tuning_inputs(profile: Profile) -> dict[str, Any]:
     if cal and not cal.get("drift_fit", {}).get("constant", True) and math.isfinite(g.drift_T_s):
         drift = (g.drift_T_s, g.drift_c1_dps + g.drift_c2_dps)
     lsb_deg = s.adc.lsb_v / inc.sensitivity_v_per_deg
-    return {"drift": drift, "sine_law": inc.sensitivity_law == "sine",
+    # the generic profile names no sensitivity law: the log decides it by likelihood
+    law: Any = "auto" if s.name == "generic" else inc.sensitivity_law == "sine"
+    return {"drift": drift, "sine_law": law,
             "quant_var": (inc.resolution_deg ** 2 + lsb_deg ** 2) / 12 + 1e-8}

@@ -238,7 +238,22 @@ PRESETS: dict[str, SensorProfile] = {
                                        noise_corr_s=0.0, sensitivity_law="linear"),
         adc=ADC(bits=32),
     ),
+    # a user's log of unknown sensors (the default of filter, tune and calibrate): a linear
+    # inclinometer, ranges only at physical plausibility (no MEMS gyro reaches 10,000 deg/s),
+    # no lag, drift or quantisation assumed; the tuner decides the sine law, the lag and the
+    # correlated noise from the log itself
+    "generic": SensorProfile(
+        name="generic",
+        gyro=GyroModel(range_dps=10000.0, resolution_dps=0.0, bandwidth_hz=1e6, drift_c1_dps=0.0,
+                       drift_c2_dps=0.0),
+        inclinometer=InclinometerModel(range_deg=180.0, resolution_deg=0.0, lag_s=0.0, noise_corr_s=0.0,
+                                       sensitivity_law="linear"),
+        adc=ADC(bits=32),
+    ),
 }
+
+#: the profile of a log given with no --sensors (filter, tune, calibrate)
+DEFAULT_LOG_PROFILE = "generic"
 
 
 def get_profile(name_or_path: str | Path) -> SensorProfile:

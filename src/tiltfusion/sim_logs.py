@@ -23,7 +23,7 @@ import numpy as np
 
 from .estimators.kalman import KalmanParams
 
-__all__ = ["LogSpec", "SimLog", "SCENARIOS", "simulate_log", "exact_params"]
+__all__ = ["LogSpec", "SimLog", "SCENARIOS", "simulate_log", "exact_model", "exact_params", "Score", "score"]
 
 
 @dataclass(frozen=True)
@@ -172,3 +172,46 @@ def exact_params(log: SimLog) -> KalmanParams:
     s = log.spec
     return KalmanParams(q_angle=s.gyro_noise_density, q_drift=s.bias_walk, r=s.incl_std_deg ** 2,
                         drift0_dps=float(log.true_bias[0]), p0_drift=max(s.bias_walk * 1.0, 1e-8))
+
+
+@dataclass(frozen=True)
+class Score:
+    """The self-tuned filter on one held-out log against its truth (after the lock-on).
+
+    rmse_deg, exact_rmse_deg: angle RMSE of the self-tuned filter and of the exact-model
+                  filter (the true model run as the filter, started from the true bias)
+    nees:         mean of error^2 / angle_std^2 of the self-tuned filter (1: honest)
+    nis:          its mean normalised innovation squared on the log
+    identified:   relative errors of the identified q_angle, q_drift, incl_var, lag
+    """
+
+    rmse_deg: float
+    exact_rmse_deg: float
+    nees: float
+    nis: float
+    identified: dict
+    result: object = field(repr=False, default=None)
+
+    @property
+    def ratio(self) -> float:
+        return self.rmse_deg / self.exact_rmse_deg
+
+
+def score(log: SimLog, settle_s: float = 1.0, **tune_kw) -> Score:
+    """Self-tune on ``log`` with no truth (as `tiltfusion filter` does) and score it."""
+    from .estimators.kalman import TiltKalman
+    from .tuning import model_filter, tune
+
+    res = tune(log.t, log.gyro, log.incl, **tune_kw)
+    est = TiltKalman(res.params).run(log.t, log.gyro, log.incl)
+    keep = log.t >= log.t[0] + settle_s
+    err = est.angle[keep] - log.true_angle[keep]
+    exact = model_filter(exact_model(log.spec), log.t, log.gyro, log.incl, float(log.true_bias[0]),
+                         max(log.spec.bias_walk, 1e-8))
+    e_exact = exact.angle[keep] - log.true_angle[keep]
+    s, m = log.spec, res.identified.model
+    ident = {"q_angle": m.q_angle / s.gyro_noise_density - 1, "q_drift": m.q_drift / s.bias_walk - 1,
+             "incl_var": m.incl_var / s.incl_std_deg ** 2 - 1,
+             "incl_lag_s": (m.incl_lag_s / s.incl_lag_s - 1) if s.incl_lag_s > 0 else m.incl_lag_s}
+    return Score(float(np.sqrt(np.mean(err ** 2))), float(np.sqrt(np.mean(e_exact ** 2))),
+                 float(np.mean(err ** 2 / est.angle_std[keep] ** 2)), res.filter_consistency.mean, ident, res)

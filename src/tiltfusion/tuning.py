@@ -843,18 +843,19 @@ def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto"
                             drift0_dps=b0)
     notes = list(ident.notes)
     warnings: list[str] = []
+    ch = choose_filter(m, base, t, incl, run.angle, drift_var0=run.drift_var0)
     if truth is None:
-        ch = choose_filter(m, base, t, incl, run.angle, drift_var0=run.drift_var0)
         params, expected, scale, how = ch.params, ch.expected, ch.scale, ch.how
         warnings += ch.warnings
         err = math.sqrt(expected.mse_deg2)
         method = "likelihood"
     else:
-        start = {"q_angle": m.q_angle, "q_drift": max(m.q_drift, 1e-12),
-                 "r": m.white_equivalent_r(float(np.median(np.diff(t))))}
-        params, err, _ = tune_to_truth(t, gyro, incl, truth, base, start)
-        expected = expected_error(m, params, model_inputs(m, t, incl, run.angle))
-        scale, how, method = 1.0, "truth", "truth"
+        # minimum RMSE on the truth, from the expected-error choice (its start, and its prior)
+        start = {"q_angle": ch.params.q_angle, "q_drift": ch.params.q_drift, "r": ch.params.r}
+        params, err, _ = tune_to_truth(t, gyro, incl, truth, ch.params, start)
+        expected = expected_error(m, params, model_inputs(m, t, incl, run.angle),
+                                  prior=(ch.params.p0_angle / ch.scale, ch.params.p0_drift / ch.scale))
+        scale, how, method = ch.scale, "truth", "truth"
     matched = matched_mse(m, t, gyro, incl, SETTLE_S, drift0=b0, p0_drift=params.p0_drift / scale)
     est = TiltKalman(params).run(t, gyro, incl)
     cons = nis_stats(t, est.innovation, est.innovation_var)
