@@ -111,3 +111,115 @@ def test_tuned_filter_still_corrects_a_drift_the_model_did_not_see():
     # filter tuned without the bound leaves 8.7 deg (its eq. (7) model pulls the drift back
     # to the fitted C1 + C2); with the 10-s bound 3.3 deg
     assert np.max(np.abs(est.angle[late] - log.true_angle[late])) < 5.0
+
+
+# ----------------------------------------------------------------------------- issue 9: the expected-error choice
+
+from dataclasses import replace as _replace  # noqa: E402
+
+from tiltfusion import TiltKalman  # noqa: E402
+from tiltfusion.expected_error import expected_error, model_inputs, steady_state_mse  # noqa: E402
+from tiltfusion.sim_logs import SCENARIOS, exact_model, score, simulate_log  # noqa: E402
+
+
+@pytest.mark.parametrize("name", ["white", "correlated", "lag"])
+def test_expected_error_is_the_true_mse(name):
+    """The propagated joint covariance gives the filter's true MSE: Monte Carlo over seeds
+    of the independent simulator (a filter deliberately not the optimal one)."""
+    spec = _replace(SCENARIOS[name], duration_s=20.0)
+    m = exact_model(spec)
+    p = KalmanParams(q_angle=0.05, q_drift=0.01, r=0.2, drift0_dps=spec.bias_offset_dps, p0_drift=0.01)
+    mc, ex = [], []
+    for seed in range(40):
+        log = simulate_log(spec, 1000 + seed)
+        e = TiltKalman(p).run(log.t, log.gyro, log.incl)
+        k = log.t >= 1
+        mc.append(np.mean((e.angle[k] - log.true_angle[k]) ** 2))
+        ex.append(expected_error(m, p, model_inputs(m, log.t, log.incl, log.true_angle), prior=(100.0, 1e-12)).mse_deg2)
+    se = np.std(mc) / np.sqrt(len(mc))
+    assert abs(np.mean(mc) - np.mean(ex)) < 4 * se + 0.01 * np.mean(ex)
+
+
+def test_steady_state_lyapunov_agrees_with_log_propagation():
+    m = exact_model("correlated")
+    p = KalmanParams(q_angle=0.02, q_drift=0.003, r=0.3)
+    t = np.arange(0, 120, 0.02)
+    inputs = model_inputs(m, t, np.zeros(len(t)), np.zeros(len(t)))
+    e = expected_error(m, p, inputs, settle_s=60.0)
+    assert e.mse_deg2 == pytest.approx(steady_state_mse(m, p, 0.02), rel=0.01)
+
+
+def test_issue_case1_exact_two_state_structure():
+    """Issue 9, measured case 1 (50 Hz, 180 s, +-30 deg sine, Gauss-Markov bias around
+    3.6 deg/s): the linear law is kept, the identified values are used as they are,
+    within 2 % of the exact-model filter, and honest."""
+    log = simulate_log("case1", seed=3)
+    sc = score(log)
+    res = sc.result
+    assert not res.identified.model.sine_law
+    assert res.choice == "identified" and not res.warnings
+    assert sc.ratio <= 1.02
+    assert 0.7 <= sc.nees <= 1.4 and 0.8 <= sc.nis <= 1.25
+    assert res.identified.model.incl_var == pytest.approx(0.109, rel=0.10)
+    assert res.cost_ratio == pytest.approx(1.0, abs=0.01)
+    assert res.params.q_angle < 0.1 and res.params.r < 1.0  # not the 25x q_angle or the bound of the issue
+
+
+@pytest.mark.parametrize("name,duration", [("white", 60), ("irregular", 60), ("500hz", 16)])
+def test_held_out_exact_structure_targets(name, duration):
+    sc = score(simulate_log(name, seed=11, duration_s=duration))
+    assert sc.ratio <= 1.02
+    assert 0.7 <= sc.nees <= 1.4
+    assert 0.8 <= sc.nis <= 1.25
+    assert abs(sc.identified["incl_var"]) <= 0.10
+
+
+@pytest.mark.parametrize("name", ["correlated", "lag"])
+def test_held_out_structure_beyond_two_states_is_honest_and_priced(name):
+    """With correlated noise or a lag the chosen filter's angle_std is still honest (NEES),
+    its expected error is what it gets, and what the 2-state structure costs is priced."""
+    log = simulate_log(name, seed=12, duration_s=60)
+    sc = score(log)
+    res = sc.result
+    assert 0.7 <= sc.nees <= 1.4
+    assert res.expected.nees == pytest.approx(1.0, rel=1e-6)
+    assert math.sqrt(res.expected_mse_deg2) == pytest.approx(sc.rmse_deg, rel=0.25)
+    assert res.cost_ratio >= 1.0
+    if name == "lag":
+        assert res.identified.model.incl_lag_s == pytest.approx(0.1, rel=0.10)
+        assert res.cost_ratio > 1.05  # the model-matched filter is worth it here
+        assert any("NIS" in w for w in res.warnings)
+    else:
+        assert res.identified.model.incl_corr_s > 0
+
+
+def test_sine_law_decided_by_the_log():
+    dyn = simulate("dynamic", PAPER, seed=4, duration_s=30)  # WQ90: sine law, tilts to 30 deg
+    assert identify(dyn.t, dyn.gyro, dyn.incl, sine_law="auto").model.sine_law
+    lin = simulate_log("case1", seed=4, duration_s=40)
+    ident = identify(lin.t, lin.gyro, lin.incl, sine_law="auto")
+    assert not ident.model.sine_law and ident.model.incl_lag_s == 0 and ident.model.incl_corr_s == 0
+
+
+def test_degenerate_choice_falls_back_with_a_warning():
+    """A filter optimum at a search bound is not returned: the best honest candidate is,
+    with a warning saying what data would pin it down."""
+    from tiltfusion.tuning import _FILTER_BOUNDS, NoiseModel, choose_filter
+
+    log = simulate_log("white", seed=5, duration_s=20)
+    # a model whose gyro is perfect and whose drift never moves: the best filter ignores the
+    # inclinometer, q -> 0 (the bound) when the correction-time limit is off
+    m = NoiseModel(q_angle=1e-9, q_drift=1e-12, incl_var=0.1, incl_corr_s=0.05, incl_lag_s=0.0)
+    ch = choose_filter(m, KalmanParams(drift0_dps=2.0, p0_drift=1e-6), log.t, log.incl, log.true_angle,
+                       max_correction_s=None)
+    assert ch.how == "fallback" and "search bound" in ch.warnings[0] and "pins it down" in ch.warnings[0]
+    lo = _FILTER_BOUNDS["q_angle"][0]
+    assert ch.params.q_angle / ch.scale > 2 * lo  # not the search bound
+    assert ch.expected.nees == pytest.approx(1.0, rel=1e-6)
+
+
+def test_undetermined_gyro_noise_is_not_a_bound():
+    log = simulate("static", PAPER, seed=21)
+    res = tune(log.t, log.gyro, log.incl, **INPUTS)
+    assert any("does not determine the gyro's noise" in w for w in res.warnings)
+    assert res.params.q_angle > 1e-8

@@ -185,18 +185,18 @@ def _build_model_kernel():
                 Q[2, 2] = g * g * qa * dt + 1e-9 * dt  # keeps Pp invertible for the smoother at lag 0
                 Q[1, 1] = qd * dt
                 Q[3, 3] = var * (1.0 - rho * rho)
-                for r_ in range(4):  # P <- F P F' + Q, in place (no allocation per step)
-                    for c_ in range(4):
-                        acc = 0.0
-                        for k_ in range(4):
-                            acc += F[r_, k_] * P[k_, c_]
-                        W[r_, c_] = acc
+                # P <- F P F' + Q, in place, written out for F's seven nonzeros (the hot loop)
+                f20, f21, f22 = F[2, 0], F[2, 1], F[2, 2]
+                for c_ in range(4):
+                    W[0, c_] = P[0, c_] - dt * P[1, c_]
+                    W[1, c_] = a * P[1, c_]
+                    W[2, c_] = f20 * P[0, c_] + f21 * P[1, c_] + f22 * P[2, c_]
+                    W[3, c_] = rho * P[3, c_]
                 for r_ in range(4):
-                    for c_ in range(4):
-                        acc = Q[r_, c_]
-                        for k_ in range(4):
-                            acc += W[r_, k_] * F[c_, k_]
-                        P[r_, c_] = acc
+                    P[r_, 0] = W[r_, 0] - dt * W[r_, 1] + Q[r_, 0]
+                    P[r_, 1] = a * W[r_, 1] + Q[r_, 1]
+                    P[r_, 2] = f20 * W[r_, 0] + f21 * W[r_, 1] + f22 * W[r_, 2] + Q[r_, 2]
+                    P[r_, 3] = rho * W[r_, 3] + Q[r_, 3]
             if record:
                 xp_out[i] = x
                 Pp_out[i] = P
@@ -465,7 +465,7 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
             vals[k] = v if k == "drift_target_dps" else math.exp(v)
         return replace(base, **vals)
 
-    def fit(names, fix, x0, polish=True):
+    def fit(names, fix, x0, polish=True, maxiter=500):
         lo = [math.log(_BOUNDS[k][0]) if k in _BOUNDS else -1e3 for k in names]
         hi = [math.log(_BOUNDS[k][1]) if k in _BOUNDS else 1e3 for k in names]
 
@@ -475,11 +475,11 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
             return val if math.isfinite(val) else 1e300
 
         x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
-        res = minimize(f, x0, method="L-BFGS-B", bounds=list(zip(lo, hi)), options=dict(maxiter=500))
+        res = minimize(f, x0, method="L-BFGS-B", bounds=list(zip(lo, hi)), options=dict(maxiter=maxiter, ftol=1e-8))
         best = res
         if polish:  # Nelder-Mead copes with the flat valleys where L-BFGS-B's gradient is noise
             res2 = minimize(f, res.x, method="Nelder-Mead",
-                            options=dict(xatol=1e-3, fatol=1e-3, maxiter=200 * len(names)))
+                            options=dict(xatol=1e-3, fatol=1e-3, maxiter=60 * len(names)))
             best = res2 if res2.fun <= res.fun else res
         return np.clip(best.x, lo, hi), best.fun, lo, hi
 
@@ -493,7 +493,7 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
         [[math.log(v) for v in combo] for combo in itertools.product(*(axes[k] for k in free))]
     x0 = min(grid, key=lambda th: _model_nll(build(free, th, fixed), t, gyro, incl)[0])
     counter[0] += len(grid)
-    theta, nll, lo, hi = fit(free, fixed, x0)
+    theta, nll, lo, hi = fit(free, fixed, x0, polish=False)
     names = list(free)
     if fit_drift:
         # the drift transient: start at a T a third of the log, target the late gyro mean
@@ -502,7 +502,7 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
         fix_d = {k: v for k, v in fixed.items() if k not in ("drift_T_s", "drift_target_dps")}
         starts = [list(theta) + [math.log(dur * f_), float(np.median(gyro[-len(gyro) // 5:]))]
                   for f_ in (0.25,)]
-        best_d = min((fit(names_d, fix_d, s) for s in starts), key=lambda r: r[1])
+        best_d = min((fit(names_d, fix_d, s, polish=False) for s in starts), key=lambda r: r[1])
         lr = 2 * (nll - best_d[1])
         T_hat = math.exp(best_d[0][names_d.index("drift_T_s")])
         # chi-square(2) 99 %; a T beyond the log is a ramp, one at the search's lower bound a
@@ -524,7 +524,10 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
                 continue
             names_r = [k for k in names if k != name]
             fix_r = dict(fixed, **{name: 0.0})
-            th_r, nll_r, lo_r, hi_r = fit(names_r, fix_r, [theta[names.index(k)] for k in names_r], polish=False)
+            # a few iterations do: a restricted fit stopped early only overstates the ratio
+            # where the structure is plain (it is then kept); near the threshold it has converged
+            th_r, nll_r, lo_r, hi_r = fit(names_r, fix_r, [theta[names.index(k)] for k in names_r], polish=False,
+                                          maxiter=25)
             lr = 2 * (nll_r - nll)
             if lr < CHI2_1_99:
                 theta, nll, lo, hi, names, fixed = th_r, min(nll_r, nll), lo_r, hi_r, names_r, fix_r
@@ -541,6 +544,11 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
             notes.append(f"inclinometer sensitivity: sine law (likelihood ratio {lr:.3g} > {CHI2_1_99} over linear)")
         else:
             base = replace(base, sine_law=False)
+    # one Nelder-Mead polish of the model kept (copes with the flat valleys where the
+    # L-BFGS-B gradient is noise)
+    th_p, nll_p, lo, hi = fit(names, fixed, theta, polish=True)
+    if nll_p <= nll:
+        theta, nll = th_p, nll_p
     model = build(names, theta, fixed)
     estimates = _intervals(lambda th: _model_nll(build(names, th, fixed), t, gyro, incl)[0], names, theta, lo, hi)
     for k in ("q_angle", "q_drift", "incl_var", "incl_corr_s", "incl_lag_s", "drift_T_s", "drift_target_dps"):
@@ -834,6 +842,15 @@ def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto"
     base = base or KalmanParams()
     ident = identify(t, gyro, incl, drift=drift, sine_law=sine_law, quant_var=quant_var)
     m = ident.model
+    warnings: list[str] = []
+    if m.q_angle <= _BOUNDS["q_angle"][0] * 1.01:
+        # a gyro "without noise" is the search's floor, not a finding: take the gyro's white
+        # noise from its first differences instead (an upper bound where the log moves)
+        q_diff = _initial_guess(t, gyro, incl, float(np.median(np.diff(t))))["q_angle"]
+        warnings.append(f"the log does not determine the gyro's noise (q_angle at the search floor "
+                        f"{m.q_angle:.3g} deg^2/s): using {q_diff:.3g} deg^2/s from the gyro's sample-to-sample "
+                        f"differences; a longer log with motion, or a calibration, pins it down")
+        m = replace(m, q_angle=q_diff)
     run = smooth_model(m, t, gyro, incl)
     b0 = float(run.drift[0])
     if math.isinf(m.drift_T_s):
@@ -842,7 +859,6 @@ def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto"
         base = base.replace(drift_T_s=m.drift_T_s, drift_c1_dps=m.drift_target_dps - b0, drift_c2_dps=b0,
                             drift0_dps=b0)
     notes = list(ident.notes)
-    warnings: list[str] = []
     ch = choose_filter(m, base, t, incl, run.angle, drift_var0=run.drift_var0)
     if truth is None:
         params, expected, scale, how = ch.params, ch.expected, ch.scale, ch.how
