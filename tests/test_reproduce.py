@@ -4,6 +4,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tiltfusion.reproduce import FIGURES, run_reproduce
@@ -49,16 +50,45 @@ def test_json_parses_and_matches_return(run):
                                                "kalman_paper"}
 
 
+# The paper's figures (PAPER_NOTES, Figs. 6a/6b) and the tolerances this test allows, owned
+# here, not read from the code under test: key -> (paper, low, high), in the row's unit.
+PAPER = {
+    "incl_angle_err": (0.5, 0.35, 0.65),    # inclinometer noise error "about 0.5 deg"
+    "gyro_57_3_time": (14.0, 12.0, 16.0),   # gyro integration reaches 57.3 deg "after about 14 s"
+    "kalman_angle_err": (0.1, 0.0, 0.1),    # fused angle "within 0.1 deg"
+    "gyro_zero_drift": (5.0, 3.5, 6.5),     # zero drift "about 5 deg/s"
+    "incl_rate_noise": (23.0, 17.0, 29.0),  # differentiated inclinometer "about 23 deg/s"
+    "kalman_rate_err": (3.0, 0.0, 3.0),     # fused rate "within 3 deg/s"
+    "lock_on_time": (1.0, 0.0, 2.0),        # "locks on after about 1 s"
+}
+
+
 @pytest.mark.parametrize("key", ROW_KEYS)
 def test_paper_row_agrees(run, key):
     _, results, _ = run
     row = next(r for r in results["paper_comparison"] if r["key"] == key)
+    paper, lo, hi = PAPER[key]
     why = (f"{row['quantity']}: median {row['median']:.4g} {row['unit']} over {row['seeds']} seeds, "
-           f"paper {row['paper']} {row['unit']}, tolerance {row['tolerance']}")
+           f"paper {paper} {row['unit']}, allowed {lo}..{hi}")
+    assert row["paper_value"] == paper, why
+    assert lo <= row["median"] <= hi, why
     assert row["verdict"] == "agrees", why
     # the figure holds on most single seeds, not only in the median
     assert row["seeds_agreeing"] >= 0.75 * row["seeds"], why
     assert row["min"] <= row["median"] <= row["max"]
+
+
+def test_raw_sensor_figures_recomputed_here():
+    """Three of the rows recomputed from the simulated static test directly, without the
+    reproduce code: inclinometer peak error, gyro zero drift and the 57.3-deg time."""
+    from tiltfusion import simulate
+
+    log = simulate("static", seed=0)
+    assert 0.35 <= np.max(np.abs(log.incl - log.true_angle)) <= 0.65
+    assert 3.5 <= np.mean(log.gyro - log.true_rate) <= 6.5
+    dt = np.diff(log.t, prepend=log.t[0])
+    reach = np.flatnonzero(np.abs(np.cumsum(log.gyro * dt)) >= 57.3)
+    assert len(reach) and 12.0 <= log.t[reach[0]] <= 16.0
 
 
 @pytest.mark.parametrize("scenario", ["static", "dynamic"])

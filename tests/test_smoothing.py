@@ -18,17 +18,18 @@ def test_against_filterpy(log, params):
     deterministic (input-driven) response x_det, an exact equivalent of our model."""
     from filterpy.kalman import KalmanFilter, rts_smoother
 
-    kf = TiltKalman(params)
     t, g, z = log.t, log.gyro, log.incl.copy()
     z[::17] = np.nan  # some missing readings
     n, dt = len(t), 0.02
-    a = 1.0 / (1.0 + dt * kf._inv_T)
+    inv_T = 0.0 if np.isinf(params.drift_T_s) else 1.0 / params.drift_T_s
+    target = params.drift_c1_dps + params.drift_c2_dps
+    a = 1.0 / (1.0 + dt * inv_T)
     F = np.array([[1.0, -dt], [0.0, a]])
     Q = np.diag([params.q_angle * dt, params.q_drift * dt])
     x_det = np.zeros((n, 2))
     x_det[0] = [params.angle0_deg, params.drift0_dps]
     for k in range(1, n):
-        x_det[k] = F @ x_det[k - 1] + np.array([dt * g[k], a * dt * kf._inv_T * kf._target])
+        x_det[k] = F @ x_det[k - 1] + np.array([dt * g[k], a * dt * inv_T * target])
     f = KalmanFilter(dim_x=2, dim_z=1)
     f.x = np.zeros((2, 1))
     f.P = np.diag([params.p0_angle, params.p0_drift])
