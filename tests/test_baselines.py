@@ -39,7 +39,7 @@ def test_gyro_integration_runs_away(static):
 def test_gyro_integration_with_known_bias():
     t = np.arange(100) * 0.02
     gyro = np.full(100, 3.0)
-    est = GyroIntegration(angle0_deg=1.0, bias_dps=3.0).run(t, gyro, np.full(100, np.nan))
+    est = GyroIntegration(angle0_deg=1.0, drift_dps=3.0).run(t, gyro, np.full(100, np.nan))
     np.testing.assert_allclose(est.angle, 1.0, atol=1e-12)
     np.testing.assert_allclose(est.drift, 3.0)
     est = GyroIntegration(angle0_deg=1.0).run(t, gyro, np.zeros(100))
@@ -204,3 +204,12 @@ def test_make_estimator():
     assert {cls.name for cls in ESTIMATORS.values()} == set(ESTIMATORS)
     with pytest.raises(ParameterError, match="nope"):
         make_estimator("nope")
+
+
+def test_gyro_integration_old_bias_name_is_an_alias():
+    from tiltfusion.errors import ParameterError
+
+    g = GyroIntegration(bias_dps=2.0)
+    assert g.drift_dps == 2.0 and g.bias_dps == 2.0
+    with pytest.raises(ParameterError):
+        GyroIntegration(drift_dps=1.0, bias_dps=2.0)

@@ -331,7 +331,7 @@ def _params(est) -> dict:
     if isinstance(est, Complementary):
         return {"tau_s": est.tau_s}
     if isinstance(est, GyroIntegration):
-        return {"angle0_deg": est.angle0_deg, "bias_dps": est.bias_dps}
+        return {"angle0_deg": est.angle0_deg, "drift_dps": est.drift_dps}
     return {}
 
 

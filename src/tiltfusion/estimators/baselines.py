@@ -41,25 +41,35 @@ class InclinometerOnly(Estimator):
 
 
 class GyroIntegration(Estimator):
-    """The gyro integrated from ``angle0_deg``, with an assumed fixed ``bias_dps``
-    (0: the datasheet zero). It runs away with the drift, as the paper shows (Fig. 6a)."""
+    """The gyro integrated from ``angle0_deg``, with an assumed fixed drift ``drift_dps``
+    [deg/s] subtracted (0: the datasheet zero). It runs away with the real drift, as the
+    paper shows (Fig. 6a). ``bias_dps`` is the old name of ``drift_dps``, still accepted."""
 
     name = "gyro"
 
-    def __init__(self, angle0_deg: float = 0.0, bias_dps: float = 0.0):
+    def __init__(self, angle0_deg: float = 0.0, drift_dps: float = 0.0, *, bias_dps: float | None = None):
         super().__init__()
+        if bias_dps is not None:
+            if drift_dps:
+                raise ParameterError("give drift_dps or its old name bias_dps, not both")
+            drift_dps = bias_dps
         self.angle0_deg = angle0_deg
-        self.bias_dps = bias_dps
+        self.drift_dps = drift_dps
         self.reset()
+
+    @property
+    def bias_dps(self) -> float:
+        """The old name of :attr:`drift_dps`."""
+        return self.drift_dps
 
     def reset(self) -> None:
         super().reset()
         self._angle = self.angle0_deg
 
     def update(self, gyro, incl, dt) -> Estimate:
-        rate = gyro - self.bias_dps
+        rate = gyro - self.drift_dps
         self._angle += dt * rate
-        return _new(Estimate, (self._angle, rate, self.bias_dps, _NAN, _NAN, _NAN, _NAN))
+        return _new(Estimate, (self._angle, rate, self.drift_dps, _NAN, _NAN, _NAN, _NAN))
 
 
 class Complementary(Estimator):
