@@ -9,8 +9,9 @@ the 2-state or the model-matched filter by expected error):
 * t9a's held-out logs (tiltfusion.sim_logs): white, correlated, lag, irregular, 500hz,
   thermal, clipping, case1. Ratio: auto-tuned angle RMSE / the exact-model filter's (the
   true sensor-error model run as the filter: the optimal causal estimator; with
-  clipping it does not know the gyro clips), and the same for `--smooth` against the
-  exact model's RTS smoother. Beside them the Arduino defaults / exact.
+  clipping it does not know the gyro clips; a second line gives the ratio to the exact
+  model told the range), and the same for `--smooth` against the exact model's RTS
+  smoother. Beside them the Arduino defaults / exact.
 * pendulum and drive (tiltfusion.sim_pendulum): an accelerometer's tilt on a moving
   body. Ratio: auto-tuned RMSE / the better of gyro integration (from the first reading)
   and a complementary filter (0.98 at 100 Hz: tau = 0.49 s).
@@ -61,7 +62,24 @@ def held_out(name: str, seed: int) -> dict:
     ard = TiltKalman(KalmanParams.arduino()).run(log.t, log.gyro, log.incl)
     nees, nis = _consistency(est, log.true_angle, keep)
     r_ex = _rmse(ex.angle, log.true_angle, keep)
+    clip_aware = math.nan
+    if math.isfinite(log.spec.gyro_range_dps):
+        # the exact model told the range, its excess-rate scale by likelihood: the best
+        # this filter structure can do with the true noise levels
+        from scipy.optimize import minimize_scalar
+
+        ec = exact.replace(gyro_range_dps=log.spec.gyro_range_dps)
+
+        def nll(u):
+            f = MatchedFilter(ec.replace(clip_rate_std_dps=math.exp(u)))
+            f.run(log.t, log.gyro, log.incl)
+            return f.nll
+
+        u = minimize_scalar(nll, bounds=(math.log(0.1), math.log(1e3)), method="bounded").x
+        exc = MatchedFilter(ec.replace(clip_rate_std_dps=math.exp(u))).run(log.t, log.gyro, log.incl)
+        clip_aware = _rmse(est.angle, log.true_angle, keep) / _rmse(exc.angle, log.true_angle, keep)
     return {"filter": "matched" if auto.matched is not None else "2-state", "cost": auto.ratio,
+            "clip_aware": clip_aware,
             "ratio": _rmse(est.angle, log.true_angle, keep) / r_ex,
             "smooth": _rmse(sm.angle, log.true_angle, keep) / _rmse(ex_s.angle, log.true_angle, keep),
             "arduino": _rmse(ard.angle, log.true_angle, keep) / r_ex, "nees": nees, "nis": nis, "s": secs}
@@ -80,6 +98,7 @@ def moving_body(name: str, seed: int) -> dict:
     nees, nis = _consistency(est, log.true_angle, keep)
     return {"filter": "matched" if auto.matched is not None else "2-state", "cost": auto.ratio,
             "ratio": _rmse(est.angle, log.true_angle, keep) / base, "smooth": math.nan, "arduino": math.nan,
+            "clip_aware": math.nan,
             "nees": nees, "nis": nis, "s": secs}
 
 
@@ -99,6 +118,9 @@ def main() -> None:
         kinds = "/".join(sorted({r["filter"] for r in rows}))
         print(f"{name:<11} {kinds:<8} {med['cost']:>19.3g} {med['ratio']:>9.3f} {med['smooth']:>10.3f} "
               f"{med['arduino']:>11.3f} {med['nees']:>6.2f} {med['nis']:>6.2f} {med['s']:>7.1f}")
+        if math.isfinite(med["clip_aware"]):
+            print(f"{'':<11} RMSE / the exact model told the gyro's range (its excess scale by likelihood): "
+                  f"{med['clip_aware']:.3f}")
     print("ref: the exact-model filter / smoother (held-out logs); the better of gyro integration and a "
           "complementary filter (pendulum, drive)")
 
