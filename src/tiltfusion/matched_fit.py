@@ -138,7 +138,10 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
     p = min(starts, key=lambda q: _nll(q, t, gyro, z))
     nll0 = _nll(p, t, gyro, z)
     with_lever = grid_l or [q.replace(lever_arm_m=L) for q in starts for L in (0.05, 0.15, 0.3, 0.6, 1.2)]
-    best = _refit(min(with_lever, key=lambda q: _nll(q, t, gyro, z)), t, gyro, z)
+    best = min(with_lever, key=lambda q: _nll(q, t, gyro, z))
+    # a plain log: refit only where a lever arm alone already helps (the refit costs seconds)
+    if grid_l or 2 * (nll0 - _nll(best, t, gyro, z)) > _LR_99:
+        best = _refit(best, t, gyro, z)
     lr = 2 * (nll0 - _nll(best, t, gyro, z))
     if lr > _LR_99:
         p = best
