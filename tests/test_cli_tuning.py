@@ -110,3 +110,32 @@ def test_bad_input_one_line_no_output(logs, tmp_path, case):
         args, words = ["tune", tmp_path / "flat.csv"], ["did not converge", "inclinometer"]
     one_error_line(run(*args, "--out", out), *words)
     assert not out.exists()
+
+
+def test_user_log_generic_profile_honest_sigma(tmp_path):
+    """Issue 9: a user's log (not a CRS03/WQ90: gyro beyond the paper's +-100 deg/s) with no
+    --sensors is read with the generic profile, the ranges seen are reported, the self-tuned
+    filter's angle_std is honest (NEES near 1) and `tune` records the expected-error choice."""
+    from tiltfusion.logio import write_csv
+    from tiltfusion.sim_logs import LogSpec, simulate_log
+
+    log = simulate_log(LogSpec(duration_s=60.0, motion=((30.0, 0.2), (6.0, 2.0))), seed=2)
+    assert np.max(np.abs(log.gyro)) > 100
+    p = tmp_path / "user.csv"
+    write_csv(p, {"t": log.t, "gyro": log.gyro, "incl": log.incl})
+    res = run("filter", p, "--out", tmp_path / "est.csv")
+    assert res.returncode == 0, res.stderr
+    assert "sensors 'generic'" in res.stderr and "gyro spans" in res.stderr and "tuned on the log" in res.stderr
+    assert "expected angle RMSE" in res.stderr
+    _, est = read_csv(tmp_path / "est.csv")
+    k = log.t >= 1
+    nees = np.mean((est[k, 1] - log.true_angle[k]) ** 2 / est[k, 4] ** 2)
+    assert 0.7 <= nees <= 1.4
+    res = run("tune", p, "--out", tmp_path / "u.toml")
+    assert res.returncode == 0, res.stderr
+    tun = tomllib.loads((tmp_path / "u.toml").read_text())["tuning"]
+    assert tun["choice"] == "identified" and 0.99 < tun["two_state_cost_ratio"] < 1.01
+    assert tun["expected_nees"] == pytest.approx(1.0, rel=1e-3) and "warnings" not in tun
+    assert tomllib.loads((tmp_path / "u.toml").read_text())["profile"]["name"] == "generic"
+    # the paper preset, named, still refuses the fast gyro
+    one_error_line(run("filter", p, "--out", tmp_path / "x.csv", "--sensors", "paper"), "beyond the gyro's range")
