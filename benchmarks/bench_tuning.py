@@ -1,7 +1,16 @@
-"""Calibration and tuning accuracy (issue 3, part 6) and the tuning time, in one table.
+"""Calibration and tuning accuracy (issues 3 and 9) and the tuning time, in tables.
 
-    python benchmarks/bench_tuning.py            # seeds 0-2, about a minute
-    python benchmarks/bench_tuning.py --seeds 1  # one seed, quicker
+    python benchmarks/bench_tuning.py                  # everything, seeds 0-2: a few minutes
+    python benchmarks/bench_tuning.py --part heldout   # issue 9's targets on the held-out logs
+    python benchmarks/bench_tuning.py --seeds 1        # one seed, quicker
+
+Held-out part (issue 9): the logs of ``tiltfusion.sim_logs`` (a simulator written apart
+from sensors.py: white and correlated noise, a 0.1-s lag, irregular steps with dropped
+rows, 500 Hz, a thermal bias ramp, a clipping gyro, the issue's case 1), self-tuned with
+no truth and no profile, against the exact-model filter (the simulation's true model run
+as the filter); the Arduino defaults beside it; NEES and NIS of the self-tuned filter,
+the identified noise levels and lag against the truth, and what the 2-state structure
+costs under the identified model (the model-matched filter pays where it exceeds 1.05).
 
 For each scenario (static, dynamic, balance on the `paper` sensors) the angle RMSE after
 the 1-s lock-on of: the auto-tuned filter (no ground truth, no profile: what `tiltfusion
@@ -31,11 +40,68 @@ PAPER = PRESETS["paper"]
 SCENARIOS = ("static", "dynamic", "balance")
 
 
+def heldout(seeds) -> None:
+    """Issue 9's targets table on the held-out logs."""
+    from tiltfusion.sim_logs import SCENARIOS as HELD_OUT, score, simulate_log
+
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    print(f"## Self-tuning on held-out logs (tiltfusion.sim_logs), median of seeds 0-{len(seeds) - 1}\n")
+    print("| log | exact 2-state | auto / exact-model | Arduino / exact-model | NEES | NIS | q_angle err | "
+          "incl_var err | lag err | 2-state cost | choice |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    miss = []
+    for name, spec in HELD_OUT.items():
+        rows = []
+        for seed in seeds:
+            log = simulate_log(name, seed)
+            sc = score(log)
+            keep = log.t >= 1.0
+            ard = TiltKalman(KalmanParams.arduino()).run(log.t, log.gyro, log.incl).angle
+            ard_rmse = float(np.sqrt(np.mean((ard[keep] - log.true_angle[keep]) ** 2)))
+            rows.append((sc.ratio, ard_rmse / sc.exact_rmse_deg, sc.nees, sc.nis, sc.identified["q_angle"],
+                         sc.identified["incl_var"], sc.identified["incl_lag_s"], sc.result.cost_ratio,
+                         sc.result.choice))
+        col = lambda j: [r[j] for r in rows]  # noqa: E731
+        ratio, nees, nis = med(col(0)), med(col(2)), med(col(3))
+        lag = f"{100 * med(col(6)):+.1f} %" if spec.incl_lag_s > 0 else "(none)"
+        print(f"| {name} | {'yes' if spec.exact_two_state else 'no'} | {ratio:.3f} | {med(col(1)):.2f} | "
+              f"{nees:.2f} | {nis:.2f} | {100 * med(col(4)):+.0f} % | {100 * med(col(5)):+.1f} % | {lag} | "
+              f"{med(col(7)):.3g} | {'/'.join(sorted(set(col(8))))} |")
+        if spec.exact_two_state and ratio > 1.02:
+            miss.append(f"{name}: auto/exact {ratio:.3f} > 1.02")
+        if not 0.7 <= nees <= 1.4:
+            miss.append(f"{name}: NEES {nees:.2f} outside [0.7, 1.4]")
+        if not 0.8 <= nis <= 1.25:
+            miss.append(f"{name}: NIS {nis:.2f} outside [0.8, 1.25]")
+        if abs(med(col(5))) > 0.10 or (spec.incl_lag_s > 0 and abs(med(col(6))) > 0.10):
+            miss.append(f"{name}: identified inclinometer noise or lag beyond 10 %")
+    print("\ntargets (issue 9): auto/exact <= 1.02 where the 2-state structure is exact; NEES in [0.7, 1.4] "
+          "and NIS in [0.8, 1.25] on every log; noise levels and lag within 10 %")
+    print("missed: " + ("; ".join(miss) if miss else "none"))
+    print("\n| tuning a 5-min 50 Hz log, warm | wall s | CPU s | target (CPU) |")
+    print("|---|---|---|---|")
+    for name in ("case1", "lag"):
+        log = simulate_log(name, 0, duration_s=300.0)
+        tune(log.t[:600], log.gyro[:600], log.incl[:600])
+        t0, c0 = time.perf_counter(), time.process_time()
+        tune(log.t, log.gyro, log.incl)
+        secs, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"| {name} (generic: sine law, lag, correlation decided by likelihood) | {secs:.2f} | {cpu:.2f} | "
+              f"< 5 s: {'pass' if cpu < 5 else 'MISS'} |")
+    print("\n(CPU time: the machine may be shared; the tuning is single-threaded)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 (median reported)")
+    ap.add_argument("--part", choices=("all", "paper", "heldout"), default="all")
     args = ap.parse_args()
     seeds = range(args.seeds)
+    if args.part in ("all", "heldout"):
+        heldout(seeds)
+        if args.part == "heldout":
+            return
+        print()
     rows: dict[str, dict[str, list[float]]] = {}
     ident: dict[str, list[float]] = {k: [] for k in ("gyro_std", "incl_std", "incl_corr", "t_incl_std",
                                                      "t_incl_corr", "t_lag", "t_T")}

@@ -138,6 +138,8 @@ def _build_model_kernel():
         y = math.nan
         s = math.nan
         seen = 0
+        dt_prev = -1.0
+        a = al = cl = rho = 0.0
         for i in range(n):
             for a_ in range(4):
                 for b_ in range(4):
@@ -145,17 +147,20 @@ def _build_model_kernel():
                     Q[a_, b_] = 0.0
             if i > 0:
                 dt = t[i] - t[i - 1]
-                a = 1.0 / (1.0 + dt * inv_T)
+                if dt != dt_prev:  # the step's constants, recomputed only when the step changes
+                    dt_prev = dt
+                    a = 1.0 / (1.0 + dt * inv_T)
+                    # the lag, exact for an indicated angle that moves linearly over the step:
+                    # lagged(k) = al lagged(k-1) + (1 - cl) S(angle(k)) + (cl - al) S(angle(k-1))
+                    if lag > 0:
+                        al = math.exp(-dt / lag)
+                        cl = lag / dt * (1.0 - al)
+                    else:
+                        al = 0.0
+                        cl = 0.0
+                    rho = math.exp(-dt / tc) if tc > 0 else 0.0
                 th = x[0] + dt * (gyro[i] - x[1])
                 b = a * (x[1] + dt * inv_T * target)
-                # the lag, exact for an indicated angle that moves linearly over the step:
-                # lagged(k) = al lagged(k-1) + (1 - cl) S(angle(k)) + (cl - al) S(angle(k-1))
-                if lag > 0:
-                    al = math.exp(-dt / lag)
-                    cl = lag / dt * (1.0 - al)
-                else:
-                    al = 0.0
-                    cl = 0.0
                 if sine:
                     ind = math.sin(th * d2r) / d2r
                     c = math.cos(th * d2r)
@@ -166,7 +171,6 @@ def _build_model_kernel():
                     c = 1.0
                     ind0 = x[0]
                     c0 = 1.0
-                rho = math.exp(-dt / tc) if tc > 0 else 0.0
                 F[0, 0] = 1.0
                 F[0, 1] = -dt
                 F[1, 1] = a
