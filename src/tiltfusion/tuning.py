@@ -25,11 +25,14 @@ So the tuner works in two steps (docs/tuning.md has the derivation):
    (S: the inclinometer's sensitivity law, sine or linear, linearised: an extended
    Kalman filter). Parameters in logs; confidence intervals from the observed
    information (the finite-difference Hessian of the log-likelihood).
-2. **Choose the filter** [angle, drift] settings that minimise the angle error against
-   the identified model's RTS-smoothed angle. For the right model that is the same as
-   minimising the error against the true angle: the smoother's error is orthogonal to
-   every function of the data, so E|filter - truth|^2 = E|filter - smoothed|^2 +
-   E|smoothed - truth|^2, and the second term does not depend on the filter.
+2. **Choose the filter** [angle, drift] settings by their expected error under the
+   identified model, computed, not fitted (:mod:`tiltfusion.expected_error`: the joint
+   covariance of the filter's error and the model's error states propagated exactly over
+   the log), then fix their common scale so that the filter's own angle variance equals
+   that error: ``angle_std`` is honest by construction. Where the identified model is the
+   2-state one (no lag, white noise, linear law: nested-model likelihood-ratio tests
+   decide) its values are used as they are. The lag, the correlation and, with
+   ``sine_law="auto"``, the sensitivity law are decided from the log by likelihood.
 
 With ``truth`` (a logged reference angle, e.g. motion capture) step 2 uses it directly
 and step 1 is skipped: minimum RMSE, like MATLAB's ``tune``.
