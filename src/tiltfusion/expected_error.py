@@ -179,8 +179,8 @@ class ExpectedError:
     bias2_deg2:        the part of it from the known input (lag of the motion, sine law) [deg^2]
     filter_var_deg2:   the filter's own mean angle variance (its angle_std^2) [deg^2]
     nees:              mse / filter_var: 1 for an honest angle_std
-    nis:               E[y^2] / s, the filter's expected normalised innovation squared
-    innovation_var_deg2: E[y^2] [deg^2]
+    nis:               E(y^2) / s, the filter's expected normalised innovation squared
+    innovation_var_deg2: E(y^2), the expected innovation square [deg^2]
     """
 
     mse_deg2: float
