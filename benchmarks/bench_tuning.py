@@ -196,16 +196,16 @@ def main() -> None:
         for _ in range(kf_runs):
             TiltKalman(KalmanParams()).run(log.t, log.gyro, log.incl)
         best_t = min(best_t, (time.perf_counter() - t0) / kf_runs)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = tune(log.t, log.gyro, log.incl, **plain)
-    secs = time.perf_counter() - t0
+    secs, cpu = time.perf_counter() - t0, time.process_time() - c0
     print("\n## Tuning time, a 5-minute log at 50 Hz (15,000 samples)\n")
     print("| what | seconds | ratio |")
     print("|---|---|---|")
     print(f"| one `TiltKalman.run` over the log (reference, same run) | {best_t:.2e} | 1 |")
     print(f"| `tune` (identification + smoother + filter choice; {res.identified.evaluations} model "
           f"likelihoods) | {secs:.2f} | {secs / best_t:,.0f} |")
-    print(f"\ntuning under 10 s: {'pass' if secs < 10 else 'MISS'} ({secs:.2f} s)")
+    print(f"\ntuning under 5 s: {'pass' if cpu < 5 else 'MISS'} ({secs:.2f} s wall, {cpu:.2f} s CPU)")
 
 
 if __name__ == "__main__":

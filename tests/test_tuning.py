@@ -222,4 +222,4 @@ def test_undetermined_gyro_noise_is_not_a_bound():
     log = simulate("static", PAPER, seed=21)
     res = tune(log.t, log.gyro, log.incl, **INPUTS)
     assert any("does not determine the gyro's noise" in w for w in res.warnings)
-    assert res.params.q_angle > 1e-8
+    assert res.params.q_angle > 1e-8 and "upper bound" in res.warnings[0]

@@ -833,6 +833,19 @@ def choose_filter(m: NoiseModel, base: KalmanParams, t, incl, smoothed_angle,
     return Choice(p, e, c, how, warnings)
 
 
+def _upper_bound_q_angle(m: NoiseModel, t, gyro, incl) -> float:
+    """The largest q_angle [deg^2/s] whose log-likelihood (the other parameters held) is
+    within 1.92 (chi-square(1) 95 %/2) of the model's: steps of a factor 2 from the floor."""
+    base, _ = _model_nll(m, t, gyro, incl)
+    q = m.q_angle
+    while q < _BOUNDS["q_angle"][1]:
+        nxt = q * 2.0
+        if _model_nll(replace(m, q_angle=nxt), t, gyro, incl)[0] - base > 1.92:
+            return q
+        q = nxt
+    return q
+
+
 def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto", sine_law: bool | str = "auto",
          quant_var: float = 1e-6, base: KalmanParams | None = None) -> TuneResult:
     """Tune the filter on a log (module doc): without ``truth`` by the identified model's
@@ -851,13 +864,13 @@ def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto"
     m = ident.model
     warnings: list[str] = []
     if m.q_angle <= _BOUNDS["q_angle"][0] * 1.01:
-        # a gyro "without noise" is the search's floor, not a finding: take the gyro's white
-        # noise from its first differences instead (an upper bound where the log moves)
-        q_diff = _initial_guess(t, gyro, incl, float(np.median(np.diff(t))))["q_angle"]
+        # a gyro "without noise" is the search's floor, not a finding: take the largest gyro
+        # noise the log allows instead, the 95 % upper bound (log-likelihood 1.92 below the best)
+        q_up = _upper_bound_q_angle(m, t, gyro, incl)
         warnings.append(f"the log does not determine the gyro's noise (q_angle at the search floor "
-                        f"{m.q_angle:.3g} deg^2/s): using {q_diff:.3g} deg^2/s from the gyro's sample-to-sample "
-                        f"differences; a longer log with motion, or a calibration, pins it down")
-        m = replace(m, q_angle=q_diff)
+                        f"{m.q_angle:.3g} deg^2/s): using its 95 % upper bound {q_up:.3g} deg^2/s; a longer log "
+                        f"with motion, or a calibration, pins it down")
+        m = replace(m, q_angle=q_up)
     run = smooth_model(m, t, gyro, incl)
     b0 = float(run.drift[0])
     if math.isinf(m.drift_T_s):
