@@ -497,8 +497,6 @@ def _tune_before_filter(log: str, sensors: str, options: dict, two_state: bool =
     span = f"the first {AUTO_TUNE_WINDOW_S:g} s of the log" if cut else "the log"
     try:
         res = tune(data.t, data.gyro, data.incl, **tuning_inputs(prof))
-        for w in res.warnings:
-            _echo_err(f"warning: {w}")
     except TuningError as e:
         _echo_err(f"warning: cannot tune on {span} ({e}); filtered with the defaults (give --q-angle, "
                   f"--q-drift, --r or a tuned profile)")
@@ -511,6 +509,9 @@ def _tune_before_filter(log: str, sensors: str, options: dict, two_state: bool =
     except ParameterError as e:
         _fail(str(e))
     matched, ratio, why, notes = (None, math.nan, "", []) if fixed else _choose_matched(data, res, prof, two_state)
+    for w in res.warnings:  # the 2-state filter's NIS does not matter where it is not used
+        if matched is None or not w.startswith("filter NIS mean"):
+            _echo_err(f"warning: {w}")
     for n in notes:
         _echo_err(f"note: {n}")
     if matched is not None:
