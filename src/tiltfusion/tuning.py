@@ -48,8 +48,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from typing import TYPE_CHECKING
+
 from .errors import ParameterError, TiltfusionError
 from .estimators.kalman import KalmanParams, TiltKalman
+
+if TYPE_CHECKING:
+    from .expected_error import ExpectedError
 
 __all__ = ["NoiseModel", "Identified", "Consistency", "TuneResult", "TuningError", "identify", "nis_stats",
            "tune", "tune_to_truth", "naive_innovation_mle", "true_noise_reference", "angle_rmse", "SETTLE_S", "MIN_DURATION_S",
@@ -727,7 +732,7 @@ class TuneResult:
     seconds: float
     window: tuple[float, float]
     notes: list[str] = field(default_factory=list)
-    expected: object = None
+    expected: "ExpectedError | None" = None
     expected_mse_deg2: float = math.nan
     matched_mse_deg2: float = math.nan
     cost_ratio: float = math.nan
@@ -745,10 +750,10 @@ class Choice:
     """The [angle, drift] filter chosen under a model, with its expected error."""
 
     params: KalmanParams
-    expected: object
+    expected: "ExpectedError"
     scale: float
     how: str
-    warnings: list
+    warnings: list[str]
 
 
 def _scaled(p: KalmanParams, c: float) -> KalmanParams:
