@@ -25,11 +25,14 @@ So the tuner works in two steps (docs/tuning.md has the derivation):
    (S: the inclinometer's sensitivity law, sine or linear, linearised: an extended
    Kalman filter). Parameters in logs; confidence intervals from the observed
    information (the finite-difference Hessian of the log-likelihood).
-2. **Choose the filter** [angle, drift] settings that minimise the angle error against
-   the identified model's RTS-smoothed angle. For the right model that is the same as
-   minimising the error against the true angle: the smoother's error is orthogonal to
-   every function of the data, so E|filter - truth|^2 = E|filter - smoothed|^2 +
-   E|smoothed - truth|^2, and the second term does not depend on the filter.
+2. **Choose the filter** [angle, drift] settings by their expected error under the
+   identified model, computed, not fitted (:mod:`tiltfusion.expected_error`: the joint
+   covariance of the filter's error and the model's error states propagated exactly over
+   the log), then fix their common scale so that the filter's own angle variance equals
+   that error: ``angle_std`` is honest by construction. Where the identified model is the
+   2-state one (no lag, white noise, linear law: nested-model likelihood-ratio tests
+   decide) its values are used as they are. The lag, the correlation and, with
+   ``sine_law="auto"``, the sensitivity law are decided from the log by likelihood.
 
 With ``truth`` (a logged reference angle, e.g. motion capture) step 2 uses it directly
 and step 1 is skipped: minimum RMSE, like MATLAB's ``tune``.
@@ -45,8 +48,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from typing import TYPE_CHECKING
+
 from .errors import ParameterError, TiltfusionError
 from .estimators.kalman import KalmanParams, TiltKalman
+
+if TYPE_CHECKING:
+    from .expected_error import ExpectedError
 
 __all__ = ["NoiseModel", "Identified", "Consistency", "TuneResult", "TuningError", "identify", "nis_stats",
            "tune", "tune_to_truth", "naive_innovation_mle", "true_noise_reference", "angle_rmse", "SETTLE_S", "MIN_DURATION_S",
@@ -138,6 +146,8 @@ def _build_model_kernel():
         y = math.nan
         s = math.nan
         seen = 0
+        dt_prev = -1.0
+        a = al = cl = rho = 0.0
         for i in range(n):
             for a_ in range(4):
                 for b_ in range(4):
@@ -145,17 +155,20 @@ def _build_model_kernel():
                     Q[a_, b_] = 0.0
             if i > 0:
                 dt = t[i] - t[i - 1]
-                a = 1.0 / (1.0 + dt * inv_T)
+                if dt != dt_prev:  # the step's constants, recomputed only when the step changes
+                    dt_prev = dt
+                    a = 1.0 / (1.0 + dt * inv_T)
+                    # the lag, exact for an indicated angle that moves linearly over the step:
+                    # lagged(k) = al lagged(k-1) + (1 - cl) S(angle(k)) + (cl - al) S(angle(k-1))
+                    if lag > 0:
+                        al = math.exp(-dt / lag)
+                        cl = lag / dt * (1.0 - al)
+                    else:
+                        al = 0.0
+                        cl = 0.0
+                    rho = math.exp(-dt / tc) if tc > 0 else 0.0
                 th = x[0] + dt * (gyro[i] - x[1])
                 b = a * (x[1] + dt * inv_T * target)
-                # the lag, exact for an indicated angle that moves linearly over the step:
-                # lagged(k) = al lagged(k-1) + (1 - cl) S(angle(k)) + (cl - al) S(angle(k-1))
-                if lag > 0:
-                    al = math.exp(-dt / lag)
-                    cl = lag / dt * (1.0 - al)
-                else:
-                    al = 0.0
-                    cl = 0.0
                 if sine:
                     ind = math.sin(th * d2r) / d2r
                     c = math.cos(th * d2r)
@@ -166,7 +179,6 @@ def _build_model_kernel():
                     c = 1.0
                     ind0 = x[0]
                     c0 = 1.0
-                rho = math.exp(-dt / tc) if tc > 0 else 0.0
                 F[0, 0] = 1.0
                 F[0, 1] = -dt
                 F[1, 1] = a
@@ -720,7 +732,7 @@ class TuneResult:
     seconds: float
     window: tuple[float, float]
     notes: list[str] = field(default_factory=list)
-    expected: object = None
+    expected: "ExpectedError | None" = None
     expected_mse_deg2: float = math.nan
     matched_mse_deg2: float = math.nan
     cost_ratio: float = math.nan
@@ -738,10 +750,10 @@ class Choice:
     """The [angle, drift] filter chosen under a model, with its expected error."""
 
     params: KalmanParams
-    expected: object
+    expected: "ExpectedError"
     scale: float
     how: str
-    warnings: list
+    warnings: list[str]
 
 
 def _scaled(p: KalmanParams, c: float) -> KalmanParams:
@@ -826,6 +838,19 @@ def choose_filter(m: NoiseModel, base: KalmanParams, t, incl, smoothed_angle,
     return Choice(p, e, c, how, warnings)
 
 
+def _upper_bound_q_angle(m: NoiseModel, t, gyro, incl) -> float:
+    """The largest q_angle [deg^2/s] whose log-likelihood (the other parameters held) is
+    within 1.92 (chi-square(1) 95 %/2) of the model's: steps of a factor 2 from the floor."""
+    base, _ = _model_nll(m, t, gyro, incl)
+    q = m.q_angle
+    while q < _BOUNDS["q_angle"][1]:
+        nxt = q * 2.0
+        if _model_nll(replace(m, q_angle=nxt), t, gyro, incl)[0] - base > 1.92:
+            return q
+        q = nxt
+    return q
+
+
 def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto", sine_law: bool | str = "auto",
          quant_var: float = 1e-6, base: KalmanParams | None = None) -> TuneResult:
     """Tune the filter on a log (module doc): without ``truth`` by the identified model's
@@ -844,13 +869,13 @@ def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto"
     m = ident.model
     warnings: list[str] = []
     if m.q_angle <= _BOUNDS["q_angle"][0] * 1.01:
-        # a gyro "without noise" is the search's floor, not a finding: take the gyro's white
-        # noise from its first differences instead (an upper bound where the log moves)
-        q_diff = _initial_guess(t, gyro, incl, float(np.median(np.diff(t))))["q_angle"]
+        # a gyro "without noise" is the search's floor, not a finding: take the largest gyro
+        # noise the log allows instead, the 95 % upper bound (log-likelihood 1.92 below the best)
+        q_up = _upper_bound_q_angle(m, t, gyro, incl)
         warnings.append(f"the log does not determine the gyro's noise (q_angle at the search floor "
-                        f"{m.q_angle:.3g} deg^2/s): using {q_diff:.3g} deg^2/s from the gyro's sample-to-sample "
-                        f"differences; a longer log with motion, or a calibration, pins it down")
-        m = replace(m, q_angle=q_diff)
+                        f"{m.q_angle:.3g} deg^2/s): using its 95 % upper bound {q_up:.3g} deg^2/s; a longer log "
+                        f"with motion, or a calibration, pins it down")
+        m = replace(m, q_angle=q_up)
     run = smooth_model(m, t, gyro, incl)
     b0 = float(run.drift[0])
     if math.isinf(m.drift_T_s):
