@@ -82,7 +82,7 @@ def live(dev: FakeDevice, n: int, protocol: str, folder: Path) -> dict[str, np.n
         def tick(self, stats):
             pass
 
-        def close(self, complete):
+        def close(self, complete, keep_partial=True):
             return []
 
     def on_estimate(s, e):

@@ -5,6 +5,7 @@ batch filter's on the same samples, and a replay must equal `tiltfusion filter`.
 import _thread
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -118,6 +119,107 @@ def test_cli_stream_ctrl_c_completes_the_recording(device, samples, tmp_path):
     np.testing.assert_array_equal(log.t, t[:400])
     assert main(["filter", str(rec), "--out", str(tmp_path / "f.csv"), "--q-angle", "0.002"]) == 0
     assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()
+
+
+def start_cli_stream(device, tmp_path, *extra):
+    rec, est = tmp_path / "run.csv", tmp_path / "est.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "tiltfusion", "stream", "--port", str(device.path),
+                             "--record", str(rec), "--out", str(est), "--no-view", "--q-angle", "0.002",
+                             "--duration", "30", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert device.wait_for_reader(timeout_s=20)
+    return proc, rec, est
+
+
+def check_complete(proc, rec, est, tmp_path, out, err):
+    """Exit 0, the summary, both files renamed and whole; the estimates are `filter`'s on the recording."""
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err and f"wrote {rec}" in out and f"wrote {est}" in out, err
+    assert not list(tmp_path.glob("*.part"))
+    log = read_log(rec, PAPER)
+    n = int(re.search(r"interrupted \([A-Za-z-]+\) after [\d.]+ s: (\d+) samples", err).group(1))
+    assert len(log.t) == n  # every sample the stream took in is in the recording
+    assert main(["filter", str(rec), "--out", str(tmp_path / "f.csv"), "--q-angle", "0.002"]) == 0
+    assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()
+    return log
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_cli_stream_sigterm_and_sighup_complete_the_files(device, samples, tmp_path, sig):
+    t, gyro, incl = samples
+    pb = play(device, t[:300], gyro[:300], incl[:300], protocol="binary", start=False)
+    proc, rec, est = start_cli_stream(device, tmp_path)
+    try:
+        pb.thread.start()
+        pb.join(20)
+        device.drain(5)
+        time.sleep(0.3)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    log = check_complete(proc, rec, est, tmp_path, out, err)
+    assert f"interrupted ({signal.Signals(sig).name})" in err
+    np.testing.assert_array_equal(log.t, np.round(t[:300] * 1e6) / 1e6)  # all that arrived
+
+
+def test_cli_stream_signal_mid_stream_and_a_burst_of_ctrl_c(device, samples, tmp_path):
+    """SIGTERM while samples flow, followed by a burst of Ctrl-Cs: exit 0, the files whole,
+    the recording a gapless prefix of what was sent."""
+    t, gyro, incl = samples
+    pb = play(device, t, gyro, incl, protocol="csv", start=False)
+    proc, rec, est = start_cli_stream(device, tmp_path)
+    try:
+        pb.thread.start()
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        for _ in range(8):
+            time.sleep(0.002)
+            proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        pb.stop.set()
+        proc.kill()
+    log = check_complete(proc, rec, est, tmp_path, out, err)
+    assert "interrupted (SIGTERM)" in err
+    assert len(log.t) > 20
+    np.testing.assert_array_equal(log.t, t[:len(log.t)])
+
+
+def test_cli_stream_burst_of_ctrl_c(device, samples, tmp_path):
+    t, gyro, incl = samples
+    pb = play(device, t[:200], gyro[:200], incl[:200], protocol="csv", start=False)
+    proc, rec, est = start_cli_stream(device, tmp_path)
+    try:
+        pb.thread.start()
+        pb.join(20)
+        device.drain(5)
+        time.sleep(0.3)
+        for _ in range(10):
+            proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    log = check_complete(proc, rec, est, tmp_path, out, err)
+    assert "interrupted (Ctrl-C)" in err
+    np.testing.assert_array_equal(log.t, t[:200])
+
+
+def test_stop_signals_count_a_burst_and_restore(tmp_path):
+    before = signal.getsignal(signal.SIGTERM)
+    with st.StopSignals() as s:
+        signal.raise_signal(signal.SIGTERM)  # not armed: counted only
+        assert s.signum == signal.SIGTERM and s.count == 1
+        with pytest.raises(st.Stopped):
+            s.arm()  # a signal that came during the set-up stops the stream at its start
+        s.signum = None
+        s.arm()
+        with pytest.raises(st.Stopped):
+            signal.raise_signal(signal.SIGHUP)
+        for _ in range(5):
+            signal.raise_signal(signal.SIGINT)  # the rest of a burst: counted, nothing raised
+        assert s.count == 7 and s.signum == signal.SIGHUP
+    assert signal.getsignal(signal.SIGTERM) is before
 
 
 def test_replay_out_equals_filter(tmp_path):

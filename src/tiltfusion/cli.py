@@ -278,6 +278,11 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
     for path in (record, out):
         if path is not None and replay is not None and Path(path).resolve() == Path(replay).resolve():
             _fail("--out must not be the replayed log")
+    # SIGTERM and SIGHUP end it as Ctrl-C does, exit code 0, from here on (one during the set-up
+    # stops the stream at its start); a burst of them cannot cut the completing of the files
+    # short, nor (in a process of its own) kill it afterwards
+    signals = st.StopSignals(restore=not _PROCESS["entry"]).__enter__()
+    click.get_current_context().call_on_close(lambda: signals.__exit__(None, None, None))
     profile = get_profile(sensors)
     kf = TiltKalman(_filter_params(sensors, options))
     untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
@@ -310,12 +315,15 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
         notify(f"no filter tuning given: the defaults q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g} "
                f"(as `filter --no-tune`); record a log, tune it, and pass --profile")
     notify(f"reading {source.describe()} (Ctrl-C to stop)")
-    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration)
-    for w in summary.warnings:
-        _echo_err(f"warning: {w}")
-    _echo_err(summary.line())
-    for f in summary.files:
-        click.echo(f"wrote {f}")
+    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration, signals=signals)
+    try:  # the files are complete: a terminal gone with SIGHUP must not turn that into an error
+        for w in summary.warnings:
+            _echo_err(f"warning: {w}")
+        _echo_err(summary.line())
+        for f in summary.files:
+            click.echo(f"wrote {f}")
+    except OSError:
+        pass
 
 
 @_with_filter_options
@@ -621,8 +629,12 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, an
 
 # ---------------------------------------------------------------------------- entry point
 
+_PROCESS = {"entry": False}  # main() runs as the process's own command (argv from sys.argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code instead of raising."""
+    _PROCESS["entry"] = argv is None
     args = sys.argv[1:] if argv is None else list(argv)
     prog = "tiltfusion"
     cmd = f"{prog} {args[0]}" if args and args[0] in cli.commands else prog

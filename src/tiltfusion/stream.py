@@ -8,8 +8,9 @@ sample the way a log is checked, stamps it, and reconnects when the port vanishe
 :class:`ReplaySource` reads a log with :func:`tiltfusion.logio.read_log_chunks` and paces
 it. :func:`run_stream` feeds every sample to ``TiltKalman.update`` (bit for bit the
 batch filter) and hands sample and estimate to the *sinks*: the recorder and estimate
-writer (:class:`LiveCsv`), the live view, the terminal read-out. Ctrl-C ends the loop
-cleanly: files are completed and renamed, and a summary is returned. Decisions:
+writer (:class:`LiveCsv`), the live view, the terminal read-out. Ctrl-C, SIGTERM and
+SIGHUP end the loop cleanly (:class:`StopSignals`): files are completed and renamed, and a
+summary is returned. Decisions:
 ``docs/stream.md``.
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 import errno
 import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -35,7 +37,7 @@ from .sensors import SensorProfile
 
 __all__ = ["Sample", "StreamStats", "StreamSummary", "PortSource", "ReplaySource", "LiveCsv", "RecordSink",
            "EstimateSink", "Readout", "run_stream", "open_port", "PortError", "ProtocolMismatch",
-           "ESTIMATE_COLUMNS"]
+           "ESTIMATE_COLUMNS", "StopSignals", "Stopped"]
 
 #: the columns of ``tiltfusion filter``'s output, which ``stream --out`` writes too
 ESTIMATE_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
@@ -111,12 +113,75 @@ class StreamSummary:
     interrupted: bool
     files: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    signal: int | None = None  # the signal that ended it (SIGINT for Ctrl-C), if one did
 
     def line(self) -> str:
         span = self.stats.last_t - self.stats.first_t if self.stats.samples > 1 else 0.0
         rate = f", {(self.stats.samples - 1) / span:.1f} Hz" if span > 0 else ""
-        how = "interrupted (Ctrl-C)" if self.interrupted else "ended"
+        name = "Ctrl-C" if self.signal in (None, signal.SIGINT) else signal.Signals(self.signal).name
+        how = f"interrupted ({name})" if self.interrupted else "ended"
         return f"stream {how} after {self.wall_s:.1f} s: {self.stats.line()} over {span:.2f} s of data{rate}"
+
+
+# ---------------------------------------------------------------------------- stop signals
+
+#: the signals that end a stream as Ctrl-C does (those the platform has)
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+class Stopped(KeyboardInterrupt):
+    """Raised in the main thread by the first stop signal while a stream is armed."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class StopSignals:
+    """SIGINT (Ctrl-C), SIGTERM and SIGHUP end a stream alike.
+
+    While entered, a handler (main thread only) records every stop signal. While
+    ``armed`` (the stream's loop) the first one raises :class:`Stopped`; any other, e.g.
+    the rest of a burst of Ctrl-Cs, or one that arrives while the files are completed,
+    is only counted: nothing can interrupt the completing of the files, nor make the
+    process die of the signal afterwards. ``restore=False`` ignores them after exit (a
+    process that is about to end with the stream's exit code).
+    """
+
+    def __init__(self, restore: bool = True):
+        self.restore = restore
+        self.signum: int | None = None
+        self.count = 0
+        self.armed = False
+        self._old: dict[int, object] = {}
+
+    def __enter__(self) -> "StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.armed = False
+        for sig, old in self._old.items():
+            # not restoring: ignored, as the interpreter resets Python handlers when it ends
+            # and a late signal would then kill the process
+            signal.signal(sig, old if self.restore else signal.SIG_IGN)
+        self._old.clear()
+
+    def arm(self) -> None:
+        """From now on the first stop signal raises; one that came before raises now."""
+        if self.signum is not None:
+            raise Stopped(self.signum)
+        self.armed = True
+
+    def _handle(self, signum: int, frame) -> None:
+        self.count += 1
+        if self.signum is None:
+            self.signum = signum
+        if self.armed:
+            self.armed = False
+            raise Stopped(signum)
 
 
 # ---------------------------------------------------------------------------- checking frames
@@ -454,16 +519,17 @@ class Sink(Protocol):
 
     def tick(self, stats: StreamStats) -> None: ...
 
-    def close(self, complete: bool) -> list[str]: ...
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]: ...
 
 
 class LiveCsv:
     """A CSV file written while a stream runs, through logio's :class:`CsvWriter`.
 
     Rows go to ``PATH.part``, flushed to disk every ``FLUSH_EVERY_S``; at a clean end
-    (the source ended, or Ctrl-C) it is renamed to ``PATH``. After an error or a kill the
-    ``.part`` file stays, holding every row up to its last flush, so nothing recorded is
-    thrown away (an empty one is removed).
+    (the source ended, Ctrl-C, SIGTERM, SIGHUP) it is renamed to ``PATH``. After an error
+    or a kill the ``.part`` file stays, holding every row up to its last flush, so nothing
+    recorded is thrown away (an empty one is removed, and so is any with
+    ``keep_partial=False``: a replay's, which can be made again).
     """
 
     def __init__(self, path: str | os.PathLike, columns: tuple[str, ...], fmt: str = "%.10g"):
@@ -498,13 +564,13 @@ class LiveCsv:
             self._next_flush = now + FLUSH_EVERY_S
             self.flush()
 
-    def close(self, complete: bool) -> list[str]:
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
         self.flush()
         self._f.close()
         if complete:
             os.replace(self.part, self.path)
             return [str(self.path)]
-        if self.written == 0:
+        if self.written == 0 or not keep_partial:
             self.part.unlink(missing_ok=True)
             return []
         return [str(self.part)]
@@ -527,8 +593,8 @@ class RecordSink:
         if self.csv is not None:
             self.csv.tick(stats)
 
-    def close(self, complete: bool) -> list[str]:
-        return self.csv.close(complete) if self.csv is not None else []
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
+        return self.csv.close(complete, keep_partial) if self.csv is not None else []
 
 
 class EstimateSink(LiveCsv):
@@ -578,20 +644,28 @@ class Readout:
             self.show(self.text(stats))
 
     def show(self, line: str) -> None:
-        if self.tty:
-            self.out.write("\r\x1b[K" + line)
-            self._shown = True
-        else:
-            self.out.write(line + "\n")
-        self.out.flush()
+        if self.out is None:
+            return
+        try:
+            if self.tty:
+                self.out.write("\r\x1b[K" + line)
+                self._shown = True
+            else:
+                self.out.write(line + "\n")
+            self.out.flush()
+        except (OSError, ValueError):  # the terminal went away (SIGHUP) or was closed: the stream goes on
+            self.out = None
 
     def clear(self) -> None:
         """Before another message: take the in-place line away."""
-        if self._shown:
-            self.out.write("\r\x1b[K")
+        if self._shown and self.out is not None:
             self._shown = False
+            try:
+                self.out.write("\r\x1b[K")
+            except (OSError, ValueError):
+                self.out = None
 
-    def close(self, complete: bool) -> list[str]:
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
         self.clear()
         return []
 
@@ -600,16 +674,25 @@ class Readout:
 
 def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify | None = None,
                duration_s: float | None = None, on_estimate: Callable[[Sample, Estimate], None] | None = None,
-               stats: StreamStats | None = None, stop: threading.Event | None = None) -> StreamSummary:
+               stats: StreamStats | None = None, stop: threading.Event | None = None,
+               signals: StopSignals | None = None) -> StreamSummary:
     """Filter every sample the source yields with ``kf.update`` and hand it to the sinks,
     until the source ends, ``duration_s`` of wall time passed, ``stop`` is set (checked
-    every ``TICK_EVERY_S``), or Ctrl-C.
+    every ``TICK_EVERY_S``), or Ctrl-C, SIGTERM or SIGHUP (``signals``, entered by the
+    caller, or one of its own in the main thread).
 
     The first sample of a fresh filter is an update only (dt = 0) and each later one a
     step of its time stamp less the previous, as in the batch ``run``, so the estimates
     equal the batch filter's on the same samples to the bit. ``on_estimate`` is called
     right after each estimate (for measuring latency).
+
+    The files are completed (renamed from ``.part``) after every end but an error. After
+    an error a port's partial files stay as ``.part`` (live data cannot be had again); a
+    replay's are removed (whole or nothing: the log can be replayed once fixed).
     """
+    if signals is None:
+        with StopSignals() as own:
+            return run_stream(source, kf, sinks, notify, duration_s, on_estimate, stats, stop, own)
     notify = notify or (lambda msg: None)
     stats = stats if stats is not None else StreamStats()
     update = kf.update
@@ -620,6 +703,7 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
     interrupted = complete = False
     try:
         try:
+            signals.arm()
             for batch in source.batches(stats, notify):
                 for s in batch:
                     e = update(s.gyro, s.incl, 0.0 if t_prev is None else s.t - t_prev)
@@ -642,15 +726,29 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
                         break
         except KeyboardInterrupt:
             interrupted = True
+        finally:
+            signals.armed = False  # nothing may interrupt completing the files
         complete = True
+    except KeyboardInterrupt:  # a signal between the loop's end and the line above
+        interrupted = complete = True
     finally:
+        signals.armed = False
         stats.state = "ended"
-        files: list[str] = []
-        for sink in sinks:
-            try:
-                files += sink.close(complete)
-            except Exception:  # one sink failing to close must not lose the others' files
-                if complete:
-                    raise
+        files = _close_sinks(sinks, complete, keep_partial=not isinstance(source, ReplaySource))
     warnings = source.report.warnings() if isinstance(source, ReplaySource) else []
-    return StreamSummary(stats, time.monotonic() - wall0, interrupted, files, warnings)
+    return StreamSummary(stats, time.monotonic() - wall0, interrupted, files, warnings,
+                         signals.signum if interrupted else None)
+
+
+def _close_sinks(sinks: list[Sink], complete: bool, keep_partial: bool) -> list[str]:
+    """Close every sink, even when one fails (its error is raised after the others closed)."""
+    files: list[str] = []
+    error: BaseException | None = None
+    for sink in sinks:
+        try:
+            files += sink.close(complete, keep_partial=keep_partial)
+        except Exception as e:  # one sink failing to close must not lose the others' files
+            error = error or e
+    if error is not None and complete:
+        raise error
+    return files

@@ -98,7 +98,7 @@ class LiveView:
     def tick(self, stats) -> None:
         self._status = dict(asdict(stats), source=self._status["source"])  # replaced whole: no lock needed
 
-    def close(self, complete: bool) -> list[str]:
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
         self._status = dict(self._status, state="ended")
         self.server.shutdown()
         self.server.server_close()
