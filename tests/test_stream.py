@@ -240,6 +240,31 @@ def test_replay_out_equals_filter(tmp_path):
         assert a.read_bytes() == b.read_bytes(), args
 
 
+def test_replay_that_stops_at_a_bad_row_leaves_no_partial_output(tmp_path, capsys):
+    """Whole or nothing: the bad row is in the second chunk, after rows were written."""
+    n = 70000  # more than a chunk (65,536 rows)
+    t = np.arange(n) * 0.005
+    cols = {"t": t, "gyro": np.sin(t), "incl": np.cos(t)}
+    write_csv(tmp_path / "log.csv", cols)
+    lines = (tmp_path / "log.csv").read_text().splitlines(keepends=True)
+    lines[69000] = lines[69000].replace(",", ",x", 1)
+    (tmp_path / "log.csv").write_text("".join(lines))
+    est = tmp_path / "est.csv"
+    est.write_text("old estimates\n")
+    one_line(capsys, main(["stream", "--replay", str(tmp_path / "log.csv"), "--speed", "0", "--out", str(est),
+                           "--no-view", "--no-readout", "--q-angle", "0.001"]), "log.csv:69001", "not a number")
+    assert est.read_text() == "old estimates\n" and not list(tmp_path.glob("*.part"))
+    # the API: the same, and a port's partial recording is kept (live data cannot be had again)
+    sink = st.EstimateSink(tmp_path / "api.csv")
+    with pytest.raises(st.InputError):
+        st.run_stream(st.ReplaySource(str(tmp_path / "log.csv"), PAPER, speed=0, chunk_rows=1000), TiltKalman(),
+                      [sink])
+    assert sink.written > 0 and not list(tmp_path.glob("*.part")) and not (tmp_path / "api.csv").exists()
+    live = st.EstimateSink(tmp_path / "live.csv")
+    live.rows.append((0.0, 1.0, 2.0, 3.0, 4.0, 5.0))
+    assert live.close(False) == [str(tmp_path / "live.csv.part")]
+
+
 def test_replay_paces_and_feeds_the_sinks(tmp_path):
     log = simulate("static", seed=1, duration_s=2)
     write_csv(tmp_path / "log.csv", {"t": log.t, "gyro_v": log.gyro_v, "incl_v": log.incl_v})
