@@ -192,7 +192,8 @@ def _bad_cases(tmp_path):
     cases["nan"] = ((t, g, an), ["--axis", "y"], ["bad.csv:11", "no reading", "--bad-acc predict"])
     cases["in_g"] = ((t, g, a / 9.81), ["--tilt2d"], ["looks like it is in g", "--acc-unit g"])
     cases["in_ms2_said_g"] = ((t, g, a), ["--tilt2d", "--acc-unit", "g"], ["--acc-unit m/s2"])
-    cases["counts"] = ((t, g, a * 1670), ["--tilt2d"], ["neither", "raw counts"])
+    cases["counts"] = ((t, g, a * 1670), ["--tilt2d"], ["raw counts"])
+    cases["counts_small"] = ((t, g, a * 3), ["--tilt2d"], ["neither", "raw counts"])
     # turning about x at 90 deg/s, the gyro written in rad/s
     ang = np.radians(90 * t)
     turn = np.stack([np.zeros_like(t), 9.81 * np.sin(ang), 9.81 * np.cos(ang)], 1)
@@ -206,17 +207,83 @@ def _bad_cases(tmp_path):
     tb[20] = tb[19]
     cases["time"] = ((tb, g, a), ["--tilt2d"], ["bad.csv:22", "'t'", "repeats"])
     cases["smooth_axis"] = ((t, g, a), ["--axis", "y", "--smooth"], ["--tilt2d --smooth"])
+    # values no MEMS IMU reads, and non-finite ones, in any axis: one line naming file:row: column
+    for name, arr, k, v, words in (("gx_1e200", g, 0, 1e200, ["beyond what a MEMS gyro reads", "--bad-gyro skip"]),
+                                   ("gy_spike", g, 1, -1e4, ["-10000.0 deg/s", "4000"]),
+                                   ("gz_inf", g, 2, np.inf, ["not a finite number"]),
+                                   ("gy_nan", g, 1, np.nan, ["nan is not allowed"]),
+                                   ("ax_1e200", a, 0, 1e200, ["MEMS accelerometer", "--bad-acc predict"]),
+                                   ("az_inf", a, 2, -np.inf, ["not a finite number"])):
+        bad = arr.copy()
+        bad[30, k] = v
+        col = ("g" if arr is g else "a") + "xyz"[k]
+        vals = (t, bad, a) if arr is g else (t, g, bad)
+        for mode in (["--tilt2d"], ["--axis", "y"]):
+            cases[f"{name}{mode[0]}"] = (vals, mode, ["bad.csv:32", f"column '{col}'", *words])
+    tl = t.copy()
+    tl[-1] = 1e308  # passes the reader's checks; the estimate cannot stay finite: refused, not written
+    cases["t_1e308"] = ((tl, g, a), ["--tilt2d"], ["bad.csv:401", "not finite", "time step"])
+    cases["t_1e308_axis"] = ((tl, g, a), ["--axis", "y"], ["bad.csv:401", "not finite"])
     return cases
 
 
-@pytest.mark.parametrize("case", ["zero", "nan", "in_g", "in_ms2_said_g", "counts", "rad_s", "no_mode",
-                                  "axis_up", "both", "time", "smooth_axis"])
+BAD_VALUES = [f"{n}{m}" for n in ("gx_1e200", "gy_spike", "gz_inf", "gy_nan", "ax_1e200", "az_inf")
+              for m in ("--tilt2d", "--axis")]
+
+
+@pytest.mark.parametrize("case", ["zero", "nan", "in_g", "in_ms2_said_g", "counts", "counts_small", "rad_s",
+                                  "no_mode", "axis_up", "both", "time", "smooth_axis", "t_1e308", "t_1e308_axis",
+                                  *BAD_VALUES])
 def test_cli_bad_input_one_line_no_output(tmp_path, case):
     (t, g, a), args, words = _bad_cases(tmp_path)[case]
     write_imu(tmp_path / "bad.csv", t, g, a)
     out = tmp_path / "e.csv"
     one_error_line(run("filter", tmp_path / "bad.csv", *args, "--out", out), *words)
     assert sorted(x.name for x in tmp_path.iterdir()) == ["bad.csv"]  # no output, no temporary
+
+
+@pytest.mark.parametrize("mode", [["--tilt2d"], ["--tilt2d", "--smooth"], ["--axis", "x"]])
+def test_cli_repairs_wild_values_predicting_through_them(imu_logs, tmp_path, mode):
+    """--bad-gyro skip drops a row whose gyro no MEMS part reads (the filter predicts
+    through it), --bad-acc predict filters a wild accelerometer row by the gyro alone:
+    every estimate finite, close to the clean log's, and a warning line with the counts."""
+    d, log = imu_logs
+    gyro, acc = log.gyro.copy(), log.acc.copy()
+    gyro[150, 0] = 1e200
+    gyro[400, 1] = 1e4  # the audit's spike, that left roll 49 deg off
+    acc[600, 2] = -1e200
+    write_imu(tmp_path / "bad.csv", log.t, gyro, acc)
+    res = run("filter", tmp_path / "bad.csv", *mode, "--bad-gyro", "skip", "--bad-acc", "predict",
+              "--out", tmp_path / "e.csv")
+    assert res.returncode == 0, res.stderr
+    assert "2 row(s) whose gyro read beyond +-4000 deg/s (lines 152, 402) were skipped" in res.stderr
+    assert "1 row(s) whose accelerometer read nan, zero or beyond +-32 g (lines 602)" in res.stderr
+    header, data = read(tmp_path / "e.csv")
+    assert np.isfinite(data).all() and len(data) == len(log) - 2
+    keep = np.ones(len(log), bool)
+    keep[[150, 400]] = False
+    np.testing.assert_allclose(data[:, 0], log.t[keep], rtol=0, atol=1e-9)
+    assert run("filter", d / "imu.csv", *mode, "--out", tmp_path / "clean.csv").returncode == 0
+    _, clean = read(tmp_path / "clean.csv")
+    cols = [1, 2] if "--tilt2d" in mode else [1]  # pitch, roll; or the angle
+    assert np.abs(data[:, cols] - clean[keep][:, cols]).max() < 0.5
+
+
+def test_reader_limits_are_parameters(tmp_path):
+    from tiltfusion.imu import ImuLimits, ImuReport
+
+    t, g, a = _rows(50)
+    g[10, 2] = 2500.0  # a +-2000 deg/s part cannot read this
+    write_imu(tmp_path / "l.csv", t, g, a)
+    assert sum(len(c.t) for c in read_imu_chunks(tmp_path / "l.csv")) == 50
+    with pytest.raises(Exception, match="l.csv:12: column 'gz'.*2000 deg/s"):
+        list(read_imu_chunks(tmp_path / "l.csv", limits=ImuLimits(gyro_dps=2000)))
+    rep = ImuReport(file="l.csv")
+    chunks = list(read_imu_chunks(tmp_path / "l.csv", limits=ImuLimits(gyro_dps=2000), bad_gyro="skip",
+                                  report=rep, chunk_rows=7))
+    lines = np.concatenate([c.lines for c in chunks])
+    assert rep.bad_gyro_count == 1 and 12 not in lines and len(lines) == 49 and chunks[1].first_row == 9
+    assert "skipped" in rep.warnings()[0]
 
 
 def test_reader_names_missing_columns(tmp_path):

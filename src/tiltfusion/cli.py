@@ -125,8 +125,11 @@ def _imu_options(f):
         click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
                      help="6-axis log: unit of gx, gy, gz."),
         click.option("--bad-acc", type=click.Choice(["refuse", "predict"]), default="refuse", show_default=True,
-                     help="6-axis log: a row whose accelerometer reads nan or zero is refused, or filtered by "
+                     help="6-axis log: a row whose accelerometer reads nan, zero or beyond 32 g is refused, or filtered by "
                           "the gyro alone."),
+        click.option("--bad-gyro", type=click.Choice(["refuse", "skip"]), default="refuse", show_default=True,
+                     help="6-axis log: a row whose gyro reads beyond +-4000 deg/s (no MEMS gyro does) is "
+                          "refused, or skipped (the filter predicts through it)."),
         click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
                      "magnitude test, no chi-square gate)."),
         click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
@@ -136,7 +139,7 @@ def _imu_options(f):
     return f
 
 
-_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fixed_r", "no_rest")
+_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad_gyro", "fixed_r", "no_rest")
 
 
 @cli.command("filter")

@@ -24,9 +24,14 @@ successive readings are unwrapped, so a robot that falls over and keeps turning 
 atan2(-ax, az); about x, atan2(ay, az).
 
 Checks (one line naming file, row and column, exit code 2, no output): the usual
-number, time stamp and finiteness checks of :mod:`tiltfusion.logio`; an accelerometer
-that reads nan, empty or exactly zero (refused, or with ``bad_acc="predict"`` filtered by
-the gyro alone and reported); and, on the first chunk, units that look wrong: a
+number, time stamp and finiteness checks of :mod:`tiltfusion.logio` (inf or nan in any
+axis, nan in the gyro); values no MEMS IMU reads (:class:`ImuLimits`: a gyro beyond
++-4000 deg/s, an accelerometer beyond 32 g), refused, or repaired: with
+``bad_gyro="skip"`` the row is dropped and the next step spans it (the filter predicts
+through it), with ``bad_acc="predict"`` the row is filtered by the gyro alone; an
+accelerometer that reads nan, empty or exactly zero (refused, or with
+``bad_acc="predict"`` filtered by the gyro alone); every repair is counted in one warning
+line. And, on the first chunk, units that look wrong: a
 magnitude near 1 where m/s^2 is expected (or near 9.8 where g is), and a gyro that turns
 the sensor 57 times less (or more) than the accelerometer's direction shows (rad/s read
 as deg/s, or the reverse).
@@ -45,7 +50,7 @@ import numpy as np
 from .errors import InputError, ParameterError
 from .logio import _number, data_rows, open_csv
 
-__all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuReport", "read_imu_chunks", "is_imu_header",
+__all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuLimits", "ImuReport", "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
 
 STANDARD_GRAVITY = 9.80665  # [m/s^2], for g -> m/s^2
@@ -66,16 +71,37 @@ def is_imu_header(path: str | os.PathLike) -> bool:
     return all(c in header for c in GYRO_COLUMNS + ACC_COLUMNS)
 
 
+@dataclass(frozen=True)
+class ImuLimits:
+    """The readings a MEMS IMU can give; beyond them a value is a fault (a bit error, a
+    bad conversion), not a motion.
+
+    gyro_dps:  largest plausible rate [deg/s] on any axis: the widest full-scale range
+               of MEMS gyros is +-4000 deg/s (most parts end at +-2000 deg/s)
+    acc_g:     largest plausible accelerometer reading [g] on any axis: the widest range
+               of 6-axis MEMS IMUs is +-32 g (most end at +-16 g)
+    """
+
+    gyro_dps: float = 4000.0
+    acc_g: float = 32.0
+
+
 @dataclass
 class ImuChunk:
     """Consecutive rows of a 6-axis log: ``first_row`` is the file line of row 0; gyro
     (n, 3) [deg/s], acc (n, 3) [m/s^2], converted from the log's units; rows whose
-    accelerometer was refused-but-allowed (``bad_acc="predict"``) hold nan there."""
+    accelerometer was refused-but-allowed (``bad_acc="predict"``) hold nan there;
+    ``lines`` holds each row's file line (rows dropped by ``bad_gyro="skip"`` leave gaps)."""
 
     first_row: int
     t: np.ndarray
     gyro: np.ndarray
     acc: np.ndarray
+    lines: np.ndarray | None = None
+
+    def line(self, k: int) -> int:
+        """The file line of row ``k``."""
+        return int(self.lines[k]) if self.lines is not None else self.first_row + k
 
 
 @dataclass
@@ -86,25 +112,45 @@ class ImuReport:
     rows: int = 0
     bad_acc_rows: list[int] = field(default_factory=list)
     bad_acc_count: int = 0
+    bad_gyro_rows: list[int] = field(default_factory=list)
+    bad_gyro_count: int = 0
+    limits: ImuLimits = field(default_factory=ImuLimits)
 
     def warnings(self) -> list[str]:
-        if not self.bad_acc_count:
-            return []
-        first = ", ".join(str(r) for r in self.bad_acc_rows[:5])
-        return [f"{self.file}: {self.bad_acc_count} row(s) whose accelerometer read nan or zero (lines {first}"
-                f"{', ...' if self.bad_acc_count > 5 else ''}) were filtered by the gyro alone"]
+        out = []
+        if self.bad_acc_count:
+            first = ", ".join(str(r) for r in self.bad_acc_rows[:5])
+            out.append(f"{self.file}: {self.bad_acc_count} row(s) whose accelerometer read nan, zero or beyond "
+                       f"+-{self.limits.acc_g:g} g (lines {first}{', ...' if self.bad_acc_count > 5 else ''}) were "
+                       f"filtered by the gyro alone")
+        if self.bad_gyro_count:
+            first = ", ".join(str(r) for r in self.bad_gyro_rows[:5])
+            out.append(f"{self.file}: {self.bad_gyro_count} row(s) whose gyro read beyond +-{self.limits.gyro_dps:g} "
+                       f"deg/s (lines {first}{', ...' if self.bad_gyro_count > 5 else ''}) were skipped; the filter "
+                       f"predicted through them")
+        return out
+
+    def _note(self, rows: list[int], line: int) -> None:
+        if len(rows) < 5:
+            rows.append(line)
 
 
 def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: str = "m/s2",
                     gyro_unit: str = "deg/s", bad_acc: str = "refuse",
-                    report: ImuReport | None = None, check: bool = True) -> Iterator[ImuChunk]:
+                    report: ImuReport | None = None, check: bool = True, bad_gyro: str = "refuse",
+                    limits: ImuLimits | None = None) -> Iterator[ImuChunk]:
     """Read and check a 6-axis log chunk by chunk (see the module doc); ``check`` runs
-    :func:`check_units` on the first chunk."""
-    if acc_unit not in ACC_UNITS or gyro_unit not in GYRO_UNITS or bad_acc not in ("refuse", "predict"):
+    :func:`check_units` on the first chunk. ``bad_gyro``: ``refuse`` or ``skip`` a row
+    whose gyro is beyond ``limits``; ``bad_acc``: ``refuse`` or ``predict`` (gyro only)
+    through a row whose accelerometer is nan, zero or beyond ``limits``."""
+    if (acc_unit not in ACC_UNITS or gyro_unit not in GYRO_UNITS or bad_acc not in ("refuse", "predict")
+            or bad_gyro not in ("refuse", "skip")):
         raise ParameterError(f"acc_unit must be one of {list(ACC_UNITS)}, gyro_unit one of {list(GYRO_UNITS)}, "
-                             f"bad_acc 'refuse' or 'predict'")
+                             f"bad_acc 'refuse' or 'predict', bad_gyro 'refuse' or 'skip'")
     file = str(path)
+    lim = limits or ImuLimits()
     rep = report if report is not None else ImuReport(file=file)
+    rep.limits = lim
     with open_csv(path, "t, gx, gy, gz, ax, ay, az") as (reader, header):
         names = ("t",) + GYRO_COLUMNS + ACC_COLUMNS
         missing = [n for n in names if n not in header]
@@ -115,6 +161,8 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
         idx = [header.index(n) for n in names]
         ncols = len(header)
         g_scale, a_scale = GYRO_UNITS[gyro_unit], ACC_UNITS[acc_unit]
+        g_max = lim.gyro_dps / g_scale  # the limits in the log's own units
+        a_max = lim.acc_g * STANDARD_GRAVITY / a_scale
         t_prev = None
         first_chunk = True
         done = False
@@ -122,8 +170,8 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
         rows = data_rows(reader, file, ncols)
         while not done:
             data = np.empty((chunk_rows, 7))
+            lines = np.empty(chunk_rows, dtype=np.int64)
             n = 0
-            first = line + 1
             while n < chunk_rows:
                 try:
                     line, row = next(rows)
@@ -136,23 +184,40 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
                     what = "repeats the previous time stamp" if tv == t_prev else "goes backwards"
                     raise InputError(file, f"time {tv!r} s {what} ({t_prev!r} s)", row=line, column="t")
                 t_prev = tv
+                wild = next((k for k in (1, 2, 3) if not abs(vals[k]) <= g_max), None)
+                if wild is not None:
+                    if bad_gyro == "refuse":
+                        raise InputError(file, f"{vals[wild]!r} {gyro_unit} is beyond what a MEMS gyro reads "
+                                         f"(+-{lim.gyro_dps:g} deg/s): a fault, not a motion; use --bad-gyro skip "
+                                         f"to skip such rows", row=line, column=names[wild])
+                    rep.bad_gyro_count += 1
+                    rep._note(rep.bad_gyro_rows, line)
+                    continue  # the next row's step spans this one: the filter predicts through it
                 a = vals[4:]
-                if any(v != v for v in a) or a == [0.0, 0.0, 0.0]:
+                wild = next((k for k in (4, 5, 6) if abs(vals[k]) > a_max), None)
+                if any(v != v for v in a) or a == [0.0, 0.0, 0.0] or wild is not None:
                     if bad_acc == "refuse":
+                        if wild is not None:
+                            raise InputError(file, f"{vals[wild]!r} {acc_unit} is beyond what a MEMS "
+                                             f"accelerometer reads (+-{lim.acc_g:g} g): raw counts (convert them to "
+                                             f"m/s^2 or g), or a fault (use --bad-acc predict to filter such rows "
+                                             f"by the gyro alone)",
+                                             row=line, column=names[wild])
                         what = "reads zero (ax, ay, az all 0)" if a == [0.0, 0.0, 0.0] else "has no reading (nan or empty)"
                         raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
                                          f"filter such rows by the gyro alone", row=line)
                     rep.bad_acc_count += 1
-                    if len(rep.bad_acc_rows) < 5:
-                        rep.bad_acc_rows.append(line)
+                    rep._note(rep.bad_acc_rows, line)
                     vals[4:] = [math.nan] * 3
                 data[n] = vals
+                lines[n] = line
                 n += 1
             if n == 0 and rep.rows == 0:
                 raise InputError(file, "no data rows after the header")
             if n == 0:
                 break
-            chunk = ImuChunk(first, data[:n, 0].copy(), data[:n, 1:4] * g_scale, data[:n, 4:7] * a_scale)
+            chunk = ImuChunk(int(lines[0]), data[:n, 0].copy(), data[:n, 1:4] * g_scale, data[:n, 4:7] * a_scale,
+                             lines[:n].copy())
             if first_chunk and check:
                 check_units(chunk, acc_unit, gyro_unit, file)
             first_chunk = False

@@ -10,7 +10,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import InputError, ParameterError
 from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
 from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
 from .imu import (AXES, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks)
@@ -25,9 +25,11 @@ TILT2D_COLUMNS = ("t", "pitch", "roll", "up_x", "up_y", "up_z", "qw", "qx", "qy"
 
 def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: bool, smooth: bool, acc_unit: str,
                    gyro_unit: str, bad_acc: str, fixed_r: bool, rest: bool, plot: str | None, chunk_rows: int,
-                   kalman_params: Callable, echo: Callable[[str], None]) -> list[str]:
+                   kalman_params: Callable, echo: Callable[[str], None], bad_gyro: str = "refuse") -> list[str]:
     """Filter a 6-axis log into ``out`` (and ``plot``); returns the files written.
-    ``kalman_params()`` gives the single-axis filter's parameters (options, profile)."""
+    ``kalman_params()`` gives the single-axis filter's parameters (options, profile).
+    Every estimate written is finite: one that is not (an input the checks let through)
+    is an error naming its row, and nothing is written."""
     if (axis is None) == (not tilt2d):
         raise ParameterError("a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z for the tilt about one "
                              "axis, or --tilt2d for pitch and roll in any motion" if axis is None else
@@ -36,7 +38,7 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
         raise ParameterError("--out must not be the input log")
     report = ImuReport(file=log)
     chunks = read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
-                             bad_acc=bad_acc, report=report)
+                             bad_acc=bad_acc, bad_gyro=bad_gyro, report=report)
     keep: list | None = [] if plot else None
     if tilt2d:
         params = Tilt3DParams.fixed_r(rest=rest) if fixed_r else Tilt3DParams(rest=rest)
@@ -47,13 +49,14 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                 parts = list(chunks)
                 t = np.concatenate([c.t for c in parts])
                 est = f.smooth(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]))
-                writer.write(est.columns())
+                lines = np.concatenate([c.lines for c in parts])
+                writer.write(_finite(est.columns(), lines, log))
                 if keep is not None:
                     keep.append(est)
             else:
                 for c in chunks:
                     est = f.run(c.t, c.gyro, c.acc)
-                    writer.write(est.columns())
+                    writer.write(_finite(est.columns(), c.lines, log))
                     if keep is not None:
                         keep.append(est)
         what = (f"pitch and roll ({'offline smoother' if smooth else 'online filter'}; "
@@ -75,8 +78,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                 incl = unwrap(accel_tilt_deg(c.acc, axis, up))
                 extra = np.zeros(len(c.t)) if fixed_r else np.nan_to_num(disturbance_var_deg2(c.acc))
                 est = kf.run(c.t, c.gyro[:, j], incl, extra_var=extra)
-                writer.write({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
-                              "angle_std": est.angle_std, "drift_std": est.drift_std})
+                writer.write(_finite({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
+                                      "angle_std": est.angle_std, "drift_std": est.drift_std}, c.lines, log))
                 if keep is not None:
                     keep.append((c.gyro[:, j], incl, est))
         what = (f"tilt about {axis} ({up} up) from the accelerometer; q_angle={kp.q_angle:g}, "
@@ -97,6 +100,22 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                            np.concatenate([i for _, i, _ in keep]), est, title=Path(log).name)
         files.append(plot)
     return files
+
+
+def _finite(columns: dict[str, np.ndarray], lines: np.ndarray, file: str) -> dict[str, np.ndarray]:
+    """The columns, if every value is finite; else an error naming the first row that is not."""
+    bad = np.zeros(len(lines), dtype=bool)
+    for v in columns.values():
+        v = np.asarray(v)
+        if v.dtype.kind == "f":
+            bad |= ~np.isfinite(v.reshape(len(lines), -1)).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        name = next(n for n, v in columns.items() if np.asarray(v).dtype.kind == "f" and
+                    not np.isfinite(np.asarray(v).reshape(len(lines), -1)[k]).all())
+        raise InputError(file, f"the filter's {name} is not finite at this row (t = {float(columns['t'][k])!r} s): an "
+                         f"input the checks let through (a time step too large?); nothing written", row=int(lines[k]))
+    return columns
 
 
 def _concat(parts: list[TiltEstimates]) -> TiltEstimates:
