@@ -9,7 +9,7 @@ import pytest
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.protocol import (FRAME_SIZE, KIND_VOLTS, US_WRAP_S, AutoParser, BinaryParser, CsvParser, crc16,
-                                 diagnose, encode_binary, encode_csv, make_parser)
+                                 csv_checksum, diagnose, encode_binary, encode_csv, make_parser)
 
 
 def frames(n, start=0):
@@ -108,6 +108,47 @@ def test_csv_encoder_round_trip():
     assert line == b"0.1,-3.25,\n"
     (f,) = CsvParser().feed(line)
     assert (f.t_s, f.gyro) == (0.1, -3.25) and math.isnan(f.incl)
+
+
+def test_csv_checksum_is_nmea_xor():
+    assert csv_checksum("GPGLL,5300.97914,N,00259.98174,E,125926,A") == 0x28  # an NMEA sentence's
+    line = encode_csv((0.04, 1.31, -0.29), checksum=True)
+    assert line == b"0.04,1.31,-0.29*%02X\n" % csv_checksum(b"0.04,1.31,-0.29")
+    (f,) = CsvParser().feed(line.replace(b"*", b"*").lower())  # hex digits in either case
+    assert (f.t_s, f.gyro, f.incl) == (0.04, 1.31, -0.29)
+
+
+def cut(line):
+    """A line that lost its last 4 characters and its newline (a UART overrun), then got a newline
+    from the next line; what is left still parses."""
+    return line[:-5] + b"\n"
+
+
+def test_csv_lines_cut_short_are_taken_without_a_checksum_and_caught_with_one():
+    lines = [encode_csv((0.01 * i, 1.25 + i, -0.3125 - i)) for i in range(4)]
+    plain = CsvParser().feed(lines[0] + cut(lines[1]) + lines[2])
+    assert [f.incl for f in plain] == [-0.3125, -1.0, -2.3125]  # the cut line reads a wrong value: undetectable
+    lines = [encode_csv((0.01 * i, 1.25 + i, -0.3125 - i), checksum=True) for i in range(5)]
+    flipped = lines[3].replace(b"3.3125", b"3.3135")  # one wrong digit, its checksum kept
+    p = CsvParser()
+    out = p.feed(b"t,gyro,incl\n" + lines[0] + cut(lines[1]) + lines[2] + flipped + lines[4] + b"#x\n")
+    assert [f.t_s for f in out] == [0.0, 0.02, 0.04]
+    assert p.stats.garbled == 2 and p.stats.comments == 2 and p.stats.frames == 3
+    # auto: the first checksum turns them on; before it, plain lines are taken
+    p = CsvParser()
+    assert len(p.feed(b"0.0,1,2\n" + lines[1] + b"0.03,1,2\n")) == 2 and p.stats.garbled == 1
+    assert "without its checksum" in p.stats.example
+    # required: from the first line
+    p = make_parser("csv", checksum="required")
+    assert p.feed(b"t,gyro,incl\n0.0,1,2\n" + lines[1]) == CsvParser().feed(lines[1])
+    assert p.stats.garbled == 1
+    p = make_parser("auto", checksum="required")
+    assert len(p.feed(b"0.0,1,2\n" + lines[1])) == 1
+    for bad in (b"0.0,1,2*\n", b"0.0,1,2*4\n", b"0.0,1,2*ZZ\n", b"0.0,1,2*123\n"):
+        p = CsvParser()
+        assert p.feed(bad) == [] and p.stats.garbled == 1, bad
+    with pytest.raises(ParameterError, match="checksum"):
+        CsvParser(checksum="sometimes")
 
 
 def test_auto_picks_the_encoding_that_decodes():

@@ -94,6 +94,24 @@ def test_pty_live_equals_batch(device, samples, tmp_path, protocol):
     assert (tmp_path / "est.csv").read_bytes() == (tmp_path / "filter.csv").read_bytes()
 
 
+@pytest.mark.parametrize("checksum", ["auto", "required"])
+def test_pty_csv_checksums_catch_lines_cut_short(device, samples, tmp_path, checksum):
+    """Lines cut short that still parse never reach the filter when the device sends checksums."""
+    t, gyro, incl = samples
+    n = 200
+    source = st.PortSource(str(device.path), 115200, PAPER, protocol="csv", checksum=checksum)
+    # "auto" turns checksums on with the first line that has one: a cut first line would be taken
+    cuts = (0, 50, 51, 120) if checksum == "required" else (50, 51, 120)
+    pb = play(device, t[:n], gyro[:n], incl[:n], protocol="csv", checksum=True, garble_at=(30, 90), cut_at=cuts)
+    interrupt_after(pb, device)
+    summary = st.run_stream(source, TiltKalman(), [st.RecordSink(tmp_path / "run.csv")], duration_s=20)
+    rec = read_log(tmp_path / "run.csv", PAPER)
+    assert pb.sent == [i for i in range(n) if i not in cuts]
+    np.testing.assert_array_equal(rec.t, t[pb.sent])  # exactly the intact lines, values as sent
+    np.testing.assert_array_equal(rec.incl, incl[pb.sent])
+    assert summary.stats.garbled >= 4 and summary.stats.samples == len(pb.sent)
+
+
 def test_cli_stream_ctrl_c_completes_the_recording(device, samples, tmp_path):
     t, gyro, incl = samples
     pb = play(device, t[:400], gyro[:400], incl[:400], protocol="csv", start=False)

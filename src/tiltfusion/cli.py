@@ -250,6 +250,9 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
               help="Wire protocol (docs/stream.md); auto picks the first that decodes.")
 @click.option("--columns", default="t,gyro,incl", show_default=True,
               help="CSV columns until the device sends a header line.")
+@click.option("--checksum", type=click.Choice(["auto", "required"]), default="auto", show_default=True,
+              help="CSV lines' checksum suffix *HH (docs/stream.md): checked when the device sends it, then "
+                   "required; or required from the start.")
 @click.option("--timestamps", type=click.Choice(["auto", "device", "host"]), default="auto", show_default=True,
               help="Time stamps from the device's frames or the host's clock (auto: the device's if it sends them).")
 @click.option("--record", type=click.Path(dir_okay=False), default=None,
@@ -265,7 +268,7 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @click.option("--view-port", type=click.IntRange(0, 65535), default=8765, show_default=True,
               help="Port of the live view (0: any free port).")
 @click.option("--readout/--no-readout", default=True, show_default=True, help="The terminal read-out.")
-def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, speed, duration,
+def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, record, out, speed, duration,
                reconnect_timeout, view, view_port, readout, sensors, **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
@@ -295,7 +298,7 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
     else:
         cols = tuple(c.strip() for c in columns.split(","))
         source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
-                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout))
+                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout), checksum=checksum)
     shown = st.Readout() if readout else None
     sinks = [] if shown is None else [shown]
 

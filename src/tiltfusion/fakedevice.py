@@ -102,12 +102,12 @@ class FakeDevice:
         self.master = self.slave = -1
 
 
-def encode_sample(protocol: str, i: int, t_s: float, gyro: float, incl: float) -> bytes:
+def encode_sample(protocol: str, i: int, t_s: float, gyro: float, incl: float, checksum: bool = False) -> bytes:
     """Sample ``i`` as the device sends it: a binary frame (time in whole microseconds)
-    or a CSV line ``t,gyro,incl``."""
+    or a CSV line ``t,gyro,incl`` (with ``checksum``: ending in ``*HH``)."""
     if protocol == "binary":
         return encode_binary(round(t_s * 1e6), gyro, incl, seq=i, kind=KIND_UNITS)
-    return encode_csv((t_s, gyro, incl))
+    return encode_csv((t_s, gyro, incl), checksum=checksum)
 
 
 @dataclass
@@ -129,12 +129,16 @@ class Playback:
 
 def play(device: FakeDevice, t, gyro, incl, rate_hz: float = 200.0, protocol: str = "binary",
          garble_at: tuple[int, ...] = (), disconnect_at: int | None = None, gap_s: float = 0.3,
-         seed: int = 0, start: bool = True, record_times: bool = False) -> Playback:
+         seed: int = 0, start: bool = True, record_times: bool = False, checksum: bool = False,
+         cut_at: tuple[int, ...] = ()) -> Playback:
     """Send sample ``i`` of (t, gyro, incl) every 1/rate_hz s from a thread. Before each
     index in ``garble_at`` junk goes out (random bytes, a frame with a bad checksum, half a
     line); before ``disconnect_at`` half a frame goes out, then the device vanishes for
     ``gap_s`` and comes back (the samples due meanwhile are lost). Values go out as the
-    protocol carries them (float32 in binary frames)."""
+    protocol carries them (float32 in binary frames). CSV lines end in a checksum with
+    ``checksum``; the samples in ``cut_at`` go out cut short (their last 4 characters
+    lost, as in a UART overrun: a line that still parses, to a wrong value) and are not
+    counted as sent."""
     rng = np.random.default_rng(seed)
     pb = Playback()
     if protocol == "binary":  # what the frame carries: float32 values
@@ -142,7 +146,7 @@ def play(device: FakeDevice, t, gyro, incl, rate_hz: float = 200.0, protocol: st
         incl = np.asarray(incl, dtype=np.float32).astype(float)
 
     def junk(kind: int) -> bytes:
-        good = encode_sample(protocol, 0, 0.0, 1.0, 2.0)
+        good = encode_sample(protocol, 0, 0.0, 1.0, 2.0, checksum)
         if kind == 0:  # noise; a line of it in csv, so that it spoils no good line
             noise = bytes(rng.integers(0, 256, 23, dtype=np.uint8)).replace(b"\n", b"")
             return noise + (b"\n" if protocol == "csv" else b"")
@@ -177,7 +181,11 @@ def play(device: FakeDevice, t, gyro, incl, rate_hz: float = 200.0, protocol: st
             if i in garble_at:
                 device.write(junk(len(pb.sent) % 3))
                 pb.garbled += 1
-            frame = encode_sample(protocol, i, float(t[i]), float(gyro[i]), float(incl[i]))
+            frame = encode_sample(protocol, i, float(t[i]), float(gyro[i]), float(incl[i]), checksum)
+            if i in cut_at:
+                device.write(frame[:-5] + b"\n")
+                pb.garbled += 1
+                continue
             if record_times:
                 pb.write_times[i] = time.perf_counter()
             device.write(frame)

@@ -7,7 +7,15 @@ CSV lines (text, one sample a line, ``\\n`` or ``\\r\\n``):
 
     t,gyro,incl            header line, optional; any of the log's column names
     0.020,1.25,-0.31       t [s], gyro [deg/s], incl [deg] (empty or nan: no reading)
+    0.040,1.31,-0.29*0F    the same with the optional checksum (NMEA style, below)
     # boot v1.2            a comment (counted, ignored)
+
+  The checksum ``*HH`` is the XOR of the line's characters before the ``*``, as two hex
+  digits. A plain CSV line has no integrity check: a line cut short that still parses
+  (``0.040,1.31,-0.2`` after lost bytes) is taken as it is. With checksums, a line whose
+  checksum does not fit is garbled; and once a line with one has arrived (``checksum=
+  "auto"``), or from the start (``"required"``), a sample line without one (cut short)
+  is garbled too.
 
   Columns are those of the log format (``t``; ``gyro`` or ``gyro_v``; ``incl`` or
   ``incl_v``; others ignored). Without a header the columns are the parser's
@@ -39,7 +47,8 @@ from typing import NamedTuple
 from .errors import ParameterError
 
 __all__ = ["Frame", "ParserStats", "Parser", "CsvParser", "BinaryParser", "AutoParser", "make_parser",
-           "encode_binary", "encode_csv", "diagnose", "FRAME_SIZE", "KIND_UNITS", "KIND_VOLTS"]
+           "encode_binary", "encode_csv", "diagnose", "FRAME_SIZE", "KIND_UNITS", "KIND_VOLTS", "csv_checksum",
+           "CHECKSUMS"]
 
 SYNC = b"\xa5\x5a"
 FRAME_SIZE = 18
@@ -51,6 +60,7 @@ _KIND_COLUMNS = {KIND_UNITS: ("gyro", "incl"), KIND_VOLTS: ("gyro_v", "incl_v")}
 US_WRAP_S = 2 ** 32 / 1e6  # the binary frame's clock wraps after this many seconds
 MAX_LINE_BYTES = 256  # a longer "line" is garbage (a wrong baud rate, binary data)
 PROTOCOLS = ("auto", "csv", "binary")
+CHECKSUMS = ("auto", "required")  # CSV checksums: checked when sent (then required), or always required
 
 _GYRO_NAMES = ("gyro", "gyro_v")
 _INCL_NAMES = ("incl", "incl_v")
@@ -103,9 +113,18 @@ def encode_binary(t_us: int, gyro: float, incl: float, seq: int = 0, kind: int =
     return SYNC + body + _CRC.pack(crc16(body))
 
 
-def encode_csv(values: tuple[float, ...]) -> bytes:
-    """One CSV line; nan is written as an empty field."""
-    return (",".join("" if v != v else repr(float(v)) for v in values) + "\n").encode()
+def csv_checksum(text: str | bytes) -> int:
+    """The CSV line checksum: the XOR of its bytes (those before the ``*``)."""
+    x = 0
+    for b in text.encode("ascii") if isinstance(text, str) else text:
+        x ^= b
+    return x
+
+
+def encode_csv(values: tuple[float, ...], checksum: bool = False) -> bytes:
+    """One CSV line; nan is written as an empty field; ``checksum`` appends ``*HH``."""
+    text = ",".join("" if v != v else repr(float(v)) for v in values)
+    return (text + (f"*{csv_checksum(text):02X}" if checksum else "") + "\n").encode()
 
 
 class _Parser:
@@ -151,9 +170,12 @@ class CsvParser(_Parser):
 
     name = "csv"
 
-    def __init__(self, columns: tuple[str, ...] = ("t", "gyro", "incl")) -> None:
+    def __init__(self, columns: tuple[str, ...] = ("t", "gyro", "incl"), checksum: str = "auto") -> None:
         super().__init__()
+        if checksum not in CHECKSUMS:
+            raise ParameterError(f"unknown checksum mode {checksum!r} (known: {', '.join(CHECKSUMS)})")
         self._set_columns(tuple(columns), adopt=False)
+        self._need_checksum = checksum == "required"  # "auto": from the first line that has one
 
     def _set_columns(self, columns: tuple[str, ...], adopt: bool) -> bool:
         gyro = next((c for c in _GYRO_NAMES if c in columns), None)
@@ -203,8 +225,17 @@ class CsvParser(_Parser):
         if text[0] == "#":
             st.comments += 1
             return None
+        star = text.rfind("*")
+        if star >= 0:
+            digits = text[star + 1:]
+            if len(digits) != 2 or not all(c in "0123456789abcdefABCDEF" for c in digits) or \
+                    int(digits, 16) != csv_checksum(text[:star]):
+                self._skip(len(raw) + 1, f"a line with a bad checksum {text[:60]!r}")
+                return None
+            text = text[:star]
+            self._need_checksum = True  # the device sends them: a line without one was cut short
         fields = text.split(",")
-        if len(fields) >= self._n:
+        if len(fields) >= self._n and (star >= 0 or not self._need_checksum):
             try:
                 g = float(fields[self._gi])
                 i = float(fields[self._ii]) if fields[self._ii].strip() else math.nan
@@ -221,7 +252,8 @@ class CsvParser(_Parser):
             st.comments += 1  # a header: the columns of the lines that follow
             self._skipping = False
             return None
-        self._skip(len(raw) + 1, f"the line {text[:60]!r}")
+        what = "a line without its checksum (cut short?)" if self._need_checksum and star < 0 else "the line"
+        self._skip(len(raw) + 1, f"{what} {text[:60]!r}")
         return None
 
 
@@ -284,8 +316,8 @@ class AutoParser:
 
     name = "auto"
 
-    def __init__(self, columns: tuple[str, ...] = ("t", "gyro", "incl")) -> None:
-        self._candidates: list[_Parser] = [CsvParser(columns), BinaryParser()]
+    def __init__(self, columns: tuple[str, ...] = ("t", "gyro", "incl"), checksum: str = "auto") -> None:
+        self._candidates: list[_Parser] = [CsvParser(columns, checksum), BinaryParser()]
         self.chosen: _Parser | None = None
 
     def feed(self, data: bytes) -> list[Frame]:
@@ -313,14 +345,15 @@ class AutoParser:
 Parser = CsvParser | BinaryParser | AutoParser
 
 
-def make_parser(protocol: str, columns: tuple[str, ...] = ("t", "gyro", "incl")) -> Parser:
-    """A parser for ``protocol``: ``auto``, ``csv`` or ``binary``."""
+def make_parser(protocol: str, columns: tuple[str, ...] = ("t", "gyro", "incl"), checksum: str = "auto") -> Parser:
+    """A parser for ``protocol``: ``auto``, ``csv`` or ``binary``; ``checksum``: the CSV
+    lines' (``auto`` or ``required``; binary frames always carry one)."""
     if protocol == "csv":
-        return CsvParser(columns)
+        return CsvParser(columns, checksum)
     if protocol == "binary":
         return BinaryParser()
     if protocol == "auto":
-        return AutoParser(columns)
+        return AutoParser(columns, checksum)
     raise ParameterError(f"unknown protocol {protocol!r} (known: {', '.join(PROTOCOLS)})")
 
 

@@ -351,12 +351,12 @@ class PortSource:
 
     def __init__(self, port: str, baud: int, profile: SensorProfile, protocol: str = "auto",
                  columns: tuple[str, ...] = ("t", "gyro", "incl"), timestamps: str = "auto",
-                 timeouts: PortTimeouts | None = None):
+                 timeouts: PortTimeouts | None = None, checksum: str = "auto"):
         self.port = port
         self.baud = baud
         self.protocol = protocol
         self.columns = tuple(columns)
-        self.parser: Parser = make_parser(protocol, self.columns)
+        self.parser: Parser = make_parser(protocol, self.columns, checksum)
         self.timestamps = timestamps
         self.profile = profile
         self.timeouts = timeouts or PortTimeouts()
