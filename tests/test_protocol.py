@@ -2,7 +2,10 @@
 and a stream that cannot be decoded is diagnosed."""
 
 import math
+import shutil
 import struct
+import subprocess
+from importlib import resources
 
 import numpy as np
 import pytest
@@ -189,3 +192,33 @@ def test_diagnose_says_what_was_seen_and_what_to_try(protocol, data, words):
     msg = diagnose(p.stats, protocol)
     for w in words:
         assert w in msg, msg
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+def test_c_encoder_csv_checksum_is_read_by_the_parser(tmp_path):
+    """The exported firmware's tf_csv_finish (tf_frame.c) writes lines the host checks."""
+    src = resources.files("tiltfusion").joinpath("c_templates")
+    for name in ("tf_frame.h", "tf_frame.c"):
+        (tmp_path / name).write_bytes(src.joinpath(name).read_bytes())
+    (tmp_path / "main.c").write_text('''
+#include <stdio.h>
+#include "tf_frame.h"
+int main(void) {
+    char line[40];
+    int i;
+    for (i = 0; i < 50; i++) {
+        int n = snprintf(line, sizeof line, "%.3f,%.4f,%.4f", 0.005 * i, 1.5 - 0.1 * i, -0.25 * i);
+        if (tf_csv_finish(line, (unsigned)n, sizeof line) != (unsigned)n + 4) return 1;
+        fputs(line, stdout);
+    }
+    return tf_csv_finish(line, 36, sizeof line) != 0;  /* does not fit */
+}
+''')
+    exe = tmp_path / "enc"
+    subprocess.run(["cc", "-std=c99", "-Wall", "-Werror", "-o", str(exe), str(tmp_path / "main.c"),
+                    str(tmp_path / "tf_frame.c")], check=True)
+    data = subprocess.run([str(exe)], capture_output=True, check=True).stdout
+    p = make_parser("csv", checksum="required")
+    out = p.feed(data)
+    assert [f.gyro for f in out] == [round(1.5 - 0.1 * i, 4) for i in range(50)] and p.stats.garbled == 0
+    assert data.splitlines()[1] == b"0.005,1.4000,-0.2500*%02X" % csv_checksum(b"0.005,1.4000,-0.2500")

@@ -44,3 +44,27 @@ unsigned tf_frame_encode(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us,
     out[17] = (uint8_t)(crc >> 8);
     return TF_FRAME_SIZE;
 }
+
+uint8_t tf_csv_checksum(const char *line, unsigned n)
+{
+    uint8_t x = 0;
+    unsigned i;
+    for (i = 0; i < n; i++)
+        x ^= (uint8_t)line[i];
+    return x;
+}
+
+unsigned tf_csv_finish(char *line, unsigned n, unsigned size)
+{
+    static const char hex[] = "0123456789ABCDEF";
+    uint8_t x;
+    if (size < n + 5)
+        return 0;
+    x = tf_csv_checksum(line, n);
+    line[n] = '*';
+    line[n + 1] = hex[x >> 4];
+    line[n + 2] = hex[x & 15];
+    line[n + 3] = '\n';
+    line[n + 4] = '\0';
+    return n + 4;
+}

@@ -10,6 +10,10 @@
  *   16 2  CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) of bytes 2..15
  *
  * C99, no malloc, no libm; byte order is written explicitly, so any CPU will do.
+ *
+ * CSV lines ("t,gyro,incl", e.g. from Serial.print) have no integrity check of their own;
+ * tf_csv_finish appends the optional checksum "*HH" (XOR of the line's characters) and the
+ * newline, so that the host can tell a line cut short from a good one.
  */
 #ifndef TF_FRAME_H
 #define TF_FRAME_H
@@ -29,6 +33,13 @@ uint16_t tf_frame_crc16(const uint8_t *data, unsigned n);
 
 /* Write one frame into out[TF_FRAME_SIZE]; returns TF_FRAME_SIZE. */
 unsigned tf_frame_encode(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us, float gyro, float incl);
+
+/* The checksum of a CSV line: the XOR of its n characters (those before the '*'). */
+uint8_t tf_csv_checksum(const char *line, unsigned n);
+
+/* Append "*HH\n" and a NUL to the n characters of line (a buffer of size bytes);
+ * returns the new length n + 4, or 0 if it does not fit (size < n + 5). */
+unsigned tf_csv_finish(char *line, unsigned n, unsigned size);
 
 #ifdef __cplusplus
 }
