@@ -284,6 +284,11 @@ def test_reader_limits_are_parameters(tmp_path):
     lines = np.concatenate([c.lines for c in chunks])
     assert rep.bad_gyro_count == 1 and 12 not in lines and len(lines) == 49 and chunks[1].first_row == 9
     assert "skipped" in rep.warnings()[0]
+    one_error_line(run("filter", tmp_path / "l.csv", "--tilt2d", "--gyro-range", 2000, "--out", tmp_path / "e.csv"),
+                   "l.csv:12", "'gz'", "2000 deg/s")
+    res = run("filter", tmp_path / "l.csv", "--tilt2d", "--gyro-range", 2000, "--bad-gyro", "skip",
+              "--out", tmp_path / "e.csv")
+    assert res.returncode == 0 and "1 row(s) whose gyro read beyond +-2000 deg/s (lines 12)" in res.stderr
 
 
 def test_reader_names_missing_columns(tmp_path):

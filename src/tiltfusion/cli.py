@@ -128,8 +128,11 @@ def _imu_options(f):
                      help="6-axis log: a row whose accelerometer reads nan, zero or beyond 32 g is refused, or filtered by "
                           "the gyro alone."),
         click.option("--bad-gyro", type=click.Choice(["refuse", "skip"]), default="refuse", show_default=True,
-                     help="6-axis log: a row whose gyro reads beyond +-4000 deg/s (no MEMS gyro does) is "
-                          "refused, or skipped (the filter predicts through it)."),
+                     help="6-axis log: a row whose gyro reads beyond --gyro-range is refused, or skipped (the "
+                          "filter predicts through it)."),
+        click.option("--gyro-range", type=click.FloatRange(min=1.0, max=1e6), default=4000.0, show_default=True,
+                     help="6-axis log: the gyro's full-scale range [deg/s]; beyond it a reading is a fault "
+                          "(4000: no MEMS gyro reads more; give your part's, e.g. 2000)."),
         click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
                      "magnitude test, no chi-square gate)."),
         click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
@@ -139,7 +142,8 @@ def _imu_options(f):
     return f
 
 
-_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad_gyro", "fixed_r", "no_rest")
+_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad_gyro", "gyro_range", "fixed_r",
+                "no_rest")
 
 
 @cli.command("filter")

@@ -189,7 +189,7 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
                     if bad_gyro == "refuse":
                         raise InputError(file, f"{vals[wild]!r} {gyro_unit} is beyond what a MEMS gyro reads "
                                          f"(+-{lim.gyro_dps:g} deg/s): a fault, not a motion; use --bad-gyro skip "
-                                         f"to skip such rows", row=line, column=names[wild])
+                                         f"to skip such rows (or give the part's --gyro-range)", row=line, column=names[wild])
                     rep.bad_gyro_count += 1
                     rep._note(rep.bad_gyro_rows, line)
                     continue  # the next row's step spans this one: the filter predicts through it

@@ -13,7 +13,7 @@ import numpy as np
 from .errors import InputError, ParameterError
 from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
 from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
-from .imu import (AXES, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks)
+from .imu import (AXES, ImuLimits, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks)
 from .logio import CsvWriter, atomic_write
 
 __all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "plot_tilt"]
@@ -25,7 +25,8 @@ TILT2D_COLUMNS = ("t", "pitch", "roll", "up_x", "up_y", "up_z", "qw", "qx", "qy"
 
 def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: bool, smooth: bool, acc_unit: str,
                    gyro_unit: str, bad_acc: str, fixed_r: bool, rest: bool, plot: str | None, chunk_rows: int,
-                   kalman_params: Callable, echo: Callable[[str], None], bad_gyro: str = "refuse") -> list[str]:
+                   kalman_params: Callable, echo: Callable[[str], None], bad_gyro: str = "refuse",
+                   gyro_range: float | None = None) -> list[str]:
     """Filter a 6-axis log into ``out`` (and ``plot``); returns the files written.
     ``kalman_params()`` gives the single-axis filter's parameters (options, profile).
     Every estimate written is finite: one that is not (an input the checks let through)
@@ -38,7 +39,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
         raise ParameterError("--out must not be the input log")
     report = ImuReport(file=log)
     chunks = read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
-                             bad_acc=bad_acc, bad_gyro=bad_gyro, report=report)
+                             bad_acc=bad_acc, bad_gyro=bad_gyro, report=report,
+                             limits=ImuLimits() if gyro_range is None else ImuLimits(gyro_dps=gyro_range))
     keep: list | None = [] if plot else None
     if tilt2d:
         params = Tilt3DParams.fixed_r(rest=rest) if fixed_r else Tilt3DParams(rest=rest)
