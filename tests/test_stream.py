@@ -181,6 +181,30 @@ def test_cli_stream_sigterm_and_sighup_complete_the_files(device, samples, tmp_p
     np.testing.assert_array_equal(log.t, np.round(t[:300] * 1e6) / 1e6)  # all that arrived
 
 
+def test_cli_stream_sighup_with_its_terminal_gone(device, samples, tmp_path):
+    """The terminal closed (its read-out and summary cannot be written): files complete, exit 0."""
+    t, gyro, incl = samples
+    pb = play(device, t[:200], gyro[:200], incl[:200], protocol="csv", start=False)
+    master, slave = os.openpty()
+    rec = tmp_path / "run.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "tiltfusion", "stream", "--port", str(device.path), "--record",
+                             str(rec), "--no-view", "--duration", "30"], stdout=slave, stderr=slave)
+    os.close(slave)
+    try:
+        assert device.wait_for_reader(timeout_s=20)
+        pb.thread.start()
+        pb.join(20)
+        device.drain(5)
+        time.sleep(0.5)
+        os.close(master)  # the terminal hangs up: writing to it fails from now on
+        proc.send_signal(signal.SIGHUP)
+        assert proc.wait(20) == 0
+    finally:
+        proc.kill()
+    assert not list(tmp_path.glob("*.part"))
+    np.testing.assert_array_equal(read_log(rec, PAPER).t, t[:200])
+
+
 def test_cli_stream_signal_mid_stream_and_a_burst_of_ctrl_c(device, samples, tmp_path):
     """SIGTERM while samples flow, followed by a burst of Ctrl-Cs: exit 0, the files whole,
     the recording a gapless prefix of what was sent."""
