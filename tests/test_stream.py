@@ -247,6 +247,29 @@ def test_cli_stream_burst_of_ctrl_c(device, samples, tmp_path):
     np.testing.assert_array_equal(log.t, t[:200])
 
 
+@pytest.mark.parametrize("protocol", ["binary", "csv"])
+def test_sigterm_takes_the_samples_already_received(device, samples, tmp_path, protocol):
+    """SIGTERM right after the device's last write: the bytes in the port's buffer are
+    samples that arrived, and are filtered and recorded too."""
+    t, gyro, incl = samples
+    n = 400
+    source = st.PortSource(str(device.path), 115200, PAPER, protocol=protocol)
+    pb = play(device, t[:n], gyro[:n], incl[:n], protocol=protocol, rate_hz=4000, start=False)
+
+    def burst():
+        device.wait_for_reader()
+        pb.thread.start()
+        pb.join(20)
+        os.kill(os.getpid(), signal.SIGTERM)  # at once: the last frames are still in the buffer
+
+    threading.Thread(target=burst, daemon=True).start()
+    summary = st.run_stream(source, TiltKalman(), [st.RecordSink(tmp_path / "run.csv")], duration_s=20)
+    assert summary.interrupted and summary.signal == signal.SIGTERM and "SIGTERM" in summary.line()
+    assert summary.stats.samples == n
+    np.testing.assert_array_equal(read_log(tmp_path / "run.csv", PAPER).t,
+                                  np.round(t[:n] * 1e6) / 1e6 if protocol == "binary" else t[:n])
+
+
 def test_stop_signals_count_a_burst_and_restore(tmp_path):
     before = signal.getsignal(signal.SIGTERM)
     with st.StopSignals() as s:

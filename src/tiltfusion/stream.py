@@ -44,6 +44,7 @@ ESTIMATE_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
 RECORD_FORMAT = "%.17g"  # shortest exact for any double: a replay sees the same samples
 FLUSH_EVERY_S = 0.25  # a crash or kill loses at most this much of a recording
 TICK_EVERY_S = 0.05  # how often sinks refresh (the live view polls at 20 Hz)
+DRAIN_S = 0.1  # after a stop signal, the bytes already received (and arriving this long) are taken
 
 Notify = Callable[[str], None]
 
@@ -361,6 +362,7 @@ class PortSource:
         self.profile = profile
         self.timeouts = timeouts or PortTimeouts()
         self.last_read_s = 0.0  # perf_counter() when the last bytes were read (for the latency benchmark)
+        self.pending: list[Sample] = []  # samples read after a stop signal, for run_stream to take
         self._ser = open_port(port, baud)
 
     def describe(self) -> str:
@@ -379,6 +381,38 @@ class PortSource:
         first_byte: float | None = None
         warned_silence = False
         auto_ts = self.timestamps == "auto"
+
+        def checked(frames: list[Frame], host: float) -> list[Sample]:
+            nonlocal auto_ts
+            if not stats.encoding:
+                stats.encoding = getattr(parser, "chosen", parser).name
+            if auto_ts:  # "auto": the device's stamps when its frames carry them
+                clock.use_host = frames[0].t_s is None
+                auto_ts = False
+            return [smp for f in frames if (smp := check(f, host)) is not None]
+
+        def drain() -> list[Sample]:
+            """What the port holds now, and what follows within DRAIN_S, as checked samples."""
+            out: list[Sample] = []
+            end = time.monotonic() + DRAIN_S
+            try:
+                while time.monotonic() < end:
+                    waiting = ser.in_waiting
+                    if not waiting:
+                        time.sleep(0.005)  # bytes written just before may still be on their way
+                        if not ser.in_waiting:
+                            break
+                        continue
+                    host = time.monotonic()
+                    frames = parser.feed(ser.read(waiting))
+                    if frames:
+                        out += checked(frames, host)
+            except (serial.SerialException, OSError, TypeError):
+                pass
+            ps = parser.stats
+            stats.garbled, stats.comments, stats.dropped = ps.garbled, ps.comments, ps.dropped
+            return out
+
         try:
             while True:
                 try:
@@ -420,17 +454,11 @@ class PortSource:
                         self._mismatch()
                     yield []
                     continue
-                if not stats.encoding:
-                    stats.encoding = getattr(parser, "chosen", parser).name
-                if auto_ts:  # "auto": the device's stamps when its frames carry them
-                    clock.use_host = frames[0].t_s is None
-                    auto_ts = False
-                out = []
-                for f in frames:
-                    smp = check(f, host)
-                    if smp is not None:
-                        out.append(smp)
-                yield out
+                yield checked(frames, host)
+        except KeyboardInterrupt:  # a stop: the bytes already received hold samples that arrived
+            if ser is not None:
+                self.pending = drain()
+            raise
         finally:
             if ser is not None:
                 ser.close()
@@ -701,22 +729,28 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
     next_tick = 0.0
     t_prev: float | None = None
     interrupted = complete = False
+
+    def take(batch: list[Sample]) -> None:
+        nonlocal t_prev
+        for s in batch:
+            e = update(s.gyro, s.incl, 0.0 if t_prev is None else s.t - t_prev)
+            t_prev = s.t
+            if on_estimate is not None:
+                on_estimate(s, e)
+            for add in adds:
+                add(s, e)
+        if batch:
+            if stats.samples == 0:
+                stats.first_t = batch[0].t
+            stats.samples += len(batch)
+            stats.last_t = t_prev
+
+    batches = source.batches(stats, notify)
     try:
         try:
             signals.arm()
-            for batch in source.batches(stats, notify):
-                for s in batch:
-                    e = update(s.gyro, s.incl, 0.0 if t_prev is None else s.t - t_prev)
-                    t_prev = s.t
-                    if on_estimate is not None:
-                        on_estimate(s, e)
-                    for add in adds:
-                        add(s, e)
-                if batch:
-                    if stats.samples == 0:
-                        stats.first_t = batch[0].t
-                    stats.samples += len(batch)
-                    stats.last_t = t_prev
+            for batch in batches:
+                take(batch)
                 now = time.monotonic()
                 if now >= next_tick:
                     next_tick = now + TICK_EVERY_S
@@ -726,6 +760,12 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
                         break
         except KeyboardInterrupt:
             interrupted = True
+            signals.armed = False
+            try:  # stopped outside the source: let it take what it holds too (a no-op if it ended)
+                batches.throw(KeyboardInterrupt())
+            except (KeyboardInterrupt, StopIteration):
+                pass
+            take(getattr(source, "pending", []))  # what had arrived when the signal came
         finally:
             signals.armed = False  # nothing may interrupt completing the files
         complete = True
