@@ -264,7 +264,7 @@ def test_sigterm_takes_the_samples_already_received(device, samples, tmp_path, p
 
     threading.Thread(target=burst, daemon=True).start()
     summary = st.run_stream(source, TiltKalman(), [st.RecordSink(tmp_path / "run.csv")], duration_s=20)
-    assert summary.interrupted and summary.signal == signal.SIGTERM and "SIGTERM" in summary.line()
+    assert summary.interrupted and summary.signum == signal.SIGTERM and "SIGTERM" in summary.line()
     assert summary.stats.samples == n
     np.testing.assert_array_equal(read_log(tmp_path / "run.csv", PAPER).t,
                                   np.round(t[:n] * 1e6) / 1e6 if protocol == "binary" else t[:n])

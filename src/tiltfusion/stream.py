@@ -114,12 +114,12 @@ class StreamSummary:
     interrupted: bool
     files: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
-    signal: int | None = None  # the signal that ended it (SIGINT for Ctrl-C), if one did
+    signum: int | None = None  # the signal that ended it (SIGINT for Ctrl-C), if one did
 
     def line(self) -> str:
         span = self.stats.last_t - self.stats.first_t if self.stats.samples > 1 else 0.0
         rate = f", {(self.stats.samples - 1) / span:.1f} Hz" if span > 0 else ""
-        name = "Ctrl-C" if self.signal in (None, signal.SIGINT) else signal.Signals(self.signal).name
+        name = "Ctrl-C" if self.signum in (None, signal.SIGINT) else signal.Signals(self.signum).name
         how = f"interrupted ({name})" if self.interrupted else "ended"
         return f"stream {how} after {self.wall_s:.1f} s: {self.stats.line()} over {span:.2f} s of data{rate}"
 
@@ -774,6 +774,10 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
     finally:
         signals.armed = False
         stats.state = "ended"
+        try:
+            batches.close()  # the port is closed before the files are completed
+        except Exception:  # a port that fails to close must not cost the files
+            pass
         files = _close_sinks(sinks, complete, keep_partial=not isinstance(source, ReplaySource))
     warnings = source.report.warnings() if isinstance(source, ReplaySource) else []
     return StreamSummary(stats, time.monotonic() - wall0, interrupted, files, warnings,
