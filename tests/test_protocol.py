@@ -9,6 +9,8 @@ from importlib import resources
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st_
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.protocol import (FRAME_SIZE, KIND_VOLTS, US_WRAP_S, AutoParser, BinaryParser, CsvParser, crc16,
@@ -222,3 +224,42 @@ int main(void) {
     out = p.feed(data)
     assert [f.gyro for f in out] == [round(1.5 - 0.1 * i, 4) for i in range(50)] and p.stats.garbled == 0
     assert data.splitlines()[1] == b"0.005,1.4000,-0.2500*%02X" % csv_checksum(b"0.005,1.4000,-0.2500")
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(values=st_.lists(st_.tuples(st_.floats(-1e3, 1e3), st_.floats(-90, 90)), min_size=1, max_size=12),
+       damage=st_.lists(st_.tuples(st_.integers(0, 11), st_.integers(0, 40), st_.sampled_from(["drop", "swap", "cut"]),
+                                   st_.integers(32, 126)), max_size=12),
+       mode=st_.sampled_from(["required", "auto"]))
+def test_csv_checksums_let_no_damaged_line_through(values, damage, mode):
+    """Any lost or changed character, anywhere in a checksummed line (its newline included),
+    or a line cut short: no frame that was not sent comes out, and every line untouched by
+    damage does."""
+    lines = [bytearray(encode_csv((0.01 * k, g, i), checksum=True)) for k, (g, i) in enumerate(values)]
+    hit = set()
+    for k, pos, how, ch in damage:
+        if k >= len(lines) or k in hit:  # one change a line: an XOR lets two cancel
+            continue
+        line = lines[k]
+        pos %= len(line)
+        if how == "cut":  # the tail lost, the newline kept: cut short
+            if pos >= len(line) - 1:
+                continue
+            del line[pos:-1]
+        elif how == "drop":
+            del line[pos]
+        elif line[pos] != ch:
+            line[pos] = ch
+        else:
+            continue
+        hit.add(k)
+        if pos == len(line) - (0 if how == "drop" else 1):  # the newline went: this line ran into the next
+            hit.add(k + 1)
+    p = make_parser("csv", checksum=mode)
+    # "auto" needs one good line first to turn the checks on
+    head = encode_csv((-1.0, 0.0, 0.0), checksum=True) if mode == "auto" else b""
+    out = p.feed(head + b"".join(bytes(x) for x in lines) + b"\n")[1 if mode == "auto" else 0:]
+    sent = {(0.01 * k, g, i) for k, (g, i) in enumerate(values)}
+    got = [(f.t_s, f.gyro, f.incl) for f in out]
+    assert set(got) <= sent
+    assert {(0.01 * k, g, i) for k, (g, i) in enumerate(values) if k not in hit} <= set(got)
