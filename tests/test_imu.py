@@ -189,7 +189,7 @@ def _bad_cases(tmp_path):
     cases["zero"] = ((t, g, a0), ["--tilt2d"], ["bad.csv:7", "reads zero", "--bad-acc predict"])
     an = a.copy()
     an[9, 1] = np.nan
-    cases["nan"] = ((t, g, an), ["--axis", "y"], ["bad.csv:11", "no reading", "--bad-acc predict"])
+    cases["nan"] = ((t, g, an), ["--axis", "y"], ["bad.csv:11", "column 'ay'", "no reading", "--bad-acc predict"])
     cases["in_g"] = ((t, g, a / 9.81), ["--tilt2d"], ["looks like it is in g", "--acc-unit g"])
     cases["in_ms2_said_g"] = ((t, g, a), ["--tilt2d", "--acc-unit", "g"], ["--acc-unit m/s2"])
     cases["counts"] = ((t, g, a * 1670), ["--tilt2d"], ["raw counts"])

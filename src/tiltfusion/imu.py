@@ -204,8 +204,9 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
                                              f"by the gyro alone)",
                                              row=line, column=names[wild])
                         what = "reads zero (ax, ay, az all 0)" if a == [0.0, 0.0, 0.0] else "has no reading (nan or empty)"
+                        empty = next((names[4 + k] for k, v in enumerate(a) if v != v), None)
                         raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
-                                         f"filter such rows by the gyro alone", row=line)
+                                         f"filter such rows by the gyro alone", row=line, column=empty)
                     rep.bad_acc_count += 1
                     rep._note(rep.bad_acc_rows, line)
                     vals[4:] = [math.nan] * 3
