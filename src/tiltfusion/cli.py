@@ -276,7 +276,7 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
                reconnect_timeout, view, view_port, readout, sensors, **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
-    log. Ctrl-C ends it cleanly, with the files complete."""
+    log. Ctrl-C, SIGTERM or SIGHUP end it cleanly, with the files complete (exit code 0)."""
     from . import stream as st
     from .estimators import TiltKalman
     from .sensors import get_profile
