@@ -1,0 +1,443 @@
+"""Model-aided tilt: subtract the acceleration the robot knows it has before the tilt update.
+
+An accelerometer on a balancing robot reads, along its forward axis,
+
+    ax = a cos(theta) + h theta'' - d theta'^2 - g sin(theta)
+    az = a sin(theta) - h theta'^2 - d theta'' + g cos(theta)
+
+(a: the axle's acceleration, h, d: the sensor's height above the axle and offset ahead
+of the body, see :mod:`tiltfusion.robot.imu`). The paper's filter and its adaptive
+variant treat a, theta'' and theta'^2 as noise; but the robot measures most of them:
+
+* the wheel encoders give the axle's travel; a constant-acceleration Kalman filter on it
+  (state position, speed, acceleration; white jerk of spectral density ``jerk_psd``)
+  differentiates it twice. Its jerk model is the model of its lag, and its variance of
+  the acceleration is the correction's uncertainty;
+* the gyro gives theta' (less the estimated drift) and, through a constant-rate-change
+  filter of its own (``ang_jerk_psd``), theta'';
+* the geometry gives h and d (:func:`identify_geometry` estimates h and the encoders'
+  scale from a log).
+
+Per sample the filter subtracts the predicted ``(ax, az)`` apart from gravity, takes
+``atan2(-ax', az')`` as the inclinometer reading and adds the correction's variance
+(mapped to deg^2) to r; then it is the adaptive [angle, drift] step
+(:mod:`.adaptive`: the paper's eq. (7) step with a chi-square gate), the same source.
+
+Encoder input: ``encoder="wheel"``: the mean of the two wheels' encoder angles, wheel
+against body [rad] (what the encoders count: the axle then travels r (wheel + theta));
+``encoder="x"``: the axle's travel over the floor [m].
+
+Streaming (:meth:`ModelAidedTilt.update`) and batch (:meth:`ModelAidedTilt.run`, a numba
+loop) run one generated step function and agree to the bit.
+"""
+
+from __future__ import annotations
+
+import math
+import textwrap
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+
+from ..errors import ParameterError
+from .adaptive import _BODY, CHI2_1DOF_999
+from .base import Estimate, Estimates, _check_lengths
+from .kalman import KalmanParams, compile_generated, next_dt
+
+__all__ = ["ModelAidedParams", "ModelAidedTilt", "ModelAidedEstimates", "identify_geometry", "GeometryFit"]
+
+_NAN = float("nan")
+_ENCODERS = ("wheel", "x")
+
+
+def _default_kalman() -> KalmanParams:
+    # r: the MPU-6050's accelerometer tilt noise at 200 Hz is about (0.23 deg)^2; what the
+    # correction leaves is in the per-sample extra variance, so r stays near the noise.
+    return KalmanParams(q_angle=1e-3, q_drift=1e-4, r=0.1, p0_angle=100.0, p0_drift=4.0)
+
+
+@dataclass(frozen=True)
+class ModelAidedParams:
+    """Model and tuning of :class:`ModelAidedTilt`; units are in the names.
+
+    height_m, offset_m:   the accelerometer above the axle along the body, and ahead of it.
+    height_std_m:         uncertainty of height_m (enters r through h theta'').
+    encoder:              "wheel" (encoder angle wheel-against-body [rad]) or "x" (axle travel [m]).
+    wheel_radius_m:       turns "wheel" into travel.
+    encoder_scale:        multiplies the encoder reading (a wrong radius or count; tune finds it).
+    encoder_noise_m:      std of one travel reading: quantisation of 1920 counts a turn on
+                          a 40 mm wheel is 0.13 mm / sqrt(12).
+    jerk_psd:             white-jerk density of the axle [(m/s^3)^2/s]: the encoder
+                          filter's bandwidth and its lag.
+    gyro_noise_dps:       std of one gyro sample.
+    ang_jerk_psd:         white density of theta''' [(deg/s^3)^2/s]: the theta'' filter's bandwidth.
+    kalman:               the [angle, drift] filter: q_angle, q_drift, r (the accelerometer
+                          tilt's own noise [deg^2]), drift model, initial state.
+    chi2_gate:            NIS above which a reading's variance is raised (inf: off).
+    gravity_mps2:         g.
+    """
+
+    height_m: float = 0.12
+    offset_m: float = 0.0
+    height_std_m: float = 0.0
+    encoder: str = "wheel"
+    wheel_radius_m: float = 0.04
+    encoder_scale: float = 1.0
+    encoder_noise_m: float = 4e-5
+    jerk_psd: float = 2000.0
+    gyro_noise_dps: float = 0.05
+    ang_jerk_psd: float = 1e9
+    kalman: KalmanParams = field(default_factory=_default_kalman)
+    chi2_gate: float = CHI2_1DOF_999
+    gravity_mps2: float = 9.81
+
+    def __post_init__(self):
+        if self.encoder not in _ENCODERS:
+            raise ParameterError(f"encoder must be 'wheel' [rad] or 'x' [m], got {self.encoder!r}")
+        if not isinstance(self.kalman, KalmanParams):
+            raise ParameterError(f"kalman must be KalmanParams, got {self.kalman!r}")
+        for n in ("height_m", "offset_m", "height_std_m", "wheel_radius_m", "encoder_scale", "encoder_noise_m",
+                  "jerk_psd", "gyro_noise_dps", "ang_jerk_psd", "chi2_gate", "gravity_mps2"):
+            v = getattr(self, n)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
+                raise ParameterError(f"{n} must be a number, got {v!r}")
+        for n in ("wheel_radius_m", "encoder_noise_m", "jerk_psd", "gyro_noise_dps", "ang_jerk_psd", "chi2_gate",
+                  "gravity_mps2"):
+            if not getattr(self, n) > 0:
+                raise ParameterError(f"{n} must be > 0, got {getattr(self, n)!r}")
+        if not (math.isfinite(self.height_m) and abs(self.height_m) <= 2.0):
+            raise ParameterError(f"height_m must be within 2 m of the axle, got {self.height_m!r}")
+        if not (math.isfinite(self.height_std_m) and self.height_std_m >= 0):
+            raise ParameterError(f"height_std_m must be a finite number >= 0, got {self.height_std_m!r}")
+        if not (math.isfinite(self.encoder_scale) and self.encoder_scale != 0):
+            raise ParameterError(f"encoder_scale must be finite and not 0, got {self.encoder_scale!r}")
+
+    def replace(self, **changes) -> "ModelAidedParams":
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["kalman"] = self.kalman.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelAidedParams":
+        d = dict(d)
+        if isinstance(d.get("kalman"), dict):
+            d["kalman"] = KalmanParams(**d["kalman"])
+        return cls(**d)
+
+    def constants(self) -> tuple:
+        """The step's constants, in the order of the generated function's arguments."""
+        k = self.kalman
+        inv_T = 0.0 if math.isinf(k.drift_T_s) else 1.0 / k.drift_T_s
+        unit = self.encoder_scale * (self.wheel_radius_m if self.encoder == "wheel" else 1.0)
+        return (inv_T, k.drift_c1_dps + k.drift_c2_dps, k.q_angle, k.q_drift, k.r, float(k.gyro_timing == "previous"),
+                self.chi2_gate, self.height_m, self.offset_m, self.height_std_m ** 2,
+                self.wheel_radius_m if self.encoder == "wheel" else 0.0, unit, self.encoder_noise_m ** 2,
+                self.jerk_psd, self.gyro_noise_dps ** 2, self.ang_jerk_psd, self.gravity_mps2)
+
+
+_CONSTS = ("inv_T", "drift_target", "q_angle", "q_drift", "r_base", "use_prev", "chi2_gate", "h", "d", "h_var",
+           "r_body", "unit", "enc_var", "q_jerk", "gyro_var", "q_ajerk", "grav")
+#: the step's state: the [angle, drift] filter, the encoder's (p, v, a) filter, the gyro's (w, w') filter
+_STATE = ("angle", "drift", "p00", "p01", "p11", "gyro_prev", "ep", "ev", "ea", "e00", "e01", "e02", "e11", "e12",
+          "e22", "w", "wa", "g00", "g01", "g11", "ready")
+_OUT = ("angle", "rate", "drift", "p00", "p11", "y", "s", "acc", "corr", "corr_var")
+
+_PRE = """\
+R2D = 57.29577951308232
+D2R = 0.017453292519943295
+pos = unit * enc
+if ready == 0.0:
+    ep = pos
+    ev = 0.0
+    ea = 0.0
+    e00 = enc_var
+    e01 = 0.0
+    e02 = 0.0
+    e11 = 1.0
+    e12 = 0.0
+    e22 = 100.0
+    w = gyro
+    wa = 0.0
+    g00 = gyro_var
+    g01 = 0.0
+    g11 = 1e8
+    gyro_prev = gyro
+    ready = 1.0
+    dt = 0.0
+else:
+    # the encoder's constant-acceleration filter: predict over dt ...
+    h2 = 0.5 * dt * dt
+    ep = ep + dt * ev + h2 * ea
+    ev = ev + dt * ea
+    r00 = e00 + dt * e01 + h2 * e02
+    r01 = e01 + dt * e11 + h2 * e12
+    r02 = e02 + dt * e12 + h2 * e22
+    r11 = e11 + dt * e12
+    r12 = e12 + dt * e22
+    dt2 = dt * dt
+    e00 = r00 + dt * r01 + h2 * r02 + q_jerk * dt2 * dt2 * dt / 20.0
+    e01 = r01 + dt * r02 + q_jerk * dt2 * dt2 / 8.0
+    e02 = r02 + q_jerk * dt2 * dt / 6.0
+    e11 = r11 + dt * r12 + q_jerk * dt2 * dt / 3.0
+    e12 = r12 + q_jerk * dt2 / 2.0
+    e22 = e22 + q_jerk * dt
+    # ... and update with the travel read now
+    se = e00 + enc_var
+    ye = pos - ep
+    k0 = e00 / se
+    k1 = e01 / se
+    k2 = e02 / se
+    ep = ep + k0 * ye
+    ev = ev + k1 * ye
+    ea = ea + k2 * ye
+    e22 = e22 - k2 * e02
+    e12 = e12 - k1 * e02
+    e11 = e11 - k1 * e01
+    e02 = e02 - k0 * e02
+    e01 = e01 - k0 * e01
+    e00 = e00 - k0 * e00
+    # the gyro's rate filter (w, w'): theta'' is w'
+    w = w + dt * wa
+    g00 = g00 + dt * (2.0 * g01 + dt * g11) + q_ajerk * dt2 * dt / 3.0
+    g01 = g01 + dt * g11 + q_ajerk * dt2 / 2.0
+    g11 = g11 + q_ajerk * dt
+    sg = g00 + gyro_var
+    yg = gyro - w
+    k0 = g00 / sg
+    k1 = g01 / sg
+    w = w + k0 * yg
+    wa = wa + k1 * yg
+    g11 = g11 - k1 * g01
+    g01 = g01 - k0 * g01
+    g00 = g00 - k0 * g00
+# what the accelerometer feels apart from gravity, at the predicted tilt
+th = (angle + dt * (gyro - drift)) * D2R
+cth = math.cos(th)
+sth = math.sin(th)
+om = (gyro - drift) * D2R
+al = wa * D2R
+al_var = g11 * D2R * D2R
+acc = ea + r_body * al
+cx = ea * cth + (r_body * cth + h) * al - d * om * om
+cz = acc * sth - h * om * om - d * al
+vx = cth * cth * e22 + (r_body * cth + h) * (r_body * cth + h) * al_var + al * al * h_var
+vz = sth * sth * e22 + (r_body * sth - d) * (r_body * sth - d) * al_var + om * om * om * om * h_var
+corr_var = (cth * cth * vx + sth * sth * vz) / (grav * grav) * R2D * R2D
+if ax == ax and az == az:
+    incl = math.atan2(cx - ax, az - cz) * R2D
+    corr = incl - math.atan2(-ax, az) * R2D
+else:
+    incl = _NAN
+    corr = _NAN
+r = r_base + corr_var
+"""
+
+_FUNC = """
+def model_aided_step({state}, gyro, ax, az, enc, dt, {consts}):
+    '''One sample of the model-aided filter on plain floats (see the module doc).'''
+{pre}
+{body}
+    if use_prev == 0.0:
+        gyro_prev = gyro
+    return ({state}), (angle, gyro - drift, drift, p00, p11, y, s, acc, corr, corr_var)
+"""
+
+
+def _generate():
+    src = _FUNC.format(state=", ".join(_STATE), consts=", ".join(_CONSTS), pre=textwrap.indent(_PRE, "    "),
+                       body=textwrap.indent(_BODY, "    "))
+    src = "import math\n" + src
+    return compile_generated(src, "model_aided_step", __file__, __name__)
+
+
+model_aided_step = _generate()
+_batch_kernel = None
+
+
+def _kernel():
+    global _batch_kernel
+    if _batch_kernel is None:
+        import numba
+
+        step = numba.njit(cache=True)(model_aided_step)
+        step_dt = numba.njit(cache=True, inline="always")(next_dt)
+
+        @numba.njit(cache=True)
+        def run_model_aided(t, gyro, ax, az, enc, state, consts, out):
+            st = (state[0], state[1], state[2], state[3], state[4], state[5], state[6], state[7], state[8],
+                  state[9], state[10], state[11], state[12], state[13], state[14], state[15], state[16],
+                  state[17], state[18], state[19], state[20])
+            t_prev = state[21]
+            c = consts
+            for i in range(t.shape[0]):
+                dt, t_prev, ok = step_dt(t[i], t_prev, False)
+                if not ok:
+                    return i
+                st, o = step(st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7], st[8], st[9], st[10], st[11],
+                             st[12], st[13], st[14], st[15], st[16], st[17], st[18], st[19], st[20],
+                             gyro[i], ax[i], az[i], enc[i], dt, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
+                             c[8], c[9], c[10], c[11], c[12], c[13], c[14], c[15], c[16])
+                for j in range(10):
+                    out[j, i] = o[j]
+            for j in range(21):
+                state[j] = st[j]
+            state[21] = t_prev
+            return -1
+
+        _batch_kernel = run_model_aided
+    return _batch_kernel
+
+
+@dataclass
+class ModelAidedEstimates(Estimates):
+    """:class:`Estimates` plus, per sample, the axle's estimated acceleration [m/s^2], the
+    correction applied to the accelerometer's tilt [deg] and its variance [deg^2]."""
+
+    axle_acc_mps2: np.ndarray = None
+    correction_deg: np.ndarray = None
+    correction_var: np.ndarray = None
+
+
+class ModelAidedTilt:
+    """Tilt from gyro, accelerometer and wheel encoders with the robot's own acceleration
+    subtracted (module doc).
+
+    >>> f = ModelAidedTilt(ModelAidedParams(height_m=0.12))
+    >>> e = f.update(gy, ax, az, wheel, dt)          # streaming: deg/s, m/s^2, rad (or m), s  # doctest: +SKIP
+    >>> est = ModelAidedTilt().run(t, gy, ax, az, wheel)   # batch, the same bits            # doctest: +SKIP
+
+    gyro is the rate about the pitch axis (the wheel axis); ax, az the accelerometer along
+    the body's forward axis and along the body (up when upright); nan skips the tilt update.
+    """
+
+    name = "model-aided"
+
+    def __init__(self, params: ModelAidedParams | None = None, **kwargs):
+        if params is None:
+            params = ModelAidedParams(**kwargs)
+        elif kwargs:
+            params = params.replace(**kwargs)
+        self.params = params
+        self._consts = params.constants()
+        self.reset()
+
+    def reset(self) -> None:
+        k = self.params.kalman
+        self._state = (k.angle0_deg, k.drift0_dps, k.p0_angle, 0.0, k.p0_drift, 0.0) + (0.0,) * 15
+        self._t_prev: float | None = None
+        self.last_correction = (_NAN, _NAN, _NAN)
+
+    def update(self, gyro: float, ax: float, az: float, enc: float, dt: float) -> Estimate:
+        """One sample: gyro [deg/s], ax, az [m/s^2] (nan: no reading), encoder [rad or m],
+        step [s] (ignored for the first sample)."""
+        if self._state[20] != 0.0 and not dt > 0.0:
+            raise ParameterError(f"dt must be > 0 after the first sample, got {dt!r}")
+        if not (gyro == gyro and enc == enc):
+            raise ParameterError(f"the gyro and the encoder need a reading every sample, got {gyro!r}, {enc!r}")
+        self._state, o = model_aided_step(*self._state, gyro, ax, az, enc, dt, *self._consts)
+        self.last_correction = o[7:]
+        return Estimate(*o[:7])
+
+    def run(self, t, gyro, ax, az, enc) -> ModelAidedEstimates:
+        """Filter a log (arrays of one length); continues from the current state."""
+        t = np.ascontiguousarray(t, dtype=float)
+        gyro, ax, az, enc = (np.ascontiguousarray(a, dtype=float) for a in (gyro, ax, az, enc))
+        _check_lengths(t, gyro, ax)
+        _check_lengths(t, az, enc)
+        if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(enc))):
+            k = int(np.argmin(np.isfinite(gyro) & np.isfinite(enc)))
+            raise ParameterError(f"the gyro and the encoder need a reading every sample: row {k} has "
+                                 f"gyro {gyro[k]!r}, encoder {enc[k]!r}")
+        n = len(t)
+        out = np.empty((10, n))
+        state = np.array(self._state + (_NAN if self._t_prev is None else self._t_prev,), dtype=float)
+        bad = _kernel()(t, gyro, ax, az, enc, state, np.array(self._consts, dtype=float), out)
+        if bad >= 0:
+            before = t[bad - 1] if bad else self._t_prev
+            raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")
+        self._state = tuple(float(v) for v in state[:21])
+        if n:
+            self._t_prev = float(t[-1])
+            self.last_correction = tuple(float(v) for v in out[7:, -1])
+        return ModelAidedEstimates(t, *out[:7], axle_acc_mps2=out[7], correction_deg=out[8], correction_var=out[9])
+
+
+# ------------------------------------------------------------------------------ identification
+
+@dataclass(frozen=True)
+class GeometryFit:
+    """What :func:`identify_geometry` found: the sensor height [m] and the encoders' scale,
+    their standard errors, the residual RMS [m/s^2] and how many samples carried motion."""
+
+    height_m: float
+    height_std_m: float
+    encoder_scale: float
+    encoder_scale_std: float
+    residual_rms_mps2: float
+    samples: int
+    iterations: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _smooth_derivatives(t: np.ndarray, x: np.ndarray, window_s: float):
+    """First and second derivative by a Savitzky-Golay fit (offline, no lag)."""
+    from scipy.signal import savgol_filter
+
+    dt = float(np.median(np.diff(t)))
+    w = max(5, int(round(window_s / dt)) | 1)
+    if w >= len(x):
+        raise ParameterError(f"the log is too short to identify the geometry: {len(x)} samples, need > {w}")
+    return (savgol_filter(x, w, 3, deriv=1, delta=dt), savgol_filter(x, w, 3, deriv=2, delta=dt))
+
+
+def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
+                      window_s: float = 0.06) -> GeometryFit:
+    """Identify the accelerometer's height above the axle and the encoders' scale from a log.
+
+    The forward axis reads ax = -g sin(theta) + s a_enc cos(theta) + (r cos(theta) + h) theta''
+    (module doc; a_enc the encoders' acceleration, s their scale, the offset d as given),
+    linear in s and h. theta comes from the model-aided filter run with the current guess
+    (``params``: h and scale are the starting point), theta'' and a_enc from offline
+    Savitzky-Golay derivatives; least squares gives s and h, and the filter is run again
+    with them (``iterations`` times). The standard errors are the least-squares ones; a
+    log without acceleration cannot tell h and says so.
+    """
+    p = params if params is not None else ModelAidedParams()
+    t = np.asarray(t, dtype=float)
+    gyro, ax, az, enc = (np.asarray(a, dtype=float) for a in (gyro, ax, az, enc))
+    ok = np.isfinite(ax) & np.isfinite(az)
+    unit = p.wheel_radius_m if p.encoder == "wheel" else 1.0
+    r_body = p.wheel_radius_m if p.encoder == "wheel" else 0.0
+    _, a_enc = _smooth_derivatives(t, enc * unit, window_s)
+    _, alpha = _smooth_derivatives(t, np.cumsum(np.r_[0.0, np.diff(t)] * np.radians(gyro)), window_s)
+    fit = None
+    for it in range(1, iterations + 1):
+        est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
+        th, om = np.radians(est.angle), np.radians(est.rate)
+        c, s = np.cos(th), np.sin(th)
+        y = ax + p.gravity_mps2 * s - r_body * c * alpha + p.offset_m * om ** 2
+        A = np.column_stack([a_enc * c, alpha])
+        m = ok & np.all(np.isfinite(A), axis=1) & np.isfinite(y)
+        if m.sum() < 10:
+            raise ParameterError("too few accelerometer readings to identify the geometry")
+        A, y = A[m], y[m]
+        coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+        res = y - A @ coef
+        dof = max(1, len(y) - 2)
+        sigma2 = float(res @ res) / dof
+        cov = sigma2 * np.linalg.pinv(A.T @ A)
+        std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        if not (std[1] < 0.5 and std[0] < 0.5):
+            raise ParameterError("the log has too little acceleration to tell the sensor's height and the encoder "
+                                 f"scale (standard errors {std[1]:.2g} m, {std[0]:.2g}): record one with pushes or "
+                                 "starts and stops")
+        # a_enc was formed from the raw encoder, so coef[0] is the scale itself, not a change of it
+        fit = GeometryFit(float(coef[1]), float(std[1]), float(coef[0]), float(std[0]), math.sqrt(sigma2),
+                          int(m.sum()), it)
+        p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale or 1.0)
+    return fit
