@@ -71,6 +71,11 @@ class ModelAidedParams:
                           filter's bandwidth and its lag.
     gyro_noise_dps:       std of one gyro sample.
     ang_jerk_psd:         white density of theta''' [(deg/s^3)^2/s]: the theta'' filter's bandwidth.
+    dyn_gain_mps2, dyn_k_m: the robot's dynamics as the encoder filter's process model:
+                          a = dyn_gain sin(theta) - dyn_k theta'' + b (the sum of the two
+                          equations of motion, in which the motor torque cancels), the
+                          encoders then track the slow remainder b (friction, pushes, a slope)
+                          with jerk_psd. Both 0: a free constant-acceleration model.
     kalman:               the [angle, drift] filter: q_angle, q_drift, r (the accelerometer
                           tilt's own noise [deg^2]), drift model, initial state.
     chi2_gate:            NIS above which a reading's variance is raised (inf: off).
@@ -87,6 +92,8 @@ class ModelAidedParams:
     jerk_psd: float = 2000.0
     gyro_noise_dps: float = 0.05
     ang_jerk_psd: float = 1e9
+    dyn_gain_mps2: float = 0.0
+    dyn_k_m: float = 0.0
     kalman: KalmanParams = field(default_factory=_default_kalman)
     chi2_gate: float = CHI2_1DOF_999
     gravity_mps2: float = 9.81
@@ -96,7 +103,7 @@ class ModelAidedParams:
             raise ParameterError(f"encoder must be 'wheel' [rad] or 'x' [m], got {self.encoder!r}")
         if not isinstance(self.kalman, KalmanParams):
             raise ParameterError(f"kalman must be KalmanParams, got {self.kalman!r}")
-        for n in ("height_m", "offset_m", "height_std_m", "wheel_radius_m", "encoder_scale", "encoder_noise_m",
+        for n in ("dyn_gain_mps2", "dyn_k_m", "height_m", "offset_m", "height_std_m", "wheel_radius_m", "encoder_scale", "encoder_noise_m",
                   "jerk_psd", "gyro_noise_dps", "ang_jerk_psd", "chi2_gate", "gravity_mps2"):
             v = getattr(self, n)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
@@ -135,11 +142,12 @@ class ModelAidedParams:
         return (inv_T, k.drift_c1_dps + k.drift_c2_dps, k.q_angle, k.q_drift, k.r, float(k.gyro_timing == "previous"),
                 self.chi2_gate, self.height_m, self.offset_m, self.height_std_m ** 2,
                 self.wheel_radius_m if self.encoder == "wheel" else 0.0, unit, self.encoder_noise_m ** 2,
-                self.jerk_psd, self.gyro_noise_dps ** 2, self.ang_jerk_psd, self.gravity_mps2)
+                self.jerk_psd, self.gyro_noise_dps ** 2, self.ang_jerk_psd, self.gravity_mps2,
+                float(self.dyn_gain_mps2 != 0.0 or self.dyn_k_m != 0.0), self.dyn_gain_mps2, self.dyn_k_m)
 
 
 _CONSTS = ("inv_T", "drift_target", "q_angle", "q_drift", "r_base", "use_prev", "chi2_gate", "h", "d", "h_var",
-           "r_body", "unit", "enc_var", "q_jerk", "gyro_var", "q_ajerk", "grav")
+           "r_body", "unit", "enc_var", "q_jerk", "gyro_var", "q_ajerk", "grav", "use_dyn", "dyn_gain", "dyn_k")
 #: the step's state: the [angle, drift] filter, the encoder's (p, v, a) filter, the gyro's (w, w') filter
 _STATE = ("angle", "drift", "p00", "p01", "p11", "gyro_prev", "ep", "ev", "ea", "e00", "e01", "e02", "e11", "e12",
           "e22", "w", "wa", "g00", "g01", "g11", "ready")
@@ -168,16 +176,32 @@ if ready == 0.0:
     ready = 1.0
     dt = 0.0
 else:
-    # the encoder's constant-acceleration filter: predict over dt ...
-    h2 = 0.5 * dt * dt
-    ep = ep + dt * ev + h2 * ea
-    ev = ev + dt * ea
+    dt2 = dt * dt
+    # the gyro's rate filter (w, w'): theta'' is w'
+    w = w + dt * wa
+    g00 = g00 + dt * (2.0 * g01 + dt * g11) + q_ajerk * dt2 * dt / 3.0
+    g01 = g01 + dt * g11 + q_ajerk * dt2 / 2.0
+    g11 = g11 + q_ajerk * dt
+    sg = g00 + gyro_var
+    yg = gyro - w
+    k0 = g00 / sg
+    k1 = g01 / sg
+    w = w + k0 * yg
+    wa = wa + k1 * yg
+    g11 = g11 - k1 * g01
+    g01 = g01 - k0 * g01
+    g00 = g00 - k0 * g00
+    # the encoder's filter (p, v, a): a is the acceleration, or with the dynamics the
+    # remainder b on top of the modelled u; predict over dt ...
+    u = use_dyn * (dyn_gain * math.sin(angle * D2R) - (dyn_k + r_body) * wa * D2R)
+    h2 = 0.5 * dt2
+    ep = ep + dt * ev + h2 * (ea + u)
+    ev = ev + dt * (ea + u)
     r00 = e00 + dt * e01 + h2 * e02
     r01 = e01 + dt * e11 + h2 * e12
     r02 = e02 + dt * e12 + h2 * e22
     r11 = e11 + dt * e12
     r12 = e12 + dt * e22
-    dt2 = dt * dt
     e00 = r00 + dt * r01 + h2 * r02 + q_jerk * dt2 * dt2 * dt / 20.0
     e01 = r01 + dt * r02 + q_jerk * dt2 * dt2 / 8.0
     e02 = r02 + q_jerk * dt2 * dt / 6.0
@@ -199,20 +223,6 @@ else:
     e02 = e02 - k0 * e02
     e01 = e01 - k0 * e01
     e00 = e00 - k0 * e00
-    # the gyro's rate filter (w, w'): theta'' is w'
-    w = w + dt * wa
-    g00 = g00 + dt * (2.0 * g01 + dt * g11) + q_ajerk * dt2 * dt / 3.0
-    g01 = g01 + dt * g11 + q_ajerk * dt2 / 2.0
-    g11 = g11 + q_ajerk * dt
-    sg = g00 + gyro_var
-    yg = gyro - w
-    k0 = g00 / sg
-    k1 = g01 / sg
-    w = w + k0 * yg
-    wa = wa + k1 * yg
-    g11 = g11 - k1 * g01
-    g01 = g01 - k0 * g01
-    g00 = g00 - k0 * g00
 # what the accelerometer feels apart from gravity, at the predicted tilt
 th = (angle + dt * (gyro - drift)) * D2R
 cth = math.cos(th)
@@ -220,11 +230,13 @@ sth = math.sin(th)
 om = (gyro - drift) * D2R
 al = wa * D2R
 al_var = g11 * D2R * D2R
-acc = ea + r_body * al
-cx = ea * cth + (r_body * cth + h) * al - d * om * om
+u = use_dyn * (dyn_gain * sth - (dyn_k + r_body) * al)
+acc = ea + u + r_body * al
+k_al = r_body - use_dyn * (dyn_k + r_body)  # d acc / d theta''
+cx = acc * cth + h * al - d * om * om
 cz = acc * sth - h * om * om - d * al
-vx = cth * cth * e22 + (r_body * cth + h) * (r_body * cth + h) * al_var + al * al * h_var
-vz = sth * sth * e22 + (r_body * sth - d) * (r_body * sth - d) * al_var + om * om * om * om * h_var
+vx = cth * cth * e22 + (k_al * cth + h) * (k_al * cth + h) * al_var + al * al * h_var
+vz = sth * sth * e22 + (k_al * sth - d) * (k_al * sth - d) * al_var + om * om * om * om * h_var
 corr_var = (cth * cth * vx + sth * sth * vz) / (grav * grav) * R2D * R2D
 if ax == ax and az == az:
     incl = math.atan2(cx - ax, az - cz) * R2D
@@ -279,7 +291,7 @@ def _kernel():
                 st, o = step(st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7], st[8], st[9], st[10], st[11],
                              st[12], st[13], st[14], st[15], st[16], st[17], st[18], st[19], st[20],
                              gyro[i], ax[i], az[i], enc[i], dt, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
-                             c[8], c[9], c[10], c[11], c[12], c[13], c[14], c[15], c[16])
+                             c[8], c[9], c[10], c[11], c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19])
                 for j in range(10):
                     out[j, i] = o[j]
             for j in range(21):

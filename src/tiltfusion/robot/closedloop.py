@@ -31,6 +31,7 @@ from ..estimators import Complementary, Estimator, KalmanParams, TiltKalman, mak
 from ..sensors import SensorProfile, get_profile
 from .control import Controller, Observation, Reference, make_controller
 from .model import RobotModel, RobotParams, get_robot
+from .imu import get_imu, is_imu_name
 from .sensing import SensorStepper
 
 __all__ = ["Push", "SpeedChange", "Turn", "BalanceScenario", "SCENARIOS", "get_balance_scenario", "SimConfig",
@@ -151,6 +152,8 @@ SCENARIOS: dict[str, BalanceScenario] = {s.name: s for s in (
     BalanceScenario("drive", "drive forward at 0.5 m/s, turn 90 deg on the way, stop", 30.0,
                     speed_changes=(SpeedChange(3.0, 2.0, 0.5), SpeedChange(16.0, 2.0, -0.5)),
                     turns=(Turn(8.0, 3.0, 90.0),)),
+    BalanceScenario("stop", "drive to 1 m/s, then a hard stop within 0.6 s", 16.0,
+                    speed_changes=(SpeedChange(2.0, 2.5, 1.0), SpeedChange(8.0, 0.6, -1.0))),
     BalanceScenario("dropout", "stand; the inclinometer gives no reading from 14 s to 16 s", 30.0,
                     incl_dropouts=((14.0, 16.0),)),
     BalanceScenario("warmup", "stand from a cold start: the gyro drift rises as it warms up (paper eq. 2)", 60.0,
@@ -185,12 +188,15 @@ class SimConfig:
     substeps: int = 10
     fall_tilt_deg: float = 45.0
     incl_senses_acceleration: bool = True
+    max_substep_s: float = 0.0025  # RK4 step bound with a MEMS IMU (its period is the control period)
 
     def __post_init__(self):
         if not (isinstance(self.substeps, int) and self.substeps >= 1):
             raise ParameterError(f"substeps must be a whole number >= 1, got {self.substeps!r}")
         if not (0 < self.fall_tilt_deg <= 90):
             raise ParameterError(f"fall_tilt_deg must be in (0, 90], got {self.fall_tilt_deg!r}")
+        if not (0 < self.max_substep_s <= 0.02):
+            raise ParameterError(f"max_substep_s must be in (0, 0.02] s, got {self.max_substep_s!r}")
 
 
 # ------------------------------------------------------------------------------ estimators
@@ -280,6 +286,38 @@ def _resolve_estimator(estimator, profile: SensorProfile) -> tuple[str, Estimato
     raise ParameterError(f"estimator must be a name, an Estimator or a factory, got {estimator!r}")
 
 
+def _resolve_controller(controller, rp: RobotParams, ts: float):
+    if isinstance(controller, str):
+        ctrl = make_controller(controller, rp, ts)
+    elif callable(controller) and hasattr(controller, "reset"):
+        ctrl = controller
+        ctrl.reset()
+    else:
+        raise ParameterError(f"controller must be 'lqr', 'pid' or an object with reset() and __call__(obs), "
+                             f"got {controller!r}")
+    return ctrl, getattr(ctrl, "name", type(ctrl).__name__)
+
+
+def _simulate_on_imu(sc: BalanceScenario, estimator, controller, rp: RobotParams, imu, seed: int,
+                     cfg: SimConfig) -> "BalanceRun":
+    """simulate_balance with a MEMS IMU (:mod:`.imu_loop`)."""
+    from .imu_loop import imu_estimator, simulate_imu_loop
+
+    est_name, est = imu_estimator(estimator, imu, rp)
+    if isinstance(controller, str) and controller not in ("lqr", "pid"):
+        raise ParameterError(f"unknown controller '{controller}' (known: lqr, pid)")
+    ctrl, ctrl_name = _resolve_controller(controller, rp, imu.ts_s)
+    a = simulate_imu_loop(sc, est_name, est, ctrl, ctrl_name, rp, imu, seed, cfg, RobotModel(rp))
+    run = BalanceRun(scenario=sc, estimator=est_name, controller=ctrl_name, robot=rp, ts_s=a["ts"], t=a["t"],
+                     tilt_deg=a["tilt"], tilt_rate_dps=a["rate"], est_angle_deg=a["est"],
+                     est_rate_dps=a["est_rate"], gyro_dps=a["gyro"], incl_deg=a["incl"], v_left=a["vl"],
+                     v_right=a["vr"], travel_m=a["travel"], travel_ref_m=a["travel_ref"], wheel_rad=a["wheel"],
+                     yaw_deg=a["yaw"], x_m=a["x"], y_m=a["y"], push_n=a["push"], fell_at_s=a["fell_at"],
+                     wall_s=a["wall"])
+    run.metrics = measure_run(run)
+    return run
+
+
 def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str | Estimator | Callable = "kalman",
                      controller: str | Controller = "lqr", robot: str | RobotParams = "small",
                      sensors: str | SensorProfile = "paper", seed: int = 0,
@@ -296,19 +334,13 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
     """
     sc = get_balance_scenario(scenario)
     rp = get_robot(robot)
-    prof = sensors if isinstance(sensors, SensorProfile) else get_profile(sensors)
     cfg = config if config is not None else SimConfig()
+    if is_imu_name(sensors):
+        return _simulate_on_imu(sc, estimator, controller, rp, get_imu(sensors), seed, cfg)
+    prof = sensors if isinstance(sensors, SensorProfile) else get_profile(sensors)
     ts = prof.adc.ts_s
     est_name, est = _resolve_estimator(estimator, prof)
-    if isinstance(controller, str):
-        ctrl = make_controller(controller, rp, ts)
-    elif callable(controller) and hasattr(controller, "reset"):
-        ctrl = controller
-        ctrl.reset()
-    else:
-        raise ParameterError(f"controller must be 'lqr', 'pid' or an object with reset() and __call__(obs), "
-                             f"got {controller!r}")
-    ctrl_name = getattr(ctrl, "name", type(ctrl).__name__)
+    ctrl, ctrl_name = _resolve_controller(controller, rp, ts)
 
     model = RobotModel(rp)
     n_sub = cfg.substeps
@@ -420,6 +452,7 @@ METRIC_DEFINITIONS: dict[str, str] = {
     "rms_tilt_deg": "RMS of the true tilt over the time up [deg] (includes the fall, if any)",
     "max_tilt_deg": "largest |true tilt| over the time up [deg]",
     "rms_tilt_error_deg": "RMS of estimated minus true tilt over the time up [deg]",
+    "peak_tilt_error_deg": "largest |estimated minus true tilt| over the time up [deg]",
     "rms_wheel_travel_m": "RMS of the wheel travel from its reference (0 when standing) over the time up [m]",
     "max_wheel_travel_m": "largest |wheel travel - reference| over the time up [m]",
     "drifted_away": f"the robot ran off: its wheel travel strayed over {DRIFT_LIMIT_M:g} m from its reference",
@@ -448,6 +481,7 @@ def measure_run(run: BalanceRun) -> dict[str, Any]:
         "rms_tilt_deg": float(np.sqrt(np.mean(run.tilt_deg ** 2))),
         "max_tilt_deg": float(np.max(np.abs(run.tilt_deg))),
         "rms_tilt_error_deg": float(np.sqrt(np.mean((run.est_angle_deg - run.tilt_deg) ** 2))),
+        "peak_tilt_error_deg": float(np.max(np.abs(run.est_angle_deg - run.tilt_deg))),
         "rms_wheel_travel_m": float(np.sqrt(np.mean(travel_err ** 2))),
         "max_wheel_travel_m": float(np.max(np.abs(travel_err))),
         "drifted_away": bool(np.max(np.abs(travel_err)) > DRIFT_LIMIT_M),
