@@ -89,9 +89,9 @@ class ModelAidedParams:
     wheel_radius_m: float = 0.04
     encoder_scale: float = 1.0
     encoder_noise_m: float = 4e-5
-    jerk_psd: float = 2000.0
+    jerk_psd: float = 10.0
     gyro_noise_dps: float = 0.05
-    ang_jerk_psd: float = 1e9
+    ang_jerk_psd: float = 1e7
     dyn_gain_mps2: float = 0.0
     dyn_k_m: float = 0.0
     kalman: KalmanParams = field(default_factory=_default_kalman)
@@ -166,12 +166,12 @@ if ready == 0.0:
     e02 = 0.0
     e11 = 1.0
     e12 = 0.0
-    e22 = 100.0
+    e22 = 1.0
     w = gyro
     wa = 0.0
     g00 = gyro_var
     g01 = 0.0
-    g11 = 1e8
+    g11 = 1e4
     gyro_prev = gyro
     ready = 1.0
     dt = 0.0

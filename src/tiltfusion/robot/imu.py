@@ -55,9 +55,11 @@ class MemsImuParams:
 
     The defaults are the InvenSense MPU-6050's datasheet figures (rev. 3.4) at
     FS_SEL = 0 (+-250 deg/s, 131 LSB/(deg/s)) and AFS_SEL = 0 (+-2 g, 16384 LSB/g):
-    gyro noise 0.005 deg/s/sqrt(Hz), accelerometer 400 ug/sqrt(Hz); the zero-rate and
-    zero-g offsets are what a power-up calibration typically leaves (the datasheet's
-    +-20 deg/s and +-50 mg are before it).
+    gyro noise 0.005 deg/s/sqrt(Hz), accelerometer 400 ug/sqrt(Hz). The offsets are what
+    calibration leaves (the datasheet's +-20 deg/s and +-50 mg are before it): the gyro's
+    zero rate is learnt by every filter here; the accelerometer's zero-g offset after a
+    level calibration drifts with temperature by +-0.35 mg/degC, 1.7 mg (0.017 m/s^2,
+    0.1 deg of tilt, which no accelerometer-based filter can see) over 5 degC.
     """
 
     name: str = "mpu6050"
@@ -68,7 +70,7 @@ class MemsImuParams:
     gyro_range_dps: float = 250.0
     gyro_lsb_dps: float = 1.0 / 131.0
     acc_noise_mps2_per_sqrt_hz: float = 400e-6 * _G0
-    acc_bias_mps2: tuple[float, float, float] = (0.05, -0.03, 0.08)
+    acc_bias_mps2: tuple[float, float, float] = (0.017, -0.017, 0.03)
     acc_range_mps2: float = 2.0 * _G0
     acc_lsb_mps2: float = _G0 / 16384.0
     height_m: float = 0.12                          # above the axle, along the body
