@@ -591,9 +591,10 @@ def _names(values: tuple[str, ...]) -> list[str]:
 
 @cli.command()
 @click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
-              help="stand, push, drive, dropout, warmup; repeat or separate by commas (default: all).")
+              help="stand, push, drive, stop, dropout, warmup; repeat or separate by commas (default: all).")
 @click.option("--estimator", "estimators", multiple=True, metavar="NAME",
-              help="kalman, complementary, inclinometer, gyro; repeat or separate by commas (default: all).")
+              help="kalman, complementary, inclinometer, gyro; with --sensors mpu6050 also adaptive, tilt3d, "
+                   "model-aided, perfect (the true state); repeat or separate by commas (default: all).")
 @click.option("--controller", default="lqr", show_default=True, metavar="lqr|pid",
               help="Balance controller: LQR on the sampled linear model, or the hobby cascaded PID.")
 @click.option("--out", "out_dir", default="tiltfusion-balance", show_default=True,
@@ -602,10 +603,15 @@ def _names(values: tuple[str, ...]) -> list[str]:
 @click.option("--robot", default="small", show_default=True, metavar="PRESET|ROBOT.toml",
               help="Robot parameters (the folder gets the robot.toml used, to edit and pass back).")
 @click.option("--sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml",
-              help="Sensor profile (gyro, inclinometer, ADC; its ADC period is the control period).")
+              help="Sensor profile (gyro, inclinometer, ADC; its ADC period is the control period), or "
+                   "mpu6050: a 6-axis MEMS IMU on the robot (its rate is the control rate).")
+@click.option("--imu-height", type=float, default=None, metavar="M",
+              help="With --sensors mpu6050: the IMU's height above the axle [m] (default 0.12).")
+@click.option("--imu-rate", type=float, default=None, metavar="HZ",
+              help="With --sensors mpu6050: the IMU's output rate [Hz] (default 200).")
 @click.option("--animate", default="auto", show_default=True, metavar="auto|none|SCENARIO",
               help="Scenario to animate as a GIF (auto: push if run, else the first).")
-def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, animate):
+def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate):
     """Balance the simulated two-wheeled robot with each estimator in turn and show which
     keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
     from .robot.report import run_balance
@@ -613,7 +619,7 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, an
     anim = {"auto": True, "none": False}.get(animate, animate)
     res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
                       controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
-                      progress=_echo_err)
+                      progress=_echo_err, imu_height_m=imu_height, imu_rate_hz=imu_rate)
     click.echo(res["table"], nl=False)
     for f in res["files"]:
         click.echo(f"wrote {f}")

@@ -27,6 +27,9 @@ Encoder input: ``encoder="wheel"``: the mean of the two wheels' encoder angles, 
 against body [rad] (what the encoders count: the axle then travels r (wheel + theta));
 ``encoder="x"``: the axle's travel over the floor [m].
 
+The first sample sets the tilt from the accelerometer as it reads (the robot at rest, as
+it is when it is switched on); from then on the corrections' variances hold.
+
 Streaming (:meth:`ModelAidedTilt.update`) and batch (:meth:`ModelAidedTilt.run`, a numba
 loop) run one generated step function and agree to the bit.
 """
@@ -238,6 +241,8 @@ cz = acc * sth - h * om * om - d * al
 vx = cth * cth * e22 + (k_al * cth + h) * (k_al * cth + h) * al_var + al * al * h_var
 vz = sth * sth * e22 + (k_al * sth - d) * (k_al * sth - d) * al_var + om * om * om * om * h_var
 corr_var = (cth * cth * vx + sth * sth * vz) / (grav * grav) * R2D * R2D
+if dt == 0.0:
+    corr_var = 0.0  # the first sample sets the tilt from the accelerometer as it reads: start at rest
 if ax == ax and az == az:
     incl = math.atan2(cx - ax, az - cz) * R2D
     corr = incl - math.atan2(-ax, az) * R2D

@@ -29,22 +29,26 @@ from ..sensors import SensorProfile, get_profile
 from .closedloop import (BALANCE_ESTIMATORS, METRIC_DEFINITIONS, SCENARIOS, BalanceRun, SimConfig, describe,
                          get_balance_scenario, kalman_for_balance, simulate_balance)
 from .control import CONTROLLERS, TUNINGS, make_controller, tunings_from_dict
+from .imu import IMU_PRESETS, get_imu, is_imu_name
+from .imu_loop import IMU_ESTIMATORS, mems_kalman, model_aided_for
 from .model import ROBOT_PRESETS, RobotParams, get_robot, read_robot_file, save_robot
 
 __all__ = ["run_balance", "format_table", "DEFAULT_ESTIMATORS"]
 
 DEFAULT_ESTIMATORS = ("kalman", "complementary", "inclinometer", "gyro")
+#: with a MEMS IMU (``sensors="mpu6050"``)
+DEFAULT_IMU_ESTIMATORS = ("kalman", "adaptive", "tilt3d", "model-aided", "perfect")
 #: the GIF shows at most this much of its scenario [s] (at 3x, a 12 s GIF)
 ANIMATION_MAX_S = 36.0
 
-_COLUMNS = ("scenario", "estimator", "stayed up", "time up [s]", "RMS tilt [deg]", "RMS wheel travel [m]",
-            "peak voltage [V]", "largest push survived [N s]")
+_COLUMNS = ("scenario", "estimator", "stayed up", "time up [s]", "RMS tilt [deg]", "RMS tilt error [deg]",
+            "RMS wheel travel [m]", "peak voltage [V]", "largest push survived [N s]")
 
 
 def _row(scenario: str, estimator: str, m: dict[str, Any]) -> list[str]:
     push = m.get("largest_push_survived_ns")
     return [scenario, estimator, "yes" if m["survived"] else "no", f"{m['time_up_s']:.2f}",
-            f"{m['rms_tilt_deg']:.2f}",
+            f"{m['rms_tilt_deg']:.2f}", f"{m['rms_tilt_error_deg']:.2f}",
             f"{m['rms_wheel_travel_m']:.3f}" + (" (ran off)" if m["survived"] and m["drifted_away"] else ""),
             f"{m['peak_voltage_v']:.1f}", "-" if push is None else f"{push:g}"]
 
@@ -83,10 +87,13 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
                 estimators: Sequence[str] | None = None, controller: str = "lqr",
                 robot: str | RobotParams = "small", sensors: str | SensorProfile = "paper", seed: int = 0,
                 config: SimConfig | None = None, animate: str | bool | None = True,
-                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                progress: Callable[[str], None] | None = None, imu_height_m: float | None = None,
+                imu_rate_hz: float | None = None) -> dict[str, Any]:
     """Run every scenario with every estimator and write the results into ``out_dir``.
 
     animate: a scenario name, True (``push`` if run, else the first scenario) or False.
+    sensors: a sensor profile, or a MEMS IMU preset (``"mpu6050"``, :mod:`.imu`) mounted
+    ``imu_height_m`` above the axle and sampled at ``imu_rate_hz`` (the control rate then).
     Returns ``{"metrics": ..., "table": str, "files": [paths], "runs": {scenario: [BalanceRun]}}``.
     Names are checked before anything runs, so a typo costs nothing.
     """
@@ -95,31 +102,41 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
 
     say = progress or (lambda s: None)
     sc_names = list(scenarios) if scenarios else list(SCENARIOS)
-    est_names = list(estimators) if estimators else list(DEFAULT_ESTIMATORS)
+    on_imu = is_imu_name(sensors)
+    if not on_imu and (imu_height_m is not None or imu_rate_hz is not None):
+        raise ParameterError(f"an IMU height or rate needs a MEMS IMU as the sensors (presets: {', '.join(IMU_PRESETS)})")
+    est_names = list(estimators) if estimators else list(DEFAULT_IMU_ESTIMATORS if on_imu else DEFAULT_ESTIMATORS)
     scs = [get_balance_scenario(s) for s in sc_names]
+    known = IMU_ESTIMATORS if on_imu else BALANCE_ESTIMATORS
     for e in est_names:
-        if e not in BALANCE_ESTIMATORS:
-            raise ParameterError(f"unknown estimator '{e}' (known: {', '.join(BALANCE_ESTIMATORS)})")
+        if e not in known:
+            raise ParameterError(f"unknown estimator '{e}' (known{' on an IMU' if on_imu else ''}: {', '.join(known)}"
+                                 f"{'' if on_imu else '; adaptive, tilt3d, model-aided, perfect need --sensors mpu6050'})")
     if controller not in CONTROLLERS:
         raise ParameterError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLERS)})")
     if len(set(sc_names)) != len(sc_names) or len(set(est_names)) != len(est_names):
         raise ParameterError("each scenario and each estimator may be named once")
     rp = get_robot(robot)
-    prof = sensors if isinstance(sensors, SensorProfile) else get_profile(sensors)
+    if on_imu:
+        prof = get_imu(sensors, height_m=imu_height_m, rate_hz=imu_rate_hz)
+        ts = prof.ts_s
+    else:
+        prof = sensors if isinstance(sensors, SensorProfile) else get_profile(sensors)
+        ts = prof.adc.ts_s
     cfg = config if config is not None else SimConfig()
     # a robot file may carry the controllers' tunings, a sensor profile the Kalman filter's
     robot_file = isinstance(robot, (str, Path)) and str(robot) not in ROBOT_PRESETS
     tunings = tunings_from_dict(read_robot_file(robot), str(robot)) if robot_file else {}
     try:
-        ctrl = make_controller(controller, rp, prof.adc.ts_s, tunings.get(controller))  # bad gains fail here
+        ctrl = make_controller(controller, rp, ts, tunings.get(controller))  # bad gains fail here
     except ParameterError as e:
         if controller in tunings:
             raise InputError(str(robot), f"[{controller}]: {e}") from None
         raise
-    kalman = kalman_for_balance(prof)
+    kalman = mems_kalman(prof) if on_imu else kalman_for_balance(prof)
     if isinstance(sensors, (str, Path)) and Path(sensors).suffix.lower() == ".toml":
         kalman = _with_filter_table(kalman, Path(sensors))
-    factories = {e: (lambda: TiltKalman(kalman)) if e == "kalman" else e for e in est_names}
+    factories = {e: (lambda: TiltKalman(kalman)) if e == "kalman" and not on_imu else e for e in est_names}
     if animate is True:
         anim = "push" if "push" in sc_names else sc_names[0]
     elif animate:
@@ -160,9 +177,10 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
     table = format_table(metrics)
     settings = {
         "controller": controller, "robot": rp.to_dict(), "sensors": prof.name, "seed": seed,
-        "control_period_s": prof.adc.ts_s, "substeps": cfg.substeps, "fall_tilt_deg": cfg.fall_tilt_deg,
+        "control_period_s": ts, "substeps": cfg.substeps, "fall_tilt_deg": cfg.fall_tilt_deg,
         "incl_senses_acceleration": cfg.incl_senses_acceleration,
         "kalman": kalman.to_dict(),
+        **({"imu": prof.to_dict(), "model_aided": model_aided_for(prof, rp).to_dict()} if on_imu else {}),
         "controller_tuning": _tuning_of(ctrl),
         "scenarios": {sc.name: sc.description for sc in scs},
         "simulated_s": sim_s, "wall_s": wall_s, "realtime_factor": sim_s / wall_s if wall_s > 0 else math.inf,
@@ -178,7 +196,7 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
     tpath = out / "table.md"
     with atomic_write(tpath, "w") as f:
         f.write(f"# tiltfusion balance\n\ncontroller `{controller}`, robot `{rp.name}`, sensors `{prof.name}`, "
-                f"seed {seed}, control period {prof.adc.ts_s:g} s\n\n")
+                f"seed {seed}, control period {ts:g} s\n\n")
         f.write(table)
         f.write("\nMetrics:\n\n" + "".join(f"* `{k}`: {v}\n" for k, v in METRIC_DEFINITIONS.items()))
     rpath = out / "robot.toml"
