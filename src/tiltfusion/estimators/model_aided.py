@@ -387,13 +387,14 @@ class ModelAidedTilt:
 @dataclass(frozen=True)
 class GeometryFit:
     """What :func:`identify_geometry` found: the sensor height [m] and the encoders' scale,
-    their standard errors, the residual RMS [m/s^2] and how many samples carried motion."""
+    their standard errors, the RMS of the tilt innovations there [deg] and how many
+    samples the fit used."""
 
     height_m: float
     height_std_m: float
     encoder_scale: float
     encoder_scale_std: float
-    residual_rms_mps2: float
+    innovation_rms_deg: float
     samples: int
     iterations: int
 
@@ -413,48 +414,49 @@ def _smooth_derivatives(t: np.ndarray, x: np.ndarray, window_s: float):
 
 
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
-                      window_s: float = 0.06) -> GeometryFit:
+                      height_range_m: tuple[float, float] = (0.0, 0.5),
+                      scale_range: tuple[float, float] = (0.6, 1.4)) -> GeometryFit:
     """Identify the accelerometer's height above the axle and the encoders' scale from a log.
 
-    The forward axis reads ax = -g sin(theta) + s a_enc cos(theta) + (r cos(theta) + h) theta''
-    (module doc; a_enc the encoders' acceleration, s their scale, the offset d as given),
-    linear in s and h. theta comes from the model-aided filter run with the current guess
-    (``params``: h and scale are the starting point), theta'' and a_enc from offline
-    Savitzky-Golay derivatives; least squares gives s and h, and the filter is run again
-    with them (``iterations`` times). The standard errors are the least-squares ones; a
-    log without acceleration cannot tell h and says so.
+    The filter itself is the model: h and the scale s that make its innovations most
+    likely (the least sum of log s_k + y_k^2 / s_k, the Gaussian negative log-likelihood
+    of the tilt updates) are the estimate. A grid over ``height_range_m`` x
+    ``scale_range`` (9 x 9 filter runs, each a compiled batch loop), then ``iterations``
+    times a finer grid around the best; the standard errors come from the likelihood's
+    curvature there. ``params`` gives everything else (radius, noise, dynamics).
     """
     p = params if params is not None else ModelAidedParams()
     t = np.asarray(t, dtype=float)
     gyro, ax, az, enc = (np.asarray(a, dtype=float) for a in (gyro, ax, az, enc))
-    ok = np.isfinite(ax) & np.isfinite(az)
-    unit = p.wheel_radius_m if p.encoder == "wheel" else 1.0
-    r_body = p.wheel_radius_m if p.encoder == "wheel" else 0.0
-    _, a_enc = _smooth_derivatives(t, enc * unit, window_s)
-    _, alpha = _smooth_derivatives(t, np.cumsum(np.r_[0.0, np.diff(t)] * np.radians(gyro)), window_s)
-    fit = None
-    for it in range(1, iterations + 1):
-        est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
-        th, om = np.radians(est.angle), np.radians(est.rate)
-        c, s = np.cos(th), np.sin(th)
-        y = ax + p.gravity_mps2 * s - r_body * c * alpha + p.offset_m * om ** 2
-        A = np.column_stack([a_enc * c, alpha])
-        m = ok & np.all(np.isfinite(A), axis=1) & np.isfinite(y)
-        if m.sum() < 10:
-            raise ParameterError("too few accelerometer readings to identify the geometry")
-        A, y = A[m], y[m]
-        coef, *_ = np.linalg.lstsq(A, y, rcond=None)
-        res = y - A @ coef
-        dof = max(1, len(y) - 2)
-        sigma2 = float(res @ res) / dof
-        cov = sigma2 * np.linalg.pinv(A.T @ A)
-        std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        if not (std[1] < 0.5 and std[0] < 0.5):
-            raise ParameterError("the log has too little acceleration to tell the sensor's height and the encoder "
-                                 f"scale (standard errors {std[1]:.2g} m, {std[0]:.2g}): record one with pushes or "
-                                 "starts and stops")
-        # a_enc was formed from the raw encoder, so coef[0] is the scale itself, not a change of it
-        fit = GeometryFit(float(coef[1]), float(std[1]), float(coef[0]), float(std[0]), math.sqrt(sigma2),
-                          int(m.sum()), it)
-        p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale or 1.0)
-    return fit
+    if len(t) < 100:
+        raise ParameterError(f"the log is too short to identify the geometry: {len(t)} samples, need >= 100")
+
+    def nll(h, sc):
+        e = ModelAidedTilt(p.replace(height_m=float(h), encoder_scale=float(sc))).run(t, gyro, ax, az, enc)
+        m = np.isfinite(e.innovation) & (e.innovation_var > 0)
+        m[: min(50, len(m))] = False  # the start-up
+        return float(np.sum(np.log(e.innovation_var[m]) + e.innovation[m] ** 2 / e.innovation_var[m])), int(m.sum())
+
+    hs = np.linspace(*height_range_m, 9)
+    ss = np.linspace(*scale_range, 9)
+    for _ in range(iterations + 1):
+        grid = np.array([[nll(h, sc)[0] for sc in ss] for h in hs])
+        i, j = np.unravel_index(np.argmin(grid), grid.shape)
+        h_best, s_best = hs[i], ss[j]
+        dh, ds = hs[1] - hs[0], ss[1] - ss[0]
+        hs = np.linspace(h_best - dh, h_best + dh, 9)
+        ss = np.linspace(s_best - ds, s_best + ds, 9)
+    f0, n = nll(h_best, s_best)
+    dh, ds = max(1e-4, 0.25 * dh), max(1e-4, 0.25 * ds)
+    # curvature of the NLL (= 2 x the negative log-likelihood): var = 2 / f''
+    fh = (nll(h_best + dh, s_best)[0] - 2 * f0 + nll(h_best - dh, s_best)[0]) / dh ** 2
+    fs = (nll(h_best, s_best + ds)[0] - 2 * f0 + nll(h_best, s_best - ds)[0]) / ds ** 2
+    h_std = math.sqrt(2.0 / fh) if fh > 0 else math.inf
+    s_std = math.sqrt(2.0 / fs) if fs > 0 else math.inf
+    if not (h_std < 0.05):
+        raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
+                             f"{h_std:.2g} m): record one with pushes or starts and stops")
+    e = ModelAidedTilt(p.replace(height_m=float(h_best), encoder_scale=float(s_best))).run(t, gyro, ax, az, enc)
+    m = np.isfinite(e.innovation)
+    rms = float(np.sqrt(np.mean(e.innovation[m] ** 2))) if m.any() else math.nan
+    return GeometryFit(float(h_best), h_std, float(s_best), s_std, rms, n, iterations)

@@ -1,0 +1,58 @@
+"""Model-aided tilt on the MPU-6050 in closed loop, against issue 14's targets.
+
+    python benchmarks/bench_model_aided.py
+
+Prints: RMS tilt-estimate error in push and drive (model-aided over the best of the
+adaptive filter and Tilt3D on the same IMU), the largest single push survived (bisection,
+model-aided over perfect state), model-aided with h 30 % wrong, and the simulation speed
+with the IMU at 200 Hz. Seed 0, LQR, robot `small`.
+"""
+
+import time
+
+from tiltfusion.robot import BalanceScenario, Push, simulate_balance
+from tiltfusion.robot.imu import get_imu
+from tiltfusion.robot.imu_loop import model_aided_for
+from tiltfusion.robot.model import RobotParams
+
+IMU = get_imu("mpu6050", height_m=0.12)
+
+
+def rms(sc, est):
+    return simulate_balance(sc, est, "lqr", "small", IMU, seed=0).metrics["rms_tilt_error_deg"]
+
+
+def largest_push(est, lo=0.5, hi=3.0, steps=9):
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        kick = BalanceScenario("kick", "one push", 5.0, pushes=(Push(1.0, mid),))
+        if simulate_balance(kick, est, "lqr", "small", IMU, seed=0).survived:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def main():
+    wrong = model_aided_for(IMU, RobotParams(), height_m=0.12 * 1.3)
+    print("| what | value | target |\n|---|---:|---|")
+    for sc in ("push", "drive", "stop"):
+        ma = rms(sc, "model-aided")
+        best = min(rms(sc, "adaptive"), rms(sc, "tilt3d"))
+        print(f"| {sc}: RMS error model-aided / best(adaptive, tilt3d) | {ma:.3f} / {best:.3f} = {ma / best:.2f} | <= 0.5 |")
+        mw = rms(sc, wrong)
+        print(f"| {sc}: RMS error with h +30 % / true h | {mw:.3f} / {ma:.3f} = {mw / ma:.2f} | within 1.10 |")
+    pm, pp = largest_push("model-aided"), largest_push("perfect")
+    print(f"| largest push model-aided / perfect [N s] | {pm:.3f} / {pp:.3f} = {pm / pp:.3f} | >= 0.97 |")
+    pw = largest_push(wrong)
+    print(f"| largest push with h +30 % / true h [N s] | {pw:.3f} / {pm:.3f} = {pw / pm:.3f} | within 10 % |")
+    t0 = time.perf_counter()
+    r = simulate_balance("drive", "model-aided", "lqr", "small", IMU, seed=0)
+    print(f"| closed-loop speed, IMU 200 Hz, model-aided (drive, 30 s) | {r.t[-1] / (time.perf_counter() - t0):.0f}x "
+          f"real time | >= 50x |")
+    r = simulate_balance("drive", "perfect", "lqr", "small", IMU, seed=0)
+    print(f"| closed-loop speed, IMU 200 Hz, perfect state | {r.metrics['realtime_factor']:.0f}x real time | |")
+
+
+if __name__ == "__main__":
+    main()
