@@ -188,7 +188,9 @@ class SimConfig:
     substeps: int = 10
     fall_tilt_deg: float = 45.0
     incl_senses_acceleration: bool = True
-    max_substep_s: float = 0.0025  # RK4 step bound with a MEMS IMU (its period is the control period)
+    # RK4 step bound with a MEMS IMU (its period is the control period): one 5 ms step at
+    # 200 Hz (fastest mode 26 1/s; against 0.5 ms steps the push scenario's tilt differs by 0.06 deg at most)
+    max_substep_s: float = 0.005
 
     def __post_init__(self):
         if not (isinstance(self.substeps, int) and self.substeps >= 1):

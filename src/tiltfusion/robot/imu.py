@@ -29,7 +29,7 @@ Errors (:class:`MemsImuParams`, preset ``mpu6050``): white noise from the datash
 noise density over the digital low-pass filter's bandwidth (half the output rate), a
 fixed zero-rate offset per axis (what is left after a power-up calibration), a random
 walk of the gyro bias (bias instability), 16-bit resolution and the full-scale range.
-Each sample draws six normals (nine with a bias random walk), whatever the robot does.
+Each sample draws nine normals (six without a bias random walk), whatever the robot does.
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ __all__ = ["MemsImuParams", "IMU_PRESETS", "get_imu", "is_imu_name", "specific_f
            "ImuSample", "ImuStepper"]
 
 _G0 = 9.80665
+_R2D = 180.0 / math.pi
 
 
 @dataclass(frozen=True)
@@ -183,8 +184,8 @@ class ImuSample(NamedTuple):
 class ImuStepper:
     """Samples a :class:`MemsImuParams` on the simulated robot, one sample per call.
 
-    rng: noise source; each :meth:`sample` draws six normals, plus three per sample for
-    the bias random walk when it is on.
+    rng: noise source; each :meth:`sample` draws six normals (gyro x, y, z, accelerometer
+    x, y, z), nine when the gyro bias walks; whatever the robot does.
     """
 
     def __init__(self, imu: MemsImuParams, rng: np.random.Generator, gravity_mps2: float = 9.81):
@@ -195,30 +196,33 @@ class ImuStepper:
         self._an = imu.acc_noise_mps2
         self._rw = imu.gyro_bias_rw_dps_per_sqrt_s * math.sqrt(imu.ts_s)
         self._bias = list(imu.gyro_bias_dps)
+        self._ab = imu.acc_bias_mps2
+        self._lsb = (imu.gyro_lsb_dps, imu.acc_lsb_mps2)
+        self._range = (imu.gyro_range_dps, imu.acc_range_mps2)
+        self._normals = rng.standard_normal
 
     def sample(self, theta: float, dtheta: float, ddtheta: float, v: float, dv: float, dpsi: float, ddpsi: float,
                wheel_rad: float, acc_available: bool = True) -> ImuSample:
+        """The IMU's reading of the true motion now (:func:`specific_force`, :func:`body_rates`)."""
         imu = self.imu
-        n = self.rng.standard_normal(6)
+        n = self._normals(9 if self._rw > 0 else 6).tolist()
+        b = self._bias
         if self._rw > 0:
-            w = self.rng.standard_normal(3)
-            for i in range(3):
-                self._bias[i] += self._rw * w[i]
-        f = specific_force(theta, dtheta, ddtheta, v, dv, dpsi, ddpsi, imu.height_m, imu.offset_m, self._g)
-        wb = body_rates(theta, dtheta, dpsi)
-        gq, gr = imu.gyro_lsb_dps, imu.gyro_range_dps
-        aq, ar = imu.acc_lsb_mps2, imu.acc_range_mps2
-        out = []
-        for i in range(3):
-            g = math.degrees(wb[i]) + self._bias[i] + self._gn * n[i]
-            out.append(_quantise(g, gq, gr))
-        for i in range(3):
-            a = f[i] + imu.acc_bias_mps2[i] + self._an * n[3 + i]
-            out.append(_quantise(a, aq, ar) if acc_available else math.nan)
-        return ImuSample(*out, wheel_rad)
+            b[0] += self._rw * n[6]
+            b[1] += self._rw * n[7]
+            b[2] += self._rw * n[8]
+        fx, fy, fz = specific_force(theta, dtheta, ddtheta, v, dv, dpsi, ddpsi, imu.height_m, imu.offset_m, self._g)
+        wx, wy, wz = body_rates(theta, dtheta, dpsi)
+        gn, an, ab = self._gn, self._an, self._ab
+        q = self._q
+        gx, gy, gz = q(wx * _R2D + b[0] + gn * n[0], 0), q(wy * _R2D + b[1] + gn * n[1], 0), q(wz * _R2D + b[2] + gn * n[2], 0)
+        if not acc_available:
+            return ImuSample(gx, gy, gz, math.nan, math.nan, math.nan, wheel_rad)
+        return ImuSample(gx, gy, gz, q(fx + ab[0] + an * n[3], 1), q(fy + ab[1] + an * n[4], 1),
+                         q(fz + ab[2] + an * n[5], 1), wheel_rad)
 
-
-def _quantise(x: float, lsb: float, rng: float) -> float:
-    if lsb > 0:
-        x = round(x / lsb) * lsb
-    return min(max(x, -rng), rng)
+    def _q(self, x: float, acc: int) -> float:
+        lsb, rng = self._lsb[acc], self._range[acc]
+        if lsb > 0:
+            x = round(x / lsb) * lsb
+        return rng if x > rng else (-rng if x < -rng else x)
