@@ -229,6 +229,20 @@ FILTERS: dict[str, CFilter] = {
                                  ("tiltfusion_tilt3d.ino", "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino")),
                       _tilt3d_values, Tilt3DParams),
 }
+def _model_aided_values(p, profile):
+    from .estimators.model_aided_c import model_aided_c_values
+
+    return model_aided_c_values(p, profile)
+
+
+def _model_aided_entry() -> CFilter:
+    from .estimators.model_aided import ModelAidedParams
+    from .estimators.model_aided_c import MODEL_AIDED_C_FILES
+
+    return CFilter("model-aided", MODEL_AIDED_C_FILES, _model_aided_values, ModelAidedParams)
+
+
+FILTERS["model-aided"] = _model_aided_entry()  # the balancing robot's model-aided tilt (issue 14)
 COMMON_FILES = (("tf_frame.h", "tf_frame.h"), ("tf_frame.c", "tf_frame.c"),
                 ("library.properties", "library.properties"))
 
@@ -239,7 +253,7 @@ def _template(name: str) -> Template:
 
 def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorProfile,
              source: str | None = None, date: str | None = None, filters: tuple[str, ...] = ("tilt",),
-             tilt3d_params: Tilt3DParams | None = None) -> list[str]:
+             tilt3d_params: Tilt3DParams | None = None, model_aided_params=None) -> list[str]:
     """Write the C export of the ``filters`` (names in :data:`FILTERS`) into ``out_dir``:
     the single-axis filter with ``params`` (its sketch with ``profile``'s sensors), the 3-D
     tilt filter with ``tilt3d_params`` (default: ``Tilt3DParams()``); returns the files
@@ -258,7 +272,12 @@ def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorPr
               "source": source or f"profile '{profile.name}'"}
     common["source_3d"] = ("the Tilt3DParams defaults" if tilt3d_params is None else
                            source or "Tilt3DParams given to export_c")
-    given = {"tilt": params, "tilt3d": tilt3d_params or Tilt3DParams()}
+    common["source_ma"] = source or "ModelAidedParams given to export_c"
+    if model_aided_params is None:
+        from .estimators.model_aided import ModelAidedParams
+
+        model_aided_params = ModelAidedParams()
+    given = {"tilt": params, "tilt3d": tilt3d_params or Tilt3DParams(), "model-aided": model_aided_params}
     jobs = [(tpl, rel, common) for tpl, rel in COMMON_FILES]
     for name in dict.fromkeys(filters):
         flt = FILTERS[name]

@@ -157,8 +157,6 @@ _STATE = ("angle", "drift", "p00", "p01", "p11", "gyro_prev", "ep", "ev", "ea", 
 _OUT = ("angle", "rate", "drift", "p00", "p11", "y", "s", "acc", "corr", "corr_var")
 
 _PRE = """\
-R2D = 57.29577951308232
-D2R = 0.017453292519943295
 pos = unit * enc
 if ready == 0.0:
     ep = pos
@@ -196,7 +194,7 @@ else:
     g00 = g00 - k0 * g00
     # the encoder's filter (p, v, a): a is the acceleration, or with the dynamics the
     # remainder b on top of the modelled u; predict over dt ...
-    u = use_dyn * (dyn_gain * math.sin(angle * D2R) - (dyn_k + r_body) * wa * D2R)
+    u = use_dyn * (dyn_gain * sin(angle * D2R) - (dyn_k + r_body) * wa * D2R)
     h2 = 0.5 * dt2
     ep = ep + dt * ev + h2 * (ea + u)
     ev = ev + dt * (ea + u)
@@ -228,8 +226,8 @@ else:
     e00 = e00 - k0 * e00
 # what the accelerometer feels apart from gravity, at the predicted tilt
 th = (angle + dt * (gyro - drift)) * D2R
-cth = math.cos(th)
-sth = math.sin(th)
+cth = cos(th)
+sth = sin(th)
 om = (gyro - drift) * D2R
 al = wa * D2R
 al_var = g11 * D2R * D2R
@@ -244,29 +242,36 @@ corr_var = (cth * cth * vx + sth * sth * vz) / (grav * grav) * R2D * R2D
 if dt == 0.0:
     corr_var = 0.0  # the first sample sets the tilt from the accelerometer as it reads: start at rest
 if ax == ax and az == az:
-    incl = math.atan2(cx - ax, az - cz) * R2D
-    corr = incl - math.atan2(-ax, az) * R2D
+    incl = atan2(cx - ax, az - cz) * R2D
+    corr = incl - atan2(-ax, az) * R2D
 else:
     incl = _NAN
     corr = _NAN
 r = r_base + corr_var
 """
 
+_POST = """\
+if use_prev == 0.0:
+    gyro_prev = gyro
+"""
+#: the whole step as one text: what numba compiles, the streaming path runs and export-c translates to C
+STEP_SOURCE = _PRE + _BODY + _POST
+
 _FUNC = """
+from math import atan2, cos, sin
+R2D = 57.29577951308232
+D2R = 0.017453292519943295
+
+
 def model_aided_step({state}, gyro, ax, az, enc, dt, {consts}):
     '''One sample of the model-aided filter on plain floats (see the module doc).'''
-{pre}
-{body}
-    if use_prev == 0.0:
-        gyro_prev = gyro
+{step}
     return ({state}), (angle, gyro - drift, drift, p00, p11, y, s, acc, corr, corr_var)
 """
 
 
 def _generate():
-    src = _FUNC.format(state=", ".join(_STATE), consts=", ".join(_CONSTS), pre=textwrap.indent(_PRE, "    "),
-                       body=textwrap.indent(_BODY, "    "))
-    src = "import math\n" + src
+    src = _FUNC.format(state=", ".join(_STATE), consts=", ".join(_CONSTS), step=textwrap.indent(STEP_SOURCE, "    "))
     return compile_generated(src, "model_aided_step", __file__, __name__)
 
 
