@@ -139,6 +139,41 @@ def _imu_options(f):
 _IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fixed_r", "no_rest")
 
 
+def _robot_log_options(f):
+    """Options for robot logs with an encoder column (wheel [rad] or x [m]): model-aided tilt."""
+    opts = [
+        click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
+                     help="Robot log: the model-aided filter's parameters (TOML written by `tune` on a robot log)."),
+        click.option("--robot", "robot", default=None, metavar="PRESET|ROBOT.toml",
+                     help="Robot log: the robot (wheel radius, encoder, dynamics; default: small)."),
+        click.option("--imu-height", "imu_height", type=float, default=None, metavar="M",
+                     help="Robot log: the accelerometer's height above the axle [m] (default 0.12)."),
+        click.option("--wheel-radius", "wheel_radius", type=float, default=None, metavar="M",
+                     help="Robot log: wheel radius [m] (turns the wheel column into travel)."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+_ROBOT_LOG_OPTIONS = ("model_aided", "robot", "imu_height", "wheel_radius")
+
+
+def _robot_log_params(opts: dict, log: str):
+    from .robot.robot_log import model_aided_params
+
+    given = {k: opts.get(k) for k in _ROBOT_LOG_OPTIONS}
+    encoder = "wheel"
+    try:
+        with open(log, encoding="utf-8-sig") as fh:
+            if "wheel" not in [h.strip() for h in fh.readline().split(",")]:
+                encoder = "x"
+    except OSError:
+        pass
+    return model_aided_params(given["robot"], given["imu_height"], given["wheel_radius"], given["model_aided"],
+                              encoder)
+
+
 @cli.command("filter")
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
@@ -166,11 +201,29 @@ _IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fix
 @click.option("--smooth", is_flag=True, help="Write the Rauch-Tung-Striebel smoothed estimates (offline "
               "post-processing; holds the whole log in memory).")
 @_imu_options
+@_robot_log_options
 def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
-    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md)."""
+    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
+    A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md)."""
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
+    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    from .robot.robot_log import is_robot_log_header
+
+    if is_robot_log_header(log):
+        from .robot.robot_log import filter_robot_log
+
+        params = _robot_log_params(robot_opts, log)
+        data, _ = filter_robot_log(log, out, params)
+        _echo_err(f"filtered {len(data.t)} rows model-aided ({data.accel_from}, encoder '{data.encoder}'; "
+                  f"h = {params.height_m:g} m, wheel radius {params.wheel_radius_m:g} m, encoder scale "
+                  f"{params.encoder_scale:g})")
+        click.echo(f"wrote {out}")
+        return
+    if any(v is not None for v in robot_opts.values()):
+        _fail(f"{log}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
+              f"column (wheel [rad] or x [m])")
     from .imu import is_imu_header
 
     if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
@@ -322,10 +375,15 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
 @cli.command("export-c")
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
-@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d"]), default="all", show_default=True,
+@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d", "model-aided"]), default="all",
+              show_default=True,
               help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
-                   "(Tilt3DParams defaults); all: both.")
-def export_c_cmd(out_dir, sensors, which, **options):
+                   "(Tilt3DParams defaults); model-aided: the balancing robot's tilt with encoder input "
+                   "(--model-aided); all: tilt and tilt3d.")
+@click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
+              help="The model-aided filter's parameters (TOML written by `tune` on a robot log; default: the "
+                   "small robot with the IMU 0.12 m above the axle).")
+def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
@@ -334,7 +392,15 @@ def export_c_cmd(out_dir, sensors, which, **options):
     from .sensors import get_profile
 
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
-    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
+    ma = None
+    if which == "model-aided":
+        from .robot.robot_log import model_aided_params
+
+        ma = model_aided_params(params_file=model_aided)
+    elif model_aided is not None:
+        _fail("--model-aided goes with --filter model-aided")
+    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
+                      model_aided_params=ma):
         click.echo(f"wrote {f}")
 
 
@@ -487,9 +553,25 @@ def calibrate(log, out, sensors, plot):
               help="Tune on the first WINDOW seconds only (default: the whole log).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the normalised innovations (NIS) over time to this PNG.")
-def tune(log, out, sensors, truth, drift, window_s, plot):
+@_robot_log_options
+def tune(log, out, sensors, truth, drift, window_s, plot, **robot_opts):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
-    likelihood of the innovations, without ground truth (or with --truth)."""
+    likelihood of the innovations, without ground truth (or with --truth). On a robot log
+    with an encoder column: the accelerometer's height and the encoders' scale for model-aided tilt."""
+    from .robot.robot_log import is_robot_log_header
+
+    if is_robot_log_header(log):
+        from .robot.robot_log import save_model_aided, tune_robot_log
+
+        if Path(out).resolve() == Path(log).resolve():
+            _fail("--out must not be the input log")
+        fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log))
+        save_model_aided(params, out, fit, source=Path(log).name)
+        click.echo(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
+                   f"{fit.encoder_scale:.4g} (+- {fit.encoder_scale_std:.2g}) on {fit.samples} rows; "
+                   f"innovation RMS {fit.innovation_rms_deg:.3g} deg")
+        click.echo(f"wrote {out}")
+        return
     from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
 
