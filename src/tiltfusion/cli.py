@@ -569,7 +569,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot, **robot_opts):
         save_model_aided(params, out, fit, source=Path(log).name)
         click.echo(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
                    f"{fit.encoder_scale:.4g} (+- {fit.encoder_scale_std:.2g}) on {fit.samples} rows; "
-                   f"innovation RMS {fit.innovation_rms_deg:.3g} deg")
+                   f"residual {fit.residual_deg:.3g} deg")
         click.echo(f"wrote {out}")
         return
     from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile

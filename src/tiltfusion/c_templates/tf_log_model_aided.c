@@ -45,7 +45,8 @@ int main(void)
         }
         first = 0;
         t_prev = t;
-        printf("%.9g,%.9g,%.9g,%.9g,%.9g,%.9g\n", t, f.angle, f.rate, f.drift, sqrt(f.angle_var), f.axle_acc);
+        printf("%.9g,%.9g,%.9g,%.9g,%.9g,%.9g\n", t, (double)f.angle, (double)f.rate, (double)f.drift,
+               sqrt((double)f.angle_var), (double)f.axle_acc);
     }
     return 0;
 }

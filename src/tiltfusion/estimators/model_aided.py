@@ -392,14 +392,14 @@ class ModelAidedTilt:
 @dataclass(frozen=True)
 class GeometryFit:
     """What :func:`identify_geometry` found: the sensor height [m] and the encoders' scale,
-    their standard errors, the RMS of the tilt innovations there [deg] and how many
-    samples the fit used."""
+    their standard errors, the RMS of the height regression's residual as a tilt [deg] and
+    how many samples it used."""
 
     height_m: float
     height_std_m: float
     encoder_scale: float
     encoder_scale_std: float
-    innovation_rms_deg: float
+    residual_deg: float
     samples: int
     iterations: int
 
@@ -418,50 +418,88 @@ def _smooth_derivatives(t: np.ndarray, x: np.ndarray, window_s: float):
     return (savgol_filter(x, w, 3, deriv=1, delta=dt), savgol_filter(x, w, 3, deriv=2, delta=dt))
 
 
+def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, passes: int = 3, k: float = 3.0):
+    """Least squares that drops rows with residuals beyond k sigma (pushes, bumps: forces
+    no model has), a few passes; returns coefficients, their standard errors, the rows used."""
+    m = np.all(np.isfinite(A), axis=1) & np.isfinite(y)
+    for _ in range(passes):
+        coef, *_ = np.linalg.lstsq(A[m], y[m], rcond=None)
+        res = y - A @ coef
+        sigma = float(np.sqrt(np.mean(res[m] ** 2)))
+        m = m & (np.abs(res) <= k * sigma)
+    coef, *_ = np.linalg.lstsq(A[m], y[m], rcond=None)
+    res = y[m] - A[m] @ coef
+    dof = max(1, int(m.sum()) - A.shape[1])
+    cov = float(res @ res) / dof * np.linalg.pinv(A[m].T @ A[m])
+    return coef, np.sqrt(np.maximum(np.diag(cov), 0.0)), m
+
+
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
-                      height_range_m: tuple[float, float] = (0.0, 0.5),
-                      scale_range: tuple[float, float] = (0.6, 1.4)) -> GeometryFit:
+                      window_s: float = 0.1) -> GeometryFit:
     """Identify the accelerometer's height above the axle and the encoders' scale from a log.
 
-    The filter itself is the model: h and the scale s that make its innovations most
-    likely (the least sum of log s_k + y_k^2 / s_k, the Gaussian negative log-likelihood
-    of the tilt updates) are the estimate. A grid over ``height_range_m`` x
-    ``scale_range`` (9 x 9 filter runs, each a compiled batch loop), then ``iterations``
-    times a finer grid around the best; the standard errors come from the likelihood's
-    curvature there. ``params`` gives everything else (radius, noise, dynamics).
+    Both come from linear regressions on the log smoothed by one Savitzky-Golay filter
+    (``window_s``; the same linear filter on both sides of each equation keeps them true,
+    and removes what differs between an instantaneous accelerometer sample and a
+    gyro-derived theta''), with the tilt and its rate from the model-aided filter run with
+    the current guess (``params``: h and the scale to start from):
+
+    * scale s: the encoders' travel r enc, twice differentiated, against the robot's
+      dynamics (``dyn_gain``, ``dyn_k``: the axle's acceleration less r theta''), its
+      speed (rolling friction) and a constant: r enc'' = (1/s) (a - r theta'') + ...; with
+      no dynamics model the scale is left as given;
+    * h: ax + g sin(theta) - a cos(theta) = h theta'' - d theta'^2 + offset, with a the
+      encoders' acceleration at that scale.
+
+    Rows that do not fit (beyond 3 sigma: pushes, bumps) are dropped; the filter is run
+    again with the result, ``iterations`` times. Standard errors are the regressions'.
+    A log without enough acceleration cannot tell h and says so.
     """
+    from scipy.signal import savgol_filter
+
     p = params if params is not None else ModelAidedParams()
     t = np.asarray(t, dtype=float)
     gyro, ax, az, enc = (np.asarray(a, dtype=float) for a in (gyro, ax, az, enc))
-    if len(t) < 100:
-        raise ParameterError(f"the log is too short to identify the geometry: {len(t)} samples, need >= 100")
+    if len(t) < 2:
+        raise ParameterError("the log is too short to identify the geometry")
+    dt = float(np.median(np.diff(t)))
+    w = max(7, int(round(window_s / dt)) | 1)
+    if w >= len(t):
+        raise ParameterError(f"the log is too short to identify the geometry: {len(t)} samples, need > {w}")
 
-    def nll(h, sc):
-        e = ModelAidedTilt(p.replace(height_m=float(h), encoder_scale=float(sc))).run(t, gyro, ax, az, enc)
-        m = np.isfinite(e.innovation) & (e.innovation_var > 0)
-        m[: min(50, len(m))] = False  # the start-up
-        return float(np.sum(np.log(e.innovation_var[m]) + e.innovation[m] ** 2 / e.innovation_var[m])), int(m.sum())
+    def S(x, k=0):
+        return savgol_filter(x, w, 3, deriv=k, delta=dt)
 
-    hs = np.linspace(*height_range_m, 9)
-    ss = np.linspace(*scale_range, 9)
-    for _ in range(iterations + 1):
-        grid = np.array([[nll(h, sc)[0] for sc in ss] for h in hs])
-        i, j = np.unravel_index(np.argmin(grid), grid.shape)
-        h_best, s_best = hs[i], ss[j]
-        dh, ds = hs[1] - hs[0], ss[1] - ss[0]
-        hs = np.linspace(h_best - dh, h_best + dh, 9)
-        ss = np.linspace(s_best - ds, s_best + ds, 9)
-    f0, n = nll(h_best, s_best)
-    dh, ds = max(1e-4, 0.25 * dh), max(1e-4, 0.25 * ds)
-    # curvature of the NLL (= 2 x the negative log-likelihood): var = 2 / f''
-    fh = (nll(h_best + dh, s_best)[0] - 2 * f0 + nll(h_best - dh, s_best)[0]) / dh ** 2
-    fs = (nll(h_best, s_best + ds)[0] - 2 * f0 + nll(h_best, s_best - ds)[0]) / ds ** 2
-    h_std = math.sqrt(2.0 / fh) if fh > 0 else math.inf
-    s_std = math.sqrt(2.0 / fs) if fs > 0 else math.inf
-    if not (h_std < 0.05):
-        raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
-                             f"{h_std:.2g} m): record one with pushes or starts and stops")
-    e = ModelAidedTilt(p.replace(height_m=float(h_best), encoder_scale=float(s_best))).run(t, gyro, ax, az, enc)
-    m = np.isfinite(e.innovation)
-    rms = float(np.sqrt(np.mean(e.innovation[m] ** 2))) if m.any() else math.nan
-    return GeometryFit(float(h_best), h_std, float(s_best), s_std, rms, n, iterations)
+    unit = p.wheel_radius_m if p.encoder == "wheel" else 1.0
+    r_body = p.wheel_radius_m if p.encoder == "wheel" else 0.0
+    dyn = p.dyn_gain_mps2 != 0.0 or p.dyn_k_m != 0.0
+    ax_f = np.where(np.isfinite(ax), ax, np.nan)
+    trav = enc * unit
+    fit = None
+    for it in range(1, iterations + 1):
+        est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
+        th, om = np.radians(est.angle), np.radians(est.rate)
+        al = S(om, 1)
+        sn, cs = S(np.sin(th)), np.cos(th)
+        enc2 = S(trav, 2)
+        scale, scale_std = p.encoder_scale, 0.0
+        if dyn:
+            u = p.dyn_gain_mps2 * sn - (p.dyn_k_m + r_body) * al
+            coef, std, _ = _trimmed_lstsq(np.column_stack([u, S(trav, 1), np.ones_like(u)]), enc2)
+            if not coef[0] > 0:
+                raise ParameterError("the encoders do not follow the robot's acceleration (a sign or a column mix-up?)")
+            scale, scale_std = 1.0 / coef[0], std[0] / coef[0] ** 2
+        a = scale * enc2 + r_body * al
+        y = S(ax_f) + p.gravity_mps2 * sn - S(a * cs) + p.offset_m * S(om ** 2)
+        A = np.column_stack([al, np.ones_like(al)])
+        coef, std, m = _trimmed_lstsq(A, y)
+        # the smoothing correlates neighbouring rows: about w of them carry one independent value
+        std = std * math.sqrt(w)
+        if not std[0] < 0.05:
+            raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
+                                 f"{std[0]:.2g} m): record one with pushes or starts and stops")
+        res = y[m] - A[m] @ coef
+        fit = GeometryFit(float(coef[0]), float(std[0]), float(scale), float(scale_std * math.sqrt(w)),
+                          float(np.degrees(np.sqrt(np.mean(res ** 2)) / p.gravity_mps2)), int(m.sum()), it)
+        p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale)
+    return fit

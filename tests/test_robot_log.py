@@ -1,0 +1,118 @@
+"""Robot logs with wheel encoders end to end: `filter`, `tune` and `export-c --filter
+model-aided` from the command line, and the exported C against the Python filter (gcc)."""
+
+import subprocess
+
+import numpy as np
+import pytest
+from test_cli import one_error_line, run
+from test_export_c import FLOAT32_ONLY, GCC, STRICT
+
+from tiltfusion.estimators.model_aided import ModelAidedTilt
+from tiltfusion.robot import simulate_balance
+from tiltfusion.robot.imu import get_imu
+from tiltfusion.robot.imu_loop import model_aided_for
+from tiltfusion.robot.model import RobotParams
+from tiltfusion.robot.robot_log import load_model_aided, read_robot_log
+
+
+class _Recorder:
+    name = "recorder"
+
+    def reset(self):
+        self.rows = []
+
+    def step(self, s, dt, truth):
+        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad, truth[0]))
+        return truth
+
+
+@pytest.fixture(scope="module")
+def robot_log(tmp_path_factory):
+    """A `stream`-style robot log of the `stop` run (t, gyro, ax, az, wheel) and the truth."""
+    rec = _Recorder()
+    run_ = simulate_balance("stop", rec, "lqr", "small", get_imu("mpu6050", height_m=0.12), seed=11)
+    d = np.array(rec.rows)
+    path = tmp_path_factory.mktemp("robot") / "robot.csv"
+    with open(path, "w") as f:
+        f.write("t,gyro,ax,az,wheel,temp\n")
+        for t, g, ax, az, w in zip(run_.t, *d[:, :4].T):
+            f.write(f"{t:.6f},{g:.6f},{ax:.6f},{az:.6f},{w:.8f},25\n")
+    return path, run_.t, d
+
+
+def test_filter_a_robot_log_from_the_cli(robot_log, tmp_path):
+    path, t, d = robot_log
+    out = tmp_path / "est.csv"
+    res = run("filter", path, "--out", out, "--imu-height", "0.12")
+    assert res.returncode == 0, res.stderr
+    assert "model-aided" in res.stderr
+    est = np.genfromtxt(out, delimiter=",", names=True)
+    assert list(est.dtype.names) == ["t", "angle", "rate", "drift", "angle_std", "drift_std", "axle_acc",
+                                     "correction"]
+    err = est["angle"] - d[:, 4]
+    assert np.sqrt(np.mean(err ** 2)) < 0.2
+    # the same numbers as the library on the same rows
+    log = read_robot_log(path)
+    ref = ModelAidedTilt(model_aided_for(get_imu("mpu6050"), RobotParams())).run(log.t, log.gyro, log.ax, log.az,
+                                                                                log.enc)
+    np.testing.assert_allclose(est["angle"], ref.angle, rtol=1e-9, atol=1e-9)
+
+
+def test_tune_then_filter_then_export(robot_log, tmp_path):
+    path, t, d = robot_log
+    prof = tmp_path / "ma.toml"
+    res = run("tune", path, "--out", prof, "--imu-height", "0.084")
+    assert res.returncode == 0, res.stderr
+    assert "identified h =" in res.stdout
+    p = load_model_aided(str(prof))
+    assert p.encoder_scale == pytest.approx(1.0, abs=0.03)
+    out = tmp_path / "est.csv"
+    assert run("filter", path, "--out", out, "--model-aided", prof).returncode == 0
+    err = np.genfromtxt(out, delimiter=",", names=True)["angle"] - d[:, 4]
+    assert np.sqrt(np.mean(err ** 2)) < 0.2
+    fw = tmp_path / "fw"
+    res = run("export-c", "--filter", "model-aided", "--model-aided", prof, "--out", fw)
+    assert res.returncode == 0, res.stderr
+    assert (fw / "tf_model_aided.h").exists() and (fw / "extras" / "tf_log_model_aided.c").exists()
+
+
+@pytest.mark.skipif(GCC is None, reason="needs gcc")
+def test_exported_c_matches_python(robot_log, tmp_path):
+    from tiltfusion import KalmanParams, get_profile
+    from tiltfusion.export_c import export_c
+
+    path, t, d = robot_log
+    p = model_aided_for(get_imu("mpu6050"), RobotParams())
+    export_c(tmp_path, KalmanParams(), get_profile("paper"), filters=("model-aided",), model_aided_params=p)
+    subprocess.run([GCC, *STRICT, *FLOAT32_ONLY, "-c", "tf_model_aided.c", "-o", "core.o"], cwd=tmp_path,
+                   check=True, capture_output=True)
+    subprocess.run([GCC, *STRICT, "-I.", "extras/tf_log_model_aided.c", "core.o", "-lm", "-o", "lf"], cwd=tmp_path,
+                   check=True, capture_output=True)
+    log = read_robot_log(path)
+    rows = "".join(f"{a!r},{b!r},{c!r},{e!r},{f!r}\n" for a, b, c, e, f in
+                   zip(*(x.tolist() for x in (log.t, log.gyro, log.ax, log.az, log.enc))))
+    res = subprocess.run([str(tmp_path / "lf")], input="t,gyro,ax,az,enc\n" + rows, capture_output=True, text=True,
+                         check=True)
+    c = np.array([[float(v) for v in ln.split(",")] for ln in res.stdout.splitlines()[1:]])
+    ref = ModelAidedTilt(p).run(log.t, log.gyro, log.ax, log.az, log.enc)
+    assert len(c) == len(ref)
+    assert np.max(np.abs(c[:, 1] - ref.angle)) < 2e-3  # float32 against float64 over 16 s at 200 Hz
+    assert np.max(np.abs(c[:, 2] - ref.rate)) < 2e-3
+    assert np.max(np.abs(c[:, 5] - ref.axle_acc_mps2)) < 0.02
+
+
+@pytest.mark.parametrize("body, words", [
+    ("t,gyro,ax,az,wheel\n0,1,0,9.8,0\n0.01,x,0,9.8,0\n", ("robot.csv:3", "column 'gyro'", "'x' is not a number")),
+    ("t,gyro,ax,az,wheel\n0,1,0,9.8,0\n0,1,0,9.8,0\n", ("robot.csv:3", "column 't'", "repeats")),
+    ("t,gyro,wheel\n0,1,0\n", ("robot.csv:1", "ax, az or incl")),
+    ("t,gyro,ax,az,wheel\n0,1,0,9.8,\n", ("robot.csv:2", "column 'wheel'", "empty field")),
+])
+def test_bad_robot_logs_are_one_line(tmp_path, body, words):
+    path = tmp_path / "robot.csv"
+    path.write_text(body)
+    out = tmp_path / "est.csv"
+    res = run("filter", path, "--out", out)
+    line = one_error_line(res, *words)
+    assert line.startswith("tiltfusion filter: error: ")
+    assert not out.exists()
