@@ -99,3 +99,24 @@ def test_model_aided_in_closed_loop_beats_the_adaptive_filter(stop_runs):
 def test_imu_loop_refuses_unknown_estimators():
     with pytest.raises(ParameterError, match="unknown estimator 'vqf' on the IMU"):
         simulate_balance("stand", "vqf", sensors="mpu6050")
+
+
+def test_slope_model_conserves_energy_and_the_imu_feels_the_slope():
+    from tiltfusion.robot.model import RobotModel, RobotParams
+
+    m = RobotModel(RobotParams(), motors=False, friction=False, slope_deg=10.0)
+    s = (0.0, 0.2, 0.0, 3.0, -1.0, 0.0, 0.0, 0.0)
+    e0 = m.energy(s)
+    for _ in range(1000):
+        s = m.rk4_step(s, 0.001, 0.0, 0.0)
+    assert abs(m.energy(s) - e0) < 1e-7 * max(1.0, abs(e0))
+    assert s[3] < 3.0 - 0.5  # gravity slows the wheels rolling uphill
+    # an accelerometer on a body upright on a 10 deg slope, accelerating along it at 1 m/s^2:
+    # fx = a cos(theta + slope) + h theta'' - g sin(theta) = cos(10 deg)
+    b = math.radians(10.0)
+    fx, _, fz = specific_force(0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.12, slope_rad=b)
+    assert fx == pytest.approx(math.cos(b)) and fz == pytest.approx(9.81 + math.sin(b))
+    with pytest.raises(ParameterError, match="cannot turn"):
+        from tiltfusion.robot import BalanceScenario, Turn
+
+        BalanceScenario("x", "x", 5.0, turns=(Turn(1.0, 1.0, 90.0),), slope_deg=5.0)

@@ -90,6 +90,7 @@ class BalanceScenario:
                      from C2 (the paper's eq. (2)).
     incl_dropouts:   (start_s, end_s) intervals in which the inclinometer gives no reading.
     tilt0_deg:       tilt at release, t = 0 (the robot starts at rest).
+    slope_deg:       the floor rises by this much ahead (no turns on a slope).
     """
 
     name: str
@@ -101,6 +102,7 @@ class BalanceScenario:
     incl_dropouts: tuple[tuple[float, float], ...] = ()
     gyro_on_s: float = 600.0
     tilt0_deg: float = 0.0
+    slope_deg: float = 0.0
 
     def __post_init__(self):
         if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
@@ -113,6 +115,10 @@ class BalanceScenario:
         for s in self.speed_changes + self.turns:
             if not s.duration_s > 0:
                 raise ParameterError(f"a speed change or turn needs a duration > 0, got {s}")
+        if not (math.isfinite(self.slope_deg) and abs(self.slope_deg) < 30.0):
+            raise ParameterError(f"scenario slope_deg must be within 30 deg, got {self.slope_deg!r}")
+        if self.slope_deg and self.turns:
+            raise ParameterError("a scenario on a slope cannot turn (the model's slope lies along the start heading)")
 
     def reference(self, t: float) -> Reference:
         speed = travel = 0.0
@@ -154,6 +160,10 @@ SCENARIOS: dict[str, BalanceScenario] = {s.name: s for s in (
                     turns=(Turn(8.0, 3.0, 90.0),)),
     BalanceScenario("stop", "drive to 1 m/s, then a hard stop within 0.6 s", 16.0,
                     speed_changes=(SpeedChange(2.0, 2.5, 1.0), SpeedChange(8.0, 0.6, -1.0))),
+    BalanceScenario("slope", "on a 6 deg slope: stand, drive up it at 0.5 m/s, stop, roll back down to the start",
+                    24.0, speed_changes=(SpeedChange(3.0, 1.5, 0.5), SpeedChange(8.0, 1.0, -0.5),
+                                         SpeedChange(12.0, 1.5, -0.5), SpeedChange(17.0, 1.0, 0.5)),
+                    slope_deg=6.0),
     BalanceScenario("dropout", "stand; the inclinometer gives no reading from 14 s to 16 s", 30.0,
                     incl_dropouts=((14.0, 16.0),)),
     BalanceScenario("warmup", "stand from a cold start: the gyro drift rises as it warms up (paper eq. 2)", 60.0,
@@ -309,7 +319,8 @@ def _simulate_on_imu(sc: BalanceScenario, estimator, controller, rp: RobotParams
     if isinstance(controller, str) and controller not in ("lqr", "pid"):
         raise ParameterError(f"unknown controller '{controller}' (known: lqr, pid)")
     ctrl, ctrl_name = _resolve_controller(controller, rp, imu.ts_s)
-    a = simulate_imu_loop(sc, est_name, est, ctrl, ctrl_name, rp, imu, seed, cfg, RobotModel(rp))
+    a = simulate_imu_loop(sc, est_name, est, ctrl, ctrl_name, rp, imu, seed, cfg,
+                          RobotModel(rp, slope_deg=sc.slope_deg))
     run = BalanceRun(scenario=sc, estimator=est_name, controller=ctrl_name, robot=rp, ts_s=a["ts"], t=a["t"],
                      tilt_deg=a["tilt"], tilt_rate_dps=a["rate"], est_angle_deg=a["est"],
                      est_rate_dps=a["est_rate"], gyro_dps=a["gyro"], incl_deg=a["incl"], v_left=a["vl"],
@@ -344,7 +355,8 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
     est_name, est = _resolve_estimator(estimator, prof)
     ctrl, ctrl_name = _resolve_controller(controller, rp, ts)
 
-    model = RobotModel(rp)
+    model = RobotModel(rp, slope_deg=sc.slope_deg)
+    slope = model.slope
     n_sub = cfg.substeps
     h = ts / n_sub
     rng = np.random.default_rng(seed)
@@ -427,7 +439,7 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
             s_new = rk4(s, h, vl, vr, push)
             if accel_on:
                 # mean accelerations over the sub-step, along the sensor's axis
-                acc = (r * (s_new[3] - s[3]) * math.cos(s_new[1]) + hs * (s_new[4] - s[4])) / h
+                acc = (r * (s_new[3] - s[3]) * math.cos(s_new[1] + slope) + hs * (s_new[4] - s[4])) / h
             else:
                 acc = 0.0
             s = s_new

@@ -146,10 +146,12 @@ def get_imu(name: str | MemsImuParams, **changes) -> MemsImuParams:
 
 
 def specific_force(theta: float, dtheta: float, ddtheta: float, v: float, dv: float, dpsi: float, ddpsi: float,
-                   height_m: float, offset_m: float = 0.0, gravity_mps2: float = 9.81) -> tuple[float, float, float]:
+                   height_m: float, offset_m: float = 0.0, gravity_mps2: float = 9.81,
+                   slope_rad: float = 0.0) -> tuple[float, float, float]:
     """What an accelerometer at (height_m, offset_m) on the body reads [m/s^2], body axes
     (module doc). theta [rad] and its derivatives; v, dv the axle's speed [m/s] and
-    acceleration [m/s^2]; dpsi, ddpsi the turn rate [rad/s] and its derivative."""
+    acceleration [m/s^2] along the floor, which rises by slope_rad ahead; dpsi, ddpsi the
+    turn rate [rad/s] and its derivative (turns on a flat floor)."""
     s, c = math.sin(theta), math.cos(theta)
     h, d = height_m, offset_m
     rho = h * s + d * c
@@ -157,9 +159,13 @@ def specific_force(theta: float, dtheta: float, ddtheta: float, v: float, dv: fl
     drho = zz * dtheta
     ddrho = zz * ddtheta - rho * dtheta * dtheta
     ddz = -rho * ddtheta - zz * dtheta * dtheta
-    a_fwd = dv + ddrho - rho * dpsi * dpsi
+    if slope_rad:
+        a_fwd = dv * math.cos(slope_rad) + ddrho - rho * dpsi * dpsi
+        a_up = dv * math.sin(slope_rad) + ddz + gravity_mps2
+    else:
+        a_fwd = dv + ddrho - rho * dpsi * dpsi
+        a_up = ddz + gravity_mps2
     a_left = v * dpsi + 2.0 * drho * dpsi + rho * ddpsi
-    a_up = ddz + gravity_mps2
     return c * a_fwd - s * a_up, a_left, s * a_fwd + c * a_up
 
 
@@ -188,8 +194,10 @@ class ImuStepper:
     x, y, z), nine when the gyro bias walks; whatever the robot does.
     """
 
-    def __init__(self, imu: MemsImuParams, rng: np.random.Generator, gravity_mps2: float = 9.81):
+    def __init__(self, imu: MemsImuParams, rng: np.random.Generator, gravity_mps2: float = 9.81,
+                 slope_rad: float = 0.0):
         self.imu = imu
+        self._slope = slope_rad
         self.rng = rng
         self._g = gravity_mps2
         self._gn = imu.gyro_noise_dps
@@ -211,7 +219,8 @@ class ImuStepper:
             b[0] += self._rw * n[6]
             b[1] += self._rw * n[7]
             b[2] += self._rw * n[8]
-        fx, fy, fz = specific_force(theta, dtheta, ddtheta, v, dv, dpsi, ddpsi, imu.height_m, imu.offset_m, self._g)
+        fx, fy, fz = specific_force(theta, dtheta, ddtheta, v, dv, dpsi, ddpsi, imu.height_m, imu.offset_m, self._g,
+                                    self._slope)
         wx, wy, wz = body_rates(theta, dtheta, dpsi)
         gn, an, ab = self._gn, self._an, self._ab
         q = self._q

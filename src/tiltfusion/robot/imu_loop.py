@@ -190,7 +190,7 @@ def simulate_imu_loop(sc, est_name: str, est: _OnImu, ctrl, ctrl_name: str, rp, 
     n_sub = max(1, int(math.ceil(ts / cfg.max_substep_s - 1e-9)))
     h = ts / n_sub
     rng = np.random.default_rng(seed)
-    sens = ImuStepper(imu, rng, gravity_mps2=rp.gravity_mps2)
+    sens = ImuStepper(imu, rng, gravity_mps2=rp.gravity_mps2, slope_rad=model.slope)
     th0 = sc.tilt0_deg * math.pi / 180.0
     s = (0.0, th0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     n_steps = int(round(sc.duration_s / ts))

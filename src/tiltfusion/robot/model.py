@@ -251,11 +251,20 @@ class RobotModel:
     conservative system, which the tests use.
     """
 
-    def __init__(self, params: RobotParams | None = None, motors: bool = True, friction: bool = True):
+    def __init__(self, params: RobotParams | None = None, motors: bool = True, friction: bool = True,
+                 slope_deg: float = 0.0):
         p = params if params is not None else RobotParams()
         self.params = p
         self.motors = motors
         self.friction = friction
+        if not (math.isfinite(slope_deg) and abs(slope_deg) < 45.0):
+            raise ParameterError(f"slope_deg must be within 45 deg, got {slope_deg!r}")
+        # a floor rising by slope_deg ahead (along the heading at psi = 0; no turns on it):
+        # the axle moves along it, so the body's coupling to the wheels sees theta + slope
+        # and gravity pulls the robot back down it (docs/robot.md)
+        self.slope = math.radians(slope_deg)
+        self.cos_slope = math.cos(self.slope)
+        self.grade = (p.body_mass_kg + 2 * p.wheel_mass_kg) * p.gravity_mps2 * p.wheel_radius_m * math.sin(self.slope)
         m, l, r, W = p.body_mass_kg, p.body_com_height_m, p.wheel_radius_m, p.track_width_m
         nJ = p.gear_ratio ** 2 * p.motor_rotor_inertia_kgm2
         self.m11 = (m + 2 * p.wheel_mass_kg) * r * r + 2 * p.wheel_axle_inertia_kgm2 + 2 * nJ
@@ -297,13 +306,18 @@ class RobotModel:
         tau_r = self.c_v * v_right - cw * (dphi + kd - dth)
         q_l = tau_l - self.b_w * (dphi - kd)
         q_r = tau_r - self.b_w * (dphi + kd)
-        q_phi = q_l + q_r + push_n * self.r
-        q_th = -(tau_l + tau_r) + push_n * self.l * cth
         q_psi = self.k * (q_r - q_l)
-        m12 = self.mlr * cth - self.two_nJ
+        if self.slope:
+            sb, cb = math.sin(th + self.slope), math.cos(th + self.slope)
+            q_phi = q_l + q_r + push_n * self.r * self.cos_slope - self.grade
+        else:
+            sb, cb = sth, cth
+            q_phi = q_l + q_r + push_n * self.r
+        q_th = -(tau_l + tau_r) + push_n * self.l * cth
+        m12 = self.mlr * cb - self.two_nJ
         m11 = self.m11
         m22 = self.m22
-        b1 = self.mlr * sth * (dth * dth + dpsi * dpsi) + q_phi
+        b1 = self.mlr * sb * (dth * dth + dpsi * dpsi) + q_phi
         b2 = self.mgl * sth + self.cyaw * sth * cth * dpsi * dpsi + q_th
         det = m11 * m22 - m12 * m12
         ddphi = (m22 * b1 - m12 * b2) / det
@@ -314,13 +328,13 @@ class RobotModel:
         return (dphi, dth, dpsi, ddphi, ddth, ddpsi, u * math.cos(psi), u * math.sin(psi))
 
     def energy(self, s: State) -> float:
-        """Kinetic plus potential energy [J] (zero potential at the axle height)."""
-        _, th, _, dphi, dth, dpsi, _, _ = s
+        """Kinetic plus potential energy [J] (zero potential at the axle height at phi = 0)."""
+        phi, th, _, dphi, dth, dpsi, _, _ = s
         sth, cth = math.sin(th), math.cos(th)
-        m12 = self.mlr * cth - self.two_nJ
+        m12 = self.mlr * math.cos(th + self.slope) - self.two_nJ
         kinetic = 0.5 * (self.m11 * dphi * dphi + 2 * m12 * dphi * dth + self.m22 * dth * dth
                          + (self.m33_0 + self.cyaw * sth * sth) * dpsi * dpsi)
-        return kinetic + self.mgl * cth
+        return kinetic + self.mgl * cth + self.grade * phi
 
     def power_in(self, s: State, v_left: float, v_right: float, push_n: float = 0.0) -> float:
         """Power the non-conservative forces put into the robot [W]: d(energy)/dt."""
@@ -329,7 +343,7 @@ class RobotModel:
         tau_l, tau_r = self.wheel_torques(s, v_left, v_right)
         wl, wr = dphi - kd, dphi + kd
         return (tau_l * (wl - dth) + tau_r * (wr - dth) - self.b_w * (wl * wl + wr * wr)
-                + push_n * (self.r * dphi + self.l * math.cos(th) * dth))
+                + push_n * (self.r * self.cos_slope * dphi + self.l * math.cos(th) * dth))
 
     def rk4_step(self, s: State, h: float, v_left: float, v_right: float, push_n: float = 0.0) -> State:
         """One classical Runge-Kutta step of ``h`` seconds with the inputs held."""
