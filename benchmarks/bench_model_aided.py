@@ -10,9 +10,12 @@ with the IMU at 200 Hz. Seed 0, LQR, robot `small`.
 
 import time
 
+import numpy as np
+
+from tiltfusion.estimators.model_aided import identify_geometry
 from tiltfusion.robot import BalanceScenario, Push, simulate_balance
 from tiltfusion.robot.imu import get_imu
-from tiltfusion.robot.imu_loop import model_aided_for
+from tiltfusion.robot.imu_loop import _ModelAided, model_aided_for
 from tiltfusion.robot.model import RobotParams
 
 IMU = get_imu("mpu6050", height_m=0.12)
@@ -33,19 +36,45 @@ def largest_push(est, lo=0.5, hi=3.0, steps=9):
     return lo
 
 
+class Logged(_ModelAided):
+    """The model-aided filter balancing the robot, and the log a robot would record."""
+
+    def reset(self):
+        super().reset()
+        self.rows = []
+
+    def step(self, s, dt, truth):
+        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad))
+        return super().step(s, dt, truth)
+
+
+def tuned_from_log(guess):
+    """Run `drive` with the wrong guess, record it, identify h and the scale from the log."""
+    est = Logged(guess)
+    run = simulate_balance("drive", est, "lqr", "small", IMU, seed=5)
+    d = np.array(est.rows)
+    fit = identify_geometry(run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3], guess)
+    return guess.replace(height_m=fit.height_m, height_std_m=fit.height_std_m, encoder_scale=fit.encoder_scale), fit
+
+
 def main():
     wrong = model_aided_for(IMU, RobotParams(), height_m=0.12 * 1.3)
+    tuned, fit = tuned_from_log(wrong)
+    print(f"# tuned on a logged drive run from h = {wrong.height_m:.3f} m: h = {fit.height_m:.4f} m, "
+          f"encoder scale {fit.encoder_scale:.4f} (truth 0.12 m, 1)\n")
     print("| what | value | target |\n|---|---:|---|")
-    for sc in ("push", "drive", "stop"):
+    for sc in ("push", "drive", "stop", "slope"):
         ma = rms(sc, "model-aided")
         best = min(rms(sc, "adaptive"), rms(sc, "tilt3d"))
         print(f"| {sc}: RMS error model-aided / best(adaptive, tilt3d) | {ma:.3f} / {best:.3f} = {ma / best:.2f} | <= 0.5 |")
-        mw = rms(sc, wrong)
+        mw, mt = rms(sc, wrong), rms(sc, tuned)
         print(f"| {sc}: RMS error with h +30 % / true h | {mw:.3f} / {ma:.3f} = {mw / ma:.2f} | within 1.10 |")
+        print(f"| {sc}: RMS error tuned from the log / true h | {mt:.3f} / {ma:.3f} = {mt / ma:.2f} | within 1.10 |")
     pm, pp = largest_push("model-aided"), largest_push("perfect")
     print(f"| largest push model-aided / perfect [N s] | {pm:.3f} / {pp:.3f} = {pm / pp:.3f} | >= 0.97 |")
-    pw = largest_push(wrong)
+    pw, pt = largest_push(wrong), largest_push(tuned)
     print(f"| largest push with h +30 % / true h [N s] | {pw:.3f} / {pm:.3f} = {pw / pm:.3f} | within 10 % |")
+    print(f"| largest push tuned from the log / true h [N s] | {pt:.3f} / {pm:.3f} = {pt / pm:.3f} | within 10 % |")
     t0 = time.perf_counter()
     r = simulate_balance("drive", "model-aided", "lqr", "small", IMU, seed=0)
     print(f"| closed-loop speed, IMU 200 Hz, model-aided (drive, 30 s) | {r.t[-1] / (time.perf_counter() - t0):.0f}x "

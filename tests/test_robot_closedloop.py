@@ -9,7 +9,7 @@ from tiltfusion import Complementary, TiltKalman
 from tiltfusion.errors import ParameterError
 from tiltfusion.robot import (SCENARIOS, BalanceScenario, Push, RobotParams, SimConfig, kalman_for_balance,
                               simulate_balance)
-from tiltfusion.robot.closedloop import DRIFT_LIMIT_M
+from tiltfusion.robot.closedloop import DEFAULT_SCENARIOS, DRIFT_LIMIT_M
 from tiltfusion.sensors import PRESETS
 
 ESTIMATORS = ("kalman", "complementary", "inclinometer", "gyro")
@@ -18,7 +18,8 @@ ESTIMATORS = ("kalman", "complementary", "inclinometer", "gyro")
 @pytest.fixture(scope="module")
 def default_runs():
     """Every default scenario with every estimator, LQR, seed 0: what `tiltfusion balance` runs."""
-    return {sc: {est: simulate_balance(sc, est, "lqr", seed=0).metrics for est in ESTIMATORS} for sc in SCENARIOS}
+    return {sc: {est: simulate_balance(sc, est, "lqr", seed=0).metrics for est in ESTIMATORS}
+            for sc in DEFAULT_SCENARIOS}
 
 
 def test_kalman_keeps_the_robot_up_and_in_place_in_every_scenario(default_runs):

@@ -673,7 +673,8 @@ def _names(values: tuple[str, ...]) -> list[str]:
 
 @cli.command()
 @click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
-              help="stand, push, drive, stop, dropout, warmup; repeat or separate by commas (default: all).")
+              help="stand, push, drive, stop, slope, dropout, warmup; repeat or separate by commas (default: "
+                   "stand, push, drive, dropout, warmup; with --sensors mpu6050 stand, push, drive, stop, slope).")
 @click.option("--estimator", "estimators", multiple=True, metavar="NAME",
               help="kalman, complementary, inclinometer, gyro; with --sensors mpu6050 also adaptive, tilt3d, "
                    "model-aided, perfect (the true state); repeat or separate by commas (default: all).")

@@ -18,6 +18,8 @@ from .control import (CONTROLLERS, LQR, CascadedPID, Controller, LQRWeights, Obs
                       make_controller, wheel_feedback)
 from .model import ROBOT_PRESETS, LinearModel, RobotModel, RobotParams, get_robot, load_robot, save_robot
 from .report import DEFAULT_ESTIMATORS, format_table, run_balance
+from .imu import IMU_PRESETS, ImuSample, MemsImuParams, get_imu, specific_force
+from .imu_loop import IMU_ESTIMATORS, model_aided_for
 from .sensing import SensorStepper
 
 __all__ = [
@@ -27,4 +29,5 @@ __all__ = [
     "BalanceScenario", "Push", "SpeedChange", "Turn", "SCENARIOS", "get_balance_scenario", "SimConfig",
     "BalanceRun", "simulate_balance", "balance_estimator", "BALANCE_ESTIMATORS", "kalman_for_balance",
     "METRIC_DEFINITIONS", "run_balance", "format_table", "DEFAULT_ESTIMATORS", "SensorStepper",
+    "MemsImuParams", "IMU_PRESETS", "get_imu", "specific_force", "ImuSample", "IMU_ESTIMATORS", "model_aided_for",
 ]

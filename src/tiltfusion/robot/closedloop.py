@@ -34,7 +34,7 @@ from .model import RobotModel, RobotParams, get_robot
 from .imu import get_imu, is_imu_name
 from .sensing import SensorStepper
 
-__all__ = ["Push", "SpeedChange", "Turn", "BalanceScenario", "SCENARIOS", "get_balance_scenario", "SimConfig",
+__all__ = ["Push", "SpeedChange", "Turn", "BalanceScenario", "SCENARIOS", "DEFAULT_SCENARIOS", "DEFAULT_IMU_SCENARIOS", "get_balance_scenario", "SimConfig",
            "BalanceRun", "simulate_balance", "measure_run", "describe", "outcome", "DRIFT_LIMIT_M",
            "balance_estimator", "BALANCE_ESTIMATORS", "kalman_for_balance", "METRIC_DEFINITIONS"]
 
@@ -169,6 +169,12 @@ SCENARIOS: dict[str, BalanceScenario] = {s.name: s for s in (
     BalanceScenario("warmup", "stand from a cold start: the gyro drift rises as it warms up (paper eq. 2)", 60.0,
                     gyro_on_s=0.0),
 )}
+
+
+#: what `tiltfusion balance` runs by default with the paper's sensors (the paper's point)
+DEFAULT_SCENARIOS = ("stand", "push", "drive", "dropout", "warmup")
+#: ... and with a MEMS IMU: the scenarios that accelerate hard (issue 14)
+DEFAULT_IMU_SCENARIOS = ("stand", "push", "drive", "stop", "slope")
 
 
 def get_balance_scenario(name: str | BalanceScenario) -> BalanceScenario:

@@ -26,7 +26,8 @@ from ..errors import InputError, ParameterError
 from ..estimators import KalmanParams, TiltKalman
 from ..logio import atomic_write
 from ..sensors import SensorProfile, get_profile
-from .closedloop import (BALANCE_ESTIMATORS, METRIC_DEFINITIONS, SCENARIOS, BalanceRun, SimConfig, describe,
+from .closedloop import (BALANCE_ESTIMATORS, DEFAULT_IMU_SCENARIOS, DEFAULT_SCENARIOS, METRIC_DEFINITIONS, BalanceRun,
+                         SimConfig, describe,
                          get_balance_scenario, kalman_for_balance, simulate_balance)
 from .control import CONTROLLERS, TUNINGS, make_controller, tunings_from_dict
 from .imu import IMU_PRESETS, get_imu, is_imu_name
@@ -101,8 +102,8 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
     from .figures import plot_scenario
 
     say = progress or (lambda s: None)
-    sc_names = list(scenarios) if scenarios else list(SCENARIOS)
     on_imu = is_imu_name(sensors)
+    sc_names = list(scenarios) if scenarios else list(DEFAULT_IMU_SCENARIOS if on_imu else DEFAULT_SCENARIOS)
     if not on_imu and (imu_height_m is not None or imu_rate_hz is not None):
         raise ParameterError(f"an IMU height or rate needs a MEMS IMU as the sensors (presets: {', '.join(IMU_PRESETS)})")
     est_names = list(estimators) if estimators else list(DEFAULT_IMU_ESTIMATORS if on_imu else DEFAULT_ESTIMATORS)
