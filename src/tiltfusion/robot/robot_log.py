@@ -12,8 +12,8 @@ A robot log is a CSV with a header line (extra columns ignored, any order):
                  encoders count: (left + right) / 2 * 2 pi / counts per turn); or
     x            the axle's travel over the floor [m]
 
-``tiltfusion stream --columns t,gyro,incl,wheel --record LOG`` (or t,gx,gy,gz,ax,ay,az,
-wheel) records such a log from a robot. Errors are one line naming file, row and column.
+Firmware prints one such line per control period (``tiltfusion stream`` records only t,
+gyro, incl so far). Errors are one line naming file, row and column.
 """
 
 from __future__ import annotations
