@@ -88,3 +88,33 @@ def test_impossible_robots_and_unstable_gains_are_one_line(body, words, tmp_path
     bad.write_text(body)
     one_error_line(run("--robot", bad, "--controller", "pid" if "[pid]" in body else "lqr", "--out", tmp_path / "o"),
                    *words)
+
+
+def test_balance_on_the_mems_imu(tmp_path):
+    out = tmp_path / "imu"
+    res = run("--sensors", "mpu6050", "--imu-height", "0.12", "--scenario", "stop",
+              "--estimator", "model-aided,adaptive,perfect", "--animate", "none", "--out", out)
+    assert res.returncode == 0, res.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    per = metrics["stop"]
+    assert list(per) == ["model-aided", "adaptive", "perfect"]
+    for m in per.values():
+        for key in ("rms_tilt_error_deg", "peak_tilt_error_deg"):
+            assert isinstance(m[key], float)
+    assert per["perfect"]["rms_tilt_error_deg"] == 0.0
+    assert per["model-aided"]["rms_tilt_error_deg"] < 0.5 * per["adaptive"]["rms_tilt_error_deg"]
+    settings = json.loads((out / "settings.json").read_text())["settings"]
+    assert settings["control_period_s"] == pytest.approx(0.005) and settings["imu"]["height_m"] == 0.12
+    assert "RMS tilt error [deg]" in res.stdout and (out / "balance_stop.png").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (("--sensors", "mpu6050", "--estimator", "vqf"), ("unknown estimator 'vqf'", "on an IMU", "model-aided")),
+    (("--estimator", "model-aided"), ("unknown estimator 'model-aided'", "need --sensors mpu6050")),
+    (("--imu-height", "0.1"), ("needs a MEMS IMU",)),
+    (("--sensors", "mpu6050", "--imu-height", "-1"), ("height_m",)),
+])
+def test_balance_imu_mistakes_are_one_line(tmp_path, args, words):
+    res = run(*args, "--scenario", "stand", "--out", tmp_path / "x")
+    one_error_line(res, *words)
+    assert not (tmp_path / "x" / "metrics.json").exists()
