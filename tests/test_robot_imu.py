@@ -31,15 +31,12 @@ def _sympy_reference():
 def test_specific_force_matches_sympy_on_a_known_motion():
     t, (th, psi, X, Y), (h, d, g), fb = _sympy_reference()
     # a known motion: pitching, turning and accelerating along the heading (no side slip)
-    s = sympy.symbols("s")
     th_e = 0.3 * sympy.sin(2.0 * t) + 0.1 * t ** 2
     psi_e = 0.5 * t + 0.2 * t ** 2
     v_e = 0.4 + 0.7 * t - 0.3 * t ** 2
-    Xe = sympy.integrate((v_e * sympy.cos(psi_e)).subs(t, s), (s, 0, t))
-    Ye = sympy.integrate((v_e * sympy.sin(psi_e)).subs(t, s), (s, 0, t))
     vals = {h: 0.12, d: 0.03, g: 9.81}
+    expr = fb.subs(vals)
     for tv in (0.0, 0.37, 1.3):
-        expr = fb.subs(vals)
         # derivatives of X, Y from the no-slip kinematics: X' = v cos psi, Y' = v sin psi
         rep = {}
         for fn, e in ((th, th_e), (psi, psi_e)):
