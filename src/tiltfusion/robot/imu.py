@@ -223,15 +223,17 @@ class ImuStepper:
                                     self._slope)
         wx, wy, wz = body_rates(theta, dtheta, dpsi)
         gn, an, ab = self._gn, self._an, self._ab
-        q = self._q
-        gx, gy, gz = q(wx * _R2D + b[0] + gn * n[0], 0), q(wy * _R2D + b[1] + gn * n[1], 0), q(wz * _R2D + b[2] + gn * n[2], 0)
+        gq, aq = self._lsb
+        gr, ar = self._range
+        # noise, then the converter's resolution and its full-scale clip
+        g = [wx * _R2D + b[0] + gn * n[0], wy * _R2D + b[1] + gn * n[1], wz * _R2D + b[2] + gn * n[2]]
+        if gq > 0:
+            g = [round(x / gq) * gq for x in g]
+        g = [gr if x > gr else (-gr if x < -gr else x) for x in g]
         if not acc_available:
-            return ImuSample(gx, gy, gz, math.nan, math.nan, math.nan, wheel_rad)
-        return ImuSample(gx, gy, gz, q(fx + ab[0] + an * n[3], 1), q(fy + ab[1] + an * n[4], 1),
-                         q(fz + ab[2] + an * n[5], 1), wheel_rad)
-
-    def _q(self, x: float, acc: int) -> float:
-        lsb, rng = self._lsb[acc], self._range[acc]
-        if lsb > 0:
-            x = round(x / lsb) * lsb
-        return rng if x > rng else (-rng if x < -rng else x)
+            return ImuSample(g[0], g[1], g[2], math.nan, math.nan, math.nan, wheel_rad)
+        a = [fx + ab[0] + an * n[3], fy + ab[1] + an * n[4], fz + ab[2] + an * n[5]]
+        if aq > 0:
+            a = [round(x / aq) * aq for x in a]
+        a = [ar if x > ar else (-ar if x < -ar else x) for x in a]
+        return ImuSample(g[0], g[1], g[2], a[0], a[1], a[2], wheel_rad)

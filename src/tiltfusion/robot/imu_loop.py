@@ -203,8 +203,8 @@ def simulate_imu_loop(sc, est_name: str, est: _OnImu, ctrl, ctrl_name: str, rp, 
     floor = math.floor
     names = ("t", "tilt", "rate", "est", "est_rate", "gyro", "incl", "vl", "vr", "travel", "travel_ref", "wheel",
              "yaw", "x", "y", "push")
-    cols = {k: [] for k in names}
-    app = [cols[k].append for k in names]
+    rows = []
+    keep = rows.append
     enc_prev = None
     fell_at = None
     vl = vr = push = 0.0
@@ -234,9 +234,8 @@ def simulate_imu_loop(sc, est_name: str, est: _OnImu, ctrl, ctrl_name: str, rp, 
         vr = min(max(vr, -vmax), vmax)
         push = sc.push_force(t + 0.5 * h)
         incl = math.atan2(-smp.ax, smp.az) * _R2D if smp.ax == smp.ax else math.nan
-        for f, v in zip(app, (t, th * _R2D, dth * _R2D, angle, rate, smp.gy, incl, vl, vr, r * phi,
-                              ref.travel_m, phi, psi * _R2D, X, Y, push)):
-            f(v)
+        keep((t, th * _R2D, dth * _R2D, angle, rate, smp.gy, incl, vl, vr, r * phi, ref.travel_m, phi, psi * _R2D,
+              X, Y, push))
         if fell_at is not None or k == n_steps:
             break
         for j in range(n_sub):
@@ -244,7 +243,8 @@ def simulate_imu_loop(sc, est_name: str, est: _OnImu, ctrl, ctrl_name: str, rp, 
                 push = sc.push_force(t + j * h + 0.5 * h)
             s = rk4(s, h, vl, vr, push)
     wall = time.perf_counter() - wall0
-    out = {k: np.asarray(v, dtype=float) for k, v in cols.items()}
+    table = np.array(rows, dtype=float).reshape(len(rows), len(names))
+    out = {k: table[:, i].copy() for i, k in enumerate(names)}
     out["fell_at"] = fell_at
     out["wall"] = wall
     out["ts"] = ts
