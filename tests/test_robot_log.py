@@ -116,3 +116,21 @@ def test_bad_robot_logs_are_one_line(tmp_path, body, words):
     line = one_error_line(res, *words)
     assert line.startswith("tiltfusion filter: error: ")
     assert not out.exists()
+
+
+def test_incl_and_travel_columns(robot_log, tmp_path):
+    # the same run as t, gyro, incl [deg], x [m]: the axle's travel r (wheel + theta)
+    path, t, d = robot_log
+    alt = tmp_path / "alt.csv"
+    incl = np.degrees(np.arctan2(-d[:, 1], d[:, 2]))
+    x = 0.04 * (d[:, 3] + np.radians(d[:, 4]))
+    with open(alt, "w") as f:
+        f.write("x,incl,gyro,t\n")
+        for row in zip(x, incl, d[:, 0], t):
+            f.write(",".join(f"{v:.9g}" for v in row) + "\n")
+    out = tmp_path / "est.csv"
+    res = run("filter", alt, "--out", out, "--imu-height", "0.12")
+    assert res.returncode == 0, res.stderr
+    assert "encoder 'x'" in res.stderr and "incl" in res.stderr
+    err = np.genfromtxt(out, delimiter=",", names=True)["angle"] - d[:, 4]
+    assert np.sqrt(np.mean(err ** 2)) < 0.25
