@@ -5,6 +5,7 @@ batch filter's on the same samples, and a replay must equal `tiltfusion filter`.
 import _thread
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -93,6 +94,24 @@ def test_pty_live_equals_batch(device, samples, tmp_path, protocol):
     assert (tmp_path / "est.csv").read_bytes() == (tmp_path / "filter.csv").read_bytes()
 
 
+@pytest.mark.parametrize("checksum", ["auto", "required"])
+def test_pty_csv_checksums_catch_lines_cut_short(device, samples, tmp_path, checksum):
+    """Lines cut short that still parse never reach the filter when the device sends checksums."""
+    t, gyro, incl = samples
+    n = 200
+    source = st.PortSource(str(device.path), 115200, PAPER, protocol="csv", checksum=checksum)
+    # "auto" turns checksums on with the first line that has one: a cut first line would be taken
+    cuts = (0, 50, 51, 120) if checksum == "required" else (50, 51, 120)
+    pb = play(device, t[:n], gyro[:n], incl[:n], protocol="csv", checksum=True, garble_at=(30, 90), cut_at=cuts)
+    interrupt_after(pb, device)
+    summary = st.run_stream(source, TiltKalman(), [st.RecordSink(tmp_path / "run.csv")], duration_s=20)
+    rec = read_log(tmp_path / "run.csv", PAPER)
+    assert pb.sent == [i for i in range(n) if i not in cuts]
+    np.testing.assert_array_equal(rec.t, t[pb.sent])  # exactly the intact lines, values as sent
+    np.testing.assert_array_equal(rec.incl, incl[pb.sent])
+    assert summary.stats.garbled >= 4 and summary.stats.samples == len(pb.sent)
+
+
 def test_cli_stream_ctrl_c_completes_the_recording(device, samples, tmp_path):
     t, gyro, incl = samples
     pb = play(device, t[:400], gyro[:400], incl[:400], protocol="csv", start=False)
@@ -120,6 +139,154 @@ def test_cli_stream_ctrl_c_completes_the_recording(device, samples, tmp_path):
     assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()
 
 
+def start_cli_stream(device, tmp_path, *extra):
+    rec, est = tmp_path / "run.csv", tmp_path / "est.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "tiltfusion", "stream", "--port", str(device.path),
+                             "--record", str(rec), "--out", str(est), "--no-view", "--q-angle", "0.002",
+                             "--duration", "30", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert device.wait_for_reader(timeout_s=20)
+    return proc, rec, est
+
+
+def check_complete(proc, rec, est, tmp_path, out, err):
+    """Exit 0, the summary, both files renamed and whole; the estimates are `filter`'s on the recording."""
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err and f"wrote {rec}" in out and f"wrote {est}" in out, err
+    assert not list(tmp_path.glob("*.part"))
+    log = read_log(rec, PAPER)
+    n = int(re.search(r"interrupted \([A-Za-z-]+\) after [\d.]+ s: (\d+) samples", err).group(1))
+    assert len(log.t) == n  # every sample the stream took in is in the recording
+    assert main(["filter", str(rec), "--out", str(tmp_path / "f.csv"), "--q-angle", "0.002"]) == 0
+    assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()
+    return log
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_cli_stream_sigterm_and_sighup_complete_the_files(device, samples, tmp_path, sig):
+    t, gyro, incl = samples
+    pb = play(device, t[:300], gyro[:300], incl[:300], protocol="binary", start=False)
+    proc, rec, est = start_cli_stream(device, tmp_path)
+    try:
+        pb.thread.start()
+        pb.join(20)
+        device.drain(5)
+        time.sleep(0.3)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    log = check_complete(proc, rec, est, tmp_path, out, err)
+    assert f"interrupted ({signal.Signals(sig).name})" in err
+    np.testing.assert_array_equal(log.t, np.round(t[:300] * 1e6) / 1e6)  # all that arrived
+
+
+def test_cli_stream_sighup_with_its_terminal_gone(device, samples, tmp_path):
+    """The terminal closed (its read-out and summary cannot be written): files complete, exit 0."""
+    t, gyro, incl = samples
+    pb = play(device, t[:200], gyro[:200], incl[:200], protocol="csv", start=False)
+    master, slave = os.openpty()
+    rec = tmp_path / "run.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "tiltfusion", "stream", "--port", str(device.path), "--record",
+                             str(rec), "--no-view", "--duration", "30"], stdout=slave, stderr=slave)
+    os.close(slave)
+    try:
+        assert device.wait_for_reader(timeout_s=20)
+        pb.thread.start()
+        pb.join(20)
+        device.drain(5)
+        time.sleep(0.5)
+        os.close(master)  # the terminal hangs up: writing to it fails from now on
+        proc.send_signal(signal.SIGHUP)
+        assert proc.wait(20) == 0
+    finally:
+        proc.kill()
+    assert not list(tmp_path.glob("*.part"))
+    np.testing.assert_array_equal(read_log(rec, PAPER).t, t[:200])
+
+
+def test_cli_stream_signal_mid_stream_and_a_burst_of_ctrl_c(device, samples, tmp_path):
+    """SIGTERM while samples flow, followed by a burst of Ctrl-Cs: exit 0, the files whole,
+    the recording a gapless prefix of what was sent."""
+    t, gyro, incl = samples
+    pb = play(device, t, gyro, incl, protocol="csv", start=False)
+    proc, rec, est = start_cli_stream(device, tmp_path)
+    try:
+        pb.thread.start()
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        for _ in range(8):
+            time.sleep(0.002)
+            proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        pb.stop.set()
+        proc.kill()
+    log = check_complete(proc, rec, est, tmp_path, out, err)
+    assert "interrupted (SIGTERM)" in err
+    assert len(log.t) > 20
+    np.testing.assert_array_equal(log.t, t[:len(log.t)])
+
+
+def test_cli_stream_burst_of_ctrl_c(device, samples, tmp_path):
+    t, gyro, incl = samples
+    pb = play(device, t[:200], gyro[:200], incl[:200], protocol="csv", start=False)
+    proc, rec, est = start_cli_stream(device, tmp_path)
+    try:
+        pb.thread.start()
+        pb.join(20)
+        device.drain(5)
+        time.sleep(0.3)
+        for _ in range(10):
+            proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    log = check_complete(proc, rec, est, tmp_path, out, err)
+    assert "interrupted (Ctrl-C)" in err
+    np.testing.assert_array_equal(log.t, t[:200])
+
+
+@pytest.mark.parametrize("protocol", ["binary", "csv"])
+def test_sigterm_takes_the_samples_already_received(device, samples, tmp_path, protocol):
+    """SIGTERM right after the device's last write: the bytes in the port's buffer are
+    samples that arrived, and are filtered and recorded too."""
+    t, gyro, incl = samples
+    n = 400
+    source = st.PortSource(str(device.path), 115200, PAPER, protocol=protocol)
+    pb = play(device, t[:n], gyro[:n], incl[:n], protocol=protocol, rate_hz=4000, start=False)
+
+    def burst():
+        device.wait_for_reader()
+        pb.thread.start()
+        pb.join(20)
+        os.kill(os.getpid(), signal.SIGTERM)  # at once: the last frames are still in the buffer
+
+    threading.Thread(target=burst, daemon=True).start()
+    summary = st.run_stream(source, TiltKalman(), [st.RecordSink(tmp_path / "run.csv")], duration_s=20)
+    assert summary.interrupted and summary.signum == signal.SIGTERM and "SIGTERM" in summary.line()
+    assert summary.stats.samples == n
+    np.testing.assert_array_equal(read_log(tmp_path / "run.csv", PAPER).t,
+                                  np.round(t[:n] * 1e6) / 1e6 if protocol == "binary" else t[:n])
+
+
+def test_stop_signals_count_a_burst_and_restore(tmp_path):
+    before = signal.getsignal(signal.SIGTERM)
+    with st.StopSignals() as s:
+        signal.raise_signal(signal.SIGTERM)  # not armed: counted only
+        assert s.signum == signal.SIGTERM and s.count == 1
+        with pytest.raises(st.Stopped):
+            s.arm()  # a signal that came during the set-up stops the stream at its start
+        s.signum = None
+        s.arm()
+        with pytest.raises(st.Stopped):
+            signal.raise_signal(signal.SIGHUP)
+        for _ in range(5):
+            signal.raise_signal(signal.SIGINT)  # the rest of a burst: counted, nothing raised
+        assert s.count == 7 and s.signum == signal.SIGHUP
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
 def test_replay_out_equals_filter(tmp_path):
     log = simulate("dynamic", seed=2)
     cols = log.as_columns()
@@ -136,6 +303,31 @@ def test_replay_out_equals_filter(tmp_path):
                      "--no-view", "--no-readout", *args]) == 0
         assert main(["filter", str(tmp_path / "log.csv"), "--out", str(b), *args]) == 0
         assert a.read_bytes() == b.read_bytes(), args
+
+
+def test_replay_that_stops_at_a_bad_row_leaves_no_partial_output(tmp_path, capsys):
+    """Whole or nothing: the bad row is in the second chunk, after rows were written."""
+    n = 70000  # more than a chunk (65,536 rows)
+    t = np.arange(n) * 0.005
+    cols = {"t": t, "gyro": np.sin(t), "incl": np.cos(t)}
+    write_csv(tmp_path / "log.csv", cols)
+    lines = (tmp_path / "log.csv").read_text().splitlines(keepends=True)
+    lines[69000] = lines[69000].replace(",", ",x", 1)
+    (tmp_path / "log.csv").write_text("".join(lines))
+    est = tmp_path / "est.csv"
+    est.write_text("old estimates\n")
+    one_line(capsys, main(["stream", "--replay", str(tmp_path / "log.csv"), "--speed", "0", "--out", str(est),
+                           "--no-view", "--no-readout", "--q-angle", "0.001"]), "log.csv:69001", "not a number")
+    assert est.read_text() == "old estimates\n" and not list(tmp_path.glob("*.part"))
+    # the API: the same, and a port's partial recording is kept (live data cannot be had again)
+    sink = st.EstimateSink(tmp_path / "api.csv")
+    with pytest.raises(st.InputError):
+        st.run_stream(st.ReplaySource(str(tmp_path / "log.csv"), PAPER, speed=0, chunk_rows=1000), TiltKalman(),
+                      [sink])
+    assert sink.written > 0 and not list(tmp_path.glob("*.part")) and not (tmp_path / "api.csv").exists()
+    live = st.EstimateSink(tmp_path / "live.csv")
+    live.rows.append((0.0, 1.0, 2.0, 3.0, 4.0, 5.0))
+    assert live.close(False) == [str(tmp_path / "live.csv.part")]
 
 
 def test_replay_paces_and_feeds_the_sinks(tmp_path):

@@ -125,8 +125,14 @@ def _imu_options(f):
         click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
                      help="6-axis log: unit of gx, gy, gz."),
         click.option("--bad-acc", type=click.Choice(["refuse", "predict"]), default="refuse", show_default=True,
-                     help="6-axis log: a row whose accelerometer reads nan or zero is refused, or filtered by "
+                     help="6-axis log: a row whose accelerometer reads nan, zero or beyond 32 g is refused, or filtered by "
                           "the gyro alone."),
+        click.option("--bad-gyro", type=click.Choice(["refuse", "skip"]), default="refuse", show_default=True,
+                     help="6-axis log: a row whose gyro reads beyond --gyro-range is refused, or skipped (the "
+                          "filter predicts through it)."),
+        click.option("--gyro-range", type=click.FloatRange(min=1.0, max=1e6), default=4000.0, show_default=True,
+                     help="6-axis log: the gyro's full-scale range [deg/s]; beyond it a reading is a fault "
+                          "(4000: no MEMS gyro reads more; give your part's, e.g. 2000)."),
         click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
                      "magnitude test, no chi-square gate)."),
         click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
@@ -136,7 +142,8 @@ def _imu_options(f):
     return f
 
 
-_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fixed_r", "no_rest")
+_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad_gyro", "gyro_range", "fixed_r",
+                "no_rest")
 
 
 def _robot_log_options(f):
@@ -300,6 +307,9 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
               help="Wire protocol (docs/stream.md); auto picks the first that decodes.")
 @click.option("--columns", default="t,gyro,incl", show_default=True,
               help="CSV columns until the device sends a header line.")
+@click.option("--checksum", type=click.Choice(["auto", "required"]), default="auto", show_default=True,
+              help="CSV lines' checksum suffix *HH (docs/stream.md): checked when the device sends it, then "
+                   "required; or required from the start.")
 @click.option("--timestamps", type=click.Choice(["auto", "device", "host"]), default="auto", show_default=True,
               help="Time stamps from the device's frames or the host's clock (auto: the device's if it sends them).")
 @click.option("--record", type=click.Path(dir_okay=False), default=None,
@@ -315,11 +325,11 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @click.option("--view-port", type=click.IntRange(0, 65535), default=8765, show_default=True,
               help="Port of the live view (0: any free port).")
 @click.option("--readout/--no-readout", default=True, show_default=True, help="The terminal read-out.")
-def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, speed, duration,
+def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, record, out, speed, duration,
                reconnect_timeout, view, view_port, readout, sensors, **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
-    log. Ctrl-C ends it cleanly, with the files complete."""
+    log. Ctrl-C, SIGTERM or SIGHUP end it cleanly, with the files complete (exit code 0)."""
     from . import stream as st
     from .estimators import TiltKalman
     from .sensors import get_profile
@@ -331,6 +341,11 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
     for path in (record, out):
         if path is not None and replay is not None and Path(path).resolve() == Path(replay).resolve():
             _fail("--out must not be the replayed log")
+    # SIGTERM and SIGHUP end it as Ctrl-C does, exit code 0, from here on (one during the set-up
+    # stops the stream at its start); a burst of them cannot cut the completing of the files
+    # short, nor (in a process of its own) kill it afterwards
+    signals = st.StopSignals(restore=not _PROCESS["entry"]).__enter__()
+    click.get_current_context().call_on_close(lambda: signals.__exit__(None, None, None))
     profile = get_profile(sensors)
     kf = TiltKalman(_filter_params(sensors, options))
     untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
@@ -340,7 +355,7 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
     else:
         cols = tuple(c.strip() for c in columns.split(","))
         source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
-                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout))
+                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout), checksum=checksum)
     shown = st.Readout() if readout else None
     sinks = [] if shown is None else [shown]
 
@@ -363,12 +378,15 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
         notify(f"no filter tuning given: the defaults q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g} "
                f"(as `filter --no-tune`); record a log, tune it, and pass --profile")
     notify(f"reading {source.describe()} (Ctrl-C to stop)")
-    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration)
-    for w in summary.warnings:
-        _echo_err(f"warning: {w}")
-    _echo_err(summary.line())
-    for f in summary.files:
-        click.echo(f"wrote {f}")
+    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration, signals=signals)
+    try:  # the files are complete: a terminal gone with SIGHUP must not turn that into an error
+        for w in summary.warnings:
+            _echo_err(f"warning: {w}")
+        _echo_err(summary.line())
+        for f in summary.files:
+            click.echo(f"wrote {f}")
+    except OSError:
+        pass
 
 
 @_with_filter_options
@@ -710,8 +728,12 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, im
 
 # ---------------------------------------------------------------------------- entry point
 
+_PROCESS = {"entry": False}  # main() runs as the process's own command (argv from sys.argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code instead of raising."""
+    _PROCESS["entry"] = argv is None
     args = sys.argv[1:] if argv is None else list(argv)
     prog = "tiltfusion"
     cmd = f"{prog} {args[0]}" if args and args[0] in cli.commands else prog
