@@ -172,6 +172,41 @@ _IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad
                 "no_rest")
 
 
+def _robot_log_options(f):
+    """Options for robot logs with an encoder column (wheel [rad] or x [m]): model-aided tilt."""
+    opts = [
+        click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
+                     help="Robot log: the model-aided filter's parameters (TOML written by `tune` on a robot log)."),
+        click.option("--robot", "robot", default=None, metavar="PRESET|ROBOT.toml",
+                     help="Robot log: the robot (wheel radius, encoder, dynamics; default: small)."),
+        click.option("--imu-height", "imu_height", type=float, default=None, metavar="M",
+                     help="Robot log: the accelerometer's height above the axle [m] (default 0.12)."),
+        click.option("--wheel-radius", "wheel_radius", type=float, default=None, metavar="M",
+                     help="Robot log: wheel radius [m] (turns the wheel column into travel)."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+_ROBOT_LOG_OPTIONS = ("model_aided", "robot", "imu_height", "wheel_radius")
+
+
+def _robot_log_params(opts: dict, log: str):
+    from .robot.robot_log import model_aided_params
+
+    given = {k: opts.get(k) for k in _ROBOT_LOG_OPTIONS}
+    encoder = "wheel"
+    try:
+        with open(log, encoding="utf-8-sig") as fh:
+            if "wheel" not in [h.strip() for h in fh.readline().split(",")]:
+                encoder = "x"
+    except OSError:
+        pass
+    return model_aided_params(given["robot"], given["imu_height"], given["wheel_radius"], given["model_aided"],
+                              encoder)
+
+
 @cli.command("filter")
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
@@ -202,11 +237,29 @@ _IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad
 @click.option("--two-state", is_flag=True, help="Always the paper's [angle, drift] filter, never the "
               "model-matched one (a profile's [matched] table, or the one tuning picks).")
 @_imu_options
+@_robot_log_options
 def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, two_state, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
-    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md)."""
+    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
+    A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md)."""
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
+    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    from .robot.robot_log import is_robot_log_header
+
+    if is_robot_log_header(log):
+        from .robot.robot_log import filter_robot_log
+
+        params = _robot_log_params(robot_opts, log)
+        data, _ = filter_robot_log(log, out, params)
+        _echo_err(f"filtered {len(data.t)} rows model-aided ({data.accel_from}, encoder '{data.encoder}'; "
+                  f"h = {params.height_m:g} m, wheel radius {params.wheel_radius_m:g} m, encoder scale "
+                  f"{params.encoder_scale:g})")
+        click.echo(f"wrote {out}")
+        return
+    if any(v is not None for v in robot_opts.values()):
+        _fail(f"{log}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
+              f"column (wheel [rad] or x [m])")
     from .imu import is_imu_header
 
     if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
@@ -388,11 +441,16 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 @cli.command("export-c")
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
-@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d", "matched"]), default="all",
-              show_default=True, help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
-                   "(Tilt3DParams defaults); matched: the profile's model-matched filter ([matched]); all: "
-                   "each there is.")
-def export_c_cmd(out_dir, sensors, which, **options):
+@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d", "matched", "model-aided"]),
+              default="all", show_default=True,
+              help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
+                   "(Tilt3DParams defaults); matched: the profile's model-matched filter ([matched]); "
+                   "model-aided: the balancing robot's tilt with encoder input (--model-aided); all: tilt, "
+                   "tilt3d and matched where the profile has it.")
+@click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
+              help="The model-aided filter's parameters (TOML written by `tune` on a robot log; default: the "
+                   "small robot with the IMU 0.12 m above the axle).")
+def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
@@ -407,8 +465,15 @@ def export_c_cmd(out_dir, sensors, which, **options):
     elif which == "matched":
         _fail(f"--filter matched: '{sensors}' has no [matched] table (tune a log with `tiltfusion tune`, or "
               f"drop --two-state)")
+    ma = None
+    if which == "model-aided":
+        from .robot.robot_log import model_aided_params
+
+        ma = model_aided_params(params_file=model_aided)
+    elif model_aided is not None:
+        _fail("--model-aided goes with --filter model-aided")
     for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
-                      matched_params=matched):
+                      matched_params=matched, model_aided_params=ma):
         click.echo(f"wrote {f}")
 
 
@@ -633,9 +698,25 @@ def calibrate(log, out, sensors, plot):
               help="Tune on the first WINDOW seconds only (default: the whole log).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the normalised innovations (NIS) over time to this PNG.")
-def tune(log, out, sensors, truth, drift, window_s, plot):
+@_robot_log_options
+def tune(log, out, sensors, truth, drift, window_s, plot, **robot_opts):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
-    likelihood of the innovations, without ground truth (or with --truth)."""
+    likelihood of the innovations, without ground truth (or with --truth). On a robot log
+    with an encoder column: the accelerometer's height and the encoders' scale for model-aided tilt."""
+    from .robot.robot_log import is_robot_log_header
+
+    if is_robot_log_header(log):
+        from .robot.robot_log import save_model_aided, tune_robot_log
+
+        if Path(out).resolve() == Path(log).resolve():
+            _fail("--out must not be the input log")
+        fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log))
+        save_model_aided(params, out, fit, source=Path(log).name)
+        click.echo(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
+                   f"{fit.encoder_scale:.4g} (+- {fit.encoder_scale_std:.2g}) on {fit.samples} rows; "
+                   f"residual {fit.residual_deg:.3g} deg")
+        click.echo(f"wrote {out}")
+        return
     from .profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
 
@@ -747,9 +828,11 @@ def _names(values: tuple[str, ...]) -> list[str]:
 
 @cli.command()
 @click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
-              help="stand, push, drive, dropout, warmup; repeat or separate by commas (default: all).")
+              help="stand, push, drive, stop, slope, dropout, warmup; repeat or separate by commas (default: "
+                   "stand, push, drive, dropout, warmup; with --sensors mpu6050 stand, push, drive, stop, slope).")
 @click.option("--estimator", "estimators", multiple=True, metavar="NAME",
-              help="kalman, complementary, inclinometer, gyro; repeat or separate by commas (default: all).")
+              help="kalman, complementary, inclinometer, gyro; with --sensors mpu6050 also adaptive, tilt3d, "
+                   "model-aided, perfect (the true state); repeat or separate by commas (default: all).")
 @click.option("--controller", default="lqr", show_default=True, metavar="lqr|pid",
               help="Balance controller: LQR on the sampled linear model, or the hobby cascaded PID.")
 @click.option("--out", "out_dir", default="tiltfusion-balance", show_default=True,
@@ -758,10 +841,15 @@ def _names(values: tuple[str, ...]) -> list[str]:
 @click.option("--robot", default="small", show_default=True, metavar="PRESET|ROBOT.toml",
               help="Robot parameters (the folder gets the robot.toml used, to edit and pass back).")
 @click.option("--sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml",
-              help="Sensor profile (gyro, inclinometer, ADC; its ADC period is the control period).")
+              help="Sensor profile (gyro, inclinometer, ADC; its ADC period is the control period), or "
+                   "mpu6050: a 6-axis MEMS IMU on the robot (its rate is the control rate).")
+@click.option("--imu-height", type=float, default=None, metavar="M",
+              help="With --sensors mpu6050: the IMU's height above the axle [m] (default 0.12).")
+@click.option("--imu-rate", type=float, default=None, metavar="HZ",
+              help="With --sensors mpu6050: the IMU's output rate [Hz] (default 200).")
 @click.option("--animate", default="auto", show_default=True, metavar="auto|none|SCENARIO",
               help="Scenario to animate as a GIF (auto: push if run, else the first).")
-def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, animate):
+def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate):
     """Balance the simulated two-wheeled robot with each estimator in turn and show which
     keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
     from .robot.report import run_balance
@@ -769,7 +857,7 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, an
     anim = {"auto": True, "none": False}.get(animate, animate)
     res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
                       controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
-                      progress=_echo_err)
+                      progress=_echo_err, imu_height_m=imu_height, imu_rate_hz=imu_rate)
     click.echo(res["table"], nl=False)
     for f in res["files"]:
         click.echo(f"wrote {f}")
