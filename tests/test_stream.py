@@ -215,6 +215,9 @@ def test_cli_stream_signal_mid_stream_and_a_burst_of_ctrl_c(device, samples, tmp
         pb.thread.start()
         time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
+        # Python runs pending signal handlers in signal-number order (SIGINT before SIGTERM):
+        # give the process a moment to see SIGTERM first, then the burst
+        time.sleep(0.1)
         for _ in range(8):
             time.sleep(0.002)
             proc.send_signal(signal.SIGINT)
@@ -279,10 +282,13 @@ def test_stop_signals_count_a_burst_and_restore(tmp_path):
             s.arm()  # a signal that came during the set-up stops the stream at its start
         s.signum = None
         s.arm()
-        with pytest.raises(st.Stopped):
-            signal.raise_signal(signal.SIGHUP)
+        signal.raise_signal(signal.SIGHUP)  # recorded, never raised inside whatever runs now
+        assert s.requested and s.signum == signal.SIGHUP
         for _ in range(5):
             signal.raise_signal(signal.SIGINT)  # the rest of a burst: counted, nothing raised
+        with pytest.raises(st.Stopped):
+            s.check()  # the loop's safe point
+        s.check()  # once only
         assert s.count == 7 and s.signum == signal.SIGHUP
     assert signal.getsignal(signal.SIGTERM) is before
 

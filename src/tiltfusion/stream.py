@@ -131,7 +131,7 @@ STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
 
 
 class Stopped(KeyboardInterrupt):
-    """Raised in the main thread by the first stop signal while a stream is armed."""
+    """Raised by the stream's loop, at a safe point, after the first stop signal."""
 
     def __init__(self, signum: int):
         super().__init__(signum)
@@ -141,12 +141,15 @@ class Stopped(KeyboardInterrupt):
 class StopSignals:
     """SIGINT (Ctrl-C), SIGTERM and SIGHUP end a stream alike.
 
-    While entered, a handler (main thread only) records every stop signal. While
-    ``armed`` (the stream's loop) the first one raises :class:`Stopped`; any other, e.g.
-    the rest of a burst of Ctrl-Cs, or one that arrives while the files are completed,
-    is only counted: nothing can interrupt the completing of the files, nor make the
-    process die of the signal afterwards. ``restore=False`` ignores them after exit (a
-    process that is about to end with the stream's exit code).
+    While entered, a handler (main thread only) records every stop signal; it never
+    raises. The stream's loop polls it (:attr:`requested`) between batches, where nothing
+    is half done: a signal can arrive while bytes are being read or a batch is being
+    filtered, and an exception raised there would lose them. The loop then stops, the
+    source takes what is still in the port's buffer, and the files are completed. Further
+    signals, e.g. the rest of a burst of Ctrl-Cs, are only counted: nothing can interrupt
+    the completing of the files, nor make the process die of the signal afterwards.
+    ``restore=False`` ignores them after exit (a process that is about to end with the
+    stream's exit code).
     """
 
     def __init__(self, restore: bool = True):
@@ -171,18 +174,25 @@ class StopSignals:
         self._old.clear()
 
     def arm(self) -> None:
-        """From now on the first stop signal raises; one that came before raises now."""
-        if self.signum is not None:
-            raise Stopped(self.signum)
+        """The stream's loop starts; a signal that came before stops it now."""
         self.armed = True
+        self.check()
+
+    @property
+    def requested(self) -> bool:
+        """A stop signal came while armed (or before)."""
+        return self.armed and self.signum is not None
+
+    def check(self) -> None:
+        """Raise :class:`Stopped` at this safe point if a stop was requested."""
+        if self.requested:
+            self.armed = False
+            raise Stopped(self.signum)
 
     def _handle(self, signum: int, frame) -> None:
         self.count += 1
         if self.signum is None:
             self.signum = signum
-        if self.armed:
-            self.armed = False
-            raise Stopped(signum)
 
 
 # ---------------------------------------------------------------------------- checking frames
@@ -751,6 +761,7 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
             signals.arm()
             for batch in batches:
                 take(batch)
+                signals.check()  # between batches: every byte read so far is a taken sample
                 now = time.monotonic()
                 if now >= next_tick:
                     next_tick = now + TICK_EVERY_S
