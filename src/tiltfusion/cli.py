@@ -6,6 +6,7 @@ Every user mistake (bad option, bad file, bad value) ends as one line on stderr,
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import sys
@@ -28,6 +29,14 @@ def _echo_err(msg: str) -> None:
     click.echo(msg, err=True)
 
 
+def _check_paths(outputs: list, **inputs) -> None:
+    """Refuse, before any work, outputs that would overwrite an input or each other or
+    cannot be written (tiltfusion.outputs); ``inputs``: label=path, ``_`` for spaces."""
+    from .outputs import check_outputs
+
+    check_outputs(outputs, {k.replace("_", " "): v for k, v in inputs.items()})
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="tiltfusion")
 def cli():
@@ -44,8 +53,10 @@ def cli():
 def reproduce(out_dir, seed):
     """Reproduce the paper's static and dynamic experiments (Figs. 6-8) on simulated
     WQ90 + CRS03 sensors and compare every estimator with the paper's figures."""
-    from .reproduce import run_reproduce
+    from .outputs import OutputFolder
+    from .reproduce import FIGURES, run_reproduce
 
+    _check_paths([OutputFolder(out_dir, "--out", tuple(FIGURES) + ("results.md", "results.json"))])
     res = run_reproduce(out_dir, seed=seed, progress=_echo_err)
     for f in res.get("files", []):
         click.echo(f"wrote {f}")
@@ -68,15 +79,15 @@ def simulate(scenario, out, seed, sensors, duration):
     from .scenarios import simulate as sim
     from .sensors import get_profile
 
+    from .outputs import Output
     from .scenarios import SCENARIOS
 
+    _check_paths([Output(out, "--out")], the_profile=sensors)
     if scenario not in SCENARIOS and scenario != "imu":
         _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu)")
     if scenario == "imu":
         from .imu_sim import simulate_imu
 
-        if duration is not None and not (math.isfinite(duration) and duration > 0):
-            _fail(f"--duration must be a positive number of seconds, got {duration}")
         imu = simulate_imu(20.0 if duration is None else duration, 100.0, seed=seed)
         write_csv(out, imu.as_columns())
         _echo_err(f"simulated 'imu' ({len(imu)} samples at 100 Hz, seed {seed})")
@@ -172,6 +183,9 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md)."""
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
     from .imu import is_imu_header
+    from .outputs import Output
+
+    _check_paths([Output(out, "--out"), Output(plot, "--plot")], the_input_log=log, the_profile=sensors)
 
     if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
         from .imu_filter import filter_imu_log
@@ -187,8 +201,6 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     from .logio import CsvWriter, LogReport, atomic_write, read_log_chunks
     from .sensors import get_profile
 
-    if Path(out).resolve() == Path(log).resolve():
-        _fail("--out must not be the input log")
     profile = get_profile(sensors)
     params = _filter_params(sensors, options)
     if not no_tune and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
@@ -275,9 +287,11 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
         _fail("give either --port PORT or --replay LOG")
     if replay is not None and record is not None:
         _fail("--record records a port; a replayed log is already recorded (use --out for its estimates)")
-    for path in (record, out):
-        if path is not None and replay is not None and Path(path).resolve() == Path(replay).resolve():
-            _fail("--out must not be the replayed log")
+    from .outputs import Output
+
+    _check_paths([Output(record, "--record"), Output(record and f"{record}.part", "--record's .part file"),
+                  Output(out, "--out"), Output(out and f"{out}.part", "--out's .part file")],
+                 the_replayed_log=replay, the_profile=sensors)
     profile = get_profile(sensors)
     kf = TiltKalman(_filter_params(sensors, options))
     untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
@@ -330,10 +344,12 @@ def export_c_cmd(out_dir, sensors, which, **options):
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
     options, the 3-D tilt filter (6-axis IMU) with Tilt3DParams' defaults (docs/export-c.md)."""
-    from .export_c import export_c
+    from .export_c import export_c, planned_files
+    from .outputs import OutputFolder
     from .sensors import get_profile
 
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
+    _check_paths([OutputFolder(out_dir, "--out", planned_files(filters))], the_profile=sensors)
     for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
         click.echo(f"wrote {f}")
 
@@ -435,8 +451,11 @@ def calibrate(log, out, sensors, plot):
     """Calibrate the sensors from a static LOG (the robot held still at balance, a minute
     or more): zero offsets, noise levels, the drift model and the Allan deviation."""
     from .calibration import apply_calibration, calibrate as run_calibration
+    from .outputs import Output
     from .profile import Profile, calibration_table, read_profile, write_profile
 
+    _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
+                 the_input_log=log, the_profile=sensors)
     base = read_profile(sensors)
     data, report, _ = _read_window(log, base.sensors, None)
     cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
@@ -490,9 +509,12 @@ def calibrate(log, out, sensors, plot):
 def tune(log, out, sensors, truth, drift, window_s, plot):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth)."""
+    from .outputs import Output
     from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
 
+    _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
+                 the_input_log=log, the_profile=sensors)
     base = read_profile(sensors)
     data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else ())
     inputs = tuning_inputs(base)
@@ -547,8 +569,14 @@ def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
     """Inclination RMSE on BROAD trials (HDF5 files, or folders of them) for tiltfusion's
     online filter and smoother and, where installed (pip install 'tiltfusion[peers]'),
     vqf, offlineVQF, imufusion and ahrs' Madgwick; with the batch cost beside vqf's."""
-    from .broad import format_table, plot_bars, run_benchmark, write_json
+    from .broad import find_trials, format_table, plot_bars, run_benchmark, write_json
+    from .outputs import Output, check_outputs
 
+    try:
+        trials = {f"the trial file {p}": p for p in find_trials(paths)}
+    except TiltfusionError:
+        trials = {}  # run_benchmark says what is wrong with the paths
+    check_outputs([Output(json_out, "--json"), Output(plot, "--plot")], trials)
     names = None if estimators is None else [e.strip() for e in estimators.split(",") if e.strip()]
     res = run_benchmark(paths, names, all_samples=all_samples, timing=not no_timing,
                         progress=lambda m: _echo_err(f"tiltfusion bench broad: {m}"))
@@ -572,8 +600,10 @@ def sensors(preset, out):
     paper --out robot.toml`."""
     import tomli_w
 
+    from .outputs import Output
     from .sensors import get_profile, save_profile
 
+    _check_paths([Output(out, "--out")], the_profile=preset)
     profile = get_profile(preset)
     if out:
         save_profile(profile, out)
@@ -608,8 +638,11 @@ def _names(values: tuple[str, ...]) -> list[str]:
 def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, animate):
     """Balance the simulated two-wheeled robot with each estimator in turn and show which
     keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
-    from .robot.report import run_balance
+    from .outputs import OutputFolder
+    from .robot.report import planned_files, run_balance
 
+    _check_paths([OutputFolder(out_dir, "--out", planned_files(_names(scenarios), animate))],
+                 the_robot_file=robot, the_profile=sensors)
     anim = {"auto": True, "none": False}.get(animate, animate)
     res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
                       controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
@@ -621,13 +654,61 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, an
 
 # ---------------------------------------------------------------------------- entry point
 
+class Terminated(BaseException):
+    """SIGTERM/SIGHUP as an exception, so that the files being written are removed (or,
+    in `stream`, completed) before the command ends with 128 + the signal number."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _terminate(signum, frame):
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def _signals_and_warnings(cmd: str):
+    """SIGTERM and SIGHUP raise :class:`Terminated`; tiltfusion's warnings print as one
+    line, ``tiltfusion CMD: warning: ...``. Both are restored afterwards (main() also
+    runs inside tests)."""
+    import signal
+    import threading
+    import warnings
+
+    from .errors import TiltfusionWarning
+
+    saved = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in ("SIGTERM", "SIGHUP"):
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                saved[sig] = signal.signal(sig, _terminate)
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, TiltfusionWarning):
+            _echo_err(f"{cmd}: warning: {message}")
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = shown
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code instead of raising."""
     args = sys.argv[1:] if argv is None else list(argv)
     prog = "tiltfusion"
     cmd = f"{prog} {args[0]}" if args and args[0] in cli.commands else prog
     try:
-        cli.main(args=args, prog_name=prog, standalone_mode=False)
+        with _signals_and_warnings(cmd):
+            cli.main(args=args, prog_name=prog, standalone_mode=False)
     except click.exceptions.Exit as e:
         return e.exit_code
     except click.UsageError as e:
@@ -648,9 +729,15 @@ def main(argv: list[str] | None = None) -> int:
         name = f"{e.filename}: " if e.filename else ""
         _echo_err(f"{cmd}: error: {name}{e.strerror or e}")
         return EXIT_USAGE
+    except MemoryError:
+        _echo_err(f"{cmd}: error: out of memory (a smaller input, or --chunk-rows)")
+        return EXIT_USAGE
     except KeyboardInterrupt:
         _echo_err(f"{prog}: interrupted")
         return 130
+    except Terminated as e:
+        _echo_err(f"{prog}: terminated by signal {e.signum}")
+        return 128 + e.signum
     return 0
 
 

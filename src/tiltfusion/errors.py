@@ -33,3 +33,8 @@ class InputError(TiltfusionError):
 
 class ParameterError(TiltfusionError, ValueError):
     """A parameter (of a sensor, a filter, a scenario) that cannot be right."""
+
+
+class TiltfusionWarning(UserWarning):
+    """A setting or input that works but gives a result a user should know about (a
+    filter that ignores a sensor); the command line prints it as one line."""

@@ -37,7 +37,12 @@ from .estimators import KalmanParams, Tilt3DParams
 from .logio import atomic_write
 from .sensors import SensorProfile
 
-__all__ = ["CFilter", "FILTERS", "export_c", "c_float"]
+__all__ = ["CFilter", "FILTERS", "export_c", "c_float", "planned_files"]
+
+
+#: the largest and the smallest normal float32
+FLT_MAX = 3.4028234663852886e38
+FLT_MIN = 1.1754943508222875e-38
 
 
 def c_float(x: float) -> str:
@@ -45,6 +50,11 @@ def c_float(x: float) -> str:
     x = float(x)
     if not math.isfinite(x):
         raise ParameterError(f"cannot export the non-finite value {x!r} to C")
+    if abs(x) > FLT_MAX:  # the literal would be inf in float32
+        raise ParameterError(f"cannot export {x!r} to C: a float32 holds at most {FLT_MAX:.8g}")
+    if x != 0.0 and abs(x) < FLT_MIN:  # subnormal or 0 in float32: the value would be lost
+        raise ParameterError(f"cannot export {x!r} to C: a float32 holds no normal number below {FLT_MIN:.8g} "
+                             f"(give 0 or a larger value)")
     text = repr(x)
     if "e" not in text and "." not in text:
         text += ".0"
@@ -231,6 +241,16 @@ FILTERS: dict[str, CFilter] = {
 }
 COMMON_FILES = (("tf_frame.h", "tf_frame.h"), ("tf_frame.c", "tf_frame.c"),
                 ("library.properties", "library.properties"))
+
+
+def planned_files(filters: tuple[str, ...]) -> tuple[str, ...]:
+    """The paths (relative to the export folder) :func:`export_c` writes for ``filters``
+    (unknown names are ignored here; export_c refuses them)."""
+    rels = [rel for _, rel in COMMON_FILES]
+    for name in dict.fromkeys(filters):
+        if name in FILTERS:
+            rels += [rel for _, rel in FILTERS[name].files]
+    return tuple(rels)
 
 
 def _template(name: str) -> Template:

@@ -12,6 +12,7 @@ irregular. Units: deg/s, m/s^2, s.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -130,10 +131,12 @@ def simulate_imu(duration_s: float = 20.0, rate_hz: float = 200.0, motion: ImuMo
                  seed: int = 0) -> ImuLog:
     """A seeded synthetic 6-axis log; see the module doc."""
     m = motion or ImuMotion()
-    if not (duration_s > 0 and rate_hz > 0):
-        raise ParameterError("duration_s and rate_hz must be > 0")
-    rng = np.random.default_rng(seed)
-    n = int(round(duration_s * rate_hz)) + 1
+    from .scenarios import check_samples, check_seed
+
+    if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+        raise ParameterError(f"rate_hz must be a finite number > 0, got {rate_hz!r}")
+    rng = np.random.default_rng(check_seed(seed))
+    n = check_samples(duration_s, 1.0 / rate_hz, "6-axis simulation") + 1
     steps = rng.uniform(1 - m.jitter, 1 + m.jitter, n - 1) / rate_hz if m.jitter else np.full(n - 1, 1 / rate_hz)
     t = np.concatenate([[0.0], np.cumsum(steps)])
     dt = np.diff(t, prepend=t[0])

@@ -19,13 +19,12 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .errors import InputError
-from .sensors import PRESETS, SensorProfile, get_profile, save_profile
+from .sensors import PRESETS, SensorProfile, get_profile, read_toml, save_profile
 
 __all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "calibration_table",
            "tuning_table", "filter_table", "tuning_inputs"]
@@ -59,13 +58,7 @@ def load_filter_section(path: str) -> dict:
 
 
 def _read_toml(path: str | Path) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise InputError(str(path), "no such profile file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(str(path), f"not valid TOML: {e}") from None
+    return read_toml(path)
 
 
 def read_profile(name_or_path: str | Path) -> Profile:
@@ -175,7 +168,8 @@ def tuning_inputs(profile: Profile) -> dict[str, Any]:
     inc, g = s.inclinometer, s.gyro
     drift: Any = "auto"
     cal = profile.calibration
-    if cal and not cal.get("drift_fit", {}).get("constant", True) and math.isfinite(g.drift_T_s):
+    fit = cal.get("drift_fit", {}) if cal else {}
+    if isinstance(fit, dict) and not fit.get("constant", True) and math.isfinite(g.drift_T_s):
         drift = (g.drift_T_s, g.drift_c1_dps + g.drift_c2_dps)
     lsb_deg = s.adc.lsb_v / inc.sensitivity_v_per_deg
     return {"drift": drift, "sine_law": inc.sensitivity_law == "sine",

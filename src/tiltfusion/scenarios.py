@@ -21,7 +21,8 @@ import numpy as np
 from .errors import ParameterError
 from .sensors import PRESETS, SensorProfile, measure
 
-__all__ = ["Scenario", "SCENARIOS", "SimLog", "simulate", "get_scenario"]
+__all__ = ["Scenario", "SCENARIOS", "SimLog", "simulate", "get_scenario", "check_seed", "check_samples",
+           "MAX_SIM_SAMPLES"]
 
 _OVERSAMPLE = 20
 
@@ -76,6 +77,33 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 
+#: the most samples one simulation makes (its fine grid is 20 times that, held in memory)
+MAX_SIM_SAMPLES = 250_000
+
+
+def check_seed(seed) -> int:
+    """A seed of numpy's generator: an integer >= 0."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
+def check_samples(duration_s: float, ts_s: float, what: str = "simulation") -> int:
+    """The sample count of a simulation of ``duration_s`` at period ``ts_s``: at least 2,
+    at most :data:`MAX_SIM_SAMPLES`, else a ParameterError that says the bounds in s."""
+    if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s) and duration_s > 0):
+        raise ParameterError(f"duration must be a positive number of seconds, got {duration_s!r}")
+    n = int(round(duration_s / ts_s))
+    if n < 2:
+        raise ParameterError(f"duration {duration_s:g} s is too short: a {what} needs at least 2 samples, "
+                             f"{2 * ts_s:g} s at {1 / ts_s:g} Hz")
+    if n > MAX_SIM_SAMPLES:
+        raise ParameterError(f"duration {duration_s:g} s is too long: a {what} makes at most "
+                             f"{MAX_SIM_SAMPLES:,} samples, {MAX_SIM_SAMPLES * ts_s:g} s at {1 / ts_s:g} Hz "
+                             f"(simulate shorter parts with different seeds)")
+    return n
+
+
 def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
@@ -122,11 +150,10 @@ def simulate(scenario: str | Scenario, profile: str | SensorProfile = "paper", s
         from .sensors import get_profile
 
         prof = get_profile(prof)
-    dur = sc.duration_s if duration_s is None else float(duration_s)
-    if not (dur > 0 and math.isfinite(dur)):
-        raise ParameterError(f"duration must be a positive number of seconds, got {duration_s!r}")
+    dur = sc.duration_s if duration_s is None else duration_s
+    seed = check_seed(seed)
     ts = prof.adc.ts_s
-    n = int(round(dur / ts))
+    n = check_samples(dur, ts)
     dt_fine = ts / _OVERSAMPLE
     t_fine = np.arange(n * _OVERSAMPLE) * dt_fine
     rng = np.random.default_rng(seed)

@@ -27,7 +27,7 @@ from .errors import InputError, ParameterError
 
 __all__ = [
     "ADC", "GyroModel", "InclinometerModel", "SensorProfile", "PRESETS",
-    "get_profile", "load_profile", "save_profile", "profile_from_dict",
+    "get_profile", "load_profile", "save_profile", "profile_from_dict", "read_toml",
 ]
 
 
@@ -262,6 +262,8 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
     parts of tiltfusion (the filter tuning lives in [filter]).
     """
     meta = data.get("profile", {})
+    if not isinstance(meta, dict):
+        raise InputError(file, f"[profile] must be a table, got profile = {meta!r}")
     kwargs: dict[str, Any] = {}
     for section, cls in _SECTIONS.items():
         given = data.get(section, {})
@@ -291,16 +293,26 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
                          **kwargs)
 
 
-def load_profile(path: str | Path) -> SensorProfile:
+def read_toml(path: str | Path, kind: str = "profile") -> dict[str, Any]:
+    """Parse a TOML file (a ``kind`` of file: profile, robot file), every defect of it as
+    one :class:`InputError` naming the file: missing, a folder, not UTF-8, not TOML."""
     path = Path(path)
     try:
         with open(path, "rb") as f:
-            data = tomllib.load(f)
+            return tomllib.load(f)
     except FileNotFoundError:
-        raise InputError(str(path), "no such profile file") from None
+        raise InputError(str(path), f"no such {kind} file") from None
+    except IsADirectoryError:
+        raise InputError(str(path), f"is a folder, not a {kind} file") from None
+    except UnicodeDecodeError as e:
+        raise InputError(str(path), f"not a UTF-8 text file (byte 0x{e.object[e.start]:02x} at offset "
+                                    f"{e.start}): a {kind} is TOML text") from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(str(path), f"not valid TOML: {e}") from None
-    return profile_from_dict(data, str(path))
+
+
+def load_profile(path: str | Path) -> SensorProfile:
+    return profile_from_dict(read_toml(path), str(path))
 
 
 def save_profile(profile: SensorProfile, path: str | Path, extra: dict[str, Any] | None = None) -> None:

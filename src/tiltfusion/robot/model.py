@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -183,16 +182,9 @@ def robot_from_dict(data: dict[str, Any], file: str | None = None) -> RobotParam
 
 def read_robot_file(path: str | Path) -> dict[str, Any]:
     """The parsed TOML of a robot file, with file errors as :class:`InputError`."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise InputError(str(path), "no such robot file") from None
-    except IsADirectoryError:
-        raise InputError(str(path), "is a folder, not a robot file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(str(path), f"not valid TOML: {e}") from None
+    from ..sensors import read_toml
+
+    return read_toml(path, "robot")
 
 
 def load_robot(path: str | Path) -> RobotParams:

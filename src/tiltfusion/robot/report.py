@@ -25,6 +25,7 @@ from typing import Any, Callable, Sequence
 from ..errors import InputError, ParameterError
 from ..estimators import KalmanParams, TiltKalman
 from ..logio import atomic_write
+from ..scenarios import check_seed
 from ..sensors import SensorProfile, get_profile
 from .closedloop import (BALANCE_ESTIMATORS, METRIC_DEFINITIONS, SCENARIOS, BalanceRun, SimConfig, describe,
                          get_balance_scenario, kalman_for_balance, simulate_balance)
@@ -79,6 +80,20 @@ def format_table(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
     return "\n".join(out) + "\n"
 
 
+def _animated(sc_names: list[str], animate: str | bool | None) -> str | None:
+    if animate is True:
+        return "push" if "push" in sc_names else sc_names[0]
+    return str(animate) if animate else None
+
+
+def planned_files(scenarios: Sequence[str] | None = None, animate: str | bool | None = True) -> tuple[str, ...]:
+    """The names :func:`run_balance` writes into its folder for these scenarios."""
+    sc_names = list(scenarios) if scenarios else list(SCENARIOS)
+    anim = _animated(sc_names, animate)
+    return ("metrics.json", "settings.json", "table.md", "robot.toml") + tuple(
+        f"balance_{s}.png" for s in sc_names) + ((f"balance_{anim}.gif",) if anim else ())
+
+
 def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[str] | None = None,
                 estimators: Sequence[str] | None = None, controller: str = "lqr",
                 robot: str | RobotParams = "small", sensors: str | SensorProfile = "paper", seed: int = 0,
@@ -120,14 +135,10 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
     if isinstance(sensors, (str, Path)) and Path(sensors).suffix.lower() == ".toml":
         kalman = _with_filter_table(kalman, Path(sensors))
     factories = {e: (lambda: TiltKalman(kalman)) if e == "kalman" else e for e in est_names}
-    if animate is True:
-        anim = "push" if "push" in sc_names else sc_names[0]
-    elif animate:
-        anim = str(animate)
-        if anim not in sc_names:
-            raise ParameterError(f"cannot animate scenario '{anim}': it is not among those run ({', '.join(sc_names)})")
-    else:
-        anim = None
+    anim = _animated(sc_names, animate)
+    if anim is not None and anim not in sc_names:
+        raise ParameterError(f"cannot animate scenario '{anim}': it is not among those run ({', '.join(sc_names)})")
+    check_seed(seed)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(str(out), "exists and is not a folder")
