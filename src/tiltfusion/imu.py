@@ -43,7 +43,7 @@ from typing import Iterator
 import numpy as np
 
 from .errors import InputError, ParameterError
-from .logio import _number, data_rows, open_csv
+from .logio import _number, check_time_stamp, data_rows, open_csv
 
 __all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuReport", "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
@@ -131,7 +131,7 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
                     done = True
                     break
                 vals = [_number(row[j], file, line, names[k], allow_missing=k >= 4) for k, j in enumerate(idx)]
-                tv = vals[0]
+                tv = check_time_stamp(vals[0], file, line)
                 if t_prev is not None and not tv > t_prev:
                     what = "repeats the previous time stamp" if tv == t_prev else "goes backwards"
                     raise InputError(file, f"time {tv!r} s {what} ({t_prev!r} s)", row=line, column="t")

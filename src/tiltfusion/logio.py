@@ -16,8 +16,9 @@ Repaired, and reported as warnings (exit code stays 0):
     predicts across it (its uncertainty grows) and the next reading corrects it.
 Refused, with the file, row and column named (exit code 2): a missing column, text in a
 number field, an empty ``t`` or ``gyro`` field, nan in ``t`` or ``gyro``, inf anywhere, an
-empty file, a time stamp equal to or before the previous one, a value beyond the
-sensor's range (or a voltage beyond the ADC's).
+empty file, a time stamp equal to or before the previous one or beyond +-1e10 s (not
+seconds, and the filter's covariance would overflow), a value beyond the sensor's range
+(or a voltage beyond the ADC's).
 
 Logs are read in chunks of ``chunk_rows`` rows, so memory stays constant however long
 the log is.
@@ -38,6 +39,7 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from .errors import InputError
+from .estimators.base import MAX_TIME_S
 from .sensors import SensorProfile
 
 __all__ = ["atomic_write", "remove_stale_temps", "open_csv", "data_rows", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
@@ -274,7 +276,7 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
                 except StopIteration:
                     done = True
                     break
-                tv = _number(row[ti], file, line, tname, allow_missing=False)
+                tv = check_time_stamp(_number(row[ti], file, line, tname, allow_missing=False), file, line, tname)
                 gv = _number(row[gi], file, line, gname, allow_missing=False)
                 iv = _number(row[ii], file, line, iname, allow_missing=True)
                 if t_prev is not None:
@@ -318,6 +320,14 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
                 ic = np.where(sat, np.nan, ic)
             rep.rows += n
             yield LogChunk(first, t, gy, ic, {k: v[:n] for k, v in xs.items()})
+
+
+def check_time_stamp(tv: float, file: str, line: int, column: str = "t") -> float:
+    """``tv`` if it is a time stamp the filters can take (see MAX_TIME_S), else InputError."""
+    if not -MAX_TIME_S <= tv <= MAX_TIME_S:
+        raise InputError(file, f"time stamp {tv!r} s is beyond +-{MAX_TIME_S:g} s (317 years): time stamps "
+                         f"are seconds", row=line, column=column)
+    return tv
 
 
 def _number(text: str, file: str, line: int, column: str, allow_missing: bool) -> float:

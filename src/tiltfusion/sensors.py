@@ -306,7 +306,7 @@ def read_toml(path: str | Path, kind: str = "profile") -> dict[str, Any]:
         raise InputError(str(path), f"is a folder, not a {kind} file") from None
     except UnicodeDecodeError as e:
         raise InputError(str(path), f"not a UTF-8 text file (byte 0x{e.object[e.start]:02x} at offset "
-                                    f"{e.start}): a {kind} is TOML text") from None
+                                    f"{e.start}): a {kind} file is TOML text") from None
     except tomllib.TOMLDecodeError as e:
         raise InputError(str(path), f"not valid TOML: {e}") from None
 

@@ -55,7 +55,8 @@ def _compile(src: str, name: str):
 adaptive_step = _compile(_STEP_FUNCTION.format(body=textwrap.indent(_BODY, "    ")), "adaptive_step")
 _make_update = _compile(_STREAM_FACTORY.format(
     body=textwrap.indent(_BODY, "        "), keep_prev="gyro_prev = gyro", r="r_base", params=", use_prev, chi2_gate",
-    args=", extra_var=0.0", r_line="        r = r_base + extra_var\n"), "make_update")
+    args=", extra_var=0.0", r_line="        r = r_base + extra_var\n", arg_types=" or type(extra_var) is not float",
+    arg_names=", extra_var", arg_checks=" and 0.0 <= extra_var < _INF"), "make_update")
 _batch_kernel = None
 
 

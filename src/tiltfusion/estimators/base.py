@@ -21,9 +21,14 @@ import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["Estimate", "Estimates", "Estimator", "time_steps"]
+__all__ = ["Estimate", "Estimates", "Estimator", "time_steps", "MAX_TIME_S"]
 
 _NAN = float("nan")
+
+#: the largest time stamp magnitude and step the filters take [s], about 317 years: Unix
+#: time in seconds fits, a time in ms or ns does not, and far beyond it (1e154 s) a
+#: step's covariance overflows to nan
+MAX_TIME_S = 1e10
 
 
 class Estimate(NamedTuple):

@@ -28,17 +28,24 @@ and into the streaming ``update`` closures (no numpy, no attribute look-ups per 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from ..errors import ParameterError
-from .base import Estimate, Estimates, Estimator, _check_lengths
+from ..errors import ParameterError, TiltfusionWarning
+from .base import MAX_TIME_S, Estimate, Estimates, Estimator, _check_lengths
 
 __all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step"]
 
 _NAN = float("nan")
 _new_estimate = tuple.__new__
+
+
+#: r [deg^2] from which the inclinometer carries no weight (a noise beyond 1000 deg), and
+#: to which the gyro carries none
+R_IGNORED_ABOVE = 1e6
+R_GYRO_IGNORED_BELOW = 1e-10
 
 
 @dataclass(frozen=True)
@@ -94,6 +101,24 @@ class KalmanParams:
                 raise ParameterError(f"{name} must be finite")
         if self.gyro_timing not in ("current", "previous"):
             raise ParameterError(f"gyro_timing must be 'current' or 'previous', got {self.gyro_timing!r}")
+
+    def ignored_sensors(self) -> list[str]:
+        """What these values make the filter ignore or overstate, one sentence each (empty
+        if nothing): :class:`TiltKalman` warns with them."""
+        out = []
+        if self.q_angle == 0 and self.q_drift == 0:
+            out.append("q_angle = q_drift = 0: the gain decays to zero, so after the first readings the filter "
+                       "ignores the inclinometer and angle_std shrinks towards 0 whatever the error")
+        elif self.q_angle == 0:
+            out.append("q_angle = 0 says the gyro integrates without error: angle_std will be overconfident "
+                       "(tune the filter, or give q_angle > 0)")
+        if self.r >= R_IGNORED_ABOVE:
+            out.append(f"r = {self.r:g} deg^2 (a {math.sqrt(self.r):.3g} deg inclinometer noise): the filter "
+                       f"ignores the inclinometer and integrates the gyro alone")
+        elif self.r <= R_GYRO_IGNORED_BELOW:
+            out.append(f"r = {self.r:g} deg^2: the filter takes each inclinometer reading as the angle and "
+                       f"ignores the gyro for it")
+        return out
 
     @classmethod
     def arduino(cls) -> "KalmanParams":
@@ -179,6 +204,11 @@ def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_a
         nonlocal angle, drift, p00, p01, p11, gyro_prev
         if incl is None:
             incl = _NAN
+        # the arguments are checked before the state is touched (ints, numpy scalars: converted)
+        if type(gyro) is not float or type(incl) is not float or type(dt) is not float{arg_types}:
+            gyro, incl, dt{arg_names} = _as_floats(gyro, incl, dt{arg_names})
+        if not (0.0 <= dt <= _MAX_DT and -_MAX_X <= gyro <= _MAX_X and (-_MAX_X <= incl <= _MAX_X or incl != incl){arg_checks}):
+            _refuse(gyro, incl, dt{arg_names})
 {r_line}{body}
         {keep_prev}
         return _new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
@@ -194,6 +224,46 @@ def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_a
 """
 
 
+#: the largest |gyro| [deg/s] and |incl| [deg] update() takes: far beyond any sensor, and
+#: a square of it (the adaptive gate's y^2) still far from overflow
+MAX_READING = 1e100
+
+
+def _as_floats(*values):
+    """update()'s arguments as floats: Python and numpy numbers are taken, anything else
+    (an array, a string, a bool) is refused."""
+    out = []
+    for name, v in zip(("gyro", "incl", "dt", "extra_var"), values):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise ParameterError(f"{name} must be a number (one sample), got {type(v).__name__} {_short(v)}")
+        out.append(float(v))
+    return out
+
+
+def _short(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _refuse(gyro, incl, dt, extra_var=0.0):
+    """The ParameterError for update() arguments that failed its check."""
+    if not 0.0 <= dt <= MAX_TIME_S:
+        raise ParameterError(f"dt must be a step in s, 0 <= dt <= {MAX_TIME_S:g}, got {dt!r} (the filter is unchanged)")
+    if not -MAX_READING <= gyro <= MAX_READING:
+        raise ParameterError(f"gyro must be a finite rate in deg/s (at most {MAX_READING:g}), got {gyro!r} "
+                             f"(the filter is unchanged)")
+    if not 0.0 <= extra_var < math.inf:
+        raise ParameterError(f"extra_var must be a finite variance >= 0 in deg^2, got {extra_var!r} "
+                             f"(the filter is unchanged)")
+    raise ParameterError(f"incl must be a finite angle in deg (at most {MAX_READING:g}), or None/nan for no "
+                         f"reading, got {incl!r} "
+                         f"(the filter is unchanged)")
+
+
+# the argument checks of update() with no extra argument (the adaptive filter adds extra_var)
+_PLAIN_ARGS = dict(arg_types="", arg_names="", arg_checks="")
+
+
 def _generate(first_order: bool, use_prev: bool | None):
     """Compile one variant of _STEP; ``use_prev=None`` is the general kalman_step."""
     import textwrap
@@ -207,7 +277,7 @@ def _generate(first_order: bool, use_prev: bool | None):
             parts.update(a="", drift="", a_="", aa_="")
         body = textwrap.indent(_STEP.format(**parts), "        ")
         src = _STREAM_FACTORY.format(body=body, keep_prev="gyro_prev = gyro" if use_prev else "pass",
-                                     r="r", params="", args="", r_line="")
+                                     r="r", params="", args="", r_line="", **_PLAIN_ARGS)
         name = "make_update"
     return compile_generated(src, name, __file__, __name__)
 
@@ -215,7 +285,8 @@ def _generate(first_order: bool, use_prev: bool | None):
 def compile_generated(src: str, name: str, filename: str, module: str):
     """Compile generated source and return its function ``name``. It is compiled under
     ``filename`` (a real file) so that numba's on-disk cache can locate it."""
-    namespace = {"_NAN": _NAN, "_new_estimate": _new_estimate, "Estimate": Estimate}
+    namespace = {"_NAN": _NAN, "_new_estimate": _new_estimate, "Estimate": Estimate, "_INF": math.inf,
+                 "_MAX_DT": MAX_TIME_S, "_MAX_X": MAX_READING, "_as_floats": _as_floats, "_refuse": _refuse}
     exec(compile(src, filename, "exec"), namespace)
     fn = namespace[name]
     fn.__module__ = module
@@ -361,6 +432,8 @@ class TiltKalman(Estimator):
         elif kwargs:
             params = params.replace(**kwargs)
         self.params = params
+        for msg in params.ignored_sensors():
+            warnings.warn(msg, TiltfusionWarning, stacklevel=2)
         p = params
         self._inv_T = 0.0 if math.isinf(p.drift_T_s) else 1.0 / p.drift_T_s
         self._target = p.drift_c1_dps + p.drift_c2_dps
@@ -395,7 +468,12 @@ class TiltKalman(Estimator):
 
     def update(self, gyro: float, incl: float | None, dt: float) -> Estimate:  # replaced in reset()
         """Advance by ``dt`` seconds with this gyro reading [deg/s] and inclinometer
-        reading [deg] (``None`` or nan: no reading, predict only).
+        reading [deg] (``None`` or nan: no reading, predict only). ``dt = 0`` is a
+        measurement update only.
+
+        Refused with a ``ParameterError`` (a ``ValueError``) that leaves the state as it
+        was: dt < 0, nan, inf or beyond MAX_TIME_S; a gyro that is nan or inf; an infinite
+        incl; anything but a number (an array, a string) in any argument.
 
         With ``gyro_timing="previous"`` the first call integrates nothing of the gyro
         (there is no previous sample): give it ``dt=0``."""
