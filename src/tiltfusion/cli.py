@@ -186,6 +186,9 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     from .outputs import Output
 
     _check_paths([Output(out, "--out"), Output(plot, "--plot")], the_input_log=log, the_profile=sensors)
+    from .sensors import get_profile
+
+    get_profile(sensors)  # a broken profile is refused on every path, the 6-axis one too
 
     if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
         from .imu_filter import filter_imu_log
@@ -199,7 +202,6 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
 
     from .estimators import Estimates, TiltKalman
     from .logio import CsvWriter, LogReport, atomic_write, read_log_chunks
-    from .sensors import get_profile
 
     profile = get_profile(sensors)
     params = _filter_params(sensors, options)

@@ -97,13 +97,15 @@ def _alive(pid: int) -> bool:
 def atomic_write(path: str | os.PathLike, mode: str = "w"):
     """Open a temporary file beside ``path``; on success rename it over ``path``, on any
     error (also SIGTERM, which the command line turns into an exception) remove it, so a
-    reader never sees half a file. The temp file carries the writer's PID, so the next
+    reader never sees half a file. A symlink is followed: the file it points to is
+    replaced, the link stays. The temp file carries the writer's PID, so the next
     write of the same ``path`` removes one a killed writer left. An I/O error (a full
     disk) is raised naming ``path``."""
-    path = Path(path)
+    shown = str(path)
+    path = Path(os.path.realpath(path)) if os.path.islink(path) else Path(path)  # a link: update its file
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
-        raise InputError(str(path), f"cannot write: directory '{directory}' does not exist")
+        raise InputError(shown, f"cannot write: directory '{directory}' does not exist")
     remove_stale_temps(path)
     fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=".tmp", dir=directory)
     try:
@@ -115,7 +117,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "w"):
         except OSError as e:
             if e.filename:
                 raise
-            raise OSError(e.errno, f"cannot write: {e.strerror or e}", str(path)) from None
+            raise OSError(e.errno, f"cannot write: {e.strerror or e}", shown) from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)

@@ -42,19 +42,26 @@ class Profile:
 
 def load_filter_section(path: str) -> dict:
     """The [filter] table of a profile: KalmanParams field names and values."""
+    section = _read_toml(path).get("filter", {})
+    check_filter_table(section, path)
+    return dict(section)
+
+
+def check_filter_table(section, path: str | None) -> None:
+    """Refuse a [filter] table that is no table, has unknown keys or values of the wrong type."""
     from .estimators import KalmanParams
 
-    data = _read_toml(path)
-    section = data.get("filter", {})
     if not isinstance(section, dict):
         raise InputError(path, "[filter] must be a table")
     known = {f.name for f in dataclasses.fields(KalmanParams)}
     for key, value in section.items():
         if key not in known:
             raise InputError(path, f"unknown key '{key}' in [filter] (known: {', '.join(sorted(known))})")
-        if key != "gyro_timing" and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        if key == "gyro_timing":
+            if not isinstance(value, str):
+                raise InputError(path, f"[filter] gyro_timing = {value!r} is not a string ('current' or 'previous')")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(path, f"[filter] {key} = {value!r} is not a number")
-    return dict(section)
 
 
 def _read_toml(path: str | Path) -> dict:

@@ -288,6 +288,13 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
             kwargs[section] = cls(**vals)
         except ParameterError as e:
             raise InputError(file, str(e)) from None
+    for name in ("filter", "calibration", "tuning"):  # the other tables' shapes, so no command trips on them
+        if name in data and not isinstance(data[name], dict):
+            raise InputError(file, f"[{name}] must be a table, got {name} = {data[name]!r}")
+    if "filter" in data:
+        from .profile import check_filter_table
+
+        check_filter_table(data["filter"], file)
     return SensorProfile(name=str(meta.get("name", Path(file).stem if file else "custom")),
                          source=str(meta.get("source", "file")), created=str(meta.get("created", "")),
                          **kwargs)
