@@ -4,6 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
+
+# The fuzz suite (tests/test_fuzz_*.py): a short run by default, for CI; thousands of
+# cases with `python -m pytest tests/test_fuzz_*.py --hypothesis-profile=long`.
+_FUZZ = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+             print_blob=True)
+settings.register_profile("ci", max_examples=25, derandomize=True, database=None, **_FUZZ)
+settings.register_profile("long", max_examples=2000, **_FUZZ)
+settings.load_profile("ci")  # --hypothesis-profile=long replaces it
 
 
 def make_log(n: int = 600, seed: int = 0, dt: float | None = 0.02, missing: float = 0.0,

@@ -522,6 +522,11 @@ class TiltKalman(Estimator):
                 raise ParameterError(f"dt must be >= 0 and not nan: dt[{bad}] = {t[bad]!r}")
             before = t[bad - 1] if bad else self._t_prev
             raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")
+        if not np.isfinite(state[:6]).all():  # O(1) on success; nan or inf in, or a step of 1e154 s
+            k = int(np.argmin(np.isfinite(out.angle) & np.isfinite(out.rate) & np.isfinite(out.angle_var)))
+            raise ParameterError(f"sample {k} (t = {t[k]!r}, gyro = {gyro[k]!r}, incl = {incl[k]!r}) makes the "
+                                 f"filter's state non-finite: give finite readings and steps of at most "
+                                 f"{MAX_TIME_S:g} s (the filter is left as it was)")
         self._set_state(tuple(float(v) for v in state[:6]))
         if n and not steps_given:
             self._t_prev = float(t[-1])
