@@ -12,6 +12,7 @@ _FUZZ = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthC
              print_blob=True)
 settings.register_profile("ci", max_examples=25, derandomize=True, database=None, **_FUZZ)
 settings.register_profile("long", max_examples=2000, **_FUZZ)
+settings.register_profile("medium", max_examples=300, **_FUZZ)
 settings.load_profile("ci")  # --hypothesis-profile=long replaces it
 
 

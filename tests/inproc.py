@@ -23,6 +23,11 @@ class Result:
     def lines(self) -> list[str]:
         return [ln for ln in self.err.splitlines() if ln.strip()]
 
+    @property
+    def error_lines(self) -> list[str]:
+        """stderr less `stream`'s progress notices (it says what it reads before the rows come)."""
+        return [ln for ln in self.lines if not ln.startswith("tiltfusion stream: ") or ": error: " in ln]
+
 
 def cli(*args, cwd: str | os.PathLike | None = None) -> Result:
     """Run ``tiltfusion ARGS`` in this process. An exception that main() does not turn
@@ -60,11 +65,12 @@ def assert_refused(res: Result, before: dict, after: dict, *words: str) -> str:
     """Exit 2 with one line naming ``words``, no traceback, every file as it was and none new."""
     assert res.code == 2, (res.code, res.err)
     assert "Traceback" not in res.err
-    assert len(res.lines) == 1, res.err
+    lines = res.error_lines
+    assert len(lines) == 1, res.err
     for w in words:
-        assert w in res.lines[0], (w, res.lines[0])
+        assert w in lines[0], (w, lines[0])
     assert after == before, f"files changed: {sorted(set(after) ^ set(before)) or 'contents'}"
-    return res.lines[0]
+    return lines[0]
 
 
 def assert_clean_exit(res: Result, before: dict, after: dict, allowed: set[str] = frozenset()) -> None:

@@ -56,9 +56,6 @@ def ws(seed_dir, tmp_path):
 def refused(ws, args, *words):
     before = snapshot(ws)
     res = cli(*args, cwd=ws)
-    if args[0] == "stream":  # stream says what it reads before the log's rows arrive: only its error counts
-        res.err = "".join(ln + "\n" for ln in res.lines if not ln.startswith("tiltfusion stream: ") or
-                          ": error: " in ln)
     return assert_refused(res, before, snapshot(ws), *words)
 
 
