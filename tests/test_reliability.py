@@ -256,6 +256,7 @@ def test_robot_file_defects_are_one_line(ws, defect):
     (["simulate", "static", "--out", "s.csv", "--duration", "-3"], ("duration",)),
     (["simulate", "imu", "--out", "s.csv", "--duration", "inf"], ("duration",)),
     (["simulate", "walk", "--out", "s.csv"], ("unknown scenario",)),
+    (["reproduce", "--out", "res", "--seed", "-2"], ("seed", "-2")),
 ], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
 def test_seed_and_duration_are_checked(ws, args, words):
     refused(ws, args, *words)  # balance leaves no empty folder: the snapshot has no 'bal'

@@ -20,7 +20,7 @@ import numpy as np
 
 from .estimators import Complementary, GyroIntegration, InclinometerOnly, KalmanParams, TiltKalman
 from .logio import atomic_write
-from .scenarios import SCENARIOS, simulate
+from .scenarios import SCENARIOS, check_seed, simulate
 from .sensors import PRESETS
 
 __all__ = ["run_reproduce", "paper_comparison", "estimator_table", "white_noise_check", "METRIC_DEFINITIONS",
@@ -344,6 +344,7 @@ def run_reproduce(out_dir="tiltfusion-results", seed: int = 0, progress: Callabl
     """
     from . import plots
 
+    check_seed(seed)  # before the folder is made: a refused run leaves nothing behind
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     profile = PRESETS["paper"]
