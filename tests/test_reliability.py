@@ -136,6 +136,17 @@ def test_one_output_never_over_another(ws, case, args, kind):
     refused(ws, [alias if a == "@" else a for a in args], "same file")
 
 
+@pytest.mark.parametrize("args, words", [
+    (["--record", "r.csv", "--out", "r.csv"], "same file"),
+    (["--record", "r.csv", "--out", "r.csv.part"], "same file"),
+    (["--record", "prof.toml", "--profile", "prof.toml"], "would overwrite the profile"),
+    (["--record", "nodir/r.csv"], "does not exist"),
+    (["--out", "adir/"], "adir"),
+])
+def test_stream_recording_paths_are_checked_before_the_port_opens(ws, args, words):
+    refused(ws, ["stream", "--port", str(ws / "no-such-port"), "--no-view", "--no-readout", *args], words)
+
+
 def test_folder_outputs_never_over_an_input(ws):
     shutil.copy(ws / "robot.toml", ws / "adir" / "robot.toml")
     refused(ws, ["balance", "--robot", "adir/robot.toml", "--out", "adir", "--scenario", "stand"],

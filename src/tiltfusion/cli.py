@@ -29,12 +29,12 @@ def _echo_err(msg: str) -> None:
     click.echo(msg, err=True)
 
 
-def _check_paths(outputs: list, **inputs) -> None:
+def _check_paths(outputs: list, inputs: dict | None = None) -> None:
     """Refuse, before any work, outputs that would overwrite an input or each other or
-    cannot be written (tiltfusion.outputs); ``inputs``: label=path, ``_`` for spaces."""
+    cannot be written (tiltfusion.outputs); ``inputs``: {label: path}."""
     from .outputs import check_outputs
 
-    check_outputs(outputs, {k.replace("_", " "): v for k, v in inputs.items()})
+    check_outputs(outputs, inputs or {})
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -82,7 +82,7 @@ def simulate(scenario, out, seed, sensors, duration):
     from .outputs import Output
     from .scenarios import SCENARIOS
 
-    _check_paths([Output(out, "--out")], the_profile=sensors)
+    _check_paths([Output(out, "--out")], {"the profile": sensors})
     if scenario not in SCENARIOS and scenario != "imu":
         _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu)")
     if scenario == "imu":
@@ -184,10 +184,9 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
     from .imu import is_imu_header
     from .outputs import Output
-
-    _check_paths([Output(out, "--out"), Output(plot, "--plot")], the_input_log=log, the_profile=sensors)
     from .sensors import get_profile
 
+    _check_paths([Output(out, "--out"), Output(plot, "--plot")], {"the input log": log, "the profile": sensors})
     get_profile(sensors)  # a broken profile is refused on every path, the 6-axis one too
 
     if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
@@ -293,7 +292,7 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
 
     _check_paths([Output(record, "--record"), Output(record and f"{record}.part", "--record's .part file"),
                   Output(out, "--out"), Output(out and f"{out}.part", "--out's .part file")],
-                 the_replayed_log=replay, the_profile=sensors)
+                 {"the replayed log": replay, "the profile": sensors})
     profile = get_profile(sensors)
     kf = TiltKalman(_filter_params(sensors, options))
     untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
@@ -351,7 +350,7 @@ def export_c_cmd(out_dir, sensors, which, **options):
     from .sensors import get_profile
 
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
-    _check_paths([OutputFolder(out_dir, "--out", planned_files(filters))], the_profile=sensors)
+    _check_paths([OutputFolder(out_dir, "--out", planned_files(filters))], {"the profile": sensors})
     for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
         click.echo(f"wrote {f}")
 
@@ -457,7 +456,7 @@ def calibrate(log, out, sensors, plot):
     from .profile import Profile, calibration_table, read_profile, write_profile
 
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
-                 the_input_log=log, the_profile=sensors)
+                 {"the input log": log, "the profile": sensors})
     base = read_profile(sensors)
     data, report, _ = _read_window(log, base.sensors, None)
     cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
@@ -516,7 +515,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot):
     from .tuning import tune as run_tune
 
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
-                 the_input_log=log, the_profile=sensors)
+                 {"the input log": log, "the profile": sensors})
     base = read_profile(sensors)
     data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else ())
     inputs = tuning_inputs(base)
@@ -572,13 +571,13 @@ def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
     online filter and smoother and, where installed (pip install 'tiltfusion[peers]'),
     vqf, offlineVQF, imufusion and ahrs' Madgwick; with the batch cost beside vqf's."""
     from .broad import find_trials, format_table, plot_bars, run_benchmark, write_json
-    from .outputs import Output, check_outputs
+    from .outputs import Output
 
     try:
         trials = {f"the trial file {p}": p for p in find_trials(paths)}
     except TiltfusionError:
         trials = {}  # run_benchmark says what is wrong with the paths
-    check_outputs([Output(json_out, "--json"), Output(plot, "--plot")], trials)
+    _check_paths([Output(json_out, "--json"), Output(plot, "--plot")], trials)
     names = None if estimators is None else [e.strip() for e in estimators.split(",") if e.strip()]
     res = run_benchmark(paths, names, all_samples=all_samples, timing=not no_timing,
                         progress=lambda m: _echo_err(f"tiltfusion bench broad: {m}"))
@@ -605,7 +604,7 @@ def sensors(preset, out):
     from .outputs import Output
     from .sensors import get_profile, save_profile
 
-    _check_paths([Output(out, "--out")], the_profile=preset)
+    _check_paths([Output(out, "--out")], {"the profile": preset})
     profile = get_profile(preset)
     if out:
         save_profile(profile, out)
@@ -643,9 +642,9 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, an
     from .outputs import OutputFolder
     from .robot.report import planned_files, run_balance
 
-    _check_paths([OutputFolder(out_dir, "--out", planned_files(_names(scenarios), animate))],
-                 the_robot_file=robot, the_profile=sensors)
     anim = {"auto": True, "none": False}.get(animate, animate)
+    _check_paths([OutputFolder(out_dir, "--out", planned_files(_names(scenarios), anim))],
+                 {"the robot file": robot, "the profile": sensors})
     res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
                       controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
                       progress=_echo_err)
