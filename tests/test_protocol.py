@@ -2,14 +2,19 @@
 and a stream that cannot be decoded is diagnosed."""
 
 import math
+import shutil
 import struct
+import subprocess
+from importlib import resources
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st_
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.protocol import (FRAME_SIZE, KIND_VOLTS, US_WRAP_S, AutoParser, BinaryParser, CsvParser, crc16,
-                                 diagnose, encode_binary, encode_csv, make_parser)
+                                 csv_checksum, diagnose, encode_binary, encode_csv, make_parser)
 
 
 def frames(n, start=0):
@@ -110,6 +115,47 @@ def test_csv_encoder_round_trip():
     assert (f.t_s, f.gyro) == (0.1, -3.25) and math.isnan(f.incl)
 
 
+def test_csv_checksum_is_nmea_xor():
+    assert csv_checksum("GPGLL,5300.97914,N,00259.98174,E,125926,A") == 0x28  # an NMEA sentence's
+    line = encode_csv((0.04, 1.31, -0.29), checksum=True)
+    assert line == b"0.04,1.31,-0.29*%02X\n" % csv_checksum(b"0.04,1.31,-0.29")
+    (f,) = CsvParser().feed(line.replace(b"*", b"*").lower())  # hex digits in either case
+    assert (f.t_s, f.gyro, f.incl) == (0.04, 1.31, -0.29)
+
+
+def cut(line):
+    """A line that lost its last 4 characters and its newline (a UART overrun), then got a newline
+    from the next line; what is left still parses."""
+    return line[:-5] + b"\n"
+
+
+def test_csv_lines_cut_short_are_taken_without_a_checksum_and_caught_with_one():
+    lines = [encode_csv((0.01 * i, 1.25 + i, -0.3125 - i)) for i in range(4)]
+    plain = CsvParser().feed(lines[0] + cut(lines[1]) + lines[2])
+    assert [f.incl for f in plain] == [-0.3125, -1.0, -2.3125]  # the cut line reads a wrong value: undetectable
+    lines = [encode_csv((0.01 * i, 1.25 + i, -0.3125 - i), checksum=True) for i in range(5)]
+    flipped = lines[3].replace(b"3.3125", b"3.3135")  # one wrong digit, its checksum kept
+    p = CsvParser()
+    out = p.feed(b"t,gyro,incl\n" + lines[0] + cut(lines[1]) + lines[2] + flipped + lines[4] + b"#x\n")
+    assert [f.t_s for f in out] == [0.0, 0.02, 0.04]
+    assert p.stats.garbled == 2 and p.stats.comments == 2 and p.stats.frames == 3
+    # auto: the first checksum turns them on; before it, plain lines are taken
+    p = CsvParser()
+    assert len(p.feed(b"0.0,1,2\n" + lines[1] + b"0.03,1,2\n")) == 2 and p.stats.garbled == 1
+    assert "without its checksum" in p.stats.example
+    # required: from the first line
+    p = make_parser("csv", checksum="required")
+    assert p.feed(b"t,gyro,incl\n0.0,1,2\n" + lines[1]) == CsvParser().feed(lines[1])
+    assert p.stats.garbled == 1
+    p = make_parser("auto", checksum="required")
+    assert len(p.feed(b"0.0,1,2\n" + lines[1])) == 1
+    for bad in (b"0.0,1,2*\n", b"0.0,1,2*4\n", b"0.0,1,2*ZZ\n", b"0.0,1,2*123\n"):
+        p = CsvParser()
+        assert p.feed(bad) == [] and p.stats.garbled == 1, bad
+    with pytest.raises(ParameterError, match="checksum"):
+        CsvParser(checksum="sometimes")
+
+
 def test_auto_picks_the_encoding_that_decodes():
     a = AutoParser()
     assert len(a.feed(b"\x00\x01" + frames(3))) == 3 and a.chosen.name == "binary"
@@ -148,3 +194,72 @@ def test_diagnose_says_what_was_seen_and_what_to_try(protocol, data, words):
     msg = diagnose(p.stats, protocol)
     for w in words:
         assert w in msg, msg
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+def test_c_encoder_csv_checksum_is_read_by_the_parser(tmp_path):
+    """The exported firmware's tf_csv_finish (tf_frame.c) writes lines the host checks."""
+    src = resources.files("tiltfusion").joinpath("c_templates")
+    for name in ("tf_frame.h", "tf_frame.c"):
+        (tmp_path / name).write_bytes(src.joinpath(name).read_bytes())
+    (tmp_path / "main.c").write_text('''
+#include <stdio.h>
+#include "tf_frame.h"
+int main(void) {
+    char line[40];
+    int i;
+    for (i = 0; i < 50; i++) {
+        int n = snprintf(line, sizeof line, "%.3f,%.4f,%.4f", 0.005 * i, 1.5 - 0.1 * i, -0.25 * i);
+        if (tf_csv_finish(line, (unsigned)n, sizeof line) != (unsigned)n + 4) return 1;
+        fputs(line, stdout);
+    }
+    return tf_csv_finish(line, 36, sizeof line) != 0;  /* does not fit */
+}
+''')
+    exe = tmp_path / "enc"
+    subprocess.run(["cc", "-std=c99", "-Wall", "-Werror", "-o", str(exe), str(tmp_path / "main.c"),
+                    str(tmp_path / "tf_frame.c")], check=True)
+    data = subprocess.run([str(exe)], capture_output=True, check=True).stdout
+    p = make_parser("csv", checksum="required")
+    out = p.feed(data)
+    assert [f.gyro for f in out] == [round(1.5 - 0.1 * i, 4) for i in range(50)] and p.stats.garbled == 0
+    assert data.splitlines()[1] == b"0.005,1.4000,-0.2500*%02X" % csv_checksum(b"0.005,1.4000,-0.2500")
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(values=st_.lists(st_.tuples(st_.floats(-1e3, 1e3), st_.floats(-90, 90)), min_size=1, max_size=12),
+       damage=st_.lists(st_.tuples(st_.integers(0, 11), st_.integers(0, 40), st_.sampled_from(["drop", "swap", "cut"]),
+                                   st_.integers(32, 126)), max_size=12),
+       mode=st_.sampled_from(["required", "auto"]))
+def test_csv_checksums_let_no_damaged_line_through(values, damage, mode):
+    """Any lost or changed character, anywhere in a checksummed line (its newline included),
+    or a line cut short: no frame that was not sent comes out, and every line untouched by
+    damage does."""
+    lines = [bytearray(encode_csv((0.01 * k, g, i), checksum=True)) for k, (g, i) in enumerate(values)]
+    hit = set()
+    for k, pos, how, ch in damage:
+        if k >= len(lines) or k in hit:  # one change a line: an XOR lets two cancel
+            continue
+        line = lines[k]
+        pos %= len(line)
+        if how == "cut":  # the tail lost, the newline kept: cut short
+            if pos >= len(line) - 1:
+                continue
+            del line[pos:-1]
+        elif how == "drop":
+            del line[pos]
+        elif line[pos] != ch:
+            line[pos] = ch
+        else:
+            continue
+        hit.add(k)
+        if pos == len(line) - (0 if how == "drop" else 1):  # the newline went: this line ran into the next
+            hit.add(k + 1)
+    p = make_parser("csv", checksum=mode)
+    # "auto" needs one good line first to turn the checks on
+    head = encode_csv((-1.0, 0.0, 0.0), checksum=True) if mode == "auto" else b""
+    out = p.feed(head + b"".join(bytes(x) for x in lines) + b"\n")[1 if mode == "auto" else 0:]
+    sent = {(0.01 * k, g, i) for k, (g, i) in enumerate(values)}
+    got = [(f.t_s, f.gyro, f.incl) for f in out]
+    assert set(got) <= sent
+    assert {(0.01 * k, g, i) for k, (g, i) in enumerate(values) if k not in hit} <= set(got)
