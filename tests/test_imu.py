@@ -221,9 +221,9 @@ def _bad_cases(tmp_path):
         for mode in (["--tilt2d"], ["--axis", "y"]):
             cases[f"{name}{mode[0]}"] = (vals, mode, ["bad.csv:32", f"column '{col}'", *words])
     tl = t.copy()
-    tl[-1] = 1e308  # passes the reader's checks; the estimate cannot stay finite: refused, not written
-    cases["t_1e308"] = ((tl, g, a), ["--tilt2d"], ["bad.csv:401", "not finite", "time step"])
-    cases["t_1e308_axis"] = ((tl, g, a), ["--axis", "y"], ["bad.csv:401", "not finite"])
+    tl[-1] = 1e308  # the reader refuses a time stamp beyond +-1e10 s (the estimate could not stay finite)
+    cases["t_1e308"] = ((tl, g, a), ["--tilt2d"], ["bad.csv:401", "column 't'", "time stamp 1e+308 s"])
+    cases["t_1e308_axis"] = ((tl, g, a), ["--axis", "y"], ["bad.csv:401", "column 't'", "time stamp 1e+308 s"])
     return cases
 
 
