@@ -42,6 +42,9 @@ def seed_dir(tmp_path_factory):
     save_robot(get_robot("small"), d / "robot.toml")
     (d / "trial.hdf5").write_bytes(b"\x89HDF\r\n\x1a\n not really")
     (d / "adir").mkdir()
+    (d / "rlog.csv").write_text("t,gyro,ax,az,wheel\n" + "".join(f"{0.005 * k:.3f},0.1,0.0,9.81,0.0\n"
+                                                                   for k in range(50)))
+    (d / "ma.toml").write_text("# model-aided parameters\n")
     return d
 
 
@@ -94,6 +97,12 @@ OVERWRITES = [
     ("stream --out", ["stream", "--replay", "run.csv", *REPLAY, "--out", "@"], "run.csv", "replayed log"),
     ("stream --out profile", ["stream", "--replay", "run.csv", *REPLAY, "--profile", "prof.toml", "--out", "@"],
      "prof.toml", "the profile"),
+    ("filter robot log --out", ["filter", "rlog.csv", "--out", "@"], "rlog.csv", "input log"),
+    ("tune robot log --out", ["tune", "rlog.csv", "--out", "@"], "rlog.csv", "input log"),
+    ("filter robot log --model-aided", ["filter", "rlog.csv", "--model-aided", "ma.toml", "--out", "@"], "ma.toml",
+     "model-aided file"),
+    ("tune robot log --robot", ["tune", "rlog.csv", "--robot", "robot.toml", "--out", "@"], "robot.toml",
+     "robot file"),
     ("bench --json", ["bench", "broad", "trial.hdf5", "--json", "@"], "trial.hdf5", "trial file"),
     ("bench --plot", ["bench", "broad", "trial.hdf5", "--plot", "@"], "trial.hdf5", "trial file"),
 ]
