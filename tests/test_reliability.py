@@ -277,6 +277,9 @@ def test_robot_file_defects_are_one_line(ws, defect):
     (["simulate", "imu", "--out", "s.csv", "--duration", "inf"], ("duration",)),
     (["simulate", "walk", "--out", "s.csv"], ("unknown scenario",)),
     (["reproduce", "--out", "res", "--seed", "-2"], ("seed", "-2")),
+    (["simulate", "pendulum", "--out", "s.csv", "--seed", "-1"], ("seed", "-1")),
+    (["simulate", "drive", "--out", "s.csv", "--seed", "-1"], ("seed", "-1")),
+    (["simulate", "pendulum", "--out", "s.csv", "--duration", "1e7"], ("duration",)),
 ], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
 def test_seed_and_duration_are_checked(ws, args, words):
     refused(ws, args, *words)  # balance leaves no empty folder: the snapshot has no 'bal'

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ParameterError
+from .scenarios import check_seed
 
 __all__ = ["BodyLog", "MotionSensors", "simulate_pendulum", "simulate_drive", "BODY_SCENARIOS"]
 
@@ -134,7 +135,7 @@ def simulate_pendulum(duration_s: float = 60.0, seed: int = 0, lever_arm_m: floa
     _check(duration_s, lever_arm_m)
     if not (math.isfinite(length_m) and 0.05 <= length_m <= 10.0):
         raise ParameterError(f"length_m must be 0.05..10 m, got {length_m!r}")
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(check_seed(seed))
     t = np.arange(int(round(duration_s * _FINE_HZ))) / _FINE_HZ
     freq = math.sqrt(_G / length_m) / (2 * math.pi)  # the swing's frequency
     angle = _bursts(t, rng, duration_s, (15.0, 60.0), (0.8 * freq, 1.2 * freq), (4.0, 9.0), (2.0, 5.0))
@@ -152,7 +153,7 @@ def simulate_pendulum(duration_s: float = 60.0, seed: int = 0, lever_arm_m: floa
 def simulate_drive(duration_s: float = 60.0, seed: int = 0, sensors: MotionSensors = MotionSensors()) -> BodyLog:
     """The driving-robot scenario (module doc)."""
     _check(duration_s, 0.0)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(check_seed(seed))
     t = np.arange(int(round(duration_s * _FINE_HZ))) / _FINE_HZ
     # forward acceleration: bursts of speed-ups and brakings; the body pitches with them
     acc = _bursts(t, rng, duration_s, (0.8, 3.0), (0.1, 0.4), (3.0, 8.0), (1.0, 4.0))
