@@ -21,13 +21,12 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .errors import InputError
-from .sensors import PRESETS, SensorProfile, get_profile, save_profile
+from .sensors import PRESETS, SensorProfile, get_profile, read_toml, save_profile
 
 __all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "load_matched_section", "calibration_table",
            "tuning_table", "filter_table", "tuning_inputs"]
@@ -46,19 +45,26 @@ class Profile:
 
 def load_filter_section(path: str) -> dict:
     """The [filter] table of a profile: KalmanParams field names and values."""
+    section = _read_toml(path).get("filter", {})
+    check_filter_table(section, path)
+    return dict(section)
+
+
+def check_filter_table(section, path: str | None) -> None:
+    """Refuse a [filter] table that is no table, has unknown keys or values of the wrong type."""
     from .estimators import KalmanParams
 
-    data = _read_toml(path)
-    section = data.get("filter", {})
     if not isinstance(section, dict):
         raise InputError(path, "[filter] must be a table")
     known = {f.name for f in dataclasses.fields(KalmanParams)}
     for key, value in section.items():
         if key not in known:
             raise InputError(path, f"unknown key '{key}' in [filter] (known: {', '.join(sorted(known))})")
-        if key != "gyro_timing" and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        if key == "gyro_timing":
+            if not isinstance(value, str):
+                raise InputError(path, f"[filter] gyro_timing = {value!r} is not a string ('current' or 'previous')")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(path, f"[filter] {key} = {value!r} is not a number")
-    return dict(section)
 
 
 def load_matched_section(path: str) -> dict:
@@ -84,13 +90,7 @@ def matched_table(params) -> dict[str, Any]:
 
 
 def _read_toml(path: str | Path) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise InputError(str(path), "no such profile file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(str(path), f"not valid TOML: {e}") from None
+    return read_toml(path)
 
 
 def read_profile(name_or_path: str | Path) -> Profile:
@@ -216,7 +216,8 @@ def tuning_inputs(profile: Profile) -> dict[str, Any]:
     inc, g = s.inclinometer, s.gyro
     drift: Any = "auto"
     cal = profile.calibration
-    if cal and not cal.get("drift_fit", {}).get("constant", True) and math.isfinite(g.drift_T_s):
+    fit = cal.get("drift_fit", {}) if cal else {}
+    if isinstance(fit, dict) and not fit.get("constant", True) and math.isfinite(g.drift_T_s):
         drift = (g.drift_T_s, g.drift_c1_dps + g.drift_c2_dps)
     lsb_deg = s.adc.lsb_v / inc.sensitivity_v_per_deg
     # the generic profile names no sensitivity law: the log decides it by likelihood
