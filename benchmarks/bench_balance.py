@@ -16,7 +16,7 @@ import platform
 import sys
 import time
 
-from tiltfusion.robot import SCENARIOS, simulate_balance
+from tiltfusion.sim.robot import SCENARIOS, simulate_balance
 
 ESTIMATORS = ("kalman", "complementary", "inclinometer", "gyro")
 IMU_ESTIMATORS = ("kalman", "adaptive", "tilt3d", "model-aided", "perfect")

@@ -18,8 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltfusion.broad import (ATTRIBUTION, find_trials, format_table, inclination_error_deg, load_trial,
-                              plot_bars, run_benchmark, write_json)
+from tiltfusion.experiments.broad import ATTRIBUTION, find_trials, format_table, inclination_error_deg, load_trial, plot_bars, run_benchmark, write_json
 from tiltfusion.estimators.tilt3d import Tilt3D, Tilt3DParams
 
 DEFAULT_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "broad"

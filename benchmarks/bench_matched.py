@@ -6,13 +6,13 @@
 For each scenario, with no truth given (what `tiltfusion filter LOG` does: tune, then
 the 2-state or the model-matched filter by expected error):
 
-* t9a's held-out logs (tiltfusion.sim_logs): white, correlated, lag, irregular, 500hz,
+* t9a's held-out logs (tiltfusion.sim.heldout): white, correlated, lag, irregular, 500hz,
   thermal, clipping, case1. Ratio: auto-tuned angle RMSE / the exact-model filter's (the
   true sensor-error model run as the filter: the optimal causal estimator; with
   clipping it does not know the gyro clips; a second line gives the ratio to the exact
   model told the range), and the same for `--smooth` against the exact model's RTS
   smoother. Beside them the Arduino defaults / exact.
-* pendulum and drive (tiltfusion.sim_pendulum): an accelerometer's tilt on a moving
+* pendulum and drive (tiltfusion.sim.pendulum): an accelerometer's tilt on a moving
   body. Ratio: auto-tuned RMSE / the better of gyro integration (from the first reading)
   and a complementary filter (0.98 at 100 Hz: tau = 0.49 s).
 
@@ -31,10 +31,10 @@ import numpy as np
 
 from tiltfusion.estimators import Complementary, GyroIntegration, KalmanParams, TiltKalman
 from tiltfusion.estimators.matched import MatchedFilter, MatchedParams
-from tiltfusion.matched_fit import auto_filter
-from tiltfusion.sim_logs import SCENARIOS as LOGS, exact_model, simulate_log
-from tiltfusion.sim_pendulum import BODY_SCENARIOS
-from tiltfusion.tuning import SETTLE_S
+from tiltfusion.tuning.matched_fit import auto_filter
+from tiltfusion.sim.heldout import SCENARIOS as LOGS, exact_model, simulate_log
+from tiltfusion.sim.pendulum import BODY_SCENARIOS
+from tiltfusion.tuning.selftune import SETTLE_S
 
 
 def _rmse(a, truth, keep):

@@ -13,10 +13,10 @@ import time
 import numpy as np
 
 from tiltfusion.estimators.model_aided import identify_geometry
-from tiltfusion.robot import BalanceScenario, Push, simulate_balance
-from tiltfusion.robot.imu import get_imu
-from tiltfusion.robot.imu_loop import _ModelAided, model_aided_for
-from tiltfusion.robot.model import RobotParams
+from tiltfusion.sim.robot import BalanceScenario, Push, simulate_balance
+from tiltfusion.sim.robot.imu import get_imu
+from tiltfusion.sim.robot.imu_loop import _ModelAided, model_aided_for
+from tiltfusion.sim.robot.model import RobotParams
 
 IMU = get_imu("mpu6050", height_m=0.12)
 

@@ -1,6 +1,6 @@
 """Latency of the live path: from a frame's arrival on the serial port to its estimate.
 
-A simulated microcontroller (tiltfusion.fakedevice) writes one frame every 5 ms (200 Hz)
+A simulated microcontroller (tiltfusion.sim.fakedevice) writes one frame every 5 ms (200 Hz)
 into a pseudo-terminal; `tiltfusion stream`'s path reads it with pyserial, decodes,
 checks, stamps and filters it, and hands it to the recorder, the estimate writer and the
 live view. Measured per sample, with time.perf_counter:
@@ -29,9 +29,9 @@ import numpy as np
 import serial
 
 from tiltfusion import TiltKalman, get_profile, simulate
-from tiltfusion import stream as st
-from tiltfusion.fakedevice import FakeDevice, encode_sample, play
-from tiltfusion.liveview import LiveView
+from tiltfusion.io import stream as st
+from tiltfusion.sim.fakedevice import FakeDevice, encode_sample, play
+from tiltfusion.io.liveview import LiveView
 
 RATE_HZ = 200.0
 

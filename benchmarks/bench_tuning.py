@@ -4,7 +4,7 @@
     python benchmarks/bench_tuning.py --part heldout   # issue 9's targets on the held-out logs
     python benchmarks/bench_tuning.py --seeds 1        # one seed, quicker
 
-Held-out part (issue 9): the logs of ``tiltfusion.sim_logs`` (a simulator written apart
+Held-out part (issue 9): the logs of ``tiltfusion.sim.heldout`` (a simulator written apart
 from sensors.py: white and correlated noise, a 0.1-s lag, irregular steps with dropped
 rows, 500 Hz, a thermal bias ramp, a clipping gyro, the issue's case 1), self-tuned with
 no truth and no profile, against the exact-model filter (the simulation's true model run
@@ -31,10 +31,10 @@ import time
 import numpy as np
 
 from tiltfusion import PRESETS, KalmanParams, TiltKalman, simulate
-from tiltfusion.calibration import apply_calibration, calibrate
-from tiltfusion.profile import Profile, calibration_table, read_profile, tuning_inputs
-from tiltfusion.smoothing import smooth
-from tiltfusion.tuning import angle_rmse, naive_innovation_mle, true_noise_reference, tune
+from tiltfusion.tuning.calibrate import apply_calibration, calibrate
+from tiltfusion.io.profile import Profile, calibration_table, read_profile, tuning_inputs
+from tiltfusion.estimators.rts import smooth
+from tiltfusion.tuning.selftune import angle_rmse, naive_innovation_mle, true_noise_reference, tune
 
 PAPER = PRESETS["paper"]
 SCENARIOS = ("static", "dynamic", "balance")
@@ -42,10 +42,10 @@ SCENARIOS = ("static", "dynamic", "balance")
 
 def heldout(seeds) -> None:
     """Issue 9's targets table on the held-out logs."""
-    from tiltfusion.sim_logs import SCENARIOS as HELD_OUT, score, simulate_log
+    from tiltfusion.sim.heldout import SCENARIOS as HELD_OUT, score, simulate_log
 
     med = lambda xs: float(np.median(xs))  # noqa: E731
-    print(f"## Self-tuning on held-out logs (tiltfusion.sim_logs), median of seeds 0-{len(seeds) - 1}\n")
+    print(f"## Self-tuning on held-out logs (tiltfusion.sim.heldout), median of seeds 0-{len(seeds) - 1}\n")
     print("| log | exact 2-state | auto / exact-model | Arduino / exact-model | NEES | NIS | q_angle err | "
           "incl_var err | lag err | 2-state cost | choice |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")

@@ -20,7 +20,7 @@ import random
 
 import sympy as sp
 
-from tiltfusion.robot import RobotModel, RobotParams
+from tiltfusion.sim.robot import RobotModel, RobotParams
 
 t = sp.symbols("t")
 m_b, m_w, l, r, W, I_xx, I_yy, I_zz, I_wa, I_wd, n, J_m, g = sp.symbols(

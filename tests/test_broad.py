@@ -1,4 +1,4 @@
-"""The BROAD loader and benchmark (tiltfusion.broad): always on synthetic trials written in
+"""The BROAD loader and benchmark (tiltfusion.experiments.broad): always on synthetic trials written in
 BROAD's layout, and on the real sample trials in ../shared/data/broad when they are there
 (or where $TILTFUSION_BROAD_DIR points). BROAD: Laidig et al., Data 6(7):72, 2021, CC BY 4.0."""
 
@@ -13,10 +13,9 @@ import pytest
 h5py = pytest.importorskip("h5py")
 
 from test_cli import run  # noqa: E402
-from tiltfusion.broad import (ATTRIBUTION, find_trials, format_table, inclination_error_deg,  # noqa: E402
-                              load_trial, run_benchmark)
+from tiltfusion.experiments.broad import ATTRIBUTION, find_trials, format_table, inclination_error_deg, load_trial, run_benchmark
 from tiltfusion.errors import InputError  # noqa: E402
-from tiltfusion.imu_sim import ImuMotion, quat_exp, quat_mul, simulate_imu  # noqa: E402
+from tiltfusion.sim.imu import ImuMotion, quat_exp, quat_mul, simulate_imu  # noqa: E402
 
 BROAD_DIR = Path(os.environ.get("TILTFUSION_BROAD_DIR", Path(__file__).resolve().parents[2] / "shared/data/broad"))
 REAL = sorted(BROAD_DIR.glob("*.hdf5")) if BROAD_DIR.is_dir() else []

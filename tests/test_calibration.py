@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tiltfusion import PRESETS, GyroModel, SensorProfile, simulate
-from tiltfusion.calibration import CalibrationError, apply_calibration, calibrate
+from tiltfusion.tuning.calibrate import CalibrationError, apply_calibration, calibrate
 
 PAPER = PRESETS["paper"]
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tiltfusion import TiltKalman, simulate
-from tiltfusion.logio import write_csv
+from tiltfusion.io.logs import write_csv
 
 
 def run(*args, cwd=None):

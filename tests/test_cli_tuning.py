@@ -7,7 +7,7 @@ import pytest
 
 from test_cli import one_error_line, read_csv, run
 from tiltfusion import KalmanParams, simulate
-from tiltfusion.smoothing import smooth
+from tiltfusion.estimators.rts import smooth
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +104,7 @@ def test_bad_input_one_line_no_output(logs, tmp_path, case):
         args, words = ["tune", logs / "run.csv", "--drift", "profile"], ["no calibrated drift model", "calibrate"]
     else:
         header, data = read_csv(logs / "run.csv")
-        from tiltfusion.logio import write_csv
+        from tiltfusion.io.logs import write_csv
 
         write_csv(tmp_path / "flat.csv", {"t": data[:, 0], "gyro": data[:, 1], "incl": 0 * data[:, 2]})
         args, words = ["tune", tmp_path / "flat.csv"], ["did not converge", "inclinometer"]
@@ -116,8 +116,8 @@ def test_user_log_generic_profile_honest_sigma(tmp_path):
     """Issue 9: a user's log (not a CRS03/WQ90: gyro beyond the paper's +-100 deg/s) with no
     --sensors is read with the generic profile, the ranges seen are reported, the self-tuned
     filter's angle_std is honest (NEES near 1) and `tune` records the expected-error choice."""
-    from tiltfusion.logio import write_csv
-    from tiltfusion.sim_logs import LogSpec, simulate_log
+    from tiltfusion.io.logs import write_csv
+    from tiltfusion.sim.heldout import LogSpec, simulate_log
 
     log = simulate_log(LogSpec(duration_s=60.0, motion=((30.0, 0.2), (6.0, 2.0))), seed=2)
     assert np.max(np.abs(log.gyro)) > 100

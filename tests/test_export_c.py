@@ -12,9 +12,9 @@ import pytest
 
 from tiltfusion import KalmanParams, TiltKalman, get_profile, simulate
 from tiltfusion.cli import main
-from tiltfusion.export_c import c_float, export_c
-from tiltfusion.logio import read_log, write_csv
-from tiltfusion.protocol import BinaryParser, CsvParser
+from tiltfusion.export.c import c_float, export_c
+from tiltfusion.io.logs import read_log, write_csv
+from tiltfusion.io.protocol import BinaryParser, CsvParser
 
 GCC = shutil.which("gcc")
 GXX = shutil.which("g++")

@@ -13,12 +13,12 @@ import pytest
 from test_export_c import ARDUINO_STUB, FLOAT32_ONLY, GCC, GXX, STRICT
 
 from tiltfusion import KalmanParams, Tilt3D, Tilt3DParams, get_profile
-from tiltfusion.c_codegen import to_c
+from tiltfusion.export.codegen import to_c
 from tiltfusion.cli import main
 from tiltfusion.errors import ParameterError
-from tiltfusion.export_c import export_c
-from tiltfusion.imu_sim import quat_exp, quat_up, tilt_error_deg
-from tiltfusion.logio import write_csv
+from tiltfusion.export.c import export_c
+from tiltfusion.sim.imu import quat_exp, quat_up, tilt_error_deg
+from tiltfusion.io.logs import write_csv
 
 pytestmark = pytest.mark.skipif(GCC is None, reason="needs gcc")
 PAPER = get_profile("paper")

@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 
 from inproc import assert_clean_exit, cli, snapshot
 from tiltfusion.errors import TiltfusionError
-from tiltfusion.profile import read_profile
-from tiltfusion.sensors import PRESETS, save_profile
+from tiltfusion.io.profile import read_profile
+from tiltfusion.sensors.models import PRESETS, save_profile
 
 EARLIER = b"an earlier output\n"
 
@@ -173,7 +173,7 @@ def _log_bytes() -> bytes:
     global _LOG
     if _LOG is None:
         from tiltfusion import simulate
-        from tiltfusion.logio import write_csv
+        from tiltfusion.io.logs import write_csv
 
         with tempfile.TemporaryDirectory() as d:
             write_csv(Path(d) / "run.csv", simulate("balance", seed=1, duration_s=2.0).as_columns())

@@ -1,4 +1,4 @@
-"""Fuzzing the wire protocol's decoders (tiltfusion.protocol): any bytes, in any chunks.
+"""Fuzzing the wire protocol's decoders (tiltfusion.io.protocol): any bytes, in any chunks.
 
 Properties: feeding never raises; every frame decoded is usable (finite gyro and time
 stamp, incl finite or nan); valid frames come back as they were sent, however the bytes
@@ -12,8 +12,7 @@ import struct
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tiltfusion.protocol import (AutoParser, BinaryParser, CsvParser, FRAME_SIZE, encode_binary, encode_csv,
-                                 make_parser)
+from tiltfusion.io.protocol import AutoParser, BinaryParser, CsvParser, FRAME_SIZE, encode_binary, encode_csv, make_parser
 
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 any_f32 = st.floats(width=32)

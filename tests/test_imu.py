@@ -1,4 +1,4 @@
-"""6-axis logs (tiltfusion.imu), the adaptive single-axis filter, and `tiltfusion filter`
+"""6-axis logs (tiltfusion.io.imu_logs), the adaptive single-axis filter, and `tiltfusion filter`
 on 6-axis logs end to end, bad input included."""
 
 import csv
@@ -12,9 +12,9 @@ from tiltfusion import KalmanParams, TiltKalman
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators.adaptive import AdaptiveTiltKalman
 from tiltfusion.estimators.tilt3d import Tilt3D
-from tiltfusion.imu import TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks
-from tiltfusion.imu_sim import ImuMotion, quat_exp, quat_up, simulate_imu
-from tiltfusion.logio import write_csv
+from tiltfusion.io.imu_logs import TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks
+from tiltfusion.sim.imu import ImuMotion, quat_exp, quat_up, simulate_imu
+from tiltfusion.io.logs import write_csv
 
 AXES = "xyz"
 
@@ -44,7 +44,7 @@ def turned_about(axis, up, angle_deg):
     q0 = quat_exp(r0 / np.linalg.norm(r0) * th0) if np.linalg.norm(r0) > 0 else np.array([1.0, 0, 0, 0])
     if e_up[2] < -0.5:
         q0 = np.array([0.0, 1.0, 0, 0])
-    from tiltfusion.imu_sim import quat_mul
+    from tiltfusion.sim.imu import quat_mul
 
     q = quat_mul(np.broadcast_to(q0, (len(angle_deg), 4)), quat_exp(np.radians(angle_deg)[:, None] * e_ax))
     return 9.81 * quat_up(q)
@@ -270,7 +270,7 @@ def test_cli_repairs_wild_values_predicting_through_them(imu_logs, tmp_path, mod
 
 
 def test_reader_limits_are_parameters(tmp_path):
-    from tiltfusion.imu import ImuLimits, ImuReport
+    from tiltfusion.io.imu_logs import ImuLimits, ImuReport
 
     t, g, a = _rows(50)
     g[10, 2] = 2500.0  # a +-2000 deg/s part cannot read this

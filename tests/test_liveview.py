@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from tiltfusion import TiltKalman, get_profile, simulate
-from tiltfusion import stream as st
+from tiltfusion.io import stream as st
 from tiltfusion.errors import TiltfusionError
-from tiltfusion.liveview import ROW_FIELDS, LiveView
+from tiltfusion.io.liveview import ROW_FIELDS, LiveView
 
 CHROMIUM = next((shutil.which(n) for n in ("chromium", "chromium-browser") if shutil.which(n)), None)
 
@@ -163,7 +163,7 @@ def test_page_in_chromium_plots_a_live_stream(tmp_path):
     against the served rows and the filter's own estimates, and that the canvas really has
     the line's colour where it says it drew it."""
     need_chromium()
-    from tiltfusion.fakedevice import FakeDevice, play
+    from tiltfusion.sim.fakedevice import FakeDevice, play
 
     log = simulate("dynamic", seed=1, duration_s=60)
     dev = FakeDevice(tmp_path / "tty")

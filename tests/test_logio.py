@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tiltfusion import InputError, TiltKalman, get_profile, simulate
-from tiltfusion.logio import LogReport, atomic_write, read_log, read_log_chunks, write_csv
+from tiltfusion.io.logs import LogReport, atomic_write, read_log, read_log_chunks, write_csv
 
 PAPER = get_profile("paper")
 

@@ -11,17 +11,17 @@ import sys
 import numpy as np
 import pytest
 
-from tiltfusion import tuning
+from tiltfusion.tuning import selftune as tuning
 from tiltfusion.cli import main
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators.matched import MatchedFilter, MatchedParams, looks_held
-from tiltfusion.export_c import export_c
-from tiltfusion.logio import write_csv
-from tiltfusion.matched_fit import auto_filter
-from tiltfusion.sensors import get_profile
-from tiltfusion.sim_logs import exact_model, simulate_log
-from tiltfusion.sim_pendulum import simulate_pendulum
-from tiltfusion.tuning import SETTLE_S
+from tiltfusion.export.c import export_c
+from tiltfusion.io.logs import write_csv
+from tiltfusion.tuning.matched_fit import auto_filter
+from tiltfusion.sensors.models import get_profile
+from tiltfusion.sim.heldout import exact_model, simulate_log
+from tiltfusion.sim.pendulum import simulate_pendulum
+from tiltfusion.tuning.selftune import SETTLE_S
 
 EVERYTHING = MatchedParams(q_angle=0.01, q_drift=4e-4, incl_var=0.5, incl_corr_s=0.05, incl_lag_s=0.03, sine_law=True,
                            quant_var=0.005, gyro_range_dps=150.0, clip_rate_std_dps=30.0, lever_arm_m=0.3,
@@ -124,7 +124,7 @@ def lag_profile(tmp_path_factory):
     d = tmp_path_factory.mktemp("matched")
     log = simulate_log("lag", seed=31, duration_s=60)
     write_csv(d / "lag.csv", {"t": log.t, "gyro": log.gyro, "incl": log.incl, "true_angle": log.true_angle})
-    from tiltfusion.sensors import GyroModel, InclinometerModel, SensorProfile, save_profile
+    from tiltfusion.sensors.models import GyroModel, InclinometerModel, SensorProfile, save_profile
 
     save_profile(SensorProfile(name="generic", gyro=GyroModel(range_dps=500.0),
                                inclinometer=InclinometerModel(range_deg=90.0, sensitivity_law="linear")),

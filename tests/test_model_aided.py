@@ -8,10 +8,10 @@ import pytest
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry
-from tiltfusion.robot import simulate_balance
-from tiltfusion.robot.imu import get_imu
-from tiltfusion.robot.imu_loop import model_aided_for
-from tiltfusion.robot.model import RobotParams
+from tiltfusion.sim.robot import simulate_balance
+from tiltfusion.sim.robot.imu import get_imu
+from tiltfusion.sim.robot.imu_loop import model_aided_for
+from tiltfusion.sim.robot.model import RobotParams
 
 
 class _Recorder:

@@ -13,8 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st_
 
 from tiltfusion.errors import ParameterError
-from tiltfusion.protocol import (FRAME_SIZE, KIND_VOLTS, US_WRAP_S, AutoParser, BinaryParser, CsvParser, crc16,
-                                 csv_checksum, diagnose, encode_binary, encode_csv, make_parser)
+from tiltfusion.io.protocol import FRAME_SIZE, KIND_VOLTS, US_WRAP_S, AutoParser, BinaryParser, CsvParser, crc16, csv_checksum, diagnose, encode_binary, encode_csv, make_parser
 
 
 def frames(n, start=0):
@@ -199,7 +198,7 @@ def test_diagnose_says_what_was_seen_and_what_to_try(protocol, data, words):
 @pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
 def test_c_encoder_csv_checksum_is_read_by_the_parser(tmp_path):
     """The exported firmware's tf_csv_finish (tf_frame.c) writes lines the host checks."""
-    src = resources.files("tiltfusion").joinpath("c_templates")
+    src = resources.files("tiltfusion.export").joinpath("templates")
     for name in ("tf_frame.h", "tf_frame.c"):
         (tmp_path / name).write_bytes(src.joinpath(name).read_bytes())
     (tmp_path / "main.c").write_text('''

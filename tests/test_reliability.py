@@ -23,10 +23,10 @@ from inproc import assert_clean_exit, assert_refused, cli, snapshot
 from tiltfusion import simulate
 from tiltfusion.errors import ParameterError, TiltfusionWarning
 from tiltfusion.estimators import AdaptiveTiltKalman, KalmanParams, TiltKalman
-from tiltfusion.imu_sim import simulate_imu
-from tiltfusion.logio import write_csv
-from tiltfusion.robot.model import get_robot, save_robot
-from tiltfusion.sensors import PRESETS, save_profile
+from tiltfusion.sim.imu import simulate_imu
+from tiltfusion.io.logs import write_csv
+from tiltfusion.sim.robot.model import get_robot, save_robot
+from tiltfusion.sensors.models import PRESETS, save_profile
 
 REPLAY = ("--speed", "0", "--no-view", "--no-readout")
 
@@ -383,7 +383,7 @@ def test_export_c_takes_the_largest_float32(ws):
 def test_a_full_disk_names_the_file_and_keeps_the_old_output(ws, monkeypatch):
     import errno
 
-    from tiltfusion import logio
+    from tiltfusion.io import logs as logio
 
     (ws / "e.csv").write_text("an earlier output\n")
 

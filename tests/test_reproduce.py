@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tiltfusion.reproduce import FIGURES, run_reproduce
+from tiltfusion.experiments.reproduce import FIGURES, run_reproduce
 
 ROW_KEYS = ("incl_angle_err", "gyro_57_3_time", "kalman_angle_err", "gyro_zero_drift", "incl_rate_noise",
             "kalman_rate_err", "lock_on_time")

@@ -7,10 +7,9 @@ import pytest
 
 from tiltfusion import Complementary, TiltKalman
 from tiltfusion.errors import ParameterError
-from tiltfusion.robot import (SCENARIOS, BalanceScenario, Push, RobotParams, SimConfig, kalman_for_balance,
-                              simulate_balance)
-from tiltfusion.robot.closedloop import DEFAULT_SCENARIOS, DRIFT_LIMIT_M
-from tiltfusion.sensors import PRESETS
+from tiltfusion.sim.robot import SCENARIOS, BalanceScenario, Push, RobotParams, SimConfig, kalman_for_balance, simulate_balance
+from tiltfusion.sim.robot.closedloop import DEFAULT_SCENARIOS, DRIFT_LIMIT_M
+from tiltfusion.sensors.models import PRESETS
 
 ESTIMATORS = ("kalman", "complementary", "inclinometer", "gyro")
 
@@ -143,7 +142,7 @@ def test_bad_inputs_are_refused_with_a_message():
 def test_a_push_of_the_documented_size_tips_the_robot_as_physics_says():
     """A short sharp push J at the centre of mass, wheels free: the rates right after follow
     from the impulse and the mass matrix (a check of the push's lever arms)."""
-    from tiltfusion.robot import RobotModel
+    from tiltfusion.sim.robot import RobotModel
 
     m = RobotModel(motors=False, friction=False)
     J, dur = 0.5, 0.002
@@ -168,8 +167,8 @@ def test_pushes_survived_counts_the_pushes_before_a_fall():
 
 
 def test_run_balance_takes_the_profiles_filter_table(tmp_path):
-    from tiltfusion.robot import run_balance
-    from tiltfusion.sensors import save_profile
+    from tiltfusion.sim.robot import run_balance
+    from tiltfusion.sensors.models import save_profile
 
     prof = tmp_path / "mine.toml"
     save_profile(PRESETS["paper"], prof, extra={"filter": {"r": 0.05}})

@@ -7,8 +7,7 @@ import pytest
 from scipy.linalg import solve_discrete_are
 
 from tiltfusion.errors import ParameterError
-from tiltfusion.robot import (LQR, CascadedPID, LQRWeights, Observation, PIDGains, Reference, RobotModel, RobotParams,
-                              make_controller, wheel_feedback)
+from tiltfusion.sim.robot import LQR, CascadedPID, LQRWeights, Observation, PIDGains, Reference, RobotModel, RobotParams, make_controller, wheel_feedback
 
 
 def test_lqr_closed_loop_is_stable_and_optimal():

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from tiltfusion.errors import ParameterError
-from tiltfusion.robot import simulate_balance
-from tiltfusion.robot.imu import MemsImuParams, body_rates, get_imu, specific_force
+from tiltfusion.sim.robot import simulate_balance
+from tiltfusion.sim.robot.imu import MemsImuParams, body_rates, get_imu, specific_force
 
 sympy = pytest.importorskip("sympy")
 
@@ -99,7 +99,7 @@ def test_imu_loop_refuses_unknown_estimators():
 
 
 def test_slope_model_conserves_energy_and_the_imu_feels_the_slope():
-    from tiltfusion.robot.model import RobotModel, RobotParams
+    from tiltfusion.sim.robot.model import RobotModel, RobotParams
 
     m = RobotModel(RobotParams(), motors=False, friction=False, slope_deg=10.0)
     s = (0.0, 0.2, 0.0, 3.0, -1.0, 0.0, 0.0, 0.0)
@@ -114,6 +114,6 @@ def test_slope_model_conserves_energy_and_the_imu_feels_the_slope():
     fx, _, fz = specific_force(0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.12, slope_rad=b)
     assert fx == pytest.approx(math.cos(b)) and fz == pytest.approx(9.81 + math.sin(b))
     with pytest.raises(ParameterError, match="cannot turn"):
-        from tiltfusion.robot import BalanceScenario, Turn
+        from tiltfusion.sim.robot import BalanceScenario, Turn
 
         BalanceScenario("x", "x", 5.0, turns=(Turn(1.0, 1.0, 90.0),), slope_deg=5.0)

@@ -9,11 +9,11 @@ from test_cli import one_error_line, run
 from test_export_c import FLOAT32_ONLY, GCC, STRICT
 
 from tiltfusion.estimators.model_aided import ModelAidedTilt
-from tiltfusion.robot import simulate_balance
-from tiltfusion.robot.imu import get_imu
-from tiltfusion.robot.imu_loop import model_aided_for
-from tiltfusion.robot.model import RobotParams
-from tiltfusion.robot.robot_log import load_model_aided, read_robot_log
+from tiltfusion.sim.robot import simulate_balance
+from tiltfusion.sim.robot.imu import get_imu
+from tiltfusion.sim.robot.imu_loop import model_aided_for
+from tiltfusion.sim.robot.model import RobotParams
+from tiltfusion.sim.robot.robot_log import load_model_aided, read_robot_log
 
 
 class _Recorder:
@@ -80,7 +80,7 @@ def test_tune_then_filter_then_export(robot_log, tmp_path):
 @pytest.mark.skipif(GCC is None, reason="needs gcc")
 def test_exported_c_matches_python(robot_log, tmp_path):
     from tiltfusion import KalmanParams, get_profile
-    from tiltfusion.export_c import export_c
+    from tiltfusion.export.c import export_c
 
     path, t, d = robot_log
     p = model_aided_for(get_imu("mpu6050"), RobotParams())

@@ -8,9 +8,9 @@ import pytest
 from scipy.linalg import expm
 
 from tiltfusion.errors import InputError, ParameterError
-from tiltfusion.robot import RobotModel, RobotParams, get_robot, load_robot, save_robot
-from tiltfusion.robot.control import LQRWeights, PIDGains, tunings_from_dict
-from tiltfusion.robot.model import read_robot_file
+from tiltfusion.sim.robot import RobotModel, RobotParams, get_robot, load_robot, save_robot
+from tiltfusion.sim.robot.control import LQRWeights, PIDGains, tunings_from_dict
+from tiltfusion.sim.robot.model import read_robot_file
 
 
 def integrate(model, s, h, n, vl=0.0, vr=0.0, push=0.0):

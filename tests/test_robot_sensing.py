@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from tiltfusion.robot import SensorStepper
-from tiltfusion.scenarios import SCENARIOS
-from tiltfusion.sensors import PRESETS, measure
+from tiltfusion.sim.robot import SensorStepper
+from tiltfusion.sim.scenarios import SCENARIOS
+from tiltfusion.sensors.models import PRESETS, measure
 
 
 def quiet(profile, **gyro):

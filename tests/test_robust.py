@@ -13,10 +13,10 @@ import pytest
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators import Complementary, GyroIntegration
 from tiltfusion.estimators.matched import MatchedFilter, MatchedParams
-from tiltfusion.matched_fit import auto_filter, clip_range
-from tiltfusion.sim_logs import exact_model, simulate_log
-from tiltfusion.sim_pendulum import simulate_drive, simulate_pendulum
-from tiltfusion.tuning import SETTLE_S
+from tiltfusion.tuning.matched_fit import auto_filter, clip_range
+from tiltfusion.sim.heldout import exact_model, simulate_log
+from tiltfusion.sim.pendulum import simulate_drive, simulate_pendulum
+from tiltfusion.tuning.selftune import SETTLE_S
 
 
 def _rmse(a, truth, keep):

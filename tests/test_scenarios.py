@@ -9,7 +9,7 @@ import pytest
 
 import tiltfusion as tf
 from tiltfusion import SCENARIOS, GyroIntegration, ParameterError, Scenario, simulate
-from tiltfusion.scenarios import get_scenario
+from tiltfusion.sim.scenarios import get_scenario
 
 
 @pytest.mark.parametrize("name", list(SCENARIOS))

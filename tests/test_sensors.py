@@ -12,7 +12,7 @@ import pytest
 import tiltfusion as tf
 from tiltfusion import (ADC, PRESETS, GyroModel, InclinometerModel, InputError, ParameterError, SensorProfile,
                         get_profile, load_profile, save_profile)
-from tiltfusion.sensors import first_order_lowpass, measure
+from tiltfusion.sensors.models import first_order_lowpass, measure
 
 # --------------------------------------------------------------------------- scales
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tiltfusion import KalmanParams, TiltKalman, simulate
-from tiltfusion.smoothing import smooth
+from tiltfusion.estimators.rts import smooth
 
 
 @pytest.fixture(scope="module")

@@ -17,11 +17,11 @@ import pytest
 import serial
 
 from tiltfusion import KalmanParams, TiltKalman, get_profile, simulate
-from tiltfusion import stream as st
+from tiltfusion.io import stream as st
 from tiltfusion.cli import main
-from tiltfusion.fakedevice import FakeDevice, play
-from tiltfusion.logio import read_log, write_csv
-from tiltfusion.protocol import KIND_VOLTS, Frame, encode_binary
+from tiltfusion.sim.fakedevice import FakeDevice, play
+from tiltfusion.io.logs import read_log, write_csv
+from tiltfusion.io.protocol import KIND_VOLTS, Frame, encode_binary
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs POSIX pseudo-terminals")
 

@@ -7,7 +7,7 @@ import pytest
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators.tilt3d import Tilt3D, Tilt3DParams, pitch_roll_deg
-from tiltfusion.imu_sim import ImuMotion, quat_mul, quat_up, simulate_imu, tilt_error_deg
+from tiltfusion.sim.imu import ImuMotion, quat_mul, quat_up, simulate_imu, tilt_error_deg
 
 NOISY = ImuMotion(rate_dps=60, gyro_bias_dps=(0.5, -0.3, 0.2), gyro_noise_dps_per_sqrt_hz=0.01,
                   acc_noise_mps2_per_sqrt_hz=0.002, gyro_bias_rw_dps_per_sqrt_s=0.001)

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from tiltfusion import PRESETS, KalmanParams, simulate
-from tiltfusion.tuning import (TuningError, angle_rmse, identify, naive_innovation_mle, true_noise_reference,
-                               tune)
+from tiltfusion.tuning.selftune import TuningError, angle_rmse, identify, naive_innovation_mle, true_noise_reference, tune
 
 PAPER = PRESETS["paper"]
 INPUTS = dict(sine_law=True, quant_var=(0.01 ** 2 + (5 / 4095 / (5 / 90)) ** 2) / 12)
@@ -95,7 +94,7 @@ def test_tuned_filter_still_corrects_a_drift_the_model_did_not_see():
     listening to the inclinometer (MAX_CORRECTION_S): a bias step after the tuning window is
     corrected instead of integrated for ever."""
     from tiltfusion import TiltKalman
-    from tiltfusion.tuning import MAX_CORRECTION_S
+    from tiltfusion.tuning.selftune import MAX_CORRECTION_S
 
     log = simulate("balance", PAPER, seed=5, duration_s=60)
     tuning_window = log.t < 30
@@ -118,8 +117,8 @@ def test_tuned_filter_still_corrects_a_drift_the_model_did_not_see():
 from dataclasses import replace as _replace  # noqa: E402
 
 from tiltfusion import TiltKalman  # noqa: E402
-from tiltfusion.expected_error import expected_error, model_inputs, steady_state_mse  # noqa: E402
-from tiltfusion.sim_logs import SCENARIOS, exact_model, score, simulate_log  # noqa: E402
+from tiltfusion.tuning.expected_error import expected_error, model_inputs, steady_state_mse  # noqa: E402
+from tiltfusion.sim.heldout import SCENARIOS, exact_model, score, simulate_log  # noqa: E402
 
 
 @pytest.mark.parametrize("name", ["white", "correlated", "lag"])
@@ -204,7 +203,7 @@ def test_sine_law_decided_by_the_log():
 def test_degenerate_choice_falls_back_with_a_warning():
     """A filter optimum at a search bound is not returned: the best honest candidate is,
     with a warning saying what data would pin it down."""
-    from tiltfusion.tuning import _FILTER_BOUNDS, NoiseModel, choose_filter
+    from tiltfusion.tuning.selftune import _FILTER_BOUNDS, NoiseModel, choose_filter
 
     log = simulate_log("white", seed=5, duration_s=20)
     # a model whose gyro is perfect and whose drift never moves: the best filter ignores the

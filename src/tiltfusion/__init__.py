@@ -5,8 +5,8 @@ from .errors import InputError, ParameterError, TiltfusionError
 from .estimators import (ESTIMATORS, Complementary, Estimate, Estimates, Estimator, GyroIntegration,
                          InclinometerOnly, KalmanParams, TiltKalman, make_estimator)
 from .estimators import AdaptiveTiltKalman, Tilt3D, Tilt3DParams
-from .scenarios import SCENARIOS, Scenario, SimLog, simulate
-from .sensors import ADC, PRESETS, GyroModel, InclinometerModel, SensorProfile, get_profile, load_profile, save_profile
+from .sim.scenarios import SCENARIOS, Scenario, SimLog, simulate
+from .sensors.models import ADC, PRESETS, GyroModel, InclinometerModel, SensorProfile, get_profile, load_profile, save_profile
 
 __version__ = "0.1.0"
 

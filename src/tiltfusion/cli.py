@@ -16,7 +16,7 @@ import click
 
 from . import __version__
 from .errors import ParameterError, TiltfusionError
-from .profile import load_filter_section
+from .io.profile import load_filter_section
 
 EXIT_USAGE = 2
 
@@ -31,8 +31,8 @@ def _echo_err(msg: str) -> None:
 
 def _check_paths(outputs: list, inputs: dict | None = None) -> None:
     """Refuse, before any work, outputs that would overwrite an input or each other or
-    cannot be written (tiltfusion.outputs); ``inputs``: {label: path}."""
-    from .outputs import check_outputs
+    cannot be written (tiltfusion.io.outputs); ``inputs``: {label: path}."""
+    from .io.outputs import check_outputs
 
     check_outputs(outputs, inputs or {})
 
@@ -65,8 +65,8 @@ def cli():
 def reproduce(out_dir, seed):
     """Reproduce the paper's static and dynamic experiments (Figs. 6-8) on simulated
     WQ90 + CRS03 sensors and compare every estimator with the paper's figures."""
-    from .outputs import OutputFolder
-    from .reproduce import FIGURES, run_reproduce
+    from .io.outputs import OutputFolder
+    from .experiments.reproduce import FIGURES, run_reproduce
 
     _check_paths([OutputFolder(out_dir, "--out", tuple(FIGURES) + ("results.md", "results.json"))])
     res = run_reproduce(out_dir, seed=seed, progress=_echo_err)
@@ -89,14 +89,14 @@ def simulate(scenario, out, seed, sensors, duration):
     true_up_*, true_bias_*), for `filter --tilt2d` and `--axis`; or `pendulum` / `drive`:
     an accelerometer's tilt on a swinging body / a driving robot (t, gyro, incl and the
     truth; docs/tuning.md)."""
-    from .logio import write_csv
-    from .scenarios import simulate as sim
-    from .sensors import get_profile
+    from .io.logs import write_csv
+    from .sim.scenarios import simulate as sim
+    from .sensors.models import get_profile
 
-    from .outputs import Output
-    from .scenarios import SCENARIOS
+    from .io.outputs import Output
+    from .sim.scenarios import SCENARIOS
 
-    from .sim_pendulum import BODY_SCENARIOS
+    from .sim.pendulum import BODY_SCENARIOS
 
     _check_paths([Output(out, "--out")], {"the profile": sensors})
     if scenario not in SCENARIOS and scenario != "imu" and scenario not in BODY_SCENARIOS:
@@ -112,7 +112,7 @@ def simulate(scenario, out, seed, sensors, duration):
         click.echo(f"wrote {out}")
         return
     if scenario == "imu":
-        from .imu_sim import simulate_imu
+        from .sim.imu import simulate_imu
 
         imu = simulate_imu(20.0 if duration is None else duration, 100.0, seed=seed)
         write_csv(out, imu.as_columns())
@@ -149,7 +149,7 @@ def _positive(ctx, param, value):
 
 
 def _imu_options(f):
-    """`filter`'s options for 6-axis logs (t, gx, gy, gz, ax, ay, az): see tiltfusion.imu_filter."""
+    """`filter`'s options for 6-axis logs (t, gx, gy, gz, ax, ay, az): see tiltfusion.filtering."""
     opts = [
         click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
                      help="6-axis log: the single-axis filter on the accelerometer's tilt about this sensor axis."),
@@ -204,7 +204,7 @@ _ROBOT_LOG_OPTIONS = ("model_aided", "robot", "imu_height", "wheel_radius")
 
 
 def _robot_log_params(opts: dict, log: str):
-    from .robot.robot_log import model_aided_params
+    from .sim.robot.robot_log import model_aided_params
 
     given = {k: opts.get(k) for k in _ROBOT_LOG_OPTIONS}
     encoder = "wheel"
@@ -256,14 +256,14 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, two_state, 
     A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md)."""
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
     robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
-    from .outputs import Output
-    from .robot.robot_log import is_robot_log_header
+    from .io.outputs import Output
+    from .sim.robot.robot_log import is_robot_log_header
 
     _check_paths([Output(out, "--out"), Output(plot, "--plot")],
                  {"the input log": log, "the profile": sensors, "the robot file": robot_opts.get("robot"),
                   "the model-aided file": robot_opts.get("model_aided")})
     if is_robot_log_header(log):
-        from .robot.robot_log import filter_robot_log
+        from .sim.robot.robot_log import filter_robot_log
 
         params = _robot_log_params(robot_opts, log)
         data, _ = filter_robot_log(log, out, params)
@@ -275,13 +275,13 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, two_state, 
     if any(v is not None for v in robot_opts.values()):
         _fail(f"{log}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
               f"column (wheel [rad] or x [m])")
-    from .imu import is_imu_header
-    from .sensors import get_profile
+    from .io.imu_logs import is_imu_header
+    from .sensors.models import get_profile
 
     get_profile(sensors)  # a broken profile is refused on every path, the 6-axis one too
 
     if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
-        from .imu_filter import filter_imu_log
+        from .filtering import filter_imu_log
 
         rest = not imu.pop("no_rest")
         for f in filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
@@ -291,7 +291,7 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, two_state, 
     import numpy as np
 
     from .estimators import Estimates, TiltKalman
-    from .logio import CsvWriter, LogReport, atomic_write, read_log_chunks
+    from .io.logs import CsvWriter, LogReport, atomic_write, read_log_chunks
 
     profile = get_profile(sensors)
     params = _filter_params(sensors, options)
@@ -329,7 +329,7 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, two_state, 
               f"'{profile.name}'; {what})")
     click.echo(f"wrote {out}")
     if keep is not None:
-        from .plots import plot_estimates
+        from .plots.figures import plot_estimates
 
         est = Estimates.concatenate([e for _, e in keep])
         plot_estimates(plot, est.t, np.concatenate([c.gyro for c, _ in keep]),
@@ -390,15 +390,15 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
     log. Ctrl-C, SIGTERM or SIGHUP end it cleanly, with the files complete (exit code 0)."""
-    from . import stream as st
+    from .io import stream as st
     from .estimators import TiltKalman
-    from .sensors import get_profile
+    from .sensors.models import get_profile
 
     if (port is None) == (replay is None):
         _fail("give either --port PORT or --replay LOG")
     if replay is not None and record is not None:
         _fail("--record records a port; a replayed log is already recorded (use --out for its estimates)")
-    from .outputs import Output
+    from .io.outputs import Output
 
     _check_paths([Output(record, "--record"), Output(record and f"{record}.part", "--record's .part file"),
                   Output(out, "--out"), Output(out and f"{out}.part", "--out's .part file")],
@@ -428,7 +428,7 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
         _echo_err(f"tiltfusion stream: {msg}")
 
     if view:
-        from .liveview import LiveView
+        from .io.liveview import LiveView
 
         sinks.append(LiveView(view_port, source=source.describe()))
         notify(f"live view on {sinks[-1].url}")
@@ -472,9 +472,9 @@ def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
     options, the 3-D tilt filter (6-axis IMU) with Tilt3DParams' defaults (docs/export-c.md)."""
-    from .export_c import export_c, planned_files
-    from .outputs import OutputFolder
-    from .sensors import get_profile
+    from .export.c import export_c, planned_files
+    from .io.outputs import OutputFolder
+    from .sensors.models import get_profile
 
     matched = _matched_params(sensors, options, options.pop("two_state"))
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
@@ -487,7 +487,7 @@ def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
                  {"the profile": sensors, "the model-aided file": model_aided})
     ma = None
     if which == "model-aided":
-        from .robot.robot_log import model_aided_params
+        from .sim.robot.robot_log import model_aided_params
 
         ma = model_aided_params(params_file=model_aided)
     elif model_aided is not None:
@@ -508,7 +508,7 @@ def _read_window(log: str, profile, seconds: float | None, extra: tuple[str, ...
     larger than memory is never held whole; returns the rows and whether it was cut."""
     import numpy as np
 
-    from .logio import LogChunk, LogReport, read_log_chunks
+    from .io.logs import LogChunk, LogReport, read_log_chunks
 
     parts, report, cut = [], LogReport(file=log), False
     for chunk in read_log_chunks(log, profile, extra_columns=extra, report=report):
@@ -544,7 +544,7 @@ def _matched_params(sensors: str, options: dict, two_state: bool):
     """The profile's model-matched filter ([matched] table), unless --two-state or a 2-state
     tuning (--q-angle, --q-drift, --r) is given."""
     from .estimators.matched import MatchedParams
-    from .profile import load_matched_section
+    from .io.profile import load_matched_section
 
     if two_state or any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
             or Path(sensors).suffix.lower() != ".toml":
@@ -579,9 +579,9 @@ def _matched_summary(p) -> str:
 
 
 def _choose_matched(data, res, prof, two_state: bool):
-    """After tuning: the model-matched filter where it wins (tiltfusion.matched_fit.choose),
+    """After tuning: the model-matched filter where it wins (tiltfusion.tuning.matched_fit.choose),
     with the ratio of expected angle MSEs, the reason and the fit's notes."""
-    from .matched_fit import choose
+    from .tuning.matched_fit import choose
 
     fit, ratio, why = choose(res, data.t, data.gyro, data.incl, prof.sensors.gyro.range_dps)
     if fit is None:
@@ -592,8 +592,8 @@ def _choose_matched(data, res, prof, two_state: bool):
 def _tune_before_filter(log: str, sensors: str, options: dict, two_state: bool = False):
     """`filter` with nothing to say how to filter: tune on (the start of) the log first;
     returns the 2-state parameters and the model-matched filter's (None: not used)."""
-    from .profile import read_profile, tuning_inputs
-    from .tuning import TuningError, tune
+    from .io.profile import read_profile, tuning_inputs
+    from .tuning.selftune import TuningError, tune
 
     prof = read_profile(sensors)
     data, _, cut = _read_window(log, prof.sensors, AUTO_TUNE_WINDOW_S)
@@ -627,8 +627,8 @@ def _tune_before_filter(log: str, sensors: str, options: dict, two_state: bool =
 def _smooth_log(log: str, out: str, profile, params, plot: str | None, matched=None) -> None:
     """`filter --smooth`: the whole log through the RTS smoother (of the model-matched
     filter's model where it is used)."""
-    from .logio import write_csv
-    from .smoothing import smooth
+    from .io.logs import write_csv
+    from .estimators.rts import smooth
 
     data, report, _ = _read_window(log, profile, None)
     if matched is not None:
@@ -646,7 +646,7 @@ def _smooth_log(log: str, out: str, profile, params, plot: str | None, matched=N
     _echo_err(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; {what})")
     click.echo(f"wrote {out}")
     if plot:
-        from .plots import plot_estimates
+        from .plots.figures import plot_estimates
 
         plot_estimates(plot, est.t, data.gyro, data.incl, est, title=f"{Path(log).name} (smoothed)")
         click.echo(f"wrote {plot}")
@@ -663,9 +663,9 @@ def _smooth_log(log: str, out: str, profile, params, plot: str | None, matched=N
 def calibrate(log, out, sensors, plot):
     """Calibrate the sensors from a static LOG (the robot held still at balance, a minute
     or more): zero offsets, noise levels, the drift model and the Allan deviation."""
-    from .calibration import apply_calibration, calibrate as run_calibration
-    from .outputs import Output
-    from .profile import Profile, calibration_table, read_profile, write_profile
+    from .tuning.calibrate import apply_calibration, calibrate as run_calibration
+    from .io.outputs import Output
+    from .io.profile import Profile, calibration_table, read_profile, write_profile
 
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
                  {"the input log": log, "the profile": sensors})
@@ -699,7 +699,7 @@ def calibrate(log, out, sensors, plot):
                f"{ai.random_walk:.3g} deg/sqrt(s)")
     click.echo(f"wrote {out}")
     if plot:
-        from .tuning_plots import plot_calibration
+        from .plots.tuning import plot_calibration
 
         plot_calibration(plot, cal, title=Path(log).name)
         click.echo(f"wrote {plot}")
@@ -726,14 +726,14 @@ def tune(log, out, sensors, truth, drift, window_s, plot, **robot_opts):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth). On a robot log
     with an encoder column: the accelerometer's height and the encoders' scale for model-aided tilt."""
-    from .outputs import Output
-    from .robot.robot_log import is_robot_log_header
+    from .io.outputs import Output
+    from .sim.robot.robot_log import is_robot_log_header
 
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
                  {"the input log": log, "the profile": sensors, "the robot file": robot_opts.get("robot"),
                   "the model-aided file": robot_opts.get("model_aided")})
     if is_robot_log_header(log):
-        from .robot.robot_log import save_model_aided, tune_robot_log
+        from .sim.robot.robot_log import save_model_aided, tune_robot_log
 
         fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log))
         save_model_aided(params, out, fit, source=Path(log).name)
@@ -742,8 +742,8 @@ def tune(log, out, sensors, truth, drift, window_s, plot, **robot_opts):
                    f"residual {fit.residual_deg:.3g} deg")
         click.echo(f"wrote {out}")
         return
-    from .profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
-    from .tuning import tune as run_tune
+    from .io.profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
+    from .tuning.selftune import tune as run_tune
 
     base = read_profile(sensors)
     data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else ())
@@ -784,7 +784,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot, **robot_opts):
         click.echo(f"  sensor-error model NIS: mean {c.mean:.3g}, {100 * c.inside_95:.1f} % inside the 95 % bounds")
     click.echo(f"wrote {out}")
     if plot:
-        from .tuning_plots import plot_nis
+        from .plots.tuning import plot_nis
 
         plot_nis(plot, res, title=Path(log).name)
         click.echo(f"wrote {plot}")
@@ -809,8 +809,8 @@ def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
     """Inclination RMSE on BROAD trials (HDF5 files, or folders of them) for tiltfusion's
     online filter and smoother and, where installed (pip install 'tiltfusion[peers]'),
     vqf, offlineVQF, imufusion and ahrs' Madgwick; with the batch cost beside vqf's."""
-    from .broad import find_trials, format_table, plot_bars, run_benchmark, write_json
-    from .outputs import Output
+    from .experiments.broad import find_trials, format_table, plot_bars, run_benchmark, write_json
+    from .io.outputs import Output
 
     try:
         trials = {f"the trial file {p}": p for p in find_trials(paths)}
@@ -840,8 +840,8 @@ def sensors(preset, out):
     paper --out robot.toml`."""
     import tomli_w
 
-    from .outputs import Output
-    from .sensors import get_profile, save_profile
+    from .io.outputs import Output
+    from .sensors.models import get_profile, save_profile
 
     _check_paths([Output(out, "--out")], {"the profile": preset})
     profile = get_profile(preset)
@@ -885,8 +885,8 @@ def _names(values: tuple[str, ...]) -> list[str]:
 def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate):
     """Balance the simulated two-wheeled robot with each estimator in turn and show which
     keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
-    from .outputs import OutputFolder
-    from .robot.report import planned_files, run_balance
+    from .io.outputs import OutputFolder
+    from .sim.robot.report import planned_files, run_balance
 
     anim = {"auto": True, "none": False}.get(animate, animate)
     _check_paths([OutputFolder(out_dir, "--out", planned_files(_names(scenarios), anim, sensors))],

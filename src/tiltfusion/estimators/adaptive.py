@@ -5,7 +5,7 @@ Two things change the weight of each reading, both opt-in (``TiltKalman`` itself
 untouched, to the bit):
 
 * a per-sample extra variance [deg^2] given with the reading; for an accelerometer,
-  :func:`tiltfusion.imu.disturbance_var_deg2` turns |a| - g into it (a magnitude away
+  :func:`tiltfusion.io.imu_logs.disturbance_var_deg2` turns |a| - g into it (a magnitude away
   from g means the body accelerates, so its tilt reading is off);
 * a chi-square gate: when the innovation y is implausible, y^2 > gate * s, the variance
   is raised so that y^2 / s equals the gate. The estimate still moves towards the

@@ -129,13 +129,13 @@ class KalmanParams:
     def paper(cls, gyro=None) -> "KalmanParams":
         """The paper's filter, eq. (7): the first-order drift model with the gyro's T, C1, C2
         (fitted to the measured drift, as the paper does; here taken from a
-        :class:`~tiltfusion.sensors.GyroModel`, the ``paper`` preset's by default), the drift
+        :class:`~tiltfusion.sensors.models.GyroModel`, the ``paper`` preset's by default), the drift
         started at b(0) = C2, and Q, R set by hand on the paper-like simulation the way the
         paper set them "by experiment". R is larger than the WQ90's noise variance because
         that noise is correlated and the inclinometer lags: trusting it less is what works.
         """
         if gyro is None:
-            from ..sensors import GyroModel
+            from ..sensors.models import GyroModel
 
             gyro = GyroModel()
         return cls(q_angle=1e-4, q_drift=1e-5, r=0.1, drift_T_s=gyro.drift_T_s,
@@ -541,7 +541,7 @@ class TiltKalman(Estimator):
 
     def run_record(self, t, gyro, incl) -> FilterRecord:
         """Like :meth:`run` from a fresh filter (it resets first), recording priors and
-        posteriors for a smoother (see :mod:`tiltfusion.smoothing`)."""
+        posteriors for a smoother (see :mod:`tiltfusion.estimators.rts`)."""
         global _record_kernel
         if _record_kernel is None:
             _record_kernel = _build_record_kernel()

@@ -28,7 +28,7 @@ filter"):
 One core, as for :class:`~tiltfusion.estimators.kalman.TiltKalman`: the step is written
 once as scalar source text (``_STEP``), compiled by numba for ``run`` (and the recording
 loop of the smoother), run as a closure for ``update`` (the same bits), and translated to
-C99 for ``export-c`` (:mod:`tiltfusion.c_codegen`).
+C99 for ``export-c`` (:mod:`tiltfusion.export.codegen`).
 """
 
 from __future__ import annotations
@@ -124,7 +124,7 @@ class MatchedParams:
 
     @classmethod
     def from_model(cls, model, **changes) -> "MatchedParams":
-        """From a :class:`~tiltfusion.tuning.NoiseModel` (the identified model)."""
+        """From a :class:`~tiltfusion.tuning.selftune.NoiseModel` (the identified model)."""
         keys = ("q_angle", "q_drift", "incl_var", "incl_corr_s", "incl_lag_s", "drift_T_s", "drift_target_dps",
                 "sine_law", "quant_var")
         return cls(**{k: getattr(model, k) for k in keys}, **changes)
@@ -547,7 +547,7 @@ class MatchedFilter(Estimator):
     def smooth(self, t, gyro, incl) -> Estimates:
         """Offline: this filter forwards from a fresh state and the Rauch-Tung-Striebel pass
         backwards on the same model; ``innovation`` is the forward filter's."""
-        from ..smoothing import rts_backward
+        from .rts import rts_backward
 
         est, rec, F = self.run_record(t, gyro, incl)
         xs, Ps = rts_backward(rec.posterior[:, :4], _full(rec.posterior[:, 4:]), rec.prior[:, :4],

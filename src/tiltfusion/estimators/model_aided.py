@@ -6,7 +6,7 @@ An accelerometer on a balancing robot reads, along its forward axis,
     az = a sin(theta) - h theta'^2 - d theta'' + g cos(theta)
 
 (a: the axle's acceleration, h, d: the sensor's height above the axle and offset ahead
-of the body, see :mod:`tiltfusion.robot.imu`). The paper's filter and its adaptive
+of the body, see :mod:`tiltfusion.sim.robot.imu`). The paper's filter and its adaptive
 variant treat a, theta'' and theta'^2 as noise; but the robot measures most of them:
 
 * the wheel encoders give the axle's travel; a constant-acceleration Kalman filter on it

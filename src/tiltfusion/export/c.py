@@ -1,0 +1,366 @@
+"""``tiltfusion export-c``: the tuned filters as dependency-free C99 for a microcontroller.
+
+The C sources are templates shipped as package data (``tiltfusion/export/templates``); the
+tuned values and the sensor profile are filled in with :class:`string.Template`
+(``${name}``; C itself never uses ``$``). The output folder is an Arduino library
+(flat layout) that also builds with any C99 compiler:
+
+    OUT/tf_tilt.h, tf_tilt.c        the single-axis filter, tuned values in tf_tilt.h
+    OUT/tf_tilt3d.h, tf_tilt3d.c    the 3-D tilt filter (6-axis IMU), its values in tf_tilt3d.h
+    OUT/tf_frame.h, tf_frame.c      the binary frame encoder of `tiltfusion stream`
+    OUT/library.properties          makes OUT an Arduino library
+    OUT/examples/tiltfusion_tilt/tiltfusion_tilt.ino       the Arduino example (analog sensors)
+    OUT/examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino   the Arduino example (MPU-6050)
+    OUT/tf_matched.h, tf_matched.c  the model-matched filter (a profile's [matched] table)
+    OUT/extras/tf_log_filter.c, tf_log_filter3d.c, tf_log_matched.c   run a filter on a log on the PC
+
+Each exportable filter is a :class:`CFilter` in ``FILTERS``: its templates and the
+function turning its parameters into C. The 3-D filter's step is not a port: it is
+translated (``tiltfusion.export.codegen``) from the source text that numba compiles for
+``Tilt3D``, with the state that collects rounding errors kept as two floats. Decisions
+(float32 numerics, compensated sums): ``docs/export-c.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import math
+import os
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from string import Template
+from typing import Any, Callable
+
+from tiltfusion.errors import ParameterError
+from tiltfusion.estimators import KalmanParams, Tilt3DParams
+from tiltfusion.estimators.matched import MatchedParams
+from tiltfusion.io.logs import atomic_write
+from tiltfusion.sensors.models import SensorProfile
+
+__all__ = ["CFilter", "FILTERS", "export_c", "c_float", "planned_files"]
+
+
+#: the largest and the smallest normal float32
+FLT_MAX = 3.4028234663852886e38
+FLT_MIN = 1.1754943508222875e-38
+
+
+def c_float(x: float) -> str:
+    """A float32 C literal of ``x`` (the compiler rounds the shortest exact decimal of the double)."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ParameterError(f"cannot export the non-finite value {x!r} to C")
+    if abs(x) > FLT_MAX:  # the literal would be inf in float32
+        raise ParameterError(f"cannot export {x!r} to C: a float32 holds at most {FLT_MAX:.8g}")
+    if x != 0.0 and abs(x) < FLT_MIN:  # subnormal or 0 in float32: the value would be lost
+        raise ParameterError(f"cannot export {x!r} to C: a float32 holds no normal number below {FLT_MIN:.8g} "
+                             f"(give 0 or a larger value)")
+    text = repr(x)
+    if "e" not in text and "." not in text:
+        text += ".0"
+    return text + "f"
+
+
+@dataclass(frozen=True)
+class CFilter:
+    """One exportable filter.
+
+    name:       what the user asks for
+    files:      (template, output path relative to the export folder) pairs
+    values:     parameters, profile -> the ``${name}`` values of its templates
+    params:     the type of its parameters
+    """
+
+    name: str
+    files: tuple[tuple[str, str], ...]
+    values: Callable[[Any, SensorProfile], dict[str, str]]
+    params: type
+
+
+def _tilt_values(p: KalmanParams, profile: SensorProfile) -> dict[str, str]:
+    if math.isinf(p.drift_T_s):
+        inv_T, model = 0.0, "Drift model: random walk (eq. (5))."
+    else:
+        inv_T = 1.0 / p.drift_T_s
+        model = (f"Drift model: first order, eq. (7), T = {p.drift_T_s:g} s, C1 + C2 = "
+                 f"{p.drift_c1_dps + p.drift_c2_dps:g} deg/s.")
+    g, inc, adc = profile.gyro, profile.inclinometer, profile.adc
+    return {
+        "q_angle": c_float(p.q_angle), "q_drift": c_float(p.q_drift), "r": c_float(p.r),
+        "drift_inv_T": c_float(inv_T), "drift_target": c_float(p.drift_c1_dps + p.drift_c2_dps),
+        "gyro_previous": "1" if p.gyro_timing == "previous" else "0",
+        "angle0": c_float(p.angle0_deg), "drift0": c_float(p.drift0_dps),
+        "p0_angle": c_float(p.p0_angle), "p0_drift": c_float(p.p0_drift), "model": model,
+        # the sketch's sensors: the profile's linear scales (sensors.*.to_units)
+        "profile": profile.name, "adc_v_per_count": c_float(adc.lsb_v), "adc_vref": f"{adc.vref_v:g}",
+        "adc_bits": str(adc.bits), "gyro_zero_v": c_float(g.zero_v), "gyro_v_per_dps": c_float(g.sensitivity_v_per_dps),
+        "incl_zero_v": c_float(inc.zero_v), "incl_v_per_deg": c_float(inc.sensitivity_v_per_deg),
+        "incl_range_deg": c_float(inc.range_deg), "period_us": str(round(adc.ts_s * 1e6)),
+        "period_ms": f"{adc.ts_s * 1e3:g}",
+    }
+
+
+def _c_value(x) -> str:
+    """A parameter as C: a float32 literal, INFINITY, or 0/1 for a flag."""
+    if isinstance(x, bool):
+        return "1" if x else "0"
+    if x == math.inf:
+        return "INFINITY"
+    return c_float(x)
+
+
+# Tilt3DParams.constants() in C: the step's constants (tilt3d._CONSTS) from the parameters
+# p (tf_tilt3d_params) with d2 = (pi/180)^2, in the same operations
+_TILT3D_CONSTS = {
+    "q_gyro": "p->gyro_noise_dps_per_sqrt_hz * p->gyro_noise_dps_per_sqrt_hz * d2",
+    "q_bias": "p->bias_rw_dps_per_sqrt_s * p->bias_rw_dps_per_sqrt_s * d2",
+    "q_vel": "p->acc_noise_mps2_per_sqrt_hz * p->acc_noise_mps2_per_sqrt_hz",
+    "r_acc": "p->acc_tilt_noise_deg_per_sqrt_hz * p->acc_tilt_noise_deg_per_sqrt_hz * d2",
+    "k_mag": "p->acc_mag_weight",
+    "gate_acc": "p->acc_gate",
+    "r_vel": "p->vel_noise_mps_per_sqrt_hz < INFINITY ? p->vel_noise_mps_per_sqrt_hz * p->vel_noise_mps_per_sqrt_hz "
+             ": 0.0f",
+    "use_vel": "p->vel_noise_mps_per_sqrt_hz < INFINITY",
+    "inv_tau_v": "1.0f / p->vel_tau_s",
+    "gate_vel": "p->vel_gate",
+    "g0": "p->gravity_mps2",
+    "use_rest": "p->rest != 0",
+    "rest_g2": "(p->rest_gyro_dps * TF3_D2R) * (p->rest_gyro_dps * TF3_D2R)",
+    "rest_a2": "p->rest_acc_mps2 * p->rest_acc_mps2",
+    "rest_time": "p->rest_time_s",
+    "rest_tau": "p->rest_tau_s",
+    "p0_tilt": "(p->tilt0_std_deg * TF3_D2R) * (p->tilt0_std_deg * TF3_D2R)",
+    "p0_bias": "(p->bias0_std_dps * TF3_D2R) * (p->bias0_std_dps * TF3_D2R)",
+}
+_TILT3D_INT_CONSTS = ("use_vel", "use_rest")
+_TILT3D_INPUTS = ("gx", "gy", "gz", "ax", "ay", "az", "dt")
+_TILT3D_OUTPUTS = ("pitch", "roll", "upx", "upy", "upz", "nis", "rest_now")
+# kept as two floats (hi + lo) in C: the state that takes a small increment every sample
+# and would collect its float32 rounding (the quaternion and its products, the gyro bias,
+# the bias block of the covariance), with the locals that carry them (docs/export-c.md)
+_TILT3D_WIDE = frozenset({"qw", "qx", "qy", "qz", "nw", "nx", "ny", "nz", "c", "s", "bx", "by", "bz",
+                          "upx", "upy", "upz", "p22", "p23", "p24", "p33", "p34", "p44",
+                          "n22", "n23", "n24", "n33", "n34", "n44"})
+
+
+def _tilt3d_step_c():
+    """The C of Tilt3D's step: its source text (``_STEP`` and ``_EULER``) translated."""
+    from tiltfusion.export.codegen import to_c
+    from tiltfusion.estimators import tilt3d as t3
+
+    if tuple(_TILT3D_CONSTS) != t3._CONSTS:
+        raise AssertionError(f"Tilt3D's constants changed: {t3._CONSTS}; update export_c._TILT3D_CONSTS")
+    src = t3._STEP.format(record_prior="") + t3._EULER
+    consts = set(t3._CONSTS)
+    return to_c(src, names={"NAN": "NAN", "INF": "INFINITY", "D2R": "TF3_D2R", "R2D": "TF3_R2D",
+                            "P0_VEL": "TF3_P0_VEL"},
+                functions={"sqrt": "sqrtf", "atan2": "atan2f", "sin": "tf3_sinf", "cos": "tf3_cosf",
+                           "exp": "tf3_expf"},
+                keep=set(t3._STATE) | set(_TILT3D_OUTPUTS), bool_names=set(_TILT3D_INT_CONSTS),
+                external=set(t3._STATE) | consts | set(_TILT3D_INPUTS), wide=_TILT3D_WIDE,
+                wide_type="tf3_f2", wide_prefix="tf3_")
+
+
+def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
+    from tiltfusion.estimators import tilt3d as t3
+
+    fields = [f.name for f in dataclasses.fields(p)]
+    width = max(len(n) for n in fields)
+    docs = _TILT3D_FIELD_DOCS
+    step = _tilt3d_step_c()
+    state = t3._STATE
+    consts = t3._CONSTS
+    wide = [n for n in state if n in _TILT3D_WIDE]
+    flat = [n for n in state if n not in _TILT3D_WIDE]
+
+    def rows(names, fmt, per, sep=" "):
+        return ["    " + sep.join(fmt(n) for n in names[k:k + per]) for k in range(0, len(names), per)]
+
+    load = [f"    tf3_f2 {line.strip()};" for line in rows(wide, lambda n: f"{n} = f->x.{n}", 6, ", ")]
+    load += [f"    float {line.strip()};" for line in rows(flat, lambda n: f"{n} = f->x.{n}", 6, ", ")]
+    load += [f"    const {'int' if n in _TILT3D_INT_CONSTS else 'float'} {n} = f->k.{n};" for n in consts]
+    store = rows(state, lambda n: f"f->x.{n} = {n};", 6)
+    init_state = rows(state, lambda n: f"f->x.{n} = tf3_of({'1.0f' if n == 'qw' else '0.0f'});" if n in wide
+                      else f"f->x.{n} = 0.0f;", 4)
+    hi = {n: f"{n}.hi" if n in _TILT3D_WIDE else n for n in state + _TILT3D_OUTPUTS}
+    outputs = [f"    f->{n} = {hi[n]};" for n in ("pitch", "roll", "nis")]
+    outputs += [f"    f->up[{k}] = {hi[n]};" for k, n in enumerate(("upx", "upy", "upz"))]
+    outputs.append(f"    f->at_rest = {hi['rest_now']};")
+    outputs += [f"    f->q[{k}] = {hi[n]};" for k, n in enumerate(("qw", "qx", "qy", "qz"))]
+    outputs += [f"    f->bias[{k}] = {hi[n]} * TF3_R2D;" for k, n in enumerate(("bx", "by", "bz"))]
+    outputs.append(f"    f->tilt_var = ({hi['p00']} + {hi['p11']}) * (TF3_R2D * TF3_R2D);")
+    state_lines = ["        tf_tilt3d_f2 " + ", ".join(wide[k:k + 10]) + ";" for k in range(0, len(wide), 10)]
+    state_lines += ["        float " + ", ".join(flat[k:k + 10]) + ";" for k in range(0, len(flat), 10)]
+    return {
+        "param_macros": "\n".join(f"#define TF_TILT3D_{n.upper():<{width}} {_c_value(getattr(p, n))}  /* {docs[n]} */"
+                                   for n in fields),
+        "param_fields": "\n".join(f"    {'int' if n == 'rest' else 'float'} {n};" for n in fields),
+        "param_list": ", ".join(f"TF_TILT3D_{n.upper()}" for n in fields),
+        "const_fields": "\n".join(f"        {'int' if n in _TILT3D_INT_CONSTS else 'float'} {n};" for n in consts),
+        "state_fields": "\n".join(state_lines), "outputs": "\n".join(outputs),
+        "p22": "f->x." + hi["p22"], "p33": "f->x." + hi["p33"], "p44": "f->x." + hi["p44"],
+        "init_consts": "\n".join(f"    f->k.{n} = {e};" for n, e in _TILT3D_CONSTS.items()),
+        "init_state": "\n".join(init_state),
+        "load": "\n".join(load), "store": "\n".join(store),
+        "locals": step.declarations(), "step": step.body,
+        "d2r": c_float(math.pi / 180.0), "r2d": c_float(180.0 / math.pi), "p0_vel": c_float(t3.P0_VEL),
+    }
+
+
+# the header's comment of each Tilt3DParams field
+_TILT3D_FIELD_DOCS = {
+    "gyro_noise_dps_per_sqrt_hz": "gyro white noise [deg/s/sqrt(Hz)]",
+    "bias_rw_dps_per_sqrt_s": "gyro bias random walk [deg/s/sqrt(s)]",
+    "bias0_std_dps": "initial bias uncertainty [deg/s]",
+    "tilt0_std_deg": "uncertainty of the first tilt [deg]",
+    "acc_noise_mps2_per_sqrt_hz": "accelerometer white noise [m/s^2/sqrt(Hz)]",
+    "acc_tilt_noise_deg_per_sqrt_hz": "accelerometer direction as a tilt reading [deg/sqrt(Hz)]",
+    "acc_mag_weight": "extra variance per ((|f| - g)/g)^2 [rad^2]; 0: off",
+    "acc_gate": "chi-square gate (2 dof) on the direction; INFINITY: off",
+    "vel_noise_mps_per_sqrt_hz": "high-passed horizontal velocity [m/s/sqrt(Hz)]; INFINITY: no velocity model",
+    "vel_tau_s": "the velocity's high-pass time constant [s]",
+    "vel_gate": "chi-square gate (1 dof) on the velocity; INFINITY: off",
+    "gravity_mps2": "magnitude of gravity [m/s^2]",
+    "rest": "1: learn the bias from the gyro at rest",
+    "rest_gyro_dps": "at rest the gyro stays this close to its low-pass [deg/s]",
+    "rest_acc_mps2": "... and the accelerometer this close [m/s^2]",
+    "rest_time_s": "... for this long [s]",
+    "rest_tau_s": "time constant of those low-passes [s]",
+}
+
+
+def _matched_step_c():
+    """The C of MatchedFilter's step: its source text (``matched._step``) translated."""
+    from tiltfusion.export.codegen import to_c
+    from tiltfusion.estimators import matched as m
+
+    return to_c(m._step(""), names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D", "HNM": "TFM_HNM"},
+                functions={"sqrt": "sqrtf", "sin": "sinf", "cos": "cosf", "exp": "expf", "atan2": "atan2f"},
+                keep=set(m._STATE) | {"y", "s"}, external=set(m._STATE) | set(m._CONSTS) | {"gyro", "incl", "dt"})
+
+
+def _matched_values(p, profile: SensorProfile) -> dict[str, str]:
+    from tiltfusion.estimators import matched as m
+
+    consts = p.constants()
+    step = _matched_step_c()
+    init = p.initial_state()
+    extras = [f"q_angle {p.q_angle:.4g} deg^2/s, q_drift {p.q_drift:.4g} (deg/s)^2/s, incl_var {p.incl_var:.4g} deg^2, "
+              f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"]
+    if math.isfinite(p.gyro_range_dps):
+        extras.append(f"gyro clips at {p.gyro_range_dps:g} deg/s")
+    if p.lever_arm_m > 0:
+        extras.append(f"lever arm {p.lever_arm_m:.3g} m")
+    if math.isfinite(p.robust_k):
+        extras.append(f"Huber k = {p.robust_k:g}")
+    if p.held_readings:
+        extras.append("held readings")
+    return {
+        "model": "Model: " + "; ".join(extras) + ".",
+        "const_macros": "\n".join(f"#define TF_MATCHED_{n.upper():<8} {_c_value(v) if math.isfinite(v) else 'INFINITY'}"
+                                   for n, v in zip(m._CONSTS, consts)),
+        "state_fields": "\n".join(f"    float {n};" for n in m._STATE),
+        "init_state": "\n".join(f"    f->{n} = {'NAN' if v != v else _c_value(float(v))};" for n, v in zip(m._STATE, init)),
+        "load": "\n".join([f"    float {n} = f->{n};" for n in m._STATE]
+                          + [f"    const float {n} = TF_MATCHED_{n.upper()};" for n in m._CONSTS]),
+        "store": "\n".join(f"    f->{n} = {n};" for n in m._STATE),
+        "locals": step.declarations(), "step": step.body,
+        "d2r": c_float(math.pi / 180.0), "r2d": c_float(180.0 / math.pi), "hnm": c_float(m.HALF_NORMAL_MEAN),
+    }
+
+
+FILTERS: dict[str, CFilter] = {
+    "tilt": CFilter("tilt", (("tf_tilt.h", "tf_tilt.h"), ("tf_tilt.c", "tf_tilt.c"),
+                             ("tf_log_filter.c", "extras/tf_log_filter.c"),
+                             ("tiltfusion_tilt.ino", "examples/tiltfusion_tilt/tiltfusion_tilt.ino")),
+                    _tilt_values, KalmanParams),
+    "tilt3d": CFilter("tilt3d", (("tf_tilt3d.h", "tf_tilt3d.h"), ("tf_tilt3d.c", "tf_tilt3d.c"),
+                                 ("tf_log_filter3d.c", "extras/tf_log_filter3d.c"),
+                                 ("tiltfusion_tilt3d.ino", "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino")),
+                      _tilt3d_values, Tilt3DParams),
+    "matched": CFilter("matched", (("tf_matched.h", "tf_matched.h"), ("tf_matched.c", "tf_matched.c"),
+                                   ("tf_log_matched.c", "extras/tf_log_matched.c")),
+                       _matched_values, MatchedParams),
+}
+
+
+def _model_aided_values(p, profile):
+    from tiltfusion.export.model_aided import model_aided_c_values
+
+    return model_aided_c_values(p, profile)
+
+
+def _model_aided_entry() -> CFilter:
+    from tiltfusion.estimators.model_aided import ModelAidedParams
+    from tiltfusion.export.model_aided import MODEL_AIDED_C_FILES
+
+    return CFilter("model-aided", MODEL_AIDED_C_FILES, _model_aided_values, ModelAidedParams)
+
+
+FILTERS["model-aided"] = _model_aided_entry()  # the balancing robot's model-aided tilt (issue 14)
+COMMON_FILES = (("tf_frame.h", "tf_frame.h"), ("tf_frame.c", "tf_frame.c"),
+                ("library.properties", "library.properties"))
+
+
+def planned_files(filters: tuple[str, ...]) -> tuple[str, ...]:
+    """The paths (relative to the export folder) :func:`export_c` writes for ``filters``
+    (unknown names are ignored here; export_c refuses them)."""
+    rels = [rel for _, rel in COMMON_FILES]
+    for name in dict.fromkeys(filters):
+        if name in FILTERS:
+            rels += [rel for _, rel in FILTERS[name].files]
+    return tuple(rels)
+
+
+def _template(name: str) -> Template:
+    return Template(resources.files("tiltfusion.export").joinpath("templates", name).read_text(encoding="utf-8"))
+
+
+def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorProfile,
+             source: str | None = None, date: str | None = None, filters: tuple[str, ...] = ("tilt",),
+             tilt3d_params: Tilt3DParams | None = None, matched_params: MatchedParams | None = None,
+             model_aided_params=None) -> list[str]:
+    """Write the C export of the ``filters`` (names in :data:`FILTERS`) into ``out_dir``:
+    the single-axis filter with ``params`` (its sketch with ``profile``'s sensors), the 3-D
+    tilt filter with ``tilt3d_params`` (default: ``Tilt3DParams()``), the model-matched
+    filter with ``matched_params`` (``"matched"``: required); returns the files
+    written. Only these files are touched, each written whole or not at all. ``source``
+    names where the values came from (default: the profile), for the files' headers."""
+    from tiltfusion import __version__
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ParameterError(f"{out}: exists and is not a folder")
+    unknown = [f for f in filters if f not in FILTERS]
+    if unknown or not filters:
+        raise ParameterError(f"unknown filter {unknown[0] if unknown else '(none)'!r} to export "
+                             f"(known: {', '.join(FILTERS)})")
+    common = {"version": __version__, "date": date or _dt.date.today().isoformat(),
+              "source": source or f"profile '{profile.name}'"}
+    common["source_3d"] = ("the Tilt3DParams defaults" if tilt3d_params is None else
+                           source or "Tilt3DParams given to export_c")
+    common["source_ma"] = source or "ModelAidedParams given to export_c"
+    if model_aided_params is None:
+        from tiltfusion.estimators.model_aided import ModelAidedParams
+
+        model_aided_params = ModelAidedParams()
+    given = {"tilt": params, "tilt3d": tilt3d_params or Tilt3DParams(), "model-aided": model_aided_params,
+             "matched": matched_params}
+    jobs = [(tpl, rel, common) for tpl, rel in COMMON_FILES]
+    for name in dict.fromkeys(filters):
+        flt = FILTERS[name]
+        p = given[name]
+        if not isinstance(p, flt.params):
+            raise ParameterError(f"the {name} filter takes {flt.params.__name__}, got {type(p).__name__}")
+        values = dict(common, **flt.values(p, profile))
+        jobs += [(tpl, rel, values) for tpl, rel in flt.files]
+    texts = [(_template(tpl).substitute(vals), out / rel) for tpl, rel, vals in jobs]  # all, before writing any
+    written = []
+    for text, path in texts:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(path) as f:
+            f.write(text)
+        written.append(str(path))
+    return written

@@ -1,0 +1,62 @@
+"""The C export of the model-aided filter (``tiltfusion export-c --filter model-aided``).
+
+The C step is translated (:func:`tiltfusion.export.codegen.to_c`) from
+:data:`.model_aided.STEP_SOURCE`, the text numba compiles for :class:`ModelAidedTilt`; the
+constants are :meth:`ModelAidedParams.constants`, computed here in float64 and written as
+float32 literals. Plain float32 throughout (no two-float state): the test compares the C
+with the Python filter on a closed-loop robot log (``tests/test_model_aided.py``).
+"""
+
+from __future__ import annotations
+
+import math
+
+from tiltfusion.estimators.model_aided import _CONSTS, _STATE, STEP_SOURCE, ModelAidedParams
+
+__all__ = ["model_aided_c_values", "MODEL_AIDED_C_FILES"]
+
+#: (template, output path) of the export
+MODEL_AIDED_C_FILES = (("tf_model_aided.h", "tf_model_aided.h"), ("tf_model_aided.c", "tf_model_aided.c"),
+                       ("tf_log_model_aided.c", "extras/tf_log_model_aided.c"))
+_OUTPUTS = ("angle", "drift", "p00", "p11", "y", "s", "acc", "corr", "corr_var")
+_DOCS = {"height_m": "accelerometer above the axle [m]", "offset_m": "... and ahead of the body's axis [m]",
+         "wheel_radius_m": "wheel radius [m]", "encoder_scale": "encoder scale (tune)",
+         "dyn_gain_mps2": "robot dynamics: a = gain sin(theta) - k theta'' + b [m/s^2]",
+         "dyn_k_m": "... k [m]", "jerk_psd": "white jerk of b [(m/s^3)^2/s]",
+         "ang_jerk_psd": "white theta''' [(deg/s^3)^2/s]", "chi2_gate": "chi-square gate (1 dof)"}
+
+
+def _lit(x: float) -> str:
+    from ..export.c import c_float
+
+    x = float(x)
+    if math.isinf(x):
+        return "INFINITY" if x > 0 else "-INFINITY"
+    return c_float(x)
+
+
+def model_aided_c_values(p: ModelAidedParams, profile=None) -> dict[str, str]:
+    from ..export.codegen import to_c
+
+    code = to_c(STEP_SOURCE, names={"_NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D"},
+                functions={"atan2": "atan2f", "cos": "cosf", "sin": "sinf"},
+                keep=set(_STATE) | set(_OUTPUTS),
+                external=set(_STATE) | set(_CONSTS) | {"gyro", "ax", "az", "enc", "dt"})
+    k = p.kalman
+    init = dict.fromkeys(_STATE, 0.0)
+    init.update(angle=k.angle0_deg, drift=k.drift0_dps, p00=k.p0_angle, p11=k.p0_drift)
+    width = max(len(n) for n in _DOCS)
+    return {
+        "param_macros": "\n".join(f"#define TF_MA_{n.upper():<{width}} {_lit(getattr(p, n))}  /* {d} */"
+                                  for n, d in _DOCS.items()),
+        "encoder": "wheel angle [rad]" if p.encoder == "wheel" else "axle travel [m]",
+        "const_fields": "\n".join(f"        float {', '.join(_CONSTS[i:i + 8])};" for i in range(0, len(_CONSTS), 8)),
+        "state_fields": "\n".join(f"        float {', '.join(_STATE[i:i + 8])};" for i in range(0, len(_STATE), 8)),
+        "init_consts": "\n".join(f"    f->k.{n} = {_lit(v)};" for n, v in zip(_CONSTS, p.constants())),
+        "init_state": "\n".join(f"    f->x.{n} = {_lit(v)};" for n, v in init.items()),
+        "load": "\n".join([f"    float {n} = f->x.{n};" for n in _STATE]
+                          + [f"    const float {n} = f->k.{n};" for n in _CONSTS]),
+        "store": "\n".join(f"    f->x.{n} = {n};" for n in _STATE),
+        "locals": code.declarations(), "step": code.body,
+        "d2r": _lit(math.pi / 180.0), "r2d": _lit(180.0 / math.pi),
+    }

@@ -1,0 +1,159 @@
+"""`tiltfusion filter` on a 6-axis log: the single-axis filter on the accelerometer's tilt
+(``--axis``), or the 3-D tilt filter (``--tilt2d``, ``--smooth`` for the offline mode).
+Read and filtered chunk by chunk (the smoother holds the log), written atomically."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .errors import InputError, ParameterError
+from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
+from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
+from tiltfusion.io.imu_logs import AXES, ImuLimits, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks
+from tiltfusion.io.logs import CsvWriter, atomic_write
+
+__all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "plot_tilt"]
+
+AXIS_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
+TILT2D_COLUMNS = ("t", "pitch", "roll", "up_x", "up_y", "up_z", "qw", "qx", "qy", "qz", "bias_x", "bias_y",
+                  "bias_z", "tilt_std", "bias_std_x", "bias_std_y", "bias_std_z", "at_rest")
+
+
+def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: bool, smooth: bool, acc_unit: str,
+                   gyro_unit: str, bad_acc: str, fixed_r: bool, rest: bool, plot: str | None, chunk_rows: int,
+                   kalman_params: Callable, echo: Callable[[str], None], bad_gyro: str = "refuse",
+                   gyro_range: float | None = None) -> list[str]:
+    """Filter a 6-axis log into ``out`` (and ``plot``); returns the files written.
+    ``kalman_params()`` gives the single-axis filter's parameters (options, profile).
+    Every estimate written is finite: one that is not (an input the checks let through)
+    is an error naming its row, and nothing is written."""
+    if (axis is None) == (not tilt2d):
+        raise ParameterError("a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z for the tilt about one "
+                             "axis, or --tilt2d for pitch and roll in any motion" if axis is None else
+                             "--axis and --tilt2d exclude each other")
+    if Path(out).resolve() == Path(log).resolve():
+        raise ParameterError("--out must not be the input log")
+    report = ImuReport(file=log)
+    chunks = read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
+                             bad_acc=bad_acc, bad_gyro=bad_gyro, report=report,
+                             limits=ImuLimits() if gyro_range is None else ImuLimits(gyro_dps=gyro_range))
+    keep: list | None = [] if plot else None
+    if tilt2d:
+        params = Tilt3DParams.fixed_r(rest=rest) if fixed_r else Tilt3DParams(rest=rest)
+        f = Tilt3D(params)
+        with atomic_write(out) as fh:
+            writer = CsvWriter(fh, TILT2D_COLUMNS)
+            if smooth:  # the offline mode needs the whole log
+                parts = list(chunks)
+                t = np.concatenate([c.t for c in parts])
+                est = f.smooth(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]))
+                lines = np.concatenate([c.lines for c in parts])
+                writer.write(_finite(est.columns(), lines, log))
+                if keep is not None:
+                    keep.append(est)
+            else:
+                for c in chunks:
+                    est = f.run(c.t, c.gyro, c.acc)
+                    writer.write(_finite(est.columns(), c.lines, log))
+                    if keep is not None:
+                        keep.append(est)
+        what = (f"pitch and roll ({'offline smoother' if smooth else 'online filter'}; "
+                f"{'fixed' if fixed_r else 'adaptive'} accelerometer weight; rest detection {'on' if rest else 'off'})")
+    else:
+        if smooth:
+            raise ParameterError("--smooth with --axis: the accelerometer's single-axis filter has no offline "
+                                 "mode; use --tilt2d --smooth")
+        if axis not in AXES:
+            raise ParameterError(f"--axis must be x, y or z, got {axis!r}")
+        kp = kalman_params()
+        kf = AdaptiveTiltKalman(kp, chi2_gate=math.inf if fixed_r else CHI2_1DOF_999)
+        unwrap = TiltUnwrapper()
+        j = AXES.index(axis)
+        accel_tilt_deg(np.zeros((0, 3)), axis, up)  # refuse axis == up before writing anything
+        with atomic_write(out) as fh:
+            writer = CsvWriter(fh, AXIS_COLUMNS)
+            for c in chunks:
+                incl = unwrap(accel_tilt_deg(c.acc, axis, up))
+                extra = np.zeros(len(c.t)) if fixed_r else np.nan_to_num(disturbance_var_deg2(c.acc))
+                est = kf.run(c.t, c.gyro[:, j], incl, extra_var=extra)
+                writer.write(_finite({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
+                                      "angle_std": est.angle_std, "drift_std": est.drift_std}, c.lines, log))
+                if keep is not None:
+                    keep.append((c.gyro[:, j], incl, est))
+        what = (f"tilt about {axis} ({up} up) from the accelerometer; q_angle={kp.q_angle:g}, "
+                f"q_drift={kp.q_drift:g}, r={kp.r:g}, {'fixed' if fixed_r else 'adaptive'} accelerometer weight")
+    for w in report.warnings():
+        echo(f"warning: {w}")
+    echo(f"filtered {report.rows} rows of a 6-axis log ({what})")
+    files = [out]
+    if keep is not None:
+        if tilt2d:
+            plot_tilt(plot, _concat(keep), title=Path(log).name)
+        else:
+            from .estimators import Estimates
+            from tiltfusion.plots.figures import plot_estimates
+
+            est = Estimates.concatenate([e for _, _, e in keep])
+            plot_estimates(plot, est.t, np.concatenate([g for g, _, _ in keep]),
+                           np.concatenate([i for _, i, _ in keep]), est, title=Path(log).name)
+        files.append(plot)
+    return files
+
+
+def _finite(columns: dict[str, np.ndarray], lines: np.ndarray, file: str) -> dict[str, np.ndarray]:
+    """The columns, if every value is finite; else an error naming the first row that is not."""
+    bad = np.zeros(len(lines), dtype=bool)
+    for v in columns.values():
+        v = np.asarray(v)
+        if v.dtype.kind == "f":
+            bad |= ~np.isfinite(v.reshape(len(lines), -1)).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        name = next(n for n, v in columns.items() if np.asarray(v).dtype.kind == "f" and
+                    not np.isfinite(np.asarray(v).reshape(len(lines), -1)[k]).all())
+        raise InputError(file, f"the filter's {name} is not finite at this row (t = {float(columns['t'][k])!r} s): an "
+                         f"input the checks let through (a time step too large?); nothing written", row=int(lines[k]))
+    return columns
+
+
+def _concat(parts: list[TiltEstimates]) -> TiltEstimates:
+    if len(parts) == 1:
+        return parts[0]
+    return TiltEstimates(*(np.concatenate([getattr(p, f) for p in parts])
+                           for f in ("t", "quat", "up", "bias", "tilt_cov", "bias_var", "nis", "at_rest")))
+
+
+def plot_tilt(path: str, est: TiltEstimates, title: str = "") -> None:
+    """Pitch and roll with their 2-sigma band, and the gyro bias, to a PNG (atomically)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
+    band = 2 * est.tilt_std
+    for name, y, color in (("pitch", est.pitch, "C0"), ("roll", est.roll, "C1")):
+        ax1.plot(est.t, y, color=color, lw=1, label=name)
+        ax1.fill_between(est.t, y - band, y + band, color=color, alpha=0.25, lw=0)
+    ax1.set_ylabel("angle [deg]")
+    ax1.legend(loc="upper right", title="band: 2 sigma of the tilt")
+    ax1.grid(alpha=0.3)
+    for k, axis in enumerate(AXES):
+        ax2.plot(est.t, est.bias[:, k], lw=1, label=f"bias {axis}")
+    rest = est.at_rest
+    if rest.any():
+        lo, hi = ax2.get_ylim()
+        ax2.fill_between(est.t, lo, hi, where=rest, color="0.85", lw=0, label="at rest", zorder=0)
+        ax2.set_ylim(lo, hi)
+    ax2.set_ylabel("gyro bias [deg/s]")
+    ax2.set_xlabel("t [s]")
+    ax2.legend(loc="upper right", ncol=4)
+    ax2.grid(alpha=0.3)
+    ax1.set_title(title or "tilt")
+    with atomic_write(path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=110)
+    plt.close(fig)

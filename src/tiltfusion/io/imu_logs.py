@@ -1,0 +1,324 @@
+"""6-axis IMU logs: columns, units, axis conventions, the accelerometer's tilt, unit checks.
+
+Log (CSV with a header line; extra columns ignored; time stamps may be irregular):
+
+    t            time stamp [s], strictly increasing
+    gx, gy, gz   gyro rates about the sensor's x, y, z axes [deg/s] (or rad/s: --gyro-unit)
+    ax, ay, az   accelerometer [m/s^2] (or g: --acc-unit)
+
+Axes are the sensor's own, right-handed, as printed on the board; a rate is positive
+for a counter-clockwise turn seen from the axis' tip. The accelerometer reads the
+specific force: at rest it points UP (+1 g on the axis that points up), the convention
+of every MEMS part (MPU-6050, BMI160, LSM6...). The quaternion the 3-D filter reports is
+sensor-to-earth with the earth's z axis up and a free heading.
+
+The tilt about one axis (``--axis``): the robot turns about sensor axis ``axis`` and its
+tilt is zero when sensor axis ``up`` points up (default z). With e_a, e_c the unit vectors
+of those axes and u the measured up, the tilt is
+
+    angle = atan2(-u . (e_a x e_c), u . e_c)
+
+over the full circle (an atan2, not an arcsine, so nothing folds back at +-90 deg), and
+successive readings are unwrapped, so a robot that falls over and keeps turning reads
+200, 300, ... deg, in step with its integrated gyro. For tilt about y with z up this is
+atan2(-ax, az); about x, atan2(ay, az).
+
+Checks (one line naming file, row and column, exit code 2, no output): the usual
+number, time stamp and finiteness checks of :mod:`tiltfusion.io.logs` (inf or nan in any
+axis, nan in the gyro); values no MEMS IMU reads (:class:`ImuLimits`: a gyro beyond
++-4000 deg/s, an accelerometer beyond 32 g), refused, or repaired: with
+``bad_gyro="skip"`` the row is dropped and the next step spans it (the filter predicts
+through it), with ``bad_acc="predict"`` the row is filtered by the gyro alone; an
+accelerometer that reads nan, empty or exactly zero (refused, or with
+``bad_acc="predict"`` filtered by the gyro alone); every repair is counted in one warning
+line. And, on the first chunk, units that look wrong: a
+magnitude near 1 where m/s^2 is expected (or near 9.8 where g is), and a gyro that turns
+the sensor 57 times less (or more) than the accelerometer's direction shows (rad/s read
+as deg/s, or the reverse).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.io.logs import _number, check_time_stamp, data_rows, open_csv
+
+__all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuLimits", "ImuReport", "read_imu_chunks", "is_imu_header",
+           "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
+
+STANDARD_GRAVITY = 9.80665  # [m/s^2], for g -> m/s^2
+AXES = ("x", "y", "z")
+GYRO_COLUMNS = ("gx", "gy", "gz")
+ACC_COLUMNS = ("ax", "ay", "az")
+ACC_UNITS = {"m/s2": 1.0, "g": STANDARD_GRAVITY}
+GYRO_UNITS = {"deg/s": 1.0, "rad/s": 180.0 / math.pi}
+
+
+def is_imu_header(path: str | os.PathLike) -> bool:
+    """Whether a log's header names the 6-axis columns (a cheap look at line 1)."""
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            header = [h.strip() for h in next(csv.reader(fh), [])]
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return False
+    return all(c in header for c in GYRO_COLUMNS + ACC_COLUMNS)
+
+
+@dataclass(frozen=True)
+class ImuLimits:
+    """The readings a MEMS IMU can give; beyond them a value is a fault (a bit error, a
+    bad conversion), not a motion.
+
+    gyro_dps:  largest plausible rate [deg/s] on any axis: the widest full-scale range
+               of MEMS gyros is +-4000 deg/s (most parts end at +-2000 deg/s)
+    acc_g:     largest plausible accelerometer reading [g] on any axis: the widest range
+               of 6-axis MEMS IMUs is +-32 g (most end at +-16 g)
+    """
+
+    gyro_dps: float = 4000.0
+    acc_g: float = 32.0
+
+
+@dataclass
+class ImuChunk:
+    """Consecutive rows of a 6-axis log: ``first_row`` is the file line of row 0; gyro
+    (n, 3) [deg/s], acc (n, 3) [m/s^2], converted from the log's units; rows whose
+    accelerometer was refused-but-allowed (``bad_acc="predict"``) hold nan there;
+    ``lines`` holds each row's file line (rows dropped by ``bad_gyro="skip"`` leave gaps)."""
+
+    first_row: int
+    t: np.ndarray
+    gyro: np.ndarray
+    acc: np.ndarray
+    lines: np.ndarray | None = None
+
+    def line(self, k: int) -> int:
+        """The file line of row ``k``."""
+        return int(self.lines[k]) if self.lines is not None else self.first_row + k
+
+
+@dataclass
+class ImuReport:
+    """What reading a 6-axis log found."""
+
+    file: str
+    rows: int = 0
+    bad_acc_rows: list[int] = field(default_factory=list)
+    bad_acc_count: int = 0
+    bad_gyro_rows: list[int] = field(default_factory=list)
+    bad_gyro_count: int = 0
+    limits: ImuLimits = field(default_factory=ImuLimits)
+
+    def warnings(self) -> list[str]:
+        out = []
+        if self.bad_acc_count:
+            first = ", ".join(str(r) for r in self.bad_acc_rows[:5])
+            out.append(f"{self.file}: {self.bad_acc_count} row(s) whose accelerometer read nan, zero or beyond "
+                       f"+-{self.limits.acc_g:g} g (lines {first}{', ...' if self.bad_acc_count > 5 else ''}) were "
+                       f"filtered by the gyro alone")
+        if self.bad_gyro_count:
+            first = ", ".join(str(r) for r in self.bad_gyro_rows[:5])
+            out.append(f"{self.file}: {self.bad_gyro_count} row(s) whose gyro read beyond +-{self.limits.gyro_dps:g} "
+                       f"deg/s (lines {first}{', ...' if self.bad_gyro_count > 5 else ''}) were skipped; the filter "
+                       f"predicted through them")
+        return out
+
+    def _note(self, rows: list[int], line: int) -> None:
+        if len(rows) < 5:
+            rows.append(line)
+
+
+def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: str = "m/s2",
+                    gyro_unit: str = "deg/s", bad_acc: str = "refuse",
+                    report: ImuReport | None = None, check: bool = True, bad_gyro: str = "refuse",
+                    limits: ImuLimits | None = None) -> Iterator[ImuChunk]:
+    """Read and check a 6-axis log chunk by chunk (see the module doc); ``check`` runs
+    :func:`check_units` on the first chunk. ``bad_gyro``: ``refuse`` or ``skip`` a row
+    whose gyro is beyond ``limits``; ``bad_acc``: ``refuse`` or ``predict`` (gyro only)
+    through a row whose accelerometer is nan, zero or beyond ``limits``."""
+    if (acc_unit not in ACC_UNITS or gyro_unit not in GYRO_UNITS or bad_acc not in ("refuse", "predict")
+            or bad_gyro not in ("refuse", "skip")):
+        raise ParameterError(f"acc_unit must be one of {list(ACC_UNITS)}, gyro_unit one of {list(GYRO_UNITS)}, "
+                             f"bad_acc 'refuse' or 'predict', bad_gyro 'refuse' or 'skip'")
+    file = str(path)
+    lim = limits or ImuLimits()
+    rep = report if report is not None else ImuReport(file=file)
+    rep.limits = lim
+    with open_csv(path, "t, gx, gy, gz, ax, ay, az") as (reader, header):
+        names = ("t",) + GYRO_COLUMNS + ACC_COLUMNS
+        missing = [n for n in names if n not in header]
+        if missing:
+            raise InputError(file, f"missing column(s) {', '.join(repr(m) for m in missing)}: a 6-axis log needs "
+                             f"t [s], gx, gy, gz [deg/s] and ax, ay, az [m/s^2]; the header has "
+                             f"{', '.join(repr(h) for h in header) or 'nothing'}", row=1)
+        idx = [header.index(n) for n in names]
+        ncols = len(header)
+        g_scale, a_scale = GYRO_UNITS[gyro_unit], ACC_UNITS[acc_unit]
+        g_max = lim.gyro_dps / g_scale  # the limits in the log's own units
+        a_max = lim.acc_g * STANDARD_GRAVITY / a_scale
+        t_prev = None
+        first_chunk = True
+        done = False
+        line = 1
+        rows = data_rows(reader, file, ncols)
+        while not done:
+            data = np.empty((chunk_rows, 7))
+            lines = np.empty(chunk_rows, dtype=np.int64)
+            n = 0
+            while n < chunk_rows:
+                try:
+                    line, row = next(rows)
+                except StopIteration:
+                    done = True
+                    break
+                vals = [_number(row[j], file, line, names[k], allow_missing=k >= 4) for k, j in enumerate(idx)]
+                tv = check_time_stamp(vals[0], file, line)
+                if t_prev is not None and not tv > t_prev:
+                    what = "repeats the previous time stamp" if tv == t_prev else "goes backwards"
+                    raise InputError(file, f"time {tv!r} s {what} ({t_prev!r} s)", row=line, column="t")
+                t_prev = tv
+                wild = next((k for k in (1, 2, 3) if not abs(vals[k]) <= g_max), None)
+                if wild is not None:
+                    if bad_gyro == "refuse":
+                        raise InputError(file, f"{vals[wild]!r} {gyro_unit} is beyond what a MEMS gyro reads "
+                                         f"(+-{lim.gyro_dps:g} deg/s): a fault, not a motion; use --bad-gyro skip "
+                                         f"to skip such rows (or give the part's --gyro-range)", row=line, column=names[wild])
+                    rep.bad_gyro_count += 1
+                    rep._note(rep.bad_gyro_rows, line)
+                    continue  # the next row's step spans this one: the filter predicts through it
+                a = vals[4:]
+                wild = next((k for k in (4, 5, 6) if abs(vals[k]) > a_max), None)
+                if any(v != v for v in a) or a == [0.0, 0.0, 0.0] or wild is not None:
+                    if bad_acc == "refuse":
+                        if wild is not None:
+                            raise InputError(file, f"{vals[wild]!r} {acc_unit} is beyond what a MEMS "
+                                             f"accelerometer reads (+-{lim.acc_g:g} g): raw counts (convert them to "
+                                             f"m/s^2 or g), or a fault (use --bad-acc predict to filter such rows "
+                                             f"by the gyro alone)",
+                                             row=line, column=names[wild])
+                        what = "reads zero (ax, ay, az all 0)" if a == [0.0, 0.0, 0.0] else "has no reading (nan or empty)"
+                        empty = next((names[4 + k] for k, v in enumerate(a) if v != v), None)
+                        raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
+                                         f"filter such rows by the gyro alone", row=line, column=empty)
+                    rep.bad_acc_count += 1
+                    rep._note(rep.bad_acc_rows, line)
+                    vals[4:] = [math.nan] * 3
+                data[n] = vals
+                lines[n] = line
+                n += 1
+            if n == 0 and rep.rows == 0:
+                raise InputError(file, "no data rows after the header")
+            if n == 0:
+                break
+            chunk = ImuChunk(int(lines[0]), data[:n, 0].copy(), data[:n, 1:4] * g_scale, data[:n, 4:7] * a_scale,
+                             lines[:n].copy())
+            if first_chunk and check:
+                check_units(chunk, acc_unit, gyro_unit, file)
+            first_chunk = False
+            rep.rows += n
+            yield chunk
+
+
+def check_units(chunk: ImuChunk, acc_unit: str, gyro_unit: str, file: str | None = None) -> None:
+    """Refuse units that look wrong, naming the option that fixes them (module doc)."""
+    mag = np.linalg.norm(chunk.acc, axis=1)
+    mag = mag[np.isfinite(mag)]
+    if len(mag) == 0:
+        raise InputError(file, "no accelerometer reading in the first rows: no tilt to be had")
+    med = float(np.median(mag)) / ACC_UNITS[acc_unit]  # in the log's own unit
+    other = "g" if acc_unit == "m/s2" else "m/s2"
+    expect = (5.0, 20.0) if acc_unit == "m/s2" else (0.5, 2.0)
+    if not expect[0] <= med <= expect[1]:
+        if (5.0 if other == "m/s2" else 0.5) <= med <= (20.0 if other == "m/s2" else 2.0):
+            raise InputError(file, f"the accelerometer's magnitude is {med:.3g} {acc_unit} (median of the first "
+                             f"{len(mag)} rows), where gravity alone is {9.81 if acc_unit == 'm/s2' else 1:g}: "
+                             f"the log looks like it is in {other}; use --acc-unit {other}")
+        raise InputError(file, f"the accelerometer's magnitude is {med:.3g} {acc_unit} (median of the first "
+                         f"{len(mag)} rows): neither m/s^2 nor g (raw counts?); convert it to m/s^2 or g")
+    ratio = _gyro_to_acc_turn_ratio(chunk)
+    if ratio is not None:
+        other = "rad/s" if gyro_unit == "deg/s" else "deg/s"
+        if ratio < 1 / 8 and gyro_unit == "deg/s" or ratio > 8 and gyro_unit == "rad/s":
+            raise InputError(file, f"the gyro turns the sensor {1 / ratio if ratio < 1 else ratio:.0f} times "
+                             f"{'less' if ratio < 1 else 'more'} than the accelerometer's direction shows (first "
+                             f"{len(chunk.t)} rows): it looks like {other}; use --gyro-unit {other}")
+
+
+def _gyro_to_acc_turn_ratio(chunk: ImuChunk, window_s: float = 0.1, min_turn_deg: float = 20.0):
+    """How far the gyro turns the up direction over how far the accelerometer's direction
+    turns, window by window (windowed means tame noise and the body's accelerations);
+    None when the accelerometer's direction turns less than ``min_turn_deg`` in all."""
+    t, g, a = chunk.t, chunk.gyro, chunk.acc
+    ok = np.all(np.isfinite(a), axis=1)
+    if ok.sum() < 10:
+        return None
+    t, g, a = t[ok], g[ok], a[ok]
+    steps = np.diff(t)
+    dt = float(np.median(steps)) if len(steps) else 0.0
+    if not dt > 0:
+        return None
+    w = max(1, int(round(window_s / dt)))
+    m = len(t) // w
+    if m < 3:
+        return None
+    u = a[: m * w].reshape(m, w, 3).mean(1)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    acc_turn = float(np.degrees(np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=1), -1, 1))).sum())
+    if acc_turn < min_turn_deg:
+        return None
+    # the gyro's turn of the up direction: only the rate across it moves it
+    gg = g[: m * w].reshape(m, w, 3)
+    uu = np.repeat(u, w, axis=0).reshape(m, w, 3)
+    across = gg - np.sum(gg * uu, axis=2, keepdims=True) * uu
+    dts = np.diff(t[: m * w], prepend=t[0]).reshape(m, w)
+    gyro_turn = float(np.sum(np.linalg.norm(across, axis=2) * dts))
+    return gyro_turn / acc_turn
+
+
+def accel_tilt_deg(acc: np.ndarray, axis: str = "y", up: str = "z") -> np.ndarray:
+    """The tilt [deg] in (-180, 180] about sensor axis ``axis``, zero when sensor axis
+    ``up`` points up, from accelerometer rows (n, 3) (module doc); nan where a row is nan."""
+    if axis not in AXES or up not in AXES:
+        raise ParameterError(f"axis and up must be x, y or z, got {axis!r}, {up!r}")
+    if axis == up:
+        raise ParameterError(f"the tilt about the axis that points up ({axis}) does not change gravity's "
+                             f"direction: choose --up as one of the other axes")
+    e_a, e_c = np.eye(3)[AXES.index(axis)], np.eye(3)[AXES.index(up)]
+    side = np.cross(e_a, e_c)
+    acc = np.asarray(acc, dtype=float)
+    return np.degrees(np.arctan2(-(acc @ side), acc @ e_c))
+
+
+class TiltUnwrapper:
+    """Makes successive full-circle tilts continuous (adds whole turns), chunk after chunk."""
+
+    def __init__(self) -> None:
+        self.last: float | None = None
+
+    def __call__(self, angle_deg: np.ndarray) -> np.ndarray:
+        a = np.asarray(angle_deg, dtype=float).copy()
+        ok = np.isfinite(a)
+        if not ok.any():
+            return a
+        vals = a[ok]
+        start = vals[0] if self.last is None else self.last
+        steps = np.diff(np.concatenate([[start], vals]))
+        turns = np.cumsum(np.round(steps / 360.0))
+        a[ok] = vals - 360.0 * turns
+        self.last = float(a[ok][-1])
+        return a
+
+
+def disturbance_var_deg2(acc: np.ndarray, gravity_mps2: float = 9.81, weight: float = 1.0) -> np.ndarray:
+    """Extra variance [deg^2] of an accelerometer's tilt reading from its magnitude: a
+    magnitude d m/s^2 away from g means the body accelerates by at least d, which tilts
+    the reading by up to about d/g rad; ``weight`` scales it (0: off)."""
+    d = (np.linalg.norm(np.asarray(acc, dtype=float), axis=-1) - gravity_mps2) / gravity_mps2
+    return weight * np.degrees(d) ** 2

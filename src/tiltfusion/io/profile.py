@@ -1,0 +1,226 @@
+"""The whole TOML profile of one robot: sensors, filter tuning and where each came from.
+
+    [profile]       name, source (preset, calibrated, tuned, file), created (date)
+    [gyro], [inclinometer], [adc]   the sensor models (tiltfusion.sensors)
+    [filter]        KalmanParams fields, read by every command that filters
+    [matched]       MatchedParams fields: the model-matched filter (estimators/matched.py),
+                    used instead of [filter] where present (unless --two-state)
+    [calibration]   provenance of the calibrated values: log, date, still part, and one
+                    table per value: value, unit, std (1 sigma), source = "calibrated"
+    [tuning]        provenance of [filter]: log, date, method, window, NIS, and one table
+                    per value: value, unit, ci95 = [low, high] (or "not determined"),
+                    source = "tuned"
+
+Every command that takes ``--sensors``/``--profile`` reads it with :func:`read_profile`
+(a preset name gives the preset with no [filter]); ``calibrate`` and ``tune`` write it
+with :func:`write_profile`, keeping the tables they do not own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tiltfusion.errors import InputError
+from tiltfusion.sensors.models import PRESETS, SensorProfile, get_profile, read_toml, save_profile
+
+__all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "load_matched_section", "calibration_table",
+           "tuning_table", "filter_table", "tuning_inputs"]
+
+
+@dataclass
+class Profile:
+    """A sensor profile with its optional [filter], [calibration] and [tuning] tables."""
+
+    sensors: SensorProfile
+    filter: dict[str, Any] = field(default_factory=dict)
+    calibration: dict[str, Any] = field(default_factory=dict)
+    tuning: dict[str, Any] = field(default_factory=dict)
+    matched: dict[str, Any] = field(default_factory=dict)
+
+
+def load_filter_section(path: str) -> dict:
+    """The [filter] table of a profile: KalmanParams field names and values."""
+    section = _read_toml(path).get("filter", {})
+    check_filter_table(section, path)
+    return dict(section)
+
+
+def check_filter_table(section, path: str | None) -> None:
+    """Refuse a [filter] table that is no table, has unknown keys or values of the wrong type."""
+    from tiltfusion.estimators import KalmanParams
+
+    if not isinstance(section, dict):
+        raise InputError(path, "[filter] must be a table")
+    known = {f.name for f in dataclasses.fields(KalmanParams)}
+    for key, value in section.items():
+        if key not in known:
+            raise InputError(path, f"unknown key '{key}' in [filter] (known: {', '.join(sorted(known))})")
+        if key == "gyro_timing":
+            if not isinstance(value, str):
+                raise InputError(path, f"[filter] gyro_timing = {value!r} is not a string ('current' or 'previous')")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(path, f"[filter] {key} = {value!r} is not a number")
+
+
+def load_matched_section(path: str) -> dict:
+    """The [matched] table of a profile (MatchedParams field names and values), {} if none."""
+    from tiltfusion.estimators.matched import MatchedParams
+
+    section = _read_toml(path).get("matched", {})
+    if not isinstance(section, dict):
+        raise InputError(path, "[matched] must be a table")
+    known = {f.name for f in dataclasses.fields(MatchedParams)}
+    flags = ("sine_law", "held_readings")
+    for key, value in section.items():
+        if key not in known:
+            raise InputError(path, f"unknown key '{key}' in [matched] (known: {', '.join(sorted(known))})")
+        if (key in flags) != isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(path, f"[matched] {key} = {value!r} is not {'true or false' if key in flags else 'a number'}")
+    return dict(section)
+
+
+def matched_table(params) -> dict[str, Any]:
+    """MatchedParams as a [matched] table (inf is valid TOML)."""
+    return {k: (v if isinstance(v, bool) else float(v)) for k, v in params.to_dict().items()}
+
+
+def _read_toml(path: str | Path) -> dict:
+    return read_toml(path)
+
+
+def read_profile(name_or_path: str | Path) -> Profile:
+    """A preset by name, or a profile file with its tables."""
+    key = str(name_or_path)
+    sensors = get_profile(key)
+    if key in PRESETS:
+        return Profile(sensors)
+    data = _read_toml(key)
+    tables = {}
+    for name in ("calibration", "tuning"):
+        tables[name] = data.get(name, {})
+        if not isinstance(tables[name], dict):
+            raise InputError(key, f"[{name}] must be a table")
+    return Profile(sensors, load_filter_section(key), tables["calibration"], tables["tuning"],
+                   load_matched_section(key))
+
+
+def write_profile(profile: Profile, path: str | Path) -> None:
+    """Write the profile as TOML, whole or not at all."""
+    extra = {k: v for k, v in (("filter", profile.filter), ("calibration", profile.calibration),
+                                ("tuning", profile.tuning), ("matched", profile.matched)) if v}
+    save_profile(profile.sensors, path, extra=extra)
+
+
+def _today() -> str:
+    return _dt.date.today().isoformat()
+
+
+def _num(x: float) -> float:
+    return float(x)
+
+
+def calibration_table(cal, log_file: str, date: str | None = None) -> dict[str, Any]:
+    """The [calibration] provenance of a :class:`~tiltfusion.tuning.calibrate.Calibration`."""
+    date = date or _today()
+
+    def entry(m, key_in_profile: str) -> dict[str, Any]:
+        d = {"value": _num(m.value), "unit": m.unit, "source": "calibrated", "sets": key_in_profile}
+        if math.isfinite(m.std):
+            d["std"] = _num(m.std)
+        return d
+
+    ag, ai = cal.allan_gyro, cal.allan_incl
+    return {
+        "log": str(log_file), "date": date, "samples": cal.samples,
+        "still_from_s": cal.still_from_s, "still_to_s": cal.still_to_s, "notes": list(cal.notes),
+        "incl_zero_v": entry(cal.incl_zero_v, "inclinometer.zero_v"),
+        "incl_offset_deg": entry(cal.incl_offset_deg, ""),
+        "gyro_mean_v": entry(cal.gyro_mean_v, ""),
+        "gyro_offset_dps": entry(cal.gyro_offset_dps, ""),
+        "gyro_noise_std_dps": entry(cal.gyro_noise_std_dps, "gyro.noise_std_dps"),
+        "incl_noise_std_deg": entry(cal.incl_noise_std_deg, "inclinometer.noise_std_deg"),
+        "incl_corr_s": entry(cal.incl_corr_s, "inclinometer.noise_corr_s"),
+        "drift_T_s": entry(cal.drift.T_s, "gyro.drift_T_s"),
+        "drift_c1_dps": entry(cal.drift.c1_dps, "gyro.drift_c1_dps"),
+        "drift_c2_dps": entry(cal.drift.c2_dps, "gyro.drift_c2_dps"),
+        "drift_fit": {"rms_residual_dps": _num(cal.drift.rms_residual_dps), "constant": cal.drift.constant},
+        "allan_gyro": {"angle_random_walk_deg_per_sqrt_s": ag.white_density,
+                       "bias_instability_dps": ag.bias_instability, "bias_instability_tau_s": ag.tau_min_s,
+                       "rate_random_walk_dps_per_sqrt_s": ag.random_walk,
+                       "rate_random_walk_resolved": ag.resolved_random_walk},
+        "allan_incl": {"white_density_deg_sqrt_s": ai.white_density, "bias_instability_deg": ai.bias_instability,
+                       "bias_instability_tau_s": ai.tau_min_s, "random_walk_deg_per_sqrt_s": ai.random_walk,
+                       "random_walk_resolved": ai.resolved_random_walk},
+    }
+
+
+def filter_table(params) -> dict[str, Any]:
+    """KalmanParams as a [filter] table (inf is valid TOML)."""
+    return {k: (float(v) if isinstance(v, (int, float)) else v) for k, v in params.to_dict().items()}
+
+
+def tuning_table(res, log_file: str, date: str | None = None) -> dict[str, Any]:
+    """The [tuning] provenance of a :class:`~tiltfusion.tuning.selftune.TuneResult`."""
+    p = res.params
+    units = {"q_angle": "deg^2/s", "q_drift": "(deg/s)^2/s", "r": "deg^2", "drift_T_s": "s",
+             "drift_c1_dps": "deg/s", "drift_c2_dps": "deg/s"}
+    out: dict[str, Any] = {
+        "log": str(log_file), "date": date or _today(), "method": res.method,
+        "window_s": [res.window[0], res.window[1]], "seconds": round(res.seconds, 3),
+        "angle_rmse_vs_reference_deg": res.reference_rmse_deg,
+        "filter_nis_mean": res.filter_consistency.mean, "filter_nis_inside_95": res.filter_consistency.inside_95,
+        "notes": list(res.notes),
+    }
+    # the expected-error choice (added fields; older profiles simply lack them)
+    for key, value in (("choice", getattr(res, "choice", "")),
+                       ("expected_mse_deg2", getattr(res, "expected_mse_deg2", math.nan)),
+                       ("matched_mse_deg2", getattr(res, "matched_mse_deg2", math.nan)),
+                       ("two_state_cost_ratio", getattr(res, "cost_ratio", math.nan)),
+                       ("scale", getattr(res, "scale", math.nan))):
+        if value == value and value != "":
+            out[key] = value if isinstance(value, str) else float(value)
+    expected = getattr(res, "expected", None)
+    if expected is not None:
+        out["expected_nees"] = float(expected.nees)
+        out["expected_nis"] = float(expected.nis)
+    if getattr(res, "warnings", None):
+        out["warnings"] = list(res.warnings)
+    for k, u in units.items():
+        out[k] = {"value": float(getattr(p, k)), "unit": u, "source": "tuned"}
+    if res.identified is not None:
+        ident = res.identified
+        out["model_nis_mean"] = ident.consistency.mean
+        out["model_nis_inside_95"] = ident.consistency.inside_95
+        out["loglik"] = ident.loglik
+        model = {}
+        for k, e in ident.estimates.items():
+            d = {"value": float(e.value), "unit": e.unit, "source": "tuned (maximum likelihood)"}
+            d["ci95"] = [float(e.low), float(e.high)] if e.identified else \
+                ("held fixed" if e.fixed else "not determined by this log")
+            model[k] = d
+        out["identified"] = model
+    return out
+
+
+def tuning_inputs(profile: Profile) -> dict[str, Any]:
+    """What the tuner takes from a profile: the calibrated drift model where there is one
+    (a preset's drift constants are not this robot's), the sensitivity law (``"auto"``,
+    decided by the log, for the generic profile), and the
+    quantisation variance of the inclinometer reading [deg^2]."""
+    s = profile.sensors
+    inc, g = s.inclinometer, s.gyro
+    drift: Any = "auto"
+    cal = profile.calibration
+    fit = cal.get("drift_fit", {}) if cal else {}
+    if isinstance(fit, dict) and not fit.get("constant", True) and math.isfinite(g.drift_T_s):
+        drift = (g.drift_T_s, g.drift_c1_dps + g.drift_c2_dps)
+    lsb_deg = s.adc.lsb_v / inc.sensitivity_v_per_deg
+    # the generic profile names no sensitivity law: the log decides it by likelihood
+    law: Any = "auto" if s.name == "generic" else inc.sensitivity_law == "sine"
+    return {"drift": drift, "sine_law": law,
+            "quant_var": (inc.resolution_deg ** 2 + lsb_deg ** 2) / 12 + 1e-8}

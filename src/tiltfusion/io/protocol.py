@@ -1,0 +1,384 @@
+"""The wire protocol between a robot's microcontroller and ``tiltfusion stream``.
+
+Two encodings, documented in ``docs/stream.md``; the parsers resynchronise after
+garbage and count what they skip, so a garbled or partial frame is never fatal.
+
+CSV lines (text, one sample a line, ``\\n`` or ``\\r\\n``):
+
+    t,gyro,incl            header line, optional; any of the log's column names
+    0.020,1.25,-0.31       t [s], gyro [deg/s], incl [deg] (empty or nan: no reading)
+    0.040,1.31,-0.29*0F    the same with the optional checksum (NMEA style, below)
+    # boot v1.2            a comment (counted, ignored)
+
+  The checksum ``*HH`` is the XOR of the line's characters before the ``*``, as two hex
+  digits. A plain CSV line has no integrity check: a line cut short that still parses
+  (``0.040,1.31,-0.2`` after lost bytes) is taken as it is. With checksums, a line whose
+  checksum does not fit is garbled; and once a line with one has arrived (``checksum=
+  "auto"``), or from the start (``"required"``), a sample line without one (cut short)
+  is garbled too.
+
+  Columns are those of the log format (``t``; ``gyro`` or ``gyro_v``; ``incl`` or
+  ``incl_v``; others ignored). Without a header the columns are the parser's
+  ``columns`` (default ``t,gyro,incl``); a header line may come at any time (a device
+  that reboots prints it again). Without a ``t`` column the host stamps the samples.
+
+Binary frame, 18 bytes, little-endian:
+
+    offset size  field
+    0      2     sync bytes 0xA5 0x5A
+    2      1     kind: 1 = gyro [deg/s], incl [deg]; 2 = gyro_v [V], incl_v [V]
+    3      1     seq, a frame counter mod 256 (gaps are counted as dropped frames)
+    4      4     t_us, device time [us], uint32 (wraps after 71.6 min; unwrapped)
+    8      4     gyro, float32
+    12     4     incl, float32 (NaN: no reading)
+    16     2     CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) of bytes 2..15
+
+The exported C firmware (``tiltfusion export-c``) has an encoder for it (``tf_frame.h``).
+"""
+
+from __future__ import annotations
+
+import binascii
+import math
+import struct
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from tiltfusion.errors import ParameterError
+
+__all__ = ["Frame", "ParserStats", "Parser", "CsvParser", "BinaryParser", "AutoParser", "make_parser",
+           "encode_binary", "encode_csv", "diagnose", "FRAME_SIZE", "KIND_UNITS", "KIND_VOLTS", "csv_checksum",
+           "CHECKSUMS"]
+
+SYNC = b"\xa5\x5a"
+FRAME_SIZE = 18
+KIND_UNITS = 1
+KIND_VOLTS = 2
+_BODY = struct.Struct("<BBIff")  # kind, seq, t_us, gyro, incl
+_CRC = struct.Struct("<H")
+_KIND_COLUMNS = {KIND_UNITS: ("gyro", "incl"), KIND_VOLTS: ("gyro_v", "incl_v")}
+US_WRAP_S = 2 ** 32 / 1e6  # the binary frame's clock wraps after this many seconds
+MAX_LINE_BYTES = 256  # a longer "line" is garbage (a wrong baud rate, binary data)
+PROTOCOLS = ("auto", "csv", "binary")
+CHECKSUMS = ("auto", "required")  # CSV checksums: checked when sent (then required), or always required
+
+_GYRO_NAMES = ("gyro", "gyro_v")
+_INCL_NAMES = ("incl", "incl_v")
+
+
+class Frame(NamedTuple):
+    """One decoded sample, as the device sent it.
+
+    t_s:      device time stamp [s], or None (the host stamps it)
+    gyro:     gyro reading, in the unit of ``columns[0]`` (deg/s for ``gyro``, V for ``gyro_v``)
+    incl:     inclinometer reading, unit of ``columns[1]``; nan = no reading
+    columns:  the log column names of gyro and incl
+    wrap_s:   period after which ``t_s`` wraps to 0 (binary frames), or None
+    """
+
+    t_s: float | None
+    gyro: float
+    incl: float
+    columns: tuple[str, str]
+    wrap_s: float | None = None
+
+
+@dataclass
+class ParserStats:
+    """What a parser has seen. ``garbled`` counts the places where data had to be skipped
+    (a bad line, a run of junk bytes, a frame with a bad checksum), ``dropped`` the frames
+    missing from the binary frame counter."""
+
+    bytes_in: int = 0
+    frames: int = 0
+    garbled: int = 0
+    comments: int = 0
+    dropped: int = 0
+    bytes_skipped: int = 0
+    head: bytes = b""  # the first bytes received, for diagnosing a mismatch
+    example: str = ""  # the first garbled item, for diagnosing a mismatch
+
+
+_HEAD_BYTES = 96
+
+
+def crc16(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor)."""
+    return binascii.crc_hqx(data, 0xFFFF)
+
+
+def encode_binary(t_us: int, gyro: float, incl: float, seq: int = 0, kind: int = KIND_UNITS) -> bytes:
+    """One binary frame (see the module doc); ``t_us`` is taken mod 2**32."""
+    body = _BODY.pack(kind, seq & 0xFF, t_us & 0xFFFFFFFF, gyro, incl)
+    return SYNC + body + _CRC.pack(crc16(body))
+
+
+def csv_checksum(text: str | bytes) -> int:
+    """The CSV line checksum: the XOR of its bytes (those before the ``*``)."""
+    x = 0
+    for b in text.encode("ascii") if isinstance(text, str) else text:
+        x ^= b
+    return x
+
+
+def encode_csv(values: tuple[float, ...], checksum: bool = False) -> bytes:
+    """One CSV line; nan is written as an empty field; ``checksum`` appends ``*HH``."""
+    text = ",".join("" if v != v else repr(float(v)) for v in values)
+    return (text + (f"*{csv_checksum(text):02X}" if checksum else "") + "\n").encode()
+
+
+class _Parser:
+    """Bytes in, frames out; keeps a partial frame between calls."""
+
+    name = ""
+
+    def __init__(self) -> None:
+        self.stats = ParserStats()
+        self._buf = bytearray()
+        self._skipping = False
+
+    def feed(self, data: bytes) -> list[Frame]:
+        st = self.stats
+        st.bytes_in += len(data)
+        if len(st.head) < _HEAD_BYTES:
+            st.head += data[:_HEAD_BYTES - len(st.head)]
+        self._buf += data
+        return self._parse()
+
+    def reset(self) -> None:
+        """Forget a partial frame (after a reconnect); it counts as garbled."""
+        if self._buf:
+            self._skip(len(self._buf), "a partial frame before a disconnect")
+            self._buf.clear()
+        self._skipping = False
+
+    def _skip(self, n: int, what: str) -> None:
+        st = self.stats
+        st.bytes_skipped += n
+        if not self._skipping:
+            st.garbled += 1
+            self._skipping = True
+            if not st.example:
+                st.example = what
+
+    def _parse(self) -> list[Frame]:  # pragma: no cover
+        raise NotImplementedError
+
+
+class CsvParser(_Parser):
+    """CSV lines; ``columns`` are assumed until the device sends a header line."""
+
+    name = "csv"
+
+    def __init__(self, columns: tuple[str, ...] = ("t", "gyro", "incl"), checksum: str = "auto") -> None:
+        super().__init__()
+        if checksum not in CHECKSUMS:
+            raise ParameterError(f"unknown checksum mode {checksum!r} (known: {', '.join(CHECKSUMS)})")
+        self._set_columns(tuple(columns), adopt=False)
+        self._need_checksum = checksum == "required"  # "auto": from the first line that has one
+
+    def _set_columns(self, columns: tuple[str, ...], adopt: bool) -> bool:
+        gyro = next((c for c in _GYRO_NAMES if c in columns), None)
+        incl = next((c for c in _INCL_NAMES if c in columns), None)
+        if gyro is None or incl is None:
+            if adopt:
+                return False
+            raise ParameterError(f"columns {','.join(columns)!r} need gyro or gyro_v, and incl or incl_v")
+        self.columns = columns
+        self._names = (gyro, incl)
+        self._ti = columns.index("t") if "t" in columns else -1
+        self._gi, self._ii = columns.index(gyro), columns.index(incl)
+        self._n = len(columns)
+        return True
+
+    def _parse(self) -> list[Frame]:
+        out: list[Frame] = []
+        buf = self._buf
+        start = 0
+        while True:
+            end = buf.find(b"\n", start)
+            if end < 0:
+                break
+            line = bytes(buf[start:end])
+            start = end + 1
+            if len(line) > MAX_LINE_BYTES:
+                self._skip(len(line) + 1, f"a line of {len(line)} bytes")
+                continue
+            frame = self._line(line)
+            if frame is not None:
+                out.append(frame)
+        del buf[:start]
+        if len(buf) > MAX_LINE_BYTES:  # no newline in sight: junk; keep looking for one
+            self._skip(len(buf), f"{len(buf)} bytes without a line end")
+            buf.clear()
+        return out
+
+    def _line(self, raw: bytes) -> Frame | None:
+        st = self.stats
+        try:
+            text = raw.decode("ascii").strip()
+        except UnicodeDecodeError:
+            self._skip(len(raw) + 1, f"non-text bytes {raw[:24]!r}")
+            return None
+        if not text:
+            return None
+        if text[0] == "#":
+            st.comments += 1
+            return None
+        star = text.rfind("*")
+        if star >= 0:
+            digits = text[star + 1:]
+            if len(digits) != 2 or not all(c in "0123456789abcdefABCDEF" for c in digits) or \
+                    int(digits, 16) != csv_checksum(text[:star]):
+                self._skip(len(raw) + 1, f"a line with a bad checksum {text[:60]!r}")
+                return None
+            text = text[:star]
+            self._need_checksum = True  # the device sends them: a line without one was cut short
+        fields = text.split(",")
+        if len(fields) >= self._n and (star >= 0 or not self._need_checksum):
+            try:
+                g = float(fields[self._gi])
+                i = float(fields[self._ii]) if fields[self._ii].strip() else math.nan
+                t = float(fields[self._ti]) if self._ti >= 0 else None
+            except ValueError:
+                pass
+            else:
+                if math.isfinite(g) and not math.isinf(i) and (t is None or math.isfinite(t)):
+                    st.frames += 1
+                    self._skipping = False
+                    return Frame(t, g, i, self._names)
+        names = tuple(f.strip() for f in fields)
+        if all(n.isidentifier() for n in names) and self._set_columns(names, adopt=True):
+            st.comments += 1  # a header: the columns of the lines that follow
+            self._skipping = False
+            return None
+        what = "a line without its checksum (cut short?)" if self._need_checksum and star < 0 else "the line"
+        self._skip(len(raw) + 1, f"{what} {text[:60]!r}")
+        return None
+
+
+class BinaryParser(_Parser):
+    """Binary frames; after junk or a bad checksum it looks for the next sync bytes."""
+
+    name = "binary"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._seq: int | None = None
+
+    def reset(self) -> None:
+        super().reset()
+        self._seq = None
+
+    def _parse(self) -> list[Frame]:
+        out: list[Frame] = []
+        buf = self._buf
+        pos = 0
+        n = len(buf)
+        while True:
+            k = buf.find(SYNC, pos)
+            if k < 0:
+                keep = 1 if n > pos and buf[-1] == SYNC[0] else 0  # half a sync at the end
+                if n - keep > pos:
+                    self._skip(n - keep - pos, f"bytes without sync {bytes(buf[pos:pos + 16]).hex(' ')}")
+                pos = n - keep
+                break
+            if k > pos:
+                self._skip(k - pos, f"bytes without sync {bytes(buf[pos:min(k, pos + 16)]).hex(' ')}")
+            if n - k < FRAME_SIZE:
+                pos = k
+                break
+            body = bytes(buf[k + 2:k + 16])
+            kind, seq, t_us, g, i = _BODY.unpack(body)
+            if _CRC.unpack_from(buf, k + 16)[0] != crc16(body) or kind not in _KIND_COLUMNS:
+                what = "a frame with a bad checksum" if kind in _KIND_COLUMNS else f"a frame of unknown kind {kind}"
+                self._skip(1, what)
+                pos = k + 1
+                continue
+            pos = k + FRAME_SIZE
+            st = self.stats
+            if self._seq is not None:
+                st.dropped += (seq - self._seq - 1) & 0xFF
+            self._seq = seq
+            if not math.isfinite(g) or math.isinf(i):
+                self._skip(FRAME_SIZE, "a frame with a non-finite gyro reading")
+                continue
+            st.frames += 1
+            self._skipping = False
+            out.append(Frame(t_us / 1e6, g, i, _KIND_COLUMNS[kind], US_WRAP_S))
+        del buf[:pos]
+        return out
+
+
+class AutoParser:
+    """Tries both encodings on the same bytes and keeps the first that decodes a frame
+    (text never contains the binary sync byte 0xA5, so the choice is safe)."""
+
+    name = "auto"
+
+    def __init__(self, columns: tuple[str, ...] = ("t", "gyro", "incl"), checksum: str = "auto") -> None:
+        self._candidates: list[_Parser] = [CsvParser(columns, checksum), BinaryParser()]
+        self.chosen: _Parser | None = None
+
+    def feed(self, data: bytes) -> list[Frame]:
+        if self.chosen is not None:
+            return self.chosen.feed(data)
+        for p in self._candidates:
+            frames = p.feed(data)
+            if frames:
+                self.chosen = p
+                return frames
+        return []
+
+    @property
+    def stats(self) -> ParserStats:
+        """The chosen parser's, or before a choice the candidate that skipped least."""
+        if self.chosen is not None:
+            return self.chosen.stats
+        return min(self._candidates, key=lambda p: p.stats.bytes_skipped).stats
+
+    def reset(self) -> None:
+        for p in self._candidates:
+            p.reset()
+
+
+Parser = CsvParser | BinaryParser | AutoParser
+
+
+def make_parser(protocol: str, columns: tuple[str, ...] = ("t", "gyro", "incl"), checksum: str = "auto") -> Parser:
+    """A parser for ``protocol``: ``auto``, ``csv`` or ``binary``; ``checksum``: the CSV
+    lines' (``auto`` or ``required``; binary frames always carry one)."""
+    if protocol == "csv":
+        return CsvParser(columns, checksum)
+    if protocol == "binary":
+        return BinaryParser()
+    if protocol == "auto":
+        return AutoParser(columns, checksum)
+    raise ParameterError(f"unknown protocol {protocol!r} (known: {', '.join(PROTOCOLS)})")
+
+
+def diagnose(stats: ParserStats, protocol: str, columns: tuple[str, ...] = ("t", "gyro", "incl")) -> str:
+    """Say what the bytes received look like and what to try, for a stream in which no
+    frame could be decoded."""
+    head = stats.head
+    if not head:
+        return ("no data received: check that the firmware is running and sends samples, "
+                "and that this is its port")
+    shown = head[:24]
+    printable = sum(32 <= b < 127 or b in (9, 10, 13) for b in head) / len(head)
+    if SYNC in head:
+        if protocol == "csv":
+            return (f"binary frames (sync bytes a5 5a in {shown.hex(' ')}) but --protocol csv: "
+                    f"try --protocol binary or auto")
+        return (f"binary frames whose checksum or kind is wrong ({stats.example or shown.hex(' ')}): "
+                f"the firmware's frame layout differs from docs/stream.md (re-export it with "
+                f"tiltfusion export-c), or the baud rate is wrong")
+    if printable > 0.9 and (b"\n" in head or len(head) < 64):
+        text = head.decode("ascii", "replace").strip().splitlines()[0][:60] if head.strip() else ""
+        if protocol == "binary":
+            return f"text lines (e.g. {text!r}) but --protocol binary: try --protocol csv or auto"
+        return (f"text lines that are not samples with columns {','.join(columns)} (e.g. {text!r}): "
+                f"the firmware must print numbers separated by commas; send a header line naming the "
+                f"columns, or give --columns in the firmware's order")
+    return (f"unreadable bytes ({shown.hex(' ')}): most likely a wrong baud rate; use the firmware's "
+            f"Serial.begin() rate, e.g. --baud 115200 (common: 9600, 57600, 115200, 230400, 460800)")
