@@ -1,8 +1,8 @@
 """The package's layout (issue 13): the import graph, built from the source with ``ast``, has no
 cycles, its layers point one way, and no module is over ~500 lines unless it holds one idea.
 
-Every import counts, at module level or inside a function: a lazy import hides a cycle from
-Python but not from a reader."""
+Every import counts, at module level or inside a function (a lazy import hides a cycle from
+Python but not from a reader), except those under ``if TYPE_CHECKING:`` (annotations only)."""
 
 from __future__ import annotations
 
@@ -17,17 +17,21 @@ PKG = SRC / "tiltfusion"
 #: layer of each top-level room (subpackage or module); an import may only point to the same
 #: layer or a lower one, and within a layer only between the rooms listed in SAME_LAYER
 LAYERS = {
-    "errors": 0, "geometry": 0,
+    "errors": 0, "files": 0, "geometry": 0,
     "sensors": 1,
-    "estimators": 2, "reference": 2,
-    "io": 3, "tuning": 3, "sim": 3,
+    "estimators": 2,
+    "io": 3, "tuning": 3, "sim": 3, "reference": 3,
     "filtering": 4, "export": 4, "experiments": 4, "plots": 4,
     "cli": 5, "__main__": 6, "__init__": 6,
 }
-#: imports between rooms of one layer (the lower room is the second): io reads logs for tuning and
-#: simulation writes them; tuning fits the model-matched filter on simulated pendulum logs
-SAME_LAYER = {("tuning", "io"), ("sim", "io"), ("tuning", "sim"), ("experiments", "plots"),
-              ("export", "filtering"), ("filtering", "plots")}
+#: imports between rooms of one layer (importer, imported): the simulations write logs and wire
+#: frames (io) and score the self-tuning on held-out logs (tuning); experiments and filtering draw
+SAME_LAYER = {("sim", "io"), ("sim", "tuning"), ("experiments", "plots"), ("filtering", "plots")}
+#: the imports against the layers still there, each with why (lazy, inside one function)
+UPWARD = {
+    ("sensors.models", "io.profile"): "load_profile refuses a bad [filter] table in the sensors file; "
+                                      "the two TOML readers are still two (issue 13, item 5)",
+}
 #: modules over MAX_LINES that hold one idea each (and why they stay whole)
 MAX_LINES = 520
 LONG_MODULES = {
@@ -58,7 +62,12 @@ def _graph() -> dict[str, set[str]]:
         is_pkg = f.name == "__init__.py"
         here = [] if mod == "__init__" else mod.split(".")
         base = here if is_pkg else here[:-1]
-        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+        tree = ast.parse(f.read_text(encoding="utf-8"))
+        typing_only = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
+                       and ast.unparse(node.test).endswith("TYPE_CHECKING") for n in ast.walk(node)}
+        for node in ast.walk(tree):
+            if id(node) in typing_only:
+                continue
             targets = []
             if isinstance(node, ast.ImportFrom):
                 if node.level:
@@ -99,10 +108,7 @@ def test_no_import_cycles():
         state[m] = 1
         stack.append(m)
         for n in sorted(g[m]):
-            # a package's __init__ importing its own submodules is how a package exports them;
-            # a submodule importing its parent package is the cycle that counts
-            if m == "__init__" or (n != "__init__" and m.startswith(n + ".") is False and n.startswith(m + ".")
-                                   and Path(_modules()[m]).name == "__init__.py"):
+            if (m, n) in UPWARD:
                 continue
             if state.get(n) == 1:
                 cycles.append(stack[stack.index(n):] + [n])
@@ -124,12 +130,14 @@ def test_layers_point_one_way():
         a = _room(m)
         for n in deps:
             b = _room(n)
-            if a == b or b in ("errors",):
+            if a == b or b == "errors" or n == "__init__" or (m, n) in UPWARD:  # __init__: the package's __version__
                 continue
             assert a in LAYERS and b in LAYERS, f"{m} or {n}: a room missing from LAYERS"
             if LAYERS[b] > LAYERS[a] or (LAYERS[b] == LAYERS[a] and (a, b) not in SAME_LAYER):
                 bad.append(f"{m} -> {n}")
     assert not bad, "imports against the layers: " + ", ".join(sorted(bad))
+    stale = [k for k in UPWARD if k[1] not in g.get(k[0], ())]
+    assert not stale, f"UPWARD lists imports that are gone: {stale}"
 
 
 def test_no_module_over_500_lines_unless_one_idea():
@@ -143,4 +151,4 @@ def test_no_module_over_500_lines_unless_one_idea():
 @pytest.mark.parametrize("room", sorted(r for r in LAYERS if (PKG / r).is_dir()))
 def test_each_room_says_what_it_holds(room):
     doc = ast.get_docstring(ast.parse((PKG / room / "__init__.py").read_text(encoding="utf-8")))
-    assert doc and "may import" in doc, f"tiltfusion/{room}/__init__.py: a docstring saying what lives there and what it may import"
+    assert doc and "may import" in doc.lower(), f"tiltfusion/{room}/__init__.py: a docstring saying what lives there and what it may import"

@@ -53,11 +53,10 @@ from ..errors import ParameterError
 
 __all__ = ["Tilt3DParams", "Tilt3D", "TiltSample", "TiltEstimates", "N_ERR", "pitch_roll_deg"]
 
-N_ERR = 7  # error state: dtheta_x, dtheta_y [rad], db_x, db_y, db_z [rad/s], dv_x, dv_y [m/s]
+from .tilt3d_state import _PAIRS, N_ERR  # noqa: F401  (N_ERR re-exported)
 _NAN = float("nan")
 _D2R = math.pi / 180.0
 _R2D = 180.0 / math.pi
-_PAIRS = [(i, j) for i in range(N_ERR) for j in range(i, N_ERR)]  # the 28 stored covariance entries
 P0_VEL = 0.01  # initial velocity variance [(m/s)^2]: the body may be moving at the first sample
 
 
@@ -824,9 +823,9 @@ class Tilt3D:
         rec = _records(n)
         self._run(t, gyro, acc, out, rec)
         out.cov_full = rec[-1]
-        from .tilt3d_smoother import rts_backward
+        from .tilt3d_smoother import tilt3d_rts_backward
 
-        rts_backward(out, *rec)
+        tilt3d_rts_backward(out, *rec)
         return out
 
 

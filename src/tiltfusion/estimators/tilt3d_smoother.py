@@ -21,7 +21,12 @@ import math
 import numba
 import numpy as np
 
-from .tilt3d import _PAIRS, N_ERR, TiltEstimates
+from typing import TYPE_CHECKING
+
+from .tilt3d_state import _PAIRS, N_ERR
+
+if TYPE_CHECKING:
+    from .tilt3d import TiltEstimates
 
 _R2D = 180.0 / math.pi
 
@@ -105,7 +110,7 @@ def _backward(quat, bias_dps, cov, rec_qp, rec_vp, rec_pp, rec_f, rec_v):
 
 
 
-def rts_backward(est: TiltEstimates, rec_qp, rec_vp, rec_pp, rec_f, rec_v, rec_po) -> None:
+def tilt3d_rts_backward(est: TiltEstimates, rec_qp, rec_vp, rec_pp, rec_f, rec_v, rec_po) -> None:
     """Turn a recorded forward run (``est`` and the records of the recording kernel) into
     the smoothed one, in place; ``rec_po`` (the posterior covariance) becomes the smoothed one."""
     _backward(est.quat, est.bias, rec_po, rec_qp, rec_vp, rec_pp, rec_f, rec_v)

@@ -1,1 +1,10 @@
-"""export."""
+"""The C export: the tuned filters as dependency-free C99 for a microcontroller.
+
+* :mod:`.c` -- ``export_c`` and the registry of exportable filters (``FILTERS``);
+* :mod:`.codegen` -- the translator of a filter step's Python source to C (and ``c_float``, the
+  one float32 literal writer); :mod:`.model_aided` -- the model-aided filter's C values;
+* ``templates/`` -- the C sources, headers and Arduino examples (package data).
+
+May import: everything below it (bottom layer, sensors, estimators, io, tuning, sim). Nothing
+imports it but the CLI.
+"""

@@ -34,6 +34,7 @@ from string import Template
 from typing import Any, Callable
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.export.codegen import FLT_MAX, FLT_MIN, c_float  # noqa: F401  (re-exported)
 from tiltfusion.estimators import KalmanParams, Tilt3DParams
 from tiltfusion.estimators.matched import MatchedParams
 from tiltfusion.io.logs import atomic_write
@@ -42,25 +43,7 @@ from tiltfusion.sensors.models import SensorProfile
 __all__ = ["CFilter", "FILTERS", "export_c", "c_float", "planned_files"]
 
 
-#: the largest and the smallest normal float32
-FLT_MAX = 3.4028234663852886e38
-FLT_MIN = 1.1754943508222875e-38
-
-
-def c_float(x: float) -> str:
-    """A float32 C literal of ``x`` (the compiler rounds the shortest exact decimal of the double)."""
-    x = float(x)
-    if not math.isfinite(x):
-        raise ParameterError(f"cannot export the non-finite value {x!r} to C")
-    if abs(x) > FLT_MAX:  # the literal would be inf in float32
-        raise ParameterError(f"cannot export {x!r} to C: a float32 holds at most {FLT_MAX:.8g}")
-    if x != 0.0 and abs(x) < FLT_MIN:  # subnormal or 0 in float32: the value would be lost
-        raise ParameterError(f"cannot export {x!r} to C: a float32 holds no normal number below {FLT_MIN:.8g} "
-                             f"(give 0 or a larger value)")
-    text = repr(x)
-    if "e" not in text and "." not in text:
-        text += ".0"
-    return text + "f"
+# c_float (the one float32 literal writer) lives in the translator; imported here for the templates
 
 
 @dataclass(frozen=True)

@@ -36,17 +36,29 @@ from dataclasses import dataclass, field
 
 from tiltfusion.errors import ParameterError
 
-__all__ = ["CCode", "to_c", "c_number"]
+__all__ = ["CCode", "to_c", "c_float"]
 
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
 _CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
 
 
-def c_number(x: float) -> str:
-    """A float32 C literal: the shortest decimal of the double, suffixed ``f``."""
-    text = repr(float(x))
-    if text in ("inf", "-inf", "nan"):
-        raise ParameterError(f"the non-finite constant {x!r} has no C literal; name it")
+#: the largest and the smallest normal float32
+FLT_MAX = 3.4028234663852886e38
+FLT_MIN = 1.1754943508222875e-38
+
+
+def c_float(x: float) -> str:
+    """A float32 C literal of ``x`` (the compiler rounds the shortest exact decimal of the double);
+    refused, naming the value, if float32 cannot hold it. The one literal writer of the C export."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ParameterError(f"cannot export the non-finite value {x!r} to C")
+    if abs(x) > FLT_MAX:  # the literal would be inf in float32
+        raise ParameterError(f"cannot export {x!r} to C: a float32 holds at most {FLT_MAX:.8g}")
+    if x != 0.0 and abs(x) < FLT_MIN:  # subnormal or 0 in float32: the value would be lost
+        raise ParameterError(f"cannot export {x!r} to C: a float32 holds no normal number below {FLT_MIN:.8g} "
+                             f"(give 0 or a larger value)")
+    text = repr(x)
     if "e" not in text and "." not in text:
         text += ".0"
     return text + "f"
@@ -153,7 +165,7 @@ class _Translator:
             if isinstance(e.value, bool):
                 return "1" if e.value else "0"
             if isinstance(e.value, (int, float)):
-                return c_number(e.value)
+                return c_float(e.value)
             self.fail(e, f"the constant {e.value!r}")
         if isinstance(e, ast.Name):
             return f"{e.id}.hi" if e.id in self.wide else self.names.get(e.id, e.id)

@@ -27,7 +27,7 @@ _DOCS = {"height_m": "accelerometer above the axle [m]", "offset_m": "... and ah
 
 
 def _lit(x: float) -> str:
-    from ..export.c import c_float
+    from tiltfusion.export.codegen import c_float
 
     x = float(x)
     if math.isinf(x):

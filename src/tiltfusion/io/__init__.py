@@ -1,1 +1,12 @@
-"""io."""
+"""Input and output: every file and byte stream tiltfusion reads or writes.
+
+* :mod:`.logs` -- the single-axis CSV logs (windowed reading, value limits, ``CsvWriter``);
+* :mod:`.imu_logs` -- the 6-axis IMU logs (axes, units, the accelerometer's tilt of a row);
+* :mod:`.profile` -- the whole TOML profile of a robot: sensors, [filter], [matched], provenance;
+* :mod:`.protocol` -- the wire protocol of a device (CSV and binary frames);
+* :mod:`.stream` -- the live serial stream and its filter loop; :mod:`.liveview` -- the browser view;
+* :mod:`.outputs` -- the output-path safety checks every command runs first.
+
+May import: the bottom layer (errors, files, geometry), :mod:`tiltfusion.sensors`,
+:mod:`tiltfusion.estimators`. Not tuning, simulation, export, plots or the CLI.
+"""

@@ -31,7 +31,6 @@ import csv
 import io
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, NamedTuple
@@ -39,89 +38,12 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from tiltfusion.errors import InputError
+from tiltfusion.files import atomic_write, remove_stale_temps  # noqa: F401  (re-exported: the log writers' home)
 from tiltfusion.estimators.base import MAX_TIME_S
 from tiltfusion.sensors.models import SensorProfile
 
 __all__ = ["atomic_write", "remove_stale_temps", "open_csv", "data_rows", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
            "ValueLimits", "value_limits"]
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _temp_prefix(path: Path, pid: int | None = None) -> str:
-    return f".{path.name}.{os.getpid() if pid is None else pid}."
-
-
-def remove_stale_temps(path: str | os.PathLike) -> list[str]:
-    """Remove the hidden temporary files of ``path`` left by writers that no longer run
-    (a ``kill -9``, a power cut): ``.NAME.PID.XXXXXXXX.tmp`` whose PID is gone. A live
-    writer's temp file is left alone. Returns the files removed."""
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    head = f".{path.name}."
-    removed = []
-    try:
-        names = os.listdir(directory)
-    except OSError:
-        return removed
-    for name in names:
-        if not (name.startswith(head) and name.endswith(".tmp")):
-            continue
-        parts = name[len(head):-4].split(".")
-        if len(parts) != 2 or not parts[0].isdigit():
-            continue  # another file's temp (NAME.x), or not ours
-        pid = int(parts[0])
-        if pid == os.getpid() or _alive(pid):
-            continue
-        with contextlib.suppress(OSError):
-            os.unlink(directory / name)
-            removed.append(str(directory / name))
-    return removed
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OverflowError, ValueError):
-        return True  # someone else's process: leave its file
-    return True
-
-
-@contextlib.contextmanager
-def atomic_write(path: str | os.PathLike, mode: str = "w"):
-    """Open a temporary file beside ``path``; on success rename it over ``path``, on any
-    error (also SIGTERM, which the command line turns into an exception) remove it, so a
-    reader never sees half a file. A symlink is followed: the file it points to is
-    replaced, the link stays. The temp file carries the writer's PID, so the next
-    write of the same ``path`` removes one a killed writer left. An I/O error (a full
-    disk) is raised naming ``path``."""
-    shown = str(path)
-    path = Path(os.path.realpath(path)) if os.path.islink(path) else Path(path)  # a link: update its file
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise InputError(shown, f"cannot write: directory '{directory}' does not exist")
-    remove_stale_temps(path)
-    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=".tmp", dir=directory)
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a user expects an ordinary file
-        try:
-            with os.fdopen(fd, mode, **({"newline": ""} if "b" not in mode else {})) as f:
-                yield f
-            os.replace(tmp, path)
-        except OSError as e:
-            if e.filename:
-                raise
-            raise OSError(e.errno, f"cannot write: {e.strerror or e}", shown) from None
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 @dataclass

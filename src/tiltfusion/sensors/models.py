@@ -341,7 +341,7 @@ def save_profile(profile: SensorProfile, path: str | Path, extra: dict[str, Any]
     """Write a profile as TOML, whole or not at all."""
     import tomli_w
 
-    from tiltfusion.io.logs import atomic_write
+    from tiltfusion.files import atomic_write
 
     data = profile.to_dict()
     if extra:

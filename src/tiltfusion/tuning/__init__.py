@@ -1,1 +1,11 @@
-"""tuning."""
+"""Calibration and tuning: from logs to sensor models and filter parameters.
+
+* :mod:`.calibrate` -- the sensors' noise and offsets from a static log (Allan deviation);
+* :mod:`.selftune` -- the self-tuning of ``q_angle``, ``q_drift``, ``r`` on a normal run (the
+  innovation likelihood, the identified sensor-error model, the confidence intervals);
+* :mod:`.expected_error` -- the expected angle error of a filter under a sensor-error model;
+* :mod:`.matched_fit` -- the model-matched filter fitted after a tuning.
+
+May import: the bottom layer, :mod:`tiltfusion.sensors`, :mod:`tiltfusion.estimators`.
+Works on arrays: reading the logs is the caller's (the CLI's, :mod:`tiltfusion.io`).
+"""

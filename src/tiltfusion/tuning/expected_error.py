@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ExpectedError", "expected_error", "steady_state_mse", "matched_mse", "model_inputs"]
+__all__ = ["ExpectedError", "expected_error", "steady_state_mse", "model_inputs"]
 
 _kernel_cache = None
 
@@ -232,17 +232,6 @@ def expected_error(model, params, inputs: ModelInputs, settle_s: float = 1.0,
               model.incl_corr_s, model.incl_lag_s, inv_T, model.quant_var, params.q_angle, params.q_drift,
               params.r, params.p0_angle, params.p0_drift, s0a, s0d, float(inputs.t[0]) + settle_s, out)
     return ExpectedError(float(out[0]), float(out[3]), float(out[1]), float(out[2]), float(out[4]))
-
-
-def matched_mse(model, t, gyro, incl, settle_s: float = 1.0, drift0: float = 0.0, p0_drift: float = 25.0) -> float:
-    """MSE of the optimal causal estimator under ``model``: the model's own filter (started
-    at ``drift0`` with variance ``p0_drift``, as the candidate is), whose posterior angle
-    variance is its true error variance under the model [deg^2]."""
-    from tiltfusion.tuning.selftune import model_filter
-
-    run = model_filter(model, t, gyro, incl, drift0, p0_drift)
-    keep = np.asarray(t) >= t[0] + settle_s
-    return float(np.mean(run.angle_var[keep]))
 
 
 def steady_state_mse(model, params, dt: float) -> float:

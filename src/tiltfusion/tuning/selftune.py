@@ -316,6 +316,15 @@ def model_filter(m: NoiseModel, t, gyro, incl, drift0: float = 0.0, p0_drift: fl
     return ModelFilterRun(xf[:, 0].copy(), Pf[:, 0, 0].copy(), xf[:, 1].copy(), y, s)
 
 
+def matched_mse(model, t, gyro, incl, settle_s: float = 1.0, drift0: float = 0.0, p0_drift: float = 25.0) -> float:
+    """MSE of the optimal causal estimator under ``model``: the model's own filter (started
+    at ``drift0`` with variance ``p0_drift``, as the candidate is), whose posterior angle
+    variance is its true error variance under the model [deg^2]."""
+    run = model_filter(model, t, gyro, incl, drift0, p0_drift)
+    keep = np.asarray(t) >= t[0] + settle_s
+    return float(np.mean(run.angle_var[keep]))
+
+
 # ----------------------------------------------------------------------------- identification
 
 @dataclass(frozen=True)
@@ -860,7 +869,7 @@ def tune(t, gyro, incl, *, truth=None, drift: str | tuple[float, float] = "auto"
     the same way, from the likelihood); ``sine_law`` True/False or "auto" (decided by
     likelihood). The result's filter uses the identified drift model (T, C1, C2 with
     b(0) = C2 from the smoothed drift at the first sample)."""
-    from .expected_error import expected_error, matched_mse, model_inputs
+    from tiltfusion.tuning.expected_error import expected_error, model_inputs
 
     t0 = time.perf_counter()
     t, gyro, incl = _check_log(t, gyro, incl, "tune the filter")
