@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tiltfusion.geometry import GRAVITY_MPS2
+
 from tiltfusion import PRESETS, Estimates, KalmanParams, TiltKalman, simulate
 from tiltfusion.estimators.base import time_steps
 
@@ -281,7 +283,7 @@ def speed(n: int, quick: bool) -> dict:
         gyr = np.zeros((n, 3))
         gyr[:, 0] = np.radians(gyro)
         th = np.radians(incl)
-        acc = np.stack([np.zeros(n), 9.81 * np.sin(th), 9.81 * np.cos(th)], axis=1)
+        acc = np.stack([np.zeros(n), GRAVITY_MPS2 * np.sin(th), GRAVITY_MPS2 * np.cos(th)], axis=1)
         GY, AC = list(gyr[:m_vqf]), list(acc[:m_vqf])  # the row arrays made beforehand: time the calls only
 
         def loop_vqf():

@@ -9,6 +9,8 @@ import re
 import subprocess
 
 import numpy as np
+
+from tiltfusion.geometry import GRAVITY_MPS2
 import pytest
 from test_export_c import ARDUINO_STUB, FLOAT32_ONLY, GCC, GXX, STRICT
 
@@ -74,7 +76,7 @@ def imu_log(duration_s=600.0, rate_hz=200.0, seed=0, rate_dps=60.0):
     rot = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
-    acc = np.einsum("nji,nj->ni", rot, lin + [0.0, 0.0, 9.81])
+    acc = np.einsum("nji,nj->ni", rot, lin + [0.0, 0.0, GRAVITY_MPS2])
     per_sample = np.sqrt(rate_hz)
     bias = np.array([0.5, -0.3, 0.2]) + np.cumsum(rng.standard_normal((n, 3)) * 0.002 / per_sample, axis=0)
     gyro = omega + bias + rng.standard_normal((n, 3)) * 0.007 * per_sample
@@ -195,7 +197,7 @@ def test_tilt3d_c_edge_cases_as_python(tmp_path):
         q = np.array([w * e[0] - x * e[1] - y * e[2] - z * e[3], w * e[1] + x * e[0] + y * e[3] - z * e[2],
                       w * e[2] - x * e[3] + y * e[0] + z * e[1], w * e[3] + x * e[2] - y * e[1] + z * e[0]])
         ups.append(quat_up(q))
-    acc = 9.81 * np.array(ups) + 0.05 * rng.standard_normal((n, 3))
+    acc = GRAVITY_MPS2 * np.array(ups) + 0.05 * rng.standard_normal((n, 3))
     acc[:20] = np.nan
     acc[700] = 0.0
     gyro = omega + 0.3 + 0.1 * rng.standard_normal((n, 3))

@@ -5,6 +5,8 @@ import csv
 import math
 
 import numpy as np
+
+from tiltfusion.geometry import GRAVITY_MPS2
 import pytest
 
 from test_cli import one_error_line, run
@@ -47,7 +49,7 @@ def turned_about(axis, up, angle_deg):
     from tiltfusion.sim.imu import quat_mul
 
     q = quat_mul(np.broadcast_to(q0, (len(angle_deg), 4)), quat_exp(np.radians(angle_deg)[:, None] * e_ax))
-    return 9.81 * quat_up(q)
+    return GRAVITY_MPS2 * quat_up(q)
 
 
 @pytest.mark.parametrize("axis,up", [(a, u) for a in AXES for u in AXES if a != u])
@@ -68,8 +70,8 @@ def test_unwrapped_in_chunks_beyond_half_a_turn():
 
 
 def test_disturbance_variance():
-    assert disturbance_var_deg2(np.array([[0, 0, 9.81]]))[0] == 0.0
-    np.testing.assert_allclose(disturbance_var_deg2(np.array([[0, 0, 2 * 9.81]])), [math.degrees(1) ** 2])
+    assert disturbance_var_deg2(np.array([[0, 0, GRAVITY_MPS2]]))[0] == 0.0
+    np.testing.assert_allclose(disturbance_var_deg2(np.array([[0, 0, 2 * GRAVITY_MPS2]])), [math.degrees(1) ** 2])
 
 
 def test_adaptive_filter_is_tiltkalman_without_gate_and_streams_like_batch(synth):
@@ -101,14 +103,14 @@ def accel_axis_log(seed, bumps=True):
     c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
     lin = log.lin_acc
     lin_sensor = np.stack([c * lin[:, 0] - s * lin[:, 2], lin[:, 1], s * lin[:, 0] + c * lin[:, 2]], 1)
-    acc = 9.81 * up + lin_sensor + rng.standard_normal((len(log), 3)) * 0.005 * math.sqrt(200)
+    acc = GRAVITY_MPS2 * up + lin_sensor + rng.standard_normal((len(log), 3)) * 0.005 * math.sqrt(200)
     gyro = np.zeros((len(log), 3))
     gyro[:, 1] = rate + 0.5 + rng.standard_normal(len(log)) * 0.05 * math.sqrt(200)
     return log.t, gyro, acc, angle
 
 
 def test_single_axis_nees_near_one_with_disturbances_fixed_r_many_times_over():
-    r = (0.005 * math.sqrt(200) / 9.81 * 180 / math.pi) ** 2  # the accelerometer's own noise, deg^2
+    r = (0.005 * math.sqrt(200) / GRAVITY_MPS2 * 180 / math.pi) ** 2  # the accelerometer's own noise, deg^2
     p = KalmanParams(q_angle=(0.05 ** 2), q_drift=1e-4, r=r)
     for seed in (0, 1):
         t, gyro, acc, angle = accel_axis_log(seed)
@@ -176,7 +178,7 @@ def test_cli_bad_acc_predict_repairs_with_a_warning(imu_logs, tmp_path):
     assert len(read(tmp_path / "e.csv")[1]) == len(log)
 
 
-def _rows(n=400, acc=(0.0, 0.0, 9.81), gyro=(0.0, 0.0, 0.0)):
+def _rows(n=400, acc=(0.0, 0.0, GRAVITY_MPS2), gyro=(0.0, 0.0, 0.0)):
     t = np.arange(n) * 0.01
     return t, np.tile(gyro, (n, 1)), np.tile(acc, (n, 1))
 
@@ -190,13 +192,13 @@ def _bad_cases(tmp_path):
     an = a.copy()
     an[9, 1] = np.nan
     cases["nan"] = ((t, g, an), ["--axis", "y"], ["bad.csv:11", "column 'ay'", "no reading", "--bad-acc predict"])
-    cases["in_g"] = ((t, g, a / 9.81), ["--tilt2d"], ["looks like it is in g", "--acc-unit g"])
+    cases["in_g"] = ((t, g, a / GRAVITY_MPS2), ["--tilt2d"], ["looks like it is in g", "--acc-unit g"])
     cases["in_ms2_said_g"] = ((t, g, a), ["--tilt2d", "--acc-unit", "g"], ["--acc-unit m/s2"])
     cases["counts"] = ((t, g, a * 1670), ["--tilt2d"], ["raw counts"])
     cases["counts_small"] = ((t, g, a * 3), ["--tilt2d"], ["neither", "raw counts"])
     # turning about x at 90 deg/s, the gyro written in rad/s
     ang = np.radians(90 * t)
-    turn = np.stack([np.zeros_like(t), 9.81 * np.sin(ang), 9.81 * np.cos(ang)], 1)
+    turn = np.stack([np.zeros_like(t), GRAVITY_MPS2 * np.sin(ang), GRAVITY_MPS2 * np.cos(ang)], 1)
     rad = np.zeros((len(t), 3))
     rad[:, 0] = math.radians(90)
     cases["rad_s"] = ((t, rad, turn), ["--tilt2d"], ["looks like rad/s", "--gyro-unit rad/s"])

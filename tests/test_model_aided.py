@@ -4,6 +4,8 @@ constant-acceleration run, honest variance (NEES) and the geometry fit, on held-
 import math
 
 import numpy as np
+
+from tiltfusion.geometry import GRAVITY_MPS2
 import pytest
 
 from tiltfusion.errors import ParameterError
@@ -59,13 +61,13 @@ def test_encoder_acceleration_on_a_constant_acceleration_run():
     x = np.floor(0.5 * a * t ** 2 / q) * q
     n = len(t)
     p = ModelAidedParams(encoder="x", encoder_noise_m=q / math.sqrt(12), jerk_psd=1.0)
-    est = ModelAidedTilt(p).run(t, np.zeros(n), np.full(n, a), np.full(n, 9.81), x)
+    est = ModelAidedTilt(p).run(t, np.zeros(n), np.full(n, a), np.full(n, GRAVITY_MPS2), x)
     late = t > 2
     assert np.mean(est.axle_acc_mps2[late]) == pytest.approx(a, abs=0.02)
     assert np.sqrt(np.mean((est.axle_acc_mps2[late] - a) ** 2)) < 0.2  # quantisation noise twice differentiated
     # and the accelerometer, which reads the acceleration as a 4.7 deg lean, is corrected
     # back towards upright (the first sample, taken as at rest, set the start to -4.7 deg)
-    raw = math.degrees(math.atan2(-a, 9.81))
+    raw = math.degrees(math.atan2(-a, GRAVITY_MPS2))
     assert abs(raw) > 4 and np.max(np.abs(est.angle[late])) < abs(raw) / 5
 
 

@@ -40,6 +40,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ..errors import ParameterError
+from ..geometry import GRAVITY_MPS2
 from .base import Estimate, Estimates, Estimator, _check_lengths
 from .kalman import FilterRecord
 
@@ -49,7 +50,7 @@ _NAN = float("nan")
 _D2R = math.pi / 180.0
 _R2D = 180.0 / math.pi
 #: standard gravity [m/s^2] (the lever-arm term's scale)
-G0 = 9.80665
+G0 = GRAVITY_MPS2
 #: mean of a half-normal variable of scale 1
 HALF_NORMAL_MEAN = math.sqrt(2.0 / math.pi)
 

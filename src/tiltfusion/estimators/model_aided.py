@@ -43,6 +43,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from ..errors import ParameterError
+from ..geometry import GRAVITY_MPS2
 from .adaptive import _BODY, CHI2_1DOF_999
 from .base import Estimate, Estimates, _check_lengths
 from .kalman import KalmanParams, compile_generated, next_dt
@@ -99,7 +100,7 @@ class ModelAidedParams:
     dyn_k_m: float = 0.0
     kalman: KalmanParams = field(default_factory=_default_kalman)
     chi2_gate: float = CHI2_1DOF_999
-    gravity_mps2: float = 9.81
+    gravity_mps2: float = GRAVITY_MPS2
 
     def __post_init__(self):
         if self.encoder not in _ENCODERS:

@@ -50,6 +50,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import ParameterError
+from ..geometry import GRAVITY_MPS2
 
 __all__ = ["Tilt3DParams", "Tilt3D", "TiltSample", "TiltEstimates", "N_ERR", "pitch_roll_deg"]
 
@@ -101,7 +102,7 @@ class Tilt3DParams:
     vel_noise_mps_per_sqrt_hz: float = 0.01
     vel_tau_s: float = 10.0
     vel_gate: float = math.inf
-    gravity_mps2: float = 9.81
+    gravity_mps2: float = GRAVITY_MPS2
     rest: bool = True
     rest_gyro_dps: float = 2.0
     rest_acc_mps2: float = 0.5

@@ -29,6 +29,7 @@ from typing import Callable
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.geometry import GRAVITY_MPS2, inclination_error_deg  # noqa: F401  (re-exported)
 
 __all__ = ["ATTRIBUTION", "BroadTrial", "load_trial", "find_trials", "inclination_error_deg", "ESTIMATORS",
            "BenchResult", "run_benchmark", "format_table", "plot_bars"]
@@ -130,14 +131,6 @@ def find_trials(paths) -> list[Path]:
     return out
 
 
-def inclination_error_deg(q_est: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-    """BROAD's inclination error [deg] of sensor-to-earth quaternions (w x y z)."""
-    from tiltfusion.sim.imu import quat_mul
-
-    e = quat_mul(q_est, np.asarray(q_ref, dtype=float) * np.array([1.0, -1.0, -1.0, -1.0]))
-    return np.degrees(2.0 * np.arccos(np.clip(np.sqrt(e[:, 0] ** 2 + e[:, 3] ** 2), 0.0, 1.0)))
-
-
 # ------------------------------------------------------------------ the estimators
 
 def _tiltfusion(tr: BroadTrial) -> np.ndarray:
@@ -169,7 +162,7 @@ def _imufusion(tr: BroadTrial) -> np.ndarray:
 
     ahrs = imufusion.Ahrs()
     ahrs.set_settings(imufusion.AhrsSettings(sample_rate=tr.rate_hz))  # the library's defaults otherwise
-    acc_g = tr.acc / 9.80665
+    acc_g = tr.acc / GRAVITY_MPS2
     out = np.empty((len(tr), 4))
     for i in range(len(tr)):
         ahrs.update_no_magnetometer(tr.gyro[i], acc_g[i])

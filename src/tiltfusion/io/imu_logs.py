@@ -48,12 +48,13 @@ from typing import Iterator
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.io.logs import _number, check_time_stamp, data_rows, open_csv
 
 __all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuLimits", "ImuReport", "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
 
-STANDARD_GRAVITY = 9.80665  # [m/s^2], for g -> m/s^2
+STANDARD_GRAVITY = GRAVITY_MPS2  # [m/s^2], for g -> m/s^2
 AXES = ("x", "y", "z")
 GYRO_COLUMNS = ("gx", "gy", "gz")
 ACC_COLUMNS = ("ax", "ay", "az")
@@ -238,7 +239,7 @@ def check_units(chunk: ImuChunk, acc_unit: str, gyro_unit: str, file: str | None
     if not expect[0] <= med <= expect[1]:
         if (5.0 if other == "m/s2" else 0.5) <= med <= (20.0 if other == "m/s2" else 2.0):
             raise InputError(file, f"the accelerometer's magnitude is {med:.3g} {acc_unit} (median of the first "
-                             f"{len(mag)} rows), where gravity alone is {9.81 if acc_unit == 'm/s2' else 1:g}: "
+                             f"{len(mag)} rows), where gravity alone is {GRAVITY_MPS2 if acc_unit == 'm/s2' else 1:g}: "
                              f"the log looks like it is in {other}; use --acc-unit {other}")
         raise InputError(file, f"the accelerometer's magnitude is {med:.3g} {acc_unit} (median of the first "
                          f"{len(mag)} rows): neither m/s^2 nor g (raw counts?); convert it to m/s^2 or g")
@@ -316,7 +317,7 @@ class TiltUnwrapper:
         return a
 
 
-def disturbance_var_deg2(acc: np.ndarray, gravity_mps2: float = 9.81, weight: float = 1.0) -> np.ndarray:
+def disturbance_var_deg2(acc: np.ndarray, gravity_mps2: float = GRAVITY_MPS2, weight: float = 1.0) -> np.ndarray:
     """Extra variance [deg^2] of an accelerometer's tilt reading from its magnitude: a
     magnitude d m/s^2 away from g means the body accelerates by at least d, which tilts
     the reading by up to about d/g rad; ``weight`` scales it (0: off)."""

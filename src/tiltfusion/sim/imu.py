@@ -18,37 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.geometry import GRAVITY_MPS2, quat_exp, quat_mul, quat_up, tilt_error_deg  # noqa: F401  (re-exported)
 
 __all__ = ["ImuMotion", "ImuLog", "simulate_imu", "quat_mul", "quat_exp", "quat_up", "tilt_error_deg"]
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (..., 4) quaternions w x y z."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
-
-
-def quat_exp(rotvec: np.ndarray) -> np.ndarray:
-    """Unit quaternions (..., 4) of rotation vectors (..., 3) [rad]."""
-    r = np.asarray(rotvec, dtype=float)
-    th = np.linalg.norm(r, axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.where(th > 1e-12, np.sin(0.5 * th) / np.where(th > 0, th, 1.0), 0.5 - th * th / 48.0)
-    return np.concatenate([np.cos(0.5 * th)[..., None], r * s[..., None]], -1)
-
-
-def quat_up(q: np.ndarray) -> np.ndarray:
-    """The earth's up (z) seen in the sensor frame, R' e_z, of sensor-to-earth quaternions."""
-    w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)
-
-
-def tilt_error_deg(up_est: np.ndarray, up_true: np.ndarray) -> np.ndarray:
-    """Angle between two up vectors [deg]: the inclination error (atan2: exact at small angles)."""
-    a, b = np.asarray(up_est, dtype=float), np.asarray(up_true, dtype=float)
-    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)))
 
 
 @dataclass(frozen=True)
@@ -78,7 +50,7 @@ class ImuMotion:
     acc_noise_mps2_per_sqrt_hz: float = 0.0
     jitter: float = 0.0
     q0: tuple[float, float, float, float] | None = None
-    gravity_mps2: float = 9.81
+    gravity_mps2: float = GRAVITY_MPS2
 
     def __post_init__(self):
         if not 0 <= self.jitter < 1:

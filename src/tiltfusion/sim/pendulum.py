@@ -28,12 +28,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.geometry import GRAVITY_MPS2
 from .scenarios import check_seed
 
 __all__ = ["BodyLog", "MotionSensors", "simulate_pendulum", "simulate_drive", "BODY_SCENARIOS"]
 
 _FINE_HZ = 1000.0
-_G = 9.80665
+_G = GRAVITY_MPS2
 
 
 @dataclass(frozen=True)

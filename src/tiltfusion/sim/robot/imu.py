@@ -42,11 +42,12 @@ from typing import NamedTuple
 import numpy as np
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.geometry import GRAVITY_MPS2
 
 __all__ = ["MemsImuParams", "IMU_PRESETS", "get_imu", "is_imu_name", "specific_force", "body_rates",
            "ImuSample", "ImuStepper"]
 
-_G0 = 9.80665
+_G0 = GRAVITY_MPS2
 _R2D = 180.0 / math.pi
 
 
@@ -146,7 +147,7 @@ def get_imu(name: str | MemsImuParams, **changes) -> MemsImuParams:
 
 
 def specific_force(theta: float, dtheta: float, ddtheta: float, v: float, dv: float, dpsi: float, ddpsi: float,
-                   height_m: float, offset_m: float = 0.0, gravity_mps2: float = 9.81,
+                   height_m: float, offset_m: float = 0.0, gravity_mps2: float = GRAVITY_MPS2,
                    slope_rad: float = 0.0) -> tuple[float, float, float]:
     """What an accelerometer at (height_m, offset_m) on the body reads [m/s^2], body axes
     (module doc). theta [rad] and its derivatives; v, dv the axle's speed [m/s] and
@@ -194,7 +195,7 @@ class ImuStepper:
     x, y, z), nine when the gyro bias walks; whatever the robot does.
     """
 
-    def __init__(self, imu: MemsImuParams, rng: np.random.Generator, gravity_mps2: float = 9.81,
+    def __init__(self, imu: MemsImuParams, rng: np.random.Generator, gravity_mps2: float = GRAVITY_MPS2,
                  slope_rad: float = 0.0):
         self.imu = imu
         self._slope = slope_rad

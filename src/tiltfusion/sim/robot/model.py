@@ -39,6 +39,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.geometry import GRAVITY_MPS2
 
 __all__ = ["RobotParams", "ROBOT_PRESETS", "get_robot", "load_robot", "save_robot", "robot_from_dict", "read_robot_file",
            "RobotModel", "LinearModel", "State", "STATE_NAMES"]
@@ -81,7 +82,7 @@ class RobotParams:
     battery_voltage_v: float = 12.0          # the motor driver saturates here
     encoder_counts_per_rev: int = 1920       # at the wheel: 64 counts per motor turn x 30
     sensor_height_m: float = 0.10            # the gyro/inclinometer board above the axle
-    gravity_mps2: float = 9.81
+    gravity_mps2: float = GRAVITY_MPS2
 
     def __post_init__(self):
         for f in dataclasses.fields(self):

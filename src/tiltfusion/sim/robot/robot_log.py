@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.estimators.model_aided import GeometryFit, ModelAidedParams, ModelAidedTilt, identify_geometry
 from tiltfusion.io.logs import _number, atomic_write, data_rows, open_csv
 
@@ -61,7 +62,7 @@ class RobotLog:
     accel_from: str
 
 
-def read_robot_log(path: str | os.PathLike, gravity_mps2: float = 9.81) -> RobotLog:
+def read_robot_log(path: str | os.PathLike, gravity_mps2: float = GRAVITY_MPS2) -> RobotLog:
     """Read and check a robot log (module doc)."""
     file = str(path)
     with open_csv(path, "t, gyro (or gx, gy, gz), ax, az (or incl), wheel (or x)") as (reader, header):

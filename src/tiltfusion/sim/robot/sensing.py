@@ -24,6 +24,8 @@ import math
 
 import numpy as np
 
+from tiltfusion.geometry import GRAVITY_MPS2
+
 from tiltfusion.sensors.models import SensorProfile
 
 __all__ = ["SensorStepper"]
@@ -42,7 +44,7 @@ class SensorStepper:
     """
 
     def __init__(self, profile: SensorProfile, h_s: float, rng: np.random.Generator, gyro_on_s: float = 0.0,
-                 angle0_deg: float = 0.0, rate0_dps: float = 0.0, gravity_mps2: float = 9.81):
+                 angle0_deg: float = 0.0, rate0_dps: float = 0.0, gravity_mps2: float = GRAVITY_MPS2):
         self.profile = profile
         g, inc = profile.gyro, profile.inclinometer
         self.rng = rng
