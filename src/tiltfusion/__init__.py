@@ -1,5 +1,26 @@
 """tiltfusion: tilt angle, tilt rate and gyro drift of a balancing robot by Kalman fusion
-of an inclinometer (or accelerometer) with a rate gyro (after Gao et al. 2010)."""
+of an inclinometer (or accelerometer) with a rate gyro (after Gao et al. 2010).
+
+The map (one room per idea; an import points down this list, never up; tests/test_layout.py
+holds it)::
+
+    errors.py, files.py, geometry.py   errors; whole-or-nothing writes; gravity, quaternions, tilt errors
+    sensors/        the sensor models, the ADC, the presets (what the sensors report)
+    estimators/     the filters: single-axis Kalman, adaptive, model-matched, model-aided,
+                    baselines, the 3-D tilt filter and its smoother, the RTS smoother
+    reference.py    plain dense-matrix versions of the filters, written to be read
+    io/             logs (single-axis, 6-axis), TOML profiles, wire protocol, serial stream,
+                    live view, output-path checks
+    tuning/         calibration, self-tuning, expected error, the matched filter's fit
+    sim/            simulated logs with truth, held-out logs, a fake device, the balancing robot
+    filtering.py    filtering a 6-axis log (the library loop `tiltfusion filter` calls)
+    export/         the filters as C99 (translator, templates)
+    experiments/    the paper's reproduction, the BROAD benchmark
+    plots/          figures
+    cli.py          the command line: parses options, calls the library, prints
+
+The public API below is the package's top level (``tiltfusion.TiltKalman``, ...).
+"""
 
 from .errors import InputError, ParameterError, TiltfusionError
 from .estimators import (ESTIMATORS, Complementary, Estimate, Estimates, Estimator, GyroIntegration,

@@ -1,18 +1,22 @@
 """Whole-or-nothing file writes: :func:`atomic_write` (a temp file beside the target, renamed
-over it on success, removed on any error) and the clean-up of temp files a killed writer left.
+over it on success, removed on any error), the clean-up of temp files a killed writer left, and
+:func:`jsonable` (the values every JSON output holds).
 The bottom layer (it imports only :mod:`tiltfusion.errors`), so a sensor profile, a log and a C
 export are all written the same way."""
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from .errors import InputError
 
-__all__ = ["atomic_write", "remove_stale_temps"]
+__all__ = ["atomic_write", "remove_stale_temps", "jsonable"]
 
 
 def _umask() -> int:
@@ -91,3 +95,24 @@ def atomic_write(path: str | os.PathLike, mode: str = "w"):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def jsonable(x):
+    """Plain Python values for json (every JSON tiltfusion writes): numpy scalars to float/int,
+    nan to None, +-inf to the strings "inf"/"-inf" (JSON holds neither)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        if math.isnan(x):
+            return None
+        if math.isinf(x):
+            return "inf" if x > 0 else "-inf"
+        return x
+    return x

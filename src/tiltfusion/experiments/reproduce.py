@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from tiltfusion.estimators import Complementary, GyroIntegration, InclinometerOnly, KalmanParams, TiltKalman
+from tiltfusion.files import jsonable as _jsonable
 from tiltfusion.io.logs import atomic_write
 from tiltfusion.sim.scenarios import SCENARIOS, check_seed, simulate
 from tiltfusion.sensors.models import PRESETS
@@ -213,26 +214,6 @@ def white_noise_check(profile, seed: int, static, incl_run) -> dict:
         "correlated_rms_ratio_per_s": rms_ratio(incl_run, static),
         "correlated_ratio_theory_per_s": math.sqrt(2.0 * (1.0 - a)) / ts,
     }
-
-
-def _jsonable(x):
-    """Plain Python values for json: numpy scalars to float/int, nan to None, inf to a string."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        if math.isnan(x):
-            return None
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        return x
-    return x
 
 
 def _fmt(v, digits=3) -> str:

@@ -24,6 +24,7 @@ from typing import Any, Callable, Sequence
 
 from tiltfusion.errors import InputError, ParameterError
 from tiltfusion.estimators import KalmanParams, TiltKalman
+from tiltfusion.files import jsonable as _jsonable
 from tiltfusion.io.logs import atomic_write
 from ..scenarios import check_seed
 from tiltfusion.sensors.models import SensorProfile, get_profile
@@ -237,14 +238,3 @@ def _with_filter_table(params: KalmanParams, path: Path) -> KalmanParams:
         return params.replace(**table)
     except ParameterError as e:
         raise InputError(str(path), f"[filter]: {e}") from None
-
-
-def _jsonable(x):
-    """Replace non-finite floats (which JSON cannot hold) by null."""
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
