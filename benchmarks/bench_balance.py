@@ -17,9 +17,7 @@ import sys
 import time
 
 from tiltfusion.sim.robot import SCENARIOS, simulate_balance
-
-ESTIMATORS = ("kalman", "complementary", "inclinometer", "gyro")
-IMU_ESTIMATORS = ("kalman", "adaptive", "tilt3d", "model-aided", "perfect")
+from tiltfusion.sim.robot.report import DEFAULT_ESTIMATORS as ESTIMATORS, DEFAULT_IMU_ESTIMATORS as IMU_ESTIMATORS
 TARGET = 50.0
 
 

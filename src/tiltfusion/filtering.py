@@ -16,7 +16,7 @@ from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
 from tiltfusion.io.imu_logs import AXES, ImuLimits, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks
 from tiltfusion.io.logs import CsvWriter, atomic_write
 
-__all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "plot_tilt"]
+__all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS"]
 
 AXIS_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
 TILT2D_COLUMNS = ("t", "pitch", "roll", "up_x", "up_y", "up_z", "qw", "qx", "qy", "qz", "bias_x", "bias_y",
@@ -92,6 +92,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
     files = [out]
     if keep is not None:
         if tilt2d:
+            from tiltfusion.plots.figures import plot_tilt
+
             plot_tilt(plot, _concat(keep), title=Path(log).name)
         else:
             from .estimators import Estimates
@@ -125,35 +127,3 @@ def _concat(parts: list[TiltEstimates]) -> TiltEstimates:
         return parts[0]
     return TiltEstimates(*(np.concatenate([getattr(p, f) for p in parts])
                            for f in ("t", "quat", "up", "bias", "tilt_cov", "bias_var", "nis", "at_rest")))
-
-
-def plot_tilt(path: str, est: TiltEstimates, title: str = "") -> None:
-    """Pitch and roll with their 2-sigma band, and the gyro bias, to a PNG (atomically)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
-    band = 2 * est.tilt_std
-    for name, y, color in (("pitch", est.pitch, "C0"), ("roll", est.roll, "C1")):
-        ax1.plot(est.t, y, color=color, lw=1, label=name)
-        ax1.fill_between(est.t, y - band, y + band, color=color, alpha=0.25, lw=0)
-    ax1.set_ylabel("angle [deg]")
-    ax1.legend(loc="upper right", title="band: 2 sigma of the tilt")
-    ax1.grid(alpha=0.3)
-    for k, axis in enumerate(AXES):
-        ax2.plot(est.t, est.bias[:, k], lw=1, label=f"bias {axis}")
-    rest = est.at_rest
-    if rest.any():
-        lo, hi = ax2.get_ylim()
-        ax2.fill_between(est.t, lo, hi, where=rest, color="0.85", lw=0, label="at rest", zorder=0)
-        ax2.set_ylim(lo, hi)
-    ax2.set_ylabel("gyro bias [deg/s]")
-    ax2.set_xlabel("t [s]")
-    ax2.legend(loc="upper right", ncol=4)
-    ax2.grid(alpha=0.3)
-    ax1.set_title(title or "tilt")
-    with atomic_write(path, "wb") as fh:
-        fig.savefig(fh, format="png", dpi=110)
-    plt.close(fig)

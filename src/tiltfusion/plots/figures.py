@@ -17,7 +17,7 @@ import os
 import numpy as np
 
 __all__ = ["fig6a_static_angle", "fig6b_static_rate", "fig7a_dynamic_angle", "fig7b_dynamic_rate",
-           "fig8_drift", "plot_estimates"]
+           "fig8_drift", "plot_estimates", "plot_tilt"]
 
 DPI = 120
 #: at most this many points per line; longer series are thinned by a fixed stride
@@ -233,3 +233,38 @@ def plot_estimates(path, t, gyro, incl, est, truth_angle=None, title=None) -> No
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     fig.suptitle(title or "tilt estimate", fontsize=12)
     _save(fig, path)
+
+
+def plot_tilt(path: str, est, title: str = "") -> None:
+    """Pitch and roll with their 2-sigma band, and the gyro bias, of a 6-axis log's
+    ``TiltEstimates`` (``filter --plot`` on an IMU log), to a PNG (atomically)."""
+    from tiltfusion.files import atomic_write
+    from tiltfusion.io.imu_logs import AXES
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
+    band = 2 * est.tilt_std
+    for name, y, color in (("pitch", est.pitch, "C0"), ("roll", est.roll, "C1")):
+        ax1.plot(est.t, y, color=color, lw=1, label=name)
+        ax1.fill_between(est.t, y - band, y + band, color=color, alpha=0.25, lw=0)
+    ax1.set_ylabel("angle [deg]")
+    ax1.legend(loc="upper right", title="band: 2 sigma of the tilt")
+    ax1.grid(alpha=0.3)
+    for k, axis in enumerate(AXES):
+        ax2.plot(est.t, est.bias[:, k], lw=1, label=f"bias {axis}")
+    rest = est.at_rest
+    if rest.any():
+        lo, hi = ax2.get_ylim()
+        ax2.fill_between(est.t, lo, hi, where=rest, color="0.85", lw=0, label="at rest", zorder=0)
+        ax2.set_ylim(lo, hi)
+    ax2.set_ylabel("gyro bias [deg/s]")
+    ax2.set_xlabel("t [s]")
+    ax2.legend(loc="upper right", ncol=4)
+    ax2.grid(alpha=0.3)
+    ax1.set_title(title or "tilt")
+    with atomic_write(path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=110)
+    plt.close(fig)
