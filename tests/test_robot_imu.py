@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.sim.robot import simulate_balance
 from tiltfusion.sim.robot.imu import MemsImuParams, body_rates, get_imu, specific_force
 
@@ -56,11 +57,11 @@ def test_specific_force_matches_sympy_on_a_known_motion():
 def test_specific_force_by_hand_and_body_rates():
     # at rest, tilted 30 deg: gravity alone, -g sin, g cos
     fx, fy, fz = specific_force(math.radians(30), 0, 0, 0, 0, 0, 0, 0.12)
-    assert fx == pytest.approx(-9.81 * 0.5) and fy == 0 and fz == pytest.approx(9.81 * math.sqrt(3) / 2)
+    assert fx == pytest.approx(-GRAVITY_MPS2 * 0.5) and fy == 0 and fz == pytest.approx(GRAVITY_MPS2 * math.sqrt(3) / 2)
     # upright, axle accelerating at 1 m/s^2, body spinning back at 2 rad/s with theta'' = 3:
     # fx = a + h theta'' = 1.36, fz = g - h theta'^2 = 9.33
     fx, _, fz = specific_force(0.0, 2.0, 3.0, 0.5, 1.0, 0.0, 0.0, 0.12)
-    assert fx == pytest.approx(1.36) and fz == pytest.approx(9.81 - 0.48)
+    assert fx == pytest.approx(1.36) and fz == pytest.approx(GRAVITY_MPS2 - 0.48)
     # turning at 1 rad/s at 0.5 m/s: 0.5 m/s^2 to the left
     assert specific_force(0.0, 0, 0, 0.5, 0, 1.0, 0, 0.12)[1] == pytest.approx(0.5)
     wx, wy, wz = body_rates(math.radians(90), 0.7, 1.0)
@@ -112,7 +113,7 @@ def test_slope_model_conserves_energy_and_the_imu_feels_the_slope():
     # fx = a cos(theta + slope) + h theta'' - g sin(theta) = cos(10 deg)
     b = math.radians(10.0)
     fx, _, fz = specific_force(0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.12, slope_rad=b)
-    assert fx == pytest.approx(math.cos(b)) and fz == pytest.approx(9.81 + math.sin(b))
+    assert fx == pytest.approx(math.cos(b)) and fz == pytest.approx(GRAVITY_MPS2 + math.sin(b))
     with pytest.raises(ParameterError, match="cannot turn"):
         from tiltfusion.sim.robot import BalanceScenario, Turn
 
