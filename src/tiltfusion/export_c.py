@@ -121,6 +121,10 @@ _TILT3D_CONSTS = {
     "rest_tau": "p->rest_tau_s",
     "p0_tilt": "(p->tilt0_std_deg * TF3_D2R) * (p->tilt0_std_deg * TF3_D2R)",
     "p0_bias": "(p->bias0_std_dps * TF3_D2R) * (p->bias0_std_dps * TF3_D2R)",
+    "rest_rate": "p->rest_rate_dps * TF3_D2R",
+    "bias_max": "p->bias_max_dps * TF3_D2R",
+    "rest_tilt2": "(p->gravity_mps2 * 2.0f * tf3_sinf(0.5f * p->rest_tilt_deg * TF3_D2R)) * "
+                  "(p->gravity_mps2 * 2.0f * tf3_sinf(0.5f * p->rest_tilt_deg * TF3_D2R))",
 }
 _TILT3D_INT_CONSTS = ("use_vel", "use_rest")
 _TILT3D_INPUTS = ("gx", "gy", "gz", "ax", "ay", "az", "dt")
@@ -140,7 +144,7 @@ def _tilt3d_step_c():
 
     if tuple(_TILT3D_CONSTS) != t3._CONSTS:
         raise AssertionError(f"Tilt3D's constants changed: {t3._CONSTS}; update export_c._TILT3D_CONSTS")
-    src = t3._STEP.format(record_prior="") + t3._EULER
+    src = t3.step_source(guard=False) + t3._EULER
     consts = set(t3._CONSTS)
     return to_c(src, names={"NAN": "NAN", "INF": "INFINITY", "D2R": "TF3_D2R", "R2D": "TF3_R2D",
                             "P0_VEL": "TF3_P0_VEL"},
@@ -216,6 +220,9 @@ _TILT3D_FIELD_DOCS = {
     "rest_acc_mps2": "... and the accelerometer this close [m/s^2]",
     "rest_time_s": "... for this long [s]",
     "rest_tau_s": "time constant of those low-passes [s]",
+    "rest_rate_dps": "... the low-passed rate less the bias under this + 3 bias sigma [deg/s]",
+    "bias_max_dps": "... and under this, the plausible bias range [deg/s]",
+    "rest_tilt_deg": "... and the accelerometer turned less than this [deg]",
 }
 
 

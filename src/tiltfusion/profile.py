@@ -8,6 +8,10 @@
     [tuning]        provenance of [filter]: log, date, method, window, NIS, and one table
                     per value: value, unit, ci95 = [low, high] (or "not determined"),
                     source = "tuned"
+    [tilt3d]        Tilt3DParams fields (units in their names, docs/imu.md), read by
+                    `filter --tilt3d`, `stream` and `export-c`; absent fields keep the defaults
+    [tilt3d_tuning] provenance of [tilt3d]: log, date, method, window, log-likelihood, and
+                    one table per tuned value: value, unit, ci95 (or "not determined")
 
 Every command that takes ``--sensors``/``--profile`` reads it with :func:`read_profile`
 (a preset name gives the preset with no [filter]); ``calibrate`` and ``tune`` write it
@@ -28,7 +32,8 @@ from .errors import InputError
 from .sensors import PRESETS, SensorProfile, get_profile, save_profile
 
 __all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "calibration_table",
-           "tuning_table", "filter_table", "tuning_inputs"]
+           "tuning_table", "filter_table", "tuning_inputs", "load_tilt3d_section", "tilt3d_params", "tilt3d_table",
+           "tilt3d_tuning_table"]
 
 
 @dataclass
@@ -39,6 +44,8 @@ class Profile:
     filter: dict[str, Any] = field(default_factory=dict)
     calibration: dict[str, Any] = field(default_factory=dict)
     tuning: dict[str, Any] = field(default_factory=dict)
+    tilt3d: dict[str, Any] = field(default_factory=dict)
+    tilt3d_tuning: dict[str, Any] = field(default_factory=dict)
 
 
 def load_filter_section(path: str) -> dict:
@@ -80,13 +87,18 @@ def read_profile(name_or_path: str | Path) -> Profile:
         tables[name] = data.get(name, {})
         if not isinstance(tables[name], dict):
             raise InputError(key, f"[{name}] must be a table")
-    return Profile(sensors, load_filter_section(key), tables["calibration"], tables["tuning"])
+    t3 = data.get("tilt3d_tuning", {})
+    if not isinstance(t3, dict):
+        raise InputError(key, "[tilt3d_tuning] must be a table")
+    return Profile(sensors, load_filter_section(key), tables["calibration"], tables["tuning"],
+                   _tilt3d_section(data, key), t3)
 
 
 def write_profile(profile: Profile, path: str | Path) -> None:
     """Write the profile as TOML, whole or not at all."""
     extra = {k: v for k, v in (("filter", profile.filter), ("calibration", profile.calibration),
-                                ("tuning", profile.tuning)) if v}
+                                ("tuning", profile.tuning), ("tilt3d", profile.tilt3d),
+                                ("tilt3d_tuning", profile.tilt3d_tuning)) if v}
     save_profile(profile.sensors, path, extra=extra)
 
 
@@ -180,3 +192,68 @@ def tuning_inputs(profile: Profile) -> dict[str, Any]:
     lsb_deg = s.adc.lsb_v / inc.sensitivity_v_per_deg
     return {"drift": drift, "sine_law": inc.sensitivity_law == "sine",
             "quant_var": (inc.resolution_deg ** 2 + lsb_deg ** 2) / 12 + 1e-8}
+
+
+def _tilt3d_section(data: dict, path: str) -> dict:
+    from .estimators.tilt3d import Tilt3DParams
+
+    section = data.get("tilt3d", {})
+    if not isinstance(section, dict):
+        raise InputError(path, "[tilt3d] must be a table")
+    known = {f.name for f in dataclasses.fields(Tilt3DParams)}
+    for key, value in section.items():
+        if key not in known:
+            raise InputError(path, f"unknown key '{key}' in [tilt3d] (known: {', '.join(sorted(known))})")
+        if key == "rest":
+            if not isinstance(value, bool):
+                raise InputError(path, f"[tilt3d] rest = {value!r} is not true or false")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(path, f"[tilt3d] {key} = {value!r} is not a number")
+    try:
+        Tilt3DParams(**section)
+    except Exception as e:  # a value out of range: name the file
+        raise InputError(path, f"[tilt3d]: {e}") from None
+    return dict(section)
+
+
+def load_tilt3d_section(path: str | Path) -> dict:
+    """The [tilt3d] table of a profile file: Tilt3DParams field names and values ({} if none)."""
+    return _tilt3d_section(_read_toml(path), str(path))
+
+
+def tilt3d_params(name_or_path: str | Path | None, **changes):
+    """The 3-D filter's parameters of a profile: its [tilt3d] table over the defaults, or
+    None when there is no such table (a preset, no profile, a profile without one)."""
+    from .estimators.tilt3d import Tilt3DParams
+
+    if name_or_path is None or str(name_or_path) in PRESETS:
+        return None
+    section = load_tilt3d_section(name_or_path)
+    if not section:
+        return None
+    return Tilt3DParams(**{**section, **changes})
+
+
+def tilt3d_table(params) -> dict[str, Any]:
+    """Tilt3DParams as a [tilt3d] table (every field; inf is valid TOML)."""
+    return {k: (v if isinstance(v, bool) else float(v)) for k, v in params.to_dict().items()}
+
+
+def tilt3d_tuning_table(res, log_file: str, date: str | None = None) -> dict[str, Any]:
+    """The [tilt3d_tuning] provenance of a :class:`~tiltfusion.tune3d.Tilt3DTuning`."""
+    out: dict[str, Any] = {
+        "log": str(log_file), "date": date or _today(), "method": "innovation likelihood (no truth)",
+        "window_s": [res.window[0], res.window[1]], "samples": res.n, "seconds": round(res.seconds, 3),
+        "loglik": res.loglik, "loglik_defaults": res.loglik_defaults, "nis_mean": res.nis_mean,
+        "notes": list(res.notes),
+    }
+    for k, e in res.estimates.items():
+        d: dict[str, Any] = {"value": float(e.value), "unit": e.unit}
+        if e.identified:
+            d["ci95"] = [float(e.low), float(e.high)]
+            d["source"] = "tuned (maximum likelihood)"
+        else:
+            d["ci95"] = "not determined by this log"
+            d["source"] = "tuned" if k.startswith("rest_") else "tuned (maximum likelihood)"
+        out[k] = d
+    return out

@@ -486,7 +486,7 @@ def identify(t, gyro, incl, *, drift: str | tuple[float, float] = "auto", sine_l
                       counter[0], notes)
 
 
-def _intervals(nll, names, theta, lo, hi, h: float = 1e-2) -> dict[str, Estimate1]:
+def _intervals(nll, names, theta, lo, hi, h: float = 1e-2, units: dict | None = None) -> dict[str, Estimate1]:
     """95 % intervals from the observed information: the inverse of the finite-difference
     Hessian of -log L in the log-parameters (linear for C1 + C2), mapped back. A parameter
     at a bound, or in a direction where the likelihood is flat, is marked not identified."""
@@ -523,7 +523,7 @@ def _intervals(nll, names, theta, lo, hi, h: float = 1e-2) -> dict[str, Estimate
     out = {}
     for j, i in enumerate(range(k)):
         name, v = names[i], theta[i]
-        unit = _UNITS[name]
+        unit = (units or _UNITS)[name]
         lin = name == "drift_target_dps"
         value = v if lin else math.exp(v)
         if i not in idx or not (var[idx.index(i)] < 4.0):  # a standard error over a factor e: not determined

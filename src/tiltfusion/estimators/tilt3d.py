@@ -88,6 +88,13 @@ class Tilt3DParams:
     rest:                         learn the bias from the gyro when the sensor is at rest.
     rest_gyro_dps, rest_acc_mps2: at rest, the gyro and the accelerometer stay this close to
                                   their low-passed values (time constant rest_tau_s) ...
+    rest_rate_dps:                ... the low-passed rate less the bias estimate stays under this
+                                  plus 3 bias standard deviations (small rate, not only small
+                                  change: a steady turn is not rest) ...
+    bias_max_dps:                 ... and never above this, the gyro's plausible bias range: a rest
+                                  hypothesis can move the bias by no more ...
+    rest_tilt_deg:                ... the low-passed accelerometer turns less than this since the
+                                  rest window began (a slow steady turn about a horizontal axis) ...
     rest_time_s:                  ... for this long.
     """
 
@@ -108,6 +115,9 @@ class Tilt3DParams:
     rest_acc_mps2: float = 0.5
     rest_time_s: float = 1.5
     rest_tau_s: float = 0.5
+    rest_rate_dps: float = 0.5
+    bias_max_dps: float = 3.0
+    rest_tilt_deg: float = 0.5
 
     def __post_init__(self):
         for f in self.__dataclass_fields__:
@@ -129,7 +139,8 @@ class Tilt3DParams:
                   "rest_tau_s"):
             if math.isinf(getattr(self, f)):
                 raise ParameterError(f"{f} must be finite")
-        for f in ("acc_mag_weight", "rest_gyro_dps", "rest_acc_mps2", "rest_time_s"):
+        for f in ("acc_mag_weight", "rest_gyro_dps", "rest_acc_mps2", "rest_time_s", "rest_rate_dps", "bias_max_dps",
+                  "rest_tilt_deg"):
             v = getattr(self, f)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"{f} must be a finite number >= 0, got {v!r}")
@@ -155,16 +166,19 @@ class Tilt3DParams:
                 self.vel_noise_mps_per_sqrt_hz ** 2 if use_vel else 0.0, use_vel, 1.0 / self.vel_tau_s,
                 float(self.vel_gate), float(self.gravity_mps2), bool(self.rest),
                 (self.rest_gyro_dps * _D2R) ** 2, self.rest_acc_mps2 ** 2, float(self.rest_time_s),
-                float(self.rest_tau_s), (self.tilt0_std_deg * _D2R) ** 2, (self.bias0_std_dps * _D2R) ** 2)
+                float(self.rest_tau_s), (self.tilt0_std_deg * _D2R) ** 2, (self.bias0_std_dps * _D2R) ** 2,
+                self.rest_rate_dps * _D2R, self.bias_max_dps * _D2R,
+                (self.gravity_mps2 * 2.0 * math.sin(0.5 * self.rest_tilt_deg * _D2R)) ** 2)
 
 
 # the constants of a step (see Tilt3DParams.constants): densities in rad, s, m
 _CONSTS = ("q_gyro", "q_bias", "q_vel", "r_acc", "k_mag", "gate_acc", "r_vel", "use_vel", "inv_tau_v",
-           "gate_vel", "g0", "use_rest", "rest_g2", "rest_a2", "rest_time", "rest_tau", "p0_tilt", "p0_bias")
+           "gate_vel", "g0", "use_rest", "rest_g2", "rest_a2", "rest_time", "rest_tau", "p0_tilt", "p0_bias",
+           "rest_rate", "bias_max", "rest_tilt2")
 # the state carried from step to step: quaternion, bias, velocity, covariance, rest detector, ready flag
 _P = tuple(f"p{i}{j}" for i, j in _PAIRS)
 _STATE = ("qw", "qx", "qy", "qz", "bx", "by", "bz", "vx", "vy") + _P + (
-    "lgx", "lgy", "lgz", "lax", "lay", "laz", "rest_s", "ready")
+    "lgx", "lgy", "lgz", "lax", "lay", "laz", "rax", "ray", "raz", "rest_s", "ready")
 _N_STATE = len(_STATE)
 _F_OUT = ("f02", "f03", "f04", "f12", "f13", "f14", "phi", "f51")  # a step's transition, for the smoother
 
@@ -221,11 +235,12 @@ def _tilt_update_code() -> str:
     return "\n".join(lines)
 
 
-def _scalar_update_code(j: int, residual: str, r: str, gate: str) -> str:
+def _scalar_update_code(j: int, residual: str, r: str, gate: str, loglik: bool = False) -> str:
     """A scalar measurement of error-state component ``j``: the residual (measurement
-    less the estimate, dx included) with variance ``r``, gated at ``gate``."""
+    less the estimate, dx included) with variance ``r``, gated at ``gate``; ``loglik``
+    marks where its log-likelihood term goes (``{ll_scalar}``, filled per kernel)."""
     lines = [f"y = {residual}", f"s = {_p(j, j)} + {r}", f"if y * y > {gate} * s:", f"    s = y * y / {gate}",
-             "h = 1.0 / s"]
+             "h = 1.0 / s"] + (["{ll_scalar}"] if loglik else [])
     lines += [f"k{i} = {_p(i, j)} * h" for i in range(N_ERR)]
     lines += [f"d{i} = d{i} + k{i} * y" for i in range(N_ERR)]
     lines += [f"p{a}{b} = p{a}{b} - s * k{a} * k{b}" for a, b in _PAIRS]
@@ -251,6 +266,8 @@ else:
 
 
 _STEP = """\
+{guard_save}
+{ll_init}
 gxr = gx * D2R
 gyr = gy * D2R
 gzr = gz * D2R
@@ -290,6 +307,7 @@ if ready == 0.0:
         p66 = P0_VEL
         lgx, lgy, lgz = gxr, gyr, gzr
         lax, lay, laz = ax, ay, az
+        rax, ray, raz = ax, ay, az
         rest_s = 0.0
         ready = 1.0
 else:
@@ -339,8 +357,10 @@ else:
     f51 = phi * dt * g0
     f60 = -f51
 {predict_p}
-{record_prior}
-    # the rest detector: gyro and accelerometer close to their low-passed values
+    {record_prior}
+    # the rest detector: small change (gyro and accelerometer close to their low-passed
+    # values), small rate (the low-passed rate less the bias within what the bias may be)
+    # and no tilt since the window began
     if use_rest:
         al = dt / (rest_tau + dt)
         lgx = lgx + al * (gxr - lgx)
@@ -357,10 +377,37 @@ else:
             e1 = ax - lax
             e2 = ay - lay
             e3 = az - laz
-            if dg2 < rest_g2 and e1 * e1 + e2 * e2 + e3 * e3 < rest_a2:
+            da2 = e1 * e1 + e2 * e2 + e3 * e3
+            e1 = lax - rax
+            e2 = lay - ray
+            e3 = laz - raz
+            dr2 = e1 * e1 + e2 * e2 + e3 * e3
+            calm = dg2 < rest_g2 and da2 < rest_a2 and dr2 < rest_tilt2
+            if calm:
+                h = rest_rate + 3.0 * sqrt(p22)
+                if h > bias_max:
+                    h = bias_max
+                e1 = lgx - bx
+                calm = e1 * e1 < h * h
+            if calm:
+                h = rest_rate + 3.0 * sqrt(p33)
+                if h > bias_max:
+                    h = bias_max
+                e1 = lgy - by
+                calm = e1 * e1 < h * h
+            if calm:
+                h = rest_rate + 3.0 * sqrt(p44)
+                if h > bias_max:
+                    h = bias_max
+                e1 = lgz - bz
+                calm = e1 * e1 < h * h
+            if calm:
                 rest_s = rest_s + dt
             else:
                 rest_s = 0.0
+                rax = lax
+                ray = lay
+                raz = laz
         else:
             rest_s = 0.0
         rest_now = rest_s >= rest_time
@@ -400,6 +447,7 @@ else:
                 s00 = s00 / h
                 s01 = s01 / h
                 s11 = s11 / h
+            {ll_acc}
 {tilt_update}
             if use_vel:
 {vel_update}
@@ -424,6 +472,7 @@ else:
         bz = bz + d4
         vx = vx + d5
         vy = vy + d6
+{guard_check}
 # outputs: up = R' e_z (what an ideal accelerometer at rest reads, normalised)
 upx = 2.0 * (qx * qz - qw * qy)
 upy = 2.0 * (qy * qz + qw * qx)
@@ -435,13 +484,42 @@ if ready == 0.0:
     predict_p=_indent(_covariance_code(), 1),
     half_angle=_indent(_HALF_ANGLE, 1),
     half_angle_reset=_indent(_HALF_ANGLE, 2),
-    record_prior="{record_prior}",
+    record_prior="{record_prior}", guard_save="{guard_save}", ll_init="{ll_init}", ll_acc="{ll_acc}",
+    guard_check="{guard_check}",
     tilt_update=_indent(_tilt_update_code(), 3),
     vel_update=_indent(_scalar_update_code(5, "-(vx + d5)", "r_vel / dt", "gate_vel") + "\n"
                        + _scalar_update_code(6, "-(vy + d6)", "r_vel / dt", "gate_vel"), 4),
-    rest_update=_indent("\n".join(_scalar_update_code(2 + k, f"{g} - (b{a} + d{2 + k})", "q_gyro / dt", "INF")
+    rest_update=_indent("\n".join(_scalar_update_code(2 + k, f"{g} - (b{a} + d{2 + k})", "q_gyro / dt", "INF", True)
                                   for k, (g, a) in enumerate((("gxr", "x"), ("gyr", "y"), ("gzr", "z")))), 3),
 )
+
+
+_GUARD_SAVE = "\n".join(f"sv_{n} = {n}" for n in _STATE)
+# a step that would leave the state non-finite (a nan or overflowing gyro reading, a time
+# gap so long that the covariance overflows) is dropped: the state stays as it was
+_GUARD_CHECK = "h = " + " + ".join(_STATE) + "\nif not h - h == 0.0:\n" + _indent(
+    "\n".join([f"{n} = sv_{n}" for n in _STATE] + ["nis = NAN", "rest_now = False", "ll = 0.0"]), 1)
+_LL_ACC = ("ll = ll - 0.5 * ((nis if nis < gate_acc else gate_acc) + log(s00 * s11 - s01 * s01)) - LOG_2PI")
+_LL_SCALAR = "ll = ll - 0.5 * (y * y * h + log(s)) - 0.5 * LOG_2PI"
+
+
+def step_source(record: bool = False, loglik: bool = False, guard: bool = True) -> str:
+    """The source of one step: with the recording of the smoother's priors, with the
+    innovations' log-likelihood ``ll`` (the accelerometer's direction and the rest
+    measurements, for tuning), with the finite-state guard (not in the C export, whose
+    caller checks its inputs)."""
+    parts = {"record_prior": _RECORD_PRIOR if record else "", "guard_save": _GUARD_SAVE if guard else "",
+             "guard_check": _GUARD_CHECK if guard else "", "ll_init": "ll = 0.0" if loglik else "",
+             "ll_acc": _LL_ACC if loglik else "", "ll_scalar": _LL_SCALAR if loglik else ""}
+    lines = []
+    for line in _STEP.splitlines():
+        key = line.strip()
+        if key.startswith("{") and key.endswith("}") and key[1:-1] in parts:
+            pad = line[:len(line) - len(line.lstrip())]
+            lines += [pad + x for x in parts[key[1:-1]].splitlines()]
+        else:
+            lines.append(line)
+    return "\n".join(lines) + "\n"
 
 
 # pitch and roll [deg] (ZYX Euler angles) of the up vector: in the streaming step, and in
@@ -503,7 +581,8 @@ def make_update({state}, {consts}):
 
 # The batch loop: the state lives in locals, loaded from and stored back to an array.
 _KERNEL = """
-def {name}(t, gyro, acc, state, {consts}, out_q, out_up, out_b, out_tc, out_bv, out_nis, out_rest, {rec_args}):
+def {name}(t, gyro, acc, state, {consts}, out_q, out_up, out_b, out_tc, out_bv, out_nis, out_rest, out_ll,
+           {rec_args}):
     {state_tuple} = {state_load}
     t_prev = state[{n_state}]
     for i in range(t.shape[0]):
@@ -536,6 +615,7 @@ def {name}(t, gyro, acc, state, {consts}, out_q, out_up, out_b, out_tc, out_bv, 
 {store_p}
         out_nis[i] = nis
         out_rest[i] = rest_now
+{store_ll}
 {record_post}
     {state_store} = {state_tuple}
     state[{n_state}] = t_prev
@@ -558,7 +638,8 @@ _STORE_COV = "\n".join(f"out_tc[i, {k}] = {name}" for k, name in enumerate(("p00
 
 def _namespace() -> dict:
     return {"sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "atan2": math.atan2, "exp": math.exp,
-            "NAN": _NAN, "INF": math.inf, "D2R": _D2R, "R2D": _R2D, "TiltSample": TiltSample,
+            "NAN": _NAN, "INF": math.inf, "log": math.log, "LOG_2PI": math.log(2.0 * math.pi), "D2R": _D2R,
+            "R2D": _R2D, "TiltSample": TiltSample,
             "new_sample": tuple.__new__, "ParameterError": ParameterError, "P0_VEL": P0_VEL}
 
 
@@ -577,15 +658,15 @@ def _compile(src: str, name: str):
 
 
 def _stream_factory():
-    body = _STEP.format(record_prior="")
+    body = step_source()
     src = _STREAM_FACTORY.format(state=", ".join(_STATE), consts=", ".join(_CONSTS), body=_indent(body, 2),
                                  euler=_indent(_EULER, 2))
     return _compile(src, "make_update")
 
 
-def _kernel_source(record: bool) -> tuple[str, str]:
-    name = "tilt3d_record_kernel" if record else "tilt3d_kernel"
-    body = _STEP.format(record_prior=_indent(_RECORD_PRIOR, 1) if record else "")
+def _kernel_source(record: bool, loglik: bool = False) -> tuple[str, str]:
+    name = "tilt3d_record_kernel" if record else ("tilt3d_loglik_kernel" if loglik else "tilt3d_kernel")
+    body = step_source(record=record, loglik=loglik)
     state_tuple = ", ".join(_STATE)
     src = _KERNEL.format(
         name=name, consts=", ".join(_CONSTS),
@@ -593,26 +674,27 @@ def _kernel_source(record: bool) -> tuple[str, str]:
         state_tuple=state_tuple, state_load=", ".join(f"state[{k}]" for k in range(_N_STATE)),
         state_store=", ".join(f"state[{k}]" for k in range(_N_STATE)), n_state=_N_STATE,
         body=_indent(body, 2),
-        store_p=_indent(_STORE_COV, 2),
+        store_p=_indent(_STORE_COV, 2), store_ll=_indent("out_ll[i] = ll" if loglik else "", 2),
         record_post=_indent(_RECORD_POST, 2) if record else "")
     return src, name
 
 
 _make_update = _stream_factory()
-_KERNELS: dict[bool, object] = {}
+_KERNELS: dict[tuple[bool, bool], object] = {}
 
 
-def _kernel(record: bool = False):
+def _kernel(record: bool = False, loglik: bool = False):
     """The numba batch loop (compiled on first use, cached on disk)."""
-    if record not in _KERNELS:
+    key = (record, loglik)
+    if key not in _KERNELS:
         import numba
 
-        src, name = _kernel_source(record)
+        src, name = _kernel_source(record, loglik)
         fn = _compile(src, name)
         # IEEE division semantics: no zero-division checks in the loop (no step divides by zero)
-        _KERNELS[record] = numba.njit(cache=True, error_model="numpy")(fn)
-        _KERNELS[record].source = src
-    return _KERNELS[record]
+        _KERNELS[key] = numba.njit(cache=True, error_model="numpy")(fn)
+        _KERNELS[key].source = src
+    return _KERNELS[key]
 
 
 _EULER_LOOP = """
@@ -655,7 +737,9 @@ class TiltEstimates:
     [deg/s]; tilt_cov (n, 3): the tilt error's covariance xx, xy, yy (earth frame)
     [rad^2]; bias_var (n, 3) [(rad/s)^2]; nis: of the accelerometer's direction; at_rest;
     cov_full: (n, 28) the upper triangle, row by row, of the 7x7 error covariance (rad,
-    rad/s, m/s), from ``run(full_cov=True)`` and ``smooth``, else None (see :attr:`P`).
+    rad/s, m/s), from ``run(full_cov=True)`` and ``smooth``, else None (see :attr:`P`);
+    loglik: (n,) each sample's innovation log-likelihood (the accelerometer's direction,
+    gated, and the rest measurements; 0 where none), from ``run(loglik=True)``, else None.
     """
 
     t: np.ndarray
@@ -667,6 +751,7 @@ class TiltEstimates:
     nis: np.ndarray
     at_rest: np.ndarray
     cov_full: np.ndarray | None = None
+    loglik: np.ndarray | None = None
     _pitch_roll: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @classmethod
@@ -779,11 +864,13 @@ class Tilt3D:
             out[i, j] = out[j, i] = st[9 + k]
         return out
 
-    def run(self, t, gyro, acc, out: TiltEstimates | None = None, full_cov: bool = False) -> TiltEstimates:
+    def run(self, t, gyro, acc, out: TiltEstimates | None = None, full_cov: bool = False,
+            loglik: bool = False) -> TiltEstimates:
         """Filter a log: time stamps [s] (n,), gyro [deg/s] (n, 3), accelerometer [m/s^2]
         (n, 3). Continues from the current state (chunk after chunk gives the same as one
         call). ``out`` reuses the buffers of an earlier result of the same length;
-        ``full_cov`` also keeps the whole 7x7 covariance (``cov_full``)."""
+        ``full_cov`` also keeps the whole 7x7 covariance (``cov_full``), ``loglik`` each
+        sample's innovation log-likelihood (for tuning, tiltfusion.tune3d)."""
         t, gyro, acc = _check_inputs(t, gyro, acc)
         n = len(t)
         if out is None:
@@ -796,15 +883,17 @@ class Tilt3D:
             self._run(t, gyro, acc, out, rec)
             out.cov_full = rec[-1]
         else:
-            self._run(t, gyro, acc, out, None)
+            if loglik and (out.loglik is None or len(out.loglik) != n):
+                out.loglik = np.empty(n)
+            self._run(t, gyro, acc, out, None, loglik)
         return out
 
-    def _run(self, t, gyro, acc, out, record):
+    def _run(self, t, gyro, acc, out, record, loglik=False):
         state = np.array(self._get_state() + (_NAN if self._t_prev is None else self._t_prev,), dtype=float)
         out._pitch_roll = None
         args = (t, gyro, acc, state, *self._consts, out.quat, out.up, out.bias, out.tilt_cov,
-                out.bias_var, out.nis, out.at_rest)
-        bad = _kernel(record is not None)(*args, *(record if record is not None else (0,)))
+                out.bias_var, out.nis, out.at_rest, out.loglik if loglik else out.nis)
+        bad = _kernel(record is not None, loglik)(*args, *(record if record is not None else (0,)))
         if bad >= 0:
             before = t[bad - 1] if bad else self._t_prev
             raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")

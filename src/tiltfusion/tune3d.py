@@ -1,0 +1,229 @@
+"""Tune the filters of a 6-axis log from the log alone (no truth).
+
+The 3-D filter (:func:`tune_tilt3d`): the noise model of :class:`Tilt3DParams` by maximum
+likelihood of the filter's own innovations. Each sample's accelerometer direction is a
+2-D innovation z with covariance S (gated as the filter gates it), and each rest sample
+adds the gyro's scalar innovations; log L = sum(-(z' S^-1 z + log det S)/2 - log 2 pi)
+(``Tilt3D.run(loglik=True)``). It is maximised over the log-parameters
+
+    gyro_noise_dps_per_sqrt_hz       the gyro's white noise
+    bias_rw_dps_per_sqrt_s           the bias random walk
+    acc_tilt_noise_deg_per_sqrt_hz   the accelerometer's direction as a tilt reading
+    acc_mag_weight                   the disturbance model: variance per ((|f| - g)/g)^2
+    vel_noise_mps_per_sqrt_hz        the disturbance model: the bounded velocity
+
+by Nelder-Mead from the defaults, and the 95 % intervals come from the observed
+information (the finite-difference Hessian of -log L, tiltfusion.tuning). The innovations
+of a moving body are neither white nor Gaussian, so the intervals say how sharply the log
+determines a value, not a frequentist guarantee. The rest thresholds are set from the
+noise of the log's quietest second (first differences of the gyro and accelerometer),
+six standard deviations, within the defaults' limits.
+
+The single-axis filter on a 6-axis log (:func:`tune_axis`): the accelerometer's tilt
+about one axis is an inclinometer reading and the gyro of that axis its rate, so the
+single-axis tuner (tiltfusion.tuning.tune) runs on them as it runs on a gyro +
+inclinometer log; the result is a [filter] table (KalmanParams) as for any log.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ParameterError
+from .estimators.tilt3d import Tilt3D, Tilt3DParams
+from .tuning import Estimate1
+
+__all__ = ["TUNED_FIELDS", "Tilt3DTuning", "tune_tilt3d", "tilt3d_loglik", "quiet_noise", "rest_thresholds",
+           "tune_axis"]
+
+# the fields maximum likelihood tunes, with their units and search bounds (only to keep
+# the optimiser in a sane region)
+TUNED_FIELDS = {
+    "acc_tilt_noise_deg_per_sqrt_hz": ("deg/sqrt(Hz)", (1e-3, 20.0)),
+    "acc_mag_weight": ("rad^2", (1e-4, 1e3)),
+    "vel_noise_mps_per_sqrt_hz": ("m/s/sqrt(Hz)", (1e-4, 10.0)),
+}
+MAX_TUNE_S = 180.0  # the longest stretch of log the likelihood runs over [s] (the middle of a longer log)
+
+
+@dataclass
+class Tilt3DTuning:
+    """What :func:`tune_tilt3d` found.
+
+    params:      the tuned filter (a profile's [tilt3d] table: tiltfusion.profile.tilt3d_table)
+    estimates:   the tuned fields (TUNED_FIELDS) and the rest thresholds, each an
+                 :class:`~tiltfusion.tuning.Estimate1` (value, 95 % interval, unit)
+    loglik:      the maximised innovation log-likelihood; loglik_defaults the defaults'
+    n:           samples in it; window: the stretch of log used [s]
+    nis_mean:    mean NIS (per degree of freedom) of the accelerometer's direction, tuned
+    evaluations: likelihood evaluations; seconds: wall time [s]
+    """
+
+    params: Tilt3DParams
+    estimates: dict[str, Estimate1]
+    loglik: float
+    loglik_defaults: float
+    n: int
+    window: tuple[float, float]
+    nis_mean: float
+    evaluations: int
+    seconds: float
+    notes: list[str] = field(default_factory=list)
+
+
+def _check(t, gyro, acc):
+    t = np.ascontiguousarray(t, dtype=float)
+    gyro = np.ascontiguousarray(gyro, dtype=float)
+    acc = np.ascontiguousarray(acc, dtype=float)
+    if not (t.ndim == 1 and gyro.shape == (len(t), 3) and acc.shape == (len(t), 3)):
+        raise ParameterError(f"t must be (n,), gyro and acc (n, 3); got {t.shape}, {gyro.shape}, {acc.shape}")
+    if len(t) < 200 or not t[-1] - t[0] >= 5.0:
+        raise ParameterError(f"tuning the 3-D filter needs at least 5 s and 200 samples of log, got "
+                             f"{len(t)} samples over {t[-1] - t[0] if len(t) else 0:.3g} s")
+    return t, gyro, acc
+
+
+def tilt3d_loglik(params: Tilt3DParams, t, gyro, acc) -> float:
+    """The innovation log-likelihood of the filter with ``params`` on a log (module doc)."""
+    est = Tilt3D(params).run(t, gyro, acc, loglik=True)
+    return float(np.sum(est.loglik))
+
+
+def quiet_noise(t, gyro, acc) -> tuple[float, float, float]:
+    """The white-noise densities of the gyro [deg/s/sqrt(Hz)] and the accelerometer
+    [m/s^2/sqrt(Hz)] from the log's quietest second, and its start [s]: second differences
+    (x[k+1] - 2 x[k] + x[k-1], 6 sigma^2 for white noise, a smooth motion adds little), RMS
+    over the three axes; the second with the least of both (each relative to its median)."""
+    dt = float(np.median(np.diff(t)))
+    w = max(int(round(1.0 / dt)), 10)
+    n = (len(t) - 2) // w
+    if n < 1:
+        raise ParameterError(f"need at least {w + 2} samples to measure the noise, got {len(t)}")
+    dg = (gyro[2:] - 2 * gyro[1:-1] + gyro[:-2])[: n * w].reshape(n, w, 3)
+    da = (acc[2:] - 2 * acc[1:-1] + acc[:-2])[: n * w].reshape(n, w, 3)
+    sg = np.sqrt(np.nanmean(dg ** 2, axis=(1, 2)) / 6)  # per-sample std of one axis, per second
+    sa = np.sqrt(np.nanmean(da ** 2, axis=(1, 2)) / 6)
+    k = int(np.nanargmin(sg / max(np.nanmedian(sg), 1e-300) + sa / max(np.nanmedian(sa), 1e-300)))
+    return float(sg[k] * math.sqrt(dt)), float(sa[k] * math.sqrt(dt)), float(t[1 + k * w])
+
+
+def rest_thresholds(t, gyro, acc, base: Tilt3DParams | None = None) -> dict[str, float]:
+    """rest_gyro_dps and rest_acc_mps2 from the noise of the log's quietest second
+    (:func:`quiet_noise`): |x - low-pass|^2 over three axes averages 3 sigma^2 at rest; six
+    sigma per axis clears its tail. Kept between a tenth of the defaults and the defaults."""
+    base = base or Tilt3DParams()
+    dt = float(np.median(np.diff(t)))
+    ng, na, _ = quiet_noise(t, gyro, acc)
+    k = 6 * math.sqrt(3) / math.sqrt(dt)
+    return {"rest_gyro_dps": float(np.clip(k * ng, 0.1 * base.rest_gyro_dps, base.rest_gyro_dps)),
+            "rest_acc_mps2": float(np.clip(k * na, 0.1 * base.rest_acc_mps2, base.rest_acc_mps2))}
+
+
+def _window(t: np.ndarray, max_s: float) -> slice:
+    if t[-1] - t[0] <= max_s:
+        return slice(0, len(t))
+    mid = 0.5 * (t[0] + t[-1])
+    a, b = np.searchsorted(t, [mid - max_s / 2, mid + max_s / 2])
+    return slice(int(a), int(b))
+
+
+def tune_tilt3d(t, gyro, acc, base: Tilt3DParams | None = None, *, max_s: float = MAX_TUNE_S,
+                fields: tuple[str, ...] | None = None) -> Tilt3DTuning:
+    """Tune :class:`Tilt3DParams` on a log: time stamps [s], gyro [deg/s] (n, 3),
+    accelerometer [m/s^2] (n, 3), no truth (module doc). ``base`` gives the fields that are
+    not tuned (and the starting point); ``fields`` limits the tuned ones."""
+    from scipy.optimize import minimize
+
+    t0 = time.perf_counter()
+    t, gyro, acc = _check(t, gyro, acc)
+    base = base or Tilt3DParams()
+    names = tuple(fields or TUNED_FIELDS)
+    for n in names:
+        if n not in TUNED_FIELDS:
+            raise ParameterError(f"cannot tune {n!r}; tunable: {', '.join(TUNED_FIELDS)}")
+    notes = []
+    # the sensors' white noise from the quiet second: the innovations of a body that
+    # accelerates cannot tell a noisy gyro from a noisy accelerometer (their likelihood
+    # runs off to a gyro that explains every acceleration as a turn)
+    ng, na, quiet_t = quiet_noise(t, gyro, acc)
+    measured = {"gyro_noise_dps_per_sqrt_hz": ng, "acc_noise_mps2_per_sqrt_hz": max(na, 1e-6)}
+    notes.append(f"gyro and accelerometer white noise from the quietest second of the log ({quiet_t:.1f} s)")
+    rest = rest_thresholds(t, gyro, acc, base) if base.rest else {}
+    base = base.replace(**rest, **measured)
+    sl = _window(t, max_s)
+    if sl != slice(0, len(t)):
+        notes.append(f"likelihood over {t[sl][0]:.1f}-{t[sl][-1]:.1f} s of the log (the middle {max_s:g} s)")
+    tt, gg, aa = t[sl], gyro[sl], acc[sl]
+    start = [getattr(base, n) for n in names]
+    if not math.isfinite(base.vel_noise_mps_per_sqrt_hz) and "vel_noise_mps_per_sqrt_hz" in names:
+        start[names.index("vel_noise_mps_per_sqrt_hz")] = Tilt3DParams().vel_noise_mps_per_sqrt_hz
+    lo = [math.log(TUNED_FIELDS[n][1][0]) for n in names]
+    hi = [math.log(TUNED_FIELDS[n][1][1]) for n in names]
+    theta0 = np.clip(np.log(np.maximum(start, 1e-300)), lo, hi)
+    evals = 0
+    f = Tilt3D(base)
+    from .estimators.tilt3d import TiltEstimates
+
+    out = TiltEstimates.empty(len(tt))
+
+    def params_of(theta) -> Tilt3DParams:
+        th = np.clip(theta, lo, hi)
+        return base.replace(**{n: float(math.exp(v)) for n, v in zip(names, th)})
+
+    def nll(theta) -> float:
+        nonlocal evals
+        evals += 1
+        p = params_of(theta)
+        f.params, f._consts = p, p.constants()
+        f.reset()
+        f.run(tt, gg, aa, out=out, loglik=True)
+        v = -float(np.sum(out.loglik))
+        # a quadratic wall outside the bounds keeps Nelder-Mead inside
+        over = np.sum(np.maximum(np.asarray(theta) - hi, 0) ** 2 + np.maximum(lo - np.asarray(theta), 0) ** 2)
+        return v + 1e3 * over if math.isfinite(v) else 1e300
+
+    ll0 = -nll(theta0)
+    res = minimize(nll, theta0, method="Nelder-Mead",
+                   options=dict(xatol=1e-3, fatol=1e-3, maxiter=150 * len(names), initial_simplex=None))
+    theta = np.clip(res.x, lo, hi)
+    ests = _intervals_3d(nll, names, theta, lo, hi)
+    params = params_of(theta)
+    for k, v in measured.items():
+        ests[k] = Estimate1(v, math.nan, math.nan, "deg/s/sqrt(Hz)" if k.startswith("gyro") else "m/s^2/sqrt(Hz)",
+                            identified=False)
+    for k, v in rest.items():
+        ests[k] = Estimate1(v, math.nan, math.nan, "deg/s" if k == "rest_gyro_dps" else "m/s^2",
+                            identified=False)
+    if rest:
+        notes.append("rest thresholds from the noise of the log's quietest second (six sigma)")
+    est = Tilt3D(params).run(tt, gg, aa, loglik=True)
+    ok = np.isfinite(est.nis)
+    nis_mean = float(np.mean(est.nis[ok]) / 2) if ok.any() else math.nan
+    return Tilt3DTuning(params, ests, -float(res.fun), ll0, len(tt), (float(tt[0]), float(tt[-1])), nis_mean,
+                        evals, time.perf_counter() - t0, notes)
+
+
+def _intervals_3d(nll, names, theta, lo, hi) -> dict[str, Estimate1]:
+    """95 % intervals in the log-parameters from the observed information (tiltfusion.tuning's)."""
+    from .tuning import _intervals
+
+    return _intervals(nll, list(names), list(theta), lo, hi, h=0.05, units={n: TUNED_FIELDS[n][0] for n in names})
+
+
+def tune_axis(t, gyro, acc, axis: str, up: str = "z", **kwargs):
+    """Tune the single-axis filter (``filter --axis``) on a 6-axis log: the tuner of
+    tiltfusion.tuning on the gyro of ``axis`` and the accelerometer's tilt about it
+    (module doc). Returns its :class:`~tiltfusion.tuning.TuneResult` (``.params`` is a
+    KalmanParams for the profile's [filter] table)."""
+    from .imu import AXES, TiltUnwrapper, accel_tilt_deg
+    from .tuning import tune
+
+    if axis not in AXES:
+        raise ParameterError(f"axis must be x, y or z, got {axis!r}")
+    t = np.ascontiguousarray(t, dtype=float)
+    incl = TiltUnwrapper()(accel_tilt_deg(np.asarray(acc, dtype=float), axis, up))
+    return tune(t, np.ascontiguousarray(np.asarray(gyro, dtype=float)[:, AXES.index(axis)]), incl, **kwargs)
