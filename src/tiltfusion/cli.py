@@ -118,8 +118,9 @@ def _imu_options(f):
                      help="6-axis log: the single-axis filter on the accelerometer's tilt about this sensor axis."),
         click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
                      help="With --axis: the sensor axis that points up at zero tilt."),
-        click.option("--tilt2d", is_flag=True, help="6-axis log: pitch and roll for any 3-D motion "
-                     "(with --smooth: the offline smoother)."),
+        click.option("--tilt3d", "--tilt2d", "tilt2d", is_flag=True, help="6-axis log: pitch and roll for any 3-D "
+                     "motion (with --smooth: the offline smoother); the profile's [tilt3d] table, else tuned on "
+                     "the log. --tilt2d: the old name."),
         click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
                      help="6-axis log: unit of ax, ay, az."),
         click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
@@ -176,9 +177,14 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
         from .imu_filter import filter_imu_log
 
+        from .tune3d import filter_params
+
         rest = not imu.pop("no_rest")
+        read = {k: imu[k] for k in ("acc_unit", "gyro_unit", "bad_acc")}
         for f in filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
-                                kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err, **imu):
+                                kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err,
+                                tilt3d_params=lambda: filter_params(log, sensors, tune=not no_tune, read_kwargs=read,
+                                                                    echo=_echo_err, rest=rest), **imu):
             click.echo(f"wrote {f}")
         return
     import numpy as np
@@ -487,11 +493,34 @@ def calibrate(log, out, sensors, plot):
               help="Tune on the first WINDOW seconds only (default: the whole log).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the normalised innovations (NIS) over time to this PNG.")
-def tune(log, out, sensors, truth, drift, window_s, plot):
+@click.option("--tilt3d", "--tilt2d", "tilt3d", is_flag=True,
+              help="6-axis log: tune the 3-D filter ([tilt3d] table; docs/imu.md).")
+@click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
+              help="6-axis log: tune the single-axis filter on the tilt about this axis ([filter] table).")
+@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="With --axis: the sensor axis that points up at zero tilt.")
+@click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
+              help="6-axis log: unit of ax, ay, az.")
+@click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
+              help="6-axis log: unit of gx, gy, gz.")
+def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_unit, gyro_unit):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
-    likelihood of the innovations, without ground truth (or with --truth)."""
+    likelihood of the innovations, without ground truth (or with --truth). A 6-axis log
+    takes --tilt3d (the 3-D filter) or --axis (the single-axis filter)."""
     from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
+
+    from .imu import is_imu_header
+
+    if tilt3d or axis or is_imu_header(log):
+        from .tune3d import tune_imu_profile
+
+        if tilt3d == (axis is not None):
+            _fail("a 6-axis log: give --tilt3d (the 3-D filter) or --axis x|y|z (the single-axis filter)")
+        for line in tune_imu_profile(log, out, sensors, axis=axis, up=up,
+                                     read_kwargs={"acc_unit": acc_unit, "gyro_unit": gyro_unit}):
+            (_echo_err if line.startswith("note:") else click.echo)(line)
+        return
 
     base = read_profile(sensors)
     data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else ())

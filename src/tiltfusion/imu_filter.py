@@ -25,9 +25,11 @@ TILT2D_COLUMNS = ("t", "pitch", "roll", "up_x", "up_y", "up_z", "qw", "qx", "qy"
 
 def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: bool, smooth: bool, acc_unit: str,
                    gyro_unit: str, bad_acc: str, fixed_r: bool, rest: bool, plot: str | None, chunk_rows: int,
-                   kalman_params: Callable, echo: Callable[[str], None]) -> list[str]:
+                   kalman_params: Callable, echo: Callable[[str], None],
+                   tilt3d_params: Callable | None = None) -> list[str]:
     """Filter a 6-axis log into ``out`` (and ``plot``); returns the files written.
-    ``kalman_params()`` gives the single-axis filter's parameters (options, profile)."""
+    ``kalman_params()`` gives the single-axis filter's parameters (options, profile),
+    ``tilt3d_params()`` the 3-D filter's (profile or tuned; default: Tilt3DParams())."""
     if (axis is None) == (not tilt2d):
         raise ParameterError("a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z for the tilt about one "
                              "axis, or --tilt2d for pitch and roll in any motion" if axis is None else
@@ -39,7 +41,9 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                              bad_acc=bad_acc, report=report)
     keep: list | None = [] if plot else None
     if tilt2d:
-        params = Tilt3DParams.fixed_r(rest=rest) if fixed_r else Tilt3DParams(rest=rest)
+        params = tilt3d_params() if tilt3d_params is not None else Tilt3DParams(rest=rest)
+        if fixed_r:
+            params = params.replace(acc_mag_weight=0.0, acc_gate=math.inf, vel_gate=math.inf)
         f = Tilt3D(params)
         with atomic_write(out) as fh:
             writer = CsvWriter(fh, TILT2D_COLUMNS)

@@ -47,6 +47,11 @@ TUNED_FIELDS = {
     "acc_mag_weight": ("rad^2", (1e-4, 1e3)),
     "vel_noise_mps_per_sqrt_hz": ("m/s/sqrt(Hz)", (1e-4, 10.0)),
 }
+# what tune_tilt3d fits by default: the innovation likelihood of a body that accelerates
+# runs acc_tilt_noise down and vel_noise up to their bounds (the disturbances are
+# coloured, the one-step likelihood takes them for white noise), and the filter it picks
+# is worse on BROAD and in simulation (docs/imu.md): those two keep their defaults
+DEFAULT_FIELDS = ("acc_mag_weight",)
 MAX_TUNE_S = 180.0  # the longest stretch of log the likelihood runs over [s] (the middle of a longer log)
 
 
@@ -135,13 +140,14 @@ def tune_tilt3d(t, gyro, acc, base: Tilt3DParams | None = None, *, max_s: float 
                 fields: tuple[str, ...] | None = None) -> Tilt3DTuning:
     """Tune :class:`Tilt3DParams` on a log: time stamps [s], gyro [deg/s] (n, 3),
     accelerometer [m/s^2] (n, 3), no truth (module doc). ``base`` gives the fields that are
-    not tuned (and the starting point); ``fields`` limits the tuned ones."""
+    not tuned (and the starting point); ``fields`` the ones maximum likelihood fits (of
+    TUNED_FIELDS; default DEFAULT_FIELDS)."""
     from scipy.optimize import minimize
 
     t0 = time.perf_counter()
     t, gyro, acc = _check(t, gyro, acc)
     base = base or Tilt3DParams()
-    names = tuple(fields or TUNED_FIELDS)
+    names = tuple(fields or DEFAULT_FIELDS)
     for n in names:
         if n not in TUNED_FIELDS:
             raise ParameterError(f"cannot tune {n!r}; tunable: {', '.join(TUNED_FIELDS)}")
@@ -227,3 +233,87 @@ def tune_axis(t, gyro, acc, axis: str, up: str = "z", **kwargs):
     t = np.ascontiguousarray(t, dtype=float)
     incl = TiltUnwrapper()(accel_tilt_deg(np.asarray(acc, dtype=float), axis, up))
     return tune(t, np.ascontiguousarray(np.asarray(gyro, dtype=float)[:, AXES.index(axis)]), incl, **kwargs)
+
+
+def read_imu_log(log: str, *, acc_unit: str = "m/s2", gyro_unit: str = "deg/s", bad_acc: str = "refuse"):
+    """A whole 6-axis log as (t, gyro [deg/s], acc [m/s^2], ImuReport), checked as `filter` checks it."""
+    from .imu import ImuReport, read_imu_chunks
+
+    report = ImuReport(file=log)
+    parts = list(read_imu_chunks(log, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc=bad_acc, report=report))
+    if not parts:
+        raise ParameterError(f"{log}: no data rows")
+    cat = np.concatenate
+    return cat([c.t for c in parts]), cat([c.gyro for c in parts]), cat([c.acc for c in parts]), report
+
+
+def summary(res: Tilt3DTuning) -> list[str]:
+    """Lines saying what :func:`tune_tilt3d` found, for the CLI."""
+    lines = [f"3-D filter tuned on {res.window[1] - res.window[0]:.4g} s ({res.n} rows) by the innovation "
+             f"likelihood (no truth): log L {res.loglik:.6g} (defaults {res.loglik_defaults:.6g}); "
+             f"NIS per dof {res.nis_mean:.3g}; {res.seconds:.2f} s"]
+    for k, e in res.estimates.items():
+        how = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else (
+            "measured on the quietest second" if k in ("gyro_noise_dps_per_sqrt_hz", "acc_noise_mps2_per_sqrt_hz")
+            else "set from the measured noise" if k.startswith("rest_") else "not determined by this log")
+        lines.append(f"  {k} = {e.value:.4g} {e.unit} ({how})")
+    return lines
+
+
+def filter_params(log: str, profile: str | None, *, tune: bool, read_kwargs: dict, echo,
+                  **changes) -> Tilt3DParams:
+    """The 3-D filter ``filter --tilt3d`` runs: the profile's [tilt3d] table; without one,
+    tuned on the log (and said so through ``echo``), or the defaults when ``tune`` is False.
+    ``changes`` (e.g. rest=False) apply on top."""
+    from .profile import tilt3d_params
+
+    p = tilt3d_params(profile)
+    if p is not None:
+        return p.replace(**changes)
+    if not tune:
+        return Tilt3DParams(**changes)
+    t, gyro, acc, _ = read_imu_log(log, **read_kwargs)
+    try:
+        res = tune_tilt3d(t, gyro, acc, Tilt3DParams(**changes))
+    except ParameterError as e:
+        echo(f"warning: cannot tune the 3-D filter on the log ({e}); filtered with the defaults")
+        return Tilt3DParams(**changes)
+    echo("no [tilt3d] table in the profile: tuned on the log (--no-tune uses the defaults; "
+         "`tiltfusion tune LOG --tilt3d --out P.toml` keeps a tuning)")
+    for line in summary(res):
+        echo(line)
+    return res.params.replace(**changes)
+
+
+def tune_imu_profile(log: str, out: str, profile: str, *, axis: str | None = None, up: str = "z",
+                     read_kwargs: dict | None = None) -> list[str]:
+    """`tune LOG --tilt3d` (``axis`` None) or `tune LOG --axis A`: tune on a 6-axis log and
+    write the profile ``out`` (the [tilt3d] and [tilt3d_tuning] tables, or [filter] and
+    [tuning]), keeping the tables of ``profile`` that this does not set. Returns what to print."""
+    from pathlib import Path
+
+    from .profile import (filter_table, read_profile, tilt3d_table, tilt3d_tuning_table, tuning_table,
+                          write_profile)
+
+    if Path(out).resolve() == Path(log).resolve():
+        raise ParameterError(f"the profile to write ({out}) must not be the log ({log})")
+    base = read_profile(profile)
+    t, gyro, acc, report = read_imu_log(log, **(read_kwargs or {}))
+    lines = [f"note: {w}" for w in report.warnings()]
+    if axis is None:
+        start = Tilt3DParams(**base.tilt3d) if base.tilt3d else None
+        res = tune_tilt3d(t, gyro, acc, start)
+        base.tilt3d = tilt3d_table(res.params)
+        base.tilt3d_tuning = tilt3d_tuning_table(res, log)
+        lines += summary(res)
+    else:
+        res = tune_axis(t, gyro, acc, axis, up)
+        base.filter = filter_table(res.params)
+        base.tuning = tuning_table(res, log)
+        base.tuning["imu_axis"] = axis
+        base.tuning["imu_up"] = up
+        p = res.params
+        lines.append(f"single-axis filter (tilt about {axis}, {up} up) tuned by the innovation likelihood: "
+                     f"q_angle={p.q_angle:.4g} deg^2/s, q_drift={p.q_drift:.4g} (deg/s)^2/s, r={p.r:.4g} deg^2")
+    write_profile(base, out)
+    return lines + [f"wrote {out}"]
