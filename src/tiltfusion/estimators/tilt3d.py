@@ -33,7 +33,8 @@ Per step of length dt (from the time stamps, so irregular sampling is fine):
 
 One core: the arithmetic of a step is written once (``_STEP``, partly generated from
 the matrix structure by :func:`_covariance_code` & co.) and compiled into the numba
-batch loop and into the streaming closure; they give the same bits. The smoother
+batch loop and into the one-sample step of ``update`` (numba too, its state in an array); they
+give the same bits. A step that would leave the state non-finite is dropped. The smoother
 (offline mode) runs the same loop, recording priors, then a Rauch-Tung-Striebel pass
 backwards over the error state.
 
@@ -558,27 +559,6 @@ class TiltSample(NamedTuple):
     at_rest: bool
 
 
-_STREAM_FACTORY = """
-def make_update({state}, {consts}):
-    def update(gx, gy, gz, ax, ay, az, dt):
-        nonlocal {state}
-        if ready != 0.0 and not dt > 0.0:
-            raise ParameterError(f"dt must be > 0 after the first sample, got {{dt!r}}")
-{body}
-{euler}
-        return new_sample(TiltSample, (pitch, roll, upx, upy, upz, qw, qx, qy, qz, bx * R2D, by * R2D, bz * R2D,
-                                       (p00 + p11) * R2D * R2D, nis, rest_now))
-
-    def get_state():
-        return ({state},)
-
-    def set_state(st):
-        nonlocal {state}
-        ({state},) = st
-
-    return update, get_state, set_state
-"""
-
 # The batch loop: the state lives in locals, loaded from and stored back to an array.
 _KERNEL = """
 def {name}(t, gyro, acc, state, {consts}, out_q, out_up, out_b, out_tc, out_bv, out_nis, out_rest, out_ll,
@@ -639,7 +619,7 @@ _STORE_COV = "\n".join(f"out_tc[i, {k}] = {name}" for k, name in enumerate(("p00
 def _namespace() -> dict:
     return {"sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "atan2": math.atan2, "exp": math.exp,
             "NAN": _NAN, "INF": math.inf, "log": math.log, "LOG_2PI": math.log(2.0 * math.pi), "D2R": _D2R,
-            "R2D": _R2D, "TiltSample": TiltSample,
+            "R2D": _R2D,
             "new_sample": tuple.__new__, "ParameterError": ParameterError, "P0_VEL": P0_VEL}
 
 
@@ -657,13 +637,6 @@ def _compile(src: str, name: str):
     return fn
 
 
-def _stream_factory():
-    body = step_source()
-    src = _STREAM_FACTORY.format(state=", ".join(_STATE), consts=", ".join(_CONSTS), body=_indent(body, 2),
-                                 euler=_indent(_EULER, 2))
-    return _compile(src, "make_update")
-
-
 def _kernel_source(record: bool, loglik: bool = False) -> tuple[str, str]:
     name = "tilt3d_record_kernel" if record else ("tilt3d_loglik_kernel" if loglik else "tilt3d_kernel")
     body = step_source(record=record, loglik=loglik)
@@ -679,7 +652,38 @@ def _kernel_source(record: bool, loglik: bool = False) -> tuple[str, str]:
     return src, name
 
 
-_make_update = _stream_factory()
+# One sample for Python control loops: the same step compiled by numba, with one array
+# (one argument is the cheapest call) holding the state (the batch kernel's layout: both
+# paths give the same bits), then the constants, then the outputs (TiltSample's fields).
+_STEP_OUT = _N_STATE + len(_CONSTS)
+_STEP_KERNEL = """
+def tilt3d_step(buf, gx, gy, gz, ax, ay, az, dt):
+    {state_tuple} = {state_load}
+    {consts} = {consts_load}
+{body}
+{euler}
+    {state_store} = {state_tuple}
+    {out_store} = (pitch, roll, upx, upy, upz, qw, qx, qy, qz, bx * R2D, by * R2D, bz * R2D,
+                   (p00 + p11) * R2D * R2D, nis, 1.0 if rest_now else 0.0)
+"""
+_READY = _STATE.index("ready")
+_step_fn = None
+
+
+def _step_kernel():
+    global _step_fn
+    if _step_fn is None:
+        import numba
+
+        src = _STEP_KERNEL.format(
+            state_tuple=", ".join(_STATE), state_load=", ".join(f"buf[{i}]" for i in range(_N_STATE)),
+            consts=", ".join(_CONSTS), consts_load=", ".join(f"buf[{_N_STATE + i}]" for i in range(len(_CONSTS))),
+            body=_indent(step_source(), 1), euler=_indent(_EULER, 1),
+            state_store=", ".join(f"buf[{i}]" for i in range(_N_STATE)),
+            out_store=", ".join(f"buf[{_STEP_OUT + i}]" for i in range(15)))
+        _step_fn = numba.njit(cache=True, error_model="numpy")(_compile(src, "tilt3d_step"))
+        _step_fn.source = src
+    return _step_fn
 _KERNELS: dict[tuple[bool, bool], object] = {}
 
 
@@ -846,14 +850,31 @@ class Tilt3D:
 
     def reset(self) -> None:
         """Back to the uninitialised state: the next valid accelerometer sample sets the tilt."""
-        init = [1.0, 0.0, 0.0, 0.0] + [0.0] * (_N_STATE - 4)
         self._t_prev: float | None = None
-        self.update, self._get_state, self._set_state = _make_update(*init, *self._consts)
+        self._buf = np.zeros(_STEP_OUT + 15)
+        self._buf[0] = 1.0
+        self._buf[_N_STATE:_STEP_OUT] = self._consts
+        self._state = self._buf[:_N_STATE]
+        self._outv = self._buf[_STEP_OUT:]
+        self._step = _step_kernel()
 
     def update(self, gx: float, gy: float, gz: float, ax: float, ay: float, az: float,
-               dt: float) -> TiltSample:  # replaced in reset()
-        """One sample: gyro [deg/s], accelerometer [m/s^2] (nan: none), step [s]."""
-        raise AssertionError("reset() binds the streaming step")  # pragma: no cover
+               dt: float) -> TiltSample:
+        """One sample: gyro [deg/s], accelerometer [m/s^2] (nan: none), step [s] (compiled:
+        about a microsecond; the same bits as :meth:`run`)."""
+        buf = self._buf
+        if not dt > 0.0 and buf[_READY] != 0.0:
+            raise ParameterError(f"dt must be > 0 after the first sample, got {dt!r}")
+        self._step(buf, gx, gy, gz, ax, ay, az, dt)
+        o = self._outv.tolist()
+        o[14] = o[14] != 0.0
+        return tuple.__new__(TiltSample, o)
+
+    def _get_state(self) -> tuple:
+        return tuple(self._state.tolist())
+
+    def _set_state(self, st) -> None:
+        self._state[:] = st
 
     @property
     def P(self) -> np.ndarray:
