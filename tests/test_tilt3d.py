@@ -7,7 +7,7 @@ import pytest
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators.tilt3d import Tilt3D, Tilt3DParams, pitch_roll_deg
-from tiltfusion.imu_sim import ImuMotion, quat_mul, quat_up, simulate_imu, tilt_error_deg
+from tiltfusion.imu_sim import ImuMotion, quat_exp, quat_mul, quat_up, simulate_imu, tilt_error_deg
 
 NOISY = ImuMotion(rate_dps=60, gyro_bias_dps=(0.5, -0.3, 0.2), gyro_noise_dps_per_sqrt_hz=0.01,
                   acc_noise_mps2_per_sqrt_hz=0.002, gyro_bias_rw_dps_per_sqrt_s=0.001)
@@ -158,3 +158,86 @@ def test_time_stamps_must_increase():
     f.update(0, 0, 0, 0, 0, 9.81, 0.0)
     with pytest.raises(ParameterError, match="dt"):
         f.update(0, 0, 0, 0, 0, 9.81, 0.0)
+
+
+def steady_turn(rate_dps, axis, sway_deg, seconds=60.0, hz=100.0, bias=(0.3, -0.2, 0.4), still_s=0.0, seed=0):
+    """A level sensor turning steadily about sensor axis ``axis`` (after ``still_s`` still),
+    optionally swaying +-sway_deg at 0.25 Hz about the next axis; MPU-6050-like noise."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * hz) + 1
+    t = np.arange(n) / hz
+    w = np.zeros((n, 3))
+    w[:, axis] = np.where(t >= still_s, rate_dps, 0.0)
+    if sway_deg:
+        w[:, (axis + 1) % 3] += sway_deg * 2 * math.pi * 0.25 * np.cos(2 * math.pi * 0.25 * t)
+    q = np.empty((n, 4))
+    q[0] = (1, 0, 0, 0)
+    steps = quat_exp(np.radians(w[1:]) / hz)
+    for i in range(1, n):
+        q[i] = quat_mul(q[i - 1], steps[i - 1])
+    up = quat_up(q)
+    gyro = w + np.array(bias) + 0.005 * math.sqrt(hz) * rng.standard_normal((n, 3))
+    acc = 9.81 * up + 0.004 * math.sqrt(hz) * rng.standard_normal((n, 3))
+    return t, gyro, acc, up, np.array(bias)
+
+
+@pytest.mark.parametrize("sway", [0.0, 30.0])
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_a_steady_turn_is_not_rest(axis, sway):
+    """Issue 10: rest = small rate AND small change. The old detector (small change only)
+    took a 20 deg/s turn about the vertical for rest and learnt it as bias."""
+    p = Tilt3DParams()
+    for rate in (1, 5, 20, 50, 200):
+        t, gyro, acc, up, bias = steady_turn(rate, axis, sway, seed=rate)
+        est = Tilt3D().run(t, gyro, acc)
+        late = t > 30
+        err = np.abs(est.bias[-1] - bias)
+        assert np.sqrt(np.mean(tilt_error_deg(est.up, up)[late] ** 2)) < 0.5, rate
+        assert np.all(np.abs(est.bias) <= p.bias_max_dps + 0.5), rate  # a rest never moves it further
+        if axis == 2 and not sway:
+            # level and turning about the vertical: no sensor sees the z bias. Rest must not
+            # fire on a turn faster than the plausible bias range, and the error stays within sigma
+            # (a turn slower than that range is a still gyro's bias to any detector: the test below)
+            assert err[:2].max() < 0.5, rate
+            if rate > p.bias_max_dps:
+                assert not est.at_rest.any(), rate
+                assert err[2] < 3 * est.bias_std[-1, 2], rate
+        else:
+            assert not est.at_rest.any(), rate
+            assert err.max() < 0.5, rate
+
+
+def test_a_slow_turn_after_rest_is_not_rest():
+    """1 deg/s about the vertical from a cold start is what a still gyro with that bias
+    reads (nothing can tell them apart); after a rest has taught the bias it is a turn."""
+    t, gyro, acc, up, bias = steady_turn(1.0, 2, 0.0, still_s=5.0)
+    est = Tilt3D().run(t, gyro, acc)
+    assert est.at_rest[(t > 2) & (t < 5)].all() and not est.at_rest[t > 7].any()
+    # the low-pass needs ~0.5 s to see the turn: the rest takes ~0.15 deg/s of it
+    np.testing.assert_allclose(est.bias[-1], bias, atol=0.25)
+
+
+def test_the_state_stays_finite_whatever_comes_in():
+    log = simulate_imu(6, 100, NOISY, seed=12)
+    g, a, t = log.gyro.copy(), log.acc.copy(), log.t.copy()
+    g[100] = (1e200, 0, 0)
+    g[150, 1] = np.nan
+    g[160, 2] = -np.inf
+    g[170] = 1e308
+    a[200] = (1e200, 1e200, 0)
+    a[210] = -np.inf
+    a[220] = 1e-320
+    t[400:] += 1e154  # a gap so long that the covariance overflows
+    est = Tilt3D().run(t, g, a)
+    assert np.isfinite(est.quat).all() and np.isfinite(est.tilt_cov).all() and np.isfinite(est.bias).all()
+    f = Tilt3D()
+    dt = np.diff(t, prepend=t[0])
+    for i in range(len(t)):
+        s = f.update(*g[i], *a[i], float(dt[i]))
+        assert all(math.isfinite(v) for v in s[:13]), i
+    f.update(0, 0, 0, 0, 0, 9.81, 1e308)
+    f.update(1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e-300)
+    assert np.isfinite(f.P).all() and np.isfinite(f._get_state()).all()
+    # it still filters: the tilt recovers on the rest of the log
+    late = f.run(log.t[450:] + 2e154, log.gyro[450:], log.acc[450:])
+    assert tilt_error_deg(late.up, log.up[450:])[-50:].max() < 2.0

@@ -403,6 +403,10 @@ else:
                 e1 = lgz - bz
                 calm = e1 * e1 < h * h
             if calm:
+                if rest_s < rest_tau:  # the window's tilt: once the low-pass has settled
+                    rax = lax
+                    ray = lay
+                    raz = laz
                 rest_s = rest_s + dt
             else:
                 rest_s = 0.0
