@@ -125,6 +125,8 @@ _TILT3D_CONSTS = {
     "bias_max": "p->bias_max_dps * TF3_D2R",
     "rest_tilt2": "(p->gravity_mps2 * 2.0f * tf3_sinf(0.5f * p->rest_tilt_deg * TF3_D2R)) * "
                   "(p->gravity_mps2 * 2.0f * tf3_sinf(0.5f * p->rest_tilt_deg * TF3_D2R))",
+    "q_scale": "p->gyro_scale_std * p->gyro_scale_std",
+    "tilt_floor": "(p->acc_bias_mps2 / p->gravity_mps2) * (p->acc_bias_mps2 / p->gravity_mps2)",
 }
 _TILT3D_INT_CONSTS = ("use_vel", "use_rest")
 _TILT3D_INPUTS = ("gx", "gy", "gz", "ax", "ay", "az", "dt")
@@ -182,7 +184,7 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
     outputs.append(f"    f->at_rest = {hi['rest_now']};")
     outputs += [f"    f->q[{k}] = {hi[n]};" for k, n in enumerate(("qw", "qx", "qy", "qz"))]
     outputs += [f"    f->bias[{k}] = {hi[n]} * TF3_R2D;" for k, n in enumerate(("bx", "by", "bz"))]
-    outputs.append(f"    f->tilt_var = ({hi['p00']} + {hi['p11']}) * (TF3_R2D * TF3_R2D);")
+    outputs.append(f"    f->tilt_var = ({hi['p00']} + {hi['p11']} + vs + 2.0f * tilt_floor) * (TF3_R2D * TF3_R2D);")
     state_lines = ["        tf_tilt3d_f2 " + ", ".join(wide[k:k + 10]) + ";" for k in range(0, len(wide), 10)]
     state_lines += ["        float " + ", ".join(flat[k:k + 10]) + ";" for k in range(0, len(flat), 10)]
     return {
@@ -215,6 +217,8 @@ _TILT3D_FIELD_DOCS = {
     "vel_tau_s": "the velocity's high-pass time constant [s]",
     "vel_gate": "chi-square gate (1 dof) on the velocity; INFINITY: off",
     "gravity_mps2": "magnitude of gravity [m/s^2]",
+    "gyro_scale_std": "gyro scale-factor error (fraction): tilt noise grows with the rate",
+    "acc_bias_mps2": "accelerometer residual bias [m/s^2]: reported tilt variance only",
     "rest": "1: learn the bias from the gyro at rest",
     "rest_gyro_dps": "at rest the gyro stays this close to its low-pass [deg/s]",
     "rest_acc_mps2": "... and the accelerometer this close [m/s^2]",

@@ -107,7 +107,8 @@ def _concat(parts: list[TiltEstimates]) -> TiltEstimates:
     if len(parts) == 1:
         return parts[0]
     return TiltEstimates(*(np.concatenate([getattr(p, f) for p in parts])
-                           for f in ("t", "quat", "up", "bias", "tilt_cov", "bias_var", "nis", "at_rest")))
+                           for f in ("t", "quat", "up", "bias", "tilt_cov", "bias_var", "nis", "at_rest")),
+                         tilt_extra=np.concatenate([p.tilt_extra for p in parts]))
 
 
 def plot_tilt(path: str, est: TiltEstimates, title: str = "") -> None:

@@ -86,6 +86,13 @@ class Tilt3DParams:
                                   at constant speed: only velocity changes over ~this matter).
     vel_gate:                     chi-square (1 dof) gate on each velocity component; inf: off.
     gravity_mps2:                 nominal magnitude of gravity.
+    gyro_scale_std:               the gyro's scale-factor (and cross-axis) error, a fraction: a
+                                  reported tilt variance that grows by (this x the rate that tilts)^2
+                                  x 1 s per s and is corrected as the filter's own error is (not in
+                                  the gain: as a noise it made the filter far worse on BROAD).
+    acc_bias_mps2:                the accelerometer's residual bias per axis (1 sigma): a tilt
+                                  offset no filter can see, added to the reported tilt variance
+                                  ((this / g)^2 per axis) but not to the gain.
     rest:                         learn the bias from the gyro when the sensor is at rest.
     rest_gyro_dps, rest_acc_mps2: at rest, the gyro and the accelerometer stay this close to
                                   their low-passed values (time constant rest_tau_s) ...
@@ -111,6 +118,8 @@ class Tilt3DParams:
     vel_tau_s: float = 10.0
     vel_gate: float = math.inf
     gravity_mps2: float = 9.81
+    gyro_scale_std: float = 0.002
+    acc_bias_mps2: float = 0.03
     rest: bool = True
     rest_gyro_dps: float = 2.0
     rest_acc_mps2: float = 0.5
@@ -141,7 +150,7 @@ class Tilt3DParams:
             if math.isinf(getattr(self, f)):
                 raise ParameterError(f"{f} must be finite")
         for f in ("acc_mag_weight", "rest_gyro_dps", "rest_acc_mps2", "rest_time_s", "rest_rate_dps", "bias_max_dps",
-                  "rest_tilt_deg"):
+                  "rest_tilt_deg", "gyro_scale_std", "acc_bias_mps2"):
             v = getattr(self, f)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"{f} must be a finite number >= 0, got {v!r}")
@@ -169,17 +178,18 @@ class Tilt3DParams:
                 (self.rest_gyro_dps * _D2R) ** 2, self.rest_acc_mps2 ** 2, float(self.rest_time_s),
                 float(self.rest_tau_s), (self.tilt0_std_deg * _D2R) ** 2, (self.bias0_std_dps * _D2R) ** 2,
                 self.rest_rate_dps * _D2R, self.bias_max_dps * _D2R,
-                (self.gravity_mps2 * 2.0 * math.sin(0.5 * self.rest_tilt_deg * _D2R)) ** 2)
+                (self.gravity_mps2 * 2.0 * math.sin(0.5 * self.rest_tilt_deg * _D2R)) ** 2,
+                self.gyro_scale_std ** 2, (self.acc_bias_mps2 / self.gravity_mps2) ** 2)
 
 
 # the constants of a step (see Tilt3DParams.constants): densities in rad, s, m
 _CONSTS = ("q_gyro", "q_bias", "q_vel", "r_acc", "k_mag", "gate_acc", "r_vel", "use_vel", "inv_tau_v",
            "gate_vel", "g0", "use_rest", "rest_g2", "rest_a2", "rest_time", "rest_tau", "p0_tilt", "p0_bias",
-           "rest_rate", "bias_max", "rest_tilt2")
+           "rest_rate", "bias_max", "rest_tilt2", "q_scale", "tilt_floor")
 # the state carried from step to step: quaternion, bias, velocity, covariance, rest detector, ready flag
 _P = tuple(f"p{i}{j}" for i, j in _PAIRS)
 _STATE = ("qw", "qx", "qy", "qz", "bx", "by", "bz", "vx", "vy") + _P + (
-    "lgx", "lgy", "lgz", "lax", "lay", "laz", "rax", "ray", "raz", "rest_s", "ready")
+    "lgx", "lgy", "lgz", "lax", "lay", "laz", "rax", "ray", "raz", "rest_s", "vs", "ready")
 _N_STATE = len(_STATE)
 _F_OUT = ("f02", "f03", "f04", "f12", "f13", "f14", "phi", "f51")  # a step's transition, for the smoother
 
@@ -357,7 +367,13 @@ else:
     f14 = -dt * r12
     f51 = phi * dt * g0
     f60 = -f51
+    # the scale-factor error's tilt variance (reported, not in the gain): driven by the rate
+    # that tilts (earth x, y; correlated over ~1 s), corrected as the filter's own error is
+    h = r00 * wx + r01 * wy + r02 * wz
+    u = r10 * wx + r11 * wy + r12 * wz
+    vs = vs + q_scale * (h * h + u * u) / dt
 {predict_p}
+    tp = p00 + p11
     {record_prior}
     # the rest detector: small change (gyro and accelerometer close to their low-passed
     # values), small rate (the low-passed rate less the bias within what the bias may be)
@@ -477,6 +493,8 @@ else:
         bz = bz + d4
         vx = vx + d5
         vy = vy + d6
+        if predicted and tp > 0.0:
+            vs = vs * (p00 + p11) / tp
 {guard_check}
 # outputs: up = R' e_z (what an ideal accelerometer at rest reads, normalised)
 upx = 2.0 * (qx * qz - qw * qy)
@@ -565,7 +583,7 @@ class TiltSample(NamedTuple):
 
 # The batch loop: the state lives in locals, loaded from and stored back to an array.
 _KERNEL = """
-def {name}(t, gyro, acc, state, {consts}, out_q, out_up, out_b, out_tc, out_bv, out_nis, out_rest, out_ll,
+def {name}(t, gyro, acc, state, {consts}, out_q, out_up, out_b, out_tc, out_tx, out_bv, out_nis, out_rest, out_ll,
            {rec_args}):
     {state_tuple} = {state_load}
     t_prev = state[{n_state}]
@@ -616,7 +634,8 @@ _RECORD_POST = "\n".join(["rec_v[i, 0] = vx", "rec_v[i, 1] = vy"]
                          + [f"rec_po[i, {k}] = {name}" for k, name in enumerate(_P)]
                          + ["if not predicted:"] + [f"    rec_f[i, {k}] = NAN" for k in range(len(_F_OUT))])
 # what every run keeps of the covariance: the tilt block and the bias variances
-_STORE_COV = "\n".join(f"out_tc[i, {k}] = {name}" for k, name in enumerate(("p00", "p01", "p11"))) + "\n" + \
+_STORE_COV = "\n".join(f"out_tc[i, {k}] = {name}" for k, name in enumerate(("p00", "p01", "p11"))) + \
+    "\nout_tx[i] = vs + 2.0 * tilt_floor\n" + \
     "\n".join(f"out_bv[i, {k}] = {name}" for k, name in enumerate(("p22", "p33", "p44")))
 
 
@@ -668,7 +687,7 @@ def tilt3d_step(buf, gx, gy, gz, ax, ay, az, dt):
 {euler}
     {state_store} = {state_tuple}
     {out_store} = (pitch, roll, upx, upy, upz, qw, qx, qy, qz, bx * R2D, by * R2D, bz * R2D,
-                   (p00 + p11) * R2D * R2D, nis, 1.0 if rest_now else 0.0)
+                   (p00 + p11 + (vs + 2.0 * tilt_floor)) * R2D * R2D, nis, 1.0 if rest_now else 0.0)
 """
 _READY = _STATE.index("ready")
 _step_fn = None
@@ -746,6 +765,8 @@ class TiltEstimates:
     [rad^2]; bias_var (n, 3) [(rad/s)^2]; nis: of the accelerometer's direction; at_rest;
     cov_full: (n, 28) the upper triangle, row by row, of the 7x7 error covariance (rad,
     rad/s, m/s), from ``run(full_cov=True)`` and ``smooth``, else None (see :attr:`P`);
+    tilt_extra: (n,) the tilt variance [rad^2] beyond the filter's covariance, from the
+    errors it does not estimate (gyro_scale_std, acc_bias_mps2; in tilt_std);
     loglik: (n,) each sample's innovation log-likelihood (the accelerometer's direction,
     gated, and the rest measurements; 0 where none), from ``run(loglik=True)``, else None.
     """
@@ -760,12 +781,13 @@ class TiltEstimates:
     at_rest: np.ndarray
     cov_full: np.ndarray | None = None
     loglik: np.ndarray | None = None
+    tilt_extra: np.ndarray | None = None
     _pitch_roll: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def empty(cls, n: int) -> "TiltEstimates":
         return cls(np.empty(n), np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3)),
-                   np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n, dtype=bool))
+                   np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n, dtype=bool), tilt_extra=np.empty(n))
 
     def __len__(self) -> int:
         return len(self.t)
@@ -789,8 +811,13 @@ class TiltEstimates:
 
     @property
     def tilt_std(self) -> np.ndarray:
-        """Expected RMS inclination error [deg]: the square root of the tilt covariance's trace."""
-        return np.sqrt(self.tilt_cov[:, 0] + self.tilt_cov[:, 2]) * _R2D
+        """Expected RMS inclination error [deg]: the square root of the expected squared
+        tilt-error angle, the tilt covariance's trace plus ``tilt_extra`` (the errors the
+        filter does not estimate); NEES = error^2 / tilt_std^2 averages 1 when it is honest."""
+        v = self.tilt_cov[:, 0] + self.tilt_cov[:, 2]
+        if self.tilt_extra is not None:
+            v = v + self.tilt_extra
+        return np.sqrt(v) * _R2D
 
     @property
     def bias_std(self) -> np.ndarray:
@@ -916,7 +943,9 @@ class Tilt3D:
     def _run(self, t, gyro, acc, out, record, loglik=False):
         state = np.array(self._get_state() + (_NAN if self._t_prev is None else self._t_prev,), dtype=float)
         out._pitch_roll = None
-        args = (t, gyro, acc, state, *self._consts, out.quat, out.up, out.bias, out.tilt_cov,
+        if out.tilt_extra is None or len(out.tilt_extra) != len(t):
+            out.tilt_extra = np.empty(len(t))
+        args = (t, gyro, acc, state, *self._consts, out.quat, out.up, out.bias, out.tilt_cov, out.tilt_extra,
                 out.bias_var, out.nis, out.at_rest, out.loglik if loglik else out.nis)
         bad = _kernel(record is not None, loglik)(*args, *(record if record is not None else (0,)))
         if bad >= 0:
