@@ -243,3 +243,46 @@ def test_the_state_stays_finite_whatever_comes_in():
     # brings it back
     err = tilt_error_deg(est.up, log.up)
     assert err[:-1].max() < 3.0 and np.sqrt(np.mean(err[300:-1] ** 2)) < 0.5
+
+
+SENSOR = dict(gyro_bias_dps=(0.5, -0.3, 0.2), gyro_noise_dps_per_sqrt_hz=0.005, acc_noise_mps2_per_sqrt_hz=0.004,
+              gyro_bias_rw_dps_per_sqrt_s=0.0005)
+CONDITIONS = {"still": ImuMotion(rate_dps=0, q0=(0.98, 0.1, 0.17, 0.0), **SENSOR),
+              "moving": ImuMotion(rate_dps=60, sway_mps2=0.5, **SENSOR),
+              "bumped": ImuMotion(rate_dps=60, bumps_per_s=0.5, bump_mps=0.5, **SENSOR),
+              "vibrating": ImuMotion(rate_dps=30, **SENSOR)}
+
+
+def real_sensor_log(name, seed, seconds=40):
+    """A simulated log with what a real MEMS part adds beyond noise and gyro bias: the
+    residual accelerometer bias and gyro scale factor of Tilt3DParams' defaults (1 sigma per
+    axis, random signs), and for "vibrating" a 25 Hz, 3 m/s^2 vibration."""
+    log = simulate_imu(seconds, 200, CONDITIONS[name], seed=seed)
+    rng = np.random.default_rng(1000 + seed)
+    p = Tilt3DParams()
+    if name == "vibrating":
+        d = rng.standard_normal(3)
+        log.acc += 3.0 * np.sin(2 * np.pi * 25 * log.t)[:, None] * d / np.linalg.norm(d)
+    log.acc += p.acc_bias_mps2 * rng.choice([-1.0, 1.0], 3)
+    log.gyro += p.gyro_scale_std * rng.choice([-1.0, 1.0], 3) * (log.gyro - log.bias)
+    return log
+
+
+def tilt_nees(est, log, skip_s=5.0):
+    """Mean squared tilt-error angle over the mean tilt_std^2 (the expected squared angle)."""
+    k = log.t > skip_s
+    return float(np.mean(tilt_error_deg(est.up, log.up)[k] ** 2) / np.mean(est.tilt_std[k] ** 2))
+
+
+@pytest.mark.parametrize("name", list(CONDITIONS))
+def test_tilt_std_is_honest_with_the_defaults_and_tuned(name):
+    from tiltfusion.tune3d import tune_tilt3d
+
+    seeds = range(6)
+    logs = [real_sensor_log(name, s) for s in seeds]
+    d = np.mean([tilt_nees(Tilt3D().run(g.t, g.gyro, g.acc), g) for g in logs])
+    t = np.mean([tilt_nees(Tilt3D(tune_tilt3d(g.t, g.gyro, g.acc).params).run(g.t, g.gyro, g.acc), g)
+                 for g in logs])
+    # (without the errors it does not estimate in tilt_std, NEES is 23-58 here)
+    assert 0.7 < d < 1.4, d
+    assert 0.7 < t < 1.4, t
