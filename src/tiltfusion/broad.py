@@ -146,6 +146,13 @@ def _tiltfusion(tr: BroadTrial) -> np.ndarray:
     return Tilt3D().run(tr.t, tr.gyro, tr.acc).quat
 
 
+def _tiltfusion_tuned(tr: BroadTrial) -> np.ndarray:
+    from .estimators.tilt3d import Tilt3D
+    from .tune3d import tune_tilt3d
+
+    return Tilt3D(tune_tilt3d(tr.t, tr.gyro, tr.acc).params).run(tr.t, tr.gyro, tr.acc).quat
+
+
 def _tiltfusion_offline(tr: BroadTrial) -> np.ndarray:
     from .estimators.tilt3d import Tilt3D
 
@@ -195,6 +202,8 @@ class Entrant:
 
 ESTIMATORS: dict[str, Entrant] = {e.label: e for e in (
     Entrant("tiltfusion", _tiltfusion, None, "Tilt3D online filter, defaults (Tilt3D().run)"),
+    Entrant("tiltfusion-tuned", _tiltfusion_tuned, None, "Tilt3D online filter tuned on the trial's own log, "
+            "no truth (tune3d.tune_tilt3d)"),
     Entrant("tiltfusion-offline", _tiltfusion_offline, None, "Tilt3D offline smoother, defaults (Tilt3D().smooth)"),
     Entrant("vqf", _vqf, "vqf", "VQF online 6D, defaults (VQF(Ts).updateBatch, quat6D)"),
     Entrant("offlineVQF", _offline_vqf, "vqf", "vqf.offlineVQF 6D, defaults"),
@@ -234,6 +243,7 @@ class BenchResult:
     seconds: dict[str, float]                   # estimator -> total wall time
     timing: dict[str, float] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
+    honesty: dict[str, dict[str, float]] = field(default_factory=dict)  # trial -> nees, rest_rmse_deg
     notes: list[str] = field(default_factory=list)
 
     def mean(self, label: str) -> float | None:
@@ -270,7 +280,78 @@ def _time_batch(trial: BroadTrial, repeats: int = 7) -> dict[str, float]:
     res = {k: v / len(trial) * 1e9 for k, v in best.items()}
     if "vqf_updateBatch_ns" in res:
         res["ratio"] = res["tiltfusion_run_ns"] / res["vqf_updateBatch_ns"]
+    res.update(_time_update(trial))
     return res
+
+
+def _time_update(trial: BroadTrial, n: int = 20000, repeats: int = 5) -> dict[str, float]:
+    """Best ns per call of one-sample updates from a Python loop: Tilt3D.update and
+    TiltKalman.update beside vqf's C++ VQF.update, taking turns (same load for all)."""
+    from .estimators import TiltKalman
+    from .estimators.tilt3d import Tilt3D
+
+    n = min(n, len(trial))
+    g, a, dt = trial.gyro[:n].tolist(), trial.acc[:n].tolist(), 1.0 / trial.rate_hz
+    f = Tilt3D()
+    k = TiltKalman()
+    f.update(*g[0], *a[0], dt)
+    k.update(g[0][0], a[0][0], dt)
+
+    def t3d():
+        u = f.update
+        for i in range(n):
+            gi, ai = g[i], a[i]
+            u(gi[0], gi[1], gi[2], ai[0], ai[1], ai[2], dt)
+
+    def kal():
+        u = k.update
+        for i in range(n):
+            u(g[i][0], a[i][0], dt)
+
+    fns = {"tilt3d_update_ns": t3d, "kalman_update_ns": kal}
+    if _installed("vqf"):
+        from vqf import VQF
+
+        v = VQF(dt)
+        gr = [np.radians(np.array(x)) for x in g[:n]]
+        ar = [np.array(x) for x in a[:n]]
+
+        def vq():
+            u = v.update
+            for i in range(n):
+                u(gr[i], ar[i])
+
+        fns["vqf_update_ns"] = vq
+
+    def empty():
+        for i in range(n):
+            gi, ai = g[i], a[i]
+
+    fns["loop_ns"] = empty
+    best = dict.fromkeys(fns, math.inf)
+    for _ in range(repeats):
+        for key, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[key] = min(best[key], time.perf_counter() - t0)
+    return {key: v / n * 1e9 for key, v in best.items()}
+
+
+def honesty(tr: BroadTrial) -> dict[str, float]:
+    """Is the online filter's tilt_std honest on a trial? NEES = mean squared error over
+    mean tilt_std^2 on the movement samples, and the error's RMS on the still samples with
+    a reference (the filter then reads the accelerometer: what is left is mostly the
+    reference's own error and the sensor's calibration), which bounds what NEES may exceed 1 by."""
+    from .estimators.tilt3d import Tilt3D
+
+    est = Tilt3D().run(tr.t, tr.gyro, tr.acc)
+    e = inclination_error_deg(est.quat, tr.quat_ref)
+    k = tr.scored
+    still = ~tr.movement & np.all(np.isfinite(tr.quat_ref), axis=1)
+    e2, s2 = float(np.mean(e[k] ** 2)), float(np.mean(est.tilt_std[k] ** 2))
+    rest = float(np.sqrt(np.mean(e[still] ** 2))) if still.any() else math.nan
+    return {"nees": e2 / s2, "rest_rmse_deg": rest, "nees_less_reference": max(e2 - rest ** 2, 0.0) / s2
+            if math.isfinite(rest) else math.nan, "tilt_std_deg": math.sqrt(s2)}
 
 
 def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool = False, timing: bool = True,
@@ -303,6 +384,8 @@ def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool 
     from . import __version__
 
     res.versions.update(tiltfusion=__version__, python=platform.python_version(), numpy=np.__version__)
+    if "tiltfusion" in labels:
+        res.honesty = {tr.name: honesty(tr) for tr in trials}
     if timing and trials:
         res.timing = _time_batch(max(trials, key=len))
         res.timing["trial"] = max(trials, key=len).name
@@ -327,6 +410,20 @@ def format_table(res: BenchResult) -> str:
             line += (f", vqf VQF.updateBatch (C++) {t['vqf_updateBatch_ns']:.0f} ns/sample: "
                      f"ratio {t['ratio']:.2f} (<= 1: no more costly)")
         lines.append(line + ".")
+        if "tilt3d_update_ns" in t:
+            line = (f"One sample from a Python loop: Tilt3D.update {t['tilt3d_update_ns']:.0f} ns, TiltKalman.update "
+                    f"{t['kalman_update_ns']:.0f} ns")
+            if "vqf_update_ns" in t:
+                line += f", vqf VQF.update (C++) {t['vqf_update_ns']:.0f} ns"
+            lines.append(line + f" (the bare loop: {t['loop_ns']:.0f} ns).")
+    if "vqf" in res.rmse and "tiltfusion" in res.rmse and res.mean("vqf") is not None:
+        worst = max(res.trials, key=lambda tr: res.rmse["tiltfusion"][tr] / res.rmse["vqf"][tr])
+        lines.append(f"Worst trial against vqf: {worst}, tiltfusion {res.rmse['tiltfusion'][worst]:.3f} vs "
+                     f"{res.rmse['vqf'][worst]:.3f} ({100 * (res.rmse['tiltfusion'][worst] / res.rmse['vqf'][worst] - 1):+.1f} %).")
+    if res.honesty:
+        lines.append("Honest sigma (tiltfusion online): " + "; ".join(
+            f"{tr.split('_')[0]}: NEES {h['nees']:.2f}, {h['nees_less_reference']:.2f} less the still-sample error "
+            f"{h['rest_rmse_deg']:.2f} deg (tilt_std {h['tilt_std_deg']:.2f} deg)" for tr, h in res.honesty.items()) + ".")
     lines.append(ATTRIBUTION + ".")
     return "\n".join(lines)
 
