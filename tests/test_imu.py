@@ -140,11 +140,16 @@ def test_cli_tilt2d_matches_the_python_api(imu_logs, tmp_path):
     header, data = read(tmp_path / "e.csv")
     assert header[:6] == ["t", "pitch", "roll", "up_x", "up_y", "up_z"]
     assert len(data) == len(log)
-    est = Tilt3D().run(log.t, log.gyro, log.acc)
+    # no profile with a [tilt3d] table: it tunes itself on the log first, and says so
+    from tiltfusion.tune3d import read_imu_log, tune_tilt3d
+
+    assert "no [tilt3d] table" in res.stderr and "acc_mag_weight" in res.stderr
+    t, g, a, _ = read_imu_log(str(d / "imu.csv"))
+    est = Tilt3D(tune_tilt3d(t, g, a).params).run(log.t, log.gyro, log.acc)
     np.testing.assert_allclose(data[:, 3:6], est.up, atol=1e-8)
     np.testing.assert_allclose(data[:, 1], est.pitch, atol=1e-6)
     assert (tmp_path / "e.png").read_bytes()[:4] == b"\x89PNG"
-    res = run("filter", d / "imu.csv", "--tilt2d", "--smooth", "--out", tmp_path / "s.csv")
+    res = run("filter", d / "imu.csv", "--tilt3d", "--smooth", "--no-tune", "--out", tmp_path / "s.csv")
     assert res.returncode == 0 and "smoother" in res.stderr
     _, sm = read(tmp_path / "s.csv")
     np.testing.assert_allclose(sm[:, 3:6], Tilt3D().smooth(log.t, log.gyro, log.acc).up, atol=1e-8)
