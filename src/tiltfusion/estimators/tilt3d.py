@@ -882,24 +882,31 @@ class Tilt3D:
     def reset(self) -> None:
         """Back to the uninitialised state: the next valid accelerometer sample sets the tilt."""
         self._t_prev: float | None = None
-        self._buf = np.zeros(_STEP_OUT + 15)
-        self._buf[0] = 1.0
-        self._buf[_N_STATE:_STEP_OUT] = self._consts
-        self._state = self._buf[:_N_STATE]
-        self._outv = self._buf[_STEP_OUT:]
-        self._step = _step_kernel()
+        self._buf = buf = np.zeros(_STEP_OUT + 15)
+        buf[0] = 1.0
+        buf[_N_STATE:_STEP_OUT] = self._consts
+        self._state = buf[:_N_STATE]
+        outv = buf[_STEP_OUT:]
+        step = _step_kernel()
+        new = tuple.__new__
+
+        # a closure over locals: the cheapest Python call around the compiled step
+        def update(gx: float, gy: float, gz: float, ax: float, ay: float, az: float, dt: float) -> TiltSample:
+            if not dt > 0.0 and buf[_READY] != 0.0:
+                raise ParameterError(f"dt must be > 0 after the first sample, got {dt!r}")
+            step(buf, gx, gy, gz, ax, ay, az, dt)
+            o = outv.tolist()
+            o[14] = o[14] != 0.0
+            return new(TiltSample, o)
+
+        update.__doc__ = Tilt3D.update.__doc__
+        self.update = update
 
     def update(self, gx: float, gy: float, gz: float, ax: float, ay: float, az: float,
-               dt: float) -> TiltSample:
+               dt: float) -> TiltSample:  # replaced in reset()
         """One sample: gyro [deg/s], accelerometer [m/s^2] (nan: none), step [s] (compiled:
-        about a microsecond; the same bits as :meth:`run`)."""
-        buf = self._buf
-        if not dt > 0.0 and buf[_READY] != 0.0:
-            raise ParameterError(f"dt must be > 0 after the first sample, got {dt!r}")
-        self._step(buf, gx, gy, gz, ax, ay, az, dt)
-        o = self._outv.tolist()
-        o[14] = o[14] != 0.0
-        return tuple.__new__(TiltSample, o)
+        about two microseconds; the same bits as :meth:`run`)."""
+        raise AssertionError("reset() binds the compiled step")  # pragma: no cover
 
     def _get_state(self) -> tuple:
         return tuple(self._state.tolist())
