@@ -107,6 +107,21 @@ def test_real_trials_targets():
     assert offline < vqf_off, format_table(res)
     for name, v in res.rmse["tiltfusion"].items():
         assert v < 1.2, (name, v)
+        if res.mean("vqf") is not None:  # no trial worse than VQF by more than 10 %
+            assert v < 1.10 * res.rmse["vqf"][name], (name, v, res.rmse["vqf"][name])
+
+
+@needs_real
+def test_real_trials_tuned_and_honest():
+    """Tuned on each trial's own log (no truth): no worse than the defaults by more than 5 %
+    on any trial; the online filter's tilt_std not overconfident beyond the still samples'
+    error (the reference's own) by more than a factor 2 in NEES (the tapping trial: 1.8)."""
+    res = run_benchmark(REAL, ["tiltfusion", "tiltfusion-tuned"], timing=False)
+    for name in res.trials:
+        assert res.rmse["tiltfusion-tuned"][name] < 1.05 * res.rmse["tiltfusion"][name], format_table(res)
+        h = res.honesty[name]
+        assert 0.3 < h["nees"] < 2.5 and h["nees_less_reference"] < 2.0, (name, h)
+    assert "Honest sigma" in format_table(res)
 
 
 @needs_real
