@@ -57,13 +57,25 @@ def reproduce(out_dir, seed):
 @click.argument("scenario")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Log file to write (CSV).")
 @click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml")
+@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml",
+              help="Sensor preset or profile; for imu a 6-axis part (mpu6050, the default, or bmi160).")
 @click.option("--duration", type=float, default=None, help="Length in s (default: the scenario's).")
-def simulate(scenario, out, seed, sensors, duration):
+@click.option("--motion", type=click.Choice(["free", "axis", "still"]), default=None,
+              help="imu: free 3-D turns (default), turns about y only (a balancing robot, z up), or still.")
+@click.option("--rate", "rate_hz", type=click.FloatRange(min=1), default=None, help="imu: sample rate [Hz] (100).")
+@click.option("--gyro-range", type=click.Choice(["125", "250", "500", "1000", "2000"]), default=None,
+              help="imu: gyro full scale [deg/s] (the part's default: 500).")
+@click.option("--acc-range", type=click.Choice(["2", "4", "8", "16"]), default=None,
+              help="imu: accelerometer full scale [g] (the part's default: 4).")
+@click.option("--no-rest", is_flag=True, help="imu: no rest phases (by default still for the first 3 s and "
+              "3 s in the middle).")
+def simulate(scenario, out, seed, sensors, duration, motion, rate_hz, gyro_range, acc_range, no_rest):
     """Simulate SCENARIO (static, dynamic, balance) and write it as a log, with the
     truth in the extra columns true_angle, true_rate, true_drift; or `imu`: a 6-axis IMU
-    turning freely at 100 Hz (t, gx, gy, gz, ax, ay, az, with true_pitch, true_roll,
-    true_up_*, true_bias_*), for `filter --tilt2d` and `--axis`."""
+    (MPU-6050 by default: its noise, bias, ranges, 16-bit quantisation) turning freely with
+    sway, bumps and motor vibration at 100 Hz (t, gx, gy, gz, ax, ay, az, with true_pitch,
+    true_roll, true_up_*, true_bias_*, true_acc_bias_*), for `filter --tilt3d`, `--axis`
+    and `calibrate` (--motion still)."""
     from .logio import write_csv
     from .scenarios import simulate as sim
     from .sensors import get_profile
@@ -72,14 +84,22 @@ def simulate(scenario, out, seed, sensors, duration):
 
     if scenario not in SCENARIOS and scenario != "imu":
         _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu)")
+    if scenario != "imu" and (motion or rate_hz or gyro_range or acc_range or no_rest):
+        _fail("--motion, --rate, --gyro-range, --acc-range and --no-rest are for `simulate imu`")
     if scenario == "imu":
-        from .imu_sim import simulate_imu
+        from .imu_sim import cli_motion, simulate_imu
 
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             _fail(f"--duration must be a positive number of seconds, got {duration}")
-        imu = simulate_imu(20.0 if duration is None else duration, 100.0, seed=seed)
+        dur = 20.0 if duration is None else duration
+        rate = 100.0 if rate_hz is None else rate_hz
+        m = cli_motion(motion or "free", dur, "mpu6050" if sensors == "paper" else sensors,
+                       gyro_range_dps=gyro_range and float(gyro_range), acc_range_g=acc_range and float(acc_range),
+                       rest=not no_rest)
+        imu = simulate_imu(dur, rate, m, seed=seed)
         write_csv(out, imu.as_columns())
-        _echo_err(f"simulated 'imu' ({len(imu)} samples at 100 Hz, seed {seed})")
+        _echo_err(f"simulated 'imu' ({len(imu)} samples at {rate:g} Hz, seed {seed}, {motion or 'free'} motion, "
+                  f"sensors '{m.sensor.name}' +-{m.sensor.gyro_range_dps:g} deg/s +-{m.sensor.acc_range_g:g} g)")
         click.echo(f"wrote {out}")
         return
     log = sim(scenario, get_profile(sensors), seed=seed, duration_s=duration)
