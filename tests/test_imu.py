@@ -226,25 +226,109 @@ def test_reader_names_missing_columns(tmp_path):
     one_error_line(run("filter", tmp_path / "m.csv", "--tilt2d", "--out", tmp_path / "e.csv"), "missing column", "az")
 
 
+def _gyro_only_up(t, gyro, up0):
+    """The up vector carried by the gyro alone from the true first one (no accelerometer)."""
+    from tiltfusion.imu_sim import quat_mul
+
+    q = np.empty((len(t), 4))
+    # a quaternion whose up is up0: rotate e_z onto up0 (sensor to earth, so the inverse)
+    v = np.cross(up0, [0, 0, 1.0])
+    ang = math.atan2(np.linalg.norm(v), up0[2])
+    q[0] = quat_exp(v / max(np.linalg.norm(v), 1e-12) * ang)
+    steps = quat_exp(np.radians(gyro) * np.diff(t, prepend=t[0])[:, None])
+    for k in range(1, len(t)):
+        q[k] = quat_mul(q[k - 1], steps[k])
+    return quat_up(q)
+
+
 def test_simulate_imu_log_filters_end_to_end(tmp_path):
-    """`tiltfusion simulate imu` writes a 6-axis log with truth that `filter --tilt2d` reads."""
+    """`tiltfusion simulate imu` writes a real sensor's 6-axis log (noise, bias, offsets)
+    with truth that `filter --tilt2d` reads; the gyro alone drifts far off on it, so the
+    filter's accuracy is the accelerometer fusion's, not the gyro's."""
+    from tiltfusion.imu_sim import tilt_error_deg
+
     log = tmp_path / "imu.csv"
     res = run("simulate", "imu", "--out", log, "--duration", 10, "--seed", 2)
     assert res.returncode == 0, res.stderr
     with open(log) as f:
         rows = list(csv.reader(f))
     header, data = rows[0], np.array(rows[1:], dtype=float)
+    col = {h: data[:, k] for k, h in enumerate(header)}
     assert header[:7] == ["t", "gx", "gy", "gz", "ax", "ay", "az"] and "true_pitch" in header
     assert len(data) == 1001
+    t = col["t"]
+    gyro = np.c_[col["gx"], col["gy"], col["gz"]]
+    acc = np.c_[col["ax"], col["ay"], col["az"]]
+    up_true = np.c_[col["true_up_x"], col["true_up_y"], col["true_up_z"]]
+    # the sensor is real: biased, noisy, quantised, and the body accelerates
+    bias = np.c_[col["true_bias_x"], col["true_bias_y"], col["true_bias_z"]]
+    assert np.max(np.abs(bias[0])) > 0.5 and np.ptp(bias, axis=0).min() > 0
+    assert np.std(np.linalg.norm(acc, axis=1)) > 0.05
+    lsb = 2 * 500 / 2 ** 16
+    assert np.allclose(gyro / lsb, np.round(gyro / lsb), atol=1e-6)
     res = run("filter", log, "--tilt2d", "--out", tmp_path / "est.csv")
     assert res.returncode == 0, res.stderr
     with open(tmp_path / "est.csv") as f:
         est_rows = list(csv.reader(f))
     est = np.array(est_rows[1:], dtype=float)
     h = est_rows[0]
-    settled = data[:, 0] > 2.0
-    for name in ("pitch", "roll"):
-        err = est[settled, h.index(name)] - data[settled, header.index("true_" + name)]
-        err = (err + 180.0) % 360.0 - 180.0
-        assert np.sqrt(np.mean(err ** 2)) < 2.0, name
+    up_est = est[:, [h.index("up_x"), h.index("up_y"), h.index("up_z")]]
+    settled = t > 2.0
+    rms = lambda e: float(np.sqrt(np.mean(e[settled] ** 2)))  # noqa: E731
+    filt = rms(tilt_error_deg(up_est, up_true))
+    gyro_only = rms(tilt_error_deg(_gyro_only_up(t, gyro, up_true[0]), up_true))
+    assert filt < 4.0  # the floor is the accelerometer's zero-g offset (30 mg: ~1.7 deg an axis)
+    assert gyro_only > 3 * filt, (gyro_only, filt)
     one_error_line(run("simulate", "imu", "--out", tmp_path / "x.csv", "--duration", -1), "duration")
+
+
+def test_imu_sensor_preset_noise_offsets_quantisation():
+    """The MPU-6050 preset's noise densities, offsets, range and ADC step are in the log."""
+    from tiltfusion.imu_sim import get_imu_sensor
+
+    part = get_imu_sensor("MPU-6050")
+    m = ImuMotion(rate_dps=0.0, q0=(1, 0, 0, 0), sensor=part)
+    log = simulate_imu(100, 200, m, seed=11)
+    # white noise: first differences cancel the slow bias; density = std * sqrt(dt)
+    dens_g = np.std(np.diff(log.gyro, axis=0), axis=0) / math.sqrt(2) * math.sqrt(1 / 200)
+    dens_a = np.std(np.diff(log.acc, axis=0), axis=0) / math.sqrt(2) * math.sqrt(1 / 200)
+    assert np.allclose(dens_g, 0.005, rtol=0.08), dens_g
+    assert np.allclose(dens_a, 400e-6 * 9.80665, rtol=0.08), dens_a
+    # the mean at rest is gravity plus the zero-g offset, and the turn-on bias
+    assert np.allclose(log.acc.mean(0), [0, 0, 9.81] + log.acc_bias, atol=2e-3)
+    assert np.allclose(log.gyro.mean(0), log.bias.mean(0), atol=2e-3)
+    assert 0.05 < np.max(np.abs(log.acc_bias)) < 2 and np.max(np.abs(log.bias[0])) > 0.2
+    # other seeds draw other offsets
+    assert not np.allclose(simulate_imu(1, 200, m, seed=12).acc_bias, log.acc_bias)
+    # saturation at the selected range, quantisation to its step
+    fast = simulate_imu(2, 200, ImuMotion(rate_dps=3000, sensor=get_imu_sensor("mpu6050", 250, 2)), seed=1)
+    assert fast.gyro.max() <= 250 and fast.gyro.min() >= -250 and np.isclose(np.abs(fast.gyro).max(), 250, atol=0.01)
+    step = 500 / 2 ** 16
+    assert np.allclose(fast.gyro / step, np.round(fast.gyro / step), atol=1e-6)
+    with pytest.raises(ParameterError, match="range"):
+        get_imu_sensor("mpu6050", 300)
+    with pytest.raises(ParameterError, match="known: mpu6050"):
+        get_imu_sensor("lsm9000")
+
+
+def test_imu_rest_phases_vibration_one_axis():
+    """Rest phases hold the body still (and the velocity stays the integral of the
+    acceleration); vibration is on the accelerometer; turn_axes='y' turns about y only."""
+    m = ImuMotion(rate_dps=60, sway_mps2=0.8, bumps_per_s=1.0, vibration_mps2=0.5, rest_s=((2.0, 4.0),),
+                  turn_axes="y", q0=(1, 0, 0, 0))
+    log = simulate_imu(8, 400, m, seed=5)
+    still = (log.t >= 2.0) & (log.t <= 4.0)
+    assert np.abs(log.gyro[still]).max() < 1e-9 and np.abs(log.lin_acc[still]).max() < 1e-9
+    assert np.allclose(log.acc[still], log.acc[still][0], atol=1e-9)  # gravity only, fixed attitude
+    assert np.abs(log.gyro[~still][:, 1]).max() > 10 and np.abs(log.gyro[:, [0, 2]]).max() < 1e-9
+    # velocity = integral of acceleration: back to ~0 at rest (sway fades, no bump)
+    vel = np.cumsum(log.lin_acc * np.diff(log.t, prepend=0)[:, None], axis=0)
+    moving = simulate_imu(8, 400, ImuMotion(rate_dps=60, sway_mps2=0.8, turn_axes="y", q0=(1, 0, 0, 0)), seed=5)
+    assert np.abs(vel[still]).max() < 0.05
+    # the vibration shows in the accelerometer at its frequency
+    spec = np.abs(np.fft.rfft(log.acc[log.t > 4.5, 0] - log.acc[log.t > 4.5, 0].mean()))
+    f = np.fft.rfftfreq(int((log.t > 4.5).sum()), 1 / 400)
+    assert 20 < f[np.argmax(spec * (f > 5))] < 26
+    assert len(moving) == len(log)
+    with pytest.raises(ParameterError, match="rest_s"):
+        ImuMotion(rest_s=((3.0, 1.0),))
