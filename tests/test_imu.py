@@ -332,3 +332,30 @@ def test_imu_rest_phases_vibration_one_axis():
     assert len(moving) == len(log)
     with pytest.raises(ParameterError, match="rest_s"):
         ImuMotion(rest_s=((3.0, 1.0),))
+
+
+@pytest.mark.parametrize("motion,warns", [("free", True), ("axis", False), ("still", False)])
+def test_axis_checks_its_premise(tmp_path, motion, warns):
+    """--axis on free 3-D motion warns and points to --tilt3d (it used to run past 1000 deg
+    without a word); on turns about the axis alone, or at rest, it says nothing."""
+    log = tmp_path / "imu.csv"
+    assert run("simulate", "imu", "--motion", motion, "--out", log, "--duration", 15, "--seed", 4,
+               "--rate", 200).returncode == 0
+    res = run("filter", log, "--axis", "y", "--out", tmp_path / "e.csv")
+    assert res.returncode == 0, res.stderr
+    assert ("does not turn about y alone" in res.stderr and "--tilt3d" in res.stderr) == warns, res.stderr
+
+
+def test_axis_premise_api_figures():
+    """AxisPremise's figures: turns about the vertical (yaw) do not count; a roll does."""
+    from tiltfusion.imu_filter import AxisPremise
+
+    yaw = simulate_imu(20, 200, ImuMotion(rate_dps=80, turn_axes="z", q0=(1, 0, 0, 0)), seed=3)
+    p = AxisPremise("y")
+    p.add(yaw.t, yaw.gyro, yaw.acc)
+    assert p.off_axis_rms_dps < 1e-6 and p.verdict("f") is None
+    roll = simulate_imu(20, 200, ImuMotion(rate_dps=40, turn_axes="xy", q0=(1, 0, 0, 0)), seed=3)
+    p = AxisPremise("y")
+    for k in range(0, len(roll), 997):  # chunk by chunk, as filter reads
+        p.add(roll.t[k:k + 997], roll.gyro[k:k + 997], roll.acc[k:k + 997])
+    assert p.off_axis_rms_dps > 10 and "use --tilt3d" in p.verdict("f")

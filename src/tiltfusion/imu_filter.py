@@ -16,11 +16,83 @@ from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
 from .imu import (AXES, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks)
 from .logio import CsvWriter, atomic_write
 
-__all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "plot_tilt"]
+__all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "plot_tilt", "AxisPremise"]
 
 AXIS_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
 TILT2D_COLUMNS = ("t", "pitch", "roll", "up_x", "up_y", "up_z", "qw", "qx", "qy", "qz", "bias_x", "bias_y",
                   "bias_z", "tilt_std", "bias_std_x", "bias_std_y", "bias_std_z", "at_rest")
+
+
+class AxisPremise:
+    """Checks the single-axis premise of ``--axis``, chunk after chunk: the sensor turns
+    about ``axis`` only (and about the vertical, which leaves the tilt alone).
+
+    In 0.1-s windows the accelerometer's mean direction u stands for up. Only the gyro
+    rate along n = u x e_a (across both the axis and up) moves up out of the plane the
+    single-axis model turns it in; its RMS is the *off-axis rate*, set beside the rate
+    about the axis. The *out-of-plane tilt* asin(u . e_a) says how far the axis itself is
+    from horizontal. The premise fails (:meth:`verdict` gives the warning) when the
+    off-axis rate exceeds OFF_AXIS_RATIO of the on-axis one (and OFF_AXIS_MIN_DPS), or
+    when more than OUT_OF_PLANE_SHARE of the windows tilt the axis beyond OUT_OF_PLANE_DEG.
+    """
+
+    WINDOW_S = 0.1
+    OFF_AXIS_RATIO = 0.5
+    OFF_AXIS_MIN_DPS = 5.0
+    OUT_OF_PLANE_DEG = 25.0
+    OUT_OF_PLANE_SHARE = 0.05
+
+    def __init__(self, axis: str):
+        self.e_a = np.eye(3)[AXES.index(axis)]
+        self.axis = axis
+        self.off2 = self.on2 = 0.0
+        self.n = 0
+        self.windows = self.out_of_plane = 0
+        self.max_out_deg = 0.0
+
+    def add(self, t: np.ndarray, gyro: np.ndarray, acc: np.ndarray) -> None:
+        ok = np.all(np.isfinite(acc), axis=1)
+        t, gyro, acc = t[ok], gyro[ok], acc[ok]
+        if len(t) < 2:
+            return
+        w = max(1, int(round(self.WINDOW_S / float(np.median(np.diff(t))))))
+        m = len(t) // w
+        if m == 0:
+            return
+        u = acc[: m * w].reshape(m, w, 3).mean(1)
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        along = np.abs(u @ self.e_a)
+        out_deg = np.degrees(np.arcsin(np.clip(along, 0, 1)))
+        self.windows += m
+        self.out_of_plane += int(np.sum(out_deg > self.OUT_OF_PLANE_DEG))
+        self.max_out_deg = max(self.max_out_deg, float(out_deg.max()))
+        nrm = np.cross(u, self.e_a)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
+        g = gyro[: m * w].reshape(m, w, 3)
+        self.off2 += float(np.sum(np.einsum("mwk,mk->mw", g, nrm) ** 2))
+        self.on2 += float(np.sum((g @ self.e_a) ** 2))
+        self.n += m * w
+
+    @property
+    def off_axis_rms_dps(self) -> float:
+        return math.sqrt(self.off2 / self.n) if self.n else 0.0
+
+    @property
+    def on_axis_rms_dps(self) -> float:
+        return math.sqrt(self.on2 / self.n) if self.n else 0.0
+
+    def verdict(self, file: str) -> str | None:
+        """None when the log fits the premise; else the warning, with its figures."""
+        off, on = self.off_axis_rms_dps, self.on_axis_rms_dps
+        share = self.out_of_plane / self.windows if self.windows else 0.0
+        turns = off > max(self.OFF_AXIS_MIN_DPS, self.OFF_AXIS_RATIO * on)
+        leans = share > self.OUT_OF_PLANE_SHARE
+        if not (turns or leans):
+            return None
+        return (f"{file}: the sensor does not turn about {self.axis} alone (off-axis gyro rate {off:.3g} deg/s RMS "
+                f"against {on:.3g} deg/s about {self.axis}; the {self.axis} axis tilts up to {self.max_out_deg:.0f} "
+                f"deg from horizontal, beyond {self.OUT_OF_PLANE_DEG:g} deg in {100 * share:.0f} % of the time): "
+                f"the single-axis angle is not a tilt in this motion; use --tilt3d for 3-D motion")
 
 
 def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: bool, smooth: bool, acc_unit: str,
@@ -69,9 +141,11 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
         unwrap = TiltUnwrapper()
         j = AXES.index(axis)
         accel_tilt_deg(np.zeros((0, 3)), axis, up)  # refuse axis == up before writing anything
+        premise = AxisPremise(axis)
         with atomic_write(out) as fh:
             writer = CsvWriter(fh, AXIS_COLUMNS)
             for c in chunks:
+                premise.add(c.t, c.gyro, c.acc)
                 incl = unwrap(accel_tilt_deg(c.acc, axis, up))
                 extra = np.zeros(len(c.t)) if fixed_r else np.nan_to_num(disturbance_var_deg2(c.acc))
                 est = kf.run(c.t, c.gyro[:, j], incl, extra_var=extra)
@@ -81,7 +155,11 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                     keep.append((c.gyro[:, j], incl, est))
         what = (f"tilt about {axis} ({up} up) from the accelerometer; q_angle={kp.q_angle:g}, "
                 f"q_drift={kp.q_drift:g}, r={kp.r:g}, {'fixed' if fixed_r else 'adaptive'} accelerometer weight")
-    for w in report.warnings():
+    warnings = report.warnings()
+    if not tilt2d:
+        verdict = premise.verdict(log)
+        warnings += [verdict] if verdict else []
+    for w in warnings:
         echo(f"warning: {w}")
     echo(f"filtered {report.rows} rows of a 6-axis log ({what})")
     files = [out]
