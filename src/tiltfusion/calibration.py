@@ -31,7 +31,8 @@ import numpy as np
 from .errors import TiltfusionError
 from .sensors import SensorProfile
 
-__all__ = ["Measured", "AllanFit", "DriftFit", "Calibration", "CalibrationError", "calibrate",
+__all__ = ["Measured", "AllanFit", "DriftFit", "Calibration", "CalibrationError", "calibrate", "ImuCalibration",
+           "ImuPose", "calibrate_imu",
            "apply_calibration", "allan_fit", "MIN_STILL_S"]
 
 #: shortest still stretch calibrate accepts [s]
@@ -315,3 +316,218 @@ def apply_calibration(profile: SensorProfile, cal: Calibration, created: str = "
                   noise_corr_s=cal.incl_corr_s.value)
     adc = replace(profile.adc, ts_s=cal.ts_s)
     return replace(profile, gyro=gyro, inclinometer=inc, adc=adc, source="calibrated", created=created)
+
+
+# ---------------------------------------------------------------------------- 6-axis IMUs
+
+#: in a still 1-s window each gyro axis varies less than this [deg/s] (a hand-held
+#: sensor shakes by several deg/s; an MPU-6050's noise at 100 Hz is 0.05 deg/s) ...
+STILL_IMU_GYRO_STD_DPS = 0.5
+#: ... the accelerometer less than this [m/s^2] ...
+STILL_IMU_ACC_STD_MPS2 = 0.1
+#: ... and its direction turns less than this from one window to the next [deg]
+STILL_IMU_TURN_DEG = 0.5
+#: windows whose direction differs by more than this belong to different poses [deg]
+POSE_SEPARATION_DEG = 10.0
+#: a pose counts for the accelerometer's offset when it is still this long [s]
+MIN_POSE_S = 2.0
+#: an offset is "determined" when its 1-sigma is below this [m/s^2] (about 2 mg)
+ACC_BIAS_DETERMINED_MPS2 = 0.02
+#: local gravity varies over the earth by this (1 sigma) about 9.80665 [m/s^2]
+GRAVITY_SPREAD_MPS2 = 0.015
+
+
+@dataclass(frozen=True)
+class ImuPose:
+    """One still pose: its time span [s], samples, mean specific force (3,) [m/s^2] and its
+    standard error (3,)."""
+
+    from_s: float
+    to_s: float
+    samples: int
+    acc_mean_mps2: tuple[float, float, float]
+    acc_mean_std_mps2: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ImuCalibration:
+    """What calibrate found in a still 6-axis log; per axis x, y, z (tuples of three).
+
+    gyro_bias_dps:              the gyro's mean output at rest (its zero-rate offset)
+    gyro_noise_dps_per_sqrt_hz: white-noise density from first differences (the Allan
+                                curve's N agrees; bias wander cancels in the differences)
+    acc_noise_mps2_per_sqrt_hz: the same for the accelerometer
+    acc_bias_mps2:              the accelerometer's offset: with 4 or more well spread poses
+                                all three by a sphere fit (|a - b| = g); with fewer, only
+                                along gravity in the one pose (|a| - g along the axis that
+                                points up); value nan (and ``determined`` False) where the
+                                poses cannot tell it from the tilt
+    gravity_mps2:               the magnitude of the mean specific force in the longest pose
+    allan_gyro, allan_acc:      the Allan deviation of each axis (the longest pose) and its
+                                N, B, K (:class:`AllanFit`; units deg/s and m/s^2)
+    poses:                      the still poses found
+    """
+
+    still_s: float
+    samples: int
+    ts_s: float
+    gyro_bias_dps: tuple[Measured, Measured, Measured]
+    gyro_noise_dps_per_sqrt_hz: tuple[Measured, Measured, Measured]
+    acc_noise_mps2_per_sqrt_hz: tuple[Measured, Measured, Measured]
+    acc_bias_mps2: tuple[Measured, Measured, Measured]
+    acc_bias_determined: tuple[bool, bool, bool]
+    gravity_mps2: Measured
+    allan_gyro: tuple[AllanFit, AllanFit, AllanFit]
+    allan_acc: tuple[AllanFit, AllanFit, AllanFit]
+    poses: tuple[ImuPose, ...]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def gyro_bias_rw_dps_per_sqrt_s(self) -> float:
+        """The largest resolved rate random walk of the three gyro axes (0 if none resolved)."""
+        return max([a.random_walk for a in self.allan_gyro if a.resolved_random_walk], default=0.0)
+
+
+def _imu_still_windows(t, gyro, acc):
+    """Per 1-s window: still or not, and the window length in samples."""
+    ts = float(np.median(np.diff(t)))
+    w = max(2, int(round(1.0 / ts)))
+    nw = len(t) // w
+    g = gyro[: nw * w].reshape(nw, w, 3)
+    a = acc[: nw * w].reshape(nw, w, 3)
+    u = a.mean(1)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    turn = np.degrees(np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=1), -1, 1)))
+    steady = np.ones(nw, bool)
+    steady[1:] &= turn < STILL_IMU_TURN_DEG
+    steady[:-1] &= turn < STILL_IMU_TURN_DEG
+    still = (g.std(1).max(1) < STILL_IMU_GYRO_STD_DPS) & (a.std(1).max(1) < STILL_IMU_ACC_STD_MPS2) & steady
+    return still, w, u
+
+
+def _sphere_bias(poses: list[ImuPose], g0: float) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares offset b with |m_i - b| = g0 for the pose means m_i (Gauss-Newton),
+    and its covariance (from the means' errors and the spread of local gravity)."""
+    m = np.array([p.acc_mean_mps2 for p in poses])
+    s = np.array([p.acc_mean_std_mps2 for p in poses])
+    b = np.zeros(3)
+    for _ in range(20):
+        d = m - b
+        r = np.linalg.norm(d, axis=1)
+        J = -d / r[:, None]  # d r_i / d b
+        step = np.linalg.lstsq(J, -(r - g0), rcond=None)[0]
+        b = b + step
+        if np.linalg.norm(step) < 1e-12:
+            break
+    d = m - b
+    r = np.linalg.norm(d, axis=1)
+    J = -d / r[:, None]
+    # each residual's variance: its mean's error along d, and the local gravity's (common
+    # to all poses: a shift of g moves b along the poses' mean direction)
+    var_i = np.sum((d / r[:, None]) ** 2 * s ** 2, axis=1)
+    resid_var = float(np.sum((r - g0) ** 2) / max(1, len(r) - 3))
+    W = np.diag(1.0 / np.maximum(var_i, resid_var if len(r) > 3 else 0.0) + 0 * var_i)
+    JtWJ = J.T @ W @ J
+    try:
+        cov = np.linalg.inv(JtWJ)
+    except np.linalg.LinAlgError:
+        return b, np.full((3, 3), np.inf)
+    G = np.linalg.lstsq(J, np.ones(len(r)), rcond=None)[0]  # db per unit change of g0
+    cov = cov + np.outer(G, G) * GRAVITY_SPREAD_MPS2 ** 2
+    return b, cov
+
+
+def calibrate_imu(t, gyro, acc, gravity_mps2: float = 9.80665) -> ImuCalibration:
+    """Calibrate a 6-axis IMU from a still log: ``t`` [s], ``gyro`` (n, 3) [deg/s], ``acc``
+    (n, 3) [m/s^2] (nan rows are dropped). The sensor is still in one or more poses (the
+    classic calibration turns it onto each of its six faces); the moving parts between
+    are skipped. ``gravity_mps2``: the local gravity (the sphere fit's radius)."""
+    t = np.asarray(t, dtype=float)
+    gyro = np.asarray(gyro, dtype=float)
+    acc = np.asarray(acc, dtype=float)
+    ok = np.all(np.isfinite(acc), axis=1)
+    t, gyro, acc = t[ok], gyro[ok], acc[ok]
+    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    if duration < MIN_STILL_S or len(t) < 200:
+        raise CalibrationError(f"too short to calibrate: {duration:.3g} s with {len(t)} rows; record at least "
+                               f"{MIN_STILL_S:g} s (200 rows; a minute or more is better) with the IMU still")
+    ts = float(np.median(np.diff(t)))
+    still, w, u = _imu_still_windows(t, gyro, acc)
+    # poses: runs of still windows whose direction stays within POSE_SEPARATION_DEG
+    runs: list[tuple[int, int]] = []
+    start = None
+    for j, s in enumerate(np.append(still, False)):
+        if s and start is not None and np.degrees(np.arccos(np.clip(u[j] @ u[start], -1, 1))) > POSE_SEPARATION_DEG:
+            runs.append((start, j))
+            start = j
+        elif s and start is None:
+            start = j
+        elif not s and start is not None:
+            runs.append((start, j))
+            start = None
+    still_s = sum(b - a for a, b in runs) * w * ts
+    if still_s < MIN_STILL_S:
+        raise CalibrationError(
+            f"the log is not still: {still_s:.3g} s of it is (1-s windows with each gyro axis within "
+            f"{STILL_IMU_GYRO_STD_DPS:g} deg/s and the accelerometer within {STILL_IMU_ACC_STD_MPS2:g} m/s^2); "
+            f"record at least {MIN_STILL_S:g} s (a minute or more is better) with the IMU lying still")
+    notes = []
+    moving_s = duration - still_s
+    if moving_s > 2 * w * ts:
+        notes.append(f"the IMU moved for {moving_s:.3g} s of the log: used its {len(runs)} still part(s), "
+                     f"{still_s:.3g} s")
+    idx = [np.arange(a * w, b * w) for a, b in runs]
+    allidx = np.concatenate(idx)
+    poses = []
+    for ii in idx:
+        if len(ii) * ts < MIN_POSE_S:
+            continue
+        err = [_mean_with_error(acc[ii, k], "m/s^2").std for k in range(3)]
+        poses.append(ImuPose(float(t[ii[0]]), float(t[ii[-1]]), len(ii), tuple(acc[ii].mean(0)), tuple(err)))
+    longest = max(idx, key=len)
+
+    def density(x: np.ndarray, unit: str) -> Measured:
+        # first differences within each still part: the slow wander cancels
+        d = np.concatenate([np.diff(x[ii]) for ii in idx])
+        v = float(np.std(d) / math.sqrt(2) * math.sqrt(ts))
+        return Measured(v, v / math.sqrt(2 * max(1, len(d) - 1)), unit)
+
+    gyro_bias = tuple(_mean_with_error(gyro[allidx, k], "deg/s") for k in range(3))
+    gyro_noise = tuple(density(gyro[:, k], "deg/s/sqrt(Hz)") for k in range(3))
+    acc_noise = tuple(density(acc[:, k], "m/s^2/sqrt(Hz)") for k in range(3))
+    allan_g = tuple(allan_fit(gyro[longest, k], ts) for k in range(3))
+    allan_a = tuple(allan_fit(acc[longest, k], ts) for k in range(3))
+    mean_l = acc[longest].mean(0)
+    mag = float(np.linalg.norm(mean_l))
+    gravity = Measured(mag, float(np.linalg.norm(mean_l / mag * np.array(
+        [_mean_with_error(acc[longest, k], "").std for k in range(3)]))), "m/s^2")
+    bias = [Measured(math.nan, math.nan, "m/s^2")] * 3
+    determined = [False] * 3
+    spread = len(poses) >= 4 and np.linalg.svd(np.array([p.acc_mean_mps2 for p in poses]) / gravity_mps2,
+                                               compute_uv=False)[-1] > 0.5
+    if spread:
+        b, cov = _sphere_bias(poses, gravity_mps2)
+        sd = np.sqrt(np.maximum(np.diag(cov), 0))
+        for k in range(3):
+            bias[k] = Measured(float(b[k]), float(sd[k]), "m/s^2")
+            determined[k] = bool(sd[k] < ACC_BIAS_DETERMINED_MPS2)
+        notes.append(f"accelerometer offset from {len(poses)} still poses (sphere fit, gravity {gravity_mps2:g} m/s^2)")
+    else:
+        # one pose: only the axis that points up tells its offset, as |a| - g (the others
+        # are indistinguishable from a tilt)
+        k = int(np.argmax(np.abs(mean_l)))
+        if abs(mean_l[k]) / mag > math.cos(math.radians(10)):
+            sd = math.hypot(gravity.std, GRAVITY_SPREAD_MPS2)
+            bias[k] = Measured(math.copysign(mag - gravity_mps2, mean_l[k]), sd, "m/s^2")
+            determined[k] = bool(sd < ACC_BIAS_DETERMINED_MPS2)
+        notes.append(f"accelerometer offset: {len(poses)} still pose(s) tell only the axis along gravity "
+                     f"({'xyz'[k]}); lay the IMU on each of its six faces for all three")
+    for k in range(3):
+        if not allan_g[k].resolved_random_walk:
+            notes.append(f"the gyro's rate random walk ({'xyz'[k]}) is not resolved by {len(longest) * ts:.3g} s "
+                         f"still (K <= {allan_g[k].random_walk:.3g} deg/s/sqrt(s))")
+            break
+    return ImuCalibration(still_s=still_s, samples=len(allidx), ts_s=ts, gyro_bias_dps=gyro_bias,
+                          gyro_noise_dps_per_sqrt_hz=gyro_noise, acc_noise_mps2_per_sqrt_hz=acc_noise,
+                          acc_bias_mps2=tuple(bias), acc_bias_determined=tuple(determined), gravity_mps2=gravity,
+                          allan_gyro=allan_g, allan_acc=allan_a, poses=tuple(poses), notes=notes)

@@ -451,13 +451,24 @@ def _smooth_log(log: str, out: str, profile, params, plot: str | None) -> None:
               metavar="PRESET|PROFILE.toml", help="Profile to start from (its scales convert gyro_v/incl_v).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the Allan deviations with their fitted slopes and the drift fit to this PNG.")
-def calibrate(log, out, sensors, plot):
+@click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
+              help="6-axis log: unit of ax, ay, az.")
+@click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
+              help="6-axis log: unit of gx, gy, gz.")
+@click.option("--gravity", "gravity_mps2", type=click.FloatRange(9.7, 9.9), default=9.80665, show_default=True,
+              help="6-axis log: local gravity [m/s^2], the radius of the accelerometer's offset fit.")
+def calibrate(log, out, sensors, plot, acc_unit, gyro_unit, gravity_mps2):
     """Calibrate the sensors from a static LOG (the robot held still at balance, a minute
-    or more): zero offsets, noise levels, the drift model and the Allan deviation."""
+    or more): zero offsets, noise levels, the drift model and the Allan deviation. A 6-axis
+    log (t, gx, gy, gz, ax, ay, az): gyro bias, noise densities, accelerometer offset (all
+    axes from 4+ still poses, else the one along gravity) and the Allan deviation per axis."""
     from .calibration import apply_calibration, calibrate as run_calibration
+    from .imu import is_imu_header
     from .profile import Profile, calibration_table, read_profile, write_profile
 
     base = read_profile(sensors)
+    if is_imu_header(log):
+        return _calibrate_imu(log, out, base, sensors, plot, acc_unit, gyro_unit, gravity_mps2)
     data, report, _ = _read_window(log, base.sensors, None)
     cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
     prof = Profile(apply_calibration(base.sensors, cal), calibration=calibration_table(cal, log))
@@ -490,6 +501,60 @@ def calibrate(log, out, sensors, plot):
 
         plot_calibration(plot, cal, title=Path(log).name)
         click.echo(f"wrote {plot}")
+
+
+def _calibrate_imu(log, out, base, sensors, plot, acc_unit, gyro_unit, gravity_mps2):
+    """`calibrate` on a still 6-axis log: the values to [calibration], the noise to [tilt3d]."""
+    import numpy as np
+
+    from .calibration import calibrate_imu
+    from .imu import ImuReport, read_imu_chunks
+    from .profile import imu_calibration_table, write_profile
+
+    if Path(out).resolve() == Path(log).resolve():
+        _fail("--out must not be the input log")
+    report = ImuReport(file=log)
+    parts = list(read_imu_chunks(log, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc="predict", report=report))
+    t = np.concatenate([c.t for c in parts])
+    cal = calibrate_imu(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]),
+                        gravity_mps2=gravity_mps2)
+    base.calibration = imu_calibration_table(cal, log)
+    _set_tilt3d_from_calibration(base, cal)
+    write_profile(base, out)
+    for w in report.warnings() + cal.notes:
+        _echo_err(f"note: {w}")
+
+    def three(ms, fmt=".4g"):
+        return ", ".join(f"{a} {m.value:{fmt}} +- {m.std:.2g}" if m.value == m.value else f"{a} not determined"
+                         for a, m in zip("xyz", ms))
+
+    click.echo(f"still: {cal.still_s:.4g} s in {len(cal.poses)} pose(s), {cal.samples} samples at {cal.ts_s:g} s")
+    click.echo(f"gyro bias [deg/s]: {three(cal.gyro_bias_dps)}")
+    click.echo(f"gyro noise [deg/s/sqrt(Hz)]: {three(cal.gyro_noise_dps_per_sqrt_hz)}")
+    ug = ", ".join(f"{m.value / 9.80665e-6:.0f}" for m in cal.acc_noise_mps2_per_sqrt_hz)
+    click.echo(f"accelerometer noise [m/s^2/sqrt(Hz)]: {three(cal.acc_noise_mps2_per_sqrt_hz)} ({ug} ug/sqrt(Hz))")
+    click.echo(f"accelerometer offset [m/s^2]: {three(cal.acc_bias_mps2)}; |a| at rest "
+               f"{cal.gravity_mps2.value:.5g} m/s^2")
+    for name, fits, unit in (("gyro", cal.allan_gyro, "deg/s"), ("accelerometer", cal.allan_acc, "m/s^2")):
+        click.echo(f"Allan, {name} [{unit}]: " + "; ".join(
+            f"{a}: N {f.white_density:.3g}/sqrt(Hz), B {f.bias_instability:.3g} at {f.tau_min_s:.3g} s, "
+            f"K {'' if f.resolved_random_walk else '<= '}{f.random_walk:.3g}/sqrt(s)" for a, f in zip("xyz", fits)))
+    click.echo(f"wrote {out}")
+    if plot:
+        from .tuning_plots import plot_imu_calibration
+
+        plot_imu_calibration(plot, cal, title=Path(log).name)
+        click.echo(f"wrote {plot}")
+
+
+def _set_tilt3d_from_calibration(profile, cal) -> None:
+    """The measured noise densities (the largest axis), and the rate random walk where
+    resolved, as the profile's 3-D filter values (a [tilt3d] table, to tune from)."""
+    values = {"gyro_noise_dps_per_sqrt_hz": max(m.value for m in cal.gyro_noise_dps_per_sqrt_hz),
+              "acc_noise_mps2_per_sqrt_hz": max(m.value for m in cal.acc_noise_mps2_per_sqrt_hz)}
+    if cal.gyro_bias_rw_dps_per_sqrt_s > 0:
+        values["bias_rw_dps_per_sqrt_s"] = cal.gyro_bias_rw_dps_per_sqrt_s
+    profile.calibration["tilt3d"] = values
 
 
 @cli.command()

@@ -28,7 +28,7 @@ from .errors import InputError
 from .sensors import PRESETS, SensorProfile, get_profile, save_profile
 
 __all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "calibration_table",
-           "tuning_table", "filter_table", "tuning_inputs"]
+           "tuning_table", "filter_table", "tuning_inputs", "imu_calibration_table"]
 
 
 @dataclass
@@ -130,6 +130,37 @@ def calibration_table(cal, log_file: str, date: str | None = None) -> dict[str, 
         "allan_incl": {"white_density_deg_sqrt_s": ai.white_density, "bias_instability_deg": ai.bias_instability,
                        "bias_instability_tau_s": ai.tau_min_s, "random_walk_deg_per_sqrt_s": ai.random_walk,
                        "random_walk_resolved": ai.resolved_random_walk},
+    }
+
+
+def imu_calibration_table(cal, log_file: str, date: str | None = None) -> dict[str, Any]:
+    """The [calibration] table of a 6-axis :class:`~tiltfusion.calibration.ImuCalibration`:
+    per axis x, y, z, values with their 1-sigma (nan where not determined is left out)."""
+
+    def axes(ms, sets: str = "") -> dict[str, Any]:
+        d: dict[str, Any] = {"unit": ms[0].unit, "source": "calibrated"}
+        for a, m in zip("xyz", ms):
+            if math.isfinite(m.value):
+                d[a] = _num(m.value)
+                d[f"{a}_std"] = _num(m.std)
+        if sets:
+            d["sets"] = sets
+        return d
+
+    def allan(fits, unit: str) -> dict[str, Any]:
+        return {a: {"white_density": f.white_density, "bias_instability": f.bias_instability,
+                    "bias_instability_tau_s": f.tau_min_s, "random_walk": f.random_walk,
+                    "random_walk_resolved": f.resolved_random_walk} for a, f in zip("xyz", fits)} | {"unit": unit}
+
+    return {
+        "log": str(log_file), "date": date or _today(), "kind": "imu", "samples": cal.samples,
+        "still_s": cal.still_s, "ts_s": cal.ts_s, "poses": len(cal.poses), "notes": list(cal.notes),
+        "gyro_bias_dps": axes(cal.gyro_bias_dps),
+        "gyro_noise_dps_per_sqrt_hz": axes(cal.gyro_noise_dps_per_sqrt_hz, "tilt3d.gyro_noise_dps_per_sqrt_hz"),
+        "acc_noise_mps2_per_sqrt_hz": axes(cal.acc_noise_mps2_per_sqrt_hz, "tilt3d.acc_noise_mps2_per_sqrt_hz"),
+        "acc_bias_mps2": axes(cal.acc_bias_mps2),
+        "gravity_mps2": {"value": cal.gravity_mps2.value, "std": cal.gravity_mps2.std, "unit": "m/s^2"},
+        "allan_gyro": allan(cal.allan_gyro, "deg/s"), "allan_acc": allan(cal.allan_acc, "m/s^2"),
     }
 
 

@@ -56,6 +56,20 @@ def plot_calibration(path, cal, title: str | None = None) -> None:
     _save(fig, path)
 
 
+def plot_imu_calibration(path, cal, title: str | None = None) -> None:
+    """Allan deviation of each gyro and accelerometer axis of a 6-axis calibration
+    (:class:`~tiltfusion.calibration.ImuCalibration`) with the fitted slopes."""
+    fig, axes = _figure(6, height=2.6, sharex=False)
+    for k, axis in enumerate("xyz"):
+        _allan_panel(axes[k], cal.allan_gyro[k], "deg/s", f"gyro {axis}",
+                     ("angle random walk", "bias instability", "rate random walk"))
+        _allan_panel(axes[3 + k], cal.allan_acc[k], "m/s^2", f"accelerometer {axis}",
+                     ("velocity random walk", "bias instability", "random walk"))
+    if title:
+        fig.suptitle(f"calibration: {title}", fontsize=11)
+    _save(fig, path)
+
+
 def plot_nis(path, res, title: str | None = None) -> None:
     """Mean normalised innovation squared (NIS) in windows over time, for the identified
     sensor-error model's filter and for the tuned filter, with the 95 % band of a window
