@@ -86,3 +86,102 @@ def test_too_short_refused():
     log = simulate("static", PAPER, seed=0, duration_s=3)
     with pytest.raises(CalibrationError, match="too short.*at least 10 s"):
         calibrate(log.t, log.gyro, log.incl, PAPER)
+
+
+# ---------------------------------------------------------------------------- 6-axis IMUs
+
+from tiltfusion.calibration import calibrate_imu  # noqa: E402
+from tiltfusion.imu_sim import ImuMotion, get_imu_sensor, simulate_imu  # noqa: E402
+
+FACES = np.vstack([np.eye(3), -np.eye(3)])  # up along +x, +y, +z, -x, -y, -z
+
+
+def six_face_log(part, seed, seconds=20.0, rate=100.0):
+    """The classic calibration: the IMU lying still on each of its six faces in turn, the
+    first second of each face spent turning it (gyro and accelerometer shaken). One still
+    simulated log gives the sensor's errors (bias continuous over the faces, independent
+    noise); gravity is turned onto each face."""
+    log = simulate_imu(6 * seconds, rate, ImuMotion(rate_dps=0.0, q0=(1, 0, 0, 0), sensor=part), seed=seed)
+    g, a = log.gyro.copy(), log.acc - [0.0, 0.0, 9.81]
+    per = int(seconds * rate)
+    for k, up in enumerate(FACES):
+        seg = slice(k * per, (k + 1) * per + (1 if k == 5 else 0))
+        a[seg] += 9.81 * up
+        shake = slice(k * per, k * per + int(rate))
+        tt = log.t[shake] - log.t[k * per]
+        g[shake] += 90 * np.sin(2 * np.pi * tt)[:, None]
+        a[shake] += 2.0 * np.sin(2 * np.pi * 3 * tt)[:, None]
+    return log.t, g, a, log
+
+
+def test_imu_calibration_one_pose_against_truth():
+    """One still pose of a BMI160 (not the part the code was shaped on): gyro bias per axis,
+    both noise densities, the offset along gravity only, the Allan N of each axis."""
+    part = get_imu_sensor("bmi160")
+    log = simulate_imu(120, 200, ImuMotion(rate_dps=0.0, q0=(1, 0, 0, 0), sensor=part), seed=21)
+    cal = calibrate_imu(log.t, log.gyro, log.acc)
+    for k in range(3):
+        b = cal.gyro_bias_dps[k]
+        assert abs(b.value - log.bias[:, k].mean()) < 4 * b.std + 1e-4
+        assert abs(b.value - log.bias[0, k]) < 0.03  # near the turn-on bias (instability 0.005)
+        assert cal.gyro_noise_dps_per_sqrt_hz[k].value == pytest.approx(part.gyro_noise_dps_per_sqrt_hz, rel=0.05)
+        assert cal.acc_noise_mps2_per_sqrt_hz[k].value == pytest.approx(part.acc_noise_mps2_per_sqrt_hz, rel=0.05)
+        assert cal.allan_gyro[k].white_density == pytest.approx(part.gyro_noise_dps_per_sqrt_hz, rel=0.1)
+        assert cal.allan_acc[k].white_density == pytest.approx(part.acc_noise_mps2_per_sqrt_hz, rel=0.1)
+    z = cal.acc_bias_mps2[2]
+    assert abs(z.value - log.acc_bias[2]) < 3 * z.std and cal.acc_bias_determined == (False, False, True)
+    assert math.isnan(cal.acc_bias_mps2[0].value) and any("six faces" in n for n in cal.notes)
+
+
+def test_imu_calibration_six_faces_sphere_fit():
+    """On six faces the accelerometer's three offsets are found, within their sigma; the
+    shaking between faces is skipped."""
+    part = get_imu_sensor("mpu6050")
+    t, g, a, log = six_face_log(part, seed=7)
+    cal = calibrate_imu(t, g, a)
+    assert len(cal.poses) == 6 and all(cal.acc_bias_determined)
+    for k in range(3):
+        m = cal.acc_bias_mps2[k]
+        assert abs(m.value - log.acc_bias[k]) < 4 * m.std and m.std < 0.01
+        assert abs(cal.gyro_bias_dps[k].value - log.bias[:, k].mean()) < 0.01
+    assert any("moved" in n for n in cal.notes)
+
+
+def test_imu_calibration_sigmas_are_honest():
+    """NEES of the gyro bias (against the log's mean true bias) and of the six-face
+    offsets over held-out seeds: mean z^2 near 1."""
+    part = get_imu_sensor("mpu6050")
+    zg, za = [], []
+    for seed in range(30, 36):
+        t, g, a, log = six_face_log(part, seed=seed, seconds=10.0)
+        cal = calibrate_imu(t, g, a)
+        still = np.concatenate([np.arange(round(p.from_s * 100), round(p.from_s * 100) + p.samples) for p in cal.poses])
+        for k in range(3):
+            zg.append((cal.gyro_bias_dps[k].value - log.bias[still, k].mean()) / cal.gyro_bias_dps[k].std)
+            za.append((cal.acc_bias_mps2[k].value - log.acc_bias[k]) / cal.acc_bias_mps2[k].std)
+    print(np.mean(np.square(zg)), np.mean(np.square(za)))
+    assert 0.4 < np.mean(np.square(zg)) < 2.0
+    assert 0.3 < np.mean(np.square(za)) < 2.0
+
+
+def test_imu_calibrate_cli_end_to_end(tmp_path):
+    """simulate imu --motion still -> calibrate: the profile's [calibration] kind imu, with
+    the values printed; a moving log is refused in one line, nothing written."""
+    import tomllib
+
+    from test_cli import one_error_line, run
+
+    log = tmp_path / "still.csv"
+    assert run("simulate", "imu", "--motion", "still", "--duration", 60, "--out", log).returncode == 0
+    res = run("calibrate", log, "--out", tmp_path / "imu.toml", "--plot", tmp_path / "allan.png")
+    assert res.returncode == 0, res.stderr
+    assert "gyro bias [deg/s]: x" in res.stdout and "Allan, accelerometer" in res.stdout
+    prof = tomllib.loads((tmp_path / "imu.toml").read_text())
+    c = prof["calibration"]
+    assert c["kind"] == "imu" and set("xyz") <= set(c["gyro_bias_dps"]) and "z" in c["acc_bias_mps2"]
+    assert c["tilt3d"]["gyro_noise_dps_per_sqrt_hz"] == pytest.approx(0.005, rel=0.05)
+    assert (tmp_path / "allan.png").stat().st_size > 10000
+    moving = tmp_path / "moving.csv"
+    assert run("simulate", "imu", "--no-rest", "--duration", 30, "--out", moving).returncode == 0
+    one_error_line(run("calibrate", moving, "--out", tmp_path / "m.toml"), "not still", "moving.csv")
+    assert not (tmp_path / "m.toml").exists()

@@ -405,36 +405,43 @@ def _imu_still_windows(t, gyro, acc):
     return still, w, u
 
 
-def _sphere_bias(poses: list[ImuPose], g0: float) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares offset b with |m_i - b| = g0 for the pose means m_i (Gauss-Newton),
-    and its covariance (from the means' errors and the spread of local gravity)."""
+def _sphere_bias(poses: list[ImuPose], g0: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The offset b with |m_i - b| = radius for the pose means m_i, by weighted Gauss-Newton;
+    with 5 or more poses the radius is fitted too (then neither the local gravity nor a
+    common scale error biases b), with 4 it is ``g0``. Returns b, its covariance (the
+    means' errors, scaled up by the fit's chi-square per degree of freedom where the
+    poses disagree more than their noise: scale errors, misalignment) and the radius."""
     m = np.array([p.acc_mean_mps2 for p in poses])
     s = np.array([p.acc_mean_std_mps2 for p in poses])
-    b = np.zeros(3)
-    for _ in range(20):
-        d = m - b
+    free = len(poses) >= 5
+    x = np.append(np.zeros(3), g0)
+
+    def jac(x):
+        d = m - x[:3]
         r = np.linalg.norm(d, axis=1)
-        J = -d / r[:, None]  # d r_i / d b
-        step = np.linalg.lstsq(J, -(r - g0), rcond=None)[0]
-        b = b + step
+        J = np.hstack([-d / r[:, None], -np.ones((len(m), 1))])
+        return r - x[3], (J if free else J[:, :3]), d / r[:, None]
+
+    for _ in range(50):
+        res, J, u = jac(x)
+        w = 1.0 / np.sqrt(np.sum(u ** 2 * s ** 2, axis=1))  # each residual's sigma: its mean's error along u
+        step = np.linalg.lstsq(J * w[:, None], -res * w, rcond=None)[0]
+        x[: len(step)] += step
         if np.linalg.norm(step) < 1e-12:
             break
-    d = m - b
-    r = np.linalg.norm(d, axis=1)
-    J = -d / r[:, None]
-    # each residual's variance: its mean's error along d, and the local gravity's (common
-    # to all poses: a shift of g moves b along the poses' mean direction)
-    var_i = np.sum((d / r[:, None]) ** 2 * s ** 2, axis=1)
-    resid_var = float(np.sum((r - g0) ** 2) / max(1, len(r) - 3))
-    W = np.diag(1.0 / np.maximum(var_i, resid_var if len(r) > 3 else 0.0) + 0 * var_i)
-    JtWJ = J.T @ W @ J
+    res, J, u = jac(x)
+    w = 1.0 / np.sqrt(np.sum(u ** 2 * s ** 2, axis=1))
+    Jw = J * w[:, None]
+    dof = len(m) - J.shape[1]
+    birge = max(1.0, float(np.sum((res * w) ** 2)) / dof) if dof > 0 else 1.0
     try:
-        cov = np.linalg.inv(JtWJ)
+        cov = np.linalg.inv(Jw.T @ Jw)[:3, :3] * birge
     except np.linalg.LinAlgError:
-        return b, np.full((3, 3), np.inf)
-    G = np.linalg.lstsq(J, np.ones(len(r)), rcond=None)[0]  # db per unit change of g0
-    cov = cov + np.outer(G, G) * GRAVITY_SPREAD_MPS2 ** 2
-    return b, cov
+        return x[:3], np.full((3, 3), np.inf), float(x[3])
+    if not free:  # b moves with the assumed gravity
+        G = np.linalg.lstsq(J, np.ones(len(m)), rcond=None)[0]
+        cov = cov + np.outer(G, G) * GRAVITY_SPREAD_MPS2 ** 2
+    return x[:3], cov, float(x[3])
 
 
 def calibrate_imu(t, gyro, acc, gravity_mps2: float = 9.80665) -> ImuCalibration:
@@ -506,19 +513,20 @@ def calibrate_imu(t, gyro, acc, gravity_mps2: float = 9.80665) -> ImuCalibration
     spread = len(poses) >= 4 and np.linalg.svd(np.array([p.acc_mean_mps2 for p in poses]) / gravity_mps2,
                                                compute_uv=False)[-1] > 0.5
     if spread:
-        b, cov = _sphere_bias(poses, gravity_mps2)
+        b, cov, radius = _sphere_bias(poses, gravity_mps2)
         sd = np.sqrt(np.maximum(np.diag(cov), 0))
         for k in range(3):
             bias[k] = Measured(float(b[k]), float(sd[k]), "m/s^2")
             determined[k] = bool(sd[k] < ACC_BIAS_DETERMINED_MPS2)
-        notes.append(f"accelerometer offset from {len(poses)} still poses (sphere fit, gravity {gravity_mps2:g} m/s^2)")
+        notes.append(f"accelerometer offset from {len(poses)} still poses (sphere fit, radius "
+                     f"{'fitted: ' if len(poses) >= 5 else 'the gravity given: '}{radius:.5g} m/s^2)")
     else:
         # one pose: only the axis that points up tells its offset, as |a| - g (the others
         # are indistinguishable from a tilt)
         k = int(np.argmax(np.abs(mean_l)))
         if abs(mean_l[k]) / mag > math.cos(math.radians(10)):
             sd = math.hypot(gravity.std, GRAVITY_SPREAD_MPS2)
-            bias[k] = Measured(math.copysign(mag - gravity_mps2, mean_l[k]), sd, "m/s^2")
+            bias[k] = Measured((mag - gravity_mps2) * math.copysign(1.0, mean_l[k]), sd, "m/s^2")
             determined[k] = bool(sd < ACC_BIAS_DETERMINED_MPS2)
         notes.append(f"accelerometer offset: {len(poses)} still pose(s) tell only the axis along gravity "
                      f"({'xyz'[k]}); lay the IMU on each of its six faces for all three")

@@ -507,7 +507,7 @@ def _calibrate_imu(log, out, base, sensors, plot, acc_unit, gyro_unit, gravity_m
     """`calibrate` on a still 6-axis log: the values to [calibration], the noise to [tilt3d]."""
     import numpy as np
 
-    from .calibration import calibrate_imu
+    from .calibration import CalibrationError, calibrate_imu
     from .imu import ImuReport, read_imu_chunks
     from .profile import imu_calibration_table, write_profile
 
@@ -516,8 +516,11 @@ def _calibrate_imu(log, out, base, sensors, plot, acc_unit, gyro_unit, gravity_m
     report = ImuReport(file=log)
     parts = list(read_imu_chunks(log, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc="predict", report=report))
     t = np.concatenate([c.t for c in parts])
-    cal = calibrate_imu(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]),
-                        gravity_mps2=gravity_mps2)
+    try:
+        cal = calibrate_imu(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]),
+                            gravity_mps2=gravity_mps2)
+    except CalibrationError as e:
+        raise CalibrationError(f"{log}: {e}") from None
     base.calibration = imu_calibration_table(cal, log)
     _set_tilt3d_from_calibration(base, cal)
     write_profile(base, out)
