@@ -11,6 +11,9 @@ tuned values and the sensor profile are filled in with :class:`string.Template`
     OUT/library.properties          makes OUT an Arduino library
     OUT/examples/tiltfusion_tilt/tiltfusion_tilt.ino       the Arduino example (analog sensors)
     OUT/examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino   the Arduino example (MPU-6050)
+    OUT/examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino
+                                    the single-axis filter on an MPU-6050 over I2C: fits an
+                                    8-bit Uno (2 kB RAM)
     OUT/extras/tf_log_filter.c, tf_log_filter3d.c          run a filter on a log on the PC
 
 Each exportable filter is a :class:`CFilter` in ``FILTERS``: its templates and the
@@ -222,7 +225,9 @@ _TILT3D_FIELD_DOCS = {
 FILTERS: dict[str, CFilter] = {
     "tilt": CFilter("tilt", (("tf_tilt.h", "tf_tilt.h"), ("tf_tilt.c", "tf_tilt.c"),
                              ("tf_log_filter.c", "extras/tf_log_filter.c"),
-                             ("tiltfusion_tilt.ino", "examples/tiltfusion_tilt/tiltfusion_tilt.ino")),
+                             ("tiltfusion_tilt.ino", "examples/tiltfusion_tilt/tiltfusion_tilt.ino"),
+                             ("tiltfusion_tilt_mpu6050.ino",
+                              "examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino")),
                     _tilt_values, KalmanParams),
     "tilt3d": CFilter("tilt3d", (("tf_tilt3d.h", "tf_tilt3d.h"), ("tf_tilt3d.c", "tf_tilt3d.c"),
                                  ("tf_log_filter3d.c", "extras/tf_log_filter3d.c"),
@@ -239,12 +244,13 @@ def _template(name: str) -> Template:
 
 def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorProfile,
              source: str | None = None, date: str | None = None, filters: tuple[str, ...] = ("tilt",),
-             tilt3d_params: Tilt3DParams | None = None) -> list[str]:
+             tilt3d_params: Tilt3DParams | None = None, axis: str = "y", up: str = "z") -> list[str]:
     """Write the C export of the ``filters`` (names in :data:`FILTERS`) into ``out_dir``:
     the single-axis filter with ``params`` (its sketch with ``profile``'s sensors), the 3-D
     tilt filter with ``tilt3d_params`` (default: ``Tilt3DParams()``); returns the files
     written. Only these files are touched, each written whole or not at all. ``source``
-    names where the values came from (default: the profile), for the files' headers."""
+    names where the values came from (default: the profile), for the files' headers.
+    ``axis`` and ``up``: the MPU-6050 sketch's tilt axis and the axis up at zero tilt."""
     from . import __version__
 
     out = Path(out_dir)
@@ -266,6 +272,11 @@ def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorPr
         if not isinstance(p, flt.params):
             raise ParameterError(f"the {name} filter takes {flt.params.__name__}, got {type(p).__name__}")
         values = dict(common, **flt.values(p, profile))
+        if name == "tilt":
+            from .imu import AXES, accel_tilt_deg
+
+            accel_tilt_deg([[0.0, 0.0, 1.0]], axis, up)  # refuses axis == up, or not x, y, z
+            values.update(tilt_axis=str(AXES.index(axis)), up_axis=str(AXES.index(up)))
         jobs += [(tpl, rel, values) for tpl, rel in flt.files]
     texts = [(_template(tpl).substitute(vals), out / rel) for tpl, rel, vals in jobs]  # all, before writing any
     written = []

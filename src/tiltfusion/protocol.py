@@ -25,6 +25,20 @@ Binary frame, 18 bytes, little-endian:
     12     4     incl, float32 (NaN: no reading)
     16     2     CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) of bytes 2..15
 
+6-axis IMUs (docs/stream.md): CSV lines whose header names ``gx, gy, gz, ax, ay, az``
+(deg/s, m/s^2; ``t`` optional), as the exported MPU-6050 sketches print them, and the
+34-byte binary frame of kind 3:
+
+    0      2     sync bytes 0xA5 0x5A
+    2      1     kind = 3
+    3      1     seq
+    4      4     t_us, uint32
+    8      12    gx, gy, gz [deg/s], float32
+    20     12    ax, ay, az [m/s^2], float32 (NaN: no reading)
+    32     2     CRC-16/CCITT-FALSE of bytes 2..31
+
+Both decode to :class:`ImuFrame`.
+
 The exported C firmware (``tiltfusion export-c``) has an encoder for it (``tf_frame.h``).
 """
 
@@ -39,7 +53,8 @@ from typing import NamedTuple
 from .errors import ParameterError
 
 __all__ = ["Frame", "ParserStats", "Parser", "CsvParser", "BinaryParser", "AutoParser", "make_parser",
-           "encode_binary", "encode_csv", "diagnose", "FRAME_SIZE", "KIND_UNITS", "KIND_VOLTS"]
+           "encode_binary", "encode_csv", "diagnose", "FRAME_SIZE", "KIND_UNITS", "KIND_VOLTS",
+           "ImuFrame", "encode_binary_imu", "IMU_FRAME_SIZE", "KIND_IMU", "IMU_COLUMNS"]
 
 SYNC = b"\xa5\x5a"
 FRAME_SIZE = 18
@@ -51,6 +66,11 @@ _KIND_COLUMNS = {KIND_UNITS: ("gyro", "incl"), KIND_VOLTS: ("gyro_v", "incl_v")}
 US_WRAP_S = 2 ** 32 / 1e6  # the binary frame's clock wraps after this many seconds
 MAX_LINE_BYTES = 256  # a longer "line" is garbage (a wrong baud rate, binary data)
 PROTOCOLS = ("auto", "csv", "binary")
+
+KIND_IMU = 3
+IMU_FRAME_SIZE = 34
+_IMU_BODY = struct.Struct("<BBI6f")  # kind, seq, t_us, gx, gy, gz, ax, ay, az
+IMU_COLUMNS = ("gx", "gy", "gz", "ax", "ay", "az")
 
 _GYRO_NAMES = ("gyro", "gyro_v")
 _INCL_NAMES = ("incl", "incl_v")
@@ -70,6 +90,17 @@ class Frame(NamedTuple):
     gyro: float
     incl: float
     columns: tuple[str, str]
+    wrap_s: float | None = None
+
+
+class ImuFrame(NamedTuple):
+    """One decoded 6-axis sample: t_s [s] or None, gyro (gx, gy, gz) [deg/s], acc (ax, ay,
+    az) [m/s^2] (nan: no reading), columns = IMU_COLUMNS, wrap_s as :class:`Frame`'s."""
+
+    t_s: float | None
+    gyro: tuple[float, float, float]
+    acc: tuple[float, float, float]
+    columns: tuple[str, ...] = IMU_COLUMNS
     wrap_s: float | None = None
 
 
@@ -100,6 +131,12 @@ def crc16(data: bytes) -> int:
 def encode_binary(t_us: int, gyro: float, incl: float, seq: int = 0, kind: int = KIND_UNITS) -> bytes:
     """One binary frame (see the module doc); ``t_us`` is taken mod 2**32."""
     body = _BODY.pack(kind, seq & 0xFF, t_us & 0xFFFFFFFF, gyro, incl)
+    return SYNC + body + _CRC.pack(crc16(body))
+
+
+def encode_binary_imu(t_us: int, gyro, acc, seq: int = 0) -> bytes:
+    """One 6-axis binary frame (kind 3; see the module doc)."""
+    body = _IMU_BODY.pack(KIND_IMU, seq & 0xFF, t_us & 0xFFFFFFFF, *gyro, *acc)
     return SYNC + body + _CRC.pack(crc16(body))
 
 
@@ -156,6 +193,13 @@ class CsvParser(_Parser):
         self._set_columns(tuple(columns), adopt=False)
 
     def _set_columns(self, columns: tuple[str, ...], adopt: bool) -> bool:
+        self._imu = None
+        if all(c in columns for c in IMU_COLUMNS):  # a 6-axis device
+            self.columns = columns
+            self._imu = [columns.index(c) for c in IMU_COLUMNS]
+            self._ti = columns.index("t") if "t" in columns else -1
+            self._n = max(self._imu + [self._ti]) + 1
+            return True
         gyro = next((c for c in _GYRO_NAMES if c in columns), None)
         incl = next((c for c in _INCL_NAMES if c in columns), None)
         if gyro is None or incl is None:
@@ -204,7 +248,19 @@ class CsvParser(_Parser):
             st.comments += 1
             return None
         fields = text.split(",")
-        if len(fields) >= self._n:
+        if self._imu is not None and len(fields) >= self._n:
+            try:
+                v = [float(fields[j]) if fields[j].strip() else math.nan for j in self._imu]
+                t = float(fields[self._ti]) if self._ti >= 0 else None
+            except ValueError:
+                pass
+            else:
+                if all(math.isfinite(x) for x in v[:3]) and not any(math.isinf(x) for x in v[3:]) \
+                        and (t is None or math.isfinite(t)):
+                    st.frames += 1
+                    self._skipping = False
+                    return ImuFrame(t, tuple(v[:3]), tuple(v[3:]))
+        elif len(fields) >= self._n:
             try:
                 g = float(fields[self._gi])
                 i = float(fields[self._ii]) if fields[self._ii].strip() else math.nan
@@ -253,9 +309,18 @@ class BinaryParser(_Parser):
                 break
             if k > pos:
                 self._skip(k - pos, f"bytes without sync {bytes(buf[pos:min(k, pos + 16)]).hex(' ')}")
-            if n - k < FRAME_SIZE:
+            if n - k < FRAME_SIZE or (buf[k + 2] == KIND_IMU and n - k < IMU_FRAME_SIZE):
                 pos = k
                 break
+            if buf[k + 2] == KIND_IMU:
+                frame = self._imu_frame(buf, k)
+                if frame is None:
+                    pos = k + 1
+                    continue
+                pos = k + IMU_FRAME_SIZE
+                if frame is not True:
+                    out.append(frame)
+                continue
             body = bytes(buf[k + 2:k + 16])
             kind, seq, t_us, g, i = _BODY.unpack(body)
             if _CRC.unpack_from(buf, k + 16)[0] != crc16(body) or kind not in _KIND_COLUMNS:
@@ -276,6 +341,28 @@ class BinaryParser(_Parser):
             out.append(Frame(t_us / 1e6, g, i, _KIND_COLUMNS[kind], US_WRAP_S))
         del buf[:pos]
         return out
+
+
+    def _count_seq(self, seq: int) -> None:
+        if self._seq is not None:
+            self.stats.dropped += (seq - self._seq - 1) & 0xFF
+        self._seq = seq
+
+    def _imu_frame(self, buf: bytearray, k: int):
+        """The 6-axis frame at ``k``: an ImuFrame, None for a bad checksum (skip a byte),
+        True for a frame with a non-finite gyro (skipped whole)."""
+        body = bytes(buf[k + 2:k + IMU_FRAME_SIZE - 2])
+        if _CRC.unpack_from(buf, k + IMU_FRAME_SIZE - 2)[0] != crc16(body):
+            self._skip(1, "a frame with a bad checksum")
+            return None
+        _, seq, t_us, *v = _IMU_BODY.unpack(body)
+        self._count_seq(seq)
+        if not all(math.isfinite(x) for x in v[:3]) or any(math.isinf(x) for x in v[3:]):
+            self._skip(IMU_FRAME_SIZE, "a frame with a non-finite gyro reading")
+            return True
+        self.stats.frames += 1
+        self._skipping = False
+        return ImuFrame(t_us / 1e6, tuple(v[:3]), tuple(v[3:]), IMU_COLUMNS, US_WRAP_S)
 
 
 class AutoParser:

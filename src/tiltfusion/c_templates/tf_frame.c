@@ -44,3 +44,22 @@ unsigned tf_frame_encode(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us,
     out[17] = (uint8_t)(crc >> 8);
     return TF_FRAME_SIZE;
 }
+
+unsigned tf_frame_encode_imu(uint8_t *out, uint8_t seq, uint32_t t_us, const float g[3], const float a[3])
+{
+    uint16_t crc;
+    unsigned i;
+    out[0] = 0xA5;
+    out[1] = 0x5A;
+    out[2] = TF_FRAME_IMU;
+    out[3] = seq;
+    put_u32(out + 4, t_us);
+    for (i = 0; i < 3; i++) {
+        put_f32(out + 8 + 4 * i, g[i]);
+        put_f32(out + 20 + 4 * i, a[i]);
+    }
+    crc = tf_frame_crc16(out + 2, 30);
+    out[32] = (uint8_t)crc;
+    out[33] = (uint8_t)(crc >> 8);
+    return TF_FRAME_IMU_SIZE;
+}

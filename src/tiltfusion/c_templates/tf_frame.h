@@ -9,6 +9,10 @@
  *   12 4  incl, float32 (NaN: no reading)
  *   16 2  CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) of bytes 2..15
  *
+ * The 6-axis frame (kind TF_FRAME_IMU), 34 bytes: the same header (sync, kind, seq, t_us),
+ * then gx, gy, gz [deg/s] and ax, ay, az [m/s^2] as float32 at 8..31, and the CRC of
+ * bytes 2..31 at 32.
+ *
  * C99, no malloc, no libm; byte order is written explicitly, so any CPU will do.
  */
 #ifndef TF_FRAME_H
@@ -23,12 +27,18 @@ extern "C" {
 #define TF_FRAME_SIZE 18
 #define TF_FRAME_UNITS 1
 #define TF_FRAME_VOLTS 2
+#define TF_FRAME_IMU 3
+#define TF_FRAME_IMU_SIZE 34
 
 /* CRC-16/CCITT-FALSE of n bytes. */
 uint16_t tf_frame_crc16(const uint8_t *data, unsigned n);
 
 /* Write one frame into out[TF_FRAME_SIZE]; returns TF_FRAME_SIZE. */
 unsigned tf_frame_encode(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us, float gyro, float incl);
+
+/* Write one 6-axis frame (gyro g [deg/s], accelerometer a [m/s^2]) into
+ * out[TF_FRAME_IMU_SIZE]; returns TF_FRAME_IMU_SIZE. */
+unsigned tf_frame_encode_imu(uint8_t *out, uint8_t seq, uint32_t t_us, const float g[3], const float a[3]);
 
 #ifdef __cplusplus
 }
