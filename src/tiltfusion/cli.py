@@ -138,7 +138,7 @@ def _imu_options(f):
                      help="6-axis log: the single-axis filter on the accelerometer's tilt about this sensor axis."),
         click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
                      help="With --axis: the sensor axis that points up at zero tilt."),
-        click.option("--tilt2d", is_flag=True, help="6-axis log: pitch and roll for any 3-D motion "
+        click.option("--tilt3d", "--tilt2d", "tilt2d", is_flag=True, help="6-axis log: pitch and roll for any 3-D motion "
                      "(with --smooth: the offline smoother)."),
         click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
                      help="6-axis log: unit of ax, ay, az."),
@@ -282,14 +282,35 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @click.option("--view-port", type=click.IntRange(0, 65535), default=8765, show_default=True,
               help="Port of the live view (0: any free port).")
 @click.option("--readout/--no-readout", default=True, show_default=True, help="The terminal read-out.")
+@click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
+              help="6-axis device or log: the single-axis filter on the accelerometer's tilt about this axis.")
+@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="With --axis: the sensor axis that points up at zero tilt.")
+@click.option("--tilt3d", "--tilt2d", "tilt3d", is_flag=True, help="6-axis device or log: the 3-D tilt filter "
+              "(pitch, roll, gyro bias; the profile's [tilt3d] table).")
+@click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
+              help="6-axis replay: unit of ax, ay, az (a device sends m/s^2).")
+@click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
+              help="6-axis replay: unit of gx, gy, gz (a device sends deg/s).")
 def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, speed, duration,
-               reconnect_timeout, view, view_port, readout, sensors, **options):
+               reconnect_timeout, view, view_port, readout, sensors, axis, up, tilt3d, acc_unit, gyro_unit,
+               **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
-    log. Ctrl-C ends it cleanly, with the files complete."""
+    log. Ctrl-C ends it cleanly, with the files complete. A 6-axis IMU (CSV lines with a
+    t,gx,gy,gz,ax,ay,az header, or 6-axis binary frames) takes --axis or --tilt3d."""
     from . import stream as st
     from .estimators import TiltKalman
     from .sensors import get_profile
+
+    imu = None
+    if axis is not None or tilt3d:
+        imu = st.ImuMode(axis=axis, up=up, tilt3d=tilt3d)
+    elif replay is not None:
+        from .imu import is_imu_header
+
+        if is_imu_header(replay):
+            _fail(f"{replay} is a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z or --tilt3d")
 
     if (port is None) == (replay is None):
         _fail("give either --port PORT or --replay LOG")
@@ -299,15 +320,34 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
         if path is not None and replay is not None and Path(path).resolve() == Path(replay).resolve():
             _fail("--out must not be the replayed log")
     profile = get_profile(sensors)
-    kf = TiltKalman(_filter_params(sensors, options))
-    untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
-        Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
+    step = None
+    if imu is not None and imu.tilt3d:
+        from .estimators import Tilt3D
+
+        p3, what3 = _tilt3d_params(sensors)
+        kf = Tilt3D(p3)
+        step = st.imu_step(imu, kf)
+        untuned = False
+    else:
+        kp = _filter_params(sensors, options)
+        if imu is not None:
+            from .estimators.adaptive import AdaptiveTiltKalman
+
+            kf = AdaptiveTiltKalman(kp)
+            step = st.imu_step(imu, kf)
+        else:
+            kf = TiltKalman(kp)
+        untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
+            Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
     if replay is not None:
-        source = st.ReplaySource(replay, profile, speed=speed)
+        source = st.ReplaySource(replay, profile, speed=speed) if imu is None else \
+            st.ImuReplaySource(replay, imu, speed=speed, acc_unit=acc_unit, gyro_unit=gyro_unit)
     else:
         cols = tuple(c.strip() for c in columns.split(","))
+        if imu is not None and columns == "t,gyro,incl":
+            cols = ("t",) + st.IMU_COLUMNS  # a 6-axis device without a header line
         source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
-                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout))
+                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout), imu=imu)
     shown = st.Readout() if readout else None
     sinks = [] if shown is None else [shown]
 
@@ -319,18 +359,21 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
     if view:
         from .liveview import LiveView
 
-        sinks.append(LiveView(view_port, source=source.describe()))
-        notify(f"live view on {sinks[-1].url}")
+        view_sink = LiveView(view_port, source=source.describe())
+        sinks.append(st.PitchView(view_sink) if imu is not None and imu.tilt3d else view_sink)
+        notify(f"live view on {view_sink.url}" + (" (pitch)" if imu is not None and imu.tilt3d else ""))
     if record is not None:
         sinks.append(st.RecordSink(record))
     if out is not None:
-        sinks.append(st.EstimateSink(out))
+        sinks.append(st.Tilt3DEstimateSink(out, kf) if imu is not None and imu.tilt3d else st.EstimateSink(out))
+    if imu is not None and imu.tilt3d:
+        notify(f"3-D tilt filter with {what3}")
     if untuned:
         p = kf.params
         notify(f"no filter tuning given: the defaults q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g} "
                f"(as `filter --no-tune`); record a log, tune it, and pass --profile")
     notify(f"reading {source.describe()} (Ctrl-C to stop)")
-    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration)
+    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration, step=step)
     for w in summary.warnings:
         _echo_err(f"warning: {w}")
     _echo_err(summary.line())
@@ -356,6 +399,14 @@ def export_c_cmd(out_dir, sensors, which, **options):
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
     for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
         click.echo(f"wrote {f}")
+
+
+def _tilt3d_params(sensors: str):
+    """The 3-D filter's parameters: the profile's [tilt3d] table over the defaults; and
+    where they came from, in words."""
+    from .estimators import Tilt3DParams
+
+    return Tilt3DParams(), "the Tilt3DParams defaults"
 
 
 # ---------------------------------------------------------------------------- calibrate, tune

@@ -30,12 +30,12 @@ import numpy as np
 from .errors import InputError, TiltfusionError
 from .estimators import Estimate, TiltKalman
 from .logio import CsvWriter, LogReport, read_log_chunks, value_limits
-from .protocol import Frame, Parser, diagnose, make_parser
+from .protocol import IMU_COLUMNS, Frame, ImuFrame, Parser, diagnose, make_parser
 from .sensors import SensorProfile
 
 __all__ = ["Sample", "StreamStats", "StreamSummary", "PortSource", "ReplaySource", "LiveCsv", "RecordSink",
            "EstimateSink", "Readout", "run_stream", "open_port", "PortError", "ProtocolMismatch",
-           "ESTIMATE_COLUMNS"]
+           "ESTIMATE_COLUMNS", "ImuMode", "ImuSampler", "ImuReplaySource", "Tilt3DEstimateSink", "imu_step"]
 
 #: the columns of ``tiltfusion filter``'s output, which ``stream --out`` writes too
 ESTIMATE_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
@@ -62,13 +62,17 @@ class Sample(NamedTuple):
     incl:     inclinometer angle [deg]; nan = no reading (missing or saturated)
     raw:      (gyro, incl) as received, in the units of ``columns``, for the recording
     columns:  the log column names of ``raw``: ("gyro" or "gyro_v", "incl" or "incl_v")
+    imu:      a 6-axis sample's (gx, gy, gz [deg/s], ax, ay, az [m/s^2]), else None; then
+              gyro and incl are the rate about the tilt axis and the accelerometer's tilt
+              (``ImuMode``), raw the six values and columns ``IMU_COLUMNS``
     """
 
     t: float
     gyro: float
     incl: float
-    raw: tuple[float, float]
-    columns: tuple[str, str]
+    raw: tuple[float, ...]
+    columns: tuple[str, ...]
+    imu: tuple[float, ...] | None = None
 
 
 @dataclass
@@ -186,14 +190,56 @@ class SampleChecker:
     stays a valid log), a saturated inclinometer reading becomes "no reading"; volts are
     converted with the profile; the clock stamps it."""
 
-    def __init__(self, profile: SensorProfile, clock: Clock, stats: StreamStats, notify: Notify):
+    def __init__(self, profile: SensorProfile, clock: Clock, stats: StreamStats, notify: Notify,
+                 imu: "ImuSampler | None" = None):
         self.profile = profile
         self.clock = clock
         self.stats = stats
         self.notify = notify
-        self.columns: tuple[str, str] | None = None
+        self.columns: tuple[str, ...] | None = None
+        self.imu = imu
+
+    def _columns_changed(self, f) -> bool:
+        st = self.stats
+        if f.columns != self.columns:
+            if self.columns is not None:
+                st.column_changes += 1
+                if st.column_changes == 1:
+                    self.notify(f"the device changed its columns from {','.join(self.columns)} to "
+                                f"{','.join(f.columns)}: those samples are skipped")
+                return True
+            if isinstance(f, ImuFrame) != (self.imu is not None):
+                raise ProtocolMismatch("the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give --axis or "
+                                       "--tilt3d" if self.imu is None else
+                                       f"the device sends {','.join(f.columns)}, not a 6-axis IMU's gx, gy, gz, "
+                                       f"ax, ay, az: drop --axis/--tilt3d")
+            self.columns = f.columns
+        return False
+
+    def _imu_sample(self, f: ImuFrame, host_s: float) -> Sample | None:
+        if self._columns_changed(f):
+            return None
+        g, a = f.gyro, f.acc
+        if max(abs(v) for v in g) > IMU_GYRO_LIMIT_DPS or any(abs(v) > IMU_ACC_LIMIT_MPS2 for v in a if v == v):
+            self.stats.out_of_range += 1
+            if self.stats.out_of_range == 1:
+                self.notify(f"a 6-axis sample beyond any IMU's range (gyro {g!r} deg/s, accelerometer {a!r} m/s^2): "
+                            f"skipped; the device must send deg/s and m/s^2")
+            return None
+        t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
+        if t is None:
+            return None
+        smp = self.imu(t, g, a)
+        if smp.incl != smp.incl:
+            self.stats.missing_incl += 1
+        return smp
 
     def __call__(self, f: Frame, host_s: float) -> Sample | None:
+        if isinstance(f, ImuFrame) or self.imu is not None:
+            if not isinstance(f, ImuFrame):
+                self._columns_changed(f)  # refuses it (or counts a change of columns)
+                return None
+            return self._imu_sample(f, host_s)
         st = self.stats
         if f.columns != self.columns:
             if self.columns is not None:
@@ -223,6 +269,82 @@ class SampleChecker:
             st.saturated_incl += 1
             incl = math.nan
         return Sample(t, gyro, incl, (g, i), f.columns)
+
+
+# ---------------------------------------------------------------------------- 6-axis samples
+
+#: a 6-axis sample beyond these is refused (the widest MEMS ranges, +-2000 deg/s and +-16 g,
+#: with room; raw counts or a wrong unit are far beyond)
+IMU_GYRO_LIMIT_DPS = 4000.0
+IMU_ACC_LIMIT_MPS2 = 32 * 9.80665
+
+
+@dataclass(frozen=True)
+class ImuMode:
+    """How a 6-axis stream is filtered: ``axis`` x|y|z (the single-axis filter on the
+    accelerometer's tilt about it, ``up`` the axis up at zero tilt), or ``tilt3d``."""
+
+    axis: str | None = None
+    up: str = "z"
+    tilt3d: bool = False
+
+    def __post_init__(self):
+        from .imu import accel_tilt_deg
+
+        if (self.axis is None) != self.tilt3d:
+            raise TiltfusionError("a 6-axis stream: give --axis x|y|z for the tilt about one axis, or --tilt3d"
+                                  if self.axis is None else "--axis and --tilt3d exclude each other")
+        if self.axis is not None:
+            accel_tilt_deg(np.zeros((0, 3)), self.axis, self.up)  # refuses axis == up
+
+
+class ImuSampler:
+    """(t, gyro, acc) of a 6-axis sample -> :class:`Sample`: with ``--axis`` gyro is the rate
+    about the axis and incl the accelerometer's tilt about it, unwrapped as `filter` does;
+    with ``--tilt3d`` gyro is gy and incl the accelerometer's pitch (for the read-outs)."""
+
+    def __init__(self, mode: ImuMode):
+        from .imu import AXES, TiltUnwrapper
+
+        self.mode = mode
+        self._j = AXES.index(mode.axis) if mode.axis else 1
+        self._unwrap = TiltUnwrapper()
+
+    def __call__(self, t: float, gyro, acc) -> Sample:
+        from .imu import accel_tilt_deg
+
+        a = np.asarray(acc, dtype=float)
+        if not np.all(np.isfinite(a)) or not a.any():
+            incl = math.nan
+            acc = (math.nan,) * 3
+        elif self.mode.tilt3d:
+            incl = math.degrees(math.atan2(-a[0], math.hypot(a[1], a[2])))
+        else:
+            incl = float(self._unwrap(accel_tilt_deg(a[None, :], self.mode.axis, self.mode.up))[0])
+        imu = tuple(float(v) for v in gyro) + tuple(float(v) for v in acc)
+        return Sample(t, imu[self._j], incl, imu, IMU_COLUMNS, imu)
+
+
+def imu_step(mode: ImuMode, filt, fixed_r: bool = False) -> Callable[[Sample, float], object]:
+    """The step :func:`run_stream` takes for a 6-axis stream: ``filt.update`` of the
+    AdaptiveTiltKalman (``--axis``, with the accelerometer-magnitude variance as `filter`
+    adds it, unless ``fixed_r``) or of the Tilt3D (``--tilt3d``)."""
+    if mode.tilt3d:
+        update3 = filt.update
+
+        def step3(s: Sample, dt: float):
+            return update3(*s.imu, dt)
+
+        return step3
+    from .imu import disturbance_var_deg2
+
+    update = filt.update
+
+    def step(s: Sample, dt: float):
+        extra = 0.0 if fixed_r or s.incl != s.incl else float(disturbance_var_deg2(s.imu[3:]))
+        return update(s.gyro, s.incl, dt, extra_var=extra)
+
+    return step
 
 
 # ---------------------------------------------------------------------------- sources
@@ -286,7 +408,8 @@ class PortSource:
 
     def __init__(self, port: str, baud: int, profile: SensorProfile, protocol: str = "auto",
                  columns: tuple[str, ...] = ("t", "gyro", "incl"), timestamps: str = "auto",
-                 timeouts: PortTimeouts | None = None):
+                 timeouts: PortTimeouts | None = None, imu: ImuMode | None = None):
+        self.imu = imu
         self.port = port
         self.baud = baud
         self.protocol = protocol
@@ -306,7 +429,7 @@ class PortSource:
 
         to = self.timeouts
         clock = Clock(self.timestamps == "host", stats, notify)
-        check = SampleChecker(self.profile, clock, stats, notify)
+        check = SampleChecker(self.profile, clock, stats, notify, None if self.imu is None else ImuSampler(self.imu))
         parser = self.parser
         ser = self._ser
         stats.state = "streaming"
@@ -412,10 +535,21 @@ class ReplaySource:
     def batches(self, stats: StreamStats, notify: Notify) -> Iterator[list[Sample]]:
         stats.state = "streaming"
         stats.encoding = "log"
-        wall0 = t_first = None
-        for chunk in read_log_chunks(self.path, self.profile, chunk_rows=self.chunk_rows, report=self.report):
+
+        def chunks():
             raw_cols = ("gyro", "incl")
-            t, g, inc = chunk.t.tolist(), chunk.gyro.tolist(), chunk.incl.tolist()
+            for chunk in read_log_chunks(self.path, self.profile, chunk_rows=self.chunk_rows, report=self.report):
+                t, g, inc = chunk.t.tolist(), chunk.gyro.tolist(), chunk.incl.tolist()
+                yield t, lambda k, j: [Sample(t[m], g[m], inc[m], (g[m], inc[m]), raw_cols) for m in range(k, j)]
+
+        yield from self._paced(chunks())
+        stats.missing_incl = self.report.missing_incl
+        stats.saturated_incl = self.report.saturated_incl
+
+    def _paced(self, chunks) -> Iterator[list[Sample]]:
+        """Batches of the samples due by now: ``chunks`` yields (time stamps, samples(k, j))."""
+        wall0 = t_first = None
+        for t, samples in chunks:
             n = len(t)
             k = 0
             if wall0 is None:
@@ -433,10 +567,39 @@ class ReplaySource:
                         yield []
                         continue
                 self.last_read_s = time.perf_counter()
-                yield [Sample(t[m], g[m], inc[m], (g[m], inc[m]), raw_cols) for m in range(k, j)]
+                yield samples(k, j)
                 k = j
-        stats.missing_incl = self.report.missing_incl
-        stats.saturated_incl = self.report.saturated_incl
+
+
+class ImuReplaySource(ReplaySource):
+    """A recorded 6-axis log (t, gx, gy, gz, ax, ay, az), read and checked as `filter` reads
+    it, paced as :class:`ReplaySource`."""
+
+    def __init__(self, path: str, mode: ImuMode, speed: float = 1.0, chunk_rows: int = 65536,
+                 acc_unit: str = "m/s2", gyro_unit: str = "deg/s", bad_acc: str = "refuse"):
+        from .imu import ImuReport
+
+        super().__init__(path, None, speed=speed, chunk_rows=chunk_rows)
+        self.mode = mode
+        self.units = (acc_unit, gyro_unit, bad_acc)
+        self.report = ImuReport(file=str(path))
+
+    def batches(self, stats: StreamStats, notify: Notify) -> Iterator[list[Sample]]:
+        from .imu import read_imu_chunks
+
+        stats.state = "streaming"
+        stats.encoding = "log"
+        sampler = ImuSampler(self.mode)
+        acc_unit, gyro_unit, bad_acc = self.units
+
+        def chunks():
+            for c in read_imu_chunks(self.path, chunk_rows=self.chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
+                                     bad_acc=bad_acc, report=self.report):
+                t, g, a = c.t.tolist(), c.gyro.tolist(), c.acc.tolist()
+                yield t, lambda k, j: [sampler(t[m], g[m], a[m]) for m in range(k, j)]
+
+        yield from self._paced(chunks())
+        stats.missing_incl = self.report.bad_acc_count
 
 
 class Source(Protocol):
@@ -547,6 +710,52 @@ class EstimateSink(LiveCsv):
                 "angle_std": np.sqrt(angle_var), "drift_std": np.sqrt(drift_var)}
 
 
+class Tilt3DEstimateSink(LiveCsv):
+    """The 3-D filter's estimates in `tiltfusion filter --tilt3d`'s format (its columns,
+    number format and arithmetic), so the two compare equal; ``filt`` is the Tilt3D whose
+    covariance gives the bias' standard deviations."""
+
+    def __init__(self, path: str | os.PathLike, filt):
+        from .imu_filter import TILT2D_COLUMNS
+
+        super().__init__(path, TILT2D_COLUMNS)
+        self.filt = filt
+
+    def add(self, s: Sample, e) -> None:
+        P = self.filt.P
+        self.rows.append((s.t, e.pitch, e.roll, e.up_x, e.up_y, e.up_z, e.qw, e.qx, e.qy, e.qz, e.bias_x, e.bias_y,
+                          e.bias_z, P[0, 0], P[1, 1], P[2, 2], P[3, 3], P[4, 4], float(e.at_rest)))
+
+    def _columns(self, cols: np.ndarray) -> dict[str, np.ndarray]:
+        from .estimators.tilt3d import TiltEstimates
+
+        n = cols.shape[1]
+        est = TiltEstimates(t=cols[0], quat=cols[6:10].T, up=cols[3:6].T, bias=cols[10:13].T,
+                            tilt_cov=np.stack([cols[13], np.zeros(n), cols[14]], 1), bias_var=cols[15:18].T,
+                            nis=np.full(n, np.nan), at_rest=cols[18] > 0.5)
+        return est.columns()
+
+
+class PitchView:
+    """Hands a 3-D estimate to a single-axis sink (the live view) as pitch: angle = pitch,
+    rate = gy less its bias, drift = the y bias, with the tilt's variance."""
+
+    def __init__(self, sink):
+        self.sink = sink
+
+    def add(self, s: Sample, e) -> None:
+        self.sink.add(s, Estimate(e.pitch, s.imu[1] - e.bias_y, e.bias_y, e.tilt_var))
+
+    def tick(self, stats: StreamStats) -> None:
+        self.sink.tick(stats)
+
+    def close(self, complete: bool) -> list[str]:
+        return self.sink.close(complete)
+
+    def __getattr__(self, name):
+        return getattr(self.sink, name)
+
+
 class Readout:
     """A compact terminal read-out: one line rewritten in place 5 times a second on a
     terminal, or a line a second otherwise (a log file, a pipe)."""
@@ -567,6 +776,10 @@ class Readout:
             return f"[{stats.state}] waiting for samples"
         s, e = self._last
         incl = "  --  " if s.incl != s.incl else f"{s.incl:+7.2f}"
+        if hasattr(e, "pitch"):  # the 3-D filter
+            return (f"t {s.t:9.2f} s  pitch {e.pitch:+7.2f} roll {e.roll:+7.2f} ±{math.sqrt(e.tilt_var):.2f}°  "
+                    f"bias {e.bias_x:+.2f} {e.bias_y:+.2f} {e.bias_z:+.2f}°/s{'  at rest' if e.at_rest else ''} | "
+                    f"{stats.line()}" + ("" if stats.state == "streaming" else f" [{stats.state}]"))
         return (f"t {s.t:9.2f} s  angle {e.angle:+7.2f} ±{e.angle_std:.2f}°  rate {e.rate:+7.1f}°/s  "
                 f"drift {e.drift:+6.2f}°/s  | gyro {s.gyro:+7.1f} incl {incl} | {stats.line()}"
                 + ("" if stats.state == "streaming" else f" [{stats.state}]"))
@@ -600,7 +813,8 @@ class Readout:
 
 def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify | None = None,
                duration_s: float | None = None, on_estimate: Callable[[Sample, Estimate], None] | None = None,
-               stats: StreamStats | None = None, stop: threading.Event | None = None) -> StreamSummary:
+               stats: StreamStats | None = None, stop: threading.Event | None = None,
+               step: Callable[[Sample, float], object] | None = None) -> StreamSummary:
     """Filter every sample the source yields with ``kf.update`` and hand it to the sinks,
     until the source ends, ``duration_s`` of wall time passed, ``stop`` is set (checked
     every ``TICK_EVERY_S``), or Ctrl-C.
@@ -608,11 +822,16 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
     The first sample of a fresh filter is an update only (dt = 0) and each later one a
     step of its time stamp less the previous, as in the batch ``run``, so the estimates
     equal the batch filter's on the same samples to the bit. ``on_estimate`` is called
-    right after each estimate (for measuring latency).
+    right after each estimate (for measuring latency). ``step(sample, dt)`` replaces
+    ``kf.update`` (a 6-axis stream: :func:`imu_step`).
     """
     notify = notify or (lambda msg: None)
     stats = stats if stats is not None else StreamStats()
-    update = kf.update
+    if step is None:
+        update = kf.update
+
+        def step(s: Sample, dt: float):
+            return update(s.gyro, s.incl, dt)
     adds = [s.add for s in sinks]
     wall0 = time.monotonic()
     next_tick = 0.0
@@ -622,7 +841,7 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
         try:
             for batch in source.batches(stats, notify):
                 for s in batch:
-                    e = update(s.gyro, s.incl, 0.0 if t_prev is None else s.t - t_prev)
+                    e = step(s, 0.0 if t_prev is None else s.t - t_prev)
                     t_prev = s.t
                     if on_estimate is not None:
                         on_estimate(s, e)

@@ -1,0 +1,161 @@
+"""`tiltfusion stream` with a 6-axis IMU: the CSV lines of the exported 3-D sketch and the
+34-byte 6-axis binary frame, live from a pseudo-terminal and replayed, with --axis and
+--tilt3d; live equals `filter` on the recording, to the byte."""
+
+import _thread
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from test_cli import one_error_line, run
+from tiltfusion import stream as st
+from tiltfusion.cli import main
+from tiltfusion.estimators import Tilt3D
+from tiltfusion.estimators.adaptive import AdaptiveTiltKalman
+from tiltfusion.fakedevice import FakeDevice
+from tiltfusion.imu_sim import cli_motion, simulate_imu
+from tiltfusion.logio import write_csv
+from tiltfusion.protocol import (IMU_FRAME_SIZE, BinaryParser, CsvParser, ImuFrame, encode_binary,
+                                 encode_binary_imu)
+from tiltfusion.sensors import get_profile
+
+PAPER = get_profile("paper")
+needs_pty = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs POSIX pseudo-terminals")
+
+
+@pytest.fixture(scope="module")
+def imu_log(tmp_path_factory):
+    """6 s of an MPU-6050 in free 3-D motion at 100 Hz, as `simulate imu` writes it."""
+    d = tmp_path_factory.mktemp("imu")
+    log = simulate_imu(6, 100, cli_motion("free", 6), seed=8)
+    write_csv(d / "imu.csv", log.as_columns())
+    return d / "imu.csv", log
+
+
+def sketch_lines(log, n):
+    """What the exported tiltfusion_tilt3d.ino prints: a header, then t with 6 decimals,
+    the gyro with 3, the accelerometer with 4, pitch and roll (ignored by the host)."""
+    out = [b"t,gx,gy,gz,ax,ay,az,pitch,roll\n"]
+    for k in range(n):
+        g, a = log.gyro[k], log.acc[k]
+        out.append((f"{log.t[k]:.6f}," + ",".join(f"{v:.3f}" for v in g) + "," + ",".join(f"{v:.4f}" for v in a)
+                    + ",1.234,-5.678\n").encode())
+    return out
+
+
+def test_imu_frames_decode_resync_and_count_drops():
+    frames = [encode_binary_imu(10_000 * k, (k, -1.5, 2.0), (0.0, 0.5, 9.8), seq=k) for k in range(20)]
+    bad = bytearray(frames[5])
+    bad[12] ^= 0xFF  # a flipped byte: bad checksum
+    data = b"".join(frames[:5]) + bytes(bad) + b"\x00junk" + b"".join(frames[6:10]) + b"".join(frames[11:])
+    data += encode_binary(5, 1.0, 2.0, seq=20)  # a single-axis frame in the same stream still decodes
+    p = BinaryParser()
+    got = []
+    for k in range(0, len(data), 7):  # in odd pieces: frames split across reads
+        got += p.feed(data[k:k + 7])
+    imu = [f for f in got if isinstance(f, ImuFrame)]
+    assert [f.gyro[0] for f in imu] == [float(k) for k in range(20) if k not in (5, 10)]
+    assert imu[0].acc[2] == np.float32(9.8) and imu[3].t_s == 0.03 and len(frames[0]) == IMU_FRAME_SIZE
+    assert p.stats.dropped == 2 and p.stats.garbled == 1 and len(got) == 19
+
+
+def test_csv_of_the_3d_sketch_decodes(imu_log):
+    _, log = imu_log
+    p = CsvParser()
+    frames = p.feed(b"".join(sketch_lines(log, 50)) + b"0.5,1,2\n")
+    assert len(frames) == 50 and isinstance(frames[0], ImuFrame) and p.stats.garbled == 1
+    assert frames[3].gyro == tuple(round(v, 3) for v in log.gyro[3]) and frames[3].t_s == round(log.t[3], 6)
+
+
+@pytest.mark.parametrize("mode", [["--tilt3d"], ["--tilt2d"], ["--axis", "y"], ["--axis", "x", "--up", "y"]])
+def test_replay_equals_filter(imu_log, tmp_path, mode):
+    path, _ = imu_log
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert main(["stream", "--replay", str(path), "--speed", "0", "--out", str(a), "--no-view", "--no-readout",
+                 *mode, "--q-angle", "0.002"]) == 0
+    assert main(["filter", str(path), "--out", str(b), *mode, "--q-angle", "0.002"]) == 0
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_replay_of_a_6axis_log_needs_a_mode(imu_log, tmp_path):
+    path, _ = imu_log
+    one_error_line(run("stream", "--replay", path, "--no-view", "--speed", 0), "6-axis", "--axis", "--tilt3d")
+    one_error_line(run("stream", "--replay", path, "--no-view", "--axis", "y", "--tilt3d"), "exclude")
+    one_error_line(run("stream", "--replay", path, "--no-view", "--axis", "z"), "--up")
+
+
+def interrupt_when_sent(dev, extra_s=0.3):
+    def go():
+        dev.drain(5)
+        time.sleep(extra_s)
+        _thread.interrupt_main()
+    threading.Thread(target=go, daemon=True).start()
+
+
+@needs_pty
+@pytest.mark.parametrize("protocol", ["csv", "binary"])
+@pytest.mark.parametrize("mode", ["tilt3d", "axis"])
+def test_pty_6axis_live_equals_filter_on_the_recording(imu_log, tmp_path, protocol, mode):
+    """A 6-axis device on a pty (the 3-D sketch's lines, or 6-axis binary frames with a
+    garbled one): the recording is a 6-axis log, and `filter` on it gives the estimates
+    written live, to the byte."""
+    _, log = imu_log
+    n = 300
+    dev = FakeDevice(tmp_path / "ttyIMU")
+    try:
+        imu = st.ImuMode(tilt3d=True) if mode == "tilt3d" else st.ImuMode(axis="y")
+        filt = Tilt3D() if mode == "tilt3d" else AdaptiveTiltKalman(st_kalman_params())
+        source = st.PortSource(str(dev.path), 115200, PAPER, imu=imu)
+        if protocol == "csv":
+            items = sketch_lines(log, n)
+        else:
+            items = [encode_binary_imu(round(log.t[k] * 1e6), log.gyro[k], log.acc[k], seq=k) for k in range(n)]
+            items.insert(100, b"\xa5\x5a\x03garbage")
+
+        def send():
+            assert dev.wait_for_reader(timeout_s=20)
+            for k in range(0, len(items), 20):
+                dev.write(b"".join(items[k:k + 20]))
+                time.sleep(0.01)
+            interrupt_when_sent(dev)
+
+        threading.Thread(target=send, daemon=True).start()
+        est = tmp_path / "est.csv"
+        sinks = [st.RecordSink(tmp_path / "run.csv"),
+                 st.Tilt3DEstimateSink(est, filt) if mode == "tilt3d" else st.EstimateSink(est)]
+        summary = st.run_stream(source, filt, sinks, duration_s=30, step=st.imu_step(imu, filt))
+    finally:
+        dev.close()
+    assert summary.interrupted and summary.stats.samples == n, summary.stats
+    assert (summary.stats.garbled >= 1) == (protocol == "binary")
+    args = ["--tilt3d"] if mode == "tilt3d" else ["--axis", "y", "--q-angle", "0.002"]
+    assert main(["filter", str(tmp_path / "run.csv"), "--out", str(tmp_path / "f.csv"), *args]) == 0
+    assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()
+    head = (tmp_path / "run.csv").read_text().splitlines()[0]
+    assert head == "t,gx,gy,gz,ax,ay,az"
+
+
+def st_kalman_params():
+    from tiltfusion import KalmanParams
+
+    return KalmanParams(q_angle=0.002)
+
+
+@needs_pty
+def test_single_axis_stream_refuses_a_6axis_device(tmp_path):
+    dev = FakeDevice(tmp_path / "ttyIMU")
+    try:
+        source = st.PortSource(str(dev.path), 115200, PAPER)
+
+        def send():
+            assert dev.wait_for_reader(timeout_s=20)
+            dev.write(b"t,gx,gy,gz,ax,ay,az\n0.01,1,2,3,0,0,9.8\n0.02,1,2,3,0,0,9.8\n")
+
+        threading.Thread(target=send, daemon=True).start()
+        with pytest.raises(st.ProtocolMismatch, match="--axis or --tilt3d"):
+            st.run_stream(source, AdaptiveTiltKalman(), [], duration_s=10)
+    finally:
+        dev.close()
