@@ -3,8 +3,9 @@
  *
  * Reads the IMU every PERIOD_US, estimates pitch, roll and the gyro bias for any motion,
  * and prints CSV lines t,gx,gy,gz,ax,ay,az,pitch,roll: a 6-axis log. Save the serial
- * output to a file and `tiltfusion filter log.csv --tilt2d --out est.csv` (or the
- * exported extras/tf_log_filter3d.c) filters it on the PC to compare. Put your own code
+ * output to a file and `tiltfusion filter log.csv --tilt3d --out est.csv` (or the
+ * exported extras/tf_log_filter3d.c) filters it on the PC to compare, or stream it live:
+ * `tiltfusion stream --port PORT --tilt3d --record run.csv`. Put your own code
  * where it says so.
  *
  * THE SENSOR READ IS A STUB FOR AN MPU-6050 ON I2C (address 0x68, +-500 deg/s, +-4 g):
@@ -16,7 +17,8 @@
  * File > Examples > tiltfusion > tiltfusion_tilt3d), or copy tf_tilt3d.{h,c} next to
  * your own sketch. It needs a 32-bit board (any Cortex-M, ESP32, RP2040, Teensy): about
  * 12 kB of code and 1.5 kB of RAM on a Cortex-M4F. It does not fit an 8-bit Uno or Nano
- * (about 80 kB of code with software floating point).
+ * (about 80 kB of code with software floating point): for an Uno, the single-axis
+ * examples/tiltfusion_tilt_mpu6050 sketch on the same MPU-6050.
  */
 #include <Wire.h>
 
