@@ -72,12 +72,25 @@ def test_csv_of_the_3d_sketch_decodes(imu_log):
 
 @pytest.mark.parametrize("mode", [["--tilt3d"], ["--tilt2d"], ["--axis", "y"], ["--axis", "x", "--up", "y"]])
 def test_replay_equals_filter(imu_log, tmp_path, mode):
+    """stream --replay and filter give the same bytes, with the profile's [filter] (--axis)
+    or [tilt3d] table (--tilt3d; without one filter would tune on the log, a stream cannot)."""
     path, _ = imu_log
+    profile = tmp_path / "imu.toml"
+    assert main(["sensors", "paper", "--out", str(profile)]) == 0
+    with open(profile, "a") as f:
+        f.write("\n[filter]\nq_angle = 0.002\nr = 0.05\n\n[tilt3d]\ngyro_noise_dps_per_sqrt_hz = 0.006\n"
+                "acc_tilt_noise_deg_per_sqrt_hz = 0.4\n")
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"
-    assert main(["stream", "--replay", str(path), "--speed", "0", "--out", str(a), "--no-view", "--no-readout",
-                 *mode, "--q-angle", "0.002"]) == 0
-    assert main(["filter", str(path), "--out", str(b), *mode, "--q-angle", "0.002"]) == 0
+    res = run("stream", "--replay", path, "--speed", 0, "--out", a, "--no-view", "--no-readout", *mode,
+              "--profile", profile)
+    assert res.returncode == 0, res.stderr
+    assert ("[tilt3d] table of" in res.stderr) == ("--axis" not in mode)
+    assert main(["filter", str(path), "--out", str(b), *mode, "--profile", str(profile)]) == 0
     assert a.read_bytes() == b.read_bytes()
+    c = tmp_path / "c.csv"  # and the table is used: the defaults give other estimates
+    assert main(["stream", "--replay", str(path), "--speed", "0", "--out", str(c), "--no-view", "--no-readout",
+                 *mode]) == 0
+    assert c.read_bytes() != a.read_bytes()
 
 
 def test_replay_of_a_6axis_log_needs_a_mode(imu_log, tmp_path):
@@ -131,7 +144,7 @@ def test_pty_6axis_live_equals_filter_on_the_recording(imu_log, tmp_path, protoc
         dev.close()
     assert summary.interrupted and summary.stats.samples == n, summary.stats
     assert (summary.stats.garbled >= 1) == (protocol == "binary")
-    args = ["--tilt3d"] if mode == "tilt3d" else ["--axis", "y", "--q-angle", "0.002"]
+    args = ["--tilt3d", "--no-tune"] if mode == "tilt3d" else ["--axis", "y", "--q-angle", "0.002"]
     assert main(["filter", str(tmp_path / "run.csv"), "--out", str(tmp_path / "f.csv"), *args]) == 0
     assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()
     head = (tmp_path / "run.csv").read_text().splitlines()[0]

@@ -138,8 +138,9 @@ def _imu_options(f):
                      help="6-axis log: the single-axis filter on the accelerometer's tilt about this sensor axis."),
         click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
                      help="With --axis: the sensor axis that points up at zero tilt."),
-        click.option("--tilt3d", "--tilt2d", "tilt2d", is_flag=True, help="6-axis log: pitch and roll for any 3-D motion "
-                     "(with --smooth: the offline smoother)."),
+        click.option("--tilt3d", "--tilt2d", "tilt2d", is_flag=True, help="6-axis log: pitch and roll for any 3-D "
+                     "motion (with --smooth: the offline smoother); the profile's [tilt3d] table, else tuned on "
+                     "the log. --tilt2d: the old name."),
         click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
                      help="6-axis log: unit of ax, ay, az."),
         click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
@@ -196,9 +197,14 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
         from .imu_filter import filter_imu_log
 
+        from .tune3d import filter_params
+
         rest = not imu.pop("no_rest")
+        read = {k: imu[k] for k in ("acc_unit", "gyro_unit", "bad_acc")}
         for f in filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
-                                kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err, **imu):
+                                kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err,
+                                tilt3d_params=lambda: filter_params(log, sensors, tune=not no_tune, read_kwargs=read,
+                                                                    echo=_echo_err, rest=rest), **imu):
             click.echo(f"wrote {f}")
         return
     import numpy as np
@@ -325,7 +331,7 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
         from .estimators import Tilt3D
 
         p3, what3 = _tilt3d_params(sensors)
-        kf = Tilt3D(p3)
+        kf = Tilt3D(p3)  # None: the defaults (a live stream cannot tune on a log it has not seen)
         step = st.imu_step(imu, kf)
         untuned = False
     else:
@@ -386,27 +392,42 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
 @click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d"]), default="all", show_default=True,
-              help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
-                   "(Tilt3DParams defaults); all: both.")
-def export_c_cmd(out_dir, sensors, which, **options):
+              help="tilt: the single-axis filter (and its MPU-6050 sketch for an Uno); tilt3d: the 3-D tilt "
+                   "filter of a 6-axis IMU (the profile's [tilt3d] table, else the Tilt3DParams defaults); all: both.")
+@click.option("--axis", type=click.Choice(["x", "y", "z"]), default="y", show_default=True,
+              help="The MPU-6050 single-axis sketch: the sensor axis the robot tilts about (tune --axis's).")
+@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="The MPU-6050 single-axis sketch: the sensor axis up at zero tilt.")
+def export_c_cmd(out_dir, sensors, which, axis, up, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
-    options, the 3-D tilt filter (6-axis IMU) with Tilt3DParams' defaults (docs/export-c.md)."""
+    options (its sketches: analog sensors, and an MPU-6050 over I2C that fits an Uno), the
+    3-D tilt filter (6-axis IMU) with the profile's [tilt3d] table (docs/export-c.md)."""
     from .export_c import export_c
     from .sensors import get_profile
 
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
-    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
+    p3, what3 = _tilt3d_params(sensors) if "tilt3d" in filters else (None, "")
+    files = export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
+                     tilt3d_params=p3, axis=axis, up=up,
+                     source_3d=f"the [tilt3d] table of '{sensors}'" if p3 is not None else None)
+    if "tilt3d" in filters:
+        _echo_err(f"3-D tilt filter: {what3}")
+    for f in files:
         click.echo(f"wrote {f}")
 
 
 def _tilt3d_params(sensors: str):
-    """The 3-D filter's parameters: the profile's [tilt3d] table over the defaults; and
+    """The 3-D filter's parameters from a profile's [tilt3d] table (None without one) and
     where they came from, in words."""
-    from .estimators import Tilt3DParams
+    from .profile import tilt3d_params
 
-    return Tilt3DParams(), "the Tilt3DParams defaults"
+    p = tilt3d_params(sensors)
+    if p is None:
+        return None, (f"the Tilt3DParams defaults (no [tilt3d] table in '{sensors}': `tiltfusion tune LOG "
+                      f"--tilt3d --out P.toml` makes one)")
+    return p, f"the [tilt3d] table of '{sensors}'"
 
 
 # ---------------------------------------------------------------------------- calibrate, tune
@@ -626,11 +647,34 @@ def _set_tilt3d_from_calibration(profile, cal) -> None:
               help="Tune on the first WINDOW seconds only (default: the whole log).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the normalised innovations (NIS) over time to this PNG.")
-def tune(log, out, sensors, truth, drift, window_s, plot):
+@click.option("--tilt3d", "--tilt2d", "tilt3d", is_flag=True,
+              help="6-axis log: tune the 3-D filter ([tilt3d] table; docs/imu.md).")
+@click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
+              help="6-axis log: tune the single-axis filter on the tilt about this axis ([filter] table).")
+@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="With --axis: the sensor axis that points up at zero tilt.")
+@click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
+              help="6-axis log: unit of ax, ay, az.")
+@click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
+              help="6-axis log: unit of gx, gy, gz.")
+def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_unit, gyro_unit):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
-    likelihood of the innovations, without ground truth (or with --truth)."""
+    likelihood of the innovations, without ground truth (or with --truth). A 6-axis log
+    takes --tilt3d (the 3-D filter) or --axis (the single-axis filter)."""
     from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
+
+    from .imu import is_imu_header
+
+    if tilt3d or axis or is_imu_header(log):
+        from .tune3d import tune_imu_profile
+
+        if tilt3d == (axis is not None):
+            _fail("a 6-axis log: give --tilt3d (the 3-D filter) or --axis x|y|z (the single-axis filter)")
+        for line in tune_imu_profile(log, out, sensors, axis=axis, up=up,
+                                     read_kwargs={"acc_unit": acc_unit, "gyro_unit": gyro_unit}):
+            (_echo_err if line.startswith("note:") else click.echo)(line)
+        return
 
     base = read_profile(sensors)
     data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else ())

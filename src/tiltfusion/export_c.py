@@ -124,6 +124,10 @@ _TILT3D_CONSTS = {
     "rest_tau": "p->rest_tau_s",
     "p0_tilt": "(p->tilt0_std_deg * TF3_D2R) * (p->tilt0_std_deg * TF3_D2R)",
     "p0_bias": "(p->bias0_std_dps * TF3_D2R) * (p->bias0_std_dps * TF3_D2R)",
+    "rest_rate": "p->rest_rate_dps * TF3_D2R",
+    "bias_max": "p->bias_max_dps * TF3_D2R",
+    "rest_tilt2": "(p->gravity_mps2 * 2.0f * tf3_sinf(0.5f * p->rest_tilt_deg * TF3_D2R)) * "
+                  "(p->gravity_mps2 * 2.0f * tf3_sinf(0.5f * p->rest_tilt_deg * TF3_D2R))",
 }
 _TILT3D_INT_CONSTS = ("use_vel", "use_rest")
 _TILT3D_INPUTS = ("gx", "gy", "gz", "ax", "ay", "az", "dt")
@@ -143,7 +147,7 @@ def _tilt3d_step_c():
 
     if tuple(_TILT3D_CONSTS) != t3._CONSTS:
         raise AssertionError(f"Tilt3D's constants changed: {t3._CONSTS}; update export_c._TILT3D_CONSTS")
-    src = t3._STEP.format(record_prior="") + t3._EULER
+    src = t3.step_source(guard=False) + t3._EULER
     consts = set(t3._CONSTS)
     return to_c(src, names={"NAN": "NAN", "INF": "INFINITY", "D2R": "TF3_D2R", "R2D": "TF3_R2D",
                             "P0_VEL": "TF3_P0_VEL"},
@@ -219,6 +223,9 @@ _TILT3D_FIELD_DOCS = {
     "rest_acc_mps2": "... and the accelerometer this close [m/s^2]",
     "rest_time_s": "... for this long [s]",
     "rest_tau_s": "time constant of those low-passes [s]",
+    "rest_rate_dps": "... the low-passed rate less the bias under this + 3 bias sigma [deg/s]",
+    "bias_max_dps": "... and under this, the plausible bias range [deg/s]",
+    "rest_tilt_deg": "... and the accelerometer turned less than this [deg]",
 }
 
 
@@ -244,13 +251,15 @@ def _template(name: str) -> Template:
 
 def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorProfile,
              source: str | None = None, date: str | None = None, filters: tuple[str, ...] = ("tilt",),
-             tilt3d_params: Tilt3DParams | None = None, axis: str = "y", up: str = "z") -> list[str]:
+             tilt3d_params: Tilt3DParams | None = None, axis: str = "y", up: str = "z",
+             source_3d: str | None = None) -> list[str]:
     """Write the C export of the ``filters`` (names in :data:`FILTERS`) into ``out_dir``:
     the single-axis filter with ``params`` (its sketch with ``profile``'s sensors), the 3-D
     tilt filter with ``tilt3d_params`` (default: ``Tilt3DParams()``); returns the files
     written. Only these files are touched, each written whole or not at all. ``source``
     names where the values came from (default: the profile), for the files' headers.
-    ``axis`` and ``up``: the MPU-6050 sketch's tilt axis and the axis up at zero tilt."""
+    ``axis`` and ``up``: the MPU-6050 sketch's tilt axis and the axis up at zero tilt;
+    ``source_3d`` names where the 3-D values came from."""
     from . import __version__
 
     out = Path(out_dir)
@@ -262,8 +271,8 @@ def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorPr
                              f"(known: {', '.join(FILTERS)})")
     common = {"version": __version__, "date": date or _dt.date.today().isoformat(),
               "source": source or f"profile '{profile.name}'"}
-    common["source_3d"] = ("the Tilt3DParams defaults" if tilt3d_params is None else
-                           source or "Tilt3DParams given to export_c")
+    common["source_3d"] = source_3d or ("the Tilt3DParams defaults" if tilt3d_params is None else
+                                        source or "Tilt3DParams given to export_c")
     given = {"tilt": params, "tilt3d": tilt3d_params or Tilt3DParams()}
     jobs = [(tpl, rel, common) for tpl, rel in COMMON_FILES]
     for name in dict.fromkeys(filters):
