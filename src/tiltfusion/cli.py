@@ -671,6 +671,12 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_
 
         if tilt3d == (axis is not None):
             _fail("a 6-axis log: give --tilt3d (the 3-D filter) or --axis x|y|z (the single-axis filter)")
+        if axis is not None:
+            from .imu_filter import axis_premise_warning
+
+            warning = axis_premise_warning(log, axis, acc_unit=acc_unit, gyro_unit=gyro_unit)
+            if warning:
+                _echo_err(f"warning: {warning}")
         for line in tune_imu_profile(log, out, sensors, axis=axis, up=up,
                                      read_kwargs={"acc_unit": acc_unit, "gyro_unit": gyro_unit}):
             (_echo_err if line.startswith("note:") else click.echo)(line)

@@ -16,7 +16,7 @@ from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
 from .imu import (AXES, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks)
 from .logio import CsvWriter, atomic_write
 
-__all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "plot_tilt", "AxisPremise"]
+__all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "plot_tilt", "AxisPremise", "axis_premise_warning"]
 
 AXIS_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
 TILT2D_COLUMNS = ("t", "pitch", "roll", "up_x", "up_y", "up_z", "qw", "qx", "qy", "qz", "bias_x", "bias_y",
@@ -93,6 +93,16 @@ class AxisPremise:
                 f"against {on:.3g} deg/s about {self.axis}; the {self.axis} axis tilts up to {self.max_out_deg:.0f} "
                 f"deg from horizontal, beyond {self.OUT_OF_PLANE_DEG:g} deg in {100 * share:.0f} % of the time): "
                 f"the single-axis angle is not a tilt in this motion; use --tilt3d for 3-D motion")
+
+
+def axis_premise_warning(log: str, axis: str, *, acc_unit: str = "m/s2", gyro_unit: str = "deg/s",
+                         chunk_rows: int = 65536) -> str | None:
+    """:class:`AxisPremise` over a whole 6-axis log: None when it turns about ``axis``
+    alone, else the warning (for `tune --axis`, which would fit noise to 3-D motion)."""
+    premise = AxisPremise(axis)
+    for c in read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc="predict"):
+        premise.add(c.t, c.gyro, c.acc)
+    return premise.verdict(log)
 
 
 def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: bool, smooth: bool, acc_unit: str,

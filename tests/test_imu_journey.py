@@ -1,0 +1,81 @@
+"""The whole 6-axis journey from the command line, as a new user with an MPU-6050 takes it:
+simulate (or record) -> calibrate a still log -> tune a run -> filter -> stream -> export-c,
+with --tilt3d and with --axis; each step uses what the one before wrote."""
+
+import csv
+import tomllib
+
+import numpy as np
+import pytest
+
+from test_cli import run
+from tiltfusion.imu_sim import tilt_error_deg
+
+
+def cols(path):
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    data = np.array(rows[1:], dtype=float)
+    return {h: data[:, k] for k, h in enumerate(rows[0])}
+
+
+def ok(*args):
+    res = run(*args)
+    assert res.returncode == 0, res.stderr
+    return res
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("journey")
+    ok("simulate", "imu", "--motion", "still", "--duration", 30, "--seed", 31, "--out", d / "still.csv")
+    ok("simulate", "imu", "--duration", 40, "--seed", 32, "--out", d / "free.csv")
+    ok("simulate", "imu", "--motion", "axis", "--duration", 40, "--seed", 33, "--out", d / "axis.csv")
+    return d
+
+
+def test_journey_tilt3d(logs, tmp_path):
+    d = logs
+    res = ok("calibrate", d / "still.csv", "--out", tmp_path / "cal.toml")
+    assert "gyro bias [deg/s]" in res.stdout
+    res = ok("tune", d / "free.csv", "--tilt3d", "--profile", tmp_path / "cal.toml", "--out", tmp_path / "imu.toml")
+    prof = tomllib.loads((tmp_path / "imu.toml").read_text())
+    assert prof["calibration"]["kind"] == "imu" and "tilt3d" in prof and "tilt3d_tuning" in prof  # both kept
+    ok("filter", d / "free.csv", "--tilt3d", "--profile", tmp_path / "imu.toml", "--out", tmp_path / "est.csv")
+    truth, est = cols(d / "free.csv"), cols(tmp_path / "est.csv")
+    up = lambda c, p: np.c_[c[p + "x"], c[p + "y"], c[p + "z"]]  # noqa: E731
+    err = tilt_error_deg(up(est, "up_"), up(truth, "true_up_"))
+    assert np.sqrt(np.mean(err[truth["t"] > 3] ** 2)) < 3.0  # zero-g offsets of ~1.7 deg an axis are the floor
+    ok("stream", "--replay", d / "free.csv", "--tilt3d", "--profile", tmp_path / "imu.toml", "--speed", 0,
+       "--no-view", "--no-readout", "--out", tmp_path / "live.csv")
+    assert (tmp_path / "live.csv").read_bytes() == (tmp_path / "est.csv").read_bytes()
+    res = ok("export-c", "--profile", tmp_path / "imu.toml", "--filter", "tilt3d", "--out", tmp_path / "fw")
+    header = (tmp_path / "fw" / "tf_tilt3d.h").read_text()
+    g = prof["tilt3d"]["gyro_noise_dps_per_sqrt_hz"]
+    assert f"TF_TILT3D_GYRO_NOISE_DPS_PER_SQRT_HZ     {g!r}f" in header and "[tilt3d] table of" in header
+    assert g != 0.01  # tuned, not the default
+
+
+def test_journey_axis(logs, tmp_path):
+    d = logs
+    res = ok("tune", d / "axis.csv", "--axis", "y", "--out", tmp_path / "axis.toml")
+    assert "does not turn about" not in res.stderr
+    prof = tomllib.loads((tmp_path / "axis.toml").read_text())
+    q = prof["filter"]["q_angle"]
+    ok("filter", d / "axis.csv", "--axis", "y", "--profile", tmp_path / "axis.toml", "--out", tmp_path / "e.csv")
+    truth, est = cols(d / "axis.csv"), cols(tmp_path / "e.csv")
+    err = (est["angle"] - truth["true_pitch"])[truth["t"] > 3]
+    # the accelerometer's zero-g offset along x tilts the reading by -b/g: a constant no
+    # log can tell from the tilt (calibrate on six faces measures it); the rest is the filter's
+    offset_deg = -np.degrees(truth["true_acc_bias_x"][0] / 9.81)
+    assert abs(err.mean() - offset_deg) < 0.3 and err.std() < 1.0, (err.mean(), offset_deg, err.std())
+    ok("stream", "--replay", d / "axis.csv", "--axis", "y", "--profile", tmp_path / "axis.toml", "--speed", 0,
+       "--no-view", "--no-readout", "--out", tmp_path / "live.csv")
+    assert (tmp_path / "live.csv").read_bytes() == (tmp_path / "e.csv").read_bytes()
+    ok("export-c", "--profile", tmp_path / "axis.toml", "--filter", "tilt", "--axis", "y", "--out", tmp_path / "fw")
+    assert f"TF_TILT_Q_ANGLE       {q!r}f" in (tmp_path / "fw" / "tf_tilt.h").read_text()
+    sketch = (tmp_path / "fw/examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino").read_text()
+    assert "#define TILT_AXIS 1" in sketch and "#define UP_AXIS 2" in sketch
+    # tuning --axis on free 3-D motion warns, as filter does (the tuning itself may then fail)
+    res = run("tune", d / "free.csv", "--axis", "y", "--out", tmp_path / "bad.toml")
+    assert "does not turn about y alone" in res.stderr and "--tilt3d" in res.stderr
