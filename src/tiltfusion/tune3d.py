@@ -235,12 +235,14 @@ def tune_axis(t, gyro, acc, axis: str, up: str = "z", **kwargs):
     return tune(t, np.ascontiguousarray(np.asarray(gyro, dtype=float)[:, AXES.index(axis)]), incl, **kwargs)
 
 
-def read_imu_log(log: str, *, acc_unit: str = "m/s2", gyro_unit: str = "deg/s", bad_acc: str = "refuse"):
-    """A whole 6-axis log as (t, gyro [deg/s], acc [m/s^2], ImuReport), checked as `filter` checks it."""
+def read_imu_log(log: str, *, acc_unit: str = "m/s2", gyro_unit: str = "deg/s", bad_acc: str = "refuse", **checks):
+    """A whole 6-axis log as (t, gyro [deg/s], acc [m/s^2], ImuReport), checked as `filter`
+    checks it (``checks``: read_imu_chunks' bad_gyro, limits)."""
     from .imu import ImuReport, read_imu_chunks
 
     report = ImuReport(file=log)
-    parts = list(read_imu_chunks(log, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc=bad_acc, report=report))
+    parts = list(read_imu_chunks(log, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc=bad_acc, report=report,
+                                 **checks))
     if not parts:
         raise ParameterError(f"{log}: no data rows")
     cat = np.concatenate
