@@ -87,6 +87,8 @@ def test_replay_equals_filter(imu_log, tmp_path, mode):
     assert ("[tilt3d] table of" in res.stderr) == ("--axis" not in mode)
     assert main(["filter", str(path), "--out", str(b), *mode, "--profile", str(profile)]) == 0
     assert a.read_bytes() == b.read_bytes()
+    # --axis checks its premise on the stream as filter does: this log turns in 3-D
+    assert ("does not turn about" in res.stderr) == ("--axis" in mode), res.stderr
     c = tmp_path / "c.csv"  # and the table is used: the defaults give other estimates
     assert main(["stream", "--replay", str(path), "--speed", "0", "--out", str(c), "--no-view", "--no-readout",
                  *mode]) == 0
@@ -172,3 +174,75 @@ def test_single_axis_stream_refuses_a_6axis_device(tmp_path):
             st.run_stream(source, AdaptiveTiltKalman(), [], duration_s=10)
     finally:
         dev.close()
+
+
+@needs_pty
+def test_the_3d_sketch_streams_as_is(tmp_path):
+    """The exported tiltfusion_tilt3d.ino, built on the PC against the Arduino and MPU-6050
+    stubs, prints lines that `stream --tilt3d` reads from a port as they are (its micros()
+    wraps once: the clock bridges it)."""
+    import subprocess
+
+    from test_export_c import ARDUINO_STUB, GCC, GXX, STRICT
+    from test_export_c_tilt3d import WIRE_STUB
+    from tiltfusion import KalmanParams
+    from tiltfusion.export_c import export_c
+
+    if GCC is None or GXX is None:
+        pytest.skip("needs gcc and g++")
+    export_c(tmp_path, KalmanParams(), PAPER, filters=("tilt3d",))
+    (tmp_path / "Arduino.h").write_text(ARDUINO_STUB)
+    (tmp_path / "Wire.h").write_text(WIRE_STUB)
+    (tmp_path / "main.cpp").write_text('#include "Arduino.h"\n#include "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino"\n'
+                                       "int main() { setup(); for (int i = 0; i < 20000; i++) loop(); return 0; }\n")
+    subprocess.run([GCC, *STRICT, "-c", str(tmp_path / "tf_tilt3d.c"), "-o", str(tmp_path / "t3.o")], check=True)
+    subprocess.run([GXX, "-std=c++11", "-Wno-unused-function", f"-I{tmp_path}", str(tmp_path / "main.cpp"),
+                    str(tmp_path / "t3.o"), "-o", str(tmp_path / "sketch")], check=True, capture_output=True)
+    out = subprocess.run([str(tmp_path / "sketch")], capture_output=True, check=True).stdout
+    dev = FakeDevice(tmp_path / "tty3D")
+    try:
+        def send():
+            assert dev.wait_for_reader(timeout_s=20)
+            for k in range(0, len(out), 4096):
+                dev.write(out[k:k + 4096])
+                time.sleep(0.005)
+            interrupt_when_sent(dev)
+
+        threading.Thread(target=send, daemon=True).start()
+        imu = st.ImuMode(tilt3d=True)
+        f = Tilt3D()
+        est = []
+        summary = st.run_stream(st.PortSource(str(dev.path), 115200, PAPER, imu=imu), f, [], duration_s=30,
+                                step=st.imu_step(imu, f), on_estimate=lambda s, e: est.append(e))
+    finally:
+        dev.close()
+    assert summary.stats.samples == 2000 and summary.stats.garbled == 0 and summary.stats.clock_jumps == 1
+    last = out.decode().splitlines()[-1].split(",")
+    assert est[-1].pitch == pytest.approx(float(last[7]), abs=0.01) and est[-1].roll == pytest.approx(float(last[8]),
+                                                                                                    abs=0.01)
+
+
+def test_tilt3d_live_view_and_readout_show_pitch(imu_log, tmp_path):
+    """With --tilt3d the live view gets pitch (as its angle) and the read-out pitch, roll,
+    bias and the rest flag."""
+    path, log = imu_log
+    res = run("stream", "--replay", path, "--tilt3d", "--speed", 0, "--view-port", 0, "--no-readout")
+    assert res.returncode == 0 and "(pitch)" in res.stderr, res.stderr
+    f = Tilt3D()
+    view_rows = []
+
+    class View:
+        def add(self, s, e):
+            view_rows.append((s.t, e.angle, e.drift, e.angle_var))
+
+    pv = st.PitchView(View())
+    ro = st.Readout(out=open(os.devnull, "w"))
+    sampler = st.ImuSampler(st.ImuMode(tilt3d=True))
+    for k in range(200):
+        s = sampler(log.t[k], log.gyro[k], log.acc[k])
+        e = f.update(*s.imu, 0.0 if k == 0 else log.t[k] - log.t[k - 1])
+        pv.add(s, e)
+        ro.add(s, e)
+    assert view_rows[-1][1] == e.pitch and view_rows[-1][2] == e.bias_y and view_rows[-1][3] == e.tilt_var
+    text = ro.text(st.StreamStats(state="streaming"))
+    assert f"pitch {e.pitch:+7.2f}" in text and "roll" in text and "bias" in text

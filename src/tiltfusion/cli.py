@@ -393,6 +393,10 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
         sinks.append(st.Tilt3DEstimateSink(out, kf) if imu is not None and imu.tilt3d else st.EstimateSink(out))
     if imu is not None and imu.tilt3d:
         notify(f"3-D tilt filter with {what3}")
+    premise = None
+    if imu is not None and not imu.tilt3d:
+        premise = st.AxisPremiseSink(imu.axis)
+        sinks.append(premise)
     if untuned:
         p = kf.params
         notify(f"no filter tuning given: the defaults q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g} "
@@ -400,6 +404,9 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     notify(f"reading {source.describe()} (Ctrl-C to stop)")
     summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration, signals=signals,
                             step=step)
+    if premise is not None:
+        verdict = premise.premise.verdict(replay or port)
+        summary.warnings.extend([verdict] if verdict else [])
     try:  # the files are complete: a terminal gone with SIGHUP must not turn that into an error
         for w in summary.warnings:
             _echo_err(f"warning: {w}")

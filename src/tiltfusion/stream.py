@@ -806,6 +806,37 @@ class Tilt3DEstimateSink(LiveCsv):
         return est.columns()
 
 
+class AxisPremiseSink:
+    """`--axis`'s premise check (imu_filter.AxisPremise) on a stream, a second at a time."""
+
+    def __init__(self, axis: str, block: int = 1000):
+        from .imu_filter import AxisPremise
+
+        self.premise = AxisPremise(axis)
+        self.block = block
+        self._t: list[float] = []
+        self._imu: list[tuple[float, ...]] = []
+
+    def add(self, s: Sample, e) -> None:
+        self._t.append(s.t)
+        self._imu.append(s.imu)
+        if len(self._t) >= self.block:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._t:
+            v = np.asarray(self._imu, dtype=float)
+            self.premise.add(np.asarray(self._t), v[:, :3], v[:, 3:])
+            self._t, self._imu = [], []
+
+    def tick(self, stats: StreamStats) -> None:
+        pass
+
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
+        self._flush()
+        return []
+
+
 class PitchView:
     """Hands a 3-D estimate to a single-axis sink (the live view) as pitch: angle = pitch,
     rate = gy less its bias, drift = the y bias, with the tilt's variance."""
@@ -819,8 +850,8 @@ class PitchView:
     def tick(self, stats: StreamStats) -> None:
         self.sink.tick(stats)
 
-    def close(self, complete: bool) -> list[str]:
-        return self.sink.close(complete)
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
+        return self.sink.close(complete, keep_partial)
 
     def __getattr__(self, name):
         return getattr(self.sink, name)
