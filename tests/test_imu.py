@@ -197,7 +197,8 @@ def _bad_cases(tmp_path):
     cases["nan"] = ((t, g, an), ["--axis", "y"], ["bad.csv:11", "no reading", "--bad-acc predict"])
     cases["in_g"] = ((t, g, a / 9.81), ["--tilt2d"], ["looks like it is in g", "--acc-unit g"])
     cases["in_ms2_said_g"] = ((t, g, a), ["--tilt2d", "--acc-unit", "g"], ["--acc-unit m/s2"])
-    cases["counts"] = ((t, g, a * 1670), ["--tilt2d"], ["neither", "raw counts"])
+    cases["counts"] = ((t, g, a * 1670), ["--tilt2d"], ["raw counts"])
+    cases["counts_small"] = ((t, g, a * 3), ["--tilt2d"], ["neither", "raw counts"])
     # turning about x at 90 deg/s, the gyro written in rad/s
     ang = np.radians(90 * t)
     turn = np.stack([np.zeros_like(t), 9.81 * np.sin(ang), 9.81 * np.cos(ang)], 1)
@@ -211,17 +212,88 @@ def _bad_cases(tmp_path):
     tb[20] = tb[19]
     cases["time"] = ((tb, g, a), ["--tilt2d"], ["bad.csv:22", "'t'", "repeats"])
     cases["smooth_axis"] = ((t, g, a), ["--axis", "y", "--smooth"], ["--tilt2d --smooth"])
+    # values no MEMS IMU reads, and non-finite ones, in any axis: one line naming file:row: column
+    for name, arr, k, v, words in (("gx_1e200", g, 0, 1e200, ["beyond what a MEMS gyro reads", "--bad-gyro skip"]),
+                                   ("gy_spike", g, 1, -1e4, ["-10000.0 deg/s", "4000"]),
+                                   ("gz_inf", g, 2, np.inf, ["not a finite number"]),
+                                   ("gy_nan", g, 1, np.nan, ["nan is not allowed"]),
+                                   ("ax_1e200", a, 0, 1e200, ["MEMS accelerometer", "--bad-acc predict"]),
+                                   ("az_inf", a, 2, -np.inf, ["not a finite number"])):
+        bad = arr.copy()
+        bad[30, k] = v
+        col = ("g" if arr is g else "a") + "xyz"[k]
+        vals = (t, bad, a) if arr is g else (t, g, bad)
+        for mode in (["--tilt2d"], ["--axis", "y"]):
+            cases[f"{name}{mode[0]}"] = (vals, mode, ["bad.csv:32", f"column '{col}'", *words])
+    tl = t.copy()
+    tl[-1] = 1e308  # passes the reader's checks; the estimate cannot stay finite: refused, not written
+    cases["t_1e308"] = ((tl, g, a), ["--tilt2d"], ["bad.csv:401", "not finite", "time step"])
+    cases["t_1e308_axis"] = ((tl, g, a), ["--axis", "y"], ["bad.csv:401", "not finite"])
     return cases
 
 
-@pytest.mark.parametrize("case", ["zero", "nan", "in_g", "in_ms2_said_g", "counts", "rad_s", "no_mode",
-                                  "axis_up", "both", "time", "smooth_axis"])
+BAD_VALUES = [f"{n}{m}" for n in ("gx_1e200", "gy_spike", "gz_inf", "gy_nan", "ax_1e200", "az_inf")
+              for m in ("--tilt2d", "--axis")]
+
+
+@pytest.mark.parametrize("case", ["zero", "nan", "in_g", "in_ms2_said_g", "counts", "counts_small", "rad_s",
+                                  "no_mode", "axis_up", "both", "time", "smooth_axis", "t_1e308", "t_1e308_axis",
+                                  *BAD_VALUES])
 def test_cli_bad_input_one_line_no_output(tmp_path, case):
     (t, g, a), args, words = _bad_cases(tmp_path)[case]
     write_imu(tmp_path / "bad.csv", t, g, a)
     out = tmp_path / "e.csv"
     one_error_line(run("filter", tmp_path / "bad.csv", *args, "--out", out), *words)
     assert sorted(x.name for x in tmp_path.iterdir()) == ["bad.csv"]  # no output, no temporary
+
+
+@pytest.mark.parametrize("mode", [["--tilt2d"], ["--tilt2d", "--smooth"], ["--axis", "x"]])
+def test_cli_repairs_wild_values_predicting_through_them(imu_logs, tmp_path, mode):
+    """--bad-gyro skip drops a row whose gyro no MEMS part reads (the filter predicts
+    through it), --bad-acc predict filters a wild accelerometer row by the gyro alone:
+    every estimate finite, close to the clean log's, and a warning line with the counts."""
+    d, log = imu_logs
+    gyro, acc = log.gyro.copy(), log.acc.copy()
+    gyro[150, 0] = 1e200
+    gyro[400, 1] = 1e4  # the audit's spike, that left roll 49 deg off
+    acc[600, 2] = -1e200
+    write_imu(tmp_path / "bad.csv", log.t, gyro, acc)
+    res = run("filter", tmp_path / "bad.csv", *mode, "--bad-gyro", "skip", "--bad-acc", "predict",
+              "--out", tmp_path / "e.csv")
+    assert res.returncode == 0, res.stderr
+    assert "2 row(s) whose gyro read beyond +-4000 deg/s (lines 152, 402) were skipped" in res.stderr
+    assert "1 row(s) whose accelerometer read nan, zero or beyond +-32 g (lines 602)" in res.stderr
+    header, data = read(tmp_path / "e.csv")
+    assert np.isfinite(data).all() and len(data) == len(log) - 2
+    keep = np.ones(len(log), bool)
+    keep[[150, 400]] = False
+    np.testing.assert_allclose(data[:, 0], log.t[keep], rtol=0, atol=1e-9)
+    assert run("filter", d / "imu.csv", *mode, "--out", tmp_path / "clean.csv").returncode == 0
+    _, clean = read(tmp_path / "clean.csv")
+    cols = [1, 2] if "--tilt2d" in mode else [1]  # pitch, roll; or the angle
+    assert np.abs(data[:, cols] - clean[keep][:, cols]).max() < 0.5
+
+
+def test_reader_limits_are_parameters(tmp_path):
+    from tiltfusion.imu import ImuLimits, ImuReport
+
+    t, g, a = _rows(50)
+    g[10, 2] = 2500.0  # a +-2000 deg/s part cannot read this
+    write_imu(tmp_path / "l.csv", t, g, a)
+    assert sum(len(c.t) for c in read_imu_chunks(tmp_path / "l.csv")) == 50
+    with pytest.raises(Exception, match="l.csv:12: column 'gz'.*2000 deg/s"):
+        list(read_imu_chunks(tmp_path / "l.csv", limits=ImuLimits(gyro_dps=2000)))
+    rep = ImuReport(file="l.csv")
+    chunks = list(read_imu_chunks(tmp_path / "l.csv", limits=ImuLimits(gyro_dps=2000), bad_gyro="skip",
+                                  report=rep, chunk_rows=7))
+    lines = np.concatenate([c.lines for c in chunks])
+    assert rep.bad_gyro_count == 1 and 12 not in lines and len(lines) == 49 and chunks[1].first_row == 9
+    assert "skipped" in rep.warnings()[0]
+    one_error_line(run("filter", tmp_path / "l.csv", "--tilt2d", "--gyro-range", 2000, "--out", tmp_path / "e.csv"),
+                   "l.csv:12", "'gz'", "2000 deg/s")
+    res = run("filter", tmp_path / "l.csv", "--tilt2d", "--gyro-range", 2000, "--bad-gyro", "skip",
+              "--out", tmp_path / "e.csv")
+    assert res.returncode == 0 and "1 row(s) whose gyro read beyond +-2000 deg/s (lines 12)" in res.stderr
 
 
 def test_reader_names_missing_columns(tmp_path):
@@ -231,25 +303,136 @@ def test_reader_names_missing_columns(tmp_path):
     one_error_line(run("filter", tmp_path / "m.csv", "--tilt2d", "--out", tmp_path / "e.csv"), "missing column", "az")
 
 
+def _gyro_only_up(t, gyro, up0):
+    """The up vector carried by the gyro alone from the true first one (no accelerometer)."""
+    from tiltfusion.imu_sim import quat_mul
+
+    q = np.empty((len(t), 4))
+    # a quaternion whose up is up0: rotate e_z onto up0 (sensor to earth, so the inverse)
+    v = np.cross(up0, [0, 0, 1.0])
+    ang = math.atan2(np.linalg.norm(v), up0[2])
+    q[0] = quat_exp(v / max(np.linalg.norm(v), 1e-12) * ang)
+    steps = quat_exp(np.radians(gyro) * np.diff(t, prepend=t[0])[:, None])
+    for k in range(1, len(t)):
+        q[k] = quat_mul(q[k - 1], steps[k])
+    return quat_up(q)
+
+
 def test_simulate_imu_log_filters_end_to_end(tmp_path):
-    """`tiltfusion simulate imu` writes a 6-axis log with truth that `filter --tilt2d` reads."""
+    """`tiltfusion simulate imu` writes a real sensor's 6-axis log (noise, bias, offsets)
+    with truth that `filter --tilt2d` reads; the gyro alone drifts far off on it, so the
+    filter's accuracy is the accelerometer fusion's, not the gyro's."""
+    from tiltfusion.imu_sim import tilt_error_deg
+
     log = tmp_path / "imu.csv"
     res = run("simulate", "imu", "--out", log, "--duration", 10, "--seed", 2)
     assert res.returncode == 0, res.stderr
     with open(log) as f:
         rows = list(csv.reader(f))
     header, data = rows[0], np.array(rows[1:], dtype=float)
+    col = {h: data[:, k] for k, h in enumerate(header)}
     assert header[:7] == ["t", "gx", "gy", "gz", "ax", "ay", "az"] and "true_pitch" in header
     assert len(data) == 1001
+    t = col["t"]
+    gyro = np.c_[col["gx"], col["gy"], col["gz"]]
+    acc = np.c_[col["ax"], col["ay"], col["az"]]
+    up_true = np.c_[col["true_up_x"], col["true_up_y"], col["true_up_z"]]
+    # the sensor is real: biased, noisy, quantised, and the body accelerates
+    bias = np.c_[col["true_bias_x"], col["true_bias_y"], col["true_bias_z"]]
+    assert np.max(np.abs(bias[0])) > 0.5 and np.ptp(bias, axis=0).min() > 0
+    assert np.std(np.linalg.norm(acc, axis=1)) > 0.05
+    lsb = 2 * 500 / 2 ** 16
+    assert np.allclose(gyro / lsb, np.round(gyro / lsb), atol=1e-6)
     res = run("filter", log, "--tilt2d", "--out", tmp_path / "est.csv")
     assert res.returncode == 0, res.stderr
     with open(tmp_path / "est.csv") as f:
         est_rows = list(csv.reader(f))
     est = np.array(est_rows[1:], dtype=float)
     h = est_rows[0]
-    settled = data[:, 0] > 2.0
-    for name in ("pitch", "roll"):
-        err = est[settled, h.index(name)] - data[settled, header.index("true_" + name)]
-        err = (err + 180.0) % 360.0 - 180.0
-        assert np.sqrt(np.mean(err ** 2)) < 2.0, name
+    up_est = est[:, [h.index("up_x"), h.index("up_y"), h.index("up_z")]]
+    settled = t > 2.0
+    rms = lambda e: float(np.sqrt(np.mean(e[settled] ** 2)))  # noqa: E731
+    filt = rms(tilt_error_deg(up_est, up_true))
+    gyro_only = rms(tilt_error_deg(_gyro_only_up(t, gyro, up_true[0]), up_true))
+    assert filt < 4.0  # the floor is the accelerometer's zero-g offset (30 mg: ~1.7 deg an axis)
+    assert gyro_only > 3 * filt, (gyro_only, filt)
     one_error_line(run("simulate", "imu", "--out", tmp_path / "x.csv", "--duration", -1), "duration")
+
+
+def test_imu_sensor_preset_noise_offsets_quantisation():
+    """The MPU-6050 preset's noise densities, offsets, range and ADC step are in the log."""
+    from tiltfusion.imu_sim import get_imu_sensor
+
+    part = get_imu_sensor("MPU-6050")
+    m = ImuMotion(rate_dps=0.0, q0=(1, 0, 0, 0), sensor=part)
+    log = simulate_imu(100, 200, m, seed=11)
+    # white noise: first differences cancel the slow bias; density = std * sqrt(dt)
+    dens_g = np.std(np.diff(log.gyro, axis=0), axis=0) / math.sqrt(2) * math.sqrt(1 / 200)
+    dens_a = np.std(np.diff(log.acc, axis=0), axis=0) / math.sqrt(2) * math.sqrt(1 / 200)
+    assert np.allclose(dens_g, 0.005, rtol=0.08), dens_g
+    assert np.allclose(dens_a, 400e-6 * 9.80665, rtol=0.08), dens_a
+    # the mean at rest is gravity plus the zero-g offset, and the turn-on bias
+    assert np.allclose(log.acc.mean(0), [0, 0, 9.81] + log.acc_bias, atol=2e-3)
+    assert np.allclose(log.gyro.mean(0), log.bias.mean(0), atol=2e-3)
+    assert 0.05 < np.max(np.abs(log.acc_bias)) < 2 and np.max(np.abs(log.bias[0])) > 0.2
+    # other seeds draw other offsets
+    assert not np.allclose(simulate_imu(1, 200, m, seed=12).acc_bias, log.acc_bias)
+    # saturation at the selected range, quantisation to its step
+    fast = simulate_imu(2, 200, ImuMotion(rate_dps=3000, sensor=get_imu_sensor("mpu6050", 250, 2)), seed=1)
+    assert fast.gyro.max() <= 250 and fast.gyro.min() >= -250 and np.isclose(np.abs(fast.gyro).max(), 250, atol=0.01)
+    step = 500 / 2 ** 16
+    assert np.allclose(fast.gyro / step, np.round(fast.gyro / step), atol=1e-6)
+    with pytest.raises(ParameterError, match="range"):
+        get_imu_sensor("mpu6050", 300)
+    with pytest.raises(ParameterError, match="known: mpu6050"):
+        get_imu_sensor("lsm9000")
+
+
+def test_imu_rest_phases_vibration_one_axis():
+    """Rest phases hold the body still (and the velocity stays the integral of the
+    acceleration); vibration is on the accelerometer; turn_axes='y' turns about y only."""
+    m = ImuMotion(rate_dps=60, sway_mps2=0.8, bumps_per_s=1.0, vibration_mps2=0.5, rest_s=((2.0, 4.0),),
+                  turn_axes="y", q0=(1, 0, 0, 0))
+    log = simulate_imu(8, 400, m, seed=5)
+    still = (log.t >= 2.0) & (log.t <= 4.0)
+    assert np.abs(log.gyro[still]).max() < 1e-9 and np.abs(log.lin_acc[still]).max() < 1e-9
+    assert np.allclose(log.acc[still], log.acc[still][0], atol=1e-9)  # gravity only, fixed attitude
+    assert np.abs(log.gyro[~still][:, 1]).max() > 10 and np.abs(log.gyro[:, [0, 2]]).max() < 1e-9
+    # velocity = integral of acceleration: back to ~0 at rest (sway fades, no bump)
+    vel = np.cumsum(log.lin_acc * np.diff(log.t, prepend=0)[:, None], axis=0)
+    moving = simulate_imu(8, 400, ImuMotion(rate_dps=60, sway_mps2=0.8, turn_axes="y", q0=(1, 0, 0, 0)), seed=5)
+    assert np.abs(vel[still]).max() < 0.05
+    # the vibration shows in the accelerometer at its frequency
+    spec = np.abs(np.fft.rfft(log.acc[log.t > 4.5, 0] - log.acc[log.t > 4.5, 0].mean()))
+    f = np.fft.rfftfreq(int((log.t > 4.5).sum()), 1 / 400)
+    assert 20 < f[np.argmax(spec * (f > 5))] < 26
+    assert len(moving) == len(log)
+    with pytest.raises(ParameterError, match="rest_s"):
+        ImuMotion(rest_s=((3.0, 1.0),))
+
+
+@pytest.mark.parametrize("motion,warns", [("free", True), ("axis", False), ("still", False)])
+def test_axis_checks_its_premise(tmp_path, motion, warns):
+    """--axis on free 3-D motion warns and points to --tilt3d (it used to run past 1000 deg
+    without a word); on turns about the axis alone, or at rest, it says nothing."""
+    log = tmp_path / "imu.csv"
+    assert run("simulate", "imu", "--motion", motion, "--out", log, "--duration", 15, "--seed", 4,
+               "--rate", 200).returncode == 0
+    res = run("filter", log, "--axis", "y", "--out", tmp_path / "e.csv")
+    assert res.returncode == 0, res.stderr
+    assert ("does not turn about y alone" in res.stderr and "--tilt3d" in res.stderr) == warns, res.stderr
+
+
+def test_axis_premise_api_figures():
+    """AxisPremise's figures: turns about the vertical (yaw) do not count; a roll does."""
+    from tiltfusion.imu_filter import AxisPremise
+
+    yaw = simulate_imu(20, 200, ImuMotion(rate_dps=80, turn_axes="z", q0=(1, 0, 0, 0)), seed=3)
+    p = AxisPremise("y")
+    p.add(yaw.t, yaw.gyro, yaw.acc)
+    assert p.off_axis_rms_dps < 1e-6 and p.verdict("f") is None
+    roll = simulate_imu(20, 200, ImuMotion(rate_dps=40, turn_axes="xy", q0=(1, 0, 0, 0)), seed=3)
+    p = AxisPremise("y")
+    for k in range(0, len(roll), 997):  # chunk by chunk, as filter reads
+        p.add(roll.t[k:k + 997], roll.gyro[k:k + 997], roll.acc[k:k + 997])
+    assert p.off_axis_rms_dps > 10 and "use --tilt3d" in p.verdict("f")

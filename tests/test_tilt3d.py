@@ -230,11 +230,15 @@ def test_the_state_stays_finite_whatever_comes_in():
     t[-1] = 1e308  # a gap so long that the covariance overflows
     est = Tilt3D().run(t, g, a)
     assert np.isfinite(est.quat).all() and np.isfinite(est.tilt_cov).all() and np.isfinite(est.bias).all()
+    # the steps that would have made it non-finite are dropped, their rows say so (nan up)
+    dropped = {100, 150, 160, 170, len(t) - 1}
+    assert set(np.flatnonzero(~np.isfinite(est.up).all(axis=1))) == dropped
     f = Tilt3D()
     dt = np.diff(t, prepend=t[0])
     for i in range(len(t)):
         s = f.update(*g[i], *a[i], float(dt[i]))
-        assert all(math.isfinite(v) for v in s[:13]), i
+        assert all(math.isfinite(v) for v in s[5:13]), i
+        assert math.isfinite(s.pitch) == (i not in dropped), i
     f.update(0, 0, 0, 0, 0, 9.81, 1e154)
     f.update(1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e-300)
     assert np.isfinite(f.P).all() and np.isfinite(f._get_state()).all()
@@ -242,7 +246,7 @@ def test_the_state_stays_finite_whatever_comes_in():
     # and it kept filtering: a dropped step loses its turn (0.6 deg here), the accelerometer
     # brings it back
     err = tilt_error_deg(est.up, log.up)
-    assert err[:-1].max() < 3.0 and np.sqrt(np.mean(err[300:-1] ** 2)) < 0.5
+    assert np.nanmax(err) < 3.0 and np.sqrt(np.mean(err[300:-1] ** 2)) < 0.5
 
 
 SENSOR = dict(gyro_bias_dps=(0.5, -0.3, 0.2), gyro_noise_dps_per_sqrt_hz=0.005, acc_noise_mps2_per_sqrt_hz=0.004,

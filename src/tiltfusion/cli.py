@@ -57,13 +57,25 @@ def reproduce(out_dir, seed):
 @click.argument("scenario")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Log file to write (CSV).")
 @click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml")
+@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml",
+              help="Sensor preset or profile; for imu a 6-axis part (mpu6050, the default, or bmi160).")
 @click.option("--duration", type=float, default=None, help="Length in s (default: the scenario's).")
-def simulate(scenario, out, seed, sensors, duration):
+@click.option("--motion", type=click.Choice(["free", "axis", "still"]), default=None,
+              help="imu: free 3-D turns (default), turns about y only (a balancing robot, z up), or still.")
+@click.option("--rate", "rate_hz", type=click.FloatRange(min=1), default=None, help="imu: sample rate [Hz] (100).")
+@click.option("--gyro-range", type=click.Choice(["125", "250", "500", "1000", "2000"]), default=None,
+              help="imu: gyro full scale [deg/s] (the part's default: 500).")
+@click.option("--acc-range", type=click.Choice(["2", "4", "8", "16"]), default=None,
+              help="imu: accelerometer full scale [g] (the part's default: 4).")
+@click.option("--no-rest", is_flag=True, help="imu: no rest phases (by default still for the first 3 s and "
+              "3 s in the middle).")
+def simulate(scenario, out, seed, sensors, duration, motion, rate_hz, gyro_range, acc_range, no_rest):
     """Simulate SCENARIO (static, dynamic, balance) and write it as a log, with the
     truth in the extra columns true_angle, true_rate, true_drift; or `imu`: a 6-axis IMU
-    turning freely at 100 Hz (t, gx, gy, gz, ax, ay, az, with true_pitch, true_roll,
-    true_up_*, true_bias_*), for `filter --tilt2d` and `--axis`."""
+    (MPU-6050 by default: its noise, bias, ranges, 16-bit quantisation) turning freely with
+    sway, bumps and motor vibration at 100 Hz (t, gx, gy, gz, ax, ay, az, with true_pitch,
+    true_roll, true_up_*, true_bias_*, true_acc_bias_*), for `filter --tilt3d`, `--axis`
+    and `calibrate` (--motion still)."""
     from .logio import write_csv
     from .scenarios import simulate as sim
     from .sensors import get_profile
@@ -72,14 +84,22 @@ def simulate(scenario, out, seed, sensors, duration):
 
     if scenario not in SCENARIOS and scenario != "imu":
         _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu)")
+    if scenario != "imu" and (motion or rate_hz or gyro_range or acc_range or no_rest):
+        _fail("--motion, --rate, --gyro-range, --acc-range and --no-rest are for `simulate imu`")
     if scenario == "imu":
-        from .imu_sim import simulate_imu
+        from .imu_sim import cli_motion, simulate_imu
 
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             _fail(f"--duration must be a positive number of seconds, got {duration}")
-        imu = simulate_imu(20.0 if duration is None else duration, 100.0, seed=seed)
+        dur = 20.0 if duration is None else duration
+        rate = 100.0 if rate_hz is None else rate_hz
+        m = cli_motion(motion or "free", dur, "mpu6050" if sensors == "paper" else sensors,
+                       gyro_range_dps=gyro_range and float(gyro_range), acc_range_g=acc_range and float(acc_range),
+                       rest=not no_rest)
+        imu = simulate_imu(dur, rate, m, seed=seed)
         write_csv(out, imu.as_columns())
-        _echo_err(f"simulated 'imu' ({len(imu)} samples at 100 Hz, seed {seed})")
+        _echo_err(f"simulated 'imu' ({len(imu)} samples at {rate:g} Hz, seed {seed}, {motion or 'free'} motion, "
+                  f"sensors '{m.sensor.name}' +-{m.sensor.gyro_range_dps:g} deg/s +-{m.sensor.acc_range_g:g} g)")
         click.echo(f"wrote {out}")
         return
     log = sim(scenario, get_profile(sensors), seed=seed, duration_s=duration)
@@ -126,8 +146,14 @@ def _imu_options(f):
         click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
                      help="6-axis log: unit of gx, gy, gz."),
         click.option("--bad-acc", type=click.Choice(["refuse", "predict"]), default="refuse", show_default=True,
-                     help="6-axis log: a row whose accelerometer reads nan or zero is refused, or filtered by "
+                     help="6-axis log: a row whose accelerometer reads nan, zero or beyond 32 g is refused, or filtered by "
                           "the gyro alone."),
+        click.option("--bad-gyro", type=click.Choice(["refuse", "skip"]), default="refuse", show_default=True,
+                     help="6-axis log: a row whose gyro reads beyond --gyro-range is refused, or skipped (the "
+                          "filter predicts through it)."),
+        click.option("--gyro-range", type=click.FloatRange(min=1.0, max=1e6), default=4000.0, show_default=True,
+                     help="6-axis log: the gyro's full-scale range [deg/s]; beyond it a reading is a fault "
+                          "(4000: no MEMS gyro reads more; give your part's, e.g. 2000)."),
         click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
                      "magnitude test, no chi-square gate)."),
         click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
@@ -137,7 +163,8 @@ def _imu_options(f):
     return f
 
 
-_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fixed_r", "no_rest")
+_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad_gyro", "gyro_range", "fixed_r",
+                "no_rest")
 
 
 @cli.command("filter")
@@ -180,11 +207,18 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
         from .tune3d import filter_params
 
         rest = not imu.pop("no_rest")
-        read = {k: imu[k] for k in ("acc_unit", "gyro_unit", "bad_acc")}
-        for f in filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
-                                kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err,
-                                tilt3d_params=lambda: filter_params(log, sensors, tune=not no_tune, read_kwargs=read,
-                                                                    echo=_echo_err, rest=rest), **imu):
+        from .imu import ImuLimits
+
+        read = {k: imu[k] for k in ("acc_unit", "gyro_unit", "bad_acc", "bad_gyro")}
+        read["limits"] = ImuLimits() if imu.get("gyro_range") is None else ImuLimits(gyro_dps=imu["gyro_range"])
+        tuned: list[str] = []  # what the self-tuning found: said once the log is filtered (an error is one line)
+        files = filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
+                               kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err,
+                               tilt3d_params=lambda: filter_params(log, sensors, tune=not no_tune, read_kwargs=read,
+                                                                   echo=tuned.append, rest=rest), **imu)
+        for line in tuned:
+            _echo_err(line)
+        for f in files:
             click.echo(f"wrote {f}")
         return
     import numpy as np
@@ -253,6 +287,9 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
               help="Wire protocol (docs/stream.md); auto picks the first that decodes.")
 @click.option("--columns", default="t,gyro,incl", show_default=True,
               help="CSV columns until the device sends a header line.")
+@click.option("--checksum", type=click.Choice(["auto", "required"]), default="auto", show_default=True,
+              help="CSV lines' checksum suffix *HH (docs/stream.md): checked when the device sends it, then "
+                   "required; or required from the start.")
 @click.option("--timestamps", type=click.Choice(["auto", "device", "host"]), default="auto", show_default=True,
               help="Time stamps from the device's frames or the host's clock (auto: the device's if it sends them).")
 @click.option("--record", type=click.Path(dir_okay=False), default=None,
@@ -268,14 +305,35 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @click.option("--view-port", type=click.IntRange(0, 65535), default=8765, show_default=True,
               help="Port of the live view (0: any free port).")
 @click.option("--readout/--no-readout", default=True, show_default=True, help="The terminal read-out.")
-def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, speed, duration,
-               reconnect_timeout, view, view_port, readout, sensors, **options):
+@click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
+              help="6-axis device or log: the single-axis filter on the accelerometer's tilt about this axis.")
+@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="With --axis: the sensor axis that points up at zero tilt.")
+@click.option("--tilt3d", "--tilt2d", "tilt3d", is_flag=True, help="6-axis device or log: the 3-D tilt filter "
+              "(pitch, roll, gyro bias; the profile's [tilt3d] table).")
+@click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
+              help="6-axis replay: unit of ax, ay, az (a device sends m/s^2).")
+@click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
+              help="6-axis replay: unit of gx, gy, gz (a device sends deg/s).")
+def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, record, out, speed, duration,
+               reconnect_timeout, view, view_port, readout, sensors, axis, up, tilt3d, acc_unit, gyro_unit,
+               **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
-    log. Ctrl-C ends it cleanly, with the files complete."""
+    log. Ctrl-C ends it cleanly, with the files complete. A 6-axis IMU (CSV lines with a
+    t,gx,gy,gz,ax,ay,az header, or 6-axis binary frames) takes --axis or --tilt3d."""
     from . import stream as st
     from .estimators import TiltKalman
     from .sensors import get_profile
+
+    imu = None
+    if axis is not None or tilt3d:
+        imu = st.ImuMode(axis=axis, up=up, tilt3d=tilt3d)
+    elif replay is not None:
+        from .imu import is_imu_header
+
+        if is_imu_header(replay):
+            _fail(f"{replay} is a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z or --tilt3d")
 
     if (port is None) == (replay is None):
         _fail("give either --port PORT or --replay LOG")
@@ -284,16 +342,41 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
     for path in (record, out):
         if path is not None and replay is not None and Path(path).resolve() == Path(replay).resolve():
             _fail("--out must not be the replayed log")
+    # SIGTERM and SIGHUP end it as Ctrl-C does, exit code 0, from here on (one during the set-up
+    # stops the stream at its start); a burst of them cannot cut the completing of the files
+    # short, nor (in a process of its own) kill it afterwards
+    signals = st.StopSignals(restore=not _PROCESS["entry"]).__enter__()
+    click.get_current_context().call_on_close(lambda: signals.__exit__(None, None, None))
     profile = get_profile(sensors)
-    kf = TiltKalman(_filter_params(sensors, options))
-    untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
-        Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
+    step = None
+    if imu is not None and imu.tilt3d:
+        from .estimators import Tilt3D
+
+        p3, what3 = _tilt3d_params(sensors)
+        kf = Tilt3D(p3)  # None: the defaults (a live stream cannot tune on a log it has not seen)
+        step = st.imu_step(imu, kf)
+        untuned = False
+    else:
+        kp = _filter_params(sensors, options)
+        if imu is not None:
+            from .estimators.adaptive import AdaptiveTiltKalman
+
+            kf = AdaptiveTiltKalman(kp)
+            step = st.imu_step(imu, kf)
+        else:
+            kf = TiltKalman(kp)
+        untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
+            Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
     if replay is not None:
-        source = st.ReplaySource(replay, profile, speed=speed)
+        source = st.ReplaySource(replay, profile, speed=speed) if imu is None else \
+            st.ImuReplaySource(replay, imu, speed=speed, acc_unit=acc_unit, gyro_unit=gyro_unit)
     else:
         cols = tuple(c.strip() for c in columns.split(","))
+        if imu is not None and columns == "t,gyro,incl":
+            cols = ("t",) + st.IMU_COLUMNS  # a 6-axis device without a header line
         source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
-                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout))
+                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout), checksum=checksum,
+                               imu=imu)
     shown = st.Readout() if readout else None
     sinks = [] if shown is None else [shown]
 
@@ -305,23 +388,37 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
     if view:
         from .liveview import LiveView
 
-        sinks.append(LiveView(view_port, source=source.describe()))
-        notify(f"live view on {sinks[-1].url}")
+        view_sink = LiveView(view_port, source=source.describe())
+        sinks.append(st.PitchView(view_sink) if imu is not None and imu.tilt3d else view_sink)
+        notify(f"live view on {view_sink.url}" + (" (pitch)" if imu is not None and imu.tilt3d else ""))
     if record is not None:
         sinks.append(st.RecordSink(record))
     if out is not None:
-        sinks.append(st.EstimateSink(out))
+        sinks.append(st.Tilt3DEstimateSink(out, kf) if imu is not None and imu.tilt3d else st.EstimateSink(out))
+    if imu is not None and imu.tilt3d:
+        notify(f"3-D tilt filter with {what3}")
+    premise = None
+    if imu is not None and not imu.tilt3d:
+        premise = st.AxisPremiseSink(imu.axis)
+        sinks.append(premise)
     if untuned:
         p = kf.params
         notify(f"no filter tuning given: the defaults q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g} "
                f"(as `filter --no-tune`); record a log, tune it, and pass --profile")
     notify(f"reading {source.describe()} (Ctrl-C to stop)")
-    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration)
-    for w in summary.warnings:
-        _echo_err(f"warning: {w}")
-    _echo_err(summary.line())
-    for f in summary.files:
-        click.echo(f"wrote {f}")
+    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration, signals=signals,
+                            step=step)
+    if premise is not None:
+        verdict = premise.premise.verdict(replay or port)
+        summary.warnings.extend([verdict] if verdict else [])
+    try:  # the files are complete: a terminal gone with SIGHUP must not turn that into an error
+        for w in summary.warnings:
+            _echo_err(f"warning: {w}")
+        _echo_err(summary.line())
+        for f in summary.files:
+            click.echo(f"wrote {f}")
+    except OSError:
+        pass
 
 
 @_with_filter_options
@@ -329,19 +426,42 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
 @click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d"]), default="all", show_default=True,
-              help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
-                   "(Tilt3DParams defaults); all: both.")
-def export_c_cmd(out_dir, sensors, which, **options):
+              help="tilt: the single-axis filter (and its MPU-6050 sketch for an Uno); tilt3d: the 3-D tilt "
+                   "filter of a 6-axis IMU (the profile's [tilt3d] table, else the Tilt3DParams defaults); all: both.")
+@click.option("--axis", type=click.Choice(["x", "y", "z"]), default="y", show_default=True,
+              help="The MPU-6050 single-axis sketch: the sensor axis the robot tilts about (tune --axis's).")
+@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="The MPU-6050 single-axis sketch: the sensor axis up at zero tilt.")
+def export_c_cmd(out_dir, sensors, which, axis, up, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
-    options, the 3-D tilt filter (6-axis IMU) with Tilt3DParams' defaults (docs/export-c.md)."""
+    options (its sketches: analog sensors, and an MPU-6050 over I2C that fits an Uno), the
+    3-D tilt filter (6-axis IMU) with the profile's [tilt3d] table (docs/export-c.md)."""
     from .export_c import export_c
     from .sensors import get_profile
 
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
-    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
+    p3, what3 = _tilt3d_params(sensors) if "tilt3d" in filters else (None, "")
+    files = export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
+                     tilt3d_params=p3, axis=axis, up=up,
+                     source_3d=f"the [tilt3d] table of '{sensors}'" if p3 is not None else None)
+    if "tilt3d" in filters:
+        _echo_err(f"3-D tilt filter: {what3}")
+    for f in files:
         click.echo(f"wrote {f}")
+
+
+def _tilt3d_params(sensors: str):
+    """The 3-D filter's parameters from a profile's [tilt3d] table (None without one) and
+    where they came from, in words."""
+    from .profile import tilt3d_params
+
+    p = tilt3d_params(sensors)
+    if p is None:
+        return None, (f"the Tilt3DParams defaults (no [tilt3d] table in '{sensors}': `tiltfusion tune LOG "
+                      f"--tilt3d --out P.toml` makes one)")
+    return p, f"the [tilt3d] table of '{sensors}'"
 
 
 # ---------------------------------------------------------------------------- calibrate, tune
@@ -437,13 +557,24 @@ def _smooth_log(log: str, out: str, profile, params, plot: str | None) -> None:
               metavar="PRESET|PROFILE.toml", help="Profile to start from (its scales convert gyro_v/incl_v).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the Allan deviations with their fitted slopes and the drift fit to this PNG.")
-def calibrate(log, out, sensors, plot):
+@click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
+              help="6-axis log: unit of ax, ay, az.")
+@click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
+              help="6-axis log: unit of gx, gy, gz.")
+@click.option("--gravity", "gravity_mps2", type=click.FloatRange(9.7, 9.9), default=9.80665, show_default=True,
+              help="6-axis log: local gravity [m/s^2], the radius of the accelerometer's offset fit.")
+def calibrate(log, out, sensors, plot, acc_unit, gyro_unit, gravity_mps2):
     """Calibrate the sensors from a static LOG (the robot held still at balance, a minute
-    or more): zero offsets, noise levels, the drift model and the Allan deviation."""
+    or more): zero offsets, noise levels, the drift model and the Allan deviation. A 6-axis
+    log (t, gx, gy, gz, ax, ay, az): gyro bias, noise densities, accelerometer offset (all
+    axes from 4+ still poses, else the one along gravity) and the Allan deviation per axis."""
     from .calibration import apply_calibration, calibrate as run_calibration
+    from .imu import is_imu_header
     from .profile import Profile, calibration_table, read_profile, write_profile
 
     base = read_profile(sensors)
+    if is_imu_header(log):
+        return _calibrate_imu(log, out, base, sensors, plot, acc_unit, gyro_unit, gravity_mps2)
     data, report, _ = _read_window(log, base.sensors, None)
     cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
     prof = Profile(apply_calibration(base.sensors, cal), calibration=calibration_table(cal, log))
@@ -476,6 +607,63 @@ def calibrate(log, out, sensors, plot):
 
         plot_calibration(plot, cal, title=Path(log).name)
         click.echo(f"wrote {plot}")
+
+
+def _calibrate_imu(log, out, base, sensors, plot, acc_unit, gyro_unit, gravity_mps2):
+    """`calibrate` on a still 6-axis log: the values to [calibration], the noise to [tilt3d]."""
+    import numpy as np
+
+    from .calibration import CalibrationError, calibrate_imu
+    from .imu import ImuReport, read_imu_chunks
+    from .profile import imu_calibration_table, write_profile
+
+    if Path(out).resolve() == Path(log).resolve():
+        _fail("--out must not be the input log")
+    report = ImuReport(file=log)
+    parts = list(read_imu_chunks(log, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc="predict", report=report))
+    t = np.concatenate([c.t for c in parts])
+    try:
+        cal = calibrate_imu(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]),
+                            gravity_mps2=gravity_mps2)
+    except CalibrationError as e:
+        raise CalibrationError(f"{log}: {e}") from None
+    base.calibration = imu_calibration_table(cal, log)
+    _set_tilt3d_from_calibration(base, cal)
+    write_profile(base, out)
+    for w in report.warnings() + cal.notes:
+        _echo_err(f"note: {w}")
+
+    def three(ms, fmt=".4g"):
+        return ", ".join(f"{a} {m.value:{fmt}} +- {m.std:.2g}" if m.value == m.value else f"{a} not determined"
+                         for a, m in zip("xyz", ms))
+
+    click.echo(f"still: {cal.still_s:.4g} s in {len(cal.poses)} pose(s), {cal.samples} samples at {cal.ts_s:g} s")
+    click.echo(f"gyro bias [deg/s]: {three(cal.gyro_bias_dps)}")
+    click.echo(f"gyro noise [deg/s/sqrt(Hz)]: {three(cal.gyro_noise_dps_per_sqrt_hz)}")
+    ug = ", ".join(f"{m.value / 9.80665e-6:.0f}" for m in cal.acc_noise_mps2_per_sqrt_hz)
+    click.echo(f"accelerometer noise [m/s^2/sqrt(Hz)]: {three(cal.acc_noise_mps2_per_sqrt_hz)} ({ug} ug/sqrt(Hz))")
+    click.echo(f"accelerometer offset [m/s^2]: {three(cal.acc_bias_mps2)}; |a| at rest "
+               f"{cal.gravity_mps2.value:.5g} m/s^2")
+    for name, fits, unit in (("gyro", cal.allan_gyro, "deg/s"), ("accelerometer", cal.allan_acc, "m/s^2")):
+        click.echo(f"Allan, {name} [{unit}]: " + "; ".join(
+            f"{a}: N {f.white_density:.3g}/sqrt(Hz), B {f.bias_instability:.3g} at {f.tau_min_s:.3g} s, "
+            f"K {'' if f.resolved_random_walk else '<= '}{f.random_walk:.3g}/sqrt(s)" for a, f in zip("xyz", fits)))
+    click.echo(f"wrote {out}")
+    if plot:
+        from .tuning_plots import plot_imu_calibration
+
+        plot_imu_calibration(plot, cal, title=Path(log).name)
+        click.echo(f"wrote {plot}")
+
+
+def _set_tilt3d_from_calibration(profile, cal) -> None:
+    """The measured noise densities (the largest axis), and the rate random walk where
+    resolved, as the profile's 3-D filter values (a [tilt3d] table, to tune from)."""
+    values = {"gyro_noise_dps_per_sqrt_hz": max(m.value for m in cal.gyro_noise_dps_per_sqrt_hz),
+              "acc_noise_mps2_per_sqrt_hz": max(m.value for m in cal.acc_noise_mps2_per_sqrt_hz)}
+    if cal.gyro_bias_rw_dps_per_sqrt_s > 0:
+        values["bias_rw_dps_per_sqrt_s"] = cal.gyro_bias_rw_dps_per_sqrt_s
+    profile.calibration["tilt3d"] = values
 
 
 @cli.command()
@@ -517,6 +705,12 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_
 
         if tilt3d == (axis is not None):
             _fail("a 6-axis log: give --tilt3d (the 3-D filter) or --axis x|y|z (the single-axis filter)")
+        if axis is not None:
+            from .imu_filter import axis_premise_warning
+
+            warning = axis_premise_warning(log, axis, acc_unit=acc_unit, gyro_unit=gyro_unit)
+            if warning:
+                _echo_err(f"warning: {warning}")
         for line in tune_imu_profile(log, out, sensors, axis=axis, up=up,
                                      read_kwargs={"acc_unit": acc_unit, "gyro_unit": gyro_unit}):
             (_echo_err if line.startswith("note:") else click.echo)(line)
@@ -650,8 +844,12 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, an
 
 # ---------------------------------------------------------------------------- entry point
 
+_PROCESS = {"entry": False}  # main() runs as the process's own command (argv from sys.argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code instead of raising."""
+    _PROCESS["entry"] = argv is None
     args = sys.argv[1:] if argv is None else list(argv)
     prog = "tiltfusion"
     cmd = f"{prog} {args[0]}" if args and args[0] in cli.commands else prog

@@ -8,8 +8,9 @@ sample the way a log is checked, stamps it, and reconnects when the port vanishe
 :class:`ReplaySource` reads a log with :func:`tiltfusion.logio.read_log_chunks` and paces
 it. :func:`run_stream` feeds every sample to ``TiltKalman.update`` (bit for bit the
 batch filter) and hands sample and estimate to the *sinks*: the recorder and estimate
-writer (:class:`LiveCsv`), the live view, the terminal read-out. Ctrl-C ends the loop
-cleanly: files are completed and renamed, and a summary is returned. Decisions:
+writer (:class:`LiveCsv`), the live view, the terminal read-out. Ctrl-C, SIGTERM and
+SIGHUP end the loop cleanly (:class:`StopSignals`): files are completed and renamed, and a
+summary is returned. Decisions:
 ``docs/stream.md``.
 """
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 import errno
 import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -30,12 +32,13 @@ import numpy as np
 from .errors import InputError, TiltfusionError
 from .estimators import Estimate, TiltKalman
 from .logio import CsvWriter, LogReport, read_log_chunks, value_limits
-from .protocol import Frame, Parser, diagnose, make_parser
+from .protocol import IMU_COLUMNS, Frame, ImuFrame, Parser, diagnose, make_parser
 from .sensors import SensorProfile
 
 __all__ = ["Sample", "StreamStats", "StreamSummary", "PortSource", "ReplaySource", "LiveCsv", "RecordSink",
            "EstimateSink", "Readout", "run_stream", "open_port", "PortError", "ProtocolMismatch",
-           "ESTIMATE_COLUMNS"]
+           "ESTIMATE_COLUMNS", "StopSignals", "Stopped", "ImuMode", "ImuSampler", "ImuReplaySource",
+           "Tilt3DEstimateSink", "imu_step"]
 
 #: the columns of ``tiltfusion filter``'s output, which ``stream --out`` writes too
 ESTIMATE_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
@@ -62,13 +65,17 @@ class Sample(NamedTuple):
     incl:     inclinometer angle [deg]; nan = no reading (missing or saturated)
     raw:      (gyro, incl) as received, in the units of ``columns``, for the recording
     columns:  the log column names of ``raw``: ("gyro" or "gyro_v", "incl" or "incl_v")
+    imu:      a 6-axis sample's (gx, gy, gz [deg/s], ax, ay, az [m/s^2]), else None; then
+              gyro and incl are the rate about the tilt axis and the accelerometer's tilt
+              (``ImuMode``), raw the six values and columns ``IMU_COLUMNS``
     """
 
     t: float
     gyro: float
     incl: float
-    raw: tuple[float, float]
-    columns: tuple[str, str]
+    raw: tuple[float, ...]
+    columns: tuple[str, ...]
+    imu: tuple[float, ...] | None = None
 
 
 @dataclass
@@ -111,12 +118,75 @@ class StreamSummary:
     interrupted: bool
     files: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    signal: int | None = None  # the signal that ended it (SIGINT for Ctrl-C), if one did
 
     def line(self) -> str:
         span = self.stats.last_t - self.stats.first_t if self.stats.samples > 1 else 0.0
         rate = f", {(self.stats.samples - 1) / span:.1f} Hz" if span > 0 else ""
-        how = "interrupted (Ctrl-C)" if self.interrupted else "ended"
+        name = "Ctrl-C" if self.signal in (None, signal.SIGINT) else signal.Signals(self.signal).name
+        how = f"interrupted ({name})" if self.interrupted else "ended"
         return f"stream {how} after {self.wall_s:.1f} s: {self.stats.line()} over {span:.2f} s of data{rate}"
+
+
+# ---------------------------------------------------------------------------- stop signals
+
+#: the signals that end a stream as Ctrl-C does (those the platform has)
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+class Stopped(KeyboardInterrupt):
+    """Raised in the main thread by the first stop signal while a stream is armed."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class StopSignals:
+    """SIGINT (Ctrl-C), SIGTERM and SIGHUP end a stream alike.
+
+    While entered, a handler (main thread only) records every stop signal. While
+    ``armed`` (the stream's loop) the first one raises :class:`Stopped`; any other, e.g.
+    the rest of a burst of Ctrl-Cs, or one that arrives while the files are completed,
+    is only counted: nothing can interrupt the completing of the files, nor make the
+    process die of the signal afterwards. ``restore=False`` ignores them after exit (a
+    process that is about to end with the stream's exit code).
+    """
+
+    def __init__(self, restore: bool = True):
+        self.restore = restore
+        self.signum: int | None = None
+        self.count = 0
+        self.armed = False
+        self._old: dict[int, object] = {}
+
+    def __enter__(self) -> "StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.armed = False
+        for sig, old in self._old.items():
+            # not restoring: ignored, as the interpreter resets Python handlers when it ends
+            # and a late signal would then kill the process
+            signal.signal(sig, old if self.restore else signal.SIG_IGN)
+        self._old.clear()
+
+    def arm(self) -> None:
+        """From now on the first stop signal raises; one that came before raises now."""
+        if self.signum is not None:
+            raise Stopped(self.signum)
+        self.armed = True
+
+    def _handle(self, signum: int, frame) -> None:
+        self.count += 1
+        if self.signum is None:
+            self.signum = signum
+        if self.armed:
+            self.armed = False
+            raise Stopped(signum)
 
 
 # ---------------------------------------------------------------------------- checking frames
@@ -186,14 +256,57 @@ class SampleChecker:
     stays a valid log), a saturated inclinometer reading becomes "no reading"; volts are
     converted with the profile; the clock stamps it."""
 
-    def __init__(self, profile: SensorProfile, clock: Clock, stats: StreamStats, notify: Notify):
+    def __init__(self, profile: SensorProfile, clock: Clock, stats: StreamStats, notify: Notify,
+                 imu: "ImuSampler | None" = None):
         self.profile = profile
         self.clock = clock
         self.stats = stats
         self.notify = notify
-        self.columns: tuple[str, str] | None = None
+        self.columns: tuple[str, ...] | None = None
+        self.imu = imu
+
+    def _columns_changed(self, f) -> bool:
+        st = self.stats
+        if f.columns != self.columns:
+            if self.columns is not None:
+                st.column_changes += 1
+                if st.column_changes == 1:
+                    self.notify(f"the device changed its columns from {','.join(self.columns)} to "
+                                f"{','.join(f.columns)}: those samples are skipped")
+                return True
+            if isinstance(f, ImuFrame) != (self.imu is not None):
+                raise ProtocolMismatch("the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give --axis or "
+                                       "--tilt3d" if self.imu is None else
+                                       f"the device sends {','.join(f.columns)}, not a 6-axis IMU's gx, gy, gz, "
+                                       f"ax, ay, az: drop --axis/--tilt3d")
+            self.columns = f.columns
+        return False
+
+    def _imu_sample(self, f: ImuFrame, host_s: float) -> Sample | None:
+        if self._columns_changed(f):
+            return None
+        g, a = f.gyro, f.acc
+        g_max, a_max = _imu_limits()
+        if max(abs(v) for v in g) > g_max or any(abs(v) > a_max for v in a if v == v):
+            self.stats.out_of_range += 1
+            if self.stats.out_of_range == 1:
+                self.notify(f"a 6-axis sample beyond any IMU's range (gyro {g!r} deg/s, accelerometer {a!r} m/s^2): "
+                            f"skipped; the device must send deg/s and m/s^2")
+            return None
+        t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
+        if t is None:
+            return None
+        smp = self.imu(t, g, a)
+        if smp.incl != smp.incl:
+            self.stats.missing_incl += 1
+        return smp
 
     def __call__(self, f: Frame, host_s: float) -> Sample | None:
+        if isinstance(f, ImuFrame) or self.imu is not None:
+            if not isinstance(f, ImuFrame):
+                self._columns_changed(f)  # refuses it (or counts a change of columns)
+                return None
+            return self._imu_sample(f, host_s)
         st = self.stats
         if f.columns != self.columns:
             if self.columns is not None:
@@ -223,6 +336,84 @@ class SampleChecker:
             st.saturated_incl += 1
             incl = math.nan
         return Sample(t, gyro, incl, (g, i), f.columns)
+
+
+# ---------------------------------------------------------------------------- 6-axis samples
+
+def _imu_limits() -> tuple[float, float]:
+    """A 6-axis sample beyond these is refused: a log's limits (imu.ImuLimits) [deg/s], [m/s^2]."""
+    from .imu import STANDARD_GRAVITY, ImuLimits
+
+    lim = ImuLimits()
+    return lim.gyro_dps, lim.acc_g * STANDARD_GRAVITY
+
+
+@dataclass(frozen=True)
+class ImuMode:
+    """How a 6-axis stream is filtered: ``axis`` x|y|z (the single-axis filter on the
+    accelerometer's tilt about it, ``up`` the axis up at zero tilt), or ``tilt3d``."""
+
+    axis: str | None = None
+    up: str = "z"
+    tilt3d: bool = False
+
+    def __post_init__(self):
+        from .imu import accel_tilt_deg
+
+        if (self.axis is None) != self.tilt3d:
+            raise TiltfusionError("a 6-axis stream: give --axis x|y|z for the tilt about one axis, or --tilt3d"
+                                  if self.axis is None else "--axis and --tilt3d exclude each other")
+        if self.axis is not None:
+            accel_tilt_deg(np.zeros((0, 3)), self.axis, self.up)  # refuses axis == up
+
+
+class ImuSampler:
+    """(t, gyro, acc) of a 6-axis sample -> :class:`Sample`: with ``--axis`` gyro is the rate
+    about the axis and incl the accelerometer's tilt about it, unwrapped as `filter` does;
+    with ``--tilt3d`` gyro is gy and incl the accelerometer's pitch (for the read-outs)."""
+
+    def __init__(self, mode: ImuMode):
+        from .imu import AXES, TiltUnwrapper
+
+        self.mode = mode
+        self._j = AXES.index(mode.axis) if mode.axis else 1
+        self._unwrap = TiltUnwrapper()
+
+    def __call__(self, t: float, gyro, acc) -> Sample:
+        from .imu import accel_tilt_deg
+
+        a = np.asarray(acc, dtype=float)
+        if not np.all(np.isfinite(a)) or not a.any():
+            incl = math.nan
+            acc = (math.nan,) * 3
+        elif self.mode.tilt3d:
+            incl = math.degrees(math.atan2(-a[0], math.hypot(a[1], a[2])))
+        else:
+            incl = float(self._unwrap(accel_tilt_deg(a[None, :], self.mode.axis, self.mode.up))[0])
+        imu = tuple(float(v) for v in gyro) + tuple(float(v) for v in acc)
+        return Sample(t, imu[self._j], incl, imu, IMU_COLUMNS, imu)
+
+
+def imu_step(mode: ImuMode, filt, fixed_r: bool = False) -> Callable[[Sample, float], object]:
+    """The step :func:`run_stream` takes for a 6-axis stream: ``filt.update`` of the
+    AdaptiveTiltKalman (``--axis``, with the accelerometer-magnitude variance as `filter`
+    adds it, unless ``fixed_r``) or of the Tilt3D (``--tilt3d``)."""
+    if mode.tilt3d:
+        update3 = filt.update
+
+        def step3(s: Sample, dt: float):
+            return update3(*s.imu, dt)
+
+        return step3
+    from .imu import disturbance_var_deg2
+
+    update = filt.update
+
+    def step(s: Sample, dt: float):
+        extra = 0.0 if fixed_r or s.incl != s.incl else float(disturbance_var_deg2(s.imu[3:]))
+        return update(s.gyro, s.incl, dt, extra_var=extra)
+
+    return step
 
 
 # ---------------------------------------------------------------------------- sources
@@ -286,12 +477,13 @@ class PortSource:
 
     def __init__(self, port: str, baud: int, profile: SensorProfile, protocol: str = "auto",
                  columns: tuple[str, ...] = ("t", "gyro", "incl"), timestamps: str = "auto",
-                 timeouts: PortTimeouts | None = None):
+                 timeouts: PortTimeouts | None = None, checksum: str = "auto", imu: ImuMode | None = None):
+        self.imu = imu
         self.port = port
         self.baud = baud
         self.protocol = protocol
         self.columns = tuple(columns)
-        self.parser: Parser = make_parser(protocol, self.columns)
+        self.parser: Parser = make_parser(protocol, self.columns, checksum)
         self.timestamps = timestamps
         self.profile = profile
         self.timeouts = timeouts or PortTimeouts()
@@ -306,7 +498,7 @@ class PortSource:
 
         to = self.timeouts
         clock = Clock(self.timestamps == "host", stats, notify)
-        check = SampleChecker(self.profile, clock, stats, notify)
+        check = SampleChecker(self.profile, clock, stats, notify, None if self.imu is None else ImuSampler(self.imu))
         parser = self.parser
         ser = self._ser
         stats.state = "streaming"
@@ -412,10 +604,21 @@ class ReplaySource:
     def batches(self, stats: StreamStats, notify: Notify) -> Iterator[list[Sample]]:
         stats.state = "streaming"
         stats.encoding = "log"
-        wall0 = t_first = None
-        for chunk in read_log_chunks(self.path, self.profile, chunk_rows=self.chunk_rows, report=self.report):
+
+        def chunks():
             raw_cols = ("gyro", "incl")
-            t, g, inc = chunk.t.tolist(), chunk.gyro.tolist(), chunk.incl.tolist()
+            for chunk in read_log_chunks(self.path, self.profile, chunk_rows=self.chunk_rows, report=self.report):
+                t, g, inc = chunk.t.tolist(), chunk.gyro.tolist(), chunk.incl.tolist()
+                yield t, lambda k, j: [Sample(t[m], g[m], inc[m], (g[m], inc[m]), raw_cols) for m in range(k, j)]
+
+        yield from self._paced(chunks())
+        stats.missing_incl = self.report.missing_incl
+        stats.saturated_incl = self.report.saturated_incl
+
+    def _paced(self, chunks) -> Iterator[list[Sample]]:
+        """Batches of the samples due by now: ``chunks`` yields (time stamps, samples(k, j))."""
+        wall0 = t_first = None
+        for t, samples in chunks:
             n = len(t)
             k = 0
             if wall0 is None:
@@ -433,10 +636,39 @@ class ReplaySource:
                         yield []
                         continue
                 self.last_read_s = time.perf_counter()
-                yield [Sample(t[m], g[m], inc[m], (g[m], inc[m]), raw_cols) for m in range(k, j)]
+                yield samples(k, j)
                 k = j
-        stats.missing_incl = self.report.missing_incl
-        stats.saturated_incl = self.report.saturated_incl
+
+
+class ImuReplaySource(ReplaySource):
+    """A recorded 6-axis log (t, gx, gy, gz, ax, ay, az), read and checked as `filter` reads
+    it, paced as :class:`ReplaySource`."""
+
+    def __init__(self, path: str, mode: ImuMode, speed: float = 1.0, chunk_rows: int = 65536,
+                 acc_unit: str = "m/s2", gyro_unit: str = "deg/s", bad_acc: str = "refuse"):
+        from .imu import ImuReport
+
+        super().__init__(path, None, speed=speed, chunk_rows=chunk_rows)
+        self.mode = mode
+        self.units = (acc_unit, gyro_unit, bad_acc)
+        self.report = ImuReport(file=str(path))
+
+    def batches(self, stats: StreamStats, notify: Notify) -> Iterator[list[Sample]]:
+        from .imu import read_imu_chunks
+
+        stats.state = "streaming"
+        stats.encoding = "log"
+        sampler = ImuSampler(self.mode)
+        acc_unit, gyro_unit, bad_acc = self.units
+
+        def chunks():
+            for c in read_imu_chunks(self.path, chunk_rows=self.chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
+                                     bad_acc=bad_acc, report=self.report):
+                t, g, a = c.t.tolist(), c.gyro.tolist(), c.acc.tolist()
+                yield t, lambda k, j: [sampler(t[m], g[m], a[m]) for m in range(k, j)]
+
+        yield from self._paced(chunks())
+        stats.missing_incl = self.report.bad_acc_count
 
 
 class Source(Protocol):
@@ -454,16 +686,17 @@ class Sink(Protocol):
 
     def tick(self, stats: StreamStats) -> None: ...
 
-    def close(self, complete: bool) -> list[str]: ...
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]: ...
 
 
 class LiveCsv:
     """A CSV file written while a stream runs, through logio's :class:`CsvWriter`.
 
     Rows go to ``PATH.part``, flushed to disk every ``FLUSH_EVERY_S``; at a clean end
-    (the source ended, or Ctrl-C) it is renamed to ``PATH``. After an error or a kill the
-    ``.part`` file stays, holding every row up to its last flush, so nothing recorded is
-    thrown away (an empty one is removed).
+    (the source ended, Ctrl-C, SIGTERM, SIGHUP) it is renamed to ``PATH``. After an error
+    or a kill the ``.part`` file stays, holding every row up to its last flush, so nothing
+    recorded is thrown away (an empty one is removed, and so is any with
+    ``keep_partial=False``: a replay's, which can be made again).
     """
 
     def __init__(self, path: str | os.PathLike, columns: tuple[str, ...], fmt: str = "%.10g"):
@@ -498,13 +731,13 @@ class LiveCsv:
             self._next_flush = now + FLUSH_EVERY_S
             self.flush()
 
-    def close(self, complete: bool) -> list[str]:
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
         self.flush()
         self._f.close()
         if complete:
             os.replace(self.part, self.path)
             return [str(self.path)]
-        if self.written == 0:
+        if self.written == 0 or not keep_partial:
             self.part.unlink(missing_ok=True)
             return []
         return [str(self.part)]
@@ -527,8 +760,8 @@ class RecordSink:
         if self.csv is not None:
             self.csv.tick(stats)
 
-    def close(self, complete: bool) -> list[str]:
-        return self.csv.close(complete) if self.csv is not None else []
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
+        return self.csv.close(complete, keep_partial) if self.csv is not None else []
 
 
 class EstimateSink(LiveCsv):
@@ -545,6 +778,84 @@ class EstimateSink(LiveCsv):
         t, angle, rate, drift, angle_var, drift_var = cols
         return {"t": t, "angle": angle, "rate": rate, "drift": drift,
                 "angle_std": np.sqrt(angle_var), "drift_std": np.sqrt(drift_var)}
+
+
+class Tilt3DEstimateSink(LiveCsv):
+    """The 3-D filter's estimates in `tiltfusion filter --tilt3d`'s format (its columns,
+    number format and arithmetic), so the two compare equal; ``filt`` is the Tilt3D whose
+    covariance gives the bias' standard deviations."""
+
+    def __init__(self, path: str | os.PathLike, filt):
+        from .imu_filter import TILT2D_COLUMNS
+
+        super().__init__(path, TILT2D_COLUMNS)
+        self.filt = filt
+
+    def add(self, s: Sample, e) -> None:
+        P = self.filt.P
+        self.rows.append((s.t, e.pitch, e.roll, e.up_x, e.up_y, e.up_z, e.qw, e.qx, e.qy, e.qz, e.bias_x, e.bias_y,
+                          e.bias_z, P[0, 0], P[1, 1], P[2, 2], P[3, 3], P[4, 4], float(e.at_rest),
+                          self.filt.tilt_extra))
+
+    def _columns(self, cols: np.ndarray) -> dict[str, np.ndarray]:
+        from .estimators.tilt3d import TiltEstimates
+
+        n = cols.shape[1]
+        est = TiltEstimates(t=cols[0], quat=cols[6:10].T, up=cols[3:6].T, bias=cols[10:13].T,
+                            tilt_cov=np.stack([cols[13], np.zeros(n), cols[14]], 1), bias_var=cols[15:18].T,
+                            nis=np.full(n, np.nan), at_rest=cols[18] > 0.5, tilt_extra=cols[19])
+        return est.columns()
+
+
+class AxisPremiseSink:
+    """`--axis`'s premise check (imu_filter.AxisPremise) on a stream, a second at a time."""
+
+    def __init__(self, axis: str, block: int = 1000):
+        from .imu_filter import AxisPremise
+
+        self.premise = AxisPremise(axis)
+        self.block = block
+        self._t: list[float] = []
+        self._imu: list[tuple[float, ...]] = []
+
+    def add(self, s: Sample, e) -> None:
+        self._t.append(s.t)
+        self._imu.append(s.imu)
+        if len(self._t) >= self.block:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._t:
+            v = np.asarray(self._imu, dtype=float)
+            self.premise.add(np.asarray(self._t), v[:, :3], v[:, 3:])
+            self._t, self._imu = [], []
+
+    def tick(self, stats: StreamStats) -> None:
+        pass
+
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
+        self._flush()
+        return []
+
+
+class PitchView:
+    """Hands a 3-D estimate to a single-axis sink (the live view) as pitch: angle = pitch,
+    rate = gy less its bias, drift = the y bias, with the tilt's variance."""
+
+    def __init__(self, sink):
+        self.sink = sink
+
+    def add(self, s: Sample, e) -> None:
+        self.sink.add(s, Estimate(e.pitch, s.imu[1] - e.bias_y, e.bias_y, e.tilt_var))
+
+    def tick(self, stats: StreamStats) -> None:
+        self.sink.tick(stats)
+
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
+        return self.sink.close(complete, keep_partial)
+
+    def __getattr__(self, name):
+        return getattr(self.sink, name)
 
 
 class Readout:
@@ -567,6 +878,10 @@ class Readout:
             return f"[{stats.state}] waiting for samples"
         s, e = self._last
         incl = "  --  " if s.incl != s.incl else f"{s.incl:+7.2f}"
+        if hasattr(e, "pitch"):  # the 3-D filter
+            return (f"t {s.t:9.2f} s  pitch {e.pitch:+7.2f} roll {e.roll:+7.2f} ±{math.sqrt(e.tilt_var):.2f}°  "
+                    f"bias {e.bias_x:+.2f} {e.bias_y:+.2f} {e.bias_z:+.2f}°/s{'  at rest' if e.at_rest else ''} | "
+                    f"{stats.line()}" + ("" if stats.state == "streaming" else f" [{stats.state}]"))
         return (f"t {s.t:9.2f} s  angle {e.angle:+7.2f} ±{e.angle_std:.2f}°  rate {e.rate:+7.1f}°/s  "
                 f"drift {e.drift:+6.2f}°/s  | gyro {s.gyro:+7.1f} incl {incl} | {stats.line()}"
                 + ("" if stats.state == "streaming" else f" [{stats.state}]"))
@@ -578,20 +893,28 @@ class Readout:
             self.show(self.text(stats))
 
     def show(self, line: str) -> None:
-        if self.tty:
-            self.out.write("\r\x1b[K" + line)
-            self._shown = True
-        else:
-            self.out.write(line + "\n")
-        self.out.flush()
+        if self.out is None:
+            return
+        try:
+            if self.tty:
+                self.out.write("\r\x1b[K" + line)
+                self._shown = True
+            else:
+                self.out.write(line + "\n")
+            self.out.flush()
+        except (OSError, ValueError):  # the terminal went away (SIGHUP) or was closed: the stream goes on
+            self.out = None
 
     def clear(self) -> None:
         """Before another message: take the in-place line away."""
-        if self._shown:
-            self.out.write("\r\x1b[K")
+        if self._shown and self.out is not None:
             self._shown = False
+            try:
+                self.out.write("\r\x1b[K")
+            except (OSError, ValueError):
+                self.out = None
 
-    def close(self, complete: bool) -> list[str]:
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
         self.clear()
         return []
 
@@ -600,19 +923,34 @@ class Readout:
 
 def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify | None = None,
                duration_s: float | None = None, on_estimate: Callable[[Sample, Estimate], None] | None = None,
-               stats: StreamStats | None = None, stop: threading.Event | None = None) -> StreamSummary:
+               stats: StreamStats | None = None, stop: threading.Event | None = None,
+               signals: StopSignals | None = None,
+               step: Callable[[Sample, float], object] | None = None) -> StreamSummary:
     """Filter every sample the source yields with ``kf.update`` and hand it to the sinks,
     until the source ends, ``duration_s`` of wall time passed, ``stop`` is set (checked
-    every ``TICK_EVERY_S``), or Ctrl-C.
+    every ``TICK_EVERY_S``), or Ctrl-C, SIGTERM or SIGHUP (``signals``, entered by the
+    caller, or one of its own in the main thread).
 
     The first sample of a fresh filter is an update only (dt = 0) and each later one a
     step of its time stamp less the previous, as in the batch ``run``, so the estimates
     equal the batch filter's on the same samples to the bit. ``on_estimate`` is called
-    right after each estimate (for measuring latency).
+    right after each estimate (for measuring latency). ``step(sample, dt)`` replaces
+    ``kf.update`` (a 6-axis stream: :func:`imu_step`).
+
+    The files are completed (renamed from ``.part``) after every end but an error. After
+    an error a port's partial files stay as ``.part`` (live data cannot be had again); a
+    replay's are removed (whole or nothing: the log can be replayed once fixed).
     """
+    if signals is None:
+        with StopSignals() as own:
+            return run_stream(source, kf, sinks, notify, duration_s, on_estimate, stats, stop, own, step)
     notify = notify or (lambda msg: None)
     stats = stats if stats is not None else StreamStats()
-    update = kf.update
+    if step is None:
+        update = kf.update
+
+        def step(s: Sample, dt: float):
+            return update(s.gyro, s.incl, dt)
     adds = [s.add for s in sinks]
     wall0 = time.monotonic()
     next_tick = 0.0
@@ -620,9 +958,10 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
     interrupted = complete = False
     try:
         try:
+            signals.arm()
             for batch in source.batches(stats, notify):
                 for s in batch:
-                    e = update(s.gyro, s.incl, 0.0 if t_prev is None else s.t - t_prev)
+                    e = step(s, 0.0 if t_prev is None else s.t - t_prev)
                     t_prev = s.t
                     if on_estimate is not None:
                         on_estimate(s, e)
@@ -642,15 +981,29 @@ def run_stream(source: Source, kf: TiltKalman, sinks: list[Sink], notify: Notify
                         break
         except KeyboardInterrupt:
             interrupted = True
+        finally:
+            signals.armed = False  # nothing may interrupt completing the files
         complete = True
+    except KeyboardInterrupt:  # a signal between the loop's end and the line above
+        interrupted = complete = True
     finally:
+        signals.armed = False
         stats.state = "ended"
-        files: list[str] = []
-        for sink in sinks:
-            try:
-                files += sink.close(complete)
-            except Exception:  # one sink failing to close must not lose the others' files
-                if complete:
-                    raise
+        files = _close_sinks(sinks, complete, keep_partial=not isinstance(source, ReplaySource))
     warnings = source.report.warnings() if isinstance(source, ReplaySource) else []
-    return StreamSummary(stats, time.monotonic() - wall0, interrupted, files, warnings)
+    return StreamSummary(stats, time.monotonic() - wall0, interrupted, files, warnings,
+                         signals.signum if interrupted else None)
+
+
+def _close_sinks(sinks: list[Sink], complete: bool, keep_partial: bool) -> list[str]:
+    """Close every sink, even when one fails (its error is raised after the others closed)."""
+    files: list[str] = []
+    error: BaseException | None = None
+    for sink in sinks:
+        try:
+            files += sink.close(complete, keep_partial=keep_partial)
+        except Exception as e:  # one sink failing to close must not lose the others' files
+            error = error or e
+    if error is not None and complete:
+        raise error
+    return files

@@ -129,11 +129,13 @@ def rest_thresholds(t, gyro, acc, base: Tilt3DParams | None = None) -> dict[str,
 
 
 def _window(t: np.ndarray, max_s: float) -> slice:
-    if t[-1] - t[0] <= max_s:
+    """The middle max_s seconds of the log, counted in samples at the median step (an
+    outlying time stamp does not empty it)."""
+    m = int(max_s / float(np.median(np.diff(t))))
+    if len(t) <= m:
         return slice(0, len(t))
-    mid = 0.5 * (t[0] + t[-1])
-    a, b = np.searchsorted(t, [mid - max_s / 2, mid + max_s / 2])
-    return slice(int(a), int(b))
+    a = (len(t) - m) // 2
+    return slice(a, a + m)
 
 
 def tune_tilt3d(t, gyro, acc, base: Tilt3DParams | None = None, *, max_s: float = MAX_TUNE_S,
@@ -156,7 +158,8 @@ def tune_tilt3d(t, gyro, acc, base: Tilt3DParams | None = None, *, max_s: float 
     # accelerates cannot tell a noisy gyro from a noisy accelerometer (their likelihood
     # runs off to a gyro that explains every acceleration as a turn)
     ng, na, quiet_t = quiet_noise(t, gyro, acc)
-    measured = {"gyro_noise_dps_per_sqrt_hz": ng, "acc_noise_mps2_per_sqrt_hz": max(na, 1e-6)}
+    # (a noise-free or coarsely quantised log measures 0: the floors keep the model proper)
+    measured = {"gyro_noise_dps_per_sqrt_hz": max(ng, 1e-5), "acc_noise_mps2_per_sqrt_hz": max(na, 1e-6)}
     notes.append(f"gyro and accelerometer white noise from the quietest second of the log ({quiet_t:.1f} s)")
     rest = rest_thresholds(t, gyro, acc, base) if base.rest else {}
     base = base.replace(**rest, **measured)
@@ -235,12 +238,14 @@ def tune_axis(t, gyro, acc, axis: str, up: str = "z", **kwargs):
     return tune(t, np.ascontiguousarray(np.asarray(gyro, dtype=float)[:, AXES.index(axis)]), incl, **kwargs)
 
 
-def read_imu_log(log: str, *, acc_unit: str = "m/s2", gyro_unit: str = "deg/s", bad_acc: str = "refuse"):
-    """A whole 6-axis log as (t, gyro [deg/s], acc [m/s^2], ImuReport), checked as `filter` checks it."""
+def read_imu_log(log: str, *, acc_unit: str = "m/s2", gyro_unit: str = "deg/s", bad_acc: str = "refuse", **checks):
+    """A whole 6-axis log as (t, gyro [deg/s], acc [m/s^2], ImuReport), checked as `filter`
+    checks it (``checks``: read_imu_chunks' bad_gyro, limits)."""
     from .imu import ImuReport, read_imu_chunks
 
     report = ImuReport(file=log)
-    parts = list(read_imu_chunks(log, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc=bad_acc, report=report))
+    parts = list(read_imu_chunks(log, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc=bad_acc, report=report,
+                                 **checks))
     if not parts:
         raise ParameterError(f"{log}: no data rows")
     cat = np.concatenate

@@ -502,13 +502,14 @@ upy = 2.0 * (qy * qz + qw * qx)
 upz = 1.0 - 2.0 * (qx * qx + qy * qy)
 if ready == 0.0:
     upx = upy = upz = NAN
+{guard_out}
 """.format(
     init_p=_indent("\n".join(f"{name} = 0.0" for name in _P), 2),
     predict_p=_indent(_covariance_code(), 1),
     half_angle=_indent(_HALF_ANGLE, 1),
     half_angle_reset=_indent(_HALF_ANGLE, 2),
     record_prior="{record_prior}", guard_save="{guard_save}", ll_init="{ll_init}", ll_acc="{ll_acc}",
-    guard_check="{guard_check}",
+    guard_check="{guard_check}", guard_out="{guard_out}",
     tilt_update=_indent(_tilt_update_code(), 3),
     vel_update=_indent(_scalar_update_code(5, "-(vx + d5)", "r_vel / dt", "gate_vel") + "\n"
                        + _scalar_update_code(6, "-(vy + d6)", "r_vel / dt", "gate_vel"), 4),
@@ -517,11 +518,13 @@ if ready == 0.0:
 )
 
 
-_GUARD_SAVE = "\n".join(f"sv_{n} = {n}" for n in _STATE)
+_GUARD_SAVE = "\n".join([f"sv_{n} = {n}" for n in _STATE] + ["dropped = False"])
 # a step that would leave the state non-finite (a nan or overflowing gyro reading, a time
 # gap so long that the covariance overflows) is dropped: the state stays as it was
 _GUARD_CHECK = "h = " + " + ".join(_STATE) + "\nif not h - h == 0.0:\n" + _indent(
-    "\n".join([f"{n} = sv_{n}" for n in _STATE] + ["nis = NAN", "rest_now = False", "ll = 0.0"]), 1)
+    "\n".join([f"{n} = sv_{n}" for n in _STATE] + ["nis = NAN", "rest_now = False", "ll = 0.0", "dropped = True"]), 1)
+# ... and its row has no estimate (nan up, pitch and roll), though the state is kept
+_GUARD_OUT = "if dropped:\n    upx = upy = upz = NAN"
 _LL_ACC = ("ll = ll - 0.5 * ((nis if nis < gate_acc else gate_acc) + log(s00 * s11 - s01 * s01)) - LOG_2PI")
 _LL_SCALAR = "ll = ll - 0.5 * (y * y * h + log(s)) - 0.5 * LOG_2PI"
 
@@ -532,7 +535,8 @@ def step_source(record: bool = False, loglik: bool = False, guard: bool = True) 
     measurements, for tuning), with the finite-state guard (not in the C export, whose
     caller checks its inputs)."""
     parts = {"record_prior": _RECORD_PRIOR if record else "", "guard_save": _GUARD_SAVE if guard else "",
-             "guard_check": _GUARD_CHECK if guard else "", "ll_init": "ll = 0.0" if loglik else "",
+             "guard_check": _GUARD_CHECK if guard else "", "guard_out": _GUARD_OUT if guard else "",
+             "ll_init": "ll = 0.0" if loglik else "",
              "ll_acc": _LL_ACC if loglik else "", "ll_scalar": _LL_SCALAR if loglik else ""}
     lines = []
     for line in _STEP.splitlines():
@@ -913,6 +917,11 @@ class Tilt3D:
 
     def _set_state(self, st) -> None:
         self._state[:] = st
+
+    @property
+    def tilt_extra(self) -> float:
+        """Current tilt variance beyond the covariance [rad^2] (TiltEstimates.tilt_extra)."""
+        return float(self._state[_STATE.index("vs")]) + 2.0 * self._consts[_CONSTS.index("tilt_floor")]
 
     @property
     def P(self) -> np.ndarray:
