@@ -115,7 +115,7 @@ def test_cli_tune_axis_then_filter_axis(tmp_path):
     acc = np.stack([-9.81 * np.sin(np.radians(angle)), np.zeros_like(t), 9.81 * np.cos(np.radians(angle))], 1)
     acc += 0.004 * math.sqrt(hz) * rng.standard_normal(acc.shape)
     write_imu(tmp_path / "y.csv", t, gyro, acc)
-    api = tune_axis(t, gyro, acc, "y")
+    api = tune_axis(*read_imu_log(str(tmp_path / "y.csv"))[:3], "y")  # on what the CLI reads (the CSV rounds)
     res = run("tune", tmp_path / "y.csv", "--axis", "y", "--out", tmp_path / "y.toml")
     assert res.returncode == 0, res.stderr
     table = tomllib.loads((tmp_path / "y.toml").read_text())
