@@ -99,7 +99,7 @@ def test_cli_tune_tilt3d_then_filter_with_the_profile(tmp_path):
     np.testing.assert_allclose(data[:, 3:6], est.up, atol=1e-8)
     # the profile must not overwrite the log
     res = run("tune", tmp_path / "imu.csv", "--tilt3d", "--out", tmp_path / "imu.csv")
-    assert res.returncode == 2 and "must not be the log" in res.stderr
+    assert res.returncode == 2 and "overwrite the input log" in res.stderr
     res = run("tune", tmp_path / "imu.csv", "--out", tmp_path / "x.toml")
     assert res.returncode == 2 and "--tilt3d" in res.stderr
 
