@@ -171,8 +171,11 @@ def test_imu_calibrate_cli_end_to_end(tmp_path):
 
     from test_cli import one_error_line, run
 
-    log = tmp_path / "still.csv"
-    assert run("simulate", "imu", "--motion", "still", "--duration", 60, "--out", log).returncode == 0
+    from tiltfusion.imu_sim import cli_motion
+    from tiltfusion.logio import write_csv
+
+    log = tmp_path / "still.csv"  # what `simulate imu --motion still --duration 30` writes
+    write_csv(log, simulate_imu(30, 100, cli_motion("still", 30), seed=0).as_columns())
     res = run("calibrate", log, "--out", tmp_path / "imu.toml", "--plot", tmp_path / "allan.png")
     assert res.returncode == 0, res.stderr
     assert "gyro bias [deg/s]: x" in res.stdout and "Allan, accelerometer" in res.stdout
@@ -182,6 +185,6 @@ def test_imu_calibrate_cli_end_to_end(tmp_path):
     assert c["tilt3d"]["gyro_noise_dps_per_sqrt_hz"] == pytest.approx(0.005, rel=0.05)
     assert (tmp_path / "allan.png").stat().st_size > 10000
     moving = tmp_path / "moving.csv"
-    assert run("simulate", "imu", "--no-rest", "--duration", 30, "--out", moving).returncode == 0
+    write_csv(moving, simulate_imu(12, 100, cli_motion("free", 12, rest=False), seed=0).as_columns())
     one_error_line(run("calibrate", moving, "--out", tmp_path / "m.toml"), "not still", "moving.csv")
     assert not (tmp_path / "m.toml").exists()

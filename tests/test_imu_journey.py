@@ -19,22 +19,38 @@ def cols(path):
     return {h: data[:, k] for k, h in enumerate(rows[0])}
 
 
-def ok(*args):
-    res = run(*args)
-    assert res.returncode == 0, res.stderr
-    return res
+class _Res:
+    def __init__(self, code, out, err):
+        self.returncode, self.stdout, self.stderr = code, out, err
+
+
+@pytest.fixture
+def ok(capsys):
+    """Run a command in this process (as `tiltfusion ...`; no interpreter start-up) and
+    check it succeeds; returns its exit code, stdout and stderr."""
+    from tiltfusion.cli import main
+
+    def go(*args, expect=0):
+        capsys.readouterr()
+        code = main([str(a) for a in args])
+        out, err = capsys.readouterr()
+        assert expect is None or code == expect, err
+        return _Res(code, out, err)
+
+    return go
 
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     d = tmp_path_factory.mktemp("journey")
+    ok = lambda *a: run(*a)  # noqa: E731  (the CLI in its own process, once)
     ok("simulate", "imu", "--motion", "still", "--duration", 30, "--seed", 31, "--out", d / "still.csv")
-    ok("simulate", "imu", "--duration", 40, "--seed", 32, "--out", d / "free.csv")
-    ok("simulate", "imu", "--motion", "axis", "--duration", 40, "--seed", 33, "--out", d / "axis.csv")
+    ok("simulate", "imu", "--duration", 25, "--seed", 32, "--out", d / "free.csv")
+    ok("simulate", "imu", "--motion", "axis", "--duration", 25, "--seed", 33, "--out", d / "axis.csv")
     return d
 
 
-def test_journey_tilt3d(logs, tmp_path):
+def test_journey_tilt3d(logs, tmp_path, ok):
     d = logs
     res = ok("calibrate", d / "still.csv", "--out", tmp_path / "cal.toml")
     assert "gyro bias [deg/s]" in res.stdout
@@ -56,10 +72,23 @@ def test_journey_tilt3d(logs, tmp_path):
     assert g != 0.01  # tuned, not the default
 
 
-def test_journey_axis(logs, tmp_path):
+def test_journey_axis(logs, tmp_path, ok):
     d = logs
     res = ok("tune", d / "axis.csv", "--axis", "y", "--out", tmp_path / "axis.toml")
     assert "does not turn about" not in res.stderr
+    # the log as a robot with its axle along x and y up would see it (x' = y, y' = z, z' = x)
+    rot = tmp_path / "axis_xy.csv"
+    with open(d / "axis.csv") as f, open(rot, "w", newline="") as g:
+        r, w = csv.reader(f), csv.writer(g)
+        head = next(r)
+        k = {h: i for i, h in enumerate(head)}
+        w.writerow(head[:7])
+        for row in r:
+            w.writerow([row[0], row[k["gy"]], row[k["gz"]], row[k["gx"]], row[k["ay"]], row[k["az"]], row[k["ax"]]])
+    ok("tune", rot, "--axis", "x", "--up", "y", "--out", tmp_path / "xy.toml")
+    ok("export-c", "--profile", tmp_path / "xy.toml", "--filter", "tilt", "--out", tmp_path / "fw_xy")
+    sketch = (tmp_path / "fw_xy/examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino").read_text()
+    assert "#define TILT_AXIS 0" in sketch and "#define UP_AXIS 1" in sketch  # the axes tune --axis tuned for
     prof = tomllib.loads((tmp_path / "axis.toml").read_text())
     q = prof["filter"]["q_angle"]
     ok("filter", d / "axis.csv", "--axis", "y", "--profile", tmp_path / "axis.toml", "--out", tmp_path / "e.csv")
@@ -77,5 +106,5 @@ def test_journey_axis(logs, tmp_path):
     sketch = (tmp_path / "fw/examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino").read_text()
     assert "#define TILT_AXIS 1" in sketch and "#define UP_AXIS 2" in sketch
     # tuning --axis on free 3-D motion warns, as filter does (the tuning itself may then fail)
-    res = run("tune", d / "free.csv", "--axis", "y", "--out", tmp_path / "bad.toml")
+    res = ok("tune", d / "free.csv", "--axis", "y", "--out", tmp_path / "bad.toml", expect=None)
     assert "does not turn about y alone" in res.stderr and "--tilt3d" in res.stderr

@@ -424,10 +424,11 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 @click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d"]), default="all", show_default=True,
               help="tilt: the single-axis filter (and its MPU-6050 sketch for an Uno); tilt3d: the 3-D tilt "
                    "filter of a 6-axis IMU (the profile's [tilt3d] table, else the Tilt3DParams defaults); all: both.")
-@click.option("--axis", type=click.Choice(["x", "y", "z"]), default="y", show_default=True,
-              help="The MPU-6050 single-axis sketch: the sensor axis the robot tilts about (tune --axis's).")
-@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
-              help="The MPU-6050 single-axis sketch: the sensor axis up at zero tilt.")
+@click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
+              help="The MPU-6050 single-axis sketch: the sensor axis the robot tilts about (default: the "
+                   "profile's, from `tune --axis`, else y).")
+@click.option("--up", type=click.Choice(["x", "y", "z"]), default=None,
+              help="The MPU-6050 single-axis sketch: the sensor axis up at zero tilt (default: the profile's, else z).")
 def export_c_cmd(out_dir, sensors, which, axis, up, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
@@ -438,6 +439,12 @@ def export_c_cmd(out_dir, sensors, which, axis, up, **options):
     from .sensors import get_profile
 
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
+    if axis is None or up is None:  # the axes `tune --axis` tuned for
+        from .profile import read_profile
+
+        tuned = read_profile(sensors).tuning
+        axis = axis or tuned.get("imu_axis", "y")
+        up = up or tuned.get("imu_up", "z")
     p3, what3 = _tilt3d_params(sensors) if "tilt3d" in filters else (None, "")
     files = export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
                      tilt3d_params=p3, axis=axis, up=up,
