@@ -23,6 +23,7 @@ SCRIPTS = [
     ("bench_balance.py", [], ["--repeats", "1"]),     # closed-loop simulation vs real time
     ("bench_broad.py", [], []),                       # BROAD inclination RMSE and batch cost vs vqf
     ("bench_stream.py", [], ["--n", "500"]),          # live path latency over a pseudo-terminal
+    ("bench_imu_sim.py", [], ["--seeds", "1"]),       # 6-axis calibration and tilt accuracy, simulated MPU-6050
 ]
 
 
