@@ -44,7 +44,7 @@ def ok(capsys):
 def logs(tmp_path_factory):
     d = tmp_path_factory.mktemp("journey")
     ok = lambda *a: run(*a)  # noqa: E731  (the CLI in its own process, once)
-    ok("simulate", "imu", "--motion", "still", "--duration", 30, "--seed", 31, "--out", d / "still.csv")
+    ok("simulate", "imu", "--motion", "still", "--duration", 30, "--seed", 32, "--out", d / "still.csv")  # the same part
     ok("simulate", "imu", "--duration", 25, "--seed", 32, "--out", d / "free.csv")
     ok("simulate", "imu", "--motion", "axis", "--duration", 25, "--seed", 33, "--out", d / "axis.csv")
     return d
@@ -108,3 +108,39 @@ def test_journey_axis(logs, tmp_path, ok):
     # tuning --axis on free 3-D motion warns, as filter does (the tuning itself may then fail)
     res = ok("tune", d / "free.csv", "--axis", "y", "--out", tmp_path / "bad.toml", expect=None)
     assert "does not turn about y alone" in res.stderr and "--tilt3d" in res.stderr
+
+
+def test_six_face_calibration_removes_the_zero_g_offset(tmp_path, ok):
+    """The offsets a six-face `calibrate` measures are subtracted by `filter` and `stream`
+    (--tilt3d and --axis) with that profile: the inclination error, ~1.7 deg an axis from
+    the MPU-6050's zero-g offset, falls to a fraction of a degree; stream equals filter."""
+    from test_calibration import six_face_log
+    from tiltfusion.imu_sim import cli_motion, get_imu_sensor, simulate_imu
+    from tiltfusion.logio import write_csv
+
+    part = get_imu_sensor("mpu6050")
+    t, g, a, _ = six_face_log(part, seed=61)
+    write_csv(tmp_path / "faces.csv", {"t": t, "gx": g[:, 0], "gy": g[:, 1], "gz": g[:, 2],
+                                       "ax": a[:, 0], "ay": a[:, 1], "az": a[:, 2]})
+    ok("calibrate", tmp_path / "faces.csv", "--out", tmp_path / "cal.toml")
+    for mode, motion in ((["--tilt3d", "--no-tune"], "free"), (["--axis", "y"], "axis")):
+        run_log = simulate_imu(30, 100, cli_motion(motion, 30), seed=61)  # the same part (seed): its offsets
+        write_csv(tmp_path / "run.csv", run_log.as_columns())
+        late = run_log.t > 3
+        errs = []
+        for prof in ("paper", tmp_path / "cal.toml"):
+            out = tmp_path / "est.csv"
+            res = ok("filter", tmp_path / "run.csv", *mode, "--profile", prof, "--out", out)
+            assert ("offset" in res.stderr) == (prof != "paper")
+            est = cols(out)
+            if motion == "free":
+                e = tilt_error_deg(np.c_[est["up_x"], est["up_y"], est["up_z"]], run_log.up)
+            else:
+                e = est["angle"] - run_log.as_columns()["true_pitch"]
+            errs.append(float(np.median(np.abs(e[late]))))
+        assert errs[1] < 0.3 * errs[0], (mode, errs)
+        live = tmp_path / "live.csv"
+        ok("stream", "--replay", tmp_path / "run.csv", *mode[:2] if motion == "axis" else mode[:1], "--profile",
+           tmp_path / "cal.toml", "--speed", 0, "--no-view", "--no-readout", "--out", live)
+        assert live.read_bytes() == out.read_bytes()
+        print(mode, errs)

@@ -32,7 +32,7 @@ from .errors import TiltfusionError
 from .sensors import SensorProfile
 
 __all__ = ["Measured", "AllanFit", "DriftFit", "Calibration", "CalibrationError", "calibrate", "ImuCalibration",
-           "ImuPose", "calibrate_imu",
+           "ImuPose", "calibrate_imu", "imu_acc_offset",
            "apply_calibration", "allan_fit", "MIN_STILL_S"]
 
 #: shortest still stretch calibrate accepts [s]
@@ -539,3 +539,26 @@ def calibrate_imu(t, gyro, acc, gravity_mps2: float = 9.80665) -> ImuCalibration
                           gyro_noise_dps_per_sqrt_hz=gyro_noise, acc_noise_mps2_per_sqrt_hz=acc_noise,
                           acc_bias_mps2=tuple(bias), acc_bias_determined=tuple(determined), gravity_mps2=gravity,
                           allan_gyro=allan_g, allan_acc=allan_a, poses=tuple(poses), notes=notes)
+
+
+def imu_acc_offset(profile: str | None) -> np.ndarray | None:
+    """The accelerometer offset [m/s^2] (3,) a 6-axis `calibrate` wrote into a profile's
+    [calibration] (``kind = "imu"``), the axes it could not determine 0; None for a preset,
+    no profile, or a profile without a 6-axis calibration. The filters subtract it from
+    every accelerometer reading."""
+    from .profile import read_profile
+    from .sensors import PRESETS
+
+    if profile is None or str(profile) in PRESETS:
+        return None
+    cal = read_profile(profile).calibration
+    if cal.get("kind") != "imu":
+        return None
+    table = cal.get("acc_bias_mps2", {})
+    b = np.array([float(table.get(a, 0.0)) for a in "xyz"])
+    if not np.all(np.isfinite(b)) or np.any(np.abs(b) > 5.0):
+        from .errors import InputError
+
+        raise InputError(str(profile), f"[calibration.acc_bias_mps2] {b.tolist()} m/s^2 is not an accelerometer "
+                                       f"offset (finite, within 5 m/s^2)")
+    return b if b.any() else None

@@ -211,7 +211,10 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
 
         read = {k: imu[k] for k in ("acc_unit", "gyro_unit", "bad_acc", "bad_gyro")}
         read["limits"] = ImuLimits() if imu.get("gyro_range") is None else ImuLimits(gyro_dps=imu["gyro_range"])
+        from .calibration import imu_acc_offset
+
         for f in filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
+                                acc_offset=imu_acc_offset(sensors),
                                 kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err,
                                 tilt3d_params=lambda: filter_params(log, sensors, tune=not no_tune, read_kwargs=read,
                                                                     echo=_echo_err, rest=rest), **imu):
@@ -324,7 +327,11 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 
     imu = None
     if axis is not None or tilt3d:
-        imu = st.ImuMode(axis=axis, up=up, tilt3d=tilt3d)
+        from .calibration import imu_acc_offset
+
+        offset = imu_acc_offset(sensors)
+        imu = st.ImuMode(axis=axis, up=up, tilt3d=tilt3d,
+                         acc_offset=(0.0, 0.0, 0.0) if offset is None else tuple(offset.tolist()))
     elif replay is not None:
         from .imu import is_imu_header
 

@@ -109,12 +109,13 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                    gyro_unit: str, bad_acc: str, fixed_r: bool, rest: bool, plot: str | None, chunk_rows: int,
                    kalman_params: Callable, echo: Callable[[str], None],
                    tilt3d_params: Callable | None = None, bad_gyro: str = "refuse",
-                   gyro_range: float | None = None) -> list[str]:
+                   gyro_range: float | None = None, acc_offset: np.ndarray | None = None) -> list[str]:
     """Filter a 6-axis log into ``out`` (and ``plot``); returns the files written.
     ``kalman_params()`` gives the single-axis filter's parameters (options, profile),
     ``tilt3d_params()`` the 3-D filter's (profile or tuned; default: Tilt3DParams()).
     Every estimate written is finite: one that is not (an input the checks let through)
-    is an error naming its row, and nothing is written."""
+    is an error naming its row, and nothing is written. ``acc_offset`` (3,) [m/s^2], a
+    calibrated accelerometer offset, is subtracted from every reading."""
     if (axis is None) == (not tilt2d):
         raise ParameterError("a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z for the tilt about one "
                              "axis, or --tilt2d for pitch and roll in any motion" if axis is None else
@@ -125,6 +126,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
     chunks = read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
                              bad_acc=bad_acc, bad_gyro=bad_gyro, report=report,
                              limits=ImuLimits() if gyro_range is None else ImuLimits(gyro_dps=gyro_range))
+    if acc_offset is not None:
+        chunks = _less_offset(chunks, np.asarray(acc_offset, dtype=float))
     keep: list | None = [] if plot else None
     if tilt2d:
         params = tilt3d_params() if tilt3d_params is not None else Tilt3DParams(rest=rest)
@@ -178,6 +181,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
     if not tilt2d:
         verdict = premise.verdict(log)
         warnings += [verdict] if verdict else []
+    if acc_offset is not None:
+        echo(f"note: the calibrated accelerometer offset {np.round(acc_offset, 4).tolist()} m/s^2 is subtracted")
     for w in warnings:
         echo(f"warning: {w}")
     echo(f"filtered {report.rows} rows of a 6-axis log ({what})")
@@ -194,6 +199,12 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                            np.concatenate([i for _, i, _ in keep]), est, title=Path(log).name)
         files.append(plot)
     return files
+
+
+def _less_offset(chunks, offset: np.ndarray):
+    for c in chunks:
+        c.acc = c.acc - offset
+        yield c
 
 
 def _finite(columns: dict[str, np.ndarray], lines: np.ndarray, file: str) -> dict[str, np.ndarray]:

@@ -260,7 +260,9 @@ def _sensor_errors(s: ImuSensor, rng, t, dt, rate_hz):
     """Gyro bias (n, 3) [deg/s] of a real part: turn-on bias, instability, random walk;
     and the accelerometer's zero-g offset (3,) [m/s^2]."""
     n = len(t)
+    # the part's constants first: a seed is one part, whatever the log's length
     bias = np.tile(rng.standard_normal(3) * s.gyro_bias_std_dps, (n, 1))
+    acc_bias = rng.standard_normal(3) * s.acc_bias_std_mg * 1e-3 * STANDARD_GRAVITY
     if s.gyro_bias_instability_dps > 0:  # Gauss-Markov: exact over each (irregular) step
         a = np.exp(-dt / s.bias_instability_tau_s)
         e = rng.standard_normal((n, 3)) * s.gyro_bias_instability_dps * np.sqrt(1 - a * a)[:, None]
@@ -277,7 +279,6 @@ def _sensor_errors(s: ImuSensor, rng, t, dt, rate_hz):
         bias += gm
     if s.gyro_bias_rw_dps_per_sqrt_s > 0:
         bias += np.cumsum(rng.standard_normal((n, 3)) * s.gyro_bias_rw_dps_per_sqrt_s * np.sqrt(dt)[:, None], axis=0)
-    acc_bias = rng.standard_normal(3) * s.acc_bias_std_mg * 1e-3 * STANDARD_GRAVITY
     return bias, acc_bias
 
 

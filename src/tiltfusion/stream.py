@@ -356,6 +356,7 @@ class ImuMode:
     axis: str | None = None
     up: str = "z"
     tilt3d: bool = False
+    acc_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # calibrated, subtracted [m/s^2]
 
     def __post_init__(self):
         from .imu import accel_tilt_deg
@@ -376,22 +377,25 @@ class ImuSampler:
         from .imu import AXES, TiltUnwrapper
 
         self.mode = mode
+        self._offset = np.asarray(mode.acc_offset, dtype=float)
         self._j = AXES.index(mode.axis) if mode.axis else 1
         self._unwrap = TiltUnwrapper()
 
     def __call__(self, t: float, gyro, acc) -> Sample:
         from .imu import accel_tilt_deg
 
-        a = np.asarray(acc, dtype=float)
-        if not np.all(np.isfinite(a)) or not a.any():
+        raw = tuple(float(v) for v in gyro) + tuple(float(v) for v in acc)
+        a = np.asarray(acc, dtype=float) - self._offset
+        acc = a.tolist()
+        if not np.all(np.isfinite(a)) or not any(raw[3:]):  # nan, or a reading of exactly zero
             incl = math.nan
             acc = (math.nan,) * 3
         elif self.mode.tilt3d:
             incl = math.degrees(math.atan2(-a[0], math.hypot(a[1], a[2])))
         else:
             incl = float(self._unwrap(accel_tilt_deg(a[None, :], self.mode.axis, self.mode.up))[0])
-        imu = tuple(float(v) for v in gyro) + tuple(float(v) for v in acc)
-        return Sample(t, imu[self._j], incl, imu, IMU_COLUMNS, imu)
+        imu = raw[:3] + tuple(float(v) for v in acc)
+        return Sample(t, imu[self._j], incl, raw, IMU_COLUMNS, imu)  # the recording keeps the raw reading
 
 
 def imu_step(mode: ImuMode, filt, fixed_r: bool = False) -> Callable[[Sample, float], object]:
