@@ -12,7 +12,8 @@ Tilt: inclination RMSE [deg] after 3 s on 60-s free-motion logs (`simulate imu`'
 motion: 3-D turns, sway, bumps, vibration, rest phases) of Tilt3D with its defaults and
 tuned on the log (no truth), of the gyro alone (from the true first attitude), and of
 Tilt3D on the same logs without the zero-g offset: the part of the error no run can
-remove (only a six-face calibration measures it).
+remove (only a six-face calibration measures it), and with the offset a six-face
+calibration of the same part measured subtracted (what `filter --profile` does).
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ def main() -> None:
     seeds = range(100, 100 + args.seeds)
     part = get_imu_sensor("mpu6050")
     zg, za, dens_g, dens_a, err_b = [], [], [], [], []
-    rows = {k: [] for k in ("Tilt3D defaults", "Tilt3D tuned on the log", "gyro alone",
+    rows = {k: [] for k in ("Tilt3D defaults", "Tilt3D tuned on the log",
+                            "Tilt3D defaults, six-face calibrated offset subtracted", "gyro alone",
                             "Tilt3D defaults, no zero-g offset")}
     for seed in seeds:
         still = simulate_imu(60, 100, ImuMotion(rate_dps=0.0, q0=(1, 0, 0, 0), sensor=part), seed=seed)
@@ -79,6 +81,9 @@ def main() -> None:
         rows["Tilt3D defaults"].append(rmse(Tilt3D().run(log.t, log.gyro, log.acc).up, log.up))
         tuned = tune_tilt3d(log.t, log.gyro, log.acc).params
         rows["Tilt3D tuned on the log"].append(rmse(Tilt3D(tuned).run(log.t, log.gyro, log.acc).up, log.up))
+        off = np.array([m.value for m in cal6.acc_bias_mps2])  # the same part (seed): its offsets
+        rows["Tilt3D defaults, six-face calibrated offset subtracted"].append(
+            rmse(Tilt3D().run(log.t, log.gyro, log.acc - off).up, log.up))
         rows["gyro alone"].append(rmse(gyro_only_up(log.t, log.gyro, log.quat[0]), log.up))
         rows["Tilt3D defaults, no zero-g offset"].append(rmse(Tilt3D().run(clean.t, clean.gyro, clean.acc).up,
                                                               clean.up))
