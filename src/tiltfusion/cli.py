@@ -167,6 +167,41 @@ _IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad
                 "no_rest")
 
 
+def _robot_log_options(f):
+    """Options for robot logs with an encoder column (wheel [rad] or x [m]): model-aided tilt."""
+    opts = [
+        click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
+                     help="Robot log: the model-aided filter's parameters (TOML written by `tune` on a robot log)."),
+        click.option("--robot", "robot", default=None, metavar="PRESET|ROBOT.toml",
+                     help="Robot log: the robot (wheel radius, encoder, dynamics; default: small)."),
+        click.option("--imu-height", "imu_height", type=float, default=None, metavar="M",
+                     help="Robot log: the accelerometer's height above the axle [m] (default 0.12)."),
+        click.option("--wheel-radius", "wheel_radius", type=float, default=None, metavar="M",
+                     help="Robot log: wheel radius [m] (turns the wheel column into travel)."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+_ROBOT_LOG_OPTIONS = ("model_aided", "robot", "imu_height", "wheel_radius")
+
+
+def _robot_log_params(opts: dict, log: str):
+    from .robot.robot_log import model_aided_params
+
+    given = {k: opts.get(k) for k in _ROBOT_LOG_OPTIONS}
+    encoder = "wheel"
+    try:
+        with open(log, encoding="utf-8-sig") as fh:
+            if "wheel" not in [h.strip() for h in fh.readline().split(",")]:
+                encoder = "x"
+    except OSError:
+        pass
+    return model_aided_params(given["robot"], given["imu_height"], given["wheel_radius"], given["model_aided"],
+                              encoder)
+
+
 @cli.command("filter")
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
@@ -194,11 +229,29 @@ _IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad
 @click.option("--smooth", is_flag=True, help="Write the Rauch-Tung-Striebel smoothed estimates (offline "
               "post-processing; holds the whole log in memory).")
 @_imu_options
+@_robot_log_options
 def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
-    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md)."""
+    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
+    A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md)."""
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
+    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    from .robot.robot_log import is_robot_log_header
+
+    if is_robot_log_header(log):
+        from .robot.robot_log import filter_robot_log
+
+        params = _robot_log_params(robot_opts, log)
+        data, _ = filter_robot_log(log, out, params)
+        _echo_err(f"filtered {len(data.t)} rows model-aided ({data.accel_from}, encoder '{data.encoder}'; "
+                  f"h = {params.height_m:g} m, wheel radius {params.wheel_radius_m:g} m, encoder scale "
+                  f"{params.encoder_scale:g})")
+        click.echo(f"wrote {out}")
+        return
+    if any(v is not None for v in robot_opts.values()):
+        _fail(f"{log}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
+              f"column (wheel [rad] or x [m])")
     from .imu import is_imu_header
 
     if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
@@ -319,8 +372,9 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
                **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
-    log. Ctrl-C ends it cleanly, with the files complete. A 6-axis IMU (CSV lines with a
-    t,gx,gy,gz,ax,ay,az header, or 6-axis binary frames) takes --axis or --tilt3d."""
+    log. Ctrl-C, SIGTERM or SIGHUP end it cleanly, with the files complete (exit code 0). A
+    6-axis IMU (CSV lines with a t,gx,gy,gz,ax,ay,az header, or 6-axis binary frames) takes
+    --axis or --tilt3d."""
     from . import stream as st
     from .estimators import TiltKalman
     from .sensors import get_profile
@@ -428,15 +482,20 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 @cli.command("export-c")
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
-@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d"]), default="all", show_default=True,
+@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d", "model-aided"]), default="all",
+              show_default=True,
               help="tilt: the single-axis filter (and its MPU-6050 sketch for an Uno); tilt3d: the 3-D tilt "
-                   "filter of a 6-axis IMU (the profile's [tilt3d] table, else the Tilt3DParams defaults); all: both.")
+                   "filter of a 6-axis IMU (the profile's [tilt3d] table, else the Tilt3DParams defaults); "
+                   "model-aided: the balancing robot's tilt with encoder input (--model-aided); all: tilt and tilt3d.")
+@click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
+              help="The model-aided filter's parameters (TOML written by `tune` on a robot log; default: the "
+                   "small robot with the IMU 0.12 m above the axle).")
 @click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
               help="The MPU-6050 single-axis sketch: the sensor axis the robot tilts about (default: the "
                    "profile's, from `tune --axis`, else y).")
 @click.option("--up", type=click.Choice(["x", "y", "z"]), default=None,
               help="The MPU-6050 single-axis sketch: the sensor axis up at zero tilt (default: the profile's, else z).")
-def export_c_cmd(out_dir, sensors, which, axis, up, **options):
+def export_c_cmd(out_dir, sensors, which, axis, up, model_aided=None, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
@@ -446,6 +505,13 @@ def export_c_cmd(out_dir, sensors, which, axis, up, **options):
     from .sensors import get_profile
 
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
+    ma = None
+    if which == "model-aided":
+        from .robot.robot_log import model_aided_params
+
+        ma = model_aided_params(params_file=model_aided)
+    elif model_aided is not None:
+        _fail("--model-aided goes with --filter model-aided")
     if axis is None or up is None:  # the axes `tune --axis` tuned for
         from .profile import read_profile
 
@@ -454,7 +520,7 @@ def export_c_cmd(out_dir, sensors, which, axis, up, **options):
         up = up or tuned.get("imu_up", "z")
     p3, what3 = _tilt3d_params(sensors) if "tilt3d" in filters else (None, "")
     files = export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
-                     tilt3d_params=p3, axis=axis, up=up,
+                     tilt3d_params=p3, model_aided_params=ma, axis=axis, up=up,
                      source_3d=f"the [tilt3d] table of '{sensors}'" if p3 is not None else None)
     if "tilt3d" in filters:
         _echo_err(f"3-D tilt filter: {what3}")
@@ -701,10 +767,26 @@ def _set_tilt3d_from_calibration(profile, cal) -> None:
               help="6-axis log: unit of ax, ay, az.")
 @click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
               help="6-axis log: unit of gx, gy, gz.")
-def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_unit, gyro_unit):
+@_robot_log_options
+def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_unit, gyro_unit, **robot_opts):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth). A 6-axis log
-    takes --tilt3d (the 3-D filter) or --axis (the single-axis filter)."""
+    takes --tilt3d (the 3-D filter) or --axis (the single-axis filter). On a robot log
+    with an encoder column: the accelerometer's height and the encoders' scale for model-aided tilt."""
+    from .robot.robot_log import is_robot_log_header
+
+    if is_robot_log_header(log):
+        from .robot.robot_log import save_model_aided, tune_robot_log
+
+        if Path(out).resolve() == Path(log).resolve():
+            _fail("--out must not be the input log")
+        fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log))
+        save_model_aided(params, out, fit, source=Path(log).name)
+        click.echo(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
+                   f"{fit.encoder_scale:.4g} (+- {fit.encoder_scale_std:.2g}) on {fit.samples} rows; "
+                   f"residual {fit.residual_deg:.3g} deg")
+        click.echo(f"wrote {out}")
+        return
     from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
 
@@ -824,9 +906,11 @@ def _names(values: tuple[str, ...]) -> list[str]:
 
 @cli.command()
 @click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
-              help="stand, push, drive, dropout, warmup; repeat or separate by commas (default: all).")
+              help="stand, push, drive, stop, slope, dropout, warmup; repeat or separate by commas (default: "
+                   "stand, push, drive, dropout, warmup; with --sensors mpu6050 stand, push, drive, stop, slope).")
 @click.option("--estimator", "estimators", multiple=True, metavar="NAME",
-              help="kalman, complementary, inclinometer, gyro; repeat or separate by commas (default: all).")
+              help="kalman, complementary, inclinometer, gyro; with --sensors mpu6050 also adaptive, tilt3d, "
+                   "model-aided, perfect (the true state); repeat or separate by commas (default: all).")
 @click.option("--controller", default="lqr", show_default=True, metavar="lqr|pid",
               help="Balance controller: LQR on the sampled linear model, or the hobby cascaded PID.")
 @click.option("--out", "out_dir", default="tiltfusion-balance", show_default=True,
@@ -835,10 +919,15 @@ def _names(values: tuple[str, ...]) -> list[str]:
 @click.option("--robot", default="small", show_default=True, metavar="PRESET|ROBOT.toml",
               help="Robot parameters (the folder gets the robot.toml used, to edit and pass back).")
 @click.option("--sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml",
-              help="Sensor profile (gyro, inclinometer, ADC; its ADC period is the control period).")
+              help="Sensor profile (gyro, inclinometer, ADC; its ADC period is the control period), or "
+                   "mpu6050: a 6-axis MEMS IMU on the robot (its rate is the control rate).")
+@click.option("--imu-height", type=float, default=None, metavar="M",
+              help="With --sensors mpu6050: the IMU's height above the axle [m] (default 0.12).")
+@click.option("--imu-rate", type=float, default=None, metavar="HZ",
+              help="With --sensors mpu6050: the IMU's output rate [Hz] (default 200).")
 @click.option("--animate", default="auto", show_default=True, metavar="auto|none|SCENARIO",
               help="Scenario to animate as a GIF (auto: push if run, else the first).")
-def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, animate):
+def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate):
     """Balance the simulated two-wheeled robot with each estimator in turn and show which
     keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
     from .robot.report import run_balance
@@ -846,7 +935,7 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, an
     anim = {"auto": True, "none": False}.get(animate, animate)
     res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
                       controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
-                      progress=_echo_err)
+                      progress=_echo_err, imu_height_m=imu_height, imu_rate_hz=imu_rate)
     click.echo(res["table"], nl=False)
     for f in res["files"]:
         click.echo(f"wrote {f}")
