@@ -63,7 +63,7 @@ def test_streaming_equals_batch_bit_for_bit_and_chunks():
     assert np.array_equal(s[:, 0:2], est.pitch_roll)
     assert np.array_equal(s[:, 9:12], est.bias)
     r2d = 180 / math.pi
-    assert np.array_equal(s[:, 12], (est.tilt_cov[:, 0] + est.tilt_cov[:, 2]) * r2d * r2d)
+    assert np.array_equal(s[:, 12], (est.tilt_cov[:, 0] + est.tilt_cov[:, 2] + est.tilt_extra) * r2d * r2d)
     g = Tilt3D()
     parts = [g.run(log.t[a:b], log.gyro[a:b], log.acc[a:b]) for a, b in ((0, 1), (1, 333), (333, len(log)))]
     assert np.array_equal(np.concatenate([p.quat for p in parts]), est.quat)
@@ -227,17 +227,66 @@ def test_the_state_stays_finite_whatever_comes_in():
     a[200] = (1e200, 1e200, 0)
     a[210] = -np.inf
     a[220] = 1e-320
-    t[400:] += 1e154  # a gap so long that the covariance overflows
+    t[-1] = 1e308  # a gap so long that the covariance overflows
     est = Tilt3D().run(t, g, a)
     assert np.isfinite(est.quat).all() and np.isfinite(est.tilt_cov).all() and np.isfinite(est.bias).all()
+    # the steps that would have made it non-finite are dropped, their rows say so (nan up)
+    dropped = {100, 150, 160, 170, len(t) - 1}
+    assert set(np.flatnonzero(~np.isfinite(est.up).all(axis=1))) == dropped
     f = Tilt3D()
     dt = np.diff(t, prepend=t[0])
     for i in range(len(t)):
         s = f.update(*g[i], *a[i], float(dt[i]))
-        assert all(math.isfinite(v) for v in s[:13]), i
-    f.update(0, 0, 0, 0, 0, 9.81, 1e308)
+        assert all(math.isfinite(v) for v in s[5:13]), i
+        assert math.isfinite(s.pitch) == (i not in dropped), i
+    f.update(0, 0, 0, 0, 0, 9.81, 1e154)
     f.update(1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e-300)
     assert np.isfinite(f.P).all() and np.isfinite(f._get_state()).all()
-    # it still filters: the tilt recovers on the rest of the log
-    late = f.run(log.t[450:] + 2e154, log.gyro[450:], log.acc[450:])
-    assert tilt_error_deg(late.up, log.up[450:])[-50:].max() < 2.0
+    # it still filters: the tilt follows the rest of the log
+    # and it kept filtering: a dropped step loses its turn (0.6 deg here), the accelerometer
+    # brings it back
+    err = tilt_error_deg(est.up, log.up)
+    assert np.nanmax(err) < 3.0 and np.sqrt(np.mean(err[300:-1] ** 2)) < 0.5
+
+
+SENSOR = dict(gyro_bias_dps=(0.5, -0.3, 0.2), gyro_noise_dps_per_sqrt_hz=0.005, acc_noise_mps2_per_sqrt_hz=0.004,
+              gyro_bias_rw_dps_per_sqrt_s=0.0005)
+CONDITIONS = {"still": ImuMotion(rate_dps=0, q0=(0.98, 0.1, 0.17, 0.0), **SENSOR),
+              "moving": ImuMotion(rate_dps=60, sway_mps2=0.5, **SENSOR),
+              "bumped": ImuMotion(rate_dps=60, bumps_per_s=0.5, bump_mps=0.5, **SENSOR),
+              "vibrating": ImuMotion(rate_dps=30, **SENSOR)}
+
+
+def real_sensor_log(name, seed, seconds=40):
+    """A simulated log with what a real MEMS part adds beyond noise and gyro bias: the
+    residual accelerometer bias and gyro scale factor of Tilt3DParams' defaults (1 sigma per
+    axis, random signs), and for "vibrating" a 25 Hz, 3 m/s^2 vibration."""
+    log = simulate_imu(seconds, 200, CONDITIONS[name], seed=seed)
+    rng = np.random.default_rng(1000 + seed)
+    p = Tilt3DParams()
+    if name == "vibrating":
+        d = rng.standard_normal(3)
+        log.acc += 3.0 * np.sin(2 * np.pi * 25 * log.t)[:, None] * d / np.linalg.norm(d)
+    log.acc += p.acc_bias_mps2 * rng.choice([-1.0, 1.0], 3)
+    log.gyro += p.gyro_scale_std * rng.choice([-1.0, 1.0], 3) * (log.gyro - log.bias)
+    return log
+
+
+def tilt_nees(est, log, skip_s=5.0):
+    """Mean squared tilt-error angle over the mean tilt_std^2 (the expected squared angle)."""
+    k = log.t > skip_s
+    return float(np.mean(tilt_error_deg(est.up, log.up)[k] ** 2) / np.mean(est.tilt_std[k] ** 2))
+
+
+@pytest.mark.parametrize("name", list(CONDITIONS))
+def test_tilt_std_is_honest_with_the_defaults_and_tuned(name):
+    from tiltfusion.tune3d import tune_tilt3d
+
+    seeds = range(6)
+    logs = [real_sensor_log(name, s) for s in seeds]
+    d = np.mean([tilt_nees(Tilt3D().run(g.t, g.gyro, g.acc), g) for g in logs])
+    t = np.mean([tilt_nees(Tilt3D(tune_tilt3d(g.t, g.gyro, g.acc).params).run(g.t, g.gyro, g.acc), g)
+                 for g in logs])
+    # (without the errors it does not estimate in tilt_std, NEES is 23-58 here)
+    assert 0.7 < d < 1.4, d
+    assert 0.7 < t < 1.4, t

@@ -266,11 +266,15 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
         read["limits"] = ImuLimits() if imu.get("gyro_range") is None else ImuLimits(gyro_dps=imu["gyro_range"])
         from .calibration import imu_acc_offset
 
-        for f in filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
-                                acc_offset=imu_acc_offset(sensors),
-                                kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err,
-                                tilt3d_params=lambda: filter_params(log, sensors, tune=not no_tune, read_kwargs=read,
-                                                                    echo=_echo_err, rest=rest), **imu):
+        tuned: list[str] = []  # what the self-tuning found: said once the log is filtered (an error is one line)
+        files = filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
+                               acc_offset=imu_acc_offset(sensors),
+                               kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err,
+                               tilt3d_params=lambda: filter_params(log, sensors, tune=not no_tune, read_kwargs=read,
+                                                                   echo=tuned.append, rest=rest), **imu)
+        for line in tuned:
+            _echo_err(line)
+        for f in files:
             click.echo(f"wrote {f}")
         return
     import numpy as np
@@ -855,7 +859,7 @@ def bench():
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Also write the results as JSON.")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, help="Also draw a bar chart (PNG).")
 @click.option("--estimators", default=None, metavar="A,B,...",
-              help="Only these (tiltfusion, tiltfusion-offline, vqf, offlineVQF, imufusion, madgwick).")
+              help="Only these (tiltfusion, tiltfusion-tuned, tiltfusion-offline, vqf, offlineVQF, imufusion, madgwick).")
 @click.option("--all-samples", is_flag=True, help="Score files without a movement mask over every sample.")
 @click.option("--no-timing", is_flag=True, help="Skip the batch-cost comparison with vqf's updateBatch.")
 def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):

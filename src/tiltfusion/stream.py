@@ -826,7 +826,8 @@ class Tilt3DEstimateSink(LiveCsv):
     def add(self, s: Sample, e) -> None:
         P = self.filt.P
         self.rows.append((s.t, e.pitch, e.roll, e.up_x, e.up_y, e.up_z, e.qw, e.qx, e.qy, e.qz, e.bias_x, e.bias_y,
-                          e.bias_z, P[0, 0], P[1, 1], P[2, 2], P[3, 3], P[4, 4], float(e.at_rest)))
+                          e.bias_z, P[0, 0], P[1, 1], P[2, 2], P[3, 3], P[4, 4], float(e.at_rest),
+                          self.filt.tilt_extra))
 
     def _columns(self, cols: np.ndarray) -> dict[str, np.ndarray]:
         from .estimators.tilt3d import TiltEstimates
@@ -834,7 +835,7 @@ class Tilt3DEstimateSink(LiveCsv):
         n = cols.shape[1]
         est = TiltEstimates(t=cols[0], quat=cols[6:10].T, up=cols[3:6].T, bias=cols[10:13].T,
                             tilt_cov=np.stack([cols[13], np.zeros(n), cols[14]], 1), bias_var=cols[15:18].T,
-                            nis=np.full(n, np.nan), at_rest=cols[18] > 0.5)
+                            nis=np.full(n, np.nan), at_rest=cols[18] > 0.5, tilt_extra=cols[19])
         return est.columns()
 
 
