@@ -3,6 +3,8 @@
     [profile]       name, source (preset, calibrated, tuned, file), created (date)
     [gyro], [inclinometer], [adc]   the sensor models (tiltfusion.sensors)
     [filter]        KalmanParams fields, read by every command that filters
+    [matched]       MatchedParams fields: the model-matched filter (estimators/matched.py),
+                    used instead of [filter] where present (unless --two-state)
     [calibration]   provenance of the calibrated values: log, date, still part, and one
                     table per value: value, unit, std (1 sigma), source = "calibrated"
     [tuning]        provenance of [filter]: log, date, method, window, NIS, and one table
@@ -31,7 +33,7 @@ from typing import Any
 from .errors import InputError
 from .sensors import PRESETS, SensorProfile, get_profile, save_profile
 
-__all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "calibration_table",
+__all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "load_matched_section", "calibration_table",
            "tuning_table", "filter_table", "tuning_inputs", "load_tilt3d_section", "tilt3d_params", "tilt3d_table",
            "tilt3d_tuning_table", "imu_calibration_table"]
 
@@ -44,6 +46,7 @@ class Profile:
     filter: dict[str, Any] = field(default_factory=dict)
     calibration: dict[str, Any] = field(default_factory=dict)
     tuning: dict[str, Any] = field(default_factory=dict)
+    matched: dict[str, Any] = field(default_factory=dict)
     tilt3d: dict[str, Any] = field(default_factory=dict)
     tilt3d_tuning: dict[str, Any] = field(default_factory=dict)
 
@@ -63,6 +66,28 @@ def load_filter_section(path: str) -> dict:
         if key != "gyro_timing" and (isinstance(value, bool) or not isinstance(value, (int, float))):
             raise InputError(path, f"[filter] {key} = {value!r} is not a number")
     return dict(section)
+
+
+def load_matched_section(path: str) -> dict:
+    """The [matched] table of a profile (MatchedParams field names and values), {} if none."""
+    from .estimators.matched import MatchedParams
+
+    section = _read_toml(path).get("matched", {})
+    if not isinstance(section, dict):
+        raise InputError(path, "[matched] must be a table")
+    known = {f.name for f in dataclasses.fields(MatchedParams)}
+    flags = ("sine_law", "held_readings")
+    for key, value in section.items():
+        if key not in known:
+            raise InputError(path, f"unknown key '{key}' in [matched] (known: {', '.join(sorted(known))})")
+        if (key in flags) != isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(path, f"[matched] {key} = {value!r} is not {'true or false' if key in flags else 'a number'}")
+    return dict(section)
+
+
+def matched_table(params) -> dict[str, Any]:
+    """MatchedParams as a [matched] table (inf is valid TOML)."""
+    return {k: (v if isinstance(v, bool) else float(v)) for k, v in params.to_dict().items()}
 
 
 def _read_toml(path: str | Path) -> dict:
@@ -91,13 +116,13 @@ def read_profile(name_or_path: str | Path) -> Profile:
     if not isinstance(t3, dict):
         raise InputError(key, "[tilt3d_tuning] must be a table")
     return Profile(sensors, load_filter_section(key), tables["calibration"], tables["tuning"],
-                   _tilt3d_section(data, key), t3)
+                   matched=load_matched_section(key), tilt3d=_tilt3d_section(data, key), tilt3d_tuning=t3)
 
 
 def write_profile(profile: Profile, path: str | Path) -> None:
     """Write the profile as TOML, whole or not at all."""
     extra = {k: v for k, v in (("filter", profile.filter), ("calibration", profile.calibration),
-                                ("tuning", profile.tuning), ("tilt3d", profile.tilt3d),
+                                ("tuning", profile.tuning), ("matched", profile.matched), ("tilt3d", profile.tilt3d),
                                 ("tilt3d_tuning", profile.tilt3d_tuning)) if v}
     save_profile(profile.sensors, path, extra=extra)
 
@@ -193,6 +218,20 @@ def tuning_table(res, log_file: str, date: str | None = None) -> dict[str, Any]:
         "filter_nis_mean": res.filter_consistency.mean, "filter_nis_inside_95": res.filter_consistency.inside_95,
         "notes": list(res.notes),
     }
+    # the expected-error choice (added fields; older profiles simply lack them)
+    for key, value in (("choice", getattr(res, "choice", "")),
+                       ("expected_mse_deg2", getattr(res, "expected_mse_deg2", math.nan)),
+                       ("matched_mse_deg2", getattr(res, "matched_mse_deg2", math.nan)),
+                       ("two_state_cost_ratio", getattr(res, "cost_ratio", math.nan)),
+                       ("scale", getattr(res, "scale", math.nan))):
+        if value == value and value != "":
+            out[key] = value if isinstance(value, str) else float(value)
+    expected = getattr(res, "expected", None)
+    if expected is not None:
+        out["expected_nees"] = float(expected.nees)
+        out["expected_nis"] = float(expected.nis)
+    if getattr(res, "warnings", None):
+        out["warnings"] = list(res.warnings)
     for k, u in units.items():
         out[k] = {"value": float(getattr(p, k)), "unit": u, "source": "tuned"}
     if res.identified is not None:
@@ -212,7 +251,8 @@ def tuning_table(res, log_file: str, date: str | None = None) -> dict[str, Any]:
 
 def tuning_inputs(profile: Profile) -> dict[str, Any]:
     """What the tuner takes from a profile: the calibrated drift model where there is one
-    (a preset's drift constants are not this robot's), the sensitivity law, and the
+    (a preset's drift constants are not this robot's), the sensitivity law (``"auto"``,
+    decided by the log, for the generic profile), and the
     quantisation variance of the inclinometer reading [deg^2]."""
     s = profile.sensors
     inc, g = s.inclinometer, s.gyro
@@ -221,7 +261,9 @@ def tuning_inputs(profile: Profile) -> dict[str, Any]:
     if cal and not cal.get("drift_fit", {}).get("constant", True) and math.isfinite(g.drift_T_s):
         drift = (g.drift_T_s, g.drift_c1_dps + g.drift_c2_dps)
     lsb_deg = s.adc.lsb_v / inc.sensitivity_v_per_deg
-    return {"drift": drift, "sine_law": inc.sensitivity_law == "sine",
+    # the generic profile names no sensitivity law: the log decides it by likelihood
+    law: Any = "auto" if s.name == "generic" else inc.sensitivity_law == "sine"
+    return {"drift": drift, "sine_law": law,
             "quant_var": (inc.resolution_deg ** 2 + lsb_deg ** 2) / 12 + 1e-8}
 
 
