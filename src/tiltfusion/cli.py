@@ -312,8 +312,11 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, two_state, 
 
         read = {k: imu[k] for k in ("acc_unit", "gyro_unit", "bad_acc", "bad_gyro")}
         read["limits"] = ImuLimits() if imu.get("gyro_range") is None else ImuLimits(gyro_dps=imu["gyro_range"])
+        from .calibration import imu_acc_offset
+
         tuned: list[str] = []  # what the self-tuning found: said once the log is filtered (an error is one line)
         files = filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
+                               acc_offset=imu_acc_offset(sensors),
                                kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err,
                                tilt3d_params=lambda: filter_params(log, sensors, tune=not no_tune, read_kwargs=read,
                                                                    echo=tuned.append, rest=rest), **imu)
@@ -443,7 +446,11 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 
     imu = None
     if axis is not None or tilt3d:
-        imu = st.ImuMode(axis=axis, up=up, tilt3d=tilt3d)
+        from .calibration import imu_acc_offset
+
+        offset = imu_acc_offset(sensors)
+        imu = st.ImuMode(axis=axis, up=up, tilt3d=tilt3d,
+                         acc_offset=(0.0, 0.0, 0.0) if offset is None else tuple(offset.tolist()))
     elif replay is not None:
         from .imu import is_imu_header
 
@@ -555,11 +562,12 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 @click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
               help="The model-aided filter's parameters (TOML written by `tune` on a robot log; default: the "
                    "small robot with the IMU 0.12 m above the axle).")
-@click.option("--axis", type=click.Choice(["x", "y", "z"]), default="y", show_default=True,
-              help="The MPU-6050 single-axis sketch: the sensor axis the robot tilts about (tune --axis's).")
-@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
-              help="The MPU-6050 single-axis sketch: the sensor axis up at zero tilt.")
-def export_c_cmd(out_dir, sensors, which, axis="y", up="z", model_aided=None, **options):
+@click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
+              help="The MPU-6050 single-axis sketch: the sensor axis the robot tilts about (default: the "
+                   "profile's, from `tune --axis`, else y).")
+@click.option("--up", type=click.Choice(["x", "y", "z"]), default=None,
+              help="The MPU-6050 single-axis sketch: the sensor axis up at zero tilt (default: the profile's, else z).")
+def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
@@ -585,6 +593,12 @@ def export_c_cmd(out_dir, sensors, which, axis="y", up="z", model_aided=None, **
         ma = model_aided_params(params_file=model_aided)
     elif model_aided is not None:
         _fail("--model-aided goes with --filter model-aided")
+    if axis is None or up is None:  # the axes `tune --axis` tuned for
+        from .profile import read_profile
+
+        tuned = read_profile(sensors).tuning
+        axis = axis or tuned.get("imu_axis", "y")
+        up = up or tuned.get("imu_up", "z")
     p3, what3 = _tilt3d_params(sensors) if "tilt3d" in filters else (None, "")
     files = export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
                      tilt3d_params=p3, axis=axis, up=up,
