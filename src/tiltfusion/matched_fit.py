@@ -45,6 +45,8 @@ ROBUST_K = 2.0
 #: use the model-matched one instead
 MATCHED_GAIN = 1.05
 _LR_99 = 6.63
+#: a parameter's 68 % likelihood interval: the negative log-likelihood within this of its minimum
+_NLL_1SIGMA = 0.5
 
 
 @dataclass
@@ -147,16 +149,48 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
         p = best
         notes.append(f"the inclinometer reads the motion (an accelerometer at lever arm {p.lever_arm_m:.3g} m; "
                      f"likelihood ratio {lr:.3g} > {_LR_99})")
+    if held or math.isfinite(rng) or kurt > 6.0:
+        p = _adaptive(p, t, gyro, z, notes)
     return MatchedFit(p, _nll(p, t, gyro, z), notes)
 
 
+def _adaptive(p: MatchedParams, t, gyro, z, notes: list[str]) -> MatchedParams:
+    """The adaptive disturbance (``MatchedParams.adapt_rate``), kept where the likelihood
+    ratio against none passes chi-square(1) 99 %: fitted jointly with the noise levels
+    from a small and a large disturbance variance. Its drift density is then set to the
+    upper end of its likelihood interval: a minute of bursts cannot tell a slow bias walk
+    from the disturbance (the likelihood is flat in it), and the floor would claim the
+    bias known exactly, so the filter would report a sigma below its error."""
+    nll0 = _nll(p, t, gyro, z)
+    base = dict(adapt_rate=0.25, incl_lag_s=0.0, quant_var=max(p.quant_var, 0.04), q_angle=max(p.q_angle, 1e-2),
+                motion_var=max(p.motion_var, 1e-5))
+    starts = [p.replace(**base, incl_var=v, incl_corr_s=tc) for v, tc in ((0.05, 1.0), (20.0, 0.7))]
+    best = min((_refit(q, t, gyro, z) for q in starts), key=lambda q: _nll(q, t, gyro, z))
+    nll1 = _nll(best, t, gyro, z)
+    lr = 2 * (nll0 - nll1)
+    if not lr > _LR_99:
+        return p
+    qd = max(best.q_drift, _FLOOR["q_drift"])
+    while qd < _CEIL["q_drift"] and _nll(best.replace(q_drift=qd * 10), t, gyro, z) - nll1 < _NLL_1SIGMA:
+        qd *= 10
+    lo, hi = math.log(qd), math.log(min(qd * 10, _CEIL["q_drift"]))
+    for _ in range(6):  # bisect the interval's upper end in log(q_drift)
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _nll(best.replace(q_drift=math.exp(mid)), t, gyro, z) - nll1 < _NLL_1SIGMA else (lo, mid)
+    best = best.replace(q_drift=math.exp(lo))
+    notes.append(f"bursts of disturbance (the innovations' scale moves with the motion): adaptive noise variance, "
+                 f"rate {best.adapt_rate:.3g} per reading (likelihood ratio {lr:.3g} > {_LR_99}); drift density "
+                 f"{best.q_drift:.3g} (deg/s)^2/s, the upper end of its likelihood interval")
+    return best
+
+
 _REFIT = ("q_angle", "q_drift", "incl_var", "incl_corr_s", "incl_lag_s", "clip_rate_std_dps", "lever_arm_m",
-          "motion_var", "quant_var")
+          "motion_var", "quant_var", "adapt_rate")
 _FLOOR = {"q_angle": 1e-9, "q_drift": 1e-12, "incl_var": 1e-8, "incl_corr_s": 1e-3, "incl_lag_s": 1e-3,
           "clip_rate_std_dps": 1e-2, "lever_arm_m": 1e-3, "motion_var": 1e-12,
-          "quant_var": 1e-8}
+          "quant_var": 1e-8, "adapt_rate": 1e-4}
 _CEIL = {"q_angle": 1e2, "q_drift": 1e2, "incl_var": 1e3, "incl_corr_s": 5.0, "incl_lag_s": 5.0,
-         "clip_rate_std_dps": 1e4, "lever_arm_m": 5.0, "motion_var": 1.0, "quant_var": 1e2}
+         "clip_rate_std_dps": 1e4, "lever_arm_m": 5.0, "motion_var": 1.0, "quant_var": 1e2, "adapt_rate": 1.0}
 
 
 def _refit(p: MatchedParams, t, gyro, z) -> MatchedParams:

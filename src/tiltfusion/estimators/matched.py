@@ -52,6 +52,8 @@ _R2D = 180.0 / math.pi
 G0 = 9.80665
 #: mean of a half-normal variable of scale 1
 HALF_NORMAL_MEAN = math.sqrt(2.0 / math.pi)
+#: bounds of the adaptive disturbance scale (``MatchedParams.adapt_rate``)
+ADAPT_MIN, ADAPT_MAX = 1e-3, 1e3
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,10 @@ class MatchedParams:
     robust_k:         Huber threshold in innovation sigmas; inf: the plain Gaussian update
     held_readings:    the log holds a slower inclinometer's readings between its samples: a
                       reading equal to the one before is no new measurement
+    adapt_rate:       adaptive disturbance: after each reading the inclinometer noise's driving
+                      variance is scaled by exp(adapt_rate (u^2 - 1)), u the normalised
+                      innovation (kept in [ADAPT_MIN, ADAPT_MAX]), so the filter's variance
+                      follows bursts of motion and their stops; 0: off
     angle0_deg, drift0_dps, p0_angle, p0_drift: initial state [deg], [deg/s] and variances
     """
 
@@ -92,6 +98,7 @@ class MatchedParams:
     motion_var: float = 0.0
     robust_k: float = math.inf
     held_readings: bool = False
+    adapt_rate: float = 0.0
     angle0_deg: float = 0.0
     drift0_dps: float = 0.0
     p0_angle: float = 100.0
@@ -106,7 +113,7 @@ class MatchedParams:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
                 raise ParameterError(f"{name} must be a number, got {v!r}")
         for name in ("q_angle", "q_drift", "incl_corr_s", "incl_lag_s", "quant_var", "clip_rate_std_dps",
-                     "lever_arm_m", "motion_var", "p0_angle", "p0_drift"):
+                     "lever_arm_m", "motion_var", "adapt_rate", "p0_angle", "p0_drift"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -142,22 +149,23 @@ class MatchedParams:
                 0.0 if math.isinf(self.drift_T_s) else 1.0 / self.drift_T_s, self.drift_target_dps,
                 1.0 if self.sine_law else 0.0, self.quant_var, self.gyro_range_dps,
                 self.clip_rate_std_dps, self.lever_arm_m / G0, self.motion_var, self.robust_k,
-                1.0 if self.held_readings else 0.0)
+                1.0 if self.held_readings else 0.0, self.adapt_rate)
 
     def initial_state(self) -> tuple:
         p0 = self.p0_angle
         # the lagged reading starts with the angle (fully correlated), the noise stationary
-        return (self.angle0_deg, self.drift0_dps, self.angle0_deg, 0.0, 0.0, 0.0, _NAN,
+        return (self.angle0_deg, self.drift0_dps, self.angle0_deg, 0.0, 0.0, 0.0, _NAN, 1.0,
                 p0 + 1e-6, 0.0, p0, 0.0, self.p0_drift, 0.0, 0.0, p0, 0.0, self.incl_var)
 
 
 _CONSTS = ("qa", "qd", "var", "inv_tc", "inv_lag", "inv_T", "target", "sine", "quant", "grange", "clip_std",
-           "kl", "mv", "rk", "hold")
+           "kl", "mv", "rk", "hold", "ad")
 _PAIRS = [(i, j) for i in range(4) for j in range(i, 4)]
 _P = tuple(f"p{i}{j}" for i, j in _PAIRS)
 # th angle, b drift, l lagged indicated angle, n correlated noise, gp the previous gyro
-# sample, nc the length of the current clipping episode (samples), zp the last reading
-_STATE = ("th", "b", "l", "n", "gp", "nc", "zp") + _P
+# sample, nc the length of the current clipping episode (samples), zp the last reading,
+# w the adaptive scale of the noise's driving variance
+_STATE = ("th", "b", "l", "n", "gp", "nc", "zp", "w") + _P
 _N_STATE = len(_STATE)
 _F_OUT = ("dt", "a", "f20", "f21", "f22", "rho")  # a step's transition, for the smoother
 
@@ -246,7 +254,7 @@ if dt > 0.0:
     f22 = al
     q02 = gc * q0
     q22 = gc * q02 + 1e-9 * dt  # keeps Pp invertible for the smoother at lag 0
-    q33 = var * (1.0 - rho * rho)
+    q33 = var * (1.0 - rho * rho) * w
 {covariance}
 else:
     a = 1.0
@@ -286,6 +294,25 @@ if incl == incl:
         # Huber: weight k sqrt(s)/|y| as an inflated variance; never zero, so never locked out
         s = s * sqrt(y * y / s) / rk
 {posterior}
+    if ad != 0.0:
+        # adaptive disturbance: the driving variance follows the recent innovations
+        u2 = y * y / s0
+        if u2 > 25.0:
+            u2 = 25.0
+        w0 = w
+        w = w * exp(ad * (u2 - 1.0))
+        if w < {wmin!r}:
+            w = {wmin!r}
+        elif w > {wmax!r}:
+            w = {wmax!r}
+        # the noise's whole variance follows at once (not only its driving term), so
+        # the filter is not overconfident at the onset of a burst
+        cw = w / w0
+        sw = sqrt(cw)
+        p33 = p33 * cw
+        p03 = p03 * sw
+        p13 = p13 * sw
+        p23 = p23 * sw
 """
 
 
@@ -295,7 +322,8 @@ def _indent(code: str, n: int) -> str:
 
 def _step(record_prior: str = "") -> str:
     return _STEP.format(covariance=_indent(_covariance_code(), 1), update=_indent(_update_code(), 1),
-                        posterior=_indent(_posterior_code(), 1), record_prior=record_prior)
+                        posterior=_indent(_posterior_code(), 1), record_prior=record_prior,
+                        wmin=ADAPT_MIN, wmax=ADAPT_MAX)
 
 
 _STREAM_FACTORY = """
@@ -485,7 +513,7 @@ class MatchedFilter(Estimator):
         st = self._get_state()
         out = np.empty((4, 4))
         for k, (i, j) in enumerate(_PAIRS):
-            out[i, j] = out[j, i] = st[7 + k]
+            out[i, j] = out[j, i] = st[_N_STATE - len(_P) + k]
         return out
 
     def run(self, t, gyro, incl, out: Estimates | None = None, burn: int = 3) -> Estimates:
