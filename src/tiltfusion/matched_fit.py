@@ -93,9 +93,13 @@ def _kurtosis(p: MatchedParams, t, gyro, z) -> float:
     return float(np.mean(u ** 4) / np.mean(u ** 2) ** 2) if len(u) > 10 else 3.0
 
 
-def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift0_dps: float = 0.0) -> MatchedFit:
+def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift0_dps: float = 0.0,
+                adaptive: bool = False) -> MatchedFit:
     """The model-matched filter for a log, from the identified ``model``
-    (:class:`~tiltfusion.tuning.NoiseModel`) and the profile's gyro range [deg/s] (module doc)."""
+    (:class:`~tiltfusion.tuning.NoiseModel`) and the profile's gyro range [deg/s] (module doc).
+    ``adaptive``: also try the adaptive disturbance variance (:func:`_adaptive`; off by
+    default: on the driving-robot logs it lowers the error 2-4x but its sigma is not yet
+    honest on every seed, docs/tuning.md section 5)."""
     from scipy.optimize import minimize_scalar
 
     t = np.ascontiguousarray(t, dtype=float)
@@ -149,7 +153,7 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
         p = best
         notes.append(f"the inclinometer reads the motion (an accelerometer at lever arm {p.lever_arm_m:.3g} m; "
                      f"likelihood ratio {lr:.3g} > {_LR_99})")
-    if held or math.isfinite(rng) or kurt > 6.0:
+    if adaptive and (held or math.isfinite(rng) or kurt > 6.0):
         p = _adaptive(p, t, gyro, z, notes)
     return MatchedFit(p, _nll(p, t, gyro, z), notes)
 
@@ -157,10 +161,10 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
 def _adaptive(p: MatchedParams, t, gyro, z, notes: list[str]) -> MatchedParams:
     """The adaptive disturbance (``MatchedParams.adapt_rate``), kept where the likelihood
     ratio against none passes chi-square(1) 99 %: fitted jointly with the noise levels
-    from a small and a large disturbance variance. Its drift density is then set to the
-    upper end of its likelihood interval: a minute of bursts cannot tell a slow bias walk
-    from the disturbance (the likelihood is flat in it), and the floor would claim the
-    bias known exactly, so the filter would report a sigma below its error."""
+    from a small and a large disturbance variance. The gyro's noise and drift densities
+    are then set to the upper ends of their likelihood intervals: a minute of bursts cannot
+    tell them from the disturbance (the likelihood is flat in them), and a fit at the
+    floor would claim the gyro exact, so the filter would report a sigma below its error."""
     nll0 = _nll(p, t, gyro, z)
     base = dict(adapt_rate=0.25, incl_lag_s=0.0, quant_var=max(p.quant_var, 0.04), q_angle=max(p.q_angle, 1e-2),
                 motion_var=max(p.motion_var, 1e-5))
@@ -170,18 +174,26 @@ def _adaptive(p: MatchedParams, t, gyro, z, notes: list[str]) -> MatchedParams:
     lr = 2 * (nll0 - nll1)
     if not lr > _LR_99:
         return p
-    qd = max(best.q_drift, _FLOOR["q_drift"])
-    while qd < _CEIL["q_drift"] and _nll(best.replace(q_drift=qd * 10), t, gyro, z) - nll1 < _NLL_1SIGMA:
-        qd *= 10
-    lo, hi = math.log(qd), math.log(min(qd * 10, _CEIL["q_drift"]))
-    for _ in range(6):  # bisect the interval's upper end in log(q_drift)
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if _nll(best.replace(q_drift=math.exp(mid)), t, gyro, z) - nll1 < _NLL_1SIGMA else (lo, mid)
-    best = best.replace(q_drift=math.exp(lo))
+    for name in ("q_angle", "q_drift"):
+        best = _upper_end(best, name, nll1, t, gyro, z)
     notes.append(f"bursts of disturbance (the innovations' scale moves with the motion): adaptive noise variance, "
-                 f"rate {best.adapt_rate:.3g} per reading (likelihood ratio {lr:.3g} > {_LR_99}); drift density "
-                 f"{best.q_drift:.3g} (deg/s)^2/s, the upper end of its likelihood interval")
+                 f"rate {best.adapt_rate:.3g} per reading (likelihood ratio {lr:.3g} > {_LR_99}); gyro noise "
+                 f"{best.q_angle:.3g} deg^2/s and drift {best.q_drift:.3g} (deg/s)^2/s at the upper ends of their "
+                 f"likelihood intervals")
     return best
+
+
+def _upper_end(p: MatchedParams, name: str, nll_min: float, t, gyro, z) -> MatchedParams:
+    """``p`` with ``name`` at the upper end of its 68 % likelihood interval (the others held)."""
+    ok = lambda v: _nll(p.replace(**{name: v}), t, gyro, z) - nll_min < _NLL_1SIGMA  # noqa: E731
+    v = max(getattr(p, name), _FLOOR[name])
+    while v < _CEIL[name] and ok(v * 10):
+        v *= 10
+    lo, hi = math.log(v), math.log(min(v * 10, _CEIL[name]))
+    for _ in range(6):  # bisection in the log
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(math.exp(mid)) else (lo, mid)
+    return p.replace(**{name: math.exp(lo)})
 
 
 _REFIT = ("q_angle", "q_drift", "incl_var", "incl_corr_s", "incl_lag_s", "clip_rate_std_dps", "lever_arm_m",
