@@ -25,7 +25,7 @@ from tiltfusion.tuning import SETTLE_S
 
 EVERYTHING = MatchedParams(q_angle=0.01, q_drift=4e-4, incl_var=0.5, incl_corr_s=0.05, incl_lag_s=0.03, sine_law=True,
                            quant_var=0.005, gyro_range_dps=150.0, clip_rate_std_dps=30.0, lever_arm_m=0.3,
-                           motion_var=1e-4, robust_k=2.0, held_readings=True)
+                           motion_var=1e-4, robust_k=2.0, held_readings=True, adapt_rate=0.1)
 
 
 @pytest.fixture(scope="module")

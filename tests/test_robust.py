@@ -131,3 +131,31 @@ def test_simulate_pendulum_and_drive_cli(tmp_path):
     r = subprocess.run([sys.executable, "-m", "tiltfusion", "simulate", "pendulum", "--out", str(tmp_path / "x.csv"),
                         "--duration", "2"], capture_output=True, text=True)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.csv").exists()
+
+
+def test_adaptive_disturbance_follows_the_bursts_of_a_driving_robot():
+    """fit_matched(adaptive=True) on the driving-robot log (tilt off by atan(a/g) for
+    seconds, zero at the stops): the adaptive noise variance is found by likelihood and
+    lowers the error well below the stationary fit's, with consistent innovations. (Its
+    NEES is not asserted: 0.8-6 across seeds, docs/tuning.md section 5.)"""
+    from tiltfusion.estimators.matched import MatchedFilter
+    from tiltfusion.matched_fit import fit_matched
+    from tiltfusion.sim_pendulum import simulate_drive
+    from tiltfusion.tuning import SETTLE_S, identify
+
+    log = simulate_drive(60.0, seed=3)
+    keep = log.t >= log.t[0] + SETTLE_S
+    model = identify(log.t, log.gyro, log.incl, sine_law=False).model
+    plain = fit_matched(log.t, log.gyro, log.incl, model, 500.0)
+    adapt = fit_matched(log.t, log.gyro, log.incl, model, 500.0, adaptive=True)
+    assert plain.params.adapt_rate == 0 and adapt.params.adapt_rate > 0
+    assert any("adaptive noise variance" in n for n in adapt.notes)
+    assert adapt.nll < plain.nll - 10
+    rmse = {}
+    for k, fit in (("plain", plain), ("adapt", adapt)):
+        est = MatchedFilter(fit.params).run(log.t, log.gyro, log.incl)
+        rmse[k] = float(np.sqrt(np.mean((est.angle - log.true_angle)[keep] ** 2)))
+        if k == "adapt":
+            ok = keep & np.isfinite(est.innovation)
+            assert 0.8 <= np.mean(est.innovation[ok] ** 2 / est.innovation_var[ok]) <= 1.25
+    assert rmse["adapt"] < 0.6 * rmse["plain"], rmse
