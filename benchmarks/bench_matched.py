@@ -2,6 +2,7 @@
 
     python benchmarks/bench_matched.py             # seeds 0-1
     python benchmarks/bench_matched.py --seeds 1   # quicker
+    python benchmarks/bench_matched.py --only drive,pendulum --seeds 3 --adaptive  # the opt-in adaptive fit
 
 For each scenario, with no truth given (what `tiltfusion filter LOG` does: tune, then
 the 2-state or the model-matched filter by expected error):
@@ -85,11 +86,11 @@ def held_out(name: str, seed: int) -> dict:
             "arduino": _rmse(ard.angle, log.true_angle, keep) / r_ex, "nees": nees, "nis": nis, "s": secs}
 
 
-def moving_body(name: str, seed: int) -> dict:
+def moving_body(name: str, seed: int, adaptive: bool = False) -> dict:
     log = BODY_SCENARIOS[name](60.0, seed=seed)
     keep = log.t >= log.t[0] + SETTLE_S
     t0 = time.perf_counter()
-    auto = auto_filter(log.t, log.gyro, log.incl, gyro_range_dps=500.0, sine_law=False)
+    auto = auto_filter(log.t, log.gyro, log.incl, gyro_range_dps=500.0, sine_law=False, adaptive=adaptive)
     secs = time.perf_counter() - t0
     est = auto.run(log.t, log.gyro, log.incl)
     gi = GyroIntegration(angle0_deg=float(log.incl[0])).run(log.t, log.gyro, log.incl).angle
@@ -106,6 +107,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=2, help="seeds 0..N-1 (median reported)")
     ap.add_argument("--only", default=None, help="comma-separated scenario names")
+    ap.add_argument("--adaptive", action="store_true", help="moving bodies: fit_matched(adaptive=True)")
     args = ap.parse_args()
     names = [(n, held_out) for n in LOGS] + [(n, moving_body) for n in BODY_SCENARIOS]
     if args.only:
@@ -113,7 +115,8 @@ def main() -> None:
     print(f"{'scenario':<11} {'filter':<8} {'2-state/matched MSE':>19} {'RMSE/ref':>9} {'smooth/ref':>10} "
           f"{'Arduino/ref':>11} {'NEES':>6} {'NIS':>6} {'tune s':>7}")
     for name, fn in names:
-        rows = [fn(name, seed) for seed in range(args.seeds)]
+        kw = {"adaptive": True} if args.adaptive and fn is moving_body else {}
+        rows = [fn(name, seed, **kw) for seed in range(args.seeds)]
         med = {k: float(np.median([r[k] for r in rows])) for k in rows[0] if k != "filter"}
         kinds = "/".join(sorted({r["filter"] for r in rows}))
         print(f"{name:<11} {kinds:<8} {med['cost']:>19.3g} {med['ratio']:>9.3f} {med['smooth']:>10.3f} "

@@ -61,9 +61,9 @@ def test_pendulum_figures(seed):
     nees = np.mean(((est.angle - log.true_angle) ** 2 / est.angle_var)[keep])
     ok = keep & np.isfinite(est.innovation)
     nis = np.mean(est.innovation[ok] ** 2 / est.innovation_var[ok])
-    # target [0.7, 1.4]; the Huber weight makes angle_std slightly conservative (0.68-0.9
-    # on these seeds, benchmarks/bench_matched.py)
-    assert 0.6 <= nees <= 1.4 and 0.8 <= nis <= 1.25
+    # target [0.7, 1.4]; seed 12 is 0.684: conservative at rest (0.58), where the fitted
+    # white variance also carries the Student-t vibration of the swings (docs/tuning.md 5)
+    assert 0.6 <= nees <= 1.4 and 0.8 <= nis <= 1.25, (nees, nis)
     # without the lever-arm term the same filter is far worse
     plain = MatchedFilter(p.replace(lever_arm_m=0.0)).run(log.t, log.gyro, log.incl)
     assert _rmse(plain.angle, log.true_angle, keep) > 2 * _rmse(est.angle, log.true_angle, keep)

@@ -62,7 +62,8 @@ class MatchedFit:
     def extended(self) -> bool:
         """Whether anything beyond the identified model was found."""
         p = self.params
-        return p.held_readings or math.isfinite(p.gyro_range_dps) or p.lever_arm_m > 0 or math.isfinite(p.robust_k)
+        return (p.held_readings or math.isfinite(p.gyro_range_dps) or p.lever_arm_m > 0 or math.isfinite(p.robust_k)
+                or p.adapt_rate > 0)
 
 
 def clip_range(gyro, range_dps: float | None = None) -> float:
@@ -245,7 +246,8 @@ def compare(fit: MatchedFit, t, gyro, incl, two_state) -> tuple[float, float]:
 NIS_BAND = (0.8, 1.25)
 
 
-def choose(res, t, gyro, incl, gyro_range_dps: float | None = None) -> tuple[MatchedFit | None, float, str]:
+def choose(res, t, gyro, incl, gyro_range_dps: float | None = None,
+           adaptive: bool = False) -> tuple[MatchedFit | None, float, str]:
     """After :func:`tiltfusion.tuning.tune` (``res``): the model-matched filter's fit, the
     ratio of the 2-state filter's expected angle MSE to the matched filter's, and why to
     use the matched one ("" if not). The ratio is the tuner's own (``res.cost_ratio``,
@@ -256,7 +258,7 @@ def choose(res, t, gyro, incl, gyro_range_dps: float | None = None) -> tuple[Mat
     filter's innovations inconsistent however its scale is set)."""
     if res.identified is None:
         return None, math.nan, ""
-    fit = fit_matched(t, gyro, incl, res.identified.model, gyro_range_dps, res.params.drift0_dps)
+    fit = fit_matched(t, gyro, incl, res.identified.model, gyro_range_dps, res.params.drift0_dps, adaptive)
     ratio = getattr(res, "cost_ratio", math.nan)
     if fit.extended or not math.isfinite(ratio):
         m_mse, k_mse = compare(fit, t, gyro, incl, res.params)
@@ -303,11 +305,13 @@ class AutoFilter:
         return MatchedFilter(self.matched).smooth(t, gyro, incl)
 
 
-def auto_filter(t, gyro, incl, gyro_range_dps: float | None = None, two_state: bool = False, **tune_kw) -> AutoFilter:
-    """Tune on a log and choose the filter as `tiltfusion filter` does (no profile)."""
+def auto_filter(t, gyro, incl, gyro_range_dps: float | None = None, two_state: bool = False,
+                adaptive: bool = False, **tune_kw) -> AutoFilter:
+    """Tune on a log and choose the filter as `tiltfusion filter` does (no profile);
+    ``adaptive``: :func:`fit_matched`'s opt-in adaptive disturbance."""
     from .tuning import tune
 
     res = tune(t, gyro, incl, **tune_kw)
-    fit, ratio, why = choose(res, t, gyro, incl, gyro_range_dps)
+    fit, ratio, why = choose(res, t, gyro, incl, gyro_range_dps, adaptive)
     use = bool(why) and not two_state
     return AutoFilter(res, fit, ratio, fit.params if use else None, why)

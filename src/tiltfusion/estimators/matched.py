@@ -204,7 +204,10 @@ def _update_code() -> str:
 def _posterior_code() -> str:
     lines = [f"k{i} = ph{i} / s" for i in range(4)]
     lines += ["th = th + k0 * y", "b = b + k1 * y", "l = l + k2 * y", "n = n + k3 * y"]
-    lines += [f"p{i}{j} = p{i}{j} - k{i} * ph{j}" for i, j in _PAIRS]
+    # after a Huber weight (s > s0) the covariance of the estimate the weighted gain gives
+    # with the nominal innovation variance s0 (Joseph form): P - (2 - s0/s) K H P
+    lines += ["if s == s0:"] + [f"    p{i}{j} = p{i}{j} - k{i} * ph{j}" for i, j in _PAIRS]
+    lines += ["else:", "    cj = 2.0 - s0 / s"] + [f"    p{i}{j} = p{i}{j} - cj * k{i} * ph{j}" for i, j in _PAIRS]
     return "\n".join(lines)
 
 
