@@ -37,4 +37,5 @@ nav:
       - Live streaming: stream.md
       - C export: export-c.md
       - The balancing robot: robot.md
+      - Reliability: reliability.md
   - API reference: api.md

@@ -16,8 +16,9 @@ Repaired, and reported as warnings (exit code stays 0):
     predicts across it (its uncertainty grows) and the next reading corrects it.
 Refused, with the file, row and column named (exit code 2): a missing column, text in a
 number field, an empty ``t`` or ``gyro`` field, nan in ``t`` or ``gyro``, inf anywhere, an
-empty file, a time stamp equal to or before the previous one, a value beyond the
-sensor's range (or a voltage beyond the ADC's).
+empty file, a time stamp equal to or before the previous one or beyond +-1e10 s (not
+seconds, and the filter's covariance would overflow), a value beyond the sensor's range
+(or a voltage beyond the ADC's).
 
 Logs are read in chunks of ``chunk_rows`` rows, so memory stays constant however long
 the log is.
@@ -38,9 +39,10 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from .errors import InputError
+from .estimators.base import MAX_TIME_S
 from .sensors import SensorProfile
 
-__all__ = ["atomic_write", "open_csv", "data_rows", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
+__all__ = ["atomic_write", "remove_stale_temps", "open_csv", "data_rows", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
            "ValueLimits", "value_limits"]
 
 
@@ -50,20 +52,72 @@ def _umask() -> int:
     return mask
 
 
+def _temp_prefix(path: Path, pid: int | None = None) -> str:
+    return f".{path.name}.{os.getpid() if pid is None else pid}."
+
+
+def remove_stale_temps(path: str | os.PathLike) -> list[str]:
+    """Remove the hidden temporary files of ``path`` left by writers that no longer run
+    (a ``kill -9``, a power cut): ``.NAME.PID.XXXXXXXX.tmp`` whose PID is gone. A live
+    writer's temp file is left alone. Returns the files removed."""
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    head = f".{path.name}."
+    removed = []
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return removed
+    for name in names:
+        if not (name.startswith(head) and name.endswith(".tmp")):
+            continue
+        parts = name[len(head):-4].split(".")
+        if len(parts) != 2 or not parts[0].isdigit():
+            continue  # another file's temp (NAME.x), or not ours
+        pid = int(parts[0])
+        if pid == os.getpid() or _alive(pid):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(directory / name)
+            removed.append(str(directory / name))
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True  # someone else's process: leave its file
+    return True
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w"):
     """Open a temporary file beside ``path``; on success rename it over ``path``, on any
-    error remove it, so a reader never sees half a file."""
-    path = Path(path)
+    error (also SIGTERM, which the command line turns into an exception) remove it, so a
+    reader never sees half a file. A symlink is followed: the file it points to is
+    replaced, the link stays. The temp file carries the writer's PID, so the next
+    write of the same ``path`` removes one a killed writer left. An I/O error (a full
+    disk) is raised naming ``path``."""
+    shown = str(path)
+    path = Path(os.path.realpath(path)) if os.path.islink(path) else Path(path)  # a link: update its file
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
-        raise InputError(str(path), f"cannot write: directory '{directory}' does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a user expects an ordinary file
+        raise InputError(shown, f"cannot write: directory '{directory}' does not exist")
+    remove_stale_temps(path)
+    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=".tmp", dir=directory)
     try:
-        with os.fdopen(fd, mode, **({"newline": ""} if "b" not in mode else {})) as f:
-            yield f
-        os.replace(tmp, path)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a user expects an ordinary file
+        try:
+            with os.fdopen(fd, mode, **({"newline": ""} if "b" not in mode else {})) as f:
+                yield f
+            os.replace(tmp, path)
+        except OSError as e:
+            if e.filename:
+                raise
+            raise OSError(e.errno, f"cannot write: {e.strerror or e}", shown) from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -228,7 +282,7 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
                 except StopIteration:
                     done = True
                     break
-                tv = _number(row[ti], file, line, tname, allow_missing=False)
+                tv = check_time_stamp(_number(row[ti], file, line, tname, allow_missing=False), file, line, tname)
                 gv = _number(row[gi], file, line, gname, allow_missing=False)
                 iv = _number(row[ii], file, line, iname, allow_missing=True)
                 if t_prev is not None:
@@ -272,6 +326,14 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
                 ic = np.where(sat, np.nan, ic)
             rep.rows += n
             yield LogChunk(first, t, gy, ic, {k: v[:n] for k, v in xs.items()})
+
+
+def check_time_stamp(tv: float, file: str, line: int, column: str = "t") -> float:
+    """``tv`` if it is a time stamp the filters can take (see MAX_TIME_S), else InputError."""
+    if not -MAX_TIME_S <= tv <= MAX_TIME_S:
+        raise InputError(file, f"time stamp {tv!r} s is beyond +-{MAX_TIME_S:g} s (317 years): time stamps "
+                         f"are seconds", row=line, column=column)
+    return tv
 
 
 def _number(text: str, file: str, line: int, column: str, allow_missing: bool) -> float:

@@ -25,6 +25,7 @@ from typing import Any, Callable, Sequence
 from ..errors import InputError, ParameterError
 from ..estimators import KalmanParams, TiltKalman
 from ..logio import atomic_write
+from ..scenarios import check_seed
 from ..sensors import SensorProfile, get_profile
 from .closedloop import (BALANCE_ESTIMATORS, DEFAULT_IMU_SCENARIOS, DEFAULT_SCENARIOS, METRIC_DEFINITIONS, BalanceRun,
                          SimConfig, describe,
@@ -84,6 +85,25 @@ def format_table(metrics: dict[str, dict[str, dict[str, Any]]]) -> str:
     return "\n".join(out) + "\n"
 
 
+def _animated(sc_names: list[str], animate: str | bool | None) -> str | None:
+    if animate is True:
+        return "push" if "push" in sc_names else sc_names[0]
+    return str(animate) if animate else None
+
+
+def _scenario_names(scenarios: Sequence[str] | None, on_imu: bool) -> list[str]:
+    return list(scenarios) if scenarios else list(DEFAULT_IMU_SCENARIOS if on_imu else DEFAULT_SCENARIOS)
+
+
+def planned_files(scenarios: Sequence[str] | None = None, animate: str | bool | None = True,
+                  sensors: str | SensorProfile = "paper") -> tuple[str, ...]:
+    """The names :func:`run_balance` writes into its folder for these scenarios."""
+    sc_names = _scenario_names(scenarios, is_imu_name(sensors))
+    anim = _animated(sc_names, animate)
+    return ("metrics.json", "settings.json", "table.md", "robot.toml") + tuple(
+        f"balance_{s}.png" for s in sc_names) + ((f"balance_{anim}.gif",) if anim else ())
+
+
 def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[str] | None = None,
                 estimators: Sequence[str] | None = None, controller: str = "lqr",
                 robot: str | RobotParams = "small", sensors: str | SensorProfile = "paper", seed: int = 0,
@@ -103,7 +123,7 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
 
     say = progress or (lambda s: None)
     on_imu = is_imu_name(sensors)
-    sc_names = list(scenarios) if scenarios else list(DEFAULT_IMU_SCENARIOS if on_imu else DEFAULT_SCENARIOS)
+    sc_names = _scenario_names(scenarios, on_imu)
     if not on_imu and (imu_height_m is not None or imu_rate_hz is not None):
         raise ParameterError(f"an IMU height or rate needs a MEMS IMU as the sensors (presets: {', '.join(IMU_PRESETS)})")
     est_names = list(estimators) if estimators else list(DEFAULT_IMU_ESTIMATORS if on_imu else DEFAULT_ESTIMATORS)
@@ -138,14 +158,10 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
     if isinstance(sensors, (str, Path)) and Path(sensors).suffix.lower() == ".toml":
         kalman = _with_filter_table(kalman, Path(sensors))
     factories = {e: (lambda: TiltKalman(kalman)) if e == "kalman" and not on_imu else e for e in est_names}
-    if animate is True:
-        anim = "push" if "push" in sc_names else sc_names[0]
-    elif animate:
-        anim = str(animate)
-        if anim not in sc_names:
-            raise ParameterError(f"cannot animate scenario '{anim}': it is not among those run ({', '.join(sc_names)})")
-    else:
-        anim = None
+    anim = _animated(sc_names, animate)
+    if anim is not None and anim not in sc_names:
+        raise ParameterError(f"cannot animate scenario '{anim}': it is not among those run ({', '.join(sc_names)})")
+    check_seed(seed)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(str(out), "exists and is not a folder")
