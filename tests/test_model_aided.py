@@ -113,3 +113,17 @@ def test_bad_inputs_are_refused():
         f.run([0.0, 0.01], [0.0, 0.0], [0.0, 0.0], [9.8, 9.8], [0.0, math.nan])
     with pytest.raises(ParameterError, match="time stamps must increase"):
         f.run([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [9.8, 9.8], [0.0, 0.0])
+
+
+@pytest.mark.parametrize("scenario, h, rate", [("push", 0.08, 200.0), ("stop", 0.12, 500.0)])
+def test_height_within_10_percent(scenario, h, rate):
+    # the matched Gaussian filter on both sides of the regression; the old Savitzky-Golay
+    # fit (a smoothed ax against a separately differentiated theta'') gave 0.038 m on the push log
+    rec = _Recorder()
+    imu = get_imu("mpu6050", height_m=h, rate_hz=rate)
+    run = simulate_balance(scenario, rec, "lqr", "small", imu, seed=3)
+    d = np.array(rec.rows)
+    fit = identify_geometry(run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3],
+                            model_aided_for(imu, RobotParams(), height_m=0.7 * h))
+    assert fit.height_m == pytest.approx(h, rel=0.1)
+    assert fit.encoder_scale == pytest.approx(1.0, abs=0.03)

@@ -407,20 +407,40 @@ class GeometryFit:
         return asdict(self)
 
 
-def _smooth_derivatives(t: np.ndarray, x: np.ndarray, window_s: float):
-    """First and second derivative by a Savitzky-Golay fit (offline, no lag)."""
-    from scipy.signal import savgol_filter
+def _gauss_kernels(dt: float, sigma_s: float):
+    """One Gaussian low-pass K of std sigma_s [s] and its first two derivatives, as
+    convolution taps (times dt): K' * x is the smoothed x' and K'' * x the smoothed x''
+    exactly (the same filter on every side of an equation, with no derivative estimate
+    of its own)."""
+    m = int(math.ceil(5.0 * sigma_s / dt))
+    tau = np.arange(-m, m + 1) * dt
+    k = np.exp(-0.5 * (tau / sigma_s) ** 2) / (sigma_s * math.sqrt(2.0 * math.pi)) * dt
+    k = k / k.sum()
+    # the truncated tails would leave K'' a small sum, which times a travel of metres is
+    # an offset: make the moments exact (K'' kills constants and ramps, K' constants)
+    k1 = -tau / sigma_s ** 2 * k
+    k1 = k1 / -(k1 @ tau)
+    k2 = (tau ** 2 / sigma_s ** 4 - 1.0 / sigma_s ** 2) * k
+    k2 = k2 - k2.sum() * k
+    return k, k1, k2 / (0.5 * k2 @ tau ** 2)
 
-    dt = float(np.median(np.diff(t)))
-    w = max(5, int(round(window_s / dt)) | 1)
-    if w >= len(x):
-        raise ParameterError(f"the log is too short to identify the geometry: {len(x)} samples, need > {w}")
-    return (savgol_filter(x, w, 3, deriv=1, delta=dt), savgol_filter(x, w, 3, deriv=2, delta=dt))
+
+def _newey_west(A: np.ndarray, res: np.ndarray, lags: int) -> np.ndarray:
+    """Covariance of least-squares coefficients with autocorrelated residuals (Bartlett
+    weights up to ``lags`` rows): smoothing makes neighbouring rows carry one error."""
+    x = A * res[:, None]
+    s = x.T @ x
+    for j in range(1, min(lags, len(res) - 1) + 1):
+        g = x[j:].T @ x[:-j]
+        s += (1.0 - j / (lags + 1.0)) * (g + g.T)
+    inv = np.linalg.pinv(A.T @ A)
+    return inv @ s @ inv
 
 
-def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, passes: int = 3, k: float = 3.0):
+def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, lags: int, passes: int = 3, k: float = 3.0):
     """Least squares that drops rows with residuals beyond k sigma (pushes, bumps: forces
-    no model has), a few passes; returns coefficients, their standard errors, the rows used."""
+    no model has), a few passes; returns coefficients, their (Newey-West) standard errors,
+    the rows used and their residuals."""
     m = np.all(np.isfinite(A), axis=1) & np.isfinite(y)
     for _ in range(passes):
         coef, *_ = np.linalg.lstsq(A[m], y[m], rcond=None)
@@ -428,78 +448,87 @@ def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, passes: int = 3, k: float = 3.0
         sigma = float(np.sqrt(np.mean(res[m] ** 2)))
         m = m & (np.abs(res) <= k * sigma)
     coef, *_ = np.linalg.lstsq(A[m], y[m], rcond=None)
-    res = y[m] - A[m] @ coef
-    dof = max(1, int(m.sum()) - A.shape[1])
-    cov = float(res @ res) / dof * np.linalg.pinv(A[m].T @ A[m])
-    return coef, np.sqrt(np.maximum(np.diag(cov), 0.0)), m
+    # the dropped rows are gaps: zero residuals there keep the lag structure of the rest
+    res = np.where(m, y - A @ coef, 0.0)
+    Am = np.where(m[:, None], A, 0.0)
+    cov = _newey_west(Am, res, lags) * m.sum() / max(1, int(m.sum()) - A.shape[1])
+    return coef, np.sqrt(np.maximum(np.diag(cov), 0.0)), m, res[m]
 
 
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
                       window_s: float = 0.1) -> GeometryFit:
     """Identify the accelerometer's height above the axle and the encoders' scale from a log.
 
-    Both come from linear regressions on the log smoothed by one Savitzky-Golay filter
-    (``window_s``; the same linear filter on both sides of each equation keeps them true,
-    and removes what differs between an instantaneous accelerometer sample and a
-    gyro-derived theta''), with the tilt and its rate from the model-aided filter run with
-    the current guess (``params``: h and the scale to start from):
+    Both come from linear regressions on the log low-passed by one Gaussian filter K (std
+    ``window_s`` / 4), applied to every side of each equation: a derivative is never
+    estimated on its own but taken as the filter's derivative (K' * x is the filtered x'),
+    so the filter's lag and its attenuation are the same on both sides and cancel, and
+    products like a cos(theta) are written as derivatives of what the log measures
+    (a cos(theta) = (v cos(theta))' + v theta' sin(theta), v the axle's speed). The tilt
+    and its rate come from the model-aided filter run with the current guess (``params``:
+    h and the scale to start from):
 
-    * scale s: the encoders' travel r enc, twice differentiated, against the robot's
-      dynamics (``dyn_gain``, ``dyn_k``: the axle's acceleration less r theta''), its
-      speed (rolling friction) and a constant: r enc'' = (1/s) (a - r theta'') + ...; with
-      no dynamics model the scale is left as given;
-    * h: ax + g sin(theta) - a cos(theta) = h theta'' - d theta'^2 + offset, with a the
+    * scale s: the encoders' travel r enc, K'' filtered, against the robot's dynamics
+      (``dyn_gain``, ``dyn_k``: the axle's acceleration less r theta''), its speed
+      (rolling friction) and a constant: r enc'' = (1/s) (a - r theta'') + ...; with no
+      dynamics model the scale is left as given;
+    * h: ax + g sin(theta) - a cos(theta) + d theta'^2 = h theta'' + offset, with a the
       encoders' acceleration at that scale.
 
     Rows that do not fit (beyond 3 sigma: pushes, bumps) are dropped; the filter is run
-    again with the result, ``iterations`` times. Standard errors are the regressions'.
-    A log without enough acceleration cannot tell h and says so.
+    again with the result, ``iterations`` times. Standard errors are the regressions'
+    with the residuals' autocorrelation (Newey-West over the filter's span and the
+    modelling errors' correlation time). A log without enough acceleration cannot tell h
+    and says so.
     """
-    from scipy.signal import savgol_filter
-
     p = params if params is not None else ModelAidedParams()
     t = np.asarray(t, dtype=float)
     gyro, ax, az, enc = (np.asarray(a, dtype=float) for a in (gyro, ax, az, enc))
     if len(t) < 2:
         raise ParameterError("the log is too short to identify the geometry")
     dt = float(np.median(np.diff(t)))
-    w = max(7, int(round(window_s / dt)) | 1)
-    if w >= len(t):
-        raise ParameterError(f"the log is too short to identify the geometry: {len(t)} samples, need > {w}")
+    k0, k1, k2 = _gauss_kernels(dt, window_s / 4.0)
+    span = len(k0) // 2
+    if len(t) <= 4 * len(k0):
+        raise ParameterError(f"the log is too short to identify the geometry: {len(t)} samples, need > {4 * len(k0)}")
+    # rows whose filter reaches past the log's ends or over a missing reading are not used
+    edge = np.zeros(len(t), dtype=bool)
+    edge[:span] = edge[-span:] = True
+    gap = np.convolve((~np.isfinite(ax)).astype(float), np.ones(len(k0)), "same") > 0
 
-    def S(x, k=0):
-        return savgol_filter(x, w, 3, deriv=k, delta=dt)
+    def K(x, k=k0):
+        y = np.convolve(np.where(np.isfinite(x), x, 0.0), k, "same")
+        return np.where(edge | gap, np.nan, y)
 
     unit = p.wheel_radius_m if p.encoder == "wheel" else 1.0
     r_body = p.wheel_radius_m if p.encoder == "wheel" else 0.0
     dyn = p.dyn_gain_mps2 != 0.0 or p.dyn_k_m != 0.0
-    ax_f = np.where(np.isfinite(ax), ax, np.nan)
     trav = enc * unit
+    v_trav = np.gradient(trav, t)  # the travel is smooth (C1): central differences are exact enough
+    # errors from the smoothing and the unmodelled (pushes, the motor's steps) last a few spans
+    lags = 3 * len(k0)
     fit = None
     for it in range(1, iterations + 1):
         est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
         th, om = np.radians(est.angle), np.radians(est.rate)
-        al = S(om, 1)
-        sn, cs = S(np.sin(th)), np.cos(th)
-        enc2 = S(trav, 2)
+        sn, cs = np.sin(th), np.cos(th)
+        al = K(om, k1)
         scale, scale_std = p.encoder_scale, 0.0
         if dyn:
-            u = p.dyn_gain_mps2 * sn - (p.dyn_k_m + r_body) * al
-            coef, std, _ = _trimmed_lstsq(np.column_stack([u, S(trav, 1), np.ones_like(u)]), enc2)
+            u = p.dyn_gain_mps2 * K(sn) - (p.dyn_k_m + r_body) * al
+            coef, std, _, _ = _trimmed_lstsq(np.column_stack([u, K(trav, k1), np.ones_like(u)]), K(trav, k2), lags)
             if not coef[0] > 0:
                 raise ParameterError("the encoders do not follow the robot's acceleration (a sign or a column mix-up?)")
             scale, scale_std = 1.0 / coef[0], std[0] / coef[0] ** 2
-        a = scale * enc2 + r_body * al
-        y = S(ax_f) + p.gravity_mps2 * sn - S(a * cs) + p.offset_m * S(om ** 2)
+        v = scale * v_trav + r_body * om  # the axle's speed over the floor
+        acc_cos = K(v * cs, k1) + K(v * om * sn)  # K * (a cos(theta)), a = v'
+        y = K(ax) + p.gravity_mps2 * K(sn) - acc_cos + p.offset_m * K(om ** 2)
         A = np.column_stack([al, np.ones_like(al)])
-        coef, std, m = _trimmed_lstsq(A, y)
-        # the smoothing correlates neighbouring rows: about w of them carry one independent value
-        std = std * math.sqrt(w)
+        coef, std, m, res = _trimmed_lstsq(A, y, lags)
         if not std[0] < 0.05:
             raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
                                  f"{std[0]:.2g} m): record one with pushes or starts and stops")
-        res = y[m] - A[m] @ coef
-        fit = GeometryFit(float(coef[0]), float(std[0]), float(scale), float(scale_std * math.sqrt(w)),
+        fit = GeometryFit(float(coef[0]), float(std[0]), float(scale), float(scale_std),
                           float(np.degrees(np.sqrt(np.mean(res ** 2)) / p.gravity_mps2)), int(m.sum()), it)
         p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale)
     return fit
