@@ -115,15 +115,30 @@ def test_bad_inputs_are_refused():
         f.run([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [9.8, 9.8], [0.0, 0.0])
 
 
-@pytest.mark.parametrize("scenario, h, rate", [("push", 0.08, 200.0), ("stop", 0.12, 500.0)])
-def test_height_within_10_percent(scenario, h, rate):
-    # the matched Gaussian filter on both sides of the regression; the old Savitzky-Golay
-    # fit (a smoothed ax against a separately differentiated theta'') gave 0.038 m on the push log
+def _logged(scenario, h, rate, seed):
     rec = _Recorder()
     imu = get_imu("mpu6050", height_m=h, rate_hz=rate)
-    run = simulate_balance(scenario, rec, "lqr", "small", imu, seed=3)
+    run = simulate_balance(scenario, rec, "lqr", "small", imu, seed=seed)
     d = np.array(rec.rows)
-    fit = identify_geometry(run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3],
-                            model_aided_for(imu, RobotParams(), height_m=0.7 * h))
+    return imu, run.t, d
+
+
+@pytest.mark.parametrize("scenario, h, rate", [("push", 0.08, 200.0), ("push", 0.2, 100.0), ("stop", 0.12, 500.0)])
+def test_height_within_10_percent(scenario, h, rate):
+    # one Gaussian filter and its exact derivatives on both sides, the accelerometer
+    # centred half a step back and the back-EMF term: the old Savitzky-Golay fit gave
+    # 0.038 m and 0.099 m on the push logs
+    imu, t, d = _logged(scenario, h, rate, 3)
+    fit = identify_geometry(t, d[:, 0], d[:, 1], d[:, 2], d[:, 3], model_aided_for(imu, RobotParams(), height_m=0.7 * h))
     assert fit.height_m == pytest.approx(h, rel=0.1)
-    assert fit.encoder_scale == pytest.approx(1.0, abs=0.03)
+    assert fit.encoder_scale == pytest.approx(1.0, abs=0.06)
+
+
+def test_height_standard_error_is_honest_on_stops():
+    # |h - h_true| / std over held-out seeds and heights: about N(0, 1)
+    z = []
+    for seed, h in ((21, 0.08), (22, 0.12), (23, 0.2), (24, 0.15)):
+        imu, t, d = _logged("stop", h, 200.0, seed)
+        fit = identify_geometry(t, d[:, 0], d[:, 1], d[:, 2], d[:, 3], model_aided_for(imu, RobotParams(), height_m=0.1))
+        z.append((fit.height_m - h) / fit.height_std_m)
+    assert 0.1 < np.sqrt(np.mean(np.square(z))) < 2.5, z

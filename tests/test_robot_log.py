@@ -67,6 +67,8 @@ def test_tune_then_filter_then_export(robot_log, tmp_path):
     assert "identified h =" in res.stdout
     p = load_model_aided(str(prof))
     assert p.encoder_scale == pytest.approx(1.0, abs=0.03)
+    assert p.height_m == pytest.approx(0.12, rel=0.1)  # the log's true height, from 30 % low
+    assert 0 < p.height_std_m < 0.03
     out = tmp_path / "est.csv"
     assert run("filter", path, "--out", out, "--model-aided", prof).returncode == 0
     err = np.genfromtxt(out, delimiter=",", names=True)["angle"] - d[:, 4]

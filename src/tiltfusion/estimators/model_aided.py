@@ -487,30 +487,32 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
     if len(t) < 2:
         raise ParameterError("the log is too short to identify the geometry")
     dt = float(np.median(np.diff(t)))
-    k0, k1, k2 = _gauss_kernels(dt, window_s / 4.0)
-    span = len(k0) // 2
-    if len(t) <= 4 * len(k0):
-        raise ParameterError(f"the log is too short to identify the geometry: {len(t)} samples, need > {4 * len(k0)}")
+    # the fit at window_s, and at twice it: what the two disagree by is modelling error
+    # the regression cannot see in its residuals, added to the standard error
+    kernels = [_gauss_kernels(dt, window_s / 4.0), _gauss_kernels(dt, window_s / 2.0)]
+    n_k = len(kernels[1][0])
+    if len(t) <= 4 * n_k:
+        raise ParameterError(f"the log is too short to identify the geometry: {len(t)} samples, need > {4 * n_k}")
+    # a sample at t_k reads the instant before the step's new motor command: the motion of
+    # the step before, centred half a step earlier than the travel and the rate read at
+    # t_k; the mean of two neighbours is the accelerometer centred at t_k
+    ax_c = np.append(0.5 * (ax[:-1] + ax[1:]), ax[-1])
     # rows whose filter reaches past the log's ends or over a missing reading are not used
-    edge = np.zeros(len(t), dtype=bool)
-    edge[:span] = edge[-span:] = True
-    gap = np.convolve((~np.isfinite(ax)).astype(float), np.ones(len(k0)), "same") > 0
-
-    def K(x, k=k0):
-        y = np.convolve(np.where(np.isfinite(x), x, 0.0), k, "same")
-        return np.where(edge | gap, np.nan, y)
+    skip = np.convolve((~np.isfinite(ax_c)).astype(float), np.ones(n_k), "same") > 0
+    skip[:n_k // 2] = skip[-(n_k // 2):] = True
 
     unit = p.wheel_radius_m if p.encoder == "wheel" else 1.0
     r_body = p.wheel_radius_m if p.encoder == "wheel" else 0.0
     dyn = p.dyn_gain_mps2 != 0.0 or p.dyn_k_m != 0.0
     trav = enc * unit
     v_trav = np.gradient(trav, t)  # the travel is smooth (C1): central differences are exact enough
-    # errors from the smoothing and the unmodelled (pushes, the motor's steps) last a few spans
-    lags = 3 * len(k0)
-    fit = None
-    for it in range(1, iterations + 1):
-        est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
-        th, om = np.radians(est.angle), np.radians(est.rate)
+
+    def regress(p, th, om, k0, k1, k2):
+        def K(x, k=k0):
+            return np.where(skip, np.nan, np.convolve(np.where(np.isfinite(x), x, 0.0), k, "same"))
+
+        # errors from the smoothing and the unmodelled (pushes, the motor's steps) last a few spans
+        lags = 3 * len(k0)
         sn, cs = np.sin(th), np.cos(th)
         al = K(om, k1)
         scale, scale_std = p.encoder_scale, 0.0
@@ -522,13 +524,29 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
             scale, scale_std = 1.0 / coef[0], std[0] / coef[0] ** 2
         v = scale * v_trav + r_body * om  # the axle's speed over the floor
         acc_cos = K(v * cs, k1) + K(v * om * sn)  # K * (a cos(theta)), a = v'
-        y = K(ax) + p.gravity_mps2 * K(sn) - acc_cos + p.offset_m * K(om ** 2)
-        A = np.column_stack([al, np.ones_like(al)])
+        y = K(ax_c) + p.gravity_mps2 * K(sn) - acc_cos + p.offset_m * K(om ** 2)
+        # within a step the motors' back-EMF bends a and theta'' in proportion to the
+        # wheels' acceleration against the body, away from what the accelerometer read at
+        # the step's start: that acceleration (K'' of the wheel travel against the body)
+        # is a regressor of its own, its coefficient (dt / 2 times the damping) fitted
+        rel = scale * trav - (p.wheel_radius_m * th if p.encoder == "x" else 0.0)
+        A = np.column_stack([al, K(rel, k2), np.ones_like(al)])
         coef, std, m, res = _trimmed_lstsq(A, y, lags)
-        if not std[0] < 0.05:
+        return coef[0], std[0], scale, scale_std, res, m
+
+    fit = None
+    for it in range(1, iterations + 1):
+        est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
+        th, om = np.radians(est.angle), np.radians(est.rate)
+        h, h_std, scale, scale_std, res, m = regress(p, th, om, *kernels[0])
+        if not h_std < 0.05:
             raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
-                                 f"{std[0]:.2g} m): record one with pushes or starts and stops")
-        fit = GeometryFit(float(coef[0]), float(std[0]), float(scale), float(scale_std),
+                                 f"{h_std:.2g} m): record one with pushes or starts and stops")
+        if it == iterations:
+            h2, _, scale2, _, _, _ = regress(p, th, om, *kernels[1])
+            h_std = math.hypot(h_std, h - h2)
+            scale_std = math.hypot(scale_std, scale - scale2)
+        fit = GeometryFit(float(h), float(h_std), float(scale), float(scale_std),
                           float(np.degrees(np.sqrt(np.mean(res ** 2)) / p.gravity_mps2)), int(m.sum()), it)
         p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale)
     return fit
