@@ -48,10 +48,11 @@ class Logged(_ModelAided):
         return super().step(s, dt, truth)
 
 
-def tuned_from_log(guess):
-    """Run `drive` with the wrong guess, record it, identify h and the scale from the log."""
+def tuned_from_log(guess, scenario="stop"):
+    """Run `stop` (a start and a hard stop: `drive` has too little theta'' to tell h) with
+    the wrong guess, record it, identify h and the scale from the log."""
     est = Logged(guess)
-    run = simulate_balance("drive", est, "lqr", "small", IMU, seed=5)
+    run = simulate_balance(scenario, est, "lqr", "small", IMU, seed=5)
     d = np.array(est.rows)
     fit = identify_geometry(run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3], guess)
     return guess.replace(height_m=fit.height_m, height_std_m=fit.height_std_m, encoder_scale=fit.encoder_scale), fit
@@ -60,8 +61,8 @@ def tuned_from_log(guess):
 def main():
     wrong = model_aided_for(IMU, RobotParams(), height_m=0.12 * 1.3)
     tuned, fit = tuned_from_log(wrong)
-    print(f"# tuned on a logged drive run from h = {wrong.height_m:.3f} m: h = {fit.height_m:.4f} m, "
-          f"encoder scale {fit.encoder_scale:.4f} (truth 0.12 m, 1)\n")
+    print(f"# tuned on a logged stop run from h = {wrong.height_m:.3f} m: h = {fit.height_m:.4f} "
+          f"+- {fit.height_std_m:.4f} m, encoder scale {fit.encoder_scale:.4f} (truth 0.12 m, 1)\n")
     print("| what | value | target |\n|---|---:|---|")
     for sc in ("push", "drive", "stop", "slope"):
         ma = rms(sc, "model-aided")

@@ -472,14 +472,16 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
       (``dyn_gain``, ``dyn_k``: the axle's acceleration less r theta''), its speed
       (rolling friction) and a constant: r enc'' = (1/s) (a - r theta'') + ...; with no
       dynamics model the scale is left as given;
-    * h: ax + g sin(theta) - a cos(theta) + d theta'^2 = h theta'' + offset, with a the
-      encoders' acceleration at that scale.
+    * h: ax + g sin(theta) - a cos(theta) + d theta'^2 = h theta'' + c rel'' + offset,
+      with a the encoders' acceleration at that scale, ax centred half a step back (it
+      reads the instant before the step's motor command) and rel'' the wheels'
+      acceleration against the body (the back-EMF's bend within a step; c is fitted).
 
     Rows that do not fit (beyond 3 sigma: pushes, bumps) are dropped; the filter is run
     again with the result, ``iterations`` times. Standard errors are the regressions'
     with the residuals' autocorrelation (Newey-West over the filter's span and the
-    modelling errors' correlation time). A log without enough acceleration cannot tell h
-    and says so.
+    modelling errors' correlation time) and what the fit at twice ``window_s`` differs
+    by. A log without enough acceleration cannot tell h and says so.
     """
     p = params if params is not None else ModelAidedParams()
     t = np.asarray(t, dtype=float)

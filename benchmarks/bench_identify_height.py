@@ -1,0 +1,64 @@
+"""How well `identify_geometry` (`tiltfusion tune ROBOTLOG`) finds the accelerometer's height.
+
+    python benchmarks/bench_identify_height.py [scenario ...]
+
+Seeded logs (LQR balancing on the true state, MPU-6050, robot `small`) of push, drive and
+stop at 100, 200 and 500 Hz with h = 0.08, 0.12, 0.2 m, fitted from a guess 30 % low.
+Prints h, its standard error, the error in % and z = (h - h_true) / std per log, and per
+scenario the largest |error| and the RMS of z (honest: about 1). Target: within 10 %.
+"""
+
+import sys
+
+import numpy as np
+
+from tiltfusion.errors import ParameterError
+from tiltfusion.estimators.model_aided import identify_geometry
+from tiltfusion.robot import simulate_balance
+from tiltfusion.robot.imu import get_imu
+from tiltfusion.robot.imu_loop import model_aided_for
+from tiltfusion.robot.model import RobotParams
+
+
+class Recorder:
+    name = "recorder"
+
+    def reset(self):
+        self.rows = []
+
+    def step(self, s, dt, truth):
+        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad))
+        return truth
+
+
+def main(scenarios):
+    print("| scenario | h [m] | rate [Hz] | seed | fit h [m] | std [m] | error | z | scale |\n|---|---|---|---|---|---|---|---|---|")
+    summary = {}
+    for sc in scenarios:
+        for h in (0.08, 0.12, 0.2):
+            for rate in (100.0, 200.0, 500.0):
+                for seed in (1, 2):
+                    rec = Recorder()
+                    imu = get_imu("mpu6050", height_m=h, rate_hz=rate)
+                    run = simulate_balance(sc, rec, "lqr", "small", imu, seed=seed)
+                    d = np.array(rec.rows)
+                    try:
+                        f = identify_geometry(run.t, *d.T, model_aided_for(imu, RobotParams(), height_m=0.7 * h))
+                    except ParameterError as e:
+                        print(f"| {sc} | {h} | {rate:.0f} | {seed} | refused: {e} |||||")
+                        summary.setdefault(sc, []).append((np.nan, np.nan))
+                        continue
+                    err, z = (f.height_m - h) / h, (f.height_m - h) / f.height_std_m
+                    summary.setdefault(sc, []).append((err, z))
+                    print(f"| {sc} | {h} | {rate:.0f} | {seed} | {f.height_m:.4f} | {f.height_std_m:.4f} | "
+                          f"{100 * err:+.1f} % | {z:+.1f} | {f.encoder_scale:.3f} |")
+    print("\n| scenario | logs fitted | largest abs error | RMS z |\n|---|---|---|---|")
+    for sc, v in summary.items():
+        a = np.array(v)
+        ok = np.isfinite(a[:, 0])
+        print(f"| {sc} | {ok.sum()}/{len(a)} | {100 * np.max(np.abs(a[ok, 0])):.1f} % | "
+              f"{np.sqrt(np.mean(a[ok, 1] ** 2)):.2f} |")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:] or ("push", "drive", "stop"))
