@@ -51,7 +51,8 @@ def test_sources_are_strict_c99_float32_and_need_only_sqrtf(tmp_path):
     files = export_c(tmp_path, KalmanParams.paper(), PAPER)
     assert {p.replace(str(tmp_path) + "/", "") for p in files} == {
         "tf_tilt.h", "tf_tilt.c", "tf_frame.h", "tf_frame.c", "library.properties",
-        "extras/tf_log_filter.c", "examples/tiltfusion_tilt/tiltfusion_tilt.ino"}
+        "extras/tf_log_filter.c", "examples/tiltfusion_tilt/tiltfusion_tilt.ino",
+        "examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino"}
     for src in ("tf_tilt.c", "tf_frame.c"):
         obj = tmp_path / (src[:-2] + ".o")
         subprocess.run([GCC, *STRICT, *FLOAT32_ONLY, "-c", str(tmp_path / src), "-o", str(obj)], check=True,

@@ -20,17 +20,22 @@ LAYERS = {
     "errors": 0, "files": 0, "geometry": 0,
     "sensors": 1,
     "estimators": 2,
-    "io": 3, "tuning": 3, "sim": 3, "reference": 3,
-    "filtering": 4, "export": 4, "experiments": 4, "plots": 4,
+    "io": 3, "tuning": 3, "sim": 3, "reference": 3, "filtering": 3,
+    "export": 4, "experiments": 4, "plots": 4,
     "cli": 5, "__main__": 6, "__init__": 6,
 }
 #: imports between rooms of one layer (importer, imported): the simulations write logs and wire
-#: frames (io) and score the self-tuning on held-out logs (tuning); experiments and filtering draw
-SAME_LAYER = {("sim", "io"), ("sim", "tuning"), ("experiments", "plots"), ("filtering", "plots")}
+#: frames (io) and score the self-tuning on held-out logs (tuning); calibration and the 3-D tuning
+#: read 6-axis logs and profiles (io); the 6-axis log filter reads and writes logs (io) and the
+#: live stream runs its columns and premise check (filtering); the experiments draw (plots)
+SAME_LAYER = {("sim", "io"), ("sim", "tuning"), ("tuning", "io"), ("filtering", "io"), ("io", "filtering"),
+              ("experiments", "plots")}
 #: the imports against the layers still there, each with why (lazy, inside one function)
 UPWARD = {
     ("sensors.models", "io.profile"): "load_profile refuses a bad [filter] table in the sensors file; "
                                       "the two TOML readers are still two (issue 13, item 5)",
+    ("filtering", "plots.figures"): "filter --plot on a 6-axis log: the figure is drawn from the chunked "
+                                    "loop's estimates inside filter_imu_log",
 }
 #: modules over MAX_LINES that hold one idea each (and why they stay whole)
 MAX_LINES = 520
@@ -43,6 +48,7 @@ LONG_MODULES = {
     "estimators.matched": "the model-matched filter: parameters, step, kernel, streaming and smoothing",
     "estimators.model_aided": "the model-aided filter: geometry, parameters, step and kernel",
     "sim.robot.closedloop": "the closed-loop balance simulation: scenarios, the loop and its metrics",
+    "tuning.calibrate": "calibration from a still log: offsets, noise, drift model, Allan fits (1- and 6-axis)",
 }
 
 

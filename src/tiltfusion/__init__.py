@@ -13,7 +13,7 @@ holds it)::
                     live view, output-path checks
     tuning/         calibration, self-tuning, expected error, the matched filter's fit
     sim/            simulated logs with truth, held-out logs, a fake device, the balancing robot
-    filtering.py    filtering a 6-axis log (the library loop `tiltfusion filter` calls)
+    filtering.py    filtering a 6-axis log (the library loop `tiltfusion filter` and the stream call)
     export/         the filters as C99 (translator, templates)
     experiments/    the paper's reproduction, the BROAD benchmark
     plots/          figures

@@ -33,7 +33,8 @@ Per step of length dt (from the time stamps, so irregular sampling is fine):
 
 One core: the arithmetic of a step is written once (``_STEP``, partly generated from
 the matrix structure by :func:`_covariance_code` & co.) and compiled into the numba
-batch loop and into the streaming closure; they give the same bits. The smoother
+batch loop and into the one-sample step of ``update`` (numba too, its state in an array); they
+give the same bits. A step that would leave the state non-finite is dropped. The smoother
 (offline mode) runs the same loop, recording priors, then a Rauch-Tung-Striebel pass
 backwards over the error state.
 
@@ -85,9 +86,23 @@ class Tilt3DParams:
                                   at constant speed: only velocity changes over ~this matter).
     vel_gate:                     chi-square (1 dof) gate on each velocity component; inf: off.
     gravity_mps2:                 nominal magnitude of gravity.
+    gyro_scale_std:               the gyro's scale-factor (and cross-axis) error, a fraction: a
+                                  reported tilt variance that grows by (this x the rate that tilts)^2
+                                  x 1 s per s and is corrected as the filter's own error is (not in
+                                  the gain: as a noise it made the filter far worse on BROAD).
+    acc_bias_mps2:                the accelerometer's residual bias per axis (1 sigma): a tilt
+                                  offset no filter can see, added to the reported tilt variance
+                                  ((this / g)^2 per axis) but not to the gain.
     rest:                         learn the bias from the gyro when the sensor is at rest.
     rest_gyro_dps, rest_acc_mps2: at rest, the gyro and the accelerometer stay this close to
                                   their low-passed values (time constant rest_tau_s) ...
+    rest_rate_dps:                ... the low-passed rate less the bias estimate stays under this
+                                  plus 3 bias standard deviations (small rate, not only small
+                                  change: a steady turn is not rest) ...
+    bias_max_dps:                 ... and never above this, the gyro's plausible bias range: a rest
+                                  hypothesis can move the bias by no more ...
+    rest_tilt_deg:                ... the low-passed accelerometer turns less than this since the
+                                  rest window began (a slow steady turn about a horizontal axis) ...
     rest_time_s:                  ... for this long.
     """
 
@@ -103,11 +118,16 @@ class Tilt3DParams:
     vel_tau_s: float = 10.0
     vel_gate: float = math.inf
     gravity_mps2: float = GRAVITY_MPS2
+    gyro_scale_std: float = 0.002
+    acc_bias_mps2: float = 0.03
     rest: bool = True
     rest_gyro_dps: float = 2.0
     rest_acc_mps2: float = 0.5
     rest_time_s: float = 1.5
     rest_tau_s: float = 0.5
+    rest_rate_dps: float = 0.5
+    bias_max_dps: float = 3.0
+    rest_tilt_deg: float = 0.5
 
     def __post_init__(self):
         for f in self.__dataclass_fields__:
@@ -129,7 +149,8 @@ class Tilt3DParams:
                   "rest_tau_s"):
             if math.isinf(getattr(self, f)):
                 raise ParameterError(f"{f} must be finite")
-        for f in ("acc_mag_weight", "rest_gyro_dps", "rest_acc_mps2", "rest_time_s"):
+        for f in ("acc_mag_weight", "rest_gyro_dps", "rest_acc_mps2", "rest_time_s", "rest_rate_dps", "bias_max_dps",
+                  "rest_tilt_deg", "gyro_scale_std", "acc_bias_mps2"):
             v = getattr(self, f)
             if not (math.isfinite(v) and v >= 0):
                 raise ParameterError(f"{f} must be a finite number >= 0, got {v!r}")
@@ -155,16 +176,20 @@ class Tilt3DParams:
                 self.vel_noise_mps_per_sqrt_hz ** 2 if use_vel else 0.0, use_vel, 1.0 / self.vel_tau_s,
                 float(self.vel_gate), float(self.gravity_mps2), bool(self.rest),
                 (self.rest_gyro_dps * _D2R) ** 2, self.rest_acc_mps2 ** 2, float(self.rest_time_s),
-                float(self.rest_tau_s), (self.tilt0_std_deg * _D2R) ** 2, (self.bias0_std_dps * _D2R) ** 2)
+                float(self.rest_tau_s), (self.tilt0_std_deg * _D2R) ** 2, (self.bias0_std_dps * _D2R) ** 2,
+                self.rest_rate_dps * _D2R, self.bias_max_dps * _D2R,
+                (self.gravity_mps2 * 2.0 * math.sin(0.5 * self.rest_tilt_deg * _D2R)) ** 2,
+                self.gyro_scale_std ** 2, (self.acc_bias_mps2 / self.gravity_mps2) ** 2)
 
 
 # the constants of a step (see Tilt3DParams.constants): densities in rad, s, m
 _CONSTS = ("q_gyro", "q_bias", "q_vel", "r_acc", "k_mag", "gate_acc", "r_vel", "use_vel", "inv_tau_v",
-           "gate_vel", "g0", "use_rest", "rest_g2", "rest_a2", "rest_time", "rest_tau", "p0_tilt", "p0_bias")
+           "gate_vel", "g0", "use_rest", "rest_g2", "rest_a2", "rest_time", "rest_tau", "p0_tilt", "p0_bias",
+           "rest_rate", "bias_max", "rest_tilt2", "q_scale", "tilt_floor")
 # the state carried from step to step: quaternion, bias, velocity, covariance, rest detector, ready flag
 _P = tuple(f"p{i}{j}" for i, j in _PAIRS)
 _STATE = ("qw", "qx", "qy", "qz", "bx", "by", "bz", "vx", "vy") + _P + (
-    "lgx", "lgy", "lgz", "lax", "lay", "laz", "rest_s", "ready")
+    "lgx", "lgy", "lgz", "lax", "lay", "laz", "rax", "ray", "raz", "rest_s", "vs", "ready")
 _N_STATE = len(_STATE)
 _F_OUT = ("f02", "f03", "f04", "f12", "f13", "f14", "phi", "f51")  # a step's transition, for the smoother
 
@@ -221,11 +246,12 @@ def _tilt_update_code() -> str:
     return "\n".join(lines)
 
 
-def _scalar_update_code(j: int, residual: str, r: str, gate: str) -> str:
+def _scalar_update_code(j: int, residual: str, r: str, gate: str, loglik: bool = False) -> str:
     """A scalar measurement of error-state component ``j``: the residual (measurement
-    less the estimate, dx included) with variance ``r``, gated at ``gate``."""
+    less the estimate, dx included) with variance ``r``, gated at ``gate``; ``loglik``
+    marks where its log-likelihood term goes (``{ll_scalar}``, filled per kernel)."""
     lines = [f"y = {residual}", f"s = {_p(j, j)} + {r}", f"if y * y > {gate} * s:", f"    s = y * y / {gate}",
-             "h = 1.0 / s"]
+             "h = 1.0 / s"] + (["{ll_scalar}"] if loglik else [])
     lines += [f"k{i} = {_p(i, j)} * h" for i in range(N_ERR)]
     lines += [f"d{i} = d{i} + k{i} * y" for i in range(N_ERR)]
     lines += [f"p{a}{b} = p{a}{b} - s * k{a} * k{b}" for a, b in _PAIRS]
@@ -251,6 +277,8 @@ else:
 
 
 _STEP = """\
+{guard_save}
+{ll_init}
 gxr = gx * D2R
 gyr = gy * D2R
 gzr = gz * D2R
@@ -290,6 +318,7 @@ if ready == 0.0:
         p66 = P0_VEL
         lgx, lgy, lgz = gxr, gyr, gzr
         lax, lay, laz = ax, ay, az
+        rax, ray, raz = ax, ay, az
         rest_s = 0.0
         ready = 1.0
 else:
@@ -338,9 +367,17 @@ else:
     f14 = -dt * r12
     f51 = phi * dt * g0
     f60 = -f51
+    # the scale-factor error's tilt variance (reported, not in the gain): driven by the rate
+    # that tilts (earth x, y; correlated over ~1 s), corrected as the filter's own error is
+    h = r00 * wx + r01 * wy + r02 * wz
+    u = r10 * wx + r11 * wy + r12 * wz
+    vs = vs + q_scale * (h * h + u * u) / dt
 {predict_p}
-{record_prior}
-    # the rest detector: gyro and accelerometer close to their low-passed values
+    tp = p00 + p11
+    {record_prior}
+    # the rest detector: small change (gyro and accelerometer close to their low-passed
+    # values), small rate (the low-passed rate less the bias within what the bias may be)
+    # and no tilt since the window began
     if use_rest:
         al = dt / (rest_tau + dt)
         lgx = lgx + al * (gxr - lgx)
@@ -357,10 +394,41 @@ else:
             e1 = ax - lax
             e2 = ay - lay
             e3 = az - laz
-            if dg2 < rest_g2 and e1 * e1 + e2 * e2 + e3 * e3 < rest_a2:
+            da2 = e1 * e1 + e2 * e2 + e3 * e3
+            e1 = lax - rax
+            e2 = lay - ray
+            e3 = laz - raz
+            dr2 = e1 * e1 + e2 * e2 + e3 * e3
+            calm = dg2 < rest_g2 and da2 < rest_a2 and dr2 < rest_tilt2
+            if calm:
+                h = rest_rate + 3.0 * sqrt(p22)
+                if h > bias_max:
+                    h = bias_max
+                e1 = lgx - bx
+                calm = e1 * e1 < h * h
+            if calm:
+                h = rest_rate + 3.0 * sqrt(p33)
+                if h > bias_max:
+                    h = bias_max
+                e1 = lgy - by
+                calm = e1 * e1 < h * h
+            if calm:
+                h = rest_rate + 3.0 * sqrt(p44)
+                if h > bias_max:
+                    h = bias_max
+                e1 = lgz - bz
+                calm = e1 * e1 < h * h
+            if calm:
+                if rest_s < rest_tau:  # the window's tilt: once the low-pass has settled
+                    rax = lax
+                    ray = lay
+                    raz = laz
                 rest_s = rest_s + dt
             else:
                 rest_s = 0.0
+                rax = lax
+                ray = lay
+                raz = laz
         else:
             rest_s = 0.0
         rest_now = rest_s >= rest_time
@@ -400,6 +468,7 @@ else:
                 s00 = s00 / h
                 s01 = s01 / h
                 s11 = s11 / h
+            {ll_acc}
 {tilt_update}
             if use_vel:
 {vel_update}
@@ -424,24 +493,60 @@ else:
         bz = bz + d4
         vx = vx + d5
         vy = vy + d6
+        if predicted and tp > 0.0:
+            vs = vs * (p00 + p11) / tp
+{guard_check}
 # outputs: up = R' e_z (what an ideal accelerometer at rest reads, normalised)
 upx = 2.0 * (qx * qz - qw * qy)
 upy = 2.0 * (qy * qz + qw * qx)
 upz = 1.0 - 2.0 * (qx * qx + qy * qy)
 if ready == 0.0:
     upx = upy = upz = NAN
+{guard_out}
 """.format(
     init_p=_indent("\n".join(f"{name} = 0.0" for name in _P), 2),
     predict_p=_indent(_covariance_code(), 1),
     half_angle=_indent(_HALF_ANGLE, 1),
     half_angle_reset=_indent(_HALF_ANGLE, 2),
-    record_prior="{record_prior}",
+    record_prior="{record_prior}", guard_save="{guard_save}", ll_init="{ll_init}", ll_acc="{ll_acc}",
+    guard_check="{guard_check}", guard_out="{guard_out}",
     tilt_update=_indent(_tilt_update_code(), 3),
     vel_update=_indent(_scalar_update_code(5, "-(vx + d5)", "r_vel / dt", "gate_vel") + "\n"
                        + _scalar_update_code(6, "-(vy + d6)", "r_vel / dt", "gate_vel"), 4),
-    rest_update=_indent("\n".join(_scalar_update_code(2 + k, f"{g} - (b{a} + d{2 + k})", "q_gyro / dt", "INF")
+    rest_update=_indent("\n".join(_scalar_update_code(2 + k, f"{g} - (b{a} + d{2 + k})", "q_gyro / dt", "INF", True)
                                   for k, (g, a) in enumerate((("gxr", "x"), ("gyr", "y"), ("gzr", "z")))), 3),
 )
+
+
+_GUARD_SAVE = "\n".join([f"sv_{n} = {n}" for n in _STATE] + ["dropped = False"])
+# a step that would leave the state non-finite (a nan or overflowing gyro reading, a time
+# gap so long that the covariance overflows) is dropped: the state stays as it was
+_GUARD_CHECK = "h = " + " + ".join(_STATE) + "\nif not h - h == 0.0:\n" + _indent(
+    "\n".join([f"{n} = sv_{n}" for n in _STATE] + ["nis = NAN", "rest_now = False", "ll = 0.0", "dropped = True"]), 1)
+# ... and its row has no estimate (nan up, pitch and roll), though the state is kept
+_GUARD_OUT = "if dropped:\n    upx = upy = upz = NAN"
+_LL_ACC = ("ll = ll - 0.5 * ((nis if nis < gate_acc else gate_acc) + log(s00 * s11 - s01 * s01)) - LOG_2PI")
+_LL_SCALAR = "ll = ll - 0.5 * (y * y * h + log(s)) - 0.5 * LOG_2PI"
+
+
+def step_source(record: bool = False, loglik: bool = False, guard: bool = True) -> str:
+    """The source of one step: with the recording of the smoother's priors, with the
+    innovations' log-likelihood ``ll`` (the accelerometer's direction and the rest
+    measurements, for tuning), with the finite-state guard (not in the C export, whose
+    caller checks its inputs)."""
+    parts = {"record_prior": _RECORD_PRIOR if record else "", "guard_save": _GUARD_SAVE if guard else "",
+             "guard_check": _GUARD_CHECK if guard else "", "guard_out": _GUARD_OUT if guard else "",
+             "ll_init": "ll = 0.0" if loglik else "",
+             "ll_acc": _LL_ACC if loglik else "", "ll_scalar": _LL_SCALAR if loglik else ""}
+    lines = []
+    for line in _STEP.splitlines():
+        key = line.strip()
+        if key.startswith("{") and key.endswith("}") and key[1:-1] in parts:
+            pad = line[:len(line) - len(line.lstrip())]
+            lines += [pad + x for x in parts[key[1:-1]].splitlines()]
+        else:
+            lines.append(line)
+    return "\n".join(lines) + "\n"
 
 
 # pitch and roll [deg] (ZYX Euler angles) of the up vector: in the streaming step, and in
@@ -480,30 +585,10 @@ class TiltSample(NamedTuple):
     at_rest: bool
 
 
-_STREAM_FACTORY = """
-def make_update({state}, {consts}):
-    def update(gx, gy, gz, ax, ay, az, dt):
-        nonlocal {state}
-        if ready != 0.0 and not dt > 0.0:
-            raise ParameterError(f"dt must be > 0 after the first sample, got {{dt!r}}")
-{body}
-{euler}
-        return new_sample(TiltSample, (pitch, roll, upx, upy, upz, qw, qx, qy, qz, bx * R2D, by * R2D, bz * R2D,
-                                       (p00 + p11) * R2D * R2D, nis, rest_now))
-
-    def get_state():
-        return ({state},)
-
-    def set_state(st):
-        nonlocal {state}
-        ({state},) = st
-
-    return update, get_state, set_state
-"""
-
 # The batch loop: the state lives in locals, loaded from and stored back to an array.
 _KERNEL = """
-def {name}(t, gyro, acc, state, {consts}, out_q, out_up, out_b, out_tc, out_bv, out_nis, out_rest, {rec_args}):
+def {name}(t, gyro, acc, state, {consts}, out_q, out_up, out_b, out_tc, out_tx, out_bv, out_nis, out_rest, out_ll,
+           {rec_args}):
     {state_tuple} = {state_load}
     t_prev = state[{n_state}]
     for i in range(t.shape[0]):
@@ -536,6 +621,7 @@ def {name}(t, gyro, acc, state, {consts}, out_q, out_up, out_b, out_tc, out_bv, 
 {store_p}
         out_nis[i] = nis
         out_rest[i] = rest_now
+{store_ll}
 {record_post}
     {state_store} = {state_tuple}
     state[{n_state}] = t_prev
@@ -552,13 +638,15 @@ _RECORD_POST = "\n".join(["rec_v[i, 0] = vx", "rec_v[i, 1] = vy"]
                          + [f"rec_po[i, {k}] = {name}" for k, name in enumerate(_P)]
                          + ["if not predicted:"] + [f"    rec_f[i, {k}] = NAN" for k in range(len(_F_OUT))])
 # what every run keeps of the covariance: the tilt block and the bias variances
-_STORE_COV = "\n".join(f"out_tc[i, {k}] = {name}" for k, name in enumerate(("p00", "p01", "p11"))) + "\n" + \
+_STORE_COV = "\n".join(f"out_tc[i, {k}] = {name}" for k, name in enumerate(("p00", "p01", "p11"))) + \
+    "\nout_tx[i] = vs + 2.0 * tilt_floor\n" + \
     "\n".join(f"out_bv[i, {k}] = {name}" for k, name in enumerate(("p22", "p33", "p44")))
 
 
 def _namespace() -> dict:
     return {"sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "atan2": math.atan2, "exp": math.exp,
-            "NAN": _NAN, "INF": math.inf, "D2R": _D2R, "R2D": _R2D, "TiltSample": TiltSample,
+            "NAN": _NAN, "INF": math.inf, "log": math.log, "LOG_2PI": math.log(2.0 * math.pi), "D2R": _D2R,
+            "R2D": _R2D,
             "new_sample": tuple.__new__, "ParameterError": ParameterError, "P0_VEL": P0_VEL}
 
 
@@ -576,16 +664,9 @@ def _compile(src: str, name: str):
     return fn
 
 
-def _stream_factory():
-    body = _STEP.format(record_prior="")
-    src = _STREAM_FACTORY.format(state=", ".join(_STATE), consts=", ".join(_CONSTS), body=_indent(body, 2),
-                                 euler=_indent(_EULER, 2))
-    return _compile(src, "make_update")
-
-
-def _kernel_source(record: bool) -> tuple[str, str]:
-    name = "tilt3d_record_kernel" if record else "tilt3d_kernel"
-    body = _STEP.format(record_prior=_indent(_RECORD_PRIOR, 1) if record else "")
+def _kernel_source(record: bool, loglik: bool = False) -> tuple[str, str]:
+    name = "tilt3d_record_kernel" if record else ("tilt3d_loglik_kernel" if loglik else "tilt3d_kernel")
+    body = step_source(record=record, loglik=loglik)
     state_tuple = ", ".join(_STATE)
     src = _KERNEL.format(
         name=name, consts=", ".join(_CONSTS),
@@ -593,26 +674,58 @@ def _kernel_source(record: bool) -> tuple[str, str]:
         state_tuple=state_tuple, state_load=", ".join(f"state[{k}]" for k in range(_N_STATE)),
         state_store=", ".join(f"state[{k}]" for k in range(_N_STATE)), n_state=_N_STATE,
         body=_indent(body, 2),
-        store_p=_indent(_STORE_COV, 2),
+        store_p=_indent(_STORE_COV, 2), store_ll=_indent("out_ll[i] = ll" if loglik else "", 2),
         record_post=_indent(_RECORD_POST, 2) if record else "")
     return src, name
 
 
-_make_update = _stream_factory()
-_KERNELS: dict[bool, object] = {}
+# One sample for Python control loops: the same step compiled by numba, with one array
+# (one argument is the cheapest call) holding the state (the batch kernel's layout: both
+# paths give the same bits), then the constants, then the outputs (TiltSample's fields).
+_STEP_OUT = _N_STATE + len(_CONSTS)
+_STEP_KERNEL = """
+def tilt3d_step(buf, gx, gy, gz, ax, ay, az, dt):
+    {state_tuple} = {state_load}
+    {consts} = {consts_load}
+{body}
+{euler}
+    {state_store} = {state_tuple}
+    {out_store} = (pitch, roll, upx, upy, upz, qw, qx, qy, qz, bx * R2D, by * R2D, bz * R2D,
+                   (p00 + p11 + (vs + 2.0 * tilt_floor)) * R2D * R2D, nis, 1.0 if rest_now else 0.0)
+"""
+_READY = _STATE.index("ready")
+_step_fn = None
 
 
-def _kernel(record: bool = False):
-    """The numba batch loop (compiled on first use, cached on disk)."""
-    if record not in _KERNELS:
+def _step_kernel():
+    global _step_fn
+    if _step_fn is None:
         import numba
 
-        src, name = _kernel_source(record)
+        src = _STEP_KERNEL.format(
+            state_tuple=", ".join(_STATE), state_load=", ".join(f"buf[{i}]" for i in range(_N_STATE)),
+            consts=", ".join(_CONSTS), consts_load=", ".join(f"buf[{_N_STATE + i}]" for i in range(len(_CONSTS))),
+            body=_indent(step_source(), 1), euler=_indent(_EULER, 1),
+            state_store=", ".join(f"buf[{i}]" for i in range(_N_STATE)),
+            out_store=", ".join(f"buf[{_STEP_OUT + i}]" for i in range(15)))
+        _step_fn = numba.njit(cache=True, error_model="numpy")(_compile(src, "tilt3d_step"))
+        _step_fn.source = src
+    return _step_fn
+_KERNELS: dict[tuple[bool, bool], object] = {}
+
+
+def _kernel(record: bool = False, loglik: bool = False):
+    """The numba batch loop (compiled on first use, cached on disk)."""
+    key = (record, loglik)
+    if key not in _KERNELS:
+        import numba
+
+        src, name = _kernel_source(record, loglik)
         fn = _compile(src, name)
         # IEEE division semantics: no zero-division checks in the loop (no step divides by zero)
-        _KERNELS[record] = numba.njit(cache=True, error_model="numpy")(fn)
-        _KERNELS[record].source = src
-    return _KERNELS[record]
+        _KERNELS[key] = numba.njit(cache=True, error_model="numpy")(fn)
+        _KERNELS[key].source = src
+    return _KERNELS[key]
 
 
 _EULER_LOOP = """
@@ -655,7 +768,11 @@ class TiltEstimates:
     [deg/s]; tilt_cov (n, 3): the tilt error's covariance xx, xy, yy (earth frame)
     [rad^2]; bias_var (n, 3) [(rad/s)^2]; nis: of the accelerometer's direction; at_rest;
     cov_full: (n, 28) the upper triangle, row by row, of the 7x7 error covariance (rad,
-    rad/s, m/s), from ``run(full_cov=True)`` and ``smooth``, else None (see :attr:`P`).
+    rad/s, m/s), from ``run(full_cov=True)`` and ``smooth``, else None (see :attr:`P`);
+    tilt_extra: (n,) the tilt variance [rad^2] beyond the filter's covariance, from the
+    errors it does not estimate (gyro_scale_std, acc_bias_mps2; in tilt_std);
+    loglik: (n,) each sample's innovation log-likelihood (the accelerometer's direction,
+    gated, and the rest measurements; 0 where none), from ``run(loglik=True)``, else None.
     """
 
     t: np.ndarray
@@ -667,12 +784,14 @@ class TiltEstimates:
     nis: np.ndarray
     at_rest: np.ndarray
     cov_full: np.ndarray | None = None
+    loglik: np.ndarray | None = None
+    tilt_extra: np.ndarray | None = None
     _pitch_roll: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def empty(cls, n: int) -> "TiltEstimates":
         return cls(np.empty(n), np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3)),
-                   np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n, dtype=bool))
+                   np.empty((n, 3)), np.empty((n, 3)), np.empty(n), np.empty(n, dtype=bool), tilt_extra=np.empty(n))
 
     def __len__(self) -> int:
         return len(self.t)
@@ -696,8 +815,13 @@ class TiltEstimates:
 
     @property
     def tilt_std(self) -> np.ndarray:
-        """Expected RMS inclination error [deg]: the square root of the tilt covariance's trace."""
-        return np.sqrt(self.tilt_cov[:, 0] + self.tilt_cov[:, 2]) * _R2D
+        """Expected RMS inclination error [deg]: the square root of the expected squared
+        tilt-error angle, the tilt covariance's trace plus ``tilt_extra`` (the errors the
+        filter does not estimate); NEES = error^2 / tilt_std^2 averages 1 when it is honest."""
+        v = self.tilt_cov[:, 0] + self.tilt_cov[:, 2]
+        if self.tilt_extra is not None:
+            v = v + self.tilt_extra
+        return np.sqrt(v) * _R2D
 
     @property
     def bias_std(self) -> np.ndarray:
@@ -761,14 +885,43 @@ class Tilt3D:
 
     def reset(self) -> None:
         """Back to the uninitialised state: the next valid accelerometer sample sets the tilt."""
-        init = [1.0, 0.0, 0.0, 0.0] + [0.0] * (_N_STATE - 4)
         self._t_prev: float | None = None
-        self.update, self._get_state, self._set_state = _make_update(*init, *self._consts)
+        self._buf = buf = np.zeros(_STEP_OUT + 15)
+        buf[0] = 1.0
+        buf[_N_STATE:_STEP_OUT] = self._consts
+        self._state = buf[:_N_STATE]
+        outv = buf[_STEP_OUT:]
+        step = _step_kernel()
+        new = tuple.__new__
+
+        # a closure over locals: the cheapest Python call around the compiled step
+        def update(gx: float, gy: float, gz: float, ax: float, ay: float, az: float, dt: float) -> TiltSample:
+            if not dt > 0.0 and buf[_READY] != 0.0:
+                raise ParameterError(f"dt must be > 0 after the first sample, got {dt!r}")
+            step(buf, gx, gy, gz, ax, ay, az, dt)
+            o = outv.tolist()
+            o[14] = o[14] != 0.0
+            return new(TiltSample, o)
+
+        update.__doc__ = Tilt3D.update.__doc__
+        self.update = update
 
     def update(self, gx: float, gy: float, gz: float, ax: float, ay: float, az: float,
                dt: float) -> TiltSample:  # replaced in reset()
-        """One sample: gyro [deg/s], accelerometer [m/s^2] (nan: none), step [s]."""
-        raise AssertionError("reset() binds the streaming step")  # pragma: no cover
+        """One sample: gyro [deg/s], accelerometer [m/s^2] (nan: none), step [s] (compiled:
+        about two microseconds; the same bits as :meth:`run`)."""
+        raise AssertionError("reset() binds the compiled step")  # pragma: no cover
+
+    def _get_state(self) -> tuple:
+        return tuple(self._state.tolist())
+
+    def _set_state(self, st) -> None:
+        self._state[:] = st
+
+    @property
+    def tilt_extra(self) -> float:
+        """Current tilt variance beyond the covariance [rad^2] (TiltEstimates.tilt_extra)."""
+        return float(self._state[_STATE.index("vs")]) + 2.0 * self._consts[_CONSTS.index("tilt_floor")]
 
     @property
     def P(self) -> np.ndarray:
@@ -779,11 +932,13 @@ class Tilt3D:
             out[i, j] = out[j, i] = st[9 + k]
         return out
 
-    def run(self, t, gyro, acc, out: TiltEstimates | None = None, full_cov: bool = False) -> TiltEstimates:
+    def run(self, t, gyro, acc, out: TiltEstimates | None = None, full_cov: bool = False,
+            loglik: bool = False) -> TiltEstimates:
         """Filter a log: time stamps [s] (n,), gyro [deg/s] (n, 3), accelerometer [m/s^2]
         (n, 3). Continues from the current state (chunk after chunk gives the same as one
         call). ``out`` reuses the buffers of an earlier result of the same length;
-        ``full_cov`` also keeps the whole 7x7 covariance (``cov_full``)."""
+        ``full_cov`` also keeps the whole 7x7 covariance (``cov_full``), ``loglik`` each
+        sample's innovation log-likelihood (for tuning, tiltfusion.tuning.tune3d)."""
         t, gyro, acc = _check_inputs(t, gyro, acc)
         n = len(t)
         if out is None:
@@ -796,15 +951,19 @@ class Tilt3D:
             self._run(t, gyro, acc, out, rec)
             out.cov_full = rec[-1]
         else:
-            self._run(t, gyro, acc, out, None)
+            if loglik and (out.loglik is None or len(out.loglik) != n):
+                out.loglik = np.empty(n)
+            self._run(t, gyro, acc, out, None, loglik)
         return out
 
-    def _run(self, t, gyro, acc, out, record):
+    def _run(self, t, gyro, acc, out, record, loglik=False):
         state = np.array(self._get_state() + (_NAN if self._t_prev is None else self._t_prev,), dtype=float)
         out._pitch_roll = None
-        args = (t, gyro, acc, state, *self._consts, out.quat, out.up, out.bias, out.tilt_cov,
-                out.bias_var, out.nis, out.at_rest)
-        bad = _kernel(record is not None)(*args, *(record if record is not None else (0,)))
+        if out.tilt_extra is None or len(out.tilt_extra) != len(t):
+            out.tilt_extra = np.empty(len(t))
+        args = (t, gyro, acc, state, *self._consts, out.quat, out.up, out.bias, out.tilt_cov, out.tilt_extra,
+                out.bias_var, out.nis, out.at_rest, out.loglik if loglik else out.nis)
+        bad = _kernel(record is not None, loglik)(*args, *(record if record is not None else (0,)))
         if bad >= 0:
             before = t[bad - 1] if bad else self._t_prev
             raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")

@@ -11,6 +11,9 @@ tuned values and the sensor profile are filled in with :class:`string.Template`
     OUT/library.properties          makes OUT an Arduino library
     OUT/examples/tiltfusion_tilt/tiltfusion_tilt.ino       the Arduino example (analog sensors)
     OUT/examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino   the Arduino example (MPU-6050)
+    OUT/examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino
+                                    the single-axis filter on an MPU-6050 over I2C: fits an
+                                    8-bit Uno (2 kB RAM)
     OUT/tf_matched.h, tf_matched.c  the model-matched filter (a profile's [matched] table)
     OUT/extras/tf_log_filter.c, tf_log_filter3d.c, tf_log_matched.c   run a filter on a log on the PC
 
@@ -116,6 +119,12 @@ _TILT3D_CONSTS = {
     "rest_tau": "p->rest_tau_s",
     "p0_tilt": "(p->tilt0_std_deg * TF3_D2R) * (p->tilt0_std_deg * TF3_D2R)",
     "p0_bias": "(p->bias0_std_dps * TF3_D2R) * (p->bias0_std_dps * TF3_D2R)",
+    "rest_rate": "p->rest_rate_dps * TF3_D2R",
+    "bias_max": "p->bias_max_dps * TF3_D2R",
+    "rest_tilt2": "(p->gravity_mps2 * 2.0f * tf3_sinf(0.5f * p->rest_tilt_deg * TF3_D2R)) * "
+                  "(p->gravity_mps2 * 2.0f * tf3_sinf(0.5f * p->rest_tilt_deg * TF3_D2R))",
+    "q_scale": "p->gyro_scale_std * p->gyro_scale_std",
+    "tilt_floor": "(p->acc_bias_mps2 / p->gravity_mps2) * (p->acc_bias_mps2 / p->gravity_mps2)",
 }
 _TILT3D_INT_CONSTS = ("use_vel", "use_rest")
 _TILT3D_INPUTS = ("gx", "gy", "gz", "ax", "ay", "az", "dt")
@@ -135,7 +144,7 @@ def _tilt3d_step_c():
 
     if tuple(_TILT3D_CONSTS) != t3._CONSTS:
         raise AssertionError(f"Tilt3D's constants changed: {t3._CONSTS}; update export_c._TILT3D_CONSTS")
-    src = t3._STEP.format(record_prior="") + t3._EULER
+    src = t3.step_source(guard=False) + t3._EULER
     consts = set(t3._CONSTS)
     return to_c(src, names={"NAN": "NAN", "INF": "INFINITY", "D2R": "TF3_D2R", "R2D": "TF3_R2D",
                             "P0_VEL": "TF3_P0_VEL"},
@@ -173,7 +182,7 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
     outputs.append(f"    f->at_rest = {hi['rest_now']};")
     outputs += [f"    f->q[{k}] = {hi[n]};" for k, n in enumerate(("qw", "qx", "qy", "qz"))]
     outputs += [f"    f->bias[{k}] = {hi[n]} * TF3_R2D;" for k, n in enumerate(("bx", "by", "bz"))]
-    outputs.append(f"    f->tilt_var = ({hi['p00']} + {hi['p11']}) * (TF3_R2D * TF3_R2D);")
+    outputs.append(f"    f->tilt_var = ({hi['p00']} + {hi['p11']} + vs + 2.0f * tilt_floor) * (TF3_R2D * TF3_R2D);")
     state_lines = ["        tf_tilt3d_f2 " + ", ".join(wide[k:k + 10]) + ";" for k in range(0, len(wide), 10)]
     state_lines += ["        float " + ", ".join(flat[k:k + 10]) + ";" for k in range(0, len(flat), 10)]
     return {
@@ -206,11 +215,16 @@ _TILT3D_FIELD_DOCS = {
     "vel_tau_s": "the velocity's high-pass time constant [s]",
     "vel_gate": "chi-square gate (1 dof) on the velocity; INFINITY: off",
     "gravity_mps2": "magnitude of gravity [m/s^2]",
+    "gyro_scale_std": "gyro scale-factor error (fraction): tilt noise grows with the rate",
+    "acc_bias_mps2": "accelerometer residual bias [m/s^2]: reported tilt variance only",
     "rest": "1: learn the bias from the gyro at rest",
     "rest_gyro_dps": "at rest the gyro stays this close to its low-pass [deg/s]",
     "rest_acc_mps2": "... and the accelerometer this close [m/s^2]",
     "rest_time_s": "... for this long [s]",
     "rest_tau_s": "time constant of those low-passes [s]",
+    "rest_rate_dps": "... the low-passed rate less the bias under this + 3 bias sigma [deg/s]",
+    "bias_max_dps": "... and under this, the plausible bias range [deg/s]",
+    "rest_tilt_deg": "... and the accelerometer turned less than this [deg]",
 }
 
 
@@ -257,7 +271,9 @@ def _matched_values(p, profile: SensorProfile) -> dict[str, str]:
 FILTERS: dict[str, CFilter] = {
     "tilt": CFilter("tilt", (("tf_tilt.h", "tf_tilt.h"), ("tf_tilt.c", "tf_tilt.c"),
                              ("tf_log_filter.c", "extras/tf_log_filter.c"),
-                             ("tiltfusion_tilt.ino", "examples/tiltfusion_tilt/tiltfusion_tilt.ino")),
+                             ("tiltfusion_tilt.ino", "examples/tiltfusion_tilt/tiltfusion_tilt.ino"),
+                             ("tiltfusion_tilt_mpu6050.ino",
+                              "examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino")),
                     _tilt_values, KalmanParams),
     "tilt3d": CFilter("tilt3d", (("tf_tilt3d.h", "tf_tilt3d.h"), ("tf_tilt3d.c", "tf_tilt3d.c"),
                                  ("tf_log_filter3d.c", "extras/tf_log_filter3d.c"),
@@ -303,14 +319,17 @@ def _template(name: str) -> Template:
 
 def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorProfile,
              source: str | None = None, date: str | None = None, filters: tuple[str, ...] = ("tilt",),
-             tilt3d_params: Tilt3DParams | None = None, matched_params: MatchedParams | None = None,
+             tilt3d_params: Tilt3DParams | None = None, axis: str = "y", up: str = "z",
+             source_3d: str | None = None, matched_params: MatchedParams | None = None,
              model_aided_params=None) -> list[str]:
     """Write the C export of the ``filters`` (names in :data:`FILTERS`) into ``out_dir``:
     the single-axis filter with ``params`` (its sketch with ``profile``'s sensors), the 3-D
     tilt filter with ``tilt3d_params`` (default: ``Tilt3DParams()``), the model-matched
     filter with ``matched_params`` (``"matched"``: required); returns the files
     written. Only these files are touched, each written whole or not at all. ``source``
-    names where the values came from (default: the profile), for the files' headers."""
+    names where the values came from (default: the profile), for the files' headers.
+    ``axis`` and ``up``: the MPU-6050 sketch's tilt axis and the axis up at zero tilt;
+    ``source_3d`` names where the 3-D values came from."""
     from tiltfusion import __version__
 
     out = Path(out_dir)
@@ -322,8 +341,8 @@ def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorPr
                              f"(known: {', '.join(FILTERS)})")
     common = {"version": __version__, "date": date or _dt.date.today().isoformat(),
               "source": source or f"profile '{profile.name}'"}
-    common["source_3d"] = ("the Tilt3DParams defaults" if tilt3d_params is None else
-                           source or "Tilt3DParams given to export_c")
+    common["source_3d"] = source_3d or ("the Tilt3DParams defaults" if tilt3d_params is None else
+                                        source or "Tilt3DParams given to export_c")
     common["source_ma"] = source or "ModelAidedParams given to export_c"
     if model_aided_params is None:
         from tiltfusion.estimators.model_aided import ModelAidedParams
@@ -338,6 +357,11 @@ def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorPr
         if not isinstance(p, flt.params):
             raise ParameterError(f"the {name} filter takes {flt.params.__name__}, got {type(p).__name__}")
         values = dict(common, **flt.values(p, profile))
+        if name == "tilt":
+            from tiltfusion.io.imu_logs import AXES, accel_tilt_deg
+
+            accel_tilt_deg([[0.0, 0.0, 1.0]], axis, up)  # refuses axis == up, or not x, y, z
+            values.update(tilt_axis=str(AXES.index(axis)), up_axis=str(AXES.index(up)))
         jobs += [(tpl, rel, values) for tpl, rel in flt.files]
     texts = [(_template(tpl).substitute(vals), out / rel) for tpl, rel, vals in jobs]  # all, before writing any
     written = []

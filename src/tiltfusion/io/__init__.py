@@ -8,5 +8,6 @@
 * :mod:`.outputs` -- the output-path safety checks every command runs first.
 
 May import: the bottom layer (errors, files, geometry), :mod:`tiltfusion.sensors`,
-:mod:`tiltfusion.estimators`. Not tuning, simulation, export, plots or the CLI.
+:mod:`tiltfusion.estimators`, and :mod:`tiltfusion.filtering` (the live 6-axis stream shares its
+columns and premise check). Not tuning, simulation, export, plots or the CLI.
 """

@@ -10,6 +10,10 @@
     [tuning]        provenance of [filter]: log, date, method, window, NIS, and one table
                     per value: value, unit, ci95 = [low, high] (or "not determined"),
                     source = "tuned"
+    [tilt3d]        Tilt3DParams fields (units in their names, docs/imu.md), read by
+                    `filter --tilt3d`, `stream` and `export-c`; absent fields keep the defaults
+    [tilt3d_tuning] provenance of [tilt3d]: log, date, method, window, log-likelihood, and
+                    one table per tuned value: value, unit, ci95 (or "not determined")
 
 Every command that takes ``--sensors``/``--profile`` reads it with :func:`read_profile`
 (a preset name gives the preset with no [filter]); ``calibrate`` and ``tune`` write it
@@ -29,7 +33,8 @@ from tiltfusion.errors import InputError
 from tiltfusion.sensors.models import PRESETS, SensorProfile, get_profile, read_toml, save_profile
 
 __all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "load_matched_section", "calibration_table",
-           "tuning_table", "filter_table", "tuning_inputs"]
+           "tuning_table", "filter_table", "tuning_inputs", "load_tilt3d_section", "tilt3d_params", "tilt3d_table",
+           "tilt3d_tuning_table", "imu_calibration_table"]
 
 
 @dataclass
@@ -41,6 +46,8 @@ class Profile:
     calibration: dict[str, Any] = field(default_factory=dict)
     tuning: dict[str, Any] = field(default_factory=dict)
     matched: dict[str, Any] = field(default_factory=dict)
+    tilt3d: dict[str, Any] = field(default_factory=dict)
+    tilt3d_tuning: dict[str, Any] = field(default_factory=dict)
 
 
 def load_filter_section(path: str) -> dict:
@@ -105,14 +112,18 @@ def read_profile(name_or_path: str | Path) -> Profile:
         tables[name] = data.get(name, {})
         if not isinstance(tables[name], dict):
             raise InputError(key, f"[{name}] must be a table")
+    t3 = data.get("tilt3d_tuning", {})
+    if not isinstance(t3, dict):
+        raise InputError(key, "[tilt3d_tuning] must be a table")
     return Profile(sensors, load_filter_section(key), tables["calibration"], tables["tuning"],
-                   load_matched_section(key))
+                   matched=load_matched_section(key), tilt3d=_tilt3d_section(data, key), tilt3d_tuning=t3)
 
 
 def write_profile(profile: Profile, path: str | Path) -> None:
     """Write the profile as TOML, whole or not at all."""
     extra = {k: v for k, v in (("filter", profile.filter), ("calibration", profile.calibration),
-                                ("tuning", profile.tuning), ("matched", profile.matched)) if v}
+                                ("tuning", profile.tuning), ("matched", profile.matched), ("tilt3d", profile.tilt3d),
+                                ("tilt3d_tuning", profile.tilt3d_tuning)) if v}
     save_profile(profile.sensors, path, extra=extra)
 
 
@@ -156,6 +167,37 @@ def calibration_table(cal, log_file: str, date: str | None = None) -> dict[str, 
         "allan_incl": {"white_density_deg_sqrt_s": ai.white_density, "bias_instability_deg": ai.bias_instability,
                        "bias_instability_tau_s": ai.tau_min_s, "random_walk_deg_per_sqrt_s": ai.random_walk,
                        "random_walk_resolved": ai.resolved_random_walk},
+    }
+
+
+def imu_calibration_table(cal, log_file: str, date: str | None = None) -> dict[str, Any]:
+    """The [calibration] table of a 6-axis :class:`~tiltfusion.tuning.calibrate.ImuCalibration`:
+    per axis x, y, z, values with their 1-sigma (nan where not determined is left out)."""
+
+    def axes(ms, sets: str = "") -> dict[str, Any]:
+        d: dict[str, Any] = {"unit": ms[0].unit, "source": "calibrated"}
+        for a, m in zip("xyz", ms):
+            if math.isfinite(m.value):
+                d[a] = _num(m.value)
+                d[f"{a}_std"] = _num(m.std)
+        if sets:
+            d["sets"] = sets
+        return d
+
+    def allan(fits, unit: str) -> dict[str, Any]:
+        return {a: {"white_density": f.white_density, "bias_instability": f.bias_instability,
+                    "bias_instability_tau_s": f.tau_min_s, "random_walk": f.random_walk,
+                    "random_walk_resolved": f.resolved_random_walk} for a, f in zip("xyz", fits)} | {"unit": unit}
+
+    return {
+        "log": str(log_file), "date": date or _today(), "kind": "imu", "samples": cal.samples,
+        "still_s": cal.still_s, "ts_s": cal.ts_s, "poses": len(cal.poses), "notes": list(cal.notes),
+        "gyro_bias_dps": axes(cal.gyro_bias_dps),
+        "gyro_noise_dps_per_sqrt_hz": axes(cal.gyro_noise_dps_per_sqrt_hz, "tilt3d.gyro_noise_dps_per_sqrt_hz"),
+        "acc_noise_mps2_per_sqrt_hz": axes(cal.acc_noise_mps2_per_sqrt_hz, "tilt3d.acc_noise_mps2_per_sqrt_hz"),
+        "acc_bias_mps2": axes(cal.acc_bias_mps2),
+        "gravity_mps2": {"value": cal.gravity_mps2.value, "std": cal.gravity_mps2.std, "unit": "m/s^2"},
+        "allan_gyro": allan(cal.allan_gyro, "deg/s"), "allan_acc": allan(cal.allan_acc, "m/s^2"),
     }
 
 
@@ -224,3 +266,68 @@ def tuning_inputs(profile: Profile) -> dict[str, Any]:
     law: Any = "auto" if s.name == "generic" else inc.sensitivity_law == "sine"
     return {"drift": drift, "sine_law": law,
             "quant_var": (inc.resolution_deg ** 2 + lsb_deg ** 2) / 12 + 1e-8}
+
+
+def _tilt3d_section(data: dict, path: str) -> dict:
+    from tiltfusion.estimators.tilt3d import Tilt3DParams
+
+    section = data.get("tilt3d", {})
+    if not isinstance(section, dict):
+        raise InputError(path, "[tilt3d] must be a table")
+    known = {f.name for f in dataclasses.fields(Tilt3DParams)}
+    for key, value in section.items():
+        if key not in known:
+            raise InputError(path, f"unknown key '{key}' in [tilt3d] (known: {', '.join(sorted(known))})")
+        if key == "rest":
+            if not isinstance(value, bool):
+                raise InputError(path, f"[tilt3d] rest = {value!r} is not true or false")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(path, f"[tilt3d] {key} = {value!r} is not a number")
+    try:
+        Tilt3DParams(**section)
+    except Exception as e:  # a value out of range: name the file
+        raise InputError(path, f"[tilt3d]: {e}") from None
+    return dict(section)
+
+
+def load_tilt3d_section(path: str | Path) -> dict:
+    """The [tilt3d] table of a profile file: Tilt3DParams field names and values ({} if none)."""
+    return _tilt3d_section(_read_toml(path), str(path))
+
+
+def tilt3d_params(name_or_path: str | Path | None, **changes):
+    """The 3-D filter's parameters of a profile: its [tilt3d] table over the defaults, or
+    None when there is no such table (a preset, no profile, a profile without one)."""
+    from tiltfusion.estimators.tilt3d import Tilt3DParams
+
+    if name_or_path is None or str(name_or_path) in PRESETS:
+        return None
+    section = load_tilt3d_section(name_or_path)
+    if not section:
+        return None
+    return Tilt3DParams(**{**section, **changes})
+
+
+def tilt3d_table(params) -> dict[str, Any]:
+    """Tilt3DParams as a [tilt3d] table (every field; inf is valid TOML)."""
+    return {k: (v if isinstance(v, bool) else float(v)) for k, v in params.to_dict().items()}
+
+
+def tilt3d_tuning_table(res, log_file: str, date: str | None = None) -> dict[str, Any]:
+    """The [tilt3d_tuning] provenance of a :class:`~tiltfusion.tuning.tune3d.Tilt3DTuning`."""
+    out: dict[str, Any] = {
+        "log": str(log_file), "date": date or _today(), "method": "innovation likelihood (no truth)",
+        "window_s": [res.window[0], res.window[1]], "samples": res.n, "seconds": round(res.seconds, 3),
+        "loglik": res.loglik, "loglik_defaults": res.loglik_defaults, "nis_mean": res.nis_mean,
+        "notes": list(res.notes),
+    }
+    for k, e in res.estimates.items():
+        d: dict[str, Any] = {"value": float(e.value), "unit": e.unit}
+        if e.identified:
+            d["ci95"] = [float(e.low), float(e.high)]
+            d["source"] = "tuned (maximum likelihood)"
+        else:
+            d["ci95"] = "not determined by this log"
+            d["source"] = "tuned" if k.startswith("rest_") else "tuned (maximum likelihood)"
+        out[k] = d
+    return out

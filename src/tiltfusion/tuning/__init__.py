@@ -6,6 +6,8 @@
 * :mod:`.expected_error` -- the expected angle error of a filter under a sensor-error model;
 * :mod:`.matched_fit` -- the model-matched filter fitted after a tuning.
 
-May import: the bottom layer, :mod:`tiltfusion.sensors`, :mod:`tiltfusion.estimators`.
-Works on arrays: reading the logs is the caller's (the CLI's, :mod:`tiltfusion.io`).
+* :mod:`.tune3d` -- the 3-D tilt filter's parameters from a 6-axis log.
+
+May import: the bottom layer, :mod:`tiltfusion.sensors`, :mod:`tiltfusion.estimators`,
+:mod:`tiltfusion.io` (6-axis logs, profiles). Not simulation, export, plots or the CLI.
 """

@@ -45,6 +45,8 @@ ROBUST_K = 2.0
 #: use the model-matched one instead
 MATCHED_GAIN = 1.05
 _LR_99 = 6.63
+#: a parameter's 68 % likelihood interval: the negative log-likelihood within this of its minimum
+_NLL_1SIGMA = 0.5
 
 
 @dataclass
@@ -60,7 +62,8 @@ class MatchedFit:
     def extended(self) -> bool:
         """Whether anything beyond the identified model was found."""
         p = self.params
-        return p.held_readings or math.isfinite(p.gyro_range_dps) or p.lever_arm_m > 0 or math.isfinite(p.robust_k)
+        return (p.held_readings or math.isfinite(p.gyro_range_dps) or p.lever_arm_m > 0 or math.isfinite(p.robust_k)
+                or p.adapt_rate > 0)
 
 
 def clip_range(gyro, range_dps: float | None = None) -> float:
@@ -91,9 +94,13 @@ def _kurtosis(p: MatchedParams, t, gyro, z) -> float:
     return float(np.mean(u ** 4) / np.mean(u ** 2) ** 2) if len(u) > 10 else 3.0
 
 
-def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift0_dps: float = 0.0) -> MatchedFit:
+def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift0_dps: float = 0.0,
+                adaptive: bool = False) -> MatchedFit:
     """The model-matched filter for a log, from the identified ``model``
-    (:class:`~tiltfusion.tuning.selftune.NoiseModel`) and the profile's gyro range [deg/s] (module doc)."""
+    (:class:`~tiltfusion.tuning.selftune.NoiseModel`) and the profile's gyro range [deg/s] (module doc).
+    ``adaptive``: also try the adaptive disturbance variance (:func:`_adaptive`; off by
+    default: on the driving-robot logs it lowers the error 2-4x but its sigma is not yet
+    honest on every seed, docs/tuning.md section 5)."""
     from scipy.optimize import minimize_scalar
 
     t = np.ascontiguousarray(t, dtype=float)
@@ -147,16 +154,56 @@ def fit_matched(t, gyro, incl, model, gyro_range_dps: float | None = None, drift
         p = best
         notes.append(f"the inclinometer reads the motion (an accelerometer at lever arm {p.lever_arm_m:.3g} m; "
                      f"likelihood ratio {lr:.3g} > {_LR_99})")
+    if adaptive and (held or math.isfinite(rng) or kurt > 6.0):
+        p = _adaptive(p, t, gyro, z, notes)
     return MatchedFit(p, _nll(p, t, gyro, z), notes)
 
 
+def _adaptive(p: MatchedParams, t, gyro, z, notes: list[str]) -> MatchedParams:
+    """The adaptive disturbance (``MatchedParams.adapt_rate``), kept where the likelihood
+    ratio against none passes chi-square(1) 99 %: fitted jointly with the noise levels
+    from a small and a large disturbance variance. The gyro's noise and drift densities
+    are then set to the upper ends of their likelihood intervals: a minute of bursts cannot
+    tell them from the disturbance (the likelihood is flat in them), and a fit at the
+    floor would claim the gyro exact, so the filter would report a sigma below its error."""
+    nll0 = _nll(p, t, gyro, z)
+    base = dict(adapt_rate=0.25, incl_lag_s=0.0, quant_var=max(p.quant_var, 0.04), q_angle=max(p.q_angle, 1e-2),
+                motion_var=max(p.motion_var, 1e-5))
+    starts = [p.replace(**base, incl_var=v, incl_corr_s=tc) for v, tc in ((0.05, 1.0), (20.0, 0.7))]
+    best = min((_refit(q, t, gyro, z) for q in starts), key=lambda q: _nll(q, t, gyro, z))
+    nll1 = _nll(best, t, gyro, z)
+    lr = 2 * (nll0 - nll1)
+    if not lr > _LR_99:
+        return p
+    for name in ("q_angle", "q_drift"):
+        best = _upper_end(best, name, nll1, t, gyro, z)
+    notes.append(f"bursts of disturbance (the innovations' scale moves with the motion): adaptive noise variance, "
+                 f"rate {best.adapt_rate:.3g} per reading (likelihood ratio {lr:.3g} > {_LR_99}); gyro noise "
+                 f"{best.q_angle:.3g} deg^2/s and drift {best.q_drift:.3g} (deg/s)^2/s at the upper ends of their "
+                 f"likelihood intervals")
+    return best
+
+
+def _upper_end(p: MatchedParams, name: str, nll_min: float, t, gyro, z) -> MatchedParams:
+    """``p`` with ``name`` at the upper end of its 68 % likelihood interval (the others held)."""
+    ok = lambda v: _nll(p.replace(**{name: v}), t, gyro, z) - nll_min < _NLL_1SIGMA  # noqa: E731
+    v = max(getattr(p, name), _FLOOR[name])
+    while v < _CEIL[name] and ok(v * 10):
+        v *= 10
+    lo, hi = math.log(v), math.log(min(v * 10, _CEIL[name]))
+    for _ in range(6):  # bisection in the log
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(math.exp(mid)) else (lo, mid)
+    return p.replace(**{name: math.exp(lo)})
+
+
 _REFIT = ("q_angle", "q_drift", "incl_var", "incl_corr_s", "incl_lag_s", "clip_rate_std_dps", "lever_arm_m",
-          "motion_var", "quant_var")
+          "motion_var", "quant_var", "adapt_rate")
 _FLOOR = {"q_angle": 1e-9, "q_drift": 1e-12, "incl_var": 1e-8, "incl_corr_s": 1e-3, "incl_lag_s": 1e-3,
           "clip_rate_std_dps": 1e-2, "lever_arm_m": 1e-3, "motion_var": 1e-12,
-          "quant_var": 1e-8}
+          "quant_var": 1e-8, "adapt_rate": 1e-4}
 _CEIL = {"q_angle": 1e2, "q_drift": 1e2, "incl_var": 1e3, "incl_corr_s": 5.0, "incl_lag_s": 5.0,
-         "clip_rate_std_dps": 1e4, "lever_arm_m": 5.0, "motion_var": 1.0, "quant_var": 1e2}
+         "clip_rate_std_dps": 1e4, "lever_arm_m": 5.0, "motion_var": 1.0, "quant_var": 1e2, "adapt_rate": 1.0}
 
 
 def _refit(p: MatchedParams, t, gyro, z) -> MatchedParams:
@@ -199,7 +246,8 @@ def compare(fit: MatchedFit, t, gyro, incl, two_state) -> tuple[float, float]:
 NIS_BAND = (0.8, 1.25)
 
 
-def choose(res, t, gyro, incl, gyro_range_dps: float | None = None) -> tuple[MatchedFit | None, float, str]:
+def choose(res, t, gyro, incl, gyro_range_dps: float | None = None,
+           adaptive: bool = False) -> tuple[MatchedFit | None, float, str]:
     """After :func:`tiltfusion.tuning.selftune.tune` (``res``): the model-matched filter's fit, the
     ratio of the 2-state filter's expected angle MSE to the matched filter's, and why to
     use the matched one ("" if not). The ratio is the tuner's own (``res.cost_ratio``,
@@ -210,7 +258,7 @@ def choose(res, t, gyro, incl, gyro_range_dps: float | None = None) -> tuple[Mat
     filter's innovations inconsistent however its scale is set)."""
     if res.identified is None:
         return None, math.nan, ""
-    fit = fit_matched(t, gyro, incl, res.identified.model, gyro_range_dps, res.params.drift0_dps)
+    fit = fit_matched(t, gyro, incl, res.identified.model, gyro_range_dps, res.params.drift0_dps, adaptive)
     ratio = getattr(res, "cost_ratio", math.nan)
     if fit.extended or not math.isfinite(ratio):
         m_mse, k_mse = compare(fit, t, gyro, incl, res.params)
@@ -257,11 +305,13 @@ class AutoFilter:
         return MatchedFilter(self.matched).smooth(t, gyro, incl)
 
 
-def auto_filter(t, gyro, incl, gyro_range_dps: float | None = None, two_state: bool = False, **tune_kw) -> AutoFilter:
-    """Tune on a log and choose the filter as `tiltfusion filter` does (no profile)."""
+def auto_filter(t, gyro, incl, gyro_range_dps: float | None = None, two_state: bool = False,
+                adaptive: bool = False, **tune_kw) -> AutoFilter:
+    """Tune on a log and choose the filter as `tiltfusion filter` does (no profile);
+    ``adaptive``: :func:`fit_matched`'s opt-in adaptive disturbance."""
     from tiltfusion.tuning.selftune import tune
 
     res = tune(t, gyro, incl, **tune_kw)
-    fit, ratio, why = choose(res, t, gyro, incl, gyro_range_dps)
+    fit, ratio, why = choose(res, t, gyro, incl, gyro_range_dps, adaptive)
     use = bool(why) and not two_state
     return AutoFilter(res, fit, ratio, fit.params if use else None, why)
