@@ -24,6 +24,8 @@ import math
 
 import numpy as np
 
+from tiltfusion.geometry import GRAVITY_MPS2
+
 from tiltfusion.tuning.calibrate import calibrate_imu
 from tiltfusion.estimators import Tilt3D
 from tiltfusion.sim.imu import ImuMotion, cli_motion, get_imu_sensor, quat_exp, quat_mul, quat_up, simulate_imu, tilt_error_deg
@@ -61,10 +63,10 @@ def main() -> None:
             dens_g.append(cal.gyro_noise_dps_per_sqrt_hz[k].value / part.gyro_noise_dps_per_sqrt_hz - 1)
             dens_a.append(cal.acc_noise_mps2_per_sqrt_hz[k].value / part.acc_noise_mps2_per_sqrt_hz - 1)
         six = simulate_imu(120, 100, ImuMotion(rate_dps=0.0, q0=(1, 0, 0, 0), sensor=part), seed=seed)
-        acc = six.acc - [0, 0, 9.81]
+        acc = six.acc - [0, 0, GRAVITY_MPS2]
         per = 2000
         for k, up in enumerate(FACES):
-            acc[k * per:(k + 1) * per + (k == 5)] += 9.81 * up
+            acc[k * per:(k + 1) * per + (k == 5)] += GRAVITY_MPS2 * up
         cal6 = calibrate_imu(six.t, six.gyro, acc)
         za += [(cal6.acc_bias_mps2[k].value - six.acc_bias[k]) / cal6.acc_bias_mps2[k].std for k in range(3)]
 

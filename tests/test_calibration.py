@@ -3,6 +3,8 @@
 import math
 
 import numpy as np
+
+from tiltfusion.geometry import GRAVITY_MPS2
 import pytest
 
 from tiltfusion import PRESETS, GyroModel, SensorProfile, simulate
@@ -102,11 +104,11 @@ def six_face_log(part, seed, seconds=20.0, rate=100.0):
     simulated log gives the sensor's errors (bias continuous over the faces, independent
     noise); gravity is turned onto each face."""
     log = simulate_imu(6 * seconds, rate, ImuMotion(rate_dps=0.0, q0=(1, 0, 0, 0), sensor=part), seed=seed)
-    g, a = log.gyro.copy(), log.acc - [0.0, 0.0, 9.81]
+    g, a = log.gyro.copy(), log.acc - [0.0, 0.0, GRAVITY_MPS2]
     per = int(seconds * rate)
     for k, up in enumerate(FACES):
         seg = slice(k * per, (k + 1) * per + (1 if k == 5 else 0))
-        a[seg] += 9.81 * up
+        a[seg] += GRAVITY_MPS2 * up
         shake = slice(k * per, k * per + int(rate))
         tt = log.t[shake] - log.t[k * per]
         g[shake] += 90 * np.sin(2 * np.pi * tt)[:, None]

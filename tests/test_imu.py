@@ -374,7 +374,7 @@ def test_imu_sensor_preset_noise_offsets_quantisation():
     assert np.allclose(dens_g, 0.005, rtol=0.08), dens_g
     assert np.allclose(dens_a, 400e-6 * 9.80665, rtol=0.08), dens_a
     # the mean at rest is gravity plus the zero-g offset, and the turn-on bias
-    assert np.allclose(log.acc.mean(0), [0, 0, 9.81] + log.acc_bias, atol=2e-3)
+    assert np.allclose(log.acc.mean(0), [0, 0, GRAVITY_MPS2] + log.acc_bias, atol=2e-3)
     assert np.allclose(log.gyro.mean(0), log.bias.mean(0), atol=2e-3)
     assert 0.05 < np.max(np.abs(log.acc_bias)) < 2 and np.max(np.abs(log.bias[0])) > 0.2
     # other seeds draw other offsets

@@ -6,6 +6,8 @@ import csv
 import tomllib
 
 import numpy as np
+
+from tiltfusion.geometry import GRAVITY_MPS2
 import pytest
 
 from test_cli import run
@@ -96,7 +98,7 @@ def test_journey_axis(logs, tmp_path, ok):
     err = (est["angle"] - truth["true_pitch"])[truth["t"] > 3]
     # the accelerometer's zero-g offset along x tilts the reading by -b/g: a constant no
     # log can tell from the tilt (calibrate on six faces measures it); the rest is the filter's
-    offset_deg = -np.degrees(truth["true_acc_bias_x"][0] / 9.81)
+    offset_deg = -np.degrees(truth["true_acc_bias_x"][0] / GRAVITY_MPS2)
     assert abs(err.mean() - offset_deg) < 0.3 and err.std() < 1.0, (err.mean(), offset_deg, err.std())
     ok("stream", "--replay", d / "axis.csv", "--axis", "y", "--profile", tmp_path / "axis.toml", "--speed", 0,
        "--no-view", "--no-readout", "--out", tmp_path / "live.csv")

@@ -3,6 +3,8 @@
 import math
 
 import numpy as np
+
+from tiltfusion.geometry import GRAVITY_MPS2
 import pytest
 
 from tiltfusion.errors import ParameterError
@@ -153,11 +155,11 @@ def test_bad_parameters(kwargs):
 
 def test_time_stamps_must_increase():
     with pytest.raises(ParameterError, match="increase"):
-        Tilt3D().run([0, 1, 1], np.zeros((3, 3)), np.tile([0, 0, 9.81], (3, 1)))
+        Tilt3D().run([0, 1, 1], np.zeros((3, 3)), np.tile([0, 0, GRAVITY_MPS2], (3, 1)))
     f = Tilt3D()
-    f.update(0, 0, 0, 0, 0, 9.81, 0.0)
+    f.update(0, 0, 0, 0, 0, GRAVITY_MPS2, 0.0)
     with pytest.raises(ParameterError, match="dt"):
-        f.update(0, 0, 0, 0, 0, 9.81, 0.0)
+        f.update(0, 0, 0, 0, 0, GRAVITY_MPS2, 0.0)
 
 
 def steady_turn(rate_dps, axis, sway_deg, seconds=60.0, hz=100.0, bias=(0.3, -0.2, 0.4), still_s=0.0, seed=0):
@@ -177,7 +179,7 @@ def steady_turn(rate_dps, axis, sway_deg, seconds=60.0, hz=100.0, bias=(0.3, -0.
         q[i] = quat_mul(q[i - 1], steps[i - 1])
     up = quat_up(q)
     gyro = w + np.array(bias) + 0.005 * math.sqrt(hz) * rng.standard_normal((n, 3))
-    acc = 9.81 * up + 0.004 * math.sqrt(hz) * rng.standard_normal((n, 3))
+    acc = GRAVITY_MPS2 * up + 0.004 * math.sqrt(hz) * rng.standard_normal((n, 3))
     return t, gyro, acc, up, np.array(bias)
 
 
@@ -239,7 +241,7 @@ def test_the_state_stays_finite_whatever_comes_in():
         s = f.update(*g[i], *a[i], float(dt[i]))
         assert all(math.isfinite(v) for v in s[5:13]), i
         assert math.isfinite(s.pitch) == (i not in dropped), i
-    f.update(0, 0, 0, 0, 0, 9.81, 1e154)
+    f.update(0, 0, 0, 0, 0, GRAVITY_MPS2, 1e154)
     f.update(1e300, 1e300, 1e300, 1e300, 1e300, 1e300, 1e-300)
     assert np.isfinite(f.P).all() and np.isfinite(f._get_state()).all()
     # it still filters: the tilt follows the rest of the log

@@ -5,6 +5,8 @@ import math
 import tomllib
 
 import numpy as np
+
+from tiltfusion.geometry import GRAVITY_MPS2
 import pytest
 
 from test_cli import run
@@ -111,7 +113,7 @@ def test_cli_tune_axis_then_filter_axis(tmp_path):
     rate = np.gradient(angle, t)
     gyro = np.zeros((len(t), 3))
     gyro[:, 1] = rate + 0.7 + 0.005 * math.sqrt(hz) * rng.standard_normal(len(t))
-    acc = np.stack([-9.81 * np.sin(np.radians(angle)), np.zeros_like(t), 9.81 * np.cos(np.radians(angle))], 1)
+    acc = np.stack([-GRAVITY_MPS2 * np.sin(np.radians(angle)), np.zeros_like(t), GRAVITY_MPS2 * np.cos(np.radians(angle))], 1)
     acc += 0.004 * math.sqrt(hz) * rng.standard_normal(acc.shape)
     write_imu(tmp_path / "y.csv", t, gyro, acc)
     api = tune_axis(*read_imu_log(str(tmp_path / "y.csv"))[:3], "y")  # on what the CLI reads (the CSV rounds)
