@@ -259,7 +259,23 @@ def rewrite_dotted(text: str) -> str:
         if old in DIRS:
             return f"{PKG}/{DIRS[old]}{m.group(2)}"
         return m.group(0)
-    return re.sub(PKG + r"/(\w+)(\.py\b|/)", psub, text)
+    text = re.sub(PKG + r"/(\w+)(\.py\b|/)", psub, text)
+    # bare old file names in backticks (docs), and old module names that cannot be mistaken
+    # for words (logio.value_limits, imu_filter.AxisPremise)
+    text = re.sub(r"`(\w+)\.py`", lambda m: f"`{MAPPING[m.group(1)].replace('.', '/')}.py`"
+                  if m.group(1) in MAPPING and m.group(1) not in _basenames() else m.group(0), text)
+    return re.sub(r"(?<![\w./])(" + "|".join(UNIQUE) + r")\.(\w+)",
+                  lambda m: f"{MAPPING[m.group(1)]}.{m.group(2)}" if m.group(2) != "py" else m.group(0), text)
+
+
+#: old module names that are no English word or new name: rewritten also where written bare
+UNIQUE = ("logio", "imu_filter", "sim_logs", "sim_pendulum", "imu_sim", "export_c", "c_codegen", "tuning_plots",
+          "matched_fit")
+
+
+def _basenames() -> set[str]:
+    """File names (no .py) in the package now: a bare `name.py` of these may already mean the new file."""
+    return {p.stem for p in SRC.rglob("*.py")}
 
 
 def git_moves() -> None:
@@ -290,7 +306,8 @@ def main(argv: list[str]) -> int:
     docs = list((ROOT / "docs").rglob("*.md")) + [ROOT / "README.md", ROOT / "mkdocs.yml",
                                                     ROOT / "pyproject.toml"]
     changed = 0
-    for p in files + [d for d in docs if d.exists()]:
+    only_docs = "--docs" in argv
+    for p in ([] if only_docs else files) + [d for d in docs if d.exists()]:
         text = p.read_text()
         new = rewrite_python(text, p) if p.suffix == ".py" else rewrite_dotted(text)
         if new != text:
