@@ -34,7 +34,7 @@ as deg/s, or the reverse).
 
 from __future__ import annotations
 
-import csv
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -43,25 +43,23 @@ from typing import Iterator
 import numpy as np
 
 from .errors import InputError, ParameterError
-from .logio import _number, data_rows, open_csv
+from .logio import ACC_UNITS, GYRO_UNITS, STANDARD_GRAVITY, CsvLog, LogFormat, TimeCheck, first_bad
 
 __all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuReport", "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
 
-STANDARD_GRAVITY = 9.80665  # [m/s^2], for g -> m/s^2
 AXES = ("x", "y", "z")
 GYRO_COLUMNS = ("gx", "gy", "gz")
 ACC_COLUMNS = ("ax", "ay", "az")
-ACC_UNITS = {"m/s2": 1.0, "g": STANDARD_GRAVITY}
-GYRO_UNITS = {"deg/s": 1.0, "rad/s": 180.0 / math.pi}
 
 
-def is_imu_header(path: str | os.PathLike) -> bool:
-    """Whether a log's header names the 6-axis columns (a cheap look at line 1)."""
+def is_imu_header(path: str | os.PathLike, fmt: LogFormat | None = None) -> bool:
+    """Whether a log's header (after ``fmt``'s mapping) names the 6-axis columns (a cheap
+    look at line 1)."""
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            header = [h.strip() for h in next(csv.reader(fh), [])]
-    except (OSError, UnicodeDecodeError, csv.Error):
+        with CsvLog(path, fmt) as log:
+            header = log.header
+    except (OSError, InputError):
         return False
     return all(c in header for c in GYRO_COLUMNS + ACC_COLUMNS)
 
@@ -86,78 +84,95 @@ class ImuReport:
     rows: int = 0
     bad_acc_rows: list[int] = field(default_factory=list)
     bad_acc_count: int = 0
+    notes: list[str] = field(default_factory=list)
 
     def warnings(self) -> list[str]:
         if not self.bad_acc_count:
-            return []
+            return list(self.notes)
         first = ", ".join(str(r) for r in self.bad_acc_rows[:5])
-        return [f"{self.file}: {self.bad_acc_count} row(s) whose accelerometer read nan or zero (lines {first}"
+        return list(self.notes) + [f"{self.file}: {self.bad_acc_count} row(s) whose accelerometer read nan or zero (lines {first}"
                 f"{', ...' if self.bad_acc_count > 5 else ''}) were filtered by the gyro alone"]
 
 
-def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: str = "m/s2",
-                    gyro_unit: str = "deg/s", bad_acc: str = "refuse",
-                    report: ImuReport | None = None, check: bool = True) -> Iterator[ImuChunk]:
-    """Read and check a 6-axis log chunk by chunk (see the module doc); ``check`` runs
-    :func:`check_units` on the first chunk."""
-    if acc_unit not in ACC_UNITS or gyro_unit not in GYRO_UNITS or bad_acc not in ("refuse", "predict"):
-        raise ParameterError(f"acc_unit must be one of {list(ACC_UNITS)}, gyro_unit one of {list(GYRO_UNITS)}, "
-                             f"bad_acc 'refuse' or 'predict'")
+def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: str | None = None,
+                    gyro_unit: str | None = None, bad_acc: str = "refuse",
+                    report: ImuReport | None = None, check: bool = True,
+                    fmt: LogFormat | None = None) -> Iterator[ImuChunk]:
+    """Read and check a 6-axis log chunk by chunk (see the module doc); ``fmt`` gives its
+    layout and units (``acc_unit``/``gyro_unit``, if given, override the format's);
+    ``check`` runs :func:`check_units` on the first chunk."""
+    fmt = fmt or LogFormat()
+    if acc_unit is not None or gyro_unit is not None:
+        fmt = dataclasses.replace(fmt, acc_unit=acc_unit or fmt.acc_unit, gyro_unit=gyro_unit or fmt.gyro_unit)
+    if bad_acc not in ("refuse", "predict"):
+        raise ParameterError(f"bad_acc must be 'refuse' or 'predict', got {bad_acc!r}")
     file = str(path)
     rep = report if report is not None else ImuReport(file=file)
-    with open_csv(path, "t, gx, gy, gz, ax, ay, az") as (reader, header):
-        names = ("t",) + GYRO_COLUMNS + ACC_COLUMNS
+    if fmt.angle_unit != "deg":
+        raise InputError(file, f"an angle unit ({fmt.angle_unit}) does not apply to a 6-axis log (its angles come "
+                         f"from the accelerometer)")
+    with CsvLog(path, fmt, "t, gx, gy, gz, ax, ay, az") as log:
+        header = log.header
+        tname = None if fmt.rate_hz is not None else "t"
+        names = ((tname,) if tname else ()) + GYRO_COLUMNS + ACC_COLUMNS
         missing = [n for n in names if n not in header]
         if missing:
             raise InputError(file, f"missing column(s) {', '.join(repr(m) for m in missing)}: a 6-axis log needs "
-                             f"t [s], gx, gy, gz [deg/s] and ax, ay, az [m/s^2]; the header has "
-                             f"{', '.join(repr(h) for h in header) or 'nothing'}", row=1)
-        idx = [header.index(n) for n in names]
-        ncols = len(header)
-        g_scale, a_scale = GYRO_UNITS[gyro_unit], ACC_UNITS[acc_unit]
-        t_prev = None
+                             f"t [{fmt.time_unit}], gx, gy, gz [{fmt.gyro_unit}] and ax, ay, az [{fmt.acc_unit}]; the "
+                             f"header has {', '.join(repr(h) for h in header if h) or 'nothing'}", row=1)
+        if fmt.rate_hz is not None and "t" in header:
+            rep.notes.append(f"{file}: the time stamps in column 't' are not used: t = k / {fmt.rate_hz:g} Hz")
+        g_scale, a_scale = GYRO_UNITS[fmt.gyro_unit], ACC_UNITS[fmt.acc_unit]
+        times = TimeCheck(file, fmt, tname, None)
         first_chunk = True
-        done = False
-        line = 1
-        rows = data_rows(reader, file, ncols)
-        while not done:
-            data = np.empty((chunk_rows, 7))
-            n = 0
-            first = line + 1
-            while n < chunk_rows:
-                try:
-                    line, row = next(rows)
-                except StopIteration:
-                    done = True
-                    break
-                vals = [_number(row[j], file, line, names[k], allow_missing=k >= 4) for k, j in enumerate(idx)]
-                tv = vals[0]
-                if t_prev is not None and not tv > t_prev:
-                    what = "repeats the previous time stamp" if tv == t_prev else "goes backwards"
-                    raise InputError(file, f"time {tv!r} s {what} ({t_prev!r} s)", row=line, column="t")
-                t_prev = tv
-                a = vals[4:]
-                if any(v != v for v in a) or a == [0.0, 0.0, 0.0]:
-                    if bad_acc == "refuse":
-                        what = "reads zero (ax, ay, az all 0)" if a == [0.0, 0.0, 0.0] else "has no reading (nan or empty)"
-                        raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
-                                         f"filter such rows by the gyro alone", row=line)
-                    rep.bad_acc_count += 1
-                    if len(rep.bad_acc_rows) < 5:
-                        rep.bad_acc_rows.append(line)
-                    vals[4:] = [math.nan] * 3
-                data[n] = vals
-                n += 1
-            if n == 0 and rep.rows == 0:
-                raise InputError(file, "no data rows after the header")
-            if n == 0:
-                break
-            chunk = ImuChunk(first, data[:n, 0].copy(), data[:n, 1:4] * g_scale, data[:n, 4:7] * a_scale)
-            if first_chunk and check:
-                check_units(chunk, acc_unit, gyro_unit, file)
-            first_chunk = False
-            rep.rows += n
-            yield chunk
+        for raw in log.chunks(list(names), set(names[:4] if tname else names[:3]), chunk_rows):
+            n = len(raw)
+            if n:
+                v = raw.values
+                tr = v[tname] if tname else None
+                gyro = np.column_stack([v[c] for c in GYRO_COLUMNS])
+                acc = np.column_stack([v[c] for c in ACC_COLUMNS])
+                check_imu_rows(file, raw.lines, tr, times, gyro, acc, bad_acc, rep)
+                t = times.seconds(tr, n)
+                times.after(t, raw.lines, float(tr[-1]) if tr is not None else None)
+                rep.notes.extend(times.notes)
+                times.notes.clear()
+                if raw.error is None:
+                    chunk = ImuChunk(int(raw.lines[0]), t, gyro * g_scale if g_scale != 1.0 else gyro,
+                                     acc * a_scale if a_scale != 1.0 else acc)
+                    if first_chunk and check:
+                        check_units(chunk, fmt.acc_unit, fmt.gyro_unit, file)
+                    first_chunk = False
+                    rep.rows += n
+                    yield chunk
+            if raw.error is not None:
+                if raw.error.file is None:
+                    raw.error.file = file
+                raise raw.error
+        if rep.rows == 0:
+            raise InputError(file, "no data rows after the header")
+
+
+def check_imu_rows(file: str, lines: np.ndarray, t_raw: np.ndarray | None, times: TimeCheck, gyro: np.ndarray,
+                   acc: np.ndarray, bad_acc: str, rep: ImuReport) -> None:
+    """The value checks of a chunk of 6-axis rows, in the log's units (one place for them):
+    time stamps that do not increase, and an accelerometer that reads nan or zero
+    (refused, or with ``bad_acc="predict"`` set to nan in ``acc`` and counted in ``rep``)."""
+    n = len(lines)
+    bad_t = times.bad_steps(t_raw) if t_raw is not None else np.zeros(n, bool)
+    no_acc = np.isnan(acc).any(axis=1) | np.all(acc == 0.0, axis=1)
+    i, which = first_bad(bad_t, no_acc if bad_acc == "refuse" else np.zeros(n, bool))
+    if which == 0:
+        raise times.error(t_raw, i, int(lines[i]))
+    if which == 1:
+        what = "reads zero (ax, ay, az all 0)" if np.all(acc[i] == 0.0) else "has no reading (nan or empty)"
+        raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
+                         f"filter such rows by the gyro alone", row=int(lines[i]))
+    if no_acc.any():
+        k = np.flatnonzero(no_acc)
+        rep.bad_acc_count += len(k)
+        rep.bad_acc_rows.extend(int(r) for r in lines[k[: max(0, 5 - len(rep.bad_acc_rows))]])
+        acc[k] = np.nan
 
 
 def check_units(chunk: ImuChunk, acc_unit: str, gyro_unit: str, file: str | None = None) -> None:

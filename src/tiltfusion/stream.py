@@ -39,7 +39,7 @@ __all__ = ["Sample", "StreamStats", "StreamSummary", "PortSource", "ReplaySource
 
 #: the columns of ``tiltfusion filter``'s output, which ``stream --out`` writes too
 ESTIMATE_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
-RECORD_FORMAT = "%.17g"  # shortest exact for any double: a replay sees the same samples
+RECORD_FORMAT = None  # the shortest text that reads back exactly: a replay sees the same samples
 FLUSH_EVERY_S = 0.25  # a crash or kill loses at most this much of a recording
 TICK_EVERY_S = 0.05  # how often sinks refresh (the live view polls at 20 Hz)
 
@@ -466,7 +466,7 @@ class LiveCsv:
     thrown away (an empty one is removed).
     """
 
-    def __init__(self, path: str | os.PathLike, columns: tuple[str, ...], fmt: str = "%.10g"):
+    def __init__(self, path: str | os.PathLike, columns: tuple[str, ...], fmt: str | None = None):
         self.path = Path(path)
         if not (self.path.parent if str(self.path.parent) else Path(".")).is_dir():
             raise InputError(str(path), f"cannot write: directory '{self.path.parent}' does not exist")
