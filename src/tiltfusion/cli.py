@@ -93,14 +93,10 @@ def simulate(scenario, out, seed, sensors, duration):
 
 def _filter_params(profile_path: str | None, overrides: dict):
     """Filter parameters: defaults, then the profile's [filter] section, then options."""
-    from .estimators import KalmanParams
+    from .batch import kalman_params
 
-    values = {}
-    if profile_path is not None and Path(profile_path).suffix.lower() == ".toml":
-        values.update(load_filter_section(profile_path))
-    values.update({k: v for k, v in overrides.items() if v is not None})
     try:
-        return KalmanParams(**values)
+        return kalman_params(profile_path, overrides)
     except ParameterError as e:
         _fail(str(e))
 
@@ -111,22 +107,69 @@ def _positive(ctx, param, value):
     return value
 
 
+_DELIMITERS = {"comma": ",", ",": ",", "semicolon": ";", ";": ";", "tab": "\t", "whitespace": " ", "space": " "}
+
+
+def _format_options(columns: bool = True):
+    """The options that say how a log is laid out and in which units (tiltfusion.logio.LogFormat)."""
+    def deco(f):
+        opts = ([click.option("--columns", "columns", default=None, metavar="NAME=HEADER,...",
+                              help="Map tiltfusion's column names (t, gyro, incl, gyro_v, incl_v, gx..az, truth) to "
+                                   "the log's headers; with --no-header, the names of the columns in order.")]
+                if columns else []) + [
+            click.option("--no-header", is_flag=True, help="The log has no header line: name its columns with --columns."),
+            click.option("--delimiter", type=click.Choice(sorted(_DELIMITERS)), default=None,
+                         help="Field delimiter (default: detected from line 1)."),
+            click.option("--time-unit", type=click.Choice(["s", "ms", "us", "ns"]), default=None,
+                         help="Unit of the time stamps [default: s]."),
+            click.option("--rate", "rate_hz", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
+                         help="A log without time stamps: sample k is at t = k / HZ."),
+            click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default=None,
+                         help="Unit of gyro (or gx, gy, gz) [default: deg/s]."),
+            click.option("--angle-unit", type=click.Choice(["deg", "rad"]), default=None,
+                         help="Unit of incl (and a truth column) [default: deg]."),
+            click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default=None,
+                         help="6-axis log: unit of ax, ay, az [default: m/s2]."),
+        ]
+        for o in reversed(opts):
+            f = o(f)
+        return f
+    return deco
+
+
+_FORMAT_OPTIONS = ("columns", "no_header", "delimiter", "time_unit", "rate_hz", "gyro_unit", "angle_unit", "acc_unit")
+
+
+def _log_format(options: dict):
+    """Pop the format options out of ``options`` into a LogFormat."""
+    from .logio import LogFormat
+
+    o = {k: options.pop(k, None) for k in _FORMAT_OPTIONS}
+    if o["rate_hz"] is not None and o["time_unit"] is not None:
+        _fail("--time-unit and --rate exclude each other (--rate: the log has no time stamps)")
+    kw = {k: o[k] for k in ("time_unit", "rate_hz", "gyro_unit", "angle_unit", "acc_unit") if o[k] is not None}
+    if o["delimiter"] is not None:
+        kw["delimiter"] = _DELIMITERS[o["delimiter"]]
+    if o["no_header"] and not o["columns"]:
+        _fail("--no-header: name the columns in order with --columns, e.g. --columns t,gx,gy,gz,ax,ay,az")
+    try:
+        return LogFormat.parse(o["columns"], header=not o["no_header"], **kw)
+    except ParameterError as e:
+        _fail(f"--columns: {e}")
+
+
 def _imu_options(f):
     """`filter`'s options for 6-axis logs (t, gx, gy, gz, ax, ay, az): see tiltfusion.imu_filter."""
     opts = [
         click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
                      help="6-axis log: the single-axis filter on the accelerometer's tilt about this sensor axis."),
-        click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
-                     help="With --axis: the sensor axis that points up at zero tilt."),
+        click.option("--up", type=click.Choice(["x", "y", "z"]), default=None,
+                     help="With --axis: the sensor axis that points up at zero tilt [default: z]."),
         click.option("--tilt2d", is_flag=True, help="6-axis log: pitch and roll for any 3-D motion "
                      "(with --smooth: the offline smoother)."),
-        click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
-                     help="6-axis log: unit of ax, ay, az."),
-        click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
-                     help="6-axis log: unit of gx, gy, gz."),
-        click.option("--bad-acc", type=click.Choice(["refuse", "predict"]), default="refuse", show_default=True,
+        click.option("--bad-acc", type=click.Choice(["refuse", "predict"]), default=None,
                      help="6-axis log: a row whose accelerometer reads nan or zero is refused, or filtered by "
-                          "the gyro alone."),
+                          "the gyro alone [default: refuse]."),
         click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
                      "magnitude test, no chi-square gate)."),
         click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
@@ -136,13 +179,17 @@ def _imu_options(f):
     return f
 
 
-_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fixed_r", "no_rest")
+_IMU_OPTIONS = ("axis", "up", "tilt2d", "bad_acc", "fixed_r", "no_rest")
 
 
 @cli.command("filter")
-@click.argument("log", type=click.Path(dir_okay=False))
-@click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
-              help="Estimates to write (CSV: t,angle,rate,drift,angle_std,drift_std).")
+@click.argument("logs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--out", "out", default=None, type=click.Path(dir_okay=False),
+              help="Estimates to write (CSV: t,angle,rate,drift,angle_std,drift_std; units in OUT.json).")
+@click.option("--out-dir", "out_dir", default=None, type=click.Path(file_okay=False),
+              help="Many logs: write each one's estimates to OUT_DIR/<log name> and print a summary table.")
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="With --out-dir: filter this many logs at once (processes).")
 @click.option("--sensors", "--profile", "sensors", default="paper", show_default=True,
               metavar="PRESET|PROFILE.toml",
               help="Sensor profile: converts gyro_v/incl_v columns, sets the range checks; a TOML "
@@ -165,64 +212,75 @@ _IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "fix
               "use the plain defaults instead of tuning on the log first.")
 @click.option("--smooth", is_flag=True, help="Write the Rauch-Tung-Striebel smoothed estimates (offline "
               "post-processing; holds the whole log in memory).")
+@click.option("--output-unit", type=click.Choice(["deg", "rad"]), default="deg", show_default=True,
+              help="Angles (and rates, per s) in the estimates; OUT.json names every column's unit.")
+@click.option("--precision", type=click.IntRange(1, 17), default=None,
+              help="Significant digits of the numbers written (default: all, each float64 reads back exactly).")
+@click.option("--progress", is_flag=True, help="Draw a progress bar on stderr even when it is not a terminal.")
+@_format_options()
 @_imu_options
-def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, **options):
+def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smooth, output_unit, precision,
+               progress, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
-    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md)."""
+    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
+    Many logs: `tiltfusion filter logs/*.csv --out-dir est/ --jobs 2`."""
+    from . import progress as bars
+    from .batch import FilterJob, filter_log, format_summary, plan_outputs, run_many
+
+    bars.FORCE = progress
+    fmt = _log_format(options)
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
-    from .imu import is_imu_header
-
-    if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
-        from .imu_filter import filter_imu_log
-
-        rest = not imu.pop("no_rest")
-        for f in filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
-                                kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err, **imu):
+    overrides = tuple((k, v) for k, v in options.items() if v is not None)
+    job = FilterJob(sensors=sensors, overrides=overrides, fmt=fmt, axis=imu["axis"], up=imu["up"] or "z",
+                    tilt2d=imu["tilt2d"], bad_acc=imu["bad_acc"] or "refuse", fixed_r=imu["fixed_r"],
+                    rest=not imu["no_rest"], smooth=smooth, no_tune=no_tune, chunk_rows=chunk_rows,
+                    output_unit=output_unit, precision=precision)
+    if imu["up"] is not None and imu["axis"] is None:
+        _fail("--up applies with --axis only")
+    if imu["no_rest"] and not imu["tilt2d"]:
+        _fail("--no-rest applies with --tilt2d only")
+    if out_dir is None:
+        if len(logs) > 1:
+            _fail(f"{len(logs)} logs: give --out-dir DIR for their estimates (--out is for one log)")
+        if out is None:
+            _fail("give --out FILE for the estimates (or --out-dir DIR)")
+        if jobs != 1:
+            _fail("--jobs applies with --out-dir only")
+        bars.compile_note(_echo_err)
+        size = Path(logs[0]).stat().st_size if Path(logs[0]).is_file() else None
+        with bars.bar(size, Path(logs[0]).name, unit="B", scale=True) as show:
+            try:
+                res = filter_log(logs[0], out, job, plot=plot, echo=_echo_err,
+                                 progress=lambda done, total: show(done))
+            except ParameterError as e:
+                _fail(str(e))
+        for f in res.files:
             click.echo(f"wrote {f}")
         return
-    import numpy as np
+    if out is not None or plot is not None:
+        _fail("with --out-dir each log's estimates go to OUT_DIR/<log name>: drop --out and --plot")
+    try:
+        pairs = plan_outputs(logs, out_dir)
+    except ParameterError as e:
+        _fail(str(e))
+    bars.compile_note(_echo_err)
+    with bars.bar(len(pairs), "logs", unit="log") as show:
+        finished = []
 
-    from .estimators import Estimates, TiltKalman
-    from .logio import CsvWriter, LogReport, atomic_write, read_log_chunks
-    from .sensors import get_profile
+        def done(r):
+            finished.append(r)
+            show(len(finished))
+            if r.error is not None:
+                _echo_err(f"tiltfusion filter: error: {r.error}")
 
-    if Path(out).resolve() == Path(log).resolve():
-        _fail("--out must not be the input log")
-    profile = get_profile(sensors)
-    params = _filter_params(sensors, options)
-    if not no_tune and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
-            and not (Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors)):
-        params = _tune_before_filter(log, sensors, options)
-    if smooth:
-        return _smooth_log(log, out, profile, params, plot)
-    kf = TiltKalman(params)
-    report = LogReport(file=log)
-    keep = [] if plot else None
-    cols = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
-    with atomic_write(out) as f:
-        writer = CsvWriter(f, cols)
-        for chunk in read_log_chunks(log, profile, chunk_rows=chunk_rows, report=report):
-            est = kf.run(chunk.t, chunk.gyro, chunk.incl)
-            writer.write({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
-                          "angle_std": est.angle_std, "drift_std": est.drift_std})
-            if keep is not None:
-                keep.append((chunk, est))
-    for w in report.warnings():
-        _echo_err(f"warning: {w}")
-    p = params
-    model = "random-walk drift" if math.isinf(p.drift_T_s) else f"first-order drift T={p.drift_T_s:g} s"
-    _echo_err(f"filtered {report.rows} rows ({report.columns[1]}, {report.columns[2]}; sensors "
-              f"'{profile.name}'; q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g}, {model}, "
-              f"{p.gyro_timing} gyro timing)")
-    click.echo(f"wrote {out}")
-    if keep is not None:
-        from .plots import plot_estimates
-
-        est = Estimates.concatenate([e for _, e in keep])
-        plot_estimates(plot, est.t, np.concatenate([c.gyro for c, _ in keep]),
-                       np.concatenate([c.incl for c, _ in keep]), est, title=Path(log).name)
-        click.echo(f"wrote {plot}")
+        results = run_many(pairs, job, jobs=jobs, done=done)
+    click.echo(format_summary(results))
+    for r in results:
+        for w in r.warnings:
+            _echo_err(f"warning: {w}")
+    if any(r.error is not None for r in results):
+        raise click.exceptions.Exit(EXIT_USAGE)
 
 
 # ---------------------------------------------------------------------------- stream, export-c
@@ -245,8 +303,9 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @click.option("--baud", type=click.IntRange(min=50), default=115200, show_default=True, help="Serial baud rate.")
 @click.option("--protocol", type=click.Choice(["auto", "csv", "binary"]), default="auto", show_default=True,
               help="Wire protocol (docs/stream.md); auto picks the first that decodes.")
-@click.option("--columns", default="t,gyro,incl", show_default=True,
-              help="CSV columns until the device sends a header line.")
+@click.option("--columns", default=None,
+              help="--port: the CSV columns until the device sends a header line [default: t,gyro,incl]; "
+                   "--replay: NAME=HEADER,... as for `filter` (or the names, with --no-header).")
 @click.option("--timestamps", type=click.Choice(["auto", "device", "host"]), default="auto", show_default=True,
               help="Time stamps from the device's frames or the host's clock (auto: the device's if it sends them).")
 @click.option("--record", type=click.Path(dir_okay=False), default=None,
@@ -262,6 +321,7 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @click.option("--view-port", type=click.IntRange(0, 65535), default=8765, show_default=True,
               help="Port of the live view (0: any free port).")
 @click.option("--readout/--no-readout", default=True, show_default=True, help="The terminal read-out.")
+@_format_options(columns=False)
 def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, speed, duration,
                reconnect_timeout, view, view_port, readout, sensors, **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
@@ -273,6 +333,13 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
 
     if (port is None) == (replay is None):
         _fail("give either --port PORT or --replay LOG")
+    given = [k for k in _FORMAT_OPTIONS if options.get(k) not in (None, False)]
+    if port is not None and given:
+        _fail(f"--{given[0].replace('_', '-').replace('rate-hz', 'rate')} applies to --replay LOG only (a port's "
+              f"frames carry their own columns, in deg/s, deg and s)")
+    fmt = _log_format(dict(options, columns=columns if replay is not None else None))
+    for k in _FORMAT_OPTIONS:
+        options.pop(k, None)
     if replay is not None and record is not None:
         _fail("--record records a port; a replayed log is already recorded (use --out for its estimates)")
     for path in (record, out):
@@ -283,9 +350,9 @@ def stream_cmd(port, replay, baud, protocol, columns, timestamps, record, out, s
     untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
         Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
     if replay is not None:
-        source = st.ReplaySource(replay, profile, speed=speed)
+        source = st.ReplaySource(replay, profile, speed=speed, fmt=fmt)
     else:
-        cols = tuple(c.strip() for c in columns.split(","))
+        cols = tuple(c.strip() for c in (columns or "t,gyro,incl").split(","))
         source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
                                timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout))
     shown = st.Readout() if readout else None
@@ -334,93 +401,17 @@ def export_c_cmd(out_dir, sensors, which, **options):
     from .sensors import get_profile
 
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
+    given = [k for k, v in options.items() if v is not None]
+    if which == "tilt3d" and given:
+        _fail(f"--{given[0].replace('_', '-')} sets the single-axis filter, which --filter tilt3d does not export "
+              f"(the 3-D filter takes Tilt3DParams' defaults)")
     for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
         click.echo(f"wrote {f}")
 
 
 # ---------------------------------------------------------------------------- calibrate, tune
 
-#: `filter` tunes itself on at most this much of the start of a log [s]
-AUTO_TUNE_WINDOW_S = 300.0
-
-
-def _read_window(log: str, profile, seconds: float | None, extra: tuple[str, ...] = ()):
-    """The first ``seconds`` of a log (all of it for None), read chunk by chunk, so a log
-    larger than memory is never held whole; returns the rows and whether it was cut."""
-    import numpy as np
-
-    from .logio import LogChunk, LogReport, read_log_chunks
-
-    parts, report, cut = [], LogReport(file=log), False
-    for chunk in read_log_chunks(log, profile, extra_columns=extra, report=report):
-        if seconds is not None and parts and chunk.t[0] >= parts[0].t[0] + seconds:
-            cut = True
-            break
-        parts.append(chunk)
-        if seconds is not None and chunk.t[-1] >= parts[0].t[0] + seconds:
-            cut = True
-            break
-    t = np.concatenate([p.t for p in parts])
-    keep = slice(None) if seconds is None else t < t[0] + seconds
-    cut = cut or (seconds is not None and not np.all(keep))
-    data = LogChunk(parts[0].first_row, t[keep], np.concatenate([p.gyro for p in parts])[keep],
-                    np.concatenate([p.incl for p in parts])[keep],
-                    {k: np.concatenate([p.extra[k] for p in parts])[keep] for k in extra})
-    return data, report, cut
-
-
-def _tune_summary(res) -> str:
-    p = res.params
-    drift = "random-walk drift" if math.isinf(p.drift_T_s) else \
-        f"drift T={p.drift_T_s:.4g} s, C1={p.drift_c1_dps:.4g}, C2={p.drift_c2_dps:.4g} deg/s"
-    return (f"q_angle={p.q_angle:.4g} deg^2/s, q_drift={p.q_drift:.4g} (deg/s)^2/s, r={p.r:.4g} deg^2, {drift}; "
-            f"NIS mean {res.filter_consistency.mean:.3g}, {100 * res.filter_consistency.inside_95:.0f} % inside "
-            f"the 95 % bounds; {res.seconds:.2f} s")
-
-
-def _tune_before_filter(log: str, sensors: str, options: dict):
-    """`filter` with nothing to say how to filter: tune on (the start of) the log first."""
-    from .profile import read_profile, tuning_inputs
-    from .tuning import TuningError, tune
-
-    prof = read_profile(sensors)
-    data, _, cut = _read_window(log, prof.sensors, AUTO_TUNE_WINDOW_S)
-    span = f"the first {AUTO_TUNE_WINDOW_S:g} s of the log" if cut else "the log"
-    try:
-        res = tune(data.t, data.gyro, data.incl, **tuning_inputs(prof))
-    except TuningError as e:
-        _echo_err(f"warning: cannot tune on {span} ({e}); filtered with the defaults (give --q-angle, "
-                  f"--q-drift, --r or a tuned profile)")
-        return _filter_params(None, options)
-    _echo_err(f"no filter tuning given (no [filter] table, --q-angle, --q-drift or --r): tuned on {span}: "
-              f"{_tune_summary(res)} (--no-tune uses the defaults)")
-    fixed = {k: v for k, v in options.items() if v is not None and k not in ("q_angle", "q_drift", "r")}
-    try:
-        return res.params.replace(**fixed)
-    except ParameterError as e:
-        _fail(str(e))
-
-
-def _smooth_log(log: str, out: str, profile, params, plot: str | None) -> None:
-    """`filter --smooth`: the whole log through the RTS smoother."""
-    from .logio import write_csv
-    from .smoothing import smooth
-
-    data, report, _ = _read_window(log, profile, None)
-    est = smooth(params, data.t, data.gyro, data.incl)
-    write_csv(out, {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
-                    "angle_std": est.angle_std, "drift_std": est.drift_std},
-              ("t", "angle", "rate", "drift", "angle_std", "drift_std"))
-    for w in report.warnings():
-        _echo_err(f"warning: {w}")
-    _echo_err(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; q_angle={params.q_angle:g}, "
-              f"q_drift={params.q_drift:g}, r={params.r:g})")
-    click.echo(f"wrote {out}")
-    if plot:
-        from .plots import plot_estimates
-
-        plot_estimates(plot, est.t, data.gyro, data.incl, est, title=f"{Path(log).name} (smoothed)")
-        click.echo(f"wrote {plot}")
+from .batch import AUTO_TUNE_WINDOW_S, read_window as _read_window, tune_summary as _tune_summary  # noqa: E402
 
 
 @cli.command()
@@ -431,14 +422,16 @@ def _smooth_log(log: str, out: str, profile, params, plot: str | None) -> None:
               metavar="PRESET|PROFILE.toml", help="Profile to start from (its scales convert gyro_v/incl_v).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the Allan deviations with their fitted slopes and the drift fit to this PNG.")
-def calibrate(log, out, sensors, plot):
+@_format_options()
+def calibrate(log, out, sensors, plot, **options):
     """Calibrate the sensors from a static LOG (the robot held still at balance, a minute
     or more): zero offsets, noise levels, the drift model and the Allan deviation."""
     from .calibration import apply_calibration, calibrate as run_calibration
     from .profile import Profile, calibration_table, read_profile, write_profile
 
+    fmt = _log_format(options)
     base = read_profile(sensors)
-    data, report, _ = _read_window(log, base.sensors, None)
+    data, report, _ = _read_window(log, base.sensors, None, fmt=fmt)
     cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
     prof = Profile(apply_calibration(base.sensors, cal), calibration=calibration_table(cal, log))
     write_profile(prof, out)
@@ -487,14 +480,18 @@ def calibrate(log, out, sensors, plot):
               help="Tune on the first WINDOW seconds only (default: the whole log).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the normalised innovations (NIS) over time to this PNG.")
-def tune(log, out, sensors, truth, drift, window_s, plot):
+@_format_options()
+def tune(log, out, sensors, truth, drift, window_s, plot, **options):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth)."""
     from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
 
+    fmt = _log_format(options)
+    if truth is None and any(n == "truth" for n, _ in fmt.columns):
+        truth = "truth"
     base = read_profile(sensors)
-    data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else ())
+    data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else (), fmt=fmt)
     inputs = tuning_inputs(base)
     if drift == "profile":
         if inputs["drift"] == "auto":

@@ -14,20 +14,28 @@ from .errors import ParameterError
 from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
 from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
 from .imu import (AXES, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks)
-from .logio import CsvWriter, atomic_write
+from .logio import CsvWriter, LogFormat, atomic_write, in_output_unit, precision_format, write_units
 
 __all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "plot_tilt"]
 
 AXIS_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
 TILT2D_COLUMNS = ("t", "pitch", "roll", "up_x", "up_y", "up_z", "qw", "qx", "qy", "qz", "bias_x", "bias_y",
                   "bias_z", "tilt_std", "bias_std_x", "bias_std_y", "bias_std_z", "at_rest")
+#: the units of the --tilt2d columns (the .json sidecar; --output-unit rad turns deg into rad)
+TILT2D_UNITS = {"t": "s", "pitch": "deg", "roll": "deg", "up_x": "1", "up_y": "1", "up_z": "1", "qw": "1", "qx": "1",
+                "qy": "1", "qz": "1", "bias_x": "deg/s", "bias_y": "deg/s", "bias_z": "deg/s", "tilt_std": "deg",
+                "bias_std_x": "deg/s", "bias_std_y": "deg/s", "bias_std_z": "deg/s", "at_rest": "bool"}
+AXIS_UNITS = {"t": "s", "angle": "deg", "rate": "deg/s", "drift": "deg/s", "angle_std": "deg", "drift_std": "deg/s"}
 
 
 def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: bool, smooth: bool, acc_unit: str,
                    gyro_unit: str, bad_acc: str, fixed_r: bool, rest: bool, plot: str | None, chunk_rows: int,
-                   kalman_params: Callable, echo: Callable[[str], None]) -> list[str]:
+                   kalman_params: Callable, echo: Callable[[str], None], fmt: LogFormat | None = None,
+                   output_unit: str = "deg", precision: int | None = None) -> list[str]:
     """Filter a 6-axis log into ``out`` (and ``plot``); returns the files written.
-    ``kalman_params()`` gives the single-axis filter's parameters (options, profile)."""
+    ``kalman_params()`` gives the single-axis filter's parameters (options, profile);
+    ``fmt`` the log's layout and units, ``output_unit`` the estimates' angle unit (the
+    ``.json`` sidecar says it), ``precision`` the significant digits (None: all)."""
     if (axis is None) == (not tilt2d):
         raise ParameterError("a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z for the tilt about one "
                              "axis, or --tilt2d for pitch and roll in any motion" if axis is None else
@@ -36,24 +44,27 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
         raise ParameterError("--out must not be the input log")
     report = ImuReport(file=log)
     chunks = read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
-                             bad_acc=bad_acc, report=report)
+                             bad_acc=bad_acc, report=report, fmt=fmt)
+    wfmt = precision_format(precision)
+    units = TILT2D_UNITS if tilt2d else AXIS_UNITS
+    conv = lambda cols: in_output_unit(cols, units, output_unit)[0]  # noqa: E731
     keep: list | None = [] if plot else None
     if tilt2d:
         params = Tilt3DParams.fixed_r(rest=rest) if fixed_r else Tilt3DParams(rest=rest)
         f = Tilt3D(params)
         with atomic_write(out) as fh:
-            writer = CsvWriter(fh, TILT2D_COLUMNS)
+            writer = CsvWriter(fh, TILT2D_COLUMNS, wfmt)
             if smooth:  # the offline mode needs the whole log
                 parts = list(chunks)
                 t = np.concatenate([c.t for c in parts])
                 est = f.smooth(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]))
-                writer.write(est.columns())
+                writer.write(conv(est.columns()))
                 if keep is not None:
                     keep.append(est)
             else:
                 for c in chunks:
                     est = f.run(c.t, c.gyro, c.acc)
-                    writer.write(est.columns())
+                    writer.write(conv(est.columns()))
                     if keep is not None:
                         keep.append(est)
         what = (f"pitch and roll ({'offline smoother' if smooth else 'online filter'}; "
@@ -70,20 +81,22 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
         j = AXES.index(axis)
         accel_tilt_deg(np.zeros((0, 3)), axis, up)  # refuse axis == up before writing anything
         with atomic_write(out) as fh:
-            writer = CsvWriter(fh, AXIS_COLUMNS)
+            writer = CsvWriter(fh, AXIS_COLUMNS, wfmt)
             for c in chunks:
                 incl = unwrap(accel_tilt_deg(c.acc, axis, up))
                 extra = np.zeros(len(c.t)) if fixed_r else np.nan_to_num(disturbance_var_deg2(c.acc))
                 est = kf.run(c.t, c.gyro[:, j], incl, extra_var=extra)
-                writer.write({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
-                              "angle_std": est.angle_std, "drift_std": est.drift_std})
+                writer.write(conv({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
+                                   "angle_std": est.angle_std, "drift_std": est.drift_std}))
                 if keep is not None:
                     keep.append((c.gyro[:, j], incl, est))
         what = (f"tilt about {axis} ({up} up) from the accelerometer; q_angle={kp.q_angle:g}, "
                 f"q_drift={kp.q_drift:g}, r={kp.r:g}, {'fixed' if fixed_r else 'adaptive'} accelerometer weight")
     for w in report.warnings():
         echo(f"warning: {w}")
-    echo(f"filtered {report.rows} rows of a 6-axis log ({what})")
+    write_units(out, in_output_unit({}, units, output_unit)[1], written_by="tiltfusion filter", log=str(log))
+    note = fmt.describe() if fmt is not None else ""
+    echo(f"filtered {report.rows} rows of a 6-axis log ({what}{'; ' + note if note else ''}; angles in {output_unit})")
     files = [out]
     if keep is not None:
         if tilt2d:

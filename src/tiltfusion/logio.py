@@ -211,6 +211,7 @@ class LogReport:
     #: where the time stamps came from: "t [s]", "time_ms [ms]", "k / 100 Hz"
     time_source: str = "t [s]"
     notes: list[str] = field(default_factory=list)
+    bytes_read: int = 0
 
     def warnings(self) -> list[str]:
         out = list(self.notes)
@@ -410,6 +411,7 @@ class CsvLog:
                     names[k] = ""
             names[raw.index(hdr)] = name
         self.header = names
+        self.pos = fh.tell()
 
     def _split(self, text: str) -> list[str]:
         if self.delimiter == " ":
@@ -437,6 +439,7 @@ class CsvLog:
                 break
             raw = self._parse_block(block, line, wanted, idx, required)
             line += block.count(b"\n")
+            self.pos = fh.tell()
             pending.append(raw)
             count += len(raw)
             while count >= chunk_rows or (raw.error is not None and pending):
@@ -745,6 +748,7 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
                     ic = np.where(sat, np.nan, ic)
                 first = int(raw.lines[0])
                 rep.rows += n
+                rep.bytes_read = log.pos
                 rep.notes.extend(times.notes)
                 times.notes.clear()
                 if raw.error is None:
@@ -843,3 +847,24 @@ def read_units(path: str | os.PathLike) -> dict[str, str]:
             return dict(json.load(f).get("columns", {}))
     except FileNotFoundError:
         return {}
+
+
+#: the units of `tiltfusion filter`'s estimate columns (what the ``.json`` sidecar says)
+ESTIMATE_UNITS = {"t": "s", "angle": "deg", "rate": "deg/s", "drift": "deg/s", "angle_std": "deg", "drift_std": "deg/s"}
+OUTPUT_UNITS = ("deg", "rad")
+
+
+def in_output_unit(data: dict[str, np.ndarray], units: dict[str, str], output_unit: str = "deg"
+                   ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Columns in degrees (deg, deg/s) converted to ``output_unit`` (deg or rad), with
+    their new units."""
+    if output_unit not in OUTPUT_UNITS:
+        from .errors import ParameterError
+
+        raise ParameterError(f"output_unit must be 'deg' or 'rad', got {output_unit!r}")
+    new = {c: (u.replace("deg", "rad") if output_unit == "rad" and u in ("deg", "deg/s") else u)
+           for c, u in units.items()}
+    if output_unit == "deg":
+        return data, new
+    k = math.pi / 180.0
+    return {c: (np.asarray(v, dtype=float) * k if new.get(c) != units.get(c) else v) for c, v in data.items()}, new

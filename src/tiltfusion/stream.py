@@ -396,13 +396,15 @@ class ReplaySource:
     """A recorded log, read and checked as ``tiltfusion filter`` reads it, paced by its
     time stamps: ``speed`` 1 is real time, 2 twice as fast, 0 as fast as possible."""
 
-    def __init__(self, path: str, profile: SensorProfile, speed: float = 1.0, chunk_rows: int = 65536):
+    def __init__(self, path: str, profile: SensorProfile, speed: float = 1.0, chunk_rows: int = 65536,
+                 fmt=None):
         if not (speed >= 0 and math.isfinite(speed)):
             raise TiltfusionError(f"--speed must be a finite number >= 0, got {speed!r}")
         self.path = path
         self.profile = profile
         self.speed = speed
         self.chunk_rows = chunk_rows
+        self.fmt = fmt  # the log's layout and units (tiltfusion.logio.LogFormat)
         self.report = LogReport(file=str(path))
         self.last_read_s = 0.0
 
@@ -413,7 +415,8 @@ class ReplaySource:
         stats.state = "streaming"
         stats.encoding = "log"
         wall0 = t_first = None
-        for chunk in read_log_chunks(self.path, self.profile, chunk_rows=self.chunk_rows, report=self.report):
+        for chunk in read_log_chunks(self.path, self.profile, chunk_rows=self.chunk_rows, report=self.report,
+                                     fmt=self.fmt):
             raw_cols = ("gyro", "incl")
             t, g, inc = chunk.t.tolist(), chunk.gyro.tolist(), chunk.incl.tolist()
             n = len(t)

@@ -1,0 +1,385 @@
+"""Filtering logs: one log (what `tiltfusion filter` does), many at once on local cores
+(``--out-dir``, ``--jobs``), or a fleet's logs on a Dask cluster.
+
+Every way runs the same per-file job, :func:`filter_log`, described by one
+:class:`FilterJob` (the sensors, the filter options, the log's format, the output
+unit). A bad file is reported in its :class:`FileResult` without stopping the others.
+
+On a cluster (``pip install 'tiltfusion[cluster]'``)::
+
+    from tiltfusion.batch import FilterJob, run_dask
+    results = run_dask(["logs/a.csv", "logs/b.csv"], "est/", FilterJob(sensors="robot.toml"))
+
+``run_dask`` uses dask.bag, so it runs on whatever scheduler is set up: a
+``distributed.Client`` when one exists, else Dask's local processes (``scheduler=``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from .errors import InputError, ParameterError, TiltfusionError
+from .logio import ESTIMATE_UNITS, LogFormat
+
+__all__ = ["FilterJob", "FileResult", "filter_log", "run_file", "plan_outputs", "run_many", "run_dask",
+           "format_summary", "kalman_params", "read_window", "AUTO_TUNE_WINDOW_S"]
+
+#: `filter` tunes itself on at most this much of the start of a log [s]
+AUTO_TUNE_WINDOW_S = 300.0
+
+Echo = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class FilterJob:
+    """Everything `tiltfusion filter` needs besides the file names.
+
+    sensors:      preset name or TOML profile (its [filter] table sets the parameters)
+    overrides:    KalmanParams fields given explicitly, as (name, value) pairs
+    fmt:          the log's layout and units
+    axis, up, tilt2d, bad_acc, fixed_r, rest:  6-axis log options (docs/imu.md)
+    smooth:       the offline smoother instead of the filter
+    no_tune:      plain defaults instead of tuning on the log when nothing sets the parameters
+    chunk_rows:   rows read and filtered at a time
+    output_unit:  angles in the estimates in deg or rad (declared in the .json sidecar)
+    precision:    significant digits of the numbers written (None: full float64 precision)
+    """
+
+    sensors: str = "paper"
+    overrides: tuple[tuple[str, Any], ...] = ()
+    fmt: LogFormat = field(default_factory=LogFormat)
+    axis: str | None = None
+    up: str = "z"
+    tilt2d: bool = False
+    bad_acc: str = "refuse"
+    fixed_r: bool = False
+    rest: bool = True
+    smooth: bool = False
+    no_tune: bool = False
+    chunk_rows: int = 65536
+    output_unit: str = "deg"
+    precision: int | None = None
+
+
+@dataclass
+class FileResult:
+    """What filtering one log did: rows, time, the tuning used, warnings, or the error."""
+
+    log: str
+    out: str
+    rows: int = 0
+    seconds: float = 0.0
+    tuning: str = ""
+    warnings: list[str] = field(default_factory=list)
+    messages: list[str] = field(default_factory=list)
+    files: list[str] = field(default_factory=list)
+    error: str | None = None
+
+
+def kalman_params(sensors: str | None, overrides: dict):
+    """Filter parameters: defaults, then the profile's [filter] section, then ``overrides``."""
+    from .estimators import KalmanParams
+    from .profile import load_filter_section
+
+    values = {}
+    if sensors is not None and Path(sensors).suffix.lower() == ".toml":
+        values.update(load_filter_section(sensors))
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return KalmanParams(**values)
+
+
+def read_window(log: str, profile, seconds: float | None, extra: tuple[str, ...] = (),
+                fmt: LogFormat | None = None):
+    """The first ``seconds`` of a log (all of it for None), read chunk by chunk, so a log
+    larger than memory is never held whole; returns the rows, the report and whether it
+    was cut."""
+    from .logio import LogChunk, LogReport, read_log_chunks
+
+    parts, report, cut = [], LogReport(file=log), False
+    for chunk in read_log_chunks(log, profile, extra_columns=extra, report=report, fmt=fmt):
+        if seconds is not None and parts and chunk.t[0] >= parts[0].t[0] + seconds:
+            cut = True
+            break
+        parts.append(chunk)
+        if seconds is not None and chunk.t[-1] >= parts[0].t[0] + seconds:
+            cut = True
+            break
+    t = np.concatenate([p.t for p in parts])
+    keep = slice(None) if seconds is None else t < t[0] + seconds
+    cut = cut or (seconds is not None and not np.all(keep))
+    data = LogChunk(parts[0].first_row, t[keep], np.concatenate([p.gyro for p in parts])[keep],
+                    np.concatenate([p.incl for p in parts])[keep],
+                    {k: np.concatenate([p.extra[k] for p in parts])[keep] for k in extra})
+    return data, report, cut
+
+
+def tune_summary(res) -> str:
+    p = res.params
+    drift = "random-walk drift" if math.isinf(p.drift_T_s) else \
+        f"drift T={p.drift_T_s:.4g} s, C1={p.drift_c1_dps:.4g}, C2={p.drift_c2_dps:.4g} deg/s"
+    return (f"q_angle={p.q_angle:.4g} deg^2/s, q_drift={p.q_drift:.4g} (deg/s)^2/s, r={p.r:.4g} deg^2, {drift}; "
+            f"NIS mean {res.filter_consistency.mean:.3g}, {100 * res.filter_consistency.inside_95:.0f} % inside "
+            f"the 95 % bounds; {res.seconds:.2f} s")
+
+
+def tune_before_filter(log: str, sensors: str, overrides: dict, fmt: LogFormat | None, echo: Echo):
+    """`filter` with nothing to say how to filter: tune on (the start of) the log first."""
+    from .profile import read_profile, tuning_inputs
+    from .tuning import TuningError, tune
+
+    prof = read_profile(sensors)
+    data, _, cut = read_window(log, prof.sensors, AUTO_TUNE_WINDOW_S, fmt=fmt)
+    span = f"the first {AUTO_TUNE_WINDOW_S:g} s of the log" if cut else "the log"
+    try:
+        res = tune(data.t, data.gyro, data.incl, **tuning_inputs(prof))
+    except TuningError as e:
+        echo(f"warning: cannot tune on {span} ({e}); filtered with the defaults (give --q-angle, "
+             f"--q-drift, --r or a tuned profile)")
+        return kalman_params(None, overrides), "defaults (tuning failed)"
+    echo(f"no filter tuning given (no [filter] table, --q-angle, --q-drift or --r): tuned on {span}: "
+         f"{tune_summary(res)} (--no-tune uses the defaults)")
+    fixed = {k: v for k, v in overrides.items() if v is not None and k not in ("q_angle", "q_drift", "r")}
+    return res.params.replace(**fixed), "tuned on the log"
+
+
+def _describe(p) -> str:
+    return f"q_angle={p.q_angle:.4g}, q_drift={p.q_drift:.4g}, r={p.r:.4g}"
+
+
+def filter_log(log: str, out: str, job: FilterJob, plot: str | None = None, echo: Echo | None = None,
+               progress: Callable[[int, int], None] | None = None) -> FileResult:
+    """Filter one log into ``out`` (and its ``.json`` units sidecar; ``plot``: a PNG too).
+    Messages (warnings, the summary line) go to ``echo``; ``progress(done, total)`` is
+    told the bytes read. Raises :class:`TiltfusionError` on bad input, writing nothing."""
+    from .imu import is_imu_header
+    from .logio import in_output_unit, precision_format, write_units
+    from .profile import load_filter_section
+    from .sensors import get_profile
+
+    t0 = time.perf_counter()
+    res = FileResult(log=str(log), out=str(out))
+    messages: list[str] = []
+
+    def say(msg: str) -> None:
+        messages.append(msg)
+        if echo is not None:
+            echo(msg)
+
+    overrides = dict(job.overrides)
+    kalman_params(job.sensors, overrides)  # bad parameters and profiles before anything else
+    get_profile(job.sensors)
+    precision_format(job.precision)
+    if Path(out).resolve() == Path(log).resolve():
+        raise ParameterError("the output must not be the input log")
+    if not Path(log).is_file():
+        raise InputError(str(log), "no such file" if not Path(log).exists() else "is not a log file")
+    six_axis = job.axis is not None or job.tilt2d or is_imu_header(log, job.fmt)
+    if six_axis:
+        from .imu_filter import filter_imu_log
+
+        res.files = filter_imu_log(log, out, smooth=job.smooth, plot=plot, chunk_rows=job.chunk_rows,
+                                   rest=job.rest, kalman_params=lambda: kalman_params(job.sensors, overrides),
+                                   echo=say, axis=job.axis, up=job.up, tilt2d=job.tilt2d, acc_unit=None,
+                                   gyro_unit=None, bad_acc=job.bad_acc, fixed_r=job.fixed_r, fmt=job.fmt,
+                                   output_unit=job.output_unit, precision=job.precision)
+        res.tuning = "3-D filter" if job.tilt2d else "accelerometer tilt"
+        res.rows = next((int(m.split()[1]) for m in messages if m.startswith("filtered ")), 0)
+    else:
+        bad = [k for k, v in (("axis", job.axis), ("tilt2d", job.tilt2d), ("bad_acc", job.bad_acc != "refuse"),
+                              ("fixed_r", job.fixed_r), ("rest", not job.rest), ("up", job.up != "z")) if v]
+        if bad:
+            raise ParameterError(f"{log} is a single-axis log (t, gyro, incl): "
+                                 f"{', '.join(b.replace('_', '-') for b in bad)} appl{'ies' if len(bad) == 1 else 'y'} "
+                                 f"to 6-axis logs only")
+        profile = get_profile(job.sensors)
+        params = kalman_params(job.sensors, overrides)
+        res.tuning = "profile [filter]" if Path(job.sensors).suffix.lower() == ".toml" and \
+            load_filter_section(job.sensors) else "options" if any(
+                overrides.get(k) is not None for k in ("q_angle", "q_drift", "r")) else "defaults"
+        if not job.no_tune and res.tuning == "defaults":
+            params, res.tuning = tune_before_filter(log, job.sensors, overrides, job.fmt, say)
+        res.tuning += f" ({_describe(params)})"
+        units = dict(ESTIMATE_UNITS)
+        if job.smooth:
+            _smooth_log(log, out, profile, params, plot, job, say)
+            res.rows = next((int(m.split()[1]) for m in messages if m.startswith("smoothed ")), 0)
+        else:
+            res.rows = _filter_single(log, out, profile, params, plot, job, say, progress)
+        write_units(out, in_output_unit({}, units, job.output_unit)[1], written_by="tiltfusion filter", log=str(log))
+        res.files = [str(out)] + ([plot] if plot else [])
+    res.seconds = time.perf_counter() - t0
+    res.messages = messages
+    res.warnings = [m[len("warning: "):] for m in messages if m.startswith("warning: ")]
+    return res
+
+
+def _filter_single(log, out, profile, params, plot, job: FilterJob, say: Echo, progress) -> int:
+    from .estimators import Estimates, TiltKalman
+    from .logio import CsvWriter, LogReport, atomic_write, in_output_unit, precision_format, read_log_chunks
+
+    kf = TiltKalman(params)
+    report = LogReport(file=log)
+    keep = [] if plot else None
+    cols = tuple(ESTIMATE_UNITS)
+    total = os.path.getsize(log)
+    buf = None
+    with atomic_write(out) as f:
+        writer = CsvWriter(f, cols, precision_format(job.precision))
+        for chunk in read_log_chunks(log, profile, chunk_rows=job.chunk_rows, report=report, fmt=job.fmt):
+            n = len(chunk.t)
+            if buf is None or len(buf.t) != n:  # one set of buffers for the whole log
+                buf = Estimates(*(np.empty(n) for _ in range(8)))
+            est = kf.run(chunk.t, chunk.gyro, chunk.incl, out=buf if keep is None else None)
+            data = {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
+                    "angle_std": np.sqrt(est.angle_var), "drift_std": np.sqrt(est.drift_var)}
+            writer.write(in_output_unit(data, ESTIMATE_UNITS, job.output_unit)[0])
+            if keep is not None:
+                keep.append((chunk, est))
+            if progress is not None:
+                progress(report.bytes_read, total)
+    for w in report.warnings():
+        say(f"warning: {w}")
+    p = params
+    model = "random-walk drift" if math.isinf(p.drift_T_s) else f"first-order drift T={p.drift_T_s:g} s"
+    fmt_note = job.fmt.describe()
+    say(f"filtered {report.rows} rows ({report.columns[1]}, {report.columns[2]}"
+        f"{'; ' + fmt_note if fmt_note else ''}; time from {report.time_source}; sensors "
+        f"'{profile.name}'; q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g}, {model}, "
+        f"{p.gyro_timing} gyro timing; angles in {job.output_unit})")
+    if keep is not None:
+        from .plots import plot_estimates
+
+        est = Estimates.concatenate([e for _, e in keep])
+        plot_estimates(plot, est.t, np.concatenate([c.gyro for c, _ in keep]),
+                       np.concatenate([c.incl for c, _ in keep]), est, title=Path(log).name)
+    return report.rows
+
+
+def _smooth_log(log: str, out: str, profile, params, plot: str | None, job: FilterJob, say: Echo) -> None:
+    """`filter --smooth`: the whole log through the RTS smoother."""
+    from .logio import in_output_unit, precision_format, write_csv
+    from .smoothing import smooth
+
+    data, report, _ = read_window(log, profile, None, fmt=job.fmt)
+    est = smooth(params, data.t, data.gyro, data.incl)
+    cols = {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
+            "angle_std": est.angle_std, "drift_std": est.drift_std}
+    write_csv(out, in_output_unit(cols, ESTIMATE_UNITS, job.output_unit)[0], tuple(ESTIMATE_UNITS),
+              precision_format(job.precision))
+    for w in report.warnings():
+        say(f"warning: {w}")
+    say(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; q_angle={params.q_angle:g}, "
+        f"q_drift={params.q_drift:g}, r={params.r:g})")
+    if plot:
+        from .plots import plot_estimates
+
+        plot_estimates(plot, est.t, data.gyro, data.incl, est, title=f"{Path(log).name} (smoothed)")
+
+
+def run_file(log: str, out: str, job: FilterJob) -> FileResult:
+    """:func:`filter_log` that reports a bad file in the result instead of raising (the
+    per-file job of :func:`run_many` and :func:`run_dask`)."""
+    t0 = time.perf_counter()
+    try:
+        return filter_log(log, out, job)
+    except TiltfusionError as e:
+        return FileResult(log=str(log), out=str(out), seconds=time.perf_counter() - t0, error=str(e))
+    except OSError as e:
+        name = f"{e.filename}: " if e.filename else ""
+        return FileResult(log=str(log), out=str(out), seconds=time.perf_counter() - t0,
+                          error=f"{name}{e.strerror or e}")
+
+
+def plan_outputs(logs: Iterable[str], out_dir: str) -> list[tuple[str, str]]:
+    """(log, estimate file) pairs: ``out_dir/<log's name>``; refuses two logs of one name
+    and an output that is one of the logs, before any work."""
+    logs = [str(p) for p in logs]
+    d = Path(out_dir)
+    if d.exists() and not d.is_dir():
+        raise ParameterError(f"output folder '{out_dir}' is a file")
+    pairs, seen = [], {}
+    inputs = {Path(p).resolve() for p in logs}
+    for log in logs:
+        out = d / Path(log).name
+        if out.name in seen:
+            raise ParameterError(f"two logs are named '{out.name}' ({seen[out.name]} and {log}): their estimates "
+                                 f"would overwrite each other in '{out_dir}'")
+        seen[out.name] = log
+        if out.resolve() in inputs:
+            raise ParameterError(f"the estimates of {log} would overwrite the input log {out}: choose another "
+                                 f"output folder")
+        pairs.append((log, str(out)))
+    return pairs
+
+
+def run_many(pairs: list[tuple[str, str]], job: FilterJob, jobs: int = 1,
+             done: Callable[[FileResult], None] | None = None) -> list[FileResult]:
+    """Filter every (log, out) pair, ``jobs`` processes at a time; ``done`` is told of each
+    file as it finishes. Results come back in the order of ``pairs``."""
+    if not pairs:
+        return []
+    Path(pairs[0][1]).parent.mkdir(parents=True, exist_ok=True)
+    results: dict[int, FileResult] = {}
+    if jobs <= 1 or len(pairs) == 1:
+        for k, (log, out) in enumerate(pairs):
+            results[k] = run_file(log, out, job)
+            if done is not None:
+                done(results[k])
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
+        with ProcessPoolExecutor(max_workers=min(jobs, len(pairs)), mp_context=ctx) as pool:
+            futures = {pool.submit(run_file, log, out, job): k for k, (log, out) in enumerate(pairs)}
+            for fut in as_completed(futures):
+                k = futures[fut]
+                results[k] = fut.result()
+                if done is not None:
+                    done(results[k])
+    return [results[k] for k in range(len(pairs))]
+
+
+def run_dask(logs: Iterable[str], out_dir: str, job: FilterJob | None = None,
+             scheduler: str | None = "processes") -> list[FileResult]:
+    """:func:`run_file` on every log with dask.bag (module doc). ``scheduler`` is Dask's
+    ("processes", "threads", "sync"), or None for the active ``distributed.Client``."""
+    try:
+        import dask.bag as db
+    except ImportError:  # pragma: no cover - the optional extra
+        raise ParameterError("tiltfusion.batch.run_dask needs Dask: pip install 'tiltfusion[cluster]'") from None
+    job = job or FilterJob()
+    pairs = plan_outputs(logs, out_dir)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    bag = db.from_sequence(pairs, npartitions=max(1, len(pairs))).map(lambda p: run_file(p[0], p[1], job))
+    return list(bag.compute(scheduler=scheduler) if scheduler else bag.compute())
+
+
+def format_summary(results: list[FileResult]) -> str:
+    """The table `filter --out-dir` prints: one row per log."""
+    rows = [("log", "rows", "time [s]", "tuning", "warnings", "status")]
+    for r in results:
+        rows.append((Path(r.log).name, str(r.rows), f"{r.seconds:.2f}", r.tuning or "-", str(len(r.warnings)),
+                     "ok" if r.error is None else "FAILED"))
+    widths = [max(len(row[k]) for row in rows) for k in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) if k in (0, 3, 5) else c.rjust(w) for k, (c, w) in enumerate(zip(row, widths)))
+             for row in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    failed = sum(r.error is not None for r in results)
+    lines.append(f"{len(results) - failed} of {len(results)} log(s) filtered, {sum(r.rows for r in results)} rows"
+                 + (f"; {failed} failed" if failed else ""))
+    return "\n".join(lines)
+
+
+def job_from(**kw) -> FilterJob:
+    """A :class:`FilterJob` from keyword arguments, ignoring None (the command line's unset options)."""
+    names = {f.name for f in dataclasses.fields(FilterJob)}
+    return FilterJob(**{k: v for k, v in kw.items() if k in names and v is not None})
