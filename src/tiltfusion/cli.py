@@ -564,15 +564,35 @@ def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
 @click.argument("preset", default="paper")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
               help="Write the profile to this TOML file (default: print it).")
-def sensors(preset, out):
+@click.option("--list", "list_", is_flag=True, help="List the presets with their datasheet figures.")
+def sensors(preset, out, list_):
     """Show a sensor preset (or profile) as TOML, or save it to edit: `tiltfusion sensors
-    paper --out robot.toml`."""
+    paper --out robot.toml`; `tiltfusion sensors --list` lists the presets."""
     import tomli_w
 
-    from .sensors import get_profile, save_profile
+    from .sensors import PRESETS, get_profile, save_profile
 
+    if list_:
+        from .presets import DATASHEETS
+
+        rows = [("preset", "gyro range", "gyro noise", "zero-rate offset", "tilt noise", "rate", "source")]
+        for name, p in PRESETS.items():
+            ds = DATASHEETS.get(name)
+            rows.append((name, f"+-{p.gyro.range_dps:g} deg/s",
+                         f"{ds.gyro_noise_dps_rthz:g} deg/s/rtHz" if ds else f"{p.gyro.noise_std_dps:g} deg/s rms",
+                         f"+-{ds.gyro_zro_dps:g} deg/s" if ds else
+                         f"{p.gyro.drift_c1_dps + p.gyro.drift_c2_dps:g} deg/s (model)",
+                         f"{p.inclinometer.noise_std_deg:.3g} deg rms", f"{1 / p.adc.ts_s:g} Hz",
+                         ds.source if ds else ("paper (Gao et al. 2010), WQ90 + CRS03" if name == "paper"
+                                               else p.source)))
+        widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]
+        for r in rows:
+            click.echo("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
+        return
     profile = get_profile(preset)
     if out:
+        if preset in PRESETS:  # the copy goes by its own name, and says where it began
+            profile = dataclasses.replace(profile, name=Path(out).stem, source=f"preset '{preset}'")
         save_profile(profile, out)
         click.echo(f"wrote {out}")
     else:

@@ -378,10 +378,12 @@ class CsvLog:
         except UnicodeDecodeError as e:
             raise _not_utf8(file, e, 1) from None
         sep = fmt.delimiter
-        if sep is None:  # the most frequent of , ; tab on line 1, else runs of spaces
-            counts = {d: text.count(d) for d in (",", ";", "\t")}
+        if sep is None:  # the more frequent of , and ; on line 1, else tabs alone, else runs of blanks
+            counts = {d: text.count(d) for d in (",", ";")}
             best = max(counts, key=counts.get)
-            sep = best if counts[best] else (" " if text.strip().count(" ") else ",")
+            body = text.strip()
+            sep = best if counts[best] else "\t" if "\t" in body and " " not in body else \
+                " " if (" " in body or "\t" in body) else ","
         self.delimiter = sep
         fields = self._split(text)
         self.ncols = len(fields)

@@ -26,7 +26,7 @@ import numpy as np
 from .errors import InputError, ParameterError
 
 __all__ = [
-    "ADC", "GyroModel", "InclinometerModel", "SensorProfile", "PRESETS",
+    "ADC", "GyroModel", "InclinometerModel", "SensorProfile", "PRESETS", "register_preset",
     "get_profile", "load_profile", "save_profile", "profile_from_dict",
 ]
 
@@ -241,6 +241,22 @@ PRESETS: dict[str, SensorProfile] = {
 }
 
 
+def register_preset(profile: SensorProfile) -> SensorProfile:
+    """Add a preset to the registry under its name (what --sensors NAME finds)."""
+    PRESETS[profile.name] = profile
+    return profile
+
+
+def _register_datasheets() -> None:
+    from .presets import DATASHEETS, profile_from_datasheet
+
+    for name, ds in DATASHEETS.items():
+        register_preset(profile_from_datasheet(name, ds))
+
+
+_register_datasheets()
+
+
 def get_profile(name_or_path: str | Path) -> SensorProfile:
     """A preset by name, or a profile read from a TOML file."""
     key = str(name_or_path)
@@ -286,9 +302,14 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
             kwargs[section] = cls(**vals)
         except ParameterError as e:
             raise InputError(file, str(e)) from None
-    return SensorProfile(name=str(meta.get("name", Path(file).stem if file else "custom")),
+    prof = SensorProfile(name=str(meta.get("name", Path(file).stem if file else "custom")),
                          source=str(meta.get("source", "file")), created=str(meta.get("created", "")),
                          **kwargs)
+    base = PRESETS.get(prof.name)
+    if file and base is not None and (base.gyro, base.inclinometer, base.adc) != (prof.gyro, prof.inclinometer, prof.adc):
+        # an edited copy of a preset is not that preset: it goes by its file's name
+        prof = dataclasses.replace(prof, name=Path(file).stem, source=f"edited from preset '{prof.name}'")
+    return prof
 
 
 def load_profile(path: str | Path) -> SensorProfile:
