@@ -14,7 +14,6 @@ then predicts from the gyro alone.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -57,18 +56,40 @@ class Estimate(NamedTuple):
         return math.sqrt(self.drift_var)
 
 
-@dataclass
-class Estimates:
-    """A run's estimates, one element per input sample; fields as in :class:`Estimate`."""
+_FIELDS = ("t", "angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
 
-    t: np.ndarray
-    angle: np.ndarray
-    rate: np.ndarray
-    drift: np.ndarray
-    angle_var: np.ndarray
-    drift_var: np.ndarray
-    innovation: np.ndarray
-    innovation_var: np.ndarray
+
+class Estimates:
+    """A run's estimates, one element per input sample; fields as in :class:`Estimate`.
+
+    A field may be derived on demand: a batch ``run`` with fresh outputs writes angle
+    and drift only (two arrays, not seven) and hands ``derive``, which computes the rest
+    (a second pass of the same compiled loop from the same start, so every field has
+    the bits the one-pass run would give) on the first access of any of them. The
+    inputs given to ``run`` must then stay as they were until then."""
+
+    __slots__ = ("_v", "_derive")
+
+    def __init__(self, t, angle, rate=None, drift=None, angle_var=None, drift_var=None, innovation=None,
+                 innovation_var=None, *, derive=None):
+        self._v = dict(zip(_FIELDS, (t, angle, rate, drift, angle_var, drift_var, innovation, innovation_var)))
+        self._derive = derive
+        if derive is None and any(v is None for v in self._v.values()):
+            raise ParameterError("Estimates: give every field, or derive= to compute the missing ones")
+
+    def _get(self, name: str) -> np.ndarray:
+        v = self._v[name]
+        if v is None:
+            full = self._derive()
+            for k in _FIELDS:
+                if self._v[k] is None:
+                    self._v[k] = getattr(full, k)
+            self._derive = None
+            v = self._v[name]
+        return v
+
+    def _set(self, name: str, value) -> None:
+        self._v[name] = value
 
     @property
     def angle_std(self) -> np.ndarray:
@@ -81,14 +102,21 @@ class Estimates:
     def __len__(self) -> int:
         return len(self.t)
 
+    def __repr__(self) -> str:
+        return f"Estimates({len(self)} samples)"
+
     @classmethod
     def empty(cls, n: int) -> "Estimates":
         return cls(*(np.full(n, np.nan) for _ in range(8)))
 
     @classmethod
     def concatenate(cls, parts: list["Estimates"]) -> "Estimates":
-        names = ("t", "angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
-        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in names))
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in _FIELDS))
+
+
+for _name in _FIELDS:
+    setattr(Estimates, _name, property(lambda self, _n=_name: self._get(_n),
+                                       lambda self, value, _n=_name: self._set(_n, value)))
 
 
 def time_steps(t: np.ndarray, t_prev: float | None) -> np.ndarray:

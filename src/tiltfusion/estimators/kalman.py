@@ -427,8 +427,12 @@ class TiltKalman(Estimator):
         incl = np.ascontiguousarray(incl, dtype=float)
         _check_lengths(t, gyro, incl)
         n = len(t)
-        if out is None:
-            out = Estimates(t, *(np.empty(n) for _ in range(7)))
+        fresh = out is None
+        if fresh:
+            # angle and drift only; the rest goes to one 8-byte sink (a stride-0 view) and is
+            # derived on demand: five fewer 8-byte-per-sample arrays to allocate and fault in
+            sink = np.lib.stride_tricks.as_strided(np.empty(1), shape=(n,), strides=(0,), writeable=True)
+            out = Estimates(t, np.empty(n), sink, np.empty(n), sink, sink, sink, sink)
         else:
             out.t = t
             for name in _OUT_FIELDS:
@@ -438,6 +442,7 @@ class TiltKalman(Estimator):
                     raise ParameterError(f"out.{name} must be a writeable contiguous float64 array of length {n}")
         t_prev = _NAN if self._t_prev is None or steps_given else self._t_prev
         state = np.array(self._get_state() + (t_prev,), dtype=float)
+        state0 = state.copy() if fresh else None
         bad = self._batch(t, steps_given, gyro, incl, state, out, extra)
         if bad >= 0:
             if steps_given:
@@ -447,7 +452,18 @@ class TiltKalman(Estimator):
         self._set_state(tuple(float(v) for v in state[:6]))
         if n and not steps_given:
             self._t_prev = float(t[-1])
+        if fresh:
+            out = Estimates(t, out.angle, None, out.drift, derive=self._deriver(t, steps_given, gyro, incl, state0, extra))
         return out
+
+    def _deriver(self, t, steps_given, gyro, incl, state0, extra):
+        """The second pass that fills every field of a fresh run's Estimates (see Estimates)."""
+        def derive() -> Estimates:
+            full = Estimates(t, *(np.empty(len(t)) for _ in range(7)))
+            self._batch(t, steps_given, gyro, incl, state0.copy(), full, extra)
+            return full
+
+        return derive
 
     def _batch(self, t, steps_given, gyro, incl, state, out, extra) -> int:
         """Run the compiled loop over the samples (``extra``: a subclass's per-sample input)."""
