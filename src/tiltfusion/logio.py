@@ -477,7 +477,7 @@ class CsvLog:
         schema = {f"c{j}": (pl.Float64 if j in idx else pl.String) for j in range(self.ncols)}
         try:
             df = pl.read_csv(block, has_header=False, separator=sep, columns=sorted(set(idx)), schema=schema,
-                             quote_char=None, rechunk=False)
+                             quote_char=None)
         except Exception:  # anything polars cannot take as it is: the line-by-line path tells what
             return None
         if df.height != nlines:
