@@ -428,7 +428,8 @@ class CsvLog:
         ``wanted`` (names in :attr:`header`) as float64; ``required`` columns may not be
         empty or nan (the others read nan there)."""
         idx = [self.index(n) for n in wanted]
-        block_bytes = int(min(64 << 20, max(1 << 16, 48 * chunk_rows)))
+        # big blocks: polars' cost per call is not small; 16 MB at most keeps memory bounded
+        block_bytes = int(min(16 << 20, max(1 << 16, 256 * chunk_rows)))
         pending: list[RawChunk] = []
         count = 0
         line = self.first_line
@@ -803,7 +804,12 @@ class CsvWriter:
             return
         # nan as "nan", as Python and numpy write it (polars would write NaN)
         df = df.with_columns(pl.all().fill_nan(None))
-        self.f.write(df.write_csv(include_header=False, null_value="nan"))
+        raw = getattr(self.f, "buffer", None)
+        if raw is not None and getattr(self.f, "encoding", "").lower().replace("-", "") in ("utf8", "ascii"):
+            self.f.flush()  # straight to the bytes underneath: no str to build and encode
+            df.write_csv(raw, include_header=False, null_value="nan")
+        else:
+            self.f.write(df.write_csv(include_header=False, null_value="nan"))
 
 
 def precision_format(digits: int | None) -> str | None:
