@@ -23,6 +23,7 @@ SCRIPTS = [
     ("bench_balance.py", [], ["--repeats", "1"]),     # closed-loop simulation vs real time
     ("bench_broad.py", [], []),                       # BROAD inclination RMSE and batch cost vs vqf
     ("bench_stream.py", [], ["--n", "500"]),          # live path latency over a pseudo-terminal
+    ("bench_io.py", [], ["--quick"]),                 # logs in, estimates out: filter vs polars, memory, --jobs
 ]
 
 

@@ -644,7 +644,9 @@ def main(argv: list[str] | None = None) -> int:
     prog = "tiltfusion"
     cmd = f"{prog} {args[0]}" if args and args[0] in cli.commands else prog
     try:
-        cli.main(args=args, prog_name=prog, standalone_mode=False)
+        rc = cli.main(args=args, prog_name=prog, standalone_mode=False)
+        if isinstance(rc, int) and not isinstance(rc, bool):  # click hands back a command's Exit code
+            return rc
     except click.exceptions.Exit as e:
         return e.exit_code
     except click.UsageError as e:
