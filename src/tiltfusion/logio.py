@@ -440,8 +440,8 @@ class CsvLog:
                 block += fh.readline()
             if not block:
                 break
-            raw = self._parse_block(block, line, wanted, idx, required)
-            line += block.count(b"\n")
+            raw, nlines = self._parse_block(block, line, wanted, idx, required)
+            line += nlines
             self.pos = fh.tell()
             pending.append(raw)
             count += len(raw)
@@ -455,33 +455,32 @@ class CsvLog:
             if len(out) or out.error is not None:
                 yield out
 
-    def _parse_block(self, block: bytes, line: int, wanted, idx, required) -> RawChunk:
+    def _parse_block(self, block: bytes, line: int, wanted, idx, required) -> tuple[RawChunk, int]:
+        """The rows of a block of whole lines, and its number of lines."""
         vals = self._parse_fast(block, wanted, idx)
         if vals is not None:
             ok = all(not np.isnan(vals[n]).any() for n in wanted if n in required) and \
                 all(not np.isinf(v).any() for v in vals.values())
-            if ok:
-                return RawChunk(np.arange(line, line + len(vals[wanted[0]]) if wanted else line), vals)
-        return self._parse_slow(block, line, wanted, idx, required)
+            if ok:  # one row per line (a blank line would be a row of nulls, refused above)
+                n = len(vals[wanted[0]])
+                return RawChunk(np.arange(line, line + n), vals), n
+        return self._parse_slow(block, line, wanted, idx, required), block.count(b"\n")
 
     def _parse_fast(self, block: bytes, wanted, idx) -> dict[str, np.ndarray] | None:
         import polars as pl
 
-        if not wanted or b'"' in block:
+        if not wanted or b'"' in block or b"\r" in block[:4096] and b"\r\n" not in block[:4096]:
             return None
-        nlines = block.count(b"\n") + (0 if block.endswith(b"\n") else 1)
         sep = self.delimiter
         if sep == " ":
             block = _WS_EDGE.sub(b"", _WS_RUN.sub(b" ", block))
-        if block.count(sep.encode()) != nlines * (self.ncols - 1):  # a short, long or blank line
-            return None
         schema = {f"c{j}": (pl.Float64 if j in idx else pl.String) for j in range(self.ncols)}
         try:
             df = pl.read_csv(block, has_header=False, separator=sep, columns=sorted(set(idx)), schema=schema,
                              quote_char=None)
         except Exception:  # anything polars cannot take as it is: the line-by-line path tells what
             return None
-        if df.height != nlines:
+        if block.count(sep.encode()) != df.height * (self.ncols - 1):  # a short, long or blank line
             return None
         return {n: df.get_column(f"c{j}").to_numpy().astype(np.float64, copy=False) for n, j in zip(wanted, idx)}
 
@@ -612,7 +611,7 @@ class TimeCheck:
     def __init__(self, file: str, fmt: LogFormat, column: str | None, report_gaps: list | None,
                  gap_factor: float = 5.0):
         self.file, self.fmt, self.column = file, fmt, column
-        self.scale = TIME_UNITS[fmt.time_unit]
+        self.per_s = {"s": 1.0, "ms": 1e3, "us": 1e6, "ns": 1e9}[fmt.time_unit]  # divide: 20 ms is 0.02 s exactly
         self.prev: float | None = None
         self.k = 0
         self.sample: list[float] = []
@@ -628,7 +627,7 @@ class TimeCheck:
         if raw is None:
             t = (self.k + np.arange(n)) / self.fmt.rate_hz
         else:
-            t = raw * self.scale if self.scale != 1.0 else raw
+            t = raw / self.per_s if self.per_s != 1.0 else raw
         self.k += n
         return t
 
@@ -803,7 +802,9 @@ class CsvWriter:
         if not df.height:
             return
         # nan as "nan", as Python and numpy write it (polars would write NaN)
-        df = df.with_columns(pl.all().fill_nan(None))
+        gaps = [c for c in self.columns if np.isnan(df.get_column(c).to_numpy()).any()]
+        if gaps:
+            df = df.with_columns(pl.col(c).fill_nan(None) for c in gaps)
         raw = getattr(self.f, "buffer", None)
         if raw is not None and getattr(self.f, "encoding", "").lower().replace("-", "") in ("utf8", "ascii"):
             self.f.flush()  # straight to the bytes underneath: no str to build and encode
