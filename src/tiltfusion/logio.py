@@ -428,8 +428,8 @@ class CsvLog:
         ``wanted`` (names in :attr:`header`) as float64; ``required`` columns may not be
         empty or nan (the others read nan there)."""
         idx = [self.index(n) for n in wanted]
-        # big blocks: polars' cost per call is not small; 16 MB at most keeps memory bounded
-        block_bytes = int(min(16 << 20, max(1 << 16, 256 * chunk_rows)))
+        # blocks of about chunk_rows lines, 4 MB at most: memory stays bounded (peak RSS measured)
+        block_bytes = int(min(4 << 20, max(1 << 16, 64 * chunk_rows)))
         pending: list[RawChunk] = []
         count = 0
         line = self.first_line
