@@ -259,3 +259,16 @@ def test_datasheet_presets_check_their_ranges(tmp_path):
     assert log.gyro[0] == 400 and log.incl[0] == 120
     ds = get_profile("lsm6dso")
     assert ds.adc.ts_s == pytest.approx(1 / 208) and 0.01 < ds.gyro.noise_std_dps < 0.1
+
+
+def test_replay_of_a_mapped_log_equals_filter_of_it(tmp_path, capsys):
+    t, g, i = _log(300)
+    p = _write_rows(tmp_path / "mpu.csv", None, [(f"{a * 1e6:.0f}", _r(b), _r(c)) for a, b, c in zip(t, g, i)], sep="\t")
+    fmt = ["--no-header", "--columns", "t,gyro,incl", "--time-unit", "us", "--q-angle", "0.001"]
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert main(["stream", "--replay", str(p), "--speed", "0", "--out", str(a), "--no-view", "--no-readout", *fmt]) == 0
+    assert main(["filter", str(p), "--out", str(b), *fmt]) == 0
+    assert a.read_bytes() == b.read_bytes()
+    capsys.readouterr()
+    assert main(["stream", "--port", "/dev/null", "--time-unit", "ms", "--no-view"]) == 2
+    assert "applies to --replay LOG only" in _err_line(capsys)
