@@ -544,6 +544,14 @@ class EstimateSink(LiveCsv):
     def add(self, s: Sample, e: Estimate) -> None:
         self.rows.append((s.t, e.angle, e.rate, e.drift, e.angle_var, e.drift_var))
 
+    def close(self, complete: bool) -> list[str]:
+        files = super().close(complete)
+        if complete:  # the units sidecar, as `filter` writes it
+            from .logio import ESTIMATE_UNITS, write_units
+
+            write_units(self.path, dict(ESTIMATE_UNITS), written_by="tiltfusion stream")
+        return files
+
     def _columns(self, cols: np.ndarray) -> dict[str, np.ndarray]:
         t, angle, rate, drift, angle_var, drift_var = cols
         return {"t": t, "angle": angle, "rate": rate, "drift": drift,
