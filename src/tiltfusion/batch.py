@@ -45,7 +45,7 @@ class FilterJob:
     sensors:      preset name or TOML profile (its [filter] table sets the parameters)
     overrides:    KalmanParams fields given explicitly, as (name, value) pairs
     fmt:          the log's layout and units
-    axis, up, tilt2d, bad_acc, fixed_r, rest:  6-axis log options (docs/imu.md)
+    axis, up, tilt2d, bad_acc, bad_gyro, gyro_range, fixed_r, rest:  6-axis log options (docs/imu.md)
     smooth:       the offline smoother instead of the filter
     no_tune:      plain defaults instead of tuning on the log when nothing sets the parameters
     chunk_rows:   rows read and filtered at a time
@@ -60,6 +60,8 @@ class FilterJob:
     up: str = "z"
     tilt2d: bool = False
     bad_acc: str = "refuse"
+    bad_gyro: str = "refuse"
+    gyro_range: float | None = None
     fixed_r: bool = False
     rest: bool = True
     smooth: bool = False
@@ -188,12 +190,14 @@ def filter_log(log: str, out: str, job: FilterJob, plot: str | None = None, echo
         res.files = filter_imu_log(log, out, smooth=job.smooth, plot=plot, chunk_rows=job.chunk_rows,
                                    rest=job.rest, kalman_params=lambda: kalman_params(job.sensors, overrides),
                                    echo=say, axis=job.axis, up=job.up, tilt2d=job.tilt2d, acc_unit=None,
-                                   gyro_unit=None, bad_acc=job.bad_acc, fixed_r=job.fixed_r, fmt=job.fmt,
+                                   gyro_unit=None, bad_acc=job.bad_acc, bad_gyro=job.bad_gyro,
+                                   gyro_range=job.gyro_range, fixed_r=job.fixed_r, fmt=job.fmt,
                                    output_unit=job.output_unit, precision=job.precision)
         res.tuning = "3-D filter" if job.tilt2d else "accelerometer tilt"
         res.rows = next((int(m.split()[1]) for m in messages if m.startswith("filtered ")), 0)
     else:
         bad = [k for k, v in (("axis", job.axis), ("tilt2d", job.tilt2d), ("bad_acc", job.bad_acc != "refuse"),
+                              ("bad_gyro", job.bad_gyro != "refuse"), ("gyro_range", job.gyro_range is not None),
                               ("fixed_r", job.fixed_r), ("rest", not job.rest), ("up", job.up != "z")) if v]
         if bad:
             raise ParameterError(f"{log} is a single-axis log (t, gyro, incl): "

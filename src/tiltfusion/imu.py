@@ -24,9 +24,14 @@ successive readings are unwrapped, so a robot that falls over and keeps turning 
 atan2(-ax, az); about x, atan2(ay, az).
 
 Checks (one line naming file, row and column, exit code 2, no output): the usual
-number, time stamp and finiteness checks of :mod:`tiltfusion.logio`; an accelerometer
-that reads nan, empty or exactly zero (refused, or with ``bad_acc="predict"`` filtered by
-the gyro alone and reported); and, on the first chunk, units that look wrong: a
+number, time stamp and finiteness checks of :mod:`tiltfusion.logio` (inf or nan in any
+axis, nan in the gyro); values no MEMS IMU reads (:class:`ImuLimits`: a gyro beyond
++-4000 deg/s, an accelerometer beyond 32 g), refused, or repaired: with
+``bad_gyro="skip"`` the row is dropped and the next step spans it (the filter predicts
+through it), with ``bad_acc="predict"`` the row is filtered by the gyro alone; an
+accelerometer that reads nan, empty or exactly zero (refused, or with
+``bad_acc="predict"`` filtered by the gyro alone); every repair is counted in one warning
+line. And, on the first chunk, units that look wrong: a
 magnitude near 1 where m/s^2 is expected (or near 9.8 where g is), and a gyro that turns
 the sensor 57 times less (or more) than the accelerometer's direction shows (rad/s read
 as deg/s, or the reverse).
@@ -45,7 +50,7 @@ import numpy as np
 from .errors import InputError, ParameterError
 from .logio import ACC_UNITS, GYRO_UNITS, STANDARD_GRAVITY, CsvLog, LogFormat, TimeCheck, first_bad
 
-__all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuReport", "read_imu_chunks", "is_imu_header",
+__all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuLimits", "ImuReport", "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
 
 AXES = ("x", "y", "z")
@@ -64,16 +69,37 @@ def is_imu_header(path: str | os.PathLike, fmt: LogFormat | None = None) -> bool
     return all(c in header for c in GYRO_COLUMNS + ACC_COLUMNS)
 
 
+@dataclass(frozen=True)
+class ImuLimits:
+    """The readings a MEMS IMU can give; beyond them a value is a fault (a bit error, a
+    bad conversion), not a motion.
+
+    gyro_dps:  largest plausible rate [deg/s] on any axis: the widest full-scale range
+               of MEMS gyros is +-4000 deg/s (most parts end at +-2000 deg/s)
+    acc_g:     largest plausible accelerometer reading [g] on any axis: the widest range
+               of 6-axis MEMS IMUs is +-32 g (most end at +-16 g)
+    """
+
+    gyro_dps: float = 4000.0
+    acc_g: float = 32.0
+
+
 @dataclass
 class ImuChunk:
     """Consecutive rows of a 6-axis log: ``first_row`` is the file line of row 0; gyro
     (n, 3) [deg/s], acc (n, 3) [m/s^2], converted from the log's units; rows whose
-    accelerometer was refused-but-allowed (``bad_acc="predict"``) hold nan there."""
+    accelerometer was refused-but-allowed (``bad_acc="predict"``) hold nan there;
+    ``lines`` holds each row's file line (rows dropped by ``bad_gyro="skip"`` leave gaps)."""
 
     first_row: int
     t: np.ndarray
     gyro: np.ndarray
     acc: np.ndarray
+    lines: np.ndarray | None = None
+
+    def line(self, k: int) -> int:
+        """The file line of row ``k``."""
+        return int(self.lines[k]) if self.lines is not None else self.first_row + k
 
 
 @dataclass
@@ -84,30 +110,48 @@ class ImuReport:
     rows: int = 0
     bad_acc_rows: list[int] = field(default_factory=list)
     bad_acc_count: int = 0
+    bad_gyro_rows: list[int] = field(default_factory=list)
+    bad_gyro_count: int = 0
+    limits: ImuLimits = field(default_factory=ImuLimits)
     notes: list[str] = field(default_factory=list)
 
     def warnings(self) -> list[str]:
-        if not self.bad_acc_count:
-            return list(self.notes)
-        first = ", ".join(str(r) for r in self.bad_acc_rows[:5])
-        return list(self.notes) + [f"{self.file}: {self.bad_acc_count} row(s) whose accelerometer read nan or zero (lines {first}"
-                f"{', ...' if self.bad_acc_count > 5 else ''}) were filtered by the gyro alone"]
+        out = list(self.notes)
+        if self.bad_acc_count:
+            first = ", ".join(str(r) for r in self.bad_acc_rows[:5])
+            out.append(f"{self.file}: {self.bad_acc_count} row(s) whose accelerometer read nan, zero or beyond "
+                       f"+-{self.limits.acc_g:g} g (lines {first}{', ...' if self.bad_acc_count > 5 else ''}) were "
+                       f"filtered by the gyro alone")
+        if self.bad_gyro_count:
+            first = ", ".join(str(r) for r in self.bad_gyro_rows[:5])
+            out.append(f"{self.file}: {self.bad_gyro_count} row(s) whose gyro read beyond +-{self.limits.gyro_dps:g} "
+                       f"deg/s (lines {first}{', ...' if self.bad_gyro_count > 5 else ''}) were skipped; the filter "
+                       f"predicted through them")
+        return out
+
+    def _note(self, rows: list[int], lines) -> None:
+        rows.extend(int(r) for r in list(lines)[: max(0, 5 - len(rows))])
 
 
 def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: str | None = None,
                     gyro_unit: str | None = None, bad_acc: str = "refuse",
-                    report: ImuReport | None = None, check: bool = True,
-                    fmt: LogFormat | None = None) -> Iterator[ImuChunk]:
+                    report: ImuReport | None = None, check: bool = True, bad_gyro: str = "refuse",
+                    limits: ImuLimits | None = None, fmt: LogFormat | None = None) -> Iterator[ImuChunk]:
     """Read and check a 6-axis log chunk by chunk (see the module doc); ``fmt`` gives its
     layout and units (``acc_unit``/``gyro_unit``, if given, override the format's);
-    ``check`` runs :func:`check_units` on the first chunk."""
+    ``check`` runs :func:`check_units` on the first chunk. ``bad_gyro``: ``refuse`` or
+    ``skip`` a row whose gyro is beyond ``limits``; ``bad_acc``: ``refuse`` or ``predict``
+    (gyro only) through a row whose accelerometer is nan, zero or beyond ``limits``."""
     fmt = fmt or LogFormat()
     if acc_unit is not None or gyro_unit is not None:
         fmt = dataclasses.replace(fmt, acc_unit=acc_unit or fmt.acc_unit, gyro_unit=gyro_unit or fmt.gyro_unit)
-    if bad_acc not in ("refuse", "predict"):
-        raise ParameterError(f"bad_acc must be 'refuse' or 'predict', got {bad_acc!r}")
+    if bad_acc not in ("refuse", "predict") or bad_gyro not in ("refuse", "skip"):
+        raise ParameterError(f"bad_acc must be 'refuse' or 'predict', bad_gyro 'refuse' or 'skip'; got {bad_acc!r}, "
+                             f"{bad_gyro!r}")
     file = str(path)
+    lim = limits or ImuLimits()
     rep = report if report is not None else ImuReport(file=file)
+    rep.limits = lim
     if fmt.angle_unit != "deg":
         raise InputError(file, f"an angle unit ({fmt.angle_unit}) does not apply to a 6-axis log (its angles come "
                          f"from the accelerometer)")
@@ -123,6 +167,7 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
         if fmt.rate_hz is not None and "t" in header:
             rep.notes.append(f"{file}: the time stamps in column 't' are not used: t = k / {fmt.rate_hz:g} Hz")
         g_scale, a_scale = GYRO_UNITS[fmt.gyro_unit], ACC_UNITS[fmt.acc_unit]
+        checks = ImuChecks(file, fmt, lim, bad_acc, bad_gyro, rep)
         times = TimeCheck(file, fmt, tname, None)
         first_chunk = True
         for raw in log.chunks(list(names), set(names[:4] if tname else names[:3]), chunk_rows):
@@ -132,18 +177,20 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
                 tr = v[tname] if tname else None
                 gyro = np.column_stack([v[c] for c in GYRO_COLUMNS])
                 acc = np.column_stack([v[c] for c in ACC_COLUMNS])
-                check_imu_rows(file, raw.lines, tr, times, gyro, acc, bad_acc, rep)
-                t = times.seconds(tr, n)
-                times.after(t, raw.lines, float(tr[-1]) if tr is not None else None)
+                keep = check_imu_rows(file, raw.lines, tr, times, gyro, acc, checks)
+                t, lines = times.seconds(tr, n), raw.lines  # skipped rows keep their slot of k / rate
+                if keep is not None:  # rows skipped: the next step spans them
+                    t, lines, gyro, acc = t[keep], lines[keep], gyro[keep], acc[keep]
+                times.after(t, lines, float(tr[-1]) if tr is not None else None)
                 rep.notes.extend(times.notes)
                 times.notes.clear()
-                if raw.error is None:
-                    chunk = ImuChunk(int(raw.lines[0]), t, gyro * g_scale if g_scale != 1.0 else gyro,
-                                     acc * a_scale if a_scale != 1.0 else acc)
+                if raw.error is None and len(lines):
+                    chunk = ImuChunk(int(lines[0]), t, gyro * g_scale if g_scale != 1.0 else gyro,
+                                     acc * a_scale if a_scale != 1.0 else acc, lines.copy())
                     if first_chunk and check:
                         check_units(chunk, fmt.acc_unit, fmt.gyro_unit, file)
                     first_chunk = False
-                    rep.rows += n
+                    rep.rows += len(lines)
                     yield chunk
             if raw.error is not None:
                 if raw.error.file is None:
@@ -153,26 +200,68 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
             raise InputError(file, "no data rows after the header")
 
 
+@dataclass(frozen=True)
+class ImuChecks:
+    """What :func:`check_imu_rows` checks a 6-axis log's rows against."""
+
+    file: str
+    fmt: LogFormat
+    limits: ImuLimits
+    bad_acc: str
+    bad_gyro: str
+    report: ImuReport
+
+
 def check_imu_rows(file: str, lines: np.ndarray, t_raw: np.ndarray | None, times: TimeCheck, gyro: np.ndarray,
-                   acc: np.ndarray, bad_acc: str, rep: ImuReport) -> None:
+                   acc: np.ndarray, checks: ImuChecks) -> np.ndarray | None:
     """The value checks of a chunk of 6-axis rows, in the log's units (one place for them):
-    time stamps that do not increase, and an accelerometer that reads nan or zero
-    (refused, or with ``bad_acc="predict"`` set to nan in ``acc`` and counted in ``rep``)."""
+    time stamps that do not increase; a gyro beyond what a MEMS gyro reads (refused, or
+    with ``bad_gyro="skip"`` the row is dropped); an accelerometer that reads nan, zero or
+    beyond its limit (refused, or with ``bad_acc="predict"`` set to nan in ``acc``).
+    Counts the repairs in the report; returns the rows to keep (None: all)."""
     n = len(lines)
+    rep, lim, u = checks.report, checks.limits, checks.fmt
+    g_max = lim.gyro_dps / GYRO_UNITS[u.gyro_unit]  # the limits in the log's own units
+    a_max = lim.acc_g * STANDARD_GRAVITY / ACC_UNITS[u.acc_unit]
+    wild_g = ~(np.abs(gyro) <= g_max).all(axis=1)
+    wild_a = (np.abs(acc) > a_max).any(axis=1)
+    no_acc = np.isnan(acc).any(axis=1) | np.all(acc == 0.0, axis=1) | wild_a
     bad_t = times.bad_steps(t_raw) if t_raw is not None else np.zeros(n, bool)
-    no_acc = np.isnan(acc).any(axis=1) | np.all(acc == 0.0, axis=1)
-    i, which = first_bad(bad_t, no_acc if bad_acc == "refuse" else np.zeros(n, bool))
+    never = np.zeros(n, bool)
+    i, which = first_bad(bad_t, wild_g if checks.bad_gyro == "refuse" else never,
+                         no_acc & ~wild_g if checks.bad_acc == "refuse" else never)
     if which == 0:
         raise times.error(t_raw, i, int(lines[i]))
     if which == 1:
+        k = int(np.argmax(~(np.abs(gyro[i]) <= g_max)))
+        raise InputError(file, f"{float(gyro[i, k])!r} {u.gyro_unit} is beyond what a MEMS gyro reads "
+                         f"(+-{lim.gyro_dps:g} deg/s): a fault, not a motion; use --bad-gyro skip "
+                         f"to skip such rows (or give the part's --gyro-range)", row=int(lines[i]),
+                         column=GYRO_COLUMNS[k])
+    if which == 2:
+        if wild_a[i]:
+            k = int(np.argmax(np.abs(acc[i]) > a_max))
+            raise InputError(file, f"{float(acc[i, k])!r} {u.acc_unit} is beyond what a MEMS "
+                             f"accelerometer reads (+-{lim.acc_g:g} g): raw counts (convert them to "
+                             f"m/s^2 or g), or a fault (use --bad-acc predict to filter such rows "
+                             f"by the gyro alone)", row=int(lines[i]), column=ACC_COLUMNS[k])
         what = "reads zero (ax, ay, az all 0)" if np.all(acc[i] == 0.0) else "has no reading (nan or empty)"
         raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
                          f"filter such rows by the gyro alone", row=int(lines[i]))
-    if no_acc.any():
-        k = np.flatnonzero(no_acc)
+    keep = None
+    if wild_g.any():  # bad_gyro == "skip"
+        rep.bad_gyro_count += int(wild_g.sum())
+        rep._note(rep.bad_gyro_rows, lines[wild_g])
+        keep = ~wild_g
+    acc_rep = no_acc & ~wild_g
+    if acc_rep.any():  # bad_acc == "predict"
+        k = np.flatnonzero(acc_rep)
         rep.bad_acc_count += len(k)
-        rep.bad_acc_rows.extend(int(r) for r in lines[k[: max(0, 5 - len(rep.bad_acc_rows))]])
+        rep._note(rep.bad_acc_rows, lines[k])
         acc[k] = np.nan
+    return keep
+
+
 
 
 def check_units(chunk: ImuChunk, acc_unit: str, gyro_unit: str, file: str | None = None) -> None:

@@ -10,10 +10,10 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import InputError, ParameterError
 from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
 from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
-from .imu import (AXES, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks)
+from .imu import (AXES, ImuLimits, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks)
 from .logio import CsvWriter, LogFormat, atomic_write, in_output_unit, precision_format, write_units
 
 __all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "plot_tilt"]
@@ -31,11 +31,14 @@ AXIS_UNITS = {"t": "s", "angle": "deg", "rate": "deg/s", "drift": "deg/s", "angl
 def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: bool, smooth: bool, acc_unit: str,
                    gyro_unit: str, bad_acc: str, fixed_r: bool, rest: bool, plot: str | None, chunk_rows: int,
                    kalman_params: Callable, echo: Callable[[str], None], fmt: LogFormat | None = None,
-                   output_unit: str = "deg", precision: int | None = None) -> list[str]:
+                   output_unit: str = "deg", precision: int | None = None, bad_gyro: str = "refuse",
+                   gyro_range: float | None = None) -> list[str]:
     """Filter a 6-axis log into ``out`` (and ``plot``); returns the files written.
     ``kalman_params()`` gives the single-axis filter's parameters (options, profile);
     ``fmt`` the log's layout and units, ``output_unit`` the estimates' angle unit (the
-    ``.json`` sidecar says it), ``precision`` the significant digits (None: all)."""
+    ``.json`` sidecar says it), ``precision`` the significant digits (None: all).
+    Every estimate written is finite: one that is not (an input the checks let through)
+    is an error naming its row, and nothing is written."""
     if (axis is None) == (not tilt2d):
         raise ParameterError("a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z for the tilt about one "
                              "axis, or --tilt2d for pitch and roll in any motion" if axis is None else
@@ -44,7 +47,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
         raise ParameterError("--out must not be the input log")
     report = ImuReport(file=log)
     chunks = read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
-                             bad_acc=bad_acc, report=report, fmt=fmt)
+                             bad_acc=bad_acc, bad_gyro=bad_gyro, report=report, fmt=fmt,
+                             limits=ImuLimits() if gyro_range is None else ImuLimits(gyro_dps=gyro_range))
     wfmt = precision_format(precision)
     units = TILT2D_UNITS if tilt2d else AXIS_UNITS
     conv = lambda cols: in_output_unit(cols, units, output_unit)[0]  # noqa: E731
@@ -58,13 +62,14 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                 parts = list(chunks)
                 t = np.concatenate([c.t for c in parts])
                 est = f.smooth(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]))
-                writer.write(conv(est.columns()))
+                lines = np.concatenate([c.lines for c in parts])
+                writer.write(conv(_finite(est.columns(), lines, log)))
                 if keep is not None:
                     keep.append(est)
             else:
                 for c in chunks:
                     est = f.run(c.t, c.gyro, c.acc)
-                    writer.write(conv(est.columns()))
+                    writer.write(conv(_finite(est.columns(), c.lines, log)))
                     if keep is not None:
                         keep.append(est)
         what = (f"pitch and roll ({'offline smoother' if smooth else 'online filter'}; "
@@ -86,8 +91,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                 incl = unwrap(accel_tilt_deg(c.acc, axis, up))
                 extra = np.zeros(len(c.t)) if fixed_r else np.nan_to_num(disturbance_var_deg2(c.acc))
                 est = kf.run(c.t, c.gyro[:, j], incl, extra_var=extra)
-                writer.write(conv({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
-                                   "angle_std": est.angle_std, "drift_std": est.drift_std}))
+                writer.write(conv(_finite({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
+                                           "angle_std": est.angle_std, "drift_std": est.drift_std}, c.lines, log)))
                 if keep is not None:
                     keep.append((c.gyro[:, j], incl, est))
         what = (f"tilt about {axis} ({up} up) from the accelerometer; q_angle={kp.q_angle:g}, "
@@ -110,6 +115,22 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                            np.concatenate([i for _, i, _ in keep]), est, title=Path(log).name)
         files.append(plot)
     return files
+
+
+def _finite(columns: dict[str, np.ndarray], lines: np.ndarray, file: str) -> dict[str, np.ndarray]:
+    """The columns, if every value is finite; else an error naming the first row that is not."""
+    bad = np.zeros(len(lines), dtype=bool)
+    for v in columns.values():
+        v = np.asarray(v)
+        if v.dtype.kind == "f":
+            bad |= ~np.isfinite(v.reshape(len(lines), -1)).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        name = next(n for n, v in columns.items() if np.asarray(v).dtype.kind == "f" and
+                    not np.isfinite(np.asarray(v).reshape(len(lines), -1)[k]).all())
+        raise InputError(file, f"the filter's {name} is not finite at this row (t = {float(columns['t'][k])!r} s): an "
+                         f"input the checks let through (a time step too large?); nothing written", row=int(lines[k]))
+    return columns
 
 
 def _concat(parts: list[TiltEstimates]) -> TiltEstimates:
