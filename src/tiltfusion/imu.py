@@ -246,8 +246,10 @@ def check_imu_rows(file: str, lines: np.ndarray, t_raw: np.ndarray | None, times
                              f"m/s^2 or g), or a fault (use --bad-acc predict to filter such rows "
                              f"by the gyro alone)", row=int(lines[i]), column=ACC_COLUMNS[k])
         what = "reads zero (ax, ay, az all 0)" if np.all(acc[i] == 0.0) else "has no reading (nan or empty)"
+        empty = np.flatnonzero(np.isnan(acc[i]))
         raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
-                         f"filter such rows by the gyro alone", row=int(lines[i]))
+                         f"filter such rows by the gyro alone", row=int(lines[i]),
+                         column=ACC_COLUMNS[empty[0]] if len(empty) else None)
     keep = None
     if wild_g.any():  # bad_gyro == "skip"
         rep.bad_gyro_count += int(wild_g.sum())
