@@ -188,6 +188,41 @@ def _imu_options(f):
 _IMU_OPTIONS = ("axis", "up", "tilt2d", "bad_acc", "bad_gyro", "gyro_range", "fixed_r", "no_rest")
 
 
+def _robot_log_options(f):
+    """Options for robot logs with an encoder column (wheel [rad] or x [m]): model-aided tilt."""
+    opts = [
+        click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
+                     help="Robot log: the model-aided filter's parameters (TOML written by `tune` on a robot log)."),
+        click.option("--robot", "robot", default=None, metavar="PRESET|ROBOT.toml",
+                     help="Robot log: the robot (wheel radius, encoder, dynamics; default: small)."),
+        click.option("--imu-height", "imu_height", type=float, default=None, metavar="M",
+                     help="Robot log: the accelerometer's height above the axle [m] (default 0.12)."),
+        click.option("--wheel-radius", "wheel_radius", type=float, default=None, metavar="M",
+                     help="Robot log: wheel radius [m] (turns the wheel column into travel)."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+_ROBOT_LOG_OPTIONS = ("model_aided", "robot", "imu_height", "wheel_radius")
+
+
+def _robot_log_params(opts: dict, log: str):
+    from .robot.robot_log import model_aided_params
+
+    given = {k: opts.get(k) for k in _ROBOT_LOG_OPTIONS}
+    encoder = "wheel"
+    try:
+        with open(log, encoding="utf-8-sig") as fh:
+            if "wheel" not in [h.strip() for h in fh.readline().split(",")]:
+                encoder = "x"
+    except OSError:
+        pass
+    return model_aided_params(given["robot"], given["imu_height"], given["wheel_radius"], given["model_aided"],
+                              encoder)
+
+
 @cli.command("filter")
 @click.argument("logs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--out", "out", default=None, type=click.Path(dir_okay=False),
@@ -225,15 +260,33 @@ _IMU_OPTIONS = ("axis", "up", "tilt2d", "bad_acc", "bad_gyro", "gyro_range", "fi
 @click.option("--progress", is_flag=True, help="Draw a progress bar on stderr even when it is not a terminal.")
 @_format_options()
 @_imu_options
+@_robot_log_options
 def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smooth, output_unit, precision,
                progress, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
     log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
+    A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md).
     Many logs: `tiltfusion filter logs/*.csv --out-dir est/ --jobs 2`."""
     from . import progress as bars
     from .batch import FilterJob, filter_log, format_summary, plan_outputs, run_many
+    from .robot.robot_log import is_robot_log_header
 
+    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    if len(logs) == 1 and out_dir is None and out is not None and is_robot_log_header(logs[0]):
+        from .robot.robot_log import filter_robot_log
+
+        log = logs[0]
+        params = _robot_log_params(robot_opts, log)
+        data, _ = filter_robot_log(log, out, params)
+        _echo_err(f"filtered {len(data.t)} rows model-aided ({data.accel_from}, encoder '{data.encoder}'; "
+                  f"h = {params.height_m:g} m, wheel radius {params.wheel_radius_m:g} m, encoder scale "
+                  f"{params.encoder_scale:g})")
+        click.echo(f"wrote {out}")
+        return
+    if any(v is not None for v in robot_opts.values()):
+        _fail(f"{logs[0]}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
+              f"column (wheel [rad] or x [m])")
     bars.FORCE = progress
     fmt = _log_format(options)
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
@@ -407,10 +460,15 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 @cli.command("export-c")
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
-@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d"]), default="all", show_default=True,
+@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d", "model-aided"]), default="all",
+              show_default=True,
               help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
-                   "(Tilt3DParams defaults); all: both.")
-def export_c_cmd(out_dir, sensors, which, **options):
+                   "(Tilt3DParams defaults); model-aided: the balancing robot's tilt with encoder input "
+                   "(--model-aided); all: tilt and tilt3d.")
+@click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
+              help="The model-aided filter's parameters (TOML written by `tune` on a robot log; default: the "
+                   "small robot with the IMU 0.12 m above the axle).")
+def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
@@ -420,10 +478,18 @@ def export_c_cmd(out_dir, sensors, which, **options):
 
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
     given = [k for k, v in options.items() if v is not None]
-    if which == "tilt3d" and given:
-        _fail(f"--{given[0].replace('_', '-')} sets the single-axis filter, which --filter tilt3d does not export "
-              f"(the 3-D filter takes Tilt3DParams' defaults)")
-    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters):
+    if which in ("tilt3d", "model-aided") and given:
+        _fail(f"--{given[0].replace('_', '-')} sets the single-axis filter, which --filter {which} does not export "
+              f"(it takes its own parameters)")
+    ma = None
+    if which == "model-aided":
+        from .robot.robot_log import model_aided_params
+
+        ma = model_aided_params(params_file=model_aided)
+    elif model_aided is not None:
+        _fail("--model-aided goes with --filter model-aided")
+    for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
+                      model_aided_params=ma):
         click.echo(f"wrote {f}")
 
 
@@ -499,9 +565,26 @@ def calibrate(log, out, sensors, plot, **options):
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the normalised innovations (NIS) over time to this PNG.")
 @_format_options()
+@_robot_log_options
 def tune(log, out, sensors, truth, drift, window_s, plot, **options):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
-    likelihood of the innovations, without ground truth (or with --truth)."""
+    likelihood of the innovations, without ground truth (or with --truth). On a robot log
+    with an encoder column: the accelerometer's height and the encoders' scale for model-aided tilt."""
+    from .robot.robot_log import is_robot_log_header
+
+    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    if is_robot_log_header(log):
+        from .robot.robot_log import save_model_aided, tune_robot_log
+
+        if Path(out).resolve() == Path(log).resolve():
+            _fail("--out must not be the input log")
+        fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log))
+        save_model_aided(params, out, fit, source=Path(log).name)
+        click.echo(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
+                   f"{fit.encoder_scale:.4g} (+- {fit.encoder_scale_std:.2g}) on {fit.samples} rows; "
+                   f"residual {fit.residual_deg:.3g} deg")
+        click.echo(f"wrote {out}")
+        return
     from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
 
@@ -626,9 +709,11 @@ def _names(values: tuple[str, ...]) -> list[str]:
 
 @cli.command()
 @click.option("--scenario", "scenarios", multiple=True, metavar="NAME",
-              help="stand, push, drive, dropout, warmup; repeat or separate by commas (default: all).")
+              help="stand, push, drive, stop, slope, dropout, warmup; repeat or separate by commas (default: "
+                   "stand, push, drive, dropout, warmup; with --sensors mpu6050 stand, push, drive, stop, slope).")
 @click.option("--estimator", "estimators", multiple=True, metavar="NAME",
-              help="kalman, complementary, inclinometer, gyro; repeat or separate by commas (default: all).")
+              help="kalman, complementary, inclinometer, gyro; with --sensors mpu6050 also adaptive, tilt3d, "
+                   "model-aided, perfect (the true state); repeat or separate by commas (default: all).")
 @click.option("--controller", default="lqr", show_default=True, metavar="lqr|pid",
               help="Balance controller: LQR on the sampled linear model, or the hobby cascaded PID.")
 @click.option("--out", "out_dir", default="tiltfusion-balance", show_default=True,
@@ -637,10 +722,15 @@ def _names(values: tuple[str, ...]) -> list[str]:
 @click.option("--robot", default="small", show_default=True, metavar="PRESET|ROBOT.toml",
               help="Robot parameters (the folder gets the robot.toml used, to edit and pass back).")
 @click.option("--sensors", default="paper", show_default=True, metavar="PRESET|PROFILE.toml",
-              help="Sensor profile (gyro, inclinometer, ADC; its ADC period is the control period).")
+              help="Sensor profile (gyro, inclinometer, ADC; its ADC period is the control period), or "
+                   "mpu6050: a 6-axis MEMS IMU on the robot (its rate is the control rate).")
+@click.option("--imu-height", type=float, default=None, metavar="M",
+              help="With --sensors mpu6050: the IMU's height above the axle [m] (default 0.12).")
+@click.option("--imu-rate", type=float, default=None, metavar="HZ",
+              help="With --sensors mpu6050: the IMU's output rate [Hz] (default 200).")
 @click.option("--animate", default="auto", show_default=True, metavar="auto|none|SCENARIO",
               help="Scenario to animate as a GIF (auto: push if run, else the first).")
-def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, animate):
+def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate):
     """Balance the simulated two-wheeled robot with each estimator in turn and show which
     keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
     from .robot.report import run_balance
@@ -648,7 +738,7 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, an
     anim = {"auto": True, "none": False}.get(animate, animate)
     res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
                       controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
-                      progress=_echo_err)
+                      progress=_echo_err, imu_height_m=imu_height, imu_rate_hz=imu_rate)
     click.echo(res["table"], nl=False)
     for f in res["files"]:
         click.echo(f"wrote {f}")
