@@ -14,13 +14,14 @@ then predicts from the gyro alone.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["Estimate", "Estimates", "Estimator", "time_steps"]
+__all__ = ["Estimate", "Estimates", "DerivedEstimates", "Estimator", "time_steps"]
 
 _NAN = float("nan")
 
@@ -57,39 +58,24 @@ class Estimate(NamedTuple):
 
 
 _FIELDS = ("t", "angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
+_DERIVED = ("rate", "angle_var", "drift_var", "innovation", "innovation_var")
 
 
+@dataclass
 class Estimates:
     """A run's estimates, one element per input sample; fields as in :class:`Estimate`.
 
-    A field may be derived on demand: a batch ``run`` with fresh outputs writes angle
-    and drift only (two arrays, not seven) and hands ``derive``, which computes the rest
-    (a second pass of the same compiled loop from the same start, so every field has
-    the bits the one-pass run would give) on the first access of any of them. The
-    inputs given to ``run`` must then stay as they were until then."""
+    A batch ``run`` with fresh outputs returns one whose rate, variances and innovations
+    are derived on demand (:class:`DerivedEstimates`)."""
 
-    __slots__ = ("_v", "_derive")
-
-    def __init__(self, t, angle, rate=None, drift=None, angle_var=None, drift_var=None, innovation=None,
-                 innovation_var=None, *, derive=None):
-        self._v = dict(zip(_FIELDS, (t, angle, rate, drift, angle_var, drift_var, innovation, innovation_var)))
-        self._derive = derive
-        if derive is None and any(v is None for v in self._v.values()):
-            raise ParameterError("Estimates: give every field, or derive= to compute the missing ones")
-
-    def _get(self, name: str) -> np.ndarray:
-        v = self._v[name]
-        if v is None:
-            full = self._derive()
-            for k in _FIELDS:
-                if self._v[k] is None:
-                    self._v[k] = getattr(full, k)
-            self._derive = None
-            v = self._v[name]
-        return v
-
-    def _set(self, name: str, value) -> None:
-        self._v[name] = value
+    t: np.ndarray
+    angle: np.ndarray
+    rate: np.ndarray
+    drift: np.ndarray
+    angle_var: np.ndarray
+    drift_var: np.ndarray
+    innovation: np.ndarray
+    innovation_var: np.ndarray
 
     @property
     def angle_std(self) -> np.ndarray:
@@ -102,9 +88,6 @@ class Estimates:
     def __len__(self) -> int:
         return len(self.t)
 
-    def __repr__(self) -> str:
-        return f"Estimates({len(self)} samples)"
-
     @classmethod
     def empty(cls, n: int) -> "Estimates":
         return cls(*(np.full(n, np.nan) for _ in range(8)))
@@ -114,9 +97,38 @@ class Estimates:
         return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in _FIELDS))
 
 
-for _name in _FIELDS:
-    setattr(Estimates, _name, property(lambda self, _n=_name: self._get(_n),
-                                       lambda self, value, _n=_name: self._set(_n, value)))
+class DerivedEstimates(Estimates):
+    """:class:`Estimates` of which only t, angle and drift were written (the two arrays a
+    C loop would fill); rate, the variances and the innovations are computed by
+    ``derive()`` on the first access of any of them (a second pass of the same compiled
+    loop from the same start, so every field has the bits a one-pass run gives). The
+    inputs given to ``run`` must stay as they were until then."""
+
+    def __init__(self, t, angle, drift, derive):
+        self.__dict__["_v"] = {}
+        self.__dict__["_derive"] = derive
+        self.t, self.angle, self.drift = t, angle, drift
+
+    def _get(self, name: str) -> np.ndarray:
+        v = self._v
+        if name not in v:
+            full = self._derive()
+            for k in _DERIVED:
+                v.setdefault(k, getattr(full, k))
+            self.__dict__["_derive"] = None
+        return v[name]
+
+    def __repr__(self) -> str:
+        return f"DerivedEstimates({len(self)} samples)"
+
+    @classmethod
+    def concatenate(cls, parts: list[Estimates]) -> Estimates:
+        return Estimates.concatenate(parts)
+
+
+for _name in _DERIVED:
+    setattr(DerivedEstimates, _name, property(lambda self, _n=_name: self._get(_n),
+                                              lambda self, value, _n=_name: self._v.__setitem__(_n, value)))
 
 
 def time_steps(t: np.ndarray, t_prev: float | None) -> np.ndarray:

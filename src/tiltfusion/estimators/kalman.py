@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ..errors import ParameterError
-from .base import Estimate, Estimates, Estimator, _check_lengths
+from .base import DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
 
 __all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step"]
 
@@ -453,7 +453,7 @@ class TiltKalman(Estimator):
         if n and not steps_given:
             self._t_prev = float(t[-1])
         if fresh:
-            out = Estimates(t, out.angle, None, out.drift, derive=self._deriver(t, steps_given, gyro, incl, state0, extra))
+            out = DerivedEstimates(t, out.angle, out.drift, self._deriver(t, steps_given, gyro, incl, state0, extra))
         return out
 
     def _deriver(self, t, steps_given, gyro, incl, state0, extra):
