@@ -24,6 +24,7 @@ SCRIPTS = [
     ("bench_broad.py", [], []),                       # BROAD inclination RMSE and batch cost vs vqf
     ("bench_stream.py", [], ["--n", "500"]),          # live path latency over a pseudo-terminal
     ("bench_io.py", [], ["--quick"]),                 # logs in, estimates out: filter vs polars, memory, --jobs
+    ("bench_matched.py", [], ["--seeds", "1"]),       # model-matched filter, clipping gyro, moving bodies
 ]
 
 

@@ -51,9 +51,10 @@ class FilterJob:
     chunk_rows:   rows read and filtered at a time
     output_unit:  angles in the estimates in deg or rad (declared in the .json sidecar)
     precision:    significant digits of the numbers written (None: full float64 precision)
+    two_state:    always the [angle, drift] filter, never the model-matched one
     """
 
-    sensors: str = "paper"
+    sensors: str = "generic"
     overrides: tuple[tuple[str, Any], ...] = ()
     fmt: LogFormat = field(default_factory=LogFormat)
     axis: str | None = None
@@ -69,6 +70,7 @@ class FilterJob:
     chunk_rows: int = 65536
     output_unit: str = "deg"
     precision: int | None = None
+    two_state: bool = False
 
 
 @dataclass
@@ -127,13 +129,20 @@ def tune_summary(res) -> str:
     p = res.params
     drift = "random-walk drift" if math.isinf(p.drift_T_s) else \
         f"drift T={p.drift_T_s:.4g} s, C1={p.drift_c1_dps:.4g}, C2={p.drift_c2_dps:.4g} deg/s"
+    expected = "" if res.expected is None else (
+        f"expected angle RMSE {math.sqrt(res.expected_mse_deg2):.3g} deg under the identified model "
+        f"({res.cost_ratio:.3g}x the model-matched filter's MSE), NEES {res.expected.nees:.3g}; ")
     return (f"q_angle={p.q_angle:.4g} deg^2/s, q_drift={p.q_drift:.4g} (deg/s)^2/s, r={p.r:.4g} deg^2, {drift}; "
-            f"NIS mean {res.filter_consistency.mean:.3g}, {100 * res.filter_consistency.inside_95:.0f} % inside "
-            f"the 95 % bounds; {res.seconds:.2f} s")
+            f"{expected}NIS mean {res.filter_consistency.mean:.3g}, {100 * res.filter_consistency.inside_95:.0f} % "
+            f"inside the 95 % bounds; {res.seconds:.2f} s")
 
 
-def tune_before_filter(log: str, sensors: str, overrides: dict, fmt: LogFormat | None, echo: Echo):
-    """`filter` with nothing to say how to filter: tune on (the start of) the log first."""
+def tune_before_filter(log: str, sensors: str, overrides: dict, fmt: LogFormat | None, echo: Echo,
+                       two_state: bool = False):
+    """`filter` with nothing to say how to filter: tune on (the start of) the log first;
+    returns the 2-state parameters, the model-matched filter's (None: not used) and a word
+    on the tuning."""
+    from .cli import _choose_matched
     from .profile import read_profile, tuning_inputs
     from .tuning import TuningError, tune
 
@@ -145,11 +154,22 @@ def tune_before_filter(log: str, sensors: str, overrides: dict, fmt: LogFormat |
     except TuningError as e:
         echo(f"warning: cannot tune on {span} ({e}); filtered with the defaults (give --q-angle, "
              f"--q-drift, --r or a tuned profile)")
-        return kalman_params(None, overrides), "defaults (tuning failed)"
+        return kalman_params(None, overrides), None, "defaults (tuning failed)"
     echo(f"no filter tuning given (no [filter] table, --q-angle, --q-drift or --r): tuned on {span}: "
          f"{tune_summary(res)} (--no-tune uses the defaults)")
     fixed = {k: v for k, v in overrides.items() if v is not None and k not in ("q_angle", "q_drift", "r")}
-    return res.params.replace(**fixed), "tuned on the log"
+    params = res.params.replace(**fixed)
+    matched, ratio, why, notes = (None, math.nan, "", []) if fixed else _choose_matched(data, res, prof, two_state)
+    for w in res.warnings:  # the 2-state filter's NIS does not matter where it is not used
+        if matched is None or not w.startswith("filter NIS mean"):
+            echo(f"warning: {w}")
+    for n in notes:
+        echo(f"note: {n}")
+    if matched is not None:
+        echo(f"using the model-matched filter: {why} (--two-state forces the 2-state filter)")
+    elif why:
+        echo(f"note: the model-matched filter would be better: {why} (--two-state given)")
+    return params, matched, "tuned on the log" + (", model-matched" if matched is not None else "")
 
 
 def _describe(p) -> str:
@@ -208,15 +228,20 @@ def filter_log(log: str, out: str, job: FilterJob, plot: str | None = None, echo
         res.tuning = "profile [filter]" if Path(job.sensors).suffix.lower() == ".toml" and \
             load_filter_section(job.sensors) else "options" if any(
                 overrides.get(k) is not None for k in ("q_angle", "q_drift", "r")) else "defaults"
-        if not job.no_tune and res.tuning == "defaults":
-            params, res.tuning = tune_before_filter(log, job.sensors, overrides, job.fmt, say)
-        res.tuning += f" ({_describe(params)})"
+        from .cli import _matched_params
+
+        matched = _matched_params(job.sensors, overrides, job.two_state)
+        if matched is not None:
+            res.tuning = "profile [matched]"
+        elif not job.no_tune and res.tuning == "defaults":
+            params, matched, res.tuning = tune_before_filter(log, job.sensors, overrides, job.fmt, say, job.two_state)
+        res.tuning += f" ({_describe(params)})" if matched is None else ""
         units = dict(ESTIMATE_UNITS)
         if job.smooth:
-            _smooth_log(log, out, profile, params, plot, job, say)
+            _smooth_log(log, out, profile, params, plot, job, say, matched)
             res.rows = next((int(m.split()[1]) for m in messages if m.startswith("smoothed ")), 0)
         else:
-            res.rows = _filter_single(log, out, profile, params, plot, job, say, progress)
+            res.rows = _filter_single(log, out, profile, params, plot, job, say, progress, matched)
         write_units(out, in_output_unit({}, units, job.output_unit)[1], written_by="tiltfusion filter", log=str(log))
         res.files = [str(out)] + ([plot] if plot else [])
     res.seconds = time.perf_counter() - t0
@@ -225,11 +250,13 @@ def filter_log(log: str, out: str, job: FilterJob, plot: str | None = None, echo
     return res
 
 
-def _filter_single(log, out, profile, params, plot, job: FilterJob, say: Echo, progress) -> int:
+def _filter_single(log, out, profile, params, plot, job: FilterJob, say: Echo, progress, matched=None) -> int:
+    from .cli import _matched_filter, _matched_summary, _ranges_seen
     from .estimators import Estimates, TiltKalman
     from .logio import CsvWriter, LogReport, atomic_write, in_output_unit, precision_format, read_log_chunks
 
-    kf = TiltKalman(params)
+    kf = TiltKalman(params) if matched is None else _matched_filter(matched)
+    seen = [math.inf, -math.inf, math.inf, -math.inf]
     report = LogReport(file=log)
     keep = [] if plot else None
     cols = tuple(ESTIMATE_UNITS)
@@ -241,7 +268,14 @@ def _filter_single(log, out, profile, params, plot, job: FilterJob, say: Echo, p
             n = len(chunk.t)
             if buf is None or len(buf.t) != n:  # one set of buffers for the whole log
                 buf = Estimates(*(np.empty(n) for _ in range(8)))
-            est = kf.run(chunk.t, chunk.gyro, chunk.incl, out=buf if keep is None else None)
+            if matched is None:
+                est = kf.run(chunk.t, chunk.gyro, chunk.incl, out=buf if keep is None else None)
+            else:
+                est = kf.run(chunk.t, chunk.gyro, chunk.incl)
+            seen[0], seen[1] = min(seen[0], float(np.min(chunk.gyro))), max(seen[1], float(np.max(chunk.gyro)))
+            if np.isfinite(chunk.incl).any():
+                seen[2] = min(seen[2], float(np.nanmin(chunk.incl)))
+                seen[3] = max(seen[3], float(np.nanmax(chunk.incl)))
             data = {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
                     "angle_std": np.sqrt(est.angle_var), "drift_std": np.sqrt(est.drift_var)}
             writer.write(in_output_unit(data, ESTIMATE_UNITS, job.output_unit)[0])
@@ -251,13 +285,15 @@ def _filter_single(log, out, profile, params, plot, job: FilterJob, say: Echo, p
                 progress(report.bytes_read, total)
     for w in report.warnings():
         say(f"warning: {w}")
+    _ranges_seen(profile, np.array(seen[:2]), np.array(seen[2:]))
     p = params
     model = "random-walk drift" if math.isinf(p.drift_T_s) else f"first-order drift T={p.drift_T_s:g} s"
+    what = _matched_summary(matched) if matched is not None else \
+        f"q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g}, {model}, {p.gyro_timing} gyro timing"
     fmt_note = job.fmt.describe()
     say(f"filtered {report.rows} rows ({report.columns[1]}, {report.columns[2]}"
         f"{'; ' + fmt_note if fmt_note else ''}; time from {report.time_source}; sensors "
-        f"'{profile.name}'; q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g}, {model}, "
-        f"{p.gyro_timing} gyro timing; angles in {job.output_unit})")
+        f"'{profile.name}'; {what}; angles in {job.output_unit})")
     if keep is not None:
         from .plots import plot_estimates
 
@@ -267,21 +303,29 @@ def _filter_single(log, out, profile, params, plot, job: FilterJob, say: Echo, p
     return report.rows
 
 
-def _smooth_log(log: str, out: str, profile, params, plot: str | None, job: FilterJob, say: Echo) -> None:
-    """`filter --smooth`: the whole log through the RTS smoother."""
+def _smooth_log(log: str, out: str, profile, params, plot: str | None, job: FilterJob, say: Echo,
+                matched=None) -> None:
+    """`filter --smooth`: the whole log through the RTS smoother (of the model-matched
+    filter's model where it is used)."""
+    from .cli import _matched_filter, _matched_summary, _ranges_seen
     from .logio import in_output_unit, precision_format, write_csv
     from .smoothing import smooth
 
     data, report, _ = read_window(log, profile, None, fmt=job.fmt)
-    est = smooth(params, data.t, data.gyro, data.incl)
+    if matched is not None:
+        est = _matched_filter(matched).smooth(data.t, data.gyro, data.incl)
+    else:
+        est = smooth(params, data.t, data.gyro, data.incl)
     cols = {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
             "angle_std": est.angle_std, "drift_std": est.drift_std}
     write_csv(out, in_output_unit(cols, ESTIMATE_UNITS, job.output_unit)[0], tuple(ESTIMATE_UNITS),
               precision_format(job.precision))
     for w in report.warnings():
         say(f"warning: {w}")
-    say(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; q_angle={params.q_angle:g}, "
-        f"q_drift={params.q_drift:g}, r={params.r:g})")
+    _ranges_seen(profile, data.gyro, data.incl)
+    what = _matched_summary(matched) if matched is not None else \
+        f"q_angle={params.q_angle:g}, q_drift={params.q_drift:g}, r={params.r:g}"
+    say(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; {what})")
     if plot:
         from .plots import plot_estimates
 
@@ -296,6 +340,12 @@ def run_file(log: str, out: str, job: FilterJob) -> FileResult:
         return filter_log(log, out, job)
     except TiltfusionError as e:
         return FileResult(log=str(log), out=str(out), seconds=time.perf_counter() - t0, error=str(e))
+    except Exception as e:  # a command-line check (click's UsageError) inside the job
+        import click
+
+        if not isinstance(e, click.ClickException):
+            raise
+        return FileResult(log=str(log), out=str(out), seconds=time.perf_counter() - t0, error=e.format_message())
     except OSError as e:
         name = f"{e.filename}: " if e.filename else ""
         return FileResult(log=str(log), out=str(out), seconds=time.perf_counter() - t0,

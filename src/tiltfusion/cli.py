@@ -28,6 +28,18 @@ def _echo_err(msg: str) -> None:
     click.echo(msg, err=True)
 
 
+def _ranges_seen(profile, gyro, incl) -> None:
+    """With the generic profile nothing is refused for range: say what the log holds."""
+    import numpy as np
+
+    if profile.name != "generic" or not len(gyro):
+        return
+    ok = np.isfinite(incl)
+    inc = f"{np.min(incl[ok]):.4g} .. {np.max(incl[ok]):.4g} deg" if ok.any() else "no readings"
+    _echo_err(f"note: sensors 'generic' (no --sensors): the log's gyro spans {np.min(gyro):.4g} .. "
+              f"{np.max(gyro):.4g} deg/s, its inclinometer {inc}; name the sensors for range checks")
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="tiltfusion")
 def cli():
@@ -63,15 +75,29 @@ def simulate(scenario, out, seed, sensors, duration):
     """Simulate SCENARIO (static, dynamic, balance) and write it as a log, with the
     truth in the extra columns true_angle, true_rate, true_drift; or `imu`: a 6-axis IMU
     turning freely at 100 Hz (t, gx, gy, gz, ax, ay, az, with true_pitch, true_roll,
-    true_up_*, true_bias_*), for `filter --tilt2d` and `--axis`."""
+    true_up_*, true_bias_*), for `filter --tilt2d` and `--axis`; or `pendulum` / `drive`:
+    an accelerometer's tilt on a swinging body / a driving robot (t, gyro, incl and the
+    truth; docs/tuning.md)."""
     from .logio import write_csv
     from .scenarios import simulate as sim
     from .sensors import get_profile
 
     from .scenarios import SCENARIOS
 
-    if scenario not in SCENARIOS and scenario != "imu":
-        _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu)")
+    from .sim_pendulum import BODY_SCENARIOS
+
+    if scenario not in SCENARIOS and scenario != "imu" and scenario not in BODY_SCENARIOS:
+        _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu, {', '.join(BODY_SCENARIOS)})")
+    if scenario in BODY_SCENARIOS:
+        try:
+            body = BODY_SCENARIOS[scenario](60.0 if duration is None else duration, seed=seed)
+        except ParameterError as e:
+            _fail(str(e))
+        write_csv(out, body.as_columns())
+        _echo_err(f"simulated '{scenario}' ({len(body)} samples at 100 Hz, accelerometer tilt at 25 Hz held, "
+                  f"+-500 deg/s gyro, seed {seed})")
+        click.echo(f"wrote {out}")
+        return
     if scenario == "imu":
         from .imu_sim import simulate_imu
 
@@ -231,10 +257,11 @@ def _robot_log_params(opts: dict, log: str):
               help="Many logs: write each one's estimates to OUT_DIR/<log name> and print a summary table.")
 @click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="With --out-dir: filter this many logs at once (processes).")
-@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True,
+@click.option("--sensors", "--profile", "sensors", default="generic", show_default=True,
               metavar="PRESET|PROFILE.toml",
               help="Sensor profile: converts gyro_v/incl_v columns, sets the range checks; a TOML "
-                   "profile's [filter] table sets the filter parameters.")
+                   "profile's [filter] table sets the filter parameters (generic: unknown sensors, "
+                   "a linear inclinometer, the log decides the rest).")
 @click.option("--q-angle", type=float, callback=_positive, help="Angle process noise density [deg^2/s].")
 @click.option("--q-drift", type=float, callback=_positive, help="Drift process noise density [(deg/s)^2/s].")
 @click.option("--r", "r", type=float, callback=_positive, help="Inclinometer noise variance [deg^2].")
@@ -258,11 +285,13 @@ def _robot_log_params(opts: dict, log: str):
 @click.option("--precision", type=click.IntRange(1, 17), default=None,
               help="Significant digits of the numbers written (default: all, each float64 reads back exactly).")
 @click.option("--progress", is_flag=True, help="Draw a progress bar on stderr even when it is not a terminal.")
+@click.option("--two-state", is_flag=True, help="Always the paper's [angle, drift] filter, never the "
+              "model-matched one (a profile's [matched] table, or the one tuning picks).")
 @_format_options()
 @_imu_options
 @_robot_log_options
 def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smooth, output_unit, precision,
-               progress, **options):
+               progress, two_state, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
     log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
@@ -295,7 +324,7 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
                     tilt2d=imu["tilt2d"], bad_acc=imu["bad_acc"] or "refuse", bad_gyro=imu["bad_gyro"] or "refuse",
                     gyro_range=imu["gyro_range"], fixed_r=imu["fixed_r"],
                     rest=not imu["no_rest"], smooth=smooth, no_tune=no_tune, chunk_rows=chunk_rows,
-                    output_unit=output_unit, precision=precision)
+                    output_unit=output_unit, precision=precision, two_state=two_state)
     if imu["up"] is not None and imu["axis"] is None:
         _fail("--up applies with --axis only")
     if imu["no_rest"] and not imu["tilt2d"]:
@@ -347,12 +376,20 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
 
 # `filter`'s own option objects, shared so that the three commands read a tuning alike
 _FILTER_OPTION_NAMES = ("sensors", "q_angle", "q_drift", "r", "drift_T_s", "drift_c1_dps", "drift_c2_dps",
-                        "gyro_timing")
+                        "gyro_timing", "two_state")
 
 
 def _with_filter_options(cmd: click.Command) -> click.Command:
-    """Give ``cmd`` the --sensors/--profile and filter options of `tiltfusion filter`."""
-    cmd.params.extend(p for p in filter_cmd.params if p.name in _FILTER_OPTION_NAMES)
+    """Give ``cmd`` the --sensors/--profile and filter options of `tiltfusion filter`
+    (--sensors defaulting to `paper`, the preset of the firmware and the stream)."""
+    import copy
+
+    for p in filter_cmd.params:
+        if p.name in _FILTER_OPTION_NAMES:
+            if p.name == "sensors":
+                p = copy.copy(p)
+                p.default = "paper"
+            cmd.params.append(p)
     return cmd
 
 
@@ -414,8 +451,9 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     signals = st.StopSignals(restore=not _PROCESS["entry"]).__enter__()
     click.get_current_context().call_on_close(lambda: signals.__exit__(None, None, None))
     profile = get_profile(sensors)
-    kf = TiltKalman(_filter_params(sensors, options))
-    untuned = not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
+    matched = _matched_params(sensors, options, options.pop("two_state"))
+    kf = TiltKalman(_filter_params(sensors, options)) if matched is None else _matched_filter(matched)
+    untuned = matched is None and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) and not (
         Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
     if replay is not None:
         source = st.ReplaySource(replay, profile, speed=speed, fmt=fmt)
@@ -440,6 +478,8 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
         sinks.append(st.RecordSink(record))
     if out is not None:
         sinks.append(st.EstimateSink(out))
+    if matched is not None:
+        notify(f"filter: the profile's {_matched_summary(matched)}")
     if untuned:
         p = kf.params
         notify(f"no filter tuning given: the defaults q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g} "
@@ -460,11 +500,12 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 @cli.command("export-c")
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
-@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d", "model-aided"]), default="all",
-              show_default=True,
+@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d", "matched", "model-aided"]),
+              default="all", show_default=True,
               help="tilt: the single-axis filter; tilt3d: the 3-D tilt filter of a 6-axis IMU "
-                   "(Tilt3DParams defaults); model-aided: the balancing robot's tilt with encoder input "
-                   "(--model-aided); all: tilt and tilt3d.")
+                   "(Tilt3DParams defaults); matched: the profile's model-matched filter ([matched]); "
+                   "model-aided: the balancing robot's tilt with encoder input (--model-aided); all: tilt, "
+                   "tilt3d and matched where the profile has it.")
 @click.option("--model-aided", "model_aided", type=click.Path(dir_okay=False), default=None,
               help="The model-aided filter's parameters (TOML written by `tune` on a robot log; default: the "
                    "small robot with the IMU 0.12 m above the axle).")
@@ -476,11 +517,17 @@ def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
     from .export_c import export_c
     from .sensors import get_profile
 
+    matched = _matched_params(sensors, options, options.pop("two_state"))
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
     given = [k for k, v in options.items() if v is not None]
     if which in ("tilt3d", "model-aided") and given:
         _fail(f"--{given[0].replace('_', '-')} sets the single-axis filter, which --filter {which} does not export "
               f"(it takes its own parameters)")
+    if matched is not None and which in ("all", "matched"):
+        filters = filters + ("matched",) if which == "all" else filters
+    elif which == "matched":
+        _fail(f"--filter matched: '{sensors}' has no [matched] table (tune a log with `tiltfusion tune`, or "
+              f"drop --two-state)")
     ma = None
     if which == "model-aided":
         from .robot.robot_log import model_aided_params
@@ -489,7 +536,7 @@ def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
     elif model_aided is not None:
         _fail("--model-aided goes with --filter model-aided")
     for f in export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
-                      model_aided_params=ma):
+                      matched_params=matched, model_aided_params=ma):
         click.echo(f"wrote {f}")
 
 
@@ -498,11 +545,60 @@ def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
 from .batch import AUTO_TUNE_WINDOW_S, read_window as _read_window, tune_summary as _tune_summary  # noqa: E402
 
 
+def _matched_params(sensors: str, options: dict, two_state: bool):
+    """The profile's model-matched filter ([matched] table), unless --two-state or a 2-state
+    tuning (--q-angle, --q-drift, --r) is given."""
+    from .estimators.matched import MatchedParams
+    from .profile import load_matched_section
+
+    if two_state or any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
+            or Path(sensors).suffix.lower() != ".toml":
+        return None
+    table = load_matched_section(sensors)
+    if not table:
+        return None
+    try:
+        return MatchedParams(**table)
+    except ParameterError as e:
+        _fail(f"{sensors}: [matched]: {e}")
+
+
+def _matched_filter(p):
+    from .estimators.matched import MatchedFilter
+
+    return MatchedFilter(p)
+
+
+def _matched_summary(p) -> str:
+    parts = [f"model-matched filter: q_angle={p.q_angle:.4g}, q_drift={p.q_drift:.4g}, incl_var={p.incl_var:.4g}, "
+             f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"]
+    if math.isfinite(p.gyro_range_dps):
+        parts.append(f"gyro clips at {p.gyro_range_dps:.4g} deg/s")
+    if p.lever_arm_m > 0:
+        parts.append(f"lever arm {p.lever_arm_m:.3g} m")
+    if math.isfinite(p.robust_k):
+        parts.append(f"Huber k={p.robust_k:g}")
+    if p.held_readings:
+        parts.append("held readings")
+    return ", ".join(parts)
+
+
+def _choose_matched(data, res, prof, two_state: bool):
+    """After tuning: the model-matched filter where it wins (tiltfusion.matched_fit.choose),
+    with the ratio of expected angle MSEs, the reason and the fit's notes."""
+    from .matched_fit import choose
+
+    fit, ratio, why = choose(res, data.t, data.gyro, data.incl, prof.sensors.gyro.range_dps)
+    if fit is None:
+        return None, ratio, "", []
+    return (fit.params if why and not two_state else None), ratio, why, fit.notes
+
+
 @cli.command()
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
               help="Profile to write (TOML): the sensors with the calibrated values and a [calibration] table.")
-@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True,
+@click.option("--sensors", "--profile", "sensors", default="generic", show_default=True,
               metavar="PRESET|PROFILE.toml", help="Profile to start from (its scales convert gyro_v/incl_v).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the Allan deviations with their fitted slopes and the drift fit to this PNG.")
@@ -519,6 +615,7 @@ def calibrate(log, out, sensors, plot, **options):
     cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
     prof = Profile(apply_calibration(base.sensors, cal), calibration=calibration_table(cal, log))
     write_profile(prof, out)
+    _ranges_seen(base.sensors, data.gyro, data.incl)  # after the checks: an error stays one line
     for w in report.warnings() + cal.notes:
         _echo_err(f"note: {w}")
     if base.filter:
@@ -553,8 +650,9 @@ def calibrate(log, out, sensors, plot, **options):
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
               help="Profile to write (TOML): the sensors, [filter] and a [tuning] table (may be --profile's file).")
-@click.option("--sensors", "--profile", "sensors", default="paper", show_default=True,
-              metavar="PRESET|PROFILE.toml", help="Profile to start from; a calibrated one gives the drift model.")
+@click.option("--sensors", "--profile", "sensors", default="generic", show_default=True,
+              metavar="PRESET|PROFILE.toml", help="Profile to start from; a calibrated one gives the drift model "
+              "(generic: unknown sensors; the log decides sine law, lag and correlated noise).")
 @click.option("--truth", "truth", default=None, metavar="COLUMN",
               help="Tune for minimum angle RMSE against this column of reference angles [deg] (motion capture).")
 @click.option("--drift", "drift", type=click.Choice(["auto", "fit", "random-walk", "profile"]), default=None,
@@ -585,7 +683,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot, **options):
                    f"residual {fit.residual_deg:.3g} deg")
         click.echo(f"wrote {out}")
         return
-    from .profile import filter_table, read_profile, tuning_inputs, tuning_table, write_profile
+    from .profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning import tune as run_tune
 
     fmt = _log_format(options)
@@ -600,17 +698,27 @@ def tune(log, out, sensors, truth, drift, window_s, plot, **options):
     elif drift is not None:
         inputs["drift"] = drift
     res = run_tune(data.t, data.gyro, data.incl, truth=data.extra[truth] if truth else None, **inputs)
+    matched, ratio, why, notes = (None, math.nan, "", []) if truth else _choose_matched(data, res, base, False)
+    base.matched = matched_table(matched) if matched is not None else {}
     base.filter = filter_table(res.params)
     base.tuning = tuning_table(res, log)
     base.sensors = dataclasses.replace(base.sensors, source="tuned" if base.sensors.source == "preset"
                                        else base.sensors.source)
     write_profile(base, out)
+    _ranges_seen(base.sensors, data.gyro, data.incl)
     for w in report.warnings() + res.notes:
         _echo_err(f"note: {w}")
+    for w in res.warnings:
+        _echo_err(f"warning: {w}")
     click.echo(f"tuned on {data.t[-1] - data.t[0]:.4g} s ({len(data.t)} rows"
                f"{', the first ' + format(window_s, 'g') + ' s' if cut else ''}) by "
-               f"{'minimum RMSE against ' + repr(truth) if truth else 'the innovation likelihood'}")
+               f"{'minimum RMSE against ' + repr(truth) if truth else 'the identified model: likelihood, then expected error'}")
     click.echo(f"filter: {_tune_summary(res)}")
+    for n in notes:
+        click.echo(f"  {n}")
+    if matched is not None:
+        click.echo(f"model-matched filter ([matched], used by filter, stream and export-c; --two-state: the above): "
+                   f"{_matched_summary(matched)}; {why}")
     if res.identified is not None:
         for k, e in res.identified.estimates.items():
             ci = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else \

@@ -699,6 +699,10 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
             rep.time_source = f"{hdr} [{fmt.time_unit}]"
         gname, _ = _pick(header, file, ("gyro", "gyro_v"), f"gyro rate in {fmt.gyro_unit} or gyro output in V")
         iname, _ = _pick(header, file, ("incl", "incl_v"), f"inclinometer angle in {fmt.angle_unit} or output in V")
+        for name in (gname, iname):
+            if name.endswith("_v") and profile.name == "generic":  # no scale to convert volts honestly
+                raise InputError(file, f"column '{name}' is in volts and the generic profile has no scale "
+                                 f"for it: name the sensors' profile (a preset or a .toml file)", row=1, column=name)
         if gname == "gyro_v" and fmt.gyro_unit != "deg/s":
             raise InputError(file, f"the gyro column is 'gyro_v' (volts, converted by the profile): a gyro unit of "
                              f"{fmt.gyro_unit} does not apply", row=1)
