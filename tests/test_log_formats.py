@@ -220,7 +220,7 @@ def test_filter_mapped_log_output_unit_and_sidecar(tmp_path, capsys):
 def test_filter_options_that_cannot_apply_are_errors(tmp_path, capsys, args, words):
     p = _write_rows(tmp_path / "v.csv", ["t", "gyro_v", "incl_v"], [(f"{0.02 * k}", "2.5", "2.5") for k in range(20)])
     out = tmp_path / "e.csv"
-    assert main(["filter", str(p), "--out", str(out), "--no-tune", *args]) == 2
+    assert main(["filter", str(p), "--out", str(out), "--no-tune", "--sensors", "paper", *args]) == 2
     assert words in _err_line(capsys)
     assert not out.exists()
 
