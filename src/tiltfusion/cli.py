@@ -6,6 +6,7 @@ Every user mistake (bad option, bad file, bad value) ends as one line on stderr,
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import sys
@@ -26,6 +27,14 @@ def _fail(msg: str) -> None:
 
 def _echo_err(msg: str) -> None:
     click.echo(msg, err=True)
+
+
+def _check_paths(outputs: list, inputs: dict | None = None) -> None:
+    """Refuse, before any work, outputs that would overwrite an input or each other or
+    cannot be written (tiltfusion.outputs); ``inputs``: {label: path}."""
+    from .outputs import check_outputs
+
+    check_outputs(outputs, inputs or {})
 
 
 def _ranges_seen(profile, gyro, incl) -> None:
@@ -56,8 +65,10 @@ def cli():
 def reproduce(out_dir, seed):
     """Reproduce the paper's static and dynamic experiments (Figs. 6-8) on simulated
     WQ90 + CRS03 sensors and compare every estimator with the paper's figures."""
-    from .reproduce import run_reproduce
+    from .outputs import OutputFolder
+    from .reproduce import FIGURES, run_reproduce
 
+    _check_paths([OutputFolder(out_dir, "--out", tuple(FIGURES) + ("results.md", "results.json"))])
     res = run_reproduce(out_dir, seed=seed, progress=_echo_err)
     for f in res.get("files", []):
         click.echo(f"wrote {f}")
@@ -82,10 +93,12 @@ def simulate(scenario, out, seed, sensors, duration):
     from .scenarios import simulate as sim
     from .sensors import get_profile
 
+    from .outputs import Output
     from .scenarios import SCENARIOS
 
     from .sim_pendulum import BODY_SCENARIOS
 
+    _check_paths([Output(out, "--out")], {"the profile": sensors})
     if scenario not in SCENARIOS and scenario != "imu" and scenario not in BODY_SCENARIOS:
         _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu, {', '.join(BODY_SCENARIOS)})")
     if scenario in BODY_SCENARIOS:
@@ -101,8 +114,6 @@ def simulate(scenario, out, seed, sensors, duration):
     if scenario == "imu":
         from .imu_sim import simulate_imu
 
-        if duration is not None and not (math.isfinite(duration) and duration > 0):
-            _fail(f"--duration must be a positive number of seconds, got {duration}")
         imu = simulate_imu(20.0 if duration is None else duration, 100.0, seed=seed)
         write_csv(out, imu.as_columns())
         _echo_err(f"simulated 'imu' ({len(imu)} samples at 100 Hz, seed {seed})")
@@ -301,7 +312,13 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
     from .batch import FilterJob, filter_log, format_summary, plan_outputs, run_many
     from .robot.robot_log import is_robot_log_header
 
+    from .outputs import Output
+
     robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    inputs = {"the profile": sensors, "the robot file": robot_opts.get("robot"),
+              "the model-aided file": robot_opts.get("model_aided")}
+    if out_dir is None and len(logs) == 1:
+        _check_paths([Output(out, "--out"), Output(plot, "--plot")], dict(inputs, **{"the input log": logs[0]}))
     if len(logs) == 1 and out_dir is None and out is not None and is_robot_log_header(logs[0]):
         from .robot.robot_log import filter_robot_log
 
@@ -316,6 +333,9 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
     if any(v is not None for v in robot_opts.values()):
         _fail(f"{logs[0]}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
               f"column (wheel [rad] or x [m])")
+    from .sensors import get_profile
+
+    get_profile(sensors)  # a broken profile is refused on every path, the 6-axis one too
     bars.FORCE = progress
     fmt = _log_format(options)
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
@@ -442,9 +462,11 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
         options.pop(k, None)
     if replay is not None and record is not None:
         _fail("--record records a port; a replayed log is already recorded (use --out for its estimates)")
-    for path in (record, out):
-        if path is not None and replay is not None and Path(path).resolve() == Path(replay).resolve():
-            _fail("--out must not be the replayed log")
+    from .outputs import Output
+
+    _check_paths([Output(record, "--record"), Output(record and f"{record}.part", "--record's .part file"),
+                  Output(out, "--out"), Output(out and f"{out}.part", "--out's .part file")],
+                 {"the replayed log": replay, "the profile": sensors})
     # SIGTERM and SIGHUP end it as Ctrl-C does, exit code 0, from here on (one during the set-up
     # stops the stream at its start); a burst of them cannot cut the completing of the files
     # short, nor (in a process of its own) kill it afterwards
@@ -514,7 +536,8 @@ def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
     options, the 3-D tilt filter (6-axis IMU) with Tilt3DParams' defaults (docs/export-c.md)."""
-    from .export_c import export_c
+    from .export_c import export_c, planned_files
+    from .outputs import OutputFolder
     from .sensors import get_profile
 
     matched = _matched_params(sensors, options, options.pop("two_state"))
@@ -528,6 +551,8 @@ def export_c_cmd(out_dir, sensors, which, model_aided=None, **options):
     elif which == "matched":
         _fail(f"--filter matched: '{sensors}' has no [matched] table (tune a log with `tiltfusion tune`, or "
               f"drop --two-state)")
+    _check_paths([OutputFolder(out_dir, "--out", planned_files(filters))],
+                 {"the profile": sensors, "the model-aided file": model_aided})
     ma = None
     if which == "model-aided":
         from .robot.robot_log import model_aided_params
@@ -607,8 +632,11 @@ def calibrate(log, out, sensors, plot, **options):
     """Calibrate the sensors from a static LOG (the robot held still at balance, a minute
     or more): zero offsets, noise levels, the drift model and the Allan deviation."""
     from .calibration import apply_calibration, calibrate as run_calibration
+    from .outputs import Output
     from .profile import Profile, calibration_table, read_profile, write_profile
 
+    _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
+                 {"the input log": log, "the profile": sensors})
     fmt = _log_format(options)
     base = read_profile(sensors)
     data, report, _ = _read_window(log, base.sensors, None, fmt=fmt)
@@ -668,14 +696,16 @@ def tune(log, out, sensors, truth, drift, window_s, plot, **options):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth). On a robot log
     with an encoder column: the accelerometer's height and the encoders' scale for model-aided tilt."""
+    from .outputs import Output
     from .robot.robot_log import is_robot_log_header
 
     robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
+                 {"the input log": log, "the profile": sensors, "the robot file": robot_opts.get("robot"),
+                  "the model-aided file": robot_opts.get("model_aided")})
     if is_robot_log_header(log):
         from .robot.robot_log import save_model_aided, tune_robot_log
 
-        if Path(out).resolve() == Path(log).resolve():
-            _fail("--out must not be the input log")
         fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log))
         save_model_aided(params, out, fit, source=Path(log).name)
         click.echo(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
@@ -753,8 +783,14 @@ def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
     """Inclination RMSE on BROAD trials (HDF5 files, or folders of them) for tiltfusion's
     online filter and smoother and, where installed (pip install 'tiltfusion[peers]'),
     vqf, offlineVQF, imufusion and ahrs' Madgwick; with the batch cost beside vqf's."""
-    from .broad import format_table, plot_bars, run_benchmark, write_json
+    from .broad import find_trials, format_table, plot_bars, run_benchmark, write_json
+    from .outputs import Output
 
+    try:
+        trials = {f"the trial file {p}": p for p in find_trials(paths)}
+    except TiltfusionError:
+        trials = {}  # run_benchmark says what is wrong with the paths
+    _check_paths([Output(json_out, "--json"), Output(plot, "--plot")], trials)
     names = None if estimators is None else [e.strip() for e in estimators.split(",") if e.strip()]
     res = run_benchmark(paths, names, all_samples=all_samples, timing=not no_timing,
                         progress=lambda m: _echo_err(f"tiltfusion bench broad: {m}"))
@@ -779,6 +815,7 @@ def sensors(preset, out, list_):
     paper --out robot.toml`; `tiltfusion sensors --list` lists the presets."""
     import tomli_w
 
+    from .outputs import Output
     from .sensors import PRESETS, get_profile, save_profile
 
     if list_:
@@ -798,6 +835,7 @@ def sensors(preset, out, list_):
         for r in rows:
             click.echo("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
         return
+    _check_paths([Output(out, "--out")], {"the profile": preset})
     profile = get_profile(preset)
     if out:
         if preset in PRESETS:  # the copy goes by its own name, and says where it began
@@ -841,9 +879,12 @@ def _names(values: tuple[str, ...]) -> list[str]:
 def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate):
     """Balance the simulated two-wheeled robot with each estimator in turn and show which
     keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
-    from .robot.report import run_balance
+    from .outputs import OutputFolder
+    from .robot.report import planned_files, run_balance
 
     anim = {"auto": True, "none": False}.get(animate, animate)
+    _check_paths([OutputFolder(out_dir, "--out", planned_files(_names(scenarios), anim, sensors))],
+                 {"the robot file": robot, "the profile": sensors})
     res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
                       controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
                       progress=_echo_err, imu_height_m=imu_height, imu_rate_hz=imu_rate)
@@ -857,6 +898,59 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, im
 _PROCESS = {"entry": False}  # main() runs as the process's own command (argv from sys.argv)
 
 
+class Terminated(BaseException):
+    """SIGTERM/SIGHUP as an exception, so that the files being written are removed before
+    the command ends with 128 + the signal number (`stream` has its own: it completes its
+    files and exits 0)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _terminate(signum, frame):
+    import signal
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):  # a second signal must not cut the clean-up short
+        signal.signal(sig, signal.SIG_IGN)
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def _signals_and_warnings(cmd: str):
+    """SIGTERM and SIGHUP raise :class:`Terminated`; tiltfusion's warnings print as one
+    line, ``tiltfusion CMD: warning: ...``. Both are restored afterwards (main() also
+    runs inside tests)."""
+    import signal
+    import threading
+    import warnings
+
+    from .errors import TiltfusionWarning
+
+    saved = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in ("SIGTERM", "SIGHUP"):
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                saved[sig] = signal.signal(sig, _terminate)
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, TiltfusionWarning):
+            _echo_err(f"{cmd}: warning: {message}")
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = shown
+        if not _PROCESS["entry"]:  # as its own process, a late signal must not kill it (stream's rule)
+            for sig, handler in saved.items():
+                signal.signal(sig, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code instead of raising."""
     _PROCESS["entry"] = argv is None
@@ -864,7 +958,8 @@ def main(argv: list[str] | None = None) -> int:
     prog = "tiltfusion"
     cmd = f"{prog} {args[0]}" if args and args[0] in cli.commands else prog
     try:
-        rc = cli.main(args=args, prog_name=prog, standalone_mode=False)
+        with _signals_and_warnings(cmd):
+            rc = cli.main(args=args, prog_name=prog, standalone_mode=False)
         if isinstance(rc, int) and not isinstance(rc, bool):  # click hands back a command's Exit code
             return rc
     except click.exceptions.Exit as e:
@@ -887,9 +982,15 @@ def main(argv: list[str] | None = None) -> int:
         name = f"{e.filename}: " if e.filename else ""
         _echo_err(f"{cmd}: error: {name}{e.strerror or e}")
         return EXIT_USAGE
+    except MemoryError:
+        _echo_err(f"{cmd}: error: out of memory (a smaller input, or --chunk-rows)")
+        return EXIT_USAGE
     except KeyboardInterrupt:
         _echo_err(f"{prog}: interrupted")
         return 130
+    except Terminated as e:
+        _echo_err(f"{prog}: terminated by signal {e.signum}")
+        return 128 + e.signum
     return 0
 
 

@@ -25,7 +25,8 @@ Repaired, and reported as warnings (exit code stays 0):
 Refused, with the file, row and column named (exit code 2): a missing column, a column
 name that appears twice, text in a number field, an empty ``t`` or ``gyro`` field, nan in
 ``t`` or ``gyro``, inf anywhere, bytes that are not UTF-8, an empty file, a time stamp
-equal to or before the previous one, a value beyond the sensor's range (or a voltage
+equal to or before the previous one or beyond +-1e10 s (not seconds, and the filter's
+covariance would overflow), a value beyond the sensor's range (or a voltage
 beyond the ADC's).
 
 Speed with the same guarantees: a log is read in blocks of whole lines; polars parses
@@ -55,9 +56,10 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from .errors import InputError
+from .estimators.base import MAX_TIME_S
 from .sensors import SensorProfile
 
-__all__ = ["atomic_write", "open_csv", "data_rows", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
+__all__ = ["atomic_write", "remove_stale_temps", "check_time_stamp", "open_csv", "data_rows", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
            "ValueLimits", "value_limits", "LogFormat", "CsvLog", "RawChunk", "write_units", "read_units",
            "TIME_UNITS", "GYRO_UNITS", "ANGLE_UNITS", "ACC_UNITS", "COLUMN_NAMES"]
 
@@ -165,20 +167,72 @@ def _umask() -> int:
     return mask
 
 
+def _temp_prefix(path: Path, pid: int | None = None) -> str:
+    return f".{path.name}.{os.getpid() if pid is None else pid}."
+
+
+def remove_stale_temps(path: str | os.PathLike) -> list[str]:
+    """Remove the hidden temporary files of ``path`` left by writers that no longer run
+    (a ``kill -9``, a power cut): ``.NAME.PID.XXXXXXXX.tmp`` whose PID is gone. A live
+    writer's temp file is left alone. Returns the files removed."""
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    head = f".{path.name}."
+    removed = []
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return removed
+    for name in names:
+        if not (name.startswith(head) and name.endswith(".tmp")):
+            continue
+        parts = name[len(head):-4].split(".")
+        if len(parts) != 2 or not parts[0].isdigit():
+            continue  # another file's temp (NAME.x), or not ours
+        pid = int(parts[0])
+        if pid == os.getpid() or _alive(pid):
+            continue
+        with contextlib.suppress(OSError):
+            os.unlink(directory / name)
+            removed.append(str(directory / name))
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True  # someone else's process: leave its file
+    return True
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w"):
     """Open a temporary file beside ``path``; on success rename it over ``path``, on any
-    error remove it, so a reader never sees half a file."""
-    path = Path(path)
+    error (also SIGTERM, which the command line turns into an exception) remove it, so a
+    reader never sees half a file. A symlink is followed: the file it points to is
+    replaced, the link stays. The temp file carries the writer's PID, so the next
+    write of the same ``path`` removes one a killed writer left. An I/O error (a full
+    disk) is raised naming ``path``."""
+    shown = str(path)
+    path = Path(os.path.realpath(path)) if os.path.islink(path) else Path(path)  # a link: update its file
     directory = path.parent if str(path.parent) else Path(".")
     if not directory.is_dir():
-        raise InputError(str(path), f"cannot write: directory '{directory}' does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a user expects an ordinary file
+        raise InputError(shown, f"cannot write: directory '{directory}' does not exist")
+    remove_stale_temps(path)
+    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=".tmp", dir=directory)
     try:
-        with os.fdopen(fd, mode, **({"newline": ""} if "b" not in mode else {})) as f:
-            yield f
-        os.replace(tmp, path)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a user expects an ordinary file
+        try:
+            with os.fdopen(fd, mode, **({"newline": ""} if "b" not in mode else {})) as f:
+                yield f
+            os.replace(tmp, path)
+        except OSError as e:
+            if e.filename:
+                raise
+            raise OSError(e.errno, f"cannot write: {e.strerror or e}", shown) from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -572,6 +626,19 @@ def _take(pending: list[RawChunk], n: int, wanted) -> tuple[RawChunk, list[RawCh
     return out, rest, sum(len(c) for c in rest)
 
 
+def check_time_stamp_error(tv: float, file: str, line: int, column: str = "t") -> InputError:
+    return InputError(file, f"time stamp {tv!r} s is beyond +-{MAX_TIME_S:g} s (317 years): time stamps "
+                      f"are seconds", row=line, column=column)
+
+
+def check_time_stamp(tv: float, file: str, line: int, column: str = "t") -> float:
+    """``tv`` if it is a time stamp the filters can take (see MAX_TIME_S), else InputError."""
+    if not -MAX_TIME_S <= tv <= MAX_TIME_S:
+        raise InputError(file, f"time stamp {tv!r} s is beyond +-{MAX_TIME_S:g} s (317 years): time stamps "
+                         f"are seconds", row=line, column=column)
+    return tv
+
+
 def _number(text: str, file: str, line: int, column: str, allow_missing: bool) -> float:
     s = text.strip()
     if not s:
@@ -632,13 +699,16 @@ class TimeCheck:
         return t
 
     def bad_steps(self, raw: np.ndarray) -> np.ndarray:
-        """Rows whose raw time stamp does not come after the previous one."""
+        """Rows whose raw time stamp is beyond +-MAX_TIME_S s or does not come after the
+        previous one."""
         prev = raw[:-1] if self.prev is None else np.concatenate(([self.prev], raw[:-1]))
         bad = np.zeros(len(raw), bool)
         bad[len(raw) - len(prev):] = ~(raw[len(raw) - len(prev):] > prev)
-        return bad
+        return bad | ~(np.abs(raw / self.per_s) <= MAX_TIME_S)
 
     def error(self, raw: np.ndarray, i: int, line: int) -> InputError:
+        if not abs(float(raw[i]) / self.per_s) <= MAX_TIME_S:
+            return check_time_stamp_error(float(raw[i]) / self.per_s, self.file, line, self.column or "t")
         before = raw[i - 1] if i else self.prev
         tv, u = float(raw[i]), self.fmt.time_unit
         what = "repeats the previous time stamp" if tv == before else "goes backwards"
