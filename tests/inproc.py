@@ -82,5 +82,6 @@ def assert_clean_exit(res: Result, before: dict, after: dict, allowed: set[str] 
         assert_refused(res, before, after)
         return
     changed = {k for k in set(before) | set(after) if before.get(k) != after.get(k)}
+    allowed = set(allowed) | {f"{a}.json" for a in allowed}  # an estimate file's units sidecar goes with it
     assert changed <= set(allowed), f"changed beyond {sorted(allowed)}: {sorted(changed - set(allowed))}"
     assert not [k for k in after if Path(k).name.startswith(".") and k.endswith(".tmp")]

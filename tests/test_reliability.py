@@ -443,7 +443,7 @@ def test_a_kill_9_temp_is_removed_by_the_next_run(tmp_path, seed_dir):
     res = cli("filter", "run.csv", "--no-tune", "--out", "e.csv", cwd=tmp_path)
     assert res.code == 0, res.err
     assert not stale[0].exists() and live.exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["big.csv", "run.csv", "e.csv", live.name])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["big.csv", "run.csv", "e.csv", "e.csv.json", live.name])  # and its units sidecar
 
 
 # ------------------------------------------------------------------ 5. update() in the Python API
