@@ -32,6 +32,7 @@ nav:
   - Home: index.md
   - User guide:
       - Models and decisions: model.md
+      - Logs in, estimates out: logs.md
       - Calibration and tuning: tuning.md
       - 6-axis IMUs and 3-D tilt: imu.md
       - Live streaming: stream.md

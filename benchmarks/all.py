@@ -24,6 +24,7 @@ SCRIPTS = [
     ("bench_broad.py", [], []),                       # BROAD inclination RMSE and batch cost vs vqf
     ("bench_stream.py", [], ["--n", "500"]),          # live path latency over a pseudo-terminal
     ("bench_imu_sim.py", [], ["--seeds", "1"]),       # 6-axis calibration and tilt accuracy, simulated MPU-6050
+    ("bench_io.py", [], ["--quick"]),                 # logs in, estimates out: filter vs polars, memory, --jobs
     ("bench_matched.py", [], ["--seeds", "1"]),       # model-matched filter, clipping gyro, moving bodies
 ]
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["Estimate", "Estimates", "Estimator", "time_steps", "MAX_TIME_S"]
+__all__ = ["Estimate", "Estimates", "DerivedEstimates", "Estimator", "time_steps", "MAX_TIME_S"]
 
 _NAN = float("nan")
 
@@ -62,9 +62,16 @@ class Estimate(NamedTuple):
         return math.sqrt(self.drift_var)
 
 
+_FIELDS = ("t", "angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
+_DERIVED = ("rate", "angle_var", "drift_var", "innovation", "innovation_var")
+
+
 @dataclass
 class Estimates:
-    """A run's estimates, one element per input sample; fields as in :class:`Estimate`."""
+    """A run's estimates, one element per input sample; fields as in :class:`Estimate`.
+
+    A batch ``run`` with fresh outputs returns one whose rate, variances and innovations
+    are derived on demand (:class:`DerivedEstimates`)."""
 
     t: np.ndarray
     angle: np.ndarray
@@ -92,8 +99,41 @@ class Estimates:
 
     @classmethod
     def concatenate(cls, parts: list["Estimates"]) -> "Estimates":
-        names = ("t", "angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
-        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in names))
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in _FIELDS))
+
+
+class DerivedEstimates(Estimates):
+    """:class:`Estimates` of which only t, angle and drift were written (the two arrays a
+    C loop would fill); rate, the variances and the innovations are computed by
+    ``derive()`` on the first access of any of them (a second pass of the same compiled
+    loop from the same start, so every field has the bits a one-pass run gives). The
+    inputs given to ``run`` must stay as they were until then."""
+
+    def __init__(self, t, angle, drift, derive):
+        self.__dict__["_v"] = {}
+        self.__dict__["_derive"] = derive
+        self.t, self.angle, self.drift = t, angle, drift
+
+    def _get(self, name: str) -> np.ndarray:
+        v = self._v
+        if name not in v:
+            full = self._derive()
+            for k in _DERIVED:
+                v.setdefault(k, getattr(full, k))
+            self.__dict__["_derive"] = None
+        return v[name]
+
+    def __repr__(self) -> str:
+        return f"DerivedEstimates({len(self)} samples)"
+
+    @classmethod
+    def concatenate(cls, parts: list[Estimates]) -> Estimates:
+        return Estimates.concatenate(parts)
+
+
+for _name in _DERIVED:
+    setattr(DerivedEstimates, _name, property(lambda self, _n=_name: self._get(_n),
+                                              lambda self, value, _n=_name: self._v.__setitem__(_n, value)))
 
 
 def time_steps(t: np.ndarray, t_prev: float | None) -> np.ndarray:
