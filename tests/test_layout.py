@@ -21,19 +21,22 @@ LAYERS = {
     "sensors": 1,
     "estimators": 2,
     "io": 3, "tuning": 3, "sim": 3, "reference": 3, "filtering": 3,
-    "export": 4, "experiments": 4, "plots": 4,
+    "export": 4, "batch": 4, "experiments": 4, "plots": 4,
     "cli": 5, "__main__": 6, "__init__": 6,
 }
 #: imports between rooms of one layer (importer, imported): the simulations write logs and wire
 #: frames (io) and score the self-tuning on held-out logs (tuning); calibration and the 3-D tuning
 #: read 6-axis logs and profiles (io); the 6-axis log filter reads and writes logs (io) and the
-#: live stream runs its columns and premise check (filtering); the experiments draw (plots)
+#: live stream runs its columns and premise check (filtering); the experiments and the per-file
+#: filter job draw (plots)
 SAME_LAYER = {("sim", "io"), ("sim", "tuning"), ("tuning", "io"), ("filtering", "io"), ("io", "filtering"),
-              ("experiments", "plots")}
+              ("experiments", "plots"), ("batch", "plots"), ("batch", "filtering")}
 #: the imports against the layers still there, each with why (lazy, inside one function)
 UPWARD = {
     ("sensors.models", "io.profile"): "load_profile refuses a bad [filter] table in the sensors file; "
                                       "the two TOML readers are still two (issue 13, item 5)",
+    ("sensors.models", "sensors.presets"): "get_profile falls back to the datasheet presets, which build "
+                                           "SensorProfiles: a lazy cycle inside sensors/ (presets should own get_profile)",
     ("filtering", "plots.figures"): "filter --plot on a 6-axis log: the figure is drawn from the chunked "
                                     "loop's estimates inside filter_imu_log",
 }
@@ -48,6 +51,8 @@ LONG_MODULES = {
     "estimators.matched": "the model-matched filter: parameters, step, kernel, streaming and smoothing",
     "estimators.model_aided": "the model-aided filter: geometry, parameters, step and kernel",
     "sim.robot.closedloop": "the closed-loop balance simulation: scenarios, the loop and its metrics",
+    "io.logs": "the single-axis log: its format (columns, units, delimiters), the fast reader, checks and "
+               "writers; TO SPLIT (format / read / write) once t11's work settles",
     "tuning.calibrate": "calibration from a still log: offsets, noise, drift model, Allan fits (1- and 6-axis)",
 }
 

@@ -41,7 +41,6 @@ MAPPING = {  # old -> new, relative to the package
     "stream": "io.stream",
     "liveview": "io.liveview",
     "outputs": "io.outputs",
-    "batch": "io.batch",
     "progress": "io.progress",
     "scenarios": "sim.scenarios",
     "imu_sim": "sim.imu",

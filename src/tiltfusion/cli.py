@@ -37,16 +37,24 @@ def _check_paths(outputs: list, inputs: dict | None = None) -> None:
     check_outputs(outputs, inputs or {})
 
 
-def _ranges_seen(profile, gyro, incl) -> None:
-    """With the generic profile nothing is refused for range: say what the log holds."""
-    import numpy as np
+from .batch import choose_matched as _choose_matched, matched_filter as _matched_filter  # noqa: E402
+from .batch import matched_summary as _matched_summary  # noqa: E402
 
-    if profile.name != "generic" or not len(gyro):
-        return
-    ok = np.isfinite(incl)
-    inc = f"{np.min(incl[ok]):.4g} .. {np.max(incl[ok]):.4g} deg" if ok.any() else "no readings"
-    _echo_err(f"note: sensors 'generic' (no --sensors): the log's gyro spans {np.min(gyro):.4g} .. "
-              f"{np.max(gyro):.4g} deg/s, its inclinometer {inc}; name the sensors for range checks")
+
+def _matched_params(sensors: str, options: dict, two_state: bool):
+    """The profile's [matched] filter (batch.matched_params), a bad table as a usage error."""
+    from .batch import matched_params
+
+    try:
+        return matched_params(sensors, options, two_state)
+    except ParameterError as e:
+        _fail(str(e))
+
+
+def _ranges_seen(profile, gyro, incl) -> None:
+    from .batch import ranges_seen
+
+    ranges_seen(profile, gyro, incl, _echo_err)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -151,14 +159,10 @@ def simulate(scenario, out, seed, sensors, duration, motion, rate_hz, gyro_range
 
 def _filter_params(profile_path: str | None, overrides: dict):
     """Filter parameters: defaults, then the profile's [filter] section, then options."""
-    from .estimators import KalmanParams
+    from .batch import kalman_params
 
-    values = {}
-    if profile_path is not None and Path(profile_path).suffix.lower() == ".toml":
-        values.update(load_filter_section(profile_path))
-    values.update({k: v for k, v in overrides.items() if v is not None})
     try:
-        return KalmanParams(**values)
+        return kalman_params(profile_path, overrides)
     except ParameterError as e:
         _fail(str(e))
 
@@ -169,29 +173,76 @@ def _positive(ctx, param, value):
     return value
 
 
+_DELIMITERS = {"comma": ",", ",": ",", "semicolon": ";", ";": ";", "tab": "\t", "whitespace": " ", "space": " "}
+
+
+def _format_options(columns: bool = True):
+    """The options that say how a log is laid out and in which units (tiltfusion.io.logs.LogFormat)."""
+    def deco(f):
+        opts = ([click.option("--columns", "columns", default=None, metavar="NAME=HEADER,...",
+                              help="Map tiltfusion's column names (t, gyro, incl, gyro_v, incl_v, gx..az, truth) to "
+                                   "the log's headers; with --no-header, the names of the columns in order.")]
+                if columns else []) + [
+            click.option("--no-header", is_flag=True, help="The log has no header line: name its columns with --columns."),
+            click.option("--delimiter", type=click.Choice(sorted(_DELIMITERS)), default=None,
+                         help="Field delimiter (default: detected from line 1)."),
+            click.option("--time-unit", type=click.Choice(["s", "ms", "us", "ns"]), default=None,
+                         help="Unit of the time stamps [default: s]."),
+            click.option("--rate", "rate_hz", type=click.FloatRange(min=0, min_open=True), default=None, metavar="HZ",
+                         help="A log without time stamps: sample k is at t = k / HZ."),
+            click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default=None,
+                         help="Unit of gyro (or gx, gy, gz) [default: deg/s]."),
+            click.option("--angle-unit", type=click.Choice(["deg", "rad"]), default=None,
+                         help="Unit of incl (and a truth column) [default: deg]."),
+            click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default=None,
+                         help="6-axis log: unit of ax, ay, az [default: m/s2]."),
+        ]
+        for o in reversed(opts):
+            f = o(f)
+        return f
+    return deco
+
+
+_FORMAT_OPTIONS = ("columns", "no_header", "delimiter", "time_unit", "rate_hz", "gyro_unit", "angle_unit", "acc_unit")
+
+
+def _log_format(options: dict):
+    """Pop the format options out of ``options`` into a LogFormat."""
+    from .io.logs import LogFormat
+
+    o = {k: options.pop(k, None) for k in _FORMAT_OPTIONS}
+    if o["rate_hz"] is not None and o["time_unit"] is not None:
+        _fail("--time-unit and --rate exclude each other (--rate: the log has no time stamps)")
+    kw = {k: o[k] for k in ("time_unit", "rate_hz", "gyro_unit", "angle_unit", "acc_unit") if o[k] is not None}
+    if o["delimiter"] is not None:
+        kw["delimiter"] = _DELIMITERS[o["delimiter"]]
+    if o["no_header"] and not o["columns"]:
+        _fail("--no-header: name the columns in order with --columns, e.g. --columns t,gx,gy,gz,ax,ay,az")
+    try:
+        return LogFormat.parse(o["columns"], header=not o["no_header"], **kw)
+    except ParameterError as e:
+        _fail(f"--columns: {e}")
+
+
 def _imu_options(f):
     """`filter`'s options for 6-axis logs (t, gx, gy, gz, ax, ay, az): see tiltfusion.filtering."""
     opts = [
         click.option("--axis", type=click.Choice(["x", "y", "z"]), default=None,
                      help="6-axis log: the single-axis filter on the accelerometer's tilt about this sensor axis."),
-        click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
-                     help="With --axis: the sensor axis that points up at zero tilt."),
+        click.option("--up", type=click.Choice(["x", "y", "z"]), default=None,
+                     help="With --axis: the sensor axis that points up at zero tilt [default: z]."),
         click.option("--tilt3d", "--tilt2d", "tilt2d", is_flag=True, help="6-axis log: pitch and roll for any 3-D "
                      "motion (with --smooth: the offline smoother); the profile's [tilt3d] table, else tuned on "
                      "the log. --tilt2d: the old name."),
-        click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
-                     help="6-axis log: unit of ax, ay, az."),
-        click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
-                     help="6-axis log: unit of gx, gy, gz."),
-        click.option("--bad-acc", type=click.Choice(["refuse", "predict"]), default="refuse", show_default=True,
-                     help="6-axis log: a row whose accelerometer reads nan, zero or beyond 32 g is refused, or filtered by "
-                          "the gyro alone."),
-        click.option("--bad-gyro", type=click.Choice(["refuse", "skip"]), default="refuse", show_default=True,
+        click.option("--bad-acc", type=click.Choice(["refuse", "predict"]), default=None,
+                     help="6-axis log: a row whose accelerometer reads nan, zero or beyond 32 g is refused, or "
+                          "filtered by the gyro alone [default: refuse]."),
+        click.option("--bad-gyro", type=click.Choice(["refuse", "skip"]), default=None,
                      help="6-axis log: a row whose gyro reads beyond --gyro-range is refused, or skipped (the "
-                          "filter predicts through it)."),
-        click.option("--gyro-range", type=click.FloatRange(min=1.0, max=1e6), default=4000.0, show_default=True,
+                          "filter predicts through it) [default: refuse]."),
+        click.option("--gyro-range", type=click.FloatRange(min=1.0, max=1e6), default=None,
                      help="6-axis log: the gyro's full-scale range [deg/s]; beyond it a reading is a fault "
-                          "(4000: no MEMS gyro reads more; give your part's, e.g. 2000)."),
+                          "[default: 4000, no MEMS gyro reads more; give your part's, e.g. 2000]."),
         click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
                      "magnitude test, no chi-square gate)."),
         click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
@@ -201,8 +252,7 @@ def _imu_options(f):
     return f
 
 
-_IMU_OPTIONS = ("axis", "up", "tilt2d", "acc_unit", "gyro_unit", "bad_acc", "bad_gyro", "gyro_range", "fixed_r",
-                "no_rest")
+_IMU_OPTIONS = ("axis", "up", "tilt2d", "bad_acc", "bad_gyro", "gyro_range", "fixed_r", "no_rest")
 
 
 def _robot_log_options(f):
@@ -241,9 +291,13 @@ def _robot_log_params(opts: dict, log: str):
 
 
 @cli.command("filter")
-@click.argument("log", type=click.Path(dir_okay=False))
-@click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
-              help="Estimates to write (CSV: t,angle,rate,drift,angle_std,drift_std).")
+@click.argument("logs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("--out", "out", default=None, type=click.Path(dir_okay=False),
+              help="Estimates to write (CSV: t,angle,rate,drift,angle_std,drift_std; units in OUT.json).")
+@click.option("--out-dir", "out_dir", default=None, type=click.Path(file_okay=False),
+              help="Many logs: write each one's estimates to OUT_DIR/<log name> and print a summary table.")
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="With --out-dir: filter this many logs at once (processes).")
 @click.option("--sensors", "--profile", "sensors", default="generic", show_default=True,
               metavar="PRESET|PROFILE.toml",
               help="Sensor profile: converts gyro_v/incl_v columns, sets the range checks; a TOML "
@@ -267,26 +321,38 @@ def _robot_log_params(opts: dict, log: str):
               "use the plain defaults instead of tuning on the log first.")
 @click.option("--smooth", is_flag=True, help="Write the Rauch-Tung-Striebel smoothed estimates (offline "
               "post-processing; holds the whole log in memory).")
+@click.option("--output-unit", type=click.Choice(["deg", "rad"]), default="deg", show_default=True,
+              help="Angles (and rates, per s) in the estimates; OUT.json names every column's unit.")
+@click.option("--precision", type=click.IntRange(1, 17), default=None,
+              help="Significant digits of the numbers written (default: all, each float64 reads back exactly).")
+@click.option("--progress", is_flag=True, help="Draw a progress bar on stderr even when it is not a terminal.")
 @click.option("--two-state", is_flag=True, help="Always the paper's [angle, drift] filter, never the "
               "model-matched one (a profile's [matched] table, or the one tuning picks).")
+@_format_options()
 @_imu_options
 @_robot_log_options
-def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, two_state, **options):
+def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smooth, output_unit, precision,
+               progress, two_state, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
     log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
-    A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md)."""
-    imu = {k: options.pop(k) for k in _IMU_OPTIONS}
-    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
-    from .io.outputs import Output
+    A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md).
+    Many logs: `tiltfusion filter logs/*.csv --out-dir est/ --jobs 2`."""
+    from .io import progress as bars
+    from .batch import FilterJob, filter_log, format_summary, plan_outputs, run_many
     from .sim.robot.robot_log import is_robot_log_header
 
-    _check_paths([Output(out, "--out"), Output(plot, "--plot")],
-                 {"the input log": log, "the profile": sensors, "the robot file": robot_opts.get("robot"),
-                  "the model-aided file": robot_opts.get("model_aided")})
-    if is_robot_log_header(log):
+    from .io.outputs import Output
+
+    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    inputs = {"the profile": sensors, "the robot file": robot_opts.get("robot"),
+              "the model-aided file": robot_opts.get("model_aided")}
+    if out_dir is None and len(logs) == 1:
+        _check_paths([Output(out, "--out"), Output(plot, "--plot")], dict(inputs, **{"the input log": logs[0]}))
+    if len(logs) == 1 and out_dir is None and out is not None and is_robot_log_header(logs[0]):
         from .sim.robot.robot_log import filter_robot_log
 
+        log = logs[0]
         params = _robot_log_params(robot_opts, log)
         data, _ = filter_robot_log(log, out, params)
         _echo_err(f"filtered {len(data.t)} rows model-aided ({data.accel_from}, encoder '{data.encoder}'; "
@@ -295,83 +361,65 @@ def filter_cmd(log, out, sensors, plot, chunk_rows, no_tune, smooth, two_state, 
         click.echo(f"wrote {out}")
         return
     if any(v is not None for v in robot_opts.values()):
-        _fail(f"{log}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
+        _fail(f"{logs[0]}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
               f"column (wheel [rad] or x [m])")
-    from .io.imu_logs import is_imu_header
     from .sensors.models import get_profile
 
     get_profile(sensors)  # a broken profile is refused on every path, the 6-axis one too
-
-    if imu["axis"] or imu["tilt2d"] or is_imu_header(log):
-        from .filtering import filter_imu_log
-
-        from .tuning.tune3d import filter_params
-
-        rest = not imu.pop("no_rest")
-        from .io.imu_logs import ImuLimits
-
-        read = {k: imu[k] for k in ("acc_unit", "gyro_unit", "bad_acc", "bad_gyro")}
-        read["limits"] = ImuLimits() if imu.get("gyro_range") is None else ImuLimits(gyro_dps=imu["gyro_range"])
-        from .tuning.calibrate import imu_acc_offset
-
-        tuned: list[str] = []  # what the self-tuning found: said once the log is filtered (an error is one line)
-        files = filter_imu_log(log, out, smooth=smooth, plot=plot, chunk_rows=chunk_rows, rest=rest,
-                               acc_offset=imu_acc_offset(sensors),
-                               kalman_params=lambda: _filter_params(sensors, options), echo=_echo_err,
-                               tilt3d_params=lambda: filter_params(log, sensors, tune=not no_tune, read_kwargs=read,
-                                                                   echo=tuned.append, rest=rest), **imu)
-        for line in tuned:
-            _echo_err(line)
-        for f in files:
+    bars.FORCE = progress
+    fmt = _log_format(options)
+    imu = {k: options.pop(k) for k in _IMU_OPTIONS}
+    overrides = tuple((k, v) for k, v in options.items() if v is not None)
+    job = FilterJob(sensors=sensors, overrides=overrides, fmt=fmt, axis=imu["axis"], up=imu["up"] or "z",
+                    tilt2d=imu["tilt2d"], bad_acc=imu["bad_acc"] or "refuse", bad_gyro=imu["bad_gyro"] or "refuse",
+                    gyro_range=imu["gyro_range"], fixed_r=imu["fixed_r"],
+                    rest=not imu["no_rest"], smooth=smooth, no_tune=no_tune, chunk_rows=chunk_rows,
+                    output_unit=output_unit, precision=precision, two_state=two_state)
+    if imu["up"] is not None and imu["axis"] is None:
+        _fail("--up applies with --axis only")
+    if imu["no_rest"] and not imu["tilt2d"]:
+        _fail("--no-rest applies with --tilt2d only")
+    if out_dir is None:
+        if len(logs) > 1:
+            _fail(f"{len(logs)} logs: give --out-dir DIR for their estimates (--out is for one log)")
+        if out is None:
+            _fail("give --out FILE for the estimates (or --out-dir DIR)")
+        if jobs != 1:
+            _fail("--jobs applies with --out-dir only")
+        bars.compile_note(_echo_err)
+        size = Path(logs[0]).stat().st_size if Path(logs[0]).is_file() else None
+        with bars.bar(size, Path(logs[0]).name, unit="B", scale=True) as show:
+            try:
+                res = filter_log(logs[0], out, job, plot=plot, echo=_echo_err,
+                                 progress=lambda done, total: show(done))
+            except ParameterError as e:
+                _fail(str(e))
+        for f in res.files:
             click.echo(f"wrote {f}")
         return
-    import numpy as np
+    if out is not None or plot is not None:
+        _fail("with --out-dir each log's estimates go to OUT_DIR/<log name>: drop --out and --plot")
+    try:
+        pairs = plan_outputs(logs, out_dir)
+    except ParameterError as e:
+        _fail(str(e))
+    bars.compile_note(_echo_err)
+    with bars.bar(len(pairs), "logs", unit="log") as show:
+        finished = []
 
-    from .estimators import Estimates, TiltKalman
-    from .io.logs import CsvWriter, LogReport, atomic_write, read_log_chunks
+        def done(r):
+            finished.append(r)
+            show(len(finished))
+            if r.error is not None:
+                _echo_err(f"tiltfusion filter: error: {r.error}")
 
-    profile = get_profile(sensors)
-    params = _filter_params(sensors, options)
-    matched = _matched_params(sensors, options, two_state)
-    if matched is None and not no_tune and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
-            and not (Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors)):
-        params, matched = _tune_before_filter(log, sensors, options, two_state)
-    if smooth:
-        return _smooth_log(log, out, profile, params, plot, matched)
-    kf = TiltKalman(params) if matched is None else _matched_filter(matched)
-    report = LogReport(file=log)
-    keep = [] if plot else None
-    cols = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
-    seen = [math.inf, -math.inf, math.inf, -math.inf]
-    with atomic_write(out) as f:
-        writer = CsvWriter(f, cols)
-        for chunk in read_log_chunks(log, profile, chunk_rows=chunk_rows, report=report):
-            est = kf.run(chunk.t, chunk.gyro, chunk.incl)
-            seen[0], seen[1] = min(seen[0], float(np.min(chunk.gyro))), max(seen[1], float(np.max(chunk.gyro)))
-            if np.isfinite(chunk.incl).any():
-                seen[2] = min(seen[2], float(np.nanmin(chunk.incl)))
-                seen[3] = max(seen[3], float(np.nanmax(chunk.incl)))
-            writer.write({"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
-                          "angle_std": est.angle_std, "drift_std": est.drift_std})
-            if keep is not None:
-                keep.append((chunk, est))
-    for w in report.warnings():
-        _echo_err(f"warning: {w}")
-    _ranges_seen(profile, np.array(seen[:2]), np.array(seen[2:]))
-    p = params
-    model = "random-walk drift" if math.isinf(p.drift_T_s) else f"first-order drift T={p.drift_T_s:g} s"
-    what = _matched_summary(matched) if matched is not None else \
-        f"q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g}, {model}, {p.gyro_timing} gyro timing"
-    _echo_err(f"filtered {report.rows} rows ({report.columns[1]}, {report.columns[2]}; sensors "
-              f"'{profile.name}'; {what})")
-    click.echo(f"wrote {out}")
-    if keep is not None:
-        from .plots.figures import plot_estimates
-
-        est = Estimates.concatenate([e for _, e in keep])
-        plot_estimates(plot, est.t, np.concatenate([c.gyro for c, _ in keep]),
-                       np.concatenate([c.incl for c, _ in keep]), est, title=Path(log).name)
-        click.echo(f"wrote {plot}")
+        results = run_many(pairs, job, jobs=jobs, done=done)
+    click.echo(format_summary(results))
+    for r in results:
+        for w in r.warnings:
+            _echo_err(f"warning: {w}")
+    if any(r.error is not None for r in results):
+        raise click.exceptions.Exit(EXIT_USAGE)
 
 
 # ---------------------------------------------------------------------------- stream, export-c
@@ -402,8 +450,9 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @click.option("--baud", type=click.IntRange(min=50), default=115200, show_default=True, help="Serial baud rate.")
 @click.option("--protocol", type=click.Choice(["auto", "csv", "binary"]), default="auto", show_default=True,
               help="Wire protocol (docs/stream.md); auto picks the first that decodes.")
-@click.option("--columns", default="t,gyro,incl", show_default=True,
-              help="CSV columns until the device sends a header line.")
+@click.option("--columns", default=None,
+              help="--port: the CSV columns until the device sends a header line [default: t,gyro,incl]; "
+                   "--replay: NAME=HEADER,... as for `filter` (or the names, with --no-header).")
 @click.option("--checksum", type=click.Choice(["auto", "required"]), default="auto", show_default=True,
               help="CSV lines' checksum suffix *HH (docs/stream.md): checked when the device sends it, then "
                    "required; or required from the start.")
@@ -428,13 +477,9 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
               help="With --axis: the sensor axis that points up at zero tilt.")
 @click.option("--tilt3d", "--tilt2d", "tilt3d", is_flag=True, help="6-axis device or log: the 3-D tilt filter "
               "(pitch, roll, gyro bias; the profile's [tilt3d] table).")
-@click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
-              help="6-axis replay: unit of ax, ay, az (a device sends m/s^2).")
-@click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
-              help="6-axis replay: unit of gx, gy, gz (a device sends deg/s).")
+@_format_options(columns=False)
 def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, record, out, speed, duration,
-               reconnect_timeout, view, view_port, readout, sensors, axis, up, tilt3d, acc_unit, gyro_unit,
-               **options):
+               reconnect_timeout, view, view_port, readout, sensors, axis, up, tilt3d, **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
     log. Ctrl-C, SIGTERM or SIGHUP end it cleanly, with the files complete (exit code 0). A
@@ -459,6 +504,13 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 
     if (port is None) == (replay is None):
         _fail("give either --port PORT or --replay LOG")
+    given = [k for k in _FORMAT_OPTIONS if options.get(k) not in (None, False)]
+    if port is not None and given:
+        _fail(f"--{given[0].replace('_', '-').replace('rate-hz', 'rate')} applies to --replay LOG only (a port's "
+              f"frames carry their own columns, in deg/s, deg and s)")
+    fmt = _log_format(dict(options, columns=columns if replay is not None else None))
+    for k in _FORMAT_OPTIONS:
+        options.pop(k, None)
     if replay is not None and record is not None:
         _fail("--record records a port; a replayed log is already recorded (use --out for its estimates)")
     from .io.outputs import Output
@@ -493,11 +545,11 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
         untuned = matched is None and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
             and not (Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
     if replay is not None:
-        source = st.ReplaySource(replay, profile, speed=speed) if imu is None else \
-            st.ImuReplaySource(replay, imu, speed=speed, acc_unit=acc_unit, gyro_unit=gyro_unit)
+        source = st.ReplaySource(replay, profile, speed=speed, fmt=fmt) if imu is None else \
+            st.ImuReplaySource(replay, imu, speed=speed, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
     else:
-        cols = tuple(c.strip() for c in columns.split(","))
-        if imu is not None and columns == "t,gyro,incl":
+        cols = tuple(c.strip() for c in (columns or "t,gyro,incl").split(","))
+        if imu is not None and columns is None:
             cols = ("t",) + st.IMU_COLUMNS  # a 6-axis device without a header line
         source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
                                timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout), checksum=checksum,
@@ -579,6 +631,10 @@ def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, 
 
     matched = _matched_params(sensors, options, options.pop("two_state"))
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
+    given = [k for k, v in options.items() if v is not None]
+    if which in ("tilt3d", "model-aided") and given:
+        _fail(f"--{given[0].replace('_', '-')} sets the single-axis filter, which --filter {which} does not export "
+              f"(it takes its own parameters)")
     if matched is not None and which in ("all", "matched"):
         filters = filters + ("matched",) if which == "all" else filters
     elif which == "matched":
@@ -624,157 +680,7 @@ def _tilt3d_params(sensors: str):
 
 # ---------------------------------------------------------------------------- calibrate, tune
 
-#: `filter` tunes itself on at most this much of the start of a log [s]
-AUTO_TUNE_WINDOW_S = 300.0
-
-
-def _read_window(log: str, profile, seconds: float | None, extra: tuple[str, ...] = ()):
-    """The first ``seconds`` of a log (all of it for None), read chunk by chunk, so a log
-    larger than memory is never held whole; returns the rows and whether it was cut."""
-    import numpy as np
-
-    from .io.logs import LogChunk, LogReport, read_log_chunks
-
-    parts, report, cut = [], LogReport(file=log), False
-    for chunk in read_log_chunks(log, profile, extra_columns=extra, report=report):
-        if seconds is not None and parts and chunk.t[0] >= parts[0].t[0] + seconds:
-            cut = True
-            break
-        parts.append(chunk)
-        if seconds is not None and chunk.t[-1] >= parts[0].t[0] + seconds:
-            cut = True
-            break
-    t = np.concatenate([p.t for p in parts])
-    keep = slice(None) if seconds is None else t < t[0] + seconds
-    cut = cut or (seconds is not None and not np.all(keep))
-    data = LogChunk(parts[0].first_row, t[keep], np.concatenate([p.gyro for p in parts])[keep],
-                    np.concatenate([p.incl for p in parts])[keep],
-                    {k: np.concatenate([p.extra[k] for p in parts])[keep] for k in extra})
-    return data, report, cut
-
-
-def _tune_summary(res) -> str:
-    p = res.params
-    drift = "random-walk drift" if math.isinf(p.drift_T_s) else \
-        f"drift T={p.drift_T_s:.4g} s, C1={p.drift_c1_dps:.4g}, C2={p.drift_c2_dps:.4g} deg/s"
-    expected = "" if res.expected is None else (
-        f"expected angle RMSE {math.sqrt(res.expected_mse_deg2):.3g} deg under the identified model "
-        f"({res.cost_ratio:.3g}x the model-matched filter's MSE), NEES {res.expected.nees:.3g}; ")
-    return (f"q_angle={p.q_angle:.4g} deg^2/s, q_drift={p.q_drift:.4g} (deg/s)^2/s, r={p.r:.4g} deg^2, {drift}; "
-            f"{expected}NIS mean {res.filter_consistency.mean:.3g}, {100 * res.filter_consistency.inside_95:.0f} % "
-            f"inside the 95 % bounds; {res.seconds:.2f} s")
-
-
-def _matched_params(sensors: str, options: dict, two_state: bool):
-    """The profile's model-matched filter ([matched] table), unless --two-state or a 2-state
-    tuning (--q-angle, --q-drift, --r) is given."""
-    from .estimators.matched import MatchedParams
-    from .io.profile import load_matched_section
-
-    if two_state or any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
-            or Path(sensors).suffix.lower() != ".toml":
-        return None
-    table = load_matched_section(sensors)
-    if not table:
-        return None
-    try:
-        return MatchedParams(**table)
-    except ParameterError as e:
-        _fail(f"{sensors}: [matched]: {e}")
-
-
-def _matched_filter(p):
-    from .estimators.matched import MatchedFilter
-
-    return MatchedFilter(p)
-
-
-def _matched_summary(p) -> str:
-    parts = [f"model-matched filter: q_angle={p.q_angle:.4g}, q_drift={p.q_drift:.4g}, incl_var={p.incl_var:.4g}, "
-             f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"]
-    if math.isfinite(p.gyro_range_dps):
-        parts.append(f"gyro clips at {p.gyro_range_dps:.4g} deg/s")
-    if p.lever_arm_m > 0:
-        parts.append(f"lever arm {p.lever_arm_m:.3g} m")
-    if math.isfinite(p.robust_k):
-        parts.append(f"Huber k={p.robust_k:g}")
-    if p.held_readings:
-        parts.append("held readings")
-    return ", ".join(parts)
-
-
-def _choose_matched(data, res, prof, two_state: bool):
-    """After tuning: the model-matched filter where it wins (tiltfusion.tuning.matched_fit.choose),
-    with the ratio of expected angle MSEs, the reason and the fit's notes."""
-    from .tuning.matched_fit import choose
-
-    fit, ratio, why = choose(res, data.t, data.gyro, data.incl, prof.sensors.gyro.range_dps)
-    if fit is None:
-        return None, ratio, "", []
-    return (fit.params if why and not two_state else None), ratio, why, fit.notes
-
-
-def _tune_before_filter(log: str, sensors: str, options: dict, two_state: bool = False):
-    """`filter` with nothing to say how to filter: tune on (the start of) the log first;
-    returns the 2-state parameters and the model-matched filter's (None: not used)."""
-    from .io.profile import read_profile, tuning_inputs
-    from .tuning.selftune import TuningError, tune
-
-    prof = read_profile(sensors)
-    data, _, cut = _read_window(log, prof.sensors, AUTO_TUNE_WINDOW_S)
-    span = f"the first {AUTO_TUNE_WINDOW_S:g} s of the log" if cut else "the log"
-    try:
-        res = tune(data.t, data.gyro, data.incl, **tuning_inputs(prof))
-    except TuningError as e:
-        _echo_err(f"warning: cannot tune on {span} ({e}); filtered with the defaults (give --q-angle, "
-                  f"--q-drift, --r or a tuned profile)")
-        return _filter_params(None, options), None
-    _echo_err(f"no filter tuning given (no [filter] table, --q-angle, --q-drift or --r): tuned on {span}: "
-              f"{_tune_summary(res)} (--no-tune uses the defaults)")
-    fixed = {k: v for k, v in options.items() if v is not None and k not in ("q_angle", "q_drift", "r")}
-    try:
-        params = res.params.replace(**fixed)
-    except ParameterError as e:
-        _fail(str(e))
-    matched, ratio, why, notes = (None, math.nan, "", []) if fixed else _choose_matched(data, res, prof, two_state)
-    for w in res.warnings:  # the 2-state filter's NIS does not matter where it is not used
-        if matched is None or not w.startswith("filter NIS mean"):
-            _echo_err(f"warning: {w}")
-    for n in notes:
-        _echo_err(f"note: {n}")
-    if matched is not None:
-        _echo_err(f"using the model-matched filter: {why} (--two-state forces the 2-state filter)")
-    elif why:
-        _echo_err(f"note: the model-matched filter would be better: {why} (--two-state given)")
-    return params, matched
-
-
-def _smooth_log(log: str, out: str, profile, params, plot: str | None, matched=None) -> None:
-    """`filter --smooth`: the whole log through the RTS smoother (of the model-matched
-    filter's model where it is used)."""
-    from .io.logs import write_csv
-    from .estimators.rts import smooth
-
-    data, report, _ = _read_window(log, profile, None)
-    if matched is not None:
-        est = _matched_filter(matched).smooth(data.t, data.gyro, data.incl)
-    else:
-        est = smooth(params, data.t, data.gyro, data.incl)
-    write_csv(out, {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
-                    "angle_std": est.angle_std, "drift_std": est.drift_std},
-              ("t", "angle", "rate", "drift", "angle_std", "drift_std"))
-    for w in report.warnings():
-        _echo_err(f"warning: {w}")
-    _ranges_seen(profile, data.gyro, data.incl)
-    what = _matched_summary(matched) if matched is not None else \
-        f"q_angle={params.q_angle:g}, q_drift={params.q_drift:g}, r={params.r:g}"
-    _echo_err(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; {what})")
-    click.echo(f"wrote {out}")
-    if plot:
-        from .plots.figures import plot_estimates
-
-        plot_estimates(plot, est.t, data.gyro, data.incl, est, title=f"{Path(log).name} (smoothed)")
-        click.echo(f"wrote {plot}")
+from .batch import AUTO_TUNE_WINDOW_S, read_window as _read_window, tune_summary as _tune_summary  # noqa: E402
 
 
 @cli.command()
@@ -785,13 +691,10 @@ def _smooth_log(log: str, out: str, profile, params, plot: str | None, matched=N
               metavar="PRESET|PROFILE.toml", help="Profile to start from (its scales convert gyro_v/incl_v).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the Allan deviations with their fitted slopes and the drift fit to this PNG.")
-@click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
-              help="6-axis log: unit of ax, ay, az.")
-@click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
-              help="6-axis log: unit of gx, gy, gz.")
 @click.option("--gravity", "gravity_mps2", type=click.FloatRange(9.7, 9.9), default=9.80665, show_default=True,
               help="6-axis log: local gravity [m/s^2], the radius of the accelerometer's offset fit.")
-def calibrate(log, out, sensors, plot, acc_unit, gyro_unit, gravity_mps2):
+@_format_options()
+def calibrate(log, out, sensors, plot, gravity_mps2, **options):
     """Calibrate the sensors from a static LOG (the robot held still at balance, a minute
     or more): zero offsets, noise levels, the drift model and the Allan deviation. A 6-axis
     log (t, gx, gy, gz, ax, ay, az): gyro bias, noise densities, accelerometer offset (all
@@ -803,10 +706,11 @@ def calibrate(log, out, sensors, plot, acc_unit, gyro_unit, gravity_mps2):
 
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
                  {"the input log": log, "the profile": sensors})
+    fmt = _log_format(options)
     base = read_profile(sensors)
-    if is_imu_header(log):
-        return _calibrate_imu(log, out, base, sensors, plot, acc_unit, gyro_unit, gravity_mps2)
-    data, report, _ = _read_window(log, base.sensors, None)
+    if is_imu_header(log, fmt):
+        return _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2)
+    data, report, _ = _read_window(log, base.sensors, None, fmt=fmt)
     cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
     prof = Profile(apply_calibration(base.sensors, cal), calibration=calibration_table(cal, log))
     write_profile(prof, out)
@@ -841,7 +745,7 @@ def calibrate(log, out, sensors, plot, acc_unit, gyro_unit, gravity_mps2):
         click.echo(f"wrote {plot}")
 
 
-def _calibrate_imu(log, out, base, sensors, plot, acc_unit, gyro_unit, gravity_mps2):
+def _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2):
     """`calibrate` on a still 6-axis log: the values to [calibration], the noise to [tilt3d]."""
     import numpy as np
 
@@ -852,7 +756,7 @@ def _calibrate_imu(log, out, base, sensors, plot, acc_unit, gyro_unit, gravity_m
     if Path(out).resolve() == Path(log).resolve():
         _fail("--out must not be the input log")
     report = ImuReport(file=log)
-    parts = list(read_imu_chunks(log, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc="predict", report=report))
+    parts = list(read_imu_chunks(log, fmt=fmt, bad_acc="predict", report=report))
     t = np.concatenate([c.t for c in parts])
     try:
         cal = calibrate_imu(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]),
@@ -920,12 +824,9 @@ def _set_tilt3d_from_calibration(profile, cal) -> None:
               help="6-axis log: tune the single-axis filter on the tilt about this axis ([filter] table).")
 @click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
               help="With --axis: the sensor axis that points up at zero tilt.")
-@click.option("--acc-unit", type=click.Choice(["m/s2", "g"]), default="m/s2", show_default=True,
-              help="6-axis log: unit of ax, ay, az.")
-@click.option("--gyro-unit", type=click.Choice(["deg/s", "rad/s"]), default="deg/s", show_default=True,
-              help="6-axis log: unit of gx, gy, gz.")
+@_format_options()
 @_robot_log_options
-def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_unit, gyro_unit, **robot_opts):
+def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, **options):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth). A 6-axis log
     takes --tilt3d (the 3-D filter) or --axis (the single-axis filter). On a robot log
@@ -933,6 +834,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_
     from .io.outputs import Output
     from .sim.robot.robot_log import is_robot_log_header
 
+    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
                  {"the input log": log, "the profile": sensors, "the robot file": robot_opts.get("robot"),
                   "the model-aided file": robot_opts.get("model_aided")})
@@ -949,9 +851,12 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_
     from .io.profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
     from .tuning.selftune import tune as run_tune
 
+    fmt = _log_format(options)
+    if truth is None and any(n == "truth" for n, _ in fmt.columns):
+        truth = "truth"
     from .io.imu_logs import is_imu_header
 
-    if tilt3d or axis or is_imu_header(log):
+    if tilt3d or axis or is_imu_header(log, fmt):
         from .tuning.tune3d import tune_imu_profile
 
         if tilt3d == (axis is not None):
@@ -959,16 +864,14 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, acc_
         if axis is not None:
             from .filtering import axis_premise_warning
 
-            warning = axis_premise_warning(log, axis, acc_unit=acc_unit, gyro_unit=gyro_unit)
+            warning = axis_premise_warning(log, axis, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
             if warning:
                 _echo_err(f"warning: {warning}")
-        for line in tune_imu_profile(log, out, sensors, axis=axis, up=up,
-                                     read_kwargs={"acc_unit": acc_unit, "gyro_unit": gyro_unit}):
+        for line in tune_imu_profile(log, out, sensors, axis=axis, up=up, read_kwargs={"fmt": fmt}):
             (_echo_err if line.startswith("note:") else click.echo)(line)
         return
-
     base = read_profile(sensors)
-    data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else ())
+    data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else (), fmt=fmt)
     inputs = tuning_inputs(base)
     if drift == "profile":
         if inputs["drift"] == "auto":
@@ -1057,17 +960,37 @@ def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
 @click.argument("preset", default="paper")
 @click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
               help="Write the profile to this TOML file (default: print it).")
-def sensors(preset, out):
+@click.option("--list", "list_", is_flag=True, help="List the presets with their datasheet figures.")
+def sensors(preset, out, list_):
     """Show a sensor preset (or profile) as TOML, or save it to edit: `tiltfusion sensors
-    paper --out robot.toml`."""
+    paper --out robot.toml`; `tiltfusion sensors --list` lists the presets."""
     import tomli_w
 
     from .io.outputs import Output
-    from .sensors.models import get_profile, save_profile
+    from .sensors.models import PRESETS, get_profile, save_profile
 
+    if list_:
+        from .sensors.presets import DATASHEETS
+
+        rows = [("preset", "gyro range", "gyro noise", "zero-rate offset", "tilt noise", "rate", "source")]
+        for name, p in PRESETS.items():
+            ds = DATASHEETS.get(name)
+            rows.append((name, f"+-{p.gyro.range_dps:g} deg/s",
+                         f"{ds.gyro_noise_dps_rthz:g} deg/s/rtHz" if ds else f"{p.gyro.noise_std_dps:g} deg/s rms",
+                         f"+-{ds.gyro_zro_dps:g} deg/s" if ds else
+                         f"{p.gyro.drift_c1_dps + p.gyro.drift_c2_dps:g} deg/s (model)",
+                         f"{p.inclinometer.noise_std_deg:.3g} deg rms", f"{1 / p.adc.ts_s:g} Hz",
+                         ds.source if ds else ("paper (Gao et al. 2010), WQ90 + CRS03" if name == "paper"
+                                               else p.source)))
+        widths = [max(len(r[k]) for r in rows) for k in range(len(rows[0]))]
+        for r in rows:
+            click.echo("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
+        return
     _check_paths([Output(out, "--out")], {"the profile": preset})
     profile = get_profile(preset)
     if out:
+        if preset in PRESETS:  # the copy goes by its own name, and says where it began
+            profile = dataclasses.replace(profile, name=Path(out).stem, source=f"preset '{preset}'")
         save_profile(profile, out)
         click.echo(f"wrote {out}")
     else:
@@ -1187,7 +1110,9 @@ def main(argv: list[str] | None = None) -> int:
     cmd = f"{prog} {args[0]}" if args and args[0] in cli.commands else prog
     try:
         with _signals_and_warnings(cmd):
-            cli.main(args=args, prog_name=prog, standalone_mode=False)
+            rc = cli.main(args=args, prog_name=prog, standalone_mode=False)
+        if isinstance(rc, int) and not isinstance(rc, bool):  # click hands back a command's Exit code
+            return rc
     except click.exceptions.Exit as e:
         return e.exit_code
     except click.UsageError as e:

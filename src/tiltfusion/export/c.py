@@ -143,7 +143,7 @@ def _tilt3d_step_c():
     from tiltfusion.estimators import tilt3d as t3
 
     if tuple(_TILT3D_CONSTS) != t3._CONSTS:
-        raise AssertionError(f"Tilt3D's constants changed: {t3._CONSTS}; update export_c._TILT3D_CONSTS")
+        raise AssertionError(f"Tilt3D's constants changed: {t3._CONSTS}; update export.c._TILT3D_CONSTS")
     src = t3.step_source(guard=False) + t3._EULER
     consts = set(t3._CONSTS)
     return to_c(src, names={"NAN": "NAN", "INF": "INFINITY", "D2R": "TF3_D2R", "R2D": "TF3_R2D",

@@ -5,7 +5,7 @@
 * :mod:`.profile` -- the whole TOML profile of a robot: sensors, [filter], [matched], provenance;
 * :mod:`.protocol` -- the wire protocol of a device (CSV and binary frames);
 * :mod:`.stream` -- the live serial stream and its filter loop; :mod:`.liveview` -- the browser view;
-* :mod:`.outputs` -- the output-path safety checks every command runs first.
+* :mod:`.outputs` -- the output-path safety checks every command runs first; :mod:`.progress` -- progress bars.
 
 May import: the bottom layer (errors, files, geometry), :mod:`tiltfusion.sensors`,
 :mod:`tiltfusion.estimators`, and :mod:`tiltfusion.filtering` (the live 6-axis stream shares its

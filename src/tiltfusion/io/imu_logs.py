@@ -39,7 +39,7 @@ as deg/s, or the reverse).
 
 from __future__ import annotations
 
-import csv
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -49,25 +49,23 @@ import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
 from tiltfusion.geometry import GRAVITY_MPS2
-from tiltfusion.io.logs import _number, check_time_stamp, data_rows, open_csv
+from tiltfusion.io.logs import ACC_UNITS, GYRO_UNITS, STANDARD_GRAVITY, CsvLog, LogFormat, TimeCheck, first_bad
 
 __all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuLimits", "ImuReport", "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
 
-STANDARD_GRAVITY = GRAVITY_MPS2  # [m/s^2], for g -> m/s^2
 AXES = ("x", "y", "z")
 GYRO_COLUMNS = ("gx", "gy", "gz")
 ACC_COLUMNS = ("ax", "ay", "az")
-ACC_UNITS = {"m/s2": 1.0, "g": STANDARD_GRAVITY}
-GYRO_UNITS = {"deg/s": 1.0, "rad/s": 180.0 / math.pi}
 
 
-def is_imu_header(path: str | os.PathLike) -> bool:
-    """Whether a log's header names the 6-axis columns (a cheap look at line 1)."""
+def is_imu_header(path: str | os.PathLike, fmt: LogFormat | None = None) -> bool:
+    """Whether a log's header (after ``fmt``'s mapping) names the 6-axis columns (a cheap
+    look at line 1)."""
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            header = [h.strip() for h in next(csv.reader(fh), [])]
-    except (OSError, UnicodeDecodeError, csv.Error):
+        with CsvLog(path, fmt) as log:
+            header = log.header
+    except (OSError, InputError):
         return False
     return all(c in header for c in GYRO_COLUMNS + ACC_COLUMNS)
 
@@ -116,9 +114,10 @@ class ImuReport:
     bad_gyro_rows: list[int] = field(default_factory=list)
     bad_gyro_count: int = 0
     limits: ImuLimits = field(default_factory=ImuLimits)
+    notes: list[str] = field(default_factory=list)
 
     def warnings(self) -> list[str]:
-        out = []
+        out = list(self.notes)
         if self.bad_acc_count:
             first = ", ".join(str(r) for r in self.bad_acc_rows[:5])
             out.append(f"{self.file}: {self.bad_acc_count} row(s) whose accelerometer read nan, zero or beyond "
@@ -131,100 +130,141 @@ class ImuReport:
                        f"predicted through them")
         return out
 
-    def _note(self, rows: list[int], line: int) -> None:
-        if len(rows) < 5:
-            rows.append(line)
+    def _note(self, rows: list[int], lines) -> None:
+        rows.extend(int(r) for r in list(lines)[: max(0, 5 - len(rows))])
 
 
-def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: str = "m/s2",
-                    gyro_unit: str = "deg/s", bad_acc: str = "refuse",
+def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: str | None = None,
+                    gyro_unit: str | None = None, bad_acc: str = "refuse",
                     report: ImuReport | None = None, check: bool = True, bad_gyro: str = "refuse",
-                    limits: ImuLimits | None = None) -> Iterator[ImuChunk]:
-    """Read and check a 6-axis log chunk by chunk (see the module doc); ``check`` runs
-    :func:`check_units` on the first chunk. ``bad_gyro``: ``refuse`` or ``skip`` a row
-    whose gyro is beyond ``limits``; ``bad_acc``: ``refuse`` or ``predict`` (gyro only)
-    through a row whose accelerometer is nan, zero or beyond ``limits``."""
-    if (acc_unit not in ACC_UNITS or gyro_unit not in GYRO_UNITS or bad_acc not in ("refuse", "predict")
-            or bad_gyro not in ("refuse", "skip")):
-        raise ParameterError(f"acc_unit must be one of {list(ACC_UNITS)}, gyro_unit one of {list(GYRO_UNITS)}, "
-                             f"bad_acc 'refuse' or 'predict', bad_gyro 'refuse' or 'skip'")
+                    limits: ImuLimits | None = None, fmt: LogFormat | None = None) -> Iterator[ImuChunk]:
+    """Read and check a 6-axis log chunk by chunk (see the module doc); ``fmt`` gives its
+    layout and units (``acc_unit``/``gyro_unit``, if given, override the format's);
+    ``check`` runs :func:`check_units` on the first chunk. ``bad_gyro``: ``refuse`` or
+    ``skip`` a row whose gyro is beyond ``limits``; ``bad_acc``: ``refuse`` or ``predict``
+    (gyro only) through a row whose accelerometer is nan, zero or beyond ``limits``."""
+    fmt = fmt or LogFormat()
+    if acc_unit is not None or gyro_unit is not None:
+        fmt = dataclasses.replace(fmt, acc_unit=acc_unit or fmt.acc_unit, gyro_unit=gyro_unit or fmt.gyro_unit)
+    if bad_acc not in ("refuse", "predict") or bad_gyro not in ("refuse", "skip"):
+        raise ParameterError(f"bad_acc must be 'refuse' or 'predict', bad_gyro 'refuse' or 'skip'; got {bad_acc!r}, "
+                             f"{bad_gyro!r}")
     file = str(path)
     lim = limits or ImuLimits()
     rep = report if report is not None else ImuReport(file=file)
     rep.limits = lim
-    with open_csv(path, "t, gx, gy, gz, ax, ay, az") as (reader, header):
-        names = ("t",) + GYRO_COLUMNS + ACC_COLUMNS
+    if fmt.angle_unit != "deg":
+        raise InputError(file, f"an angle unit ({fmt.angle_unit}) does not apply to a 6-axis log (its angles come "
+                         f"from the accelerometer)")
+    with CsvLog(path, fmt, "t, gx, gy, gz, ax, ay, az") as log:
+        header = log.header
+        tname = None if fmt.rate_hz is not None else "t"
+        names = ((tname,) if tname else ()) + GYRO_COLUMNS + ACC_COLUMNS
         missing = [n for n in names if n not in header]
         if missing:
             raise InputError(file, f"missing column(s) {', '.join(repr(m) for m in missing)}: a 6-axis log needs "
-                             f"t [s], gx, gy, gz [deg/s] and ax, ay, az [m/s^2]; the header has "
-                             f"{', '.join(repr(h) for h in header) or 'nothing'}", row=1)
-        idx = [header.index(n) for n in names]
-        ncols = len(header)
-        g_scale, a_scale = GYRO_UNITS[gyro_unit], ACC_UNITS[acc_unit]
-        g_max = lim.gyro_dps / g_scale  # the limits in the log's own units
-        a_max = lim.acc_g * STANDARD_GRAVITY / a_scale
-        t_prev = None
+                             f"t [{fmt.time_unit}], gx, gy, gz [{fmt.gyro_unit}] and ax, ay, az [{fmt.acc_unit}]; the "
+                             f"header has {', '.join(repr(h) for h in header if h) or 'nothing'}", row=1)
+        if fmt.rate_hz is not None and "t" in header:
+            rep.notes.append(f"{file}: the time stamps in column 't' are not used: t = k / {fmt.rate_hz:g} Hz")
+        g_scale, a_scale = GYRO_UNITS[fmt.gyro_unit], ACC_UNITS[fmt.acc_unit]
+        checks = ImuChecks(file, fmt, lim, bad_acc, bad_gyro, rep)
+        times = TimeCheck(file, fmt, tname, None)
         first_chunk = True
-        done = False
-        line = 1
-        rows = data_rows(reader, file, ncols)
-        while not done:
-            data = np.empty((chunk_rows, 7))
-            lines = np.empty(chunk_rows, dtype=np.int64)
-            n = 0
-            while n < chunk_rows:
-                try:
-                    line, row = next(rows)
-                except StopIteration:
-                    done = True
-                    break
-                vals = [_number(row[j], file, line, names[k], allow_missing=k >= 4) for k, j in enumerate(idx)]
-                tv = check_time_stamp(vals[0], file, line)
-                if t_prev is not None and not tv > t_prev:
-                    what = "repeats the previous time stamp" if tv == t_prev else "goes backwards"
-                    raise InputError(file, f"time {tv!r} s {what} ({t_prev!r} s)", row=line, column="t")
-                t_prev = tv
-                wild = next((k for k in (1, 2, 3) if not abs(vals[k]) <= g_max), None)
-                if wild is not None:
-                    if bad_gyro == "refuse":
-                        raise InputError(file, f"{vals[wild]!r} {gyro_unit} is beyond what a MEMS gyro reads "
-                                         f"(+-{lim.gyro_dps:g} deg/s): a fault, not a motion; use --bad-gyro skip "
-                                         f"to skip such rows (or give the part's --gyro-range)", row=line, column=names[wild])
-                    rep.bad_gyro_count += 1
-                    rep._note(rep.bad_gyro_rows, line)
-                    continue  # the next row's step spans this one: the filter predicts through it
-                a = vals[4:]
-                wild = next((k for k in (4, 5, 6) if abs(vals[k]) > a_max), None)
-                if any(v != v for v in a) or a == [0.0, 0.0, 0.0] or wild is not None:
-                    if bad_acc == "refuse":
-                        if wild is not None:
-                            raise InputError(file, f"{vals[wild]!r} {acc_unit} is beyond what a MEMS "
-                                             f"accelerometer reads (+-{lim.acc_g:g} g): raw counts (convert them to "
-                                             f"m/s^2 or g), or a fault (use --bad-acc predict to filter such rows "
-                                             f"by the gyro alone)",
-                                             row=line, column=names[wild])
-                        what = "reads zero (ax, ay, az all 0)" if a == [0.0, 0.0, 0.0] else "has no reading (nan or empty)"
-                        empty = next((names[4 + k] for k, v in enumerate(a) if v != v), None)
-                        raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
-                                         f"filter such rows by the gyro alone", row=line, column=empty)
-                    rep.bad_acc_count += 1
-                    rep._note(rep.bad_acc_rows, line)
-                    vals[4:] = [math.nan] * 3
-                data[n] = vals
-                lines[n] = line
-                n += 1
-            if n == 0 and rep.rows == 0:
-                raise InputError(file, "no data rows after the header")
-            if n == 0:
-                break
-            chunk = ImuChunk(int(lines[0]), data[:n, 0].copy(), data[:n, 1:4] * g_scale, data[:n, 4:7] * a_scale,
-                             lines[:n].copy())
-            if first_chunk and check:
-                check_units(chunk, acc_unit, gyro_unit, file)
-            first_chunk = False
-            rep.rows += n
-            yield chunk
+        for raw in log.chunks(list(names), set(names[:4] if tname else names[:3]), chunk_rows):
+            n = len(raw)
+            if n:
+                v = raw.values
+                tr = v[tname] if tname else None
+                gyro = np.column_stack([v[c] for c in GYRO_COLUMNS])
+                acc = np.column_stack([v[c] for c in ACC_COLUMNS])
+                keep = check_imu_rows(file, raw.lines, tr, times, gyro, acc, checks)
+                t, lines = times.seconds(tr, n), raw.lines  # skipped rows keep their slot of k / rate
+                if keep is not None:  # rows skipped: the next step spans them
+                    t, lines, gyro, acc = t[keep], lines[keep], gyro[keep], acc[keep]
+                times.after(t, lines, float(tr[-1]) if tr is not None else None)
+                rep.notes.extend(times.notes)
+                times.notes.clear()
+                if raw.error is None and len(lines):
+                    chunk = ImuChunk(int(lines[0]), t, gyro * g_scale if g_scale != 1.0 else gyro,
+                                     acc * a_scale if a_scale != 1.0 else acc, lines.copy())
+                    if first_chunk and check:
+                        check_units(chunk, fmt.acc_unit, fmt.gyro_unit, file)
+                    first_chunk = False
+                    rep.rows += len(lines)
+                    yield chunk
+            if raw.error is not None:
+                if raw.error.file is None:
+                    raw.error.file = file
+                raise raw.error
+        if rep.rows == 0:
+            raise InputError(file, "no data rows after the header")
+
+
+@dataclass(frozen=True)
+class ImuChecks:
+    """What :func:`check_imu_rows` checks a 6-axis log's rows against."""
+
+    file: str
+    fmt: LogFormat
+    limits: ImuLimits
+    bad_acc: str
+    bad_gyro: str
+    report: ImuReport
+
+
+def check_imu_rows(file: str, lines: np.ndarray, t_raw: np.ndarray | None, times: TimeCheck, gyro: np.ndarray,
+                   acc: np.ndarray, checks: ImuChecks) -> np.ndarray | None:
+    """The value checks of a chunk of 6-axis rows, in the log's units (one place for them):
+    time stamps that do not increase; a gyro beyond what a MEMS gyro reads (refused, or
+    with ``bad_gyro="skip"`` the row is dropped); an accelerometer that reads nan, zero or
+    beyond its limit (refused, or with ``bad_acc="predict"`` set to nan in ``acc``).
+    Counts the repairs in the report; returns the rows to keep (None: all)."""
+    n = len(lines)
+    rep, lim, u = checks.report, checks.limits, checks.fmt
+    g_max = lim.gyro_dps / GYRO_UNITS[u.gyro_unit]  # the limits in the log's own units
+    a_max = lim.acc_g * STANDARD_GRAVITY / ACC_UNITS[u.acc_unit]
+    wild_g = ~(np.abs(gyro) <= g_max).all(axis=1)
+    wild_a = (np.abs(acc) > a_max).any(axis=1)
+    no_acc = np.isnan(acc).any(axis=1) | np.all(acc == 0.0, axis=1) | wild_a
+    bad_t = times.bad_steps(t_raw) if t_raw is not None else np.zeros(n, bool)
+    never = np.zeros(n, bool)
+    i, which = first_bad(bad_t, wild_g if checks.bad_gyro == "refuse" else never,
+                         no_acc & ~wild_g if checks.bad_acc == "refuse" else never)
+    if which == 0:
+        raise times.error(t_raw, i, int(lines[i]))
+    if which == 1:
+        k = int(np.argmax(~(np.abs(gyro[i]) <= g_max)))
+        raise InputError(file, f"{float(gyro[i, k])!r} {u.gyro_unit} is beyond what a MEMS gyro reads "
+                         f"(+-{lim.gyro_dps:g} deg/s): a fault, not a motion; use --bad-gyro skip "
+                         f"to skip such rows (or give the part's --gyro-range)", row=int(lines[i]),
+                         column=GYRO_COLUMNS[k])
+    if which == 2:
+        if wild_a[i]:
+            k = int(np.argmax(np.abs(acc[i]) > a_max))
+            raise InputError(file, f"{float(acc[i, k])!r} {u.acc_unit} is beyond what a MEMS "
+                             f"accelerometer reads (+-{lim.acc_g:g} g): raw counts (convert them to "
+                             f"m/s^2 or g), or a fault (use --bad-acc predict to filter such rows "
+                             f"by the gyro alone)", row=int(lines[i]), column=ACC_COLUMNS[k])
+        what = "reads zero (ax, ay, az all 0)" if np.all(acc[i] == 0.0) else "has no reading (nan or empty)"
+        empty = np.flatnonzero(np.isnan(acc[i]))
+        raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
+                         f"filter such rows by the gyro alone", row=int(lines[i]),
+                         column=ACC_COLUMNS[empty[0]] if len(empty) else None)
+    keep = None
+    if wild_g.any():  # bad_gyro == "skip"
+        rep.bad_gyro_count += int(wild_g.sum())
+        rep._note(rep.bad_gyro_rows, lines[wild_g])
+        keep = ~wild_g
+    acc_rep = no_acc & ~wild_g
+    if acc_rep.any():  # bad_acc == "predict"
+        k = np.flatnonzero(acc_rep)
+        rep.bad_acc_count += len(k)
+        rep._note(rep.bad_acc_rows, lines[k])
+        acc[k] = np.nan
+    return keep
+
+
 
 
 def check_units(chunk: ImuChunk, acc_unit: str, gyro_unit: str, file: str | None = None) -> None:

@@ -42,7 +42,7 @@ __all__ = ["Sample", "StreamStats", "StreamSummary", "PortSource", "ReplaySource
 
 #: the columns of ``tiltfusion filter``'s output, which ``stream --out`` writes too
 ESTIMATE_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
-RECORD_FORMAT = "%.17g"  # shortest exact for any double: a replay sees the same samples
+RECORD_FORMAT = None  # the shortest text that reads back exactly: a replay sees the same samples
 FLUSH_EVERY_S = 0.25  # a crash or kill loses at most this much of a recording
 TICK_EVERY_S = 0.05  # how often sinks refresh (the live view polls at 20 Hz)
 DRAIN_S = 0.1  # after a stop signal, the bytes already received (and arriving this long) are taken
@@ -262,7 +262,7 @@ class Clock:
 
 
 class SampleChecker:
-    """Checks a frame as a log row is checked (``logio.value_limits``): a value beyond the
+    """Checks a frame as a log row is checked (``io.logs.value_limits``): a value beyond the
     sensor's range is refused (counted, not filtered, not recorded, so that the recording
     stays a valid log), a saturated inclinometer reading becomes "no reading"; volts are
     converted with the profile; the clock stamps it."""
@@ -630,13 +630,15 @@ class ReplaySource:
     """A recorded log, read and checked as ``tiltfusion filter`` reads it, paced by its
     time stamps: ``speed`` 1 is real time, 2 twice as fast, 0 as fast as possible."""
 
-    def __init__(self, path: str, profile: SensorProfile, speed: float = 1.0, chunk_rows: int = 65536):
+    def __init__(self, path: str, profile: SensorProfile, speed: float = 1.0, chunk_rows: int = 65536,
+                 fmt=None):
         if not (speed >= 0 and math.isfinite(speed)):
             raise TiltfusionError(f"--speed must be a finite number >= 0, got {speed!r}")
         self.path = path
         self.profile = profile
         self.speed = speed
         self.chunk_rows = chunk_rows
+        self.fmt = fmt  # the log's layout and units (tiltfusion.io.logs.LogFormat)
         self.report = LogReport(file=str(path))
         self.last_read_s = 0.0
 
@@ -649,7 +651,8 @@ class ReplaySource:
 
         def chunks():
             raw_cols = ("gyro", "incl")
-            for chunk in read_log_chunks(self.path, self.profile, chunk_rows=self.chunk_rows, report=self.report):
+            for chunk in read_log_chunks(self.path, self.profile, chunk_rows=self.chunk_rows, report=self.report,
+                                         fmt=self.fmt):
                 t, g, inc = chunk.t.tolist(), chunk.gyro.tolist(), chunk.incl.tolist()
                 yield t, lambda k, j: [Sample(t[m], g[m], inc[m], (g[m], inc[m]), raw_cols) for m in range(k, j)]
 
@@ -741,7 +744,7 @@ class LiveCsv:
     ``keep_partial=False``: a replay's, which can be made again).
     """
 
-    def __init__(self, path: str | os.PathLike, columns: tuple[str, ...], fmt: str = "%.10g"):
+    def __init__(self, path: str | os.PathLike, columns: tuple[str, ...], fmt: str | None = None):
         self.path = Path(path)
         if not (self.path.parent if str(self.path.parent) else Path(".")).is_dir():
             raise InputError(str(path), f"cannot write: directory '{self.path.parent}' does not exist")
@@ -759,7 +762,16 @@ class LiveCsv:
     def flush(self) -> None:
         if self.rows:
             cols = np.array(self.rows, dtype=float).T
-            self._writer.write(self._columns(cols))
+            data = self._columns(cols)
+            for _ in range(100):
+                try:
+                    text = self._writer.text(data)
+                    break
+                except KeyboardInterrupt:
+                    # polars' engine turns a stop signal that arrives while it formats into
+                    # KeyboardInterrupt; StopSignals has recorded it already: format again
+                    continue
+            self._f.write(text)
             self.written += len(self.rows)
             self.rows.clear()
         self._f.flush()  # to the OS: survives Ctrl-C, a crash or a kill (no fsync: it can stall the loop)
@@ -816,6 +828,14 @@ class EstimateSink(LiveCsv):
     def add(self, s: Sample, e: Estimate) -> None:
         self.rows.append((s.t, e.angle, e.rate, e.drift, e.angle_var, e.drift_var))
 
+    def close(self, complete: bool, keep_partial: bool = True) -> list[str]:
+        files = super().close(complete, keep_partial)
+        if complete:  # the units sidecar, as `filter` writes it
+            from tiltfusion.io.logs import ESTIMATE_UNITS, write_units
+
+            write_units(self.path, dict(ESTIMATE_UNITS), written_by="tiltfusion stream")
+        return files
+
     def _columns(self, cols: np.ndarray) -> dict[str, np.ndarray]:
         t, angle, rate, drift, angle_var, drift_var = cols
         return {"t": t, "angle": angle, "rate": rate, "drift": drift,
@@ -850,7 +870,7 @@ class Tilt3DEstimateSink(LiveCsv):
 
 
 class AxisPremiseSink:
-    """`--axis`'s premise check (imu_filter.AxisPremise) on a stream, a second at a time."""
+    """`--axis`'s premise check (filtering.AxisPremise) on a stream, a second at a time."""
 
     def __init__(self, axis: str, block: int = 1000):
         from tiltfusion.filtering import AxisPremise

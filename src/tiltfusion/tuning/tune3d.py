@@ -238,9 +238,11 @@ def tune_axis(t, gyro, acc, axis: str, up: str = "z", **kwargs):
     return tune(t, np.ascontiguousarray(np.asarray(gyro, dtype=float)[:, AXES.index(axis)]), incl, **kwargs)
 
 
-def read_imu_log(log: str, *, acc_unit: str = "m/s2", gyro_unit: str = "deg/s", bad_acc: str = "refuse", **checks):
+def read_imu_log(log: str, *, acc_unit: str | None = None, gyro_unit: str | None = None, bad_acc: str = "refuse",
+                 **checks):
     """A whole 6-axis log as (t, gyro [deg/s], acc [m/s^2], ImuReport), checked as `filter`
-    checks it (``checks``: read_imu_chunks' bad_gyro, limits)."""
+    checks it (``checks``: read_imu_chunks' bad_gyro, limits, fmt; the units, if given,
+    override the format's)."""
     from tiltfusion.io.imu_logs import ImuReport, read_imu_chunks
 
     report = ImuReport(file=log)
