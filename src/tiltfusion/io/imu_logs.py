@@ -361,5 +361,9 @@ def disturbance_var_deg2(acc: np.ndarray, gravity_mps2: float = GRAVITY_MPS2, we
     """Extra variance [deg^2] of an accelerometer's tilt reading from its magnitude: a
     magnitude d m/s^2 away from g means the body accelerates by at least d, which tilts
     the reading by up to about d/g rad; ``weight`` scales it (0: off)."""
-    d = (np.linalg.norm(np.asarray(acc, dtype=float), axis=-1) - gravity_mps2) / gravity_mps2
-    return weight * np.degrees(d) ** 2
+    a = np.asarray(acc, dtype=float)
+    # the same sum for one sample (the stream) and for a chunk (a log): bit-equal results
+    # (np.linalg.norm takes a BLAS dot for a 1-D vector, whose rounding may differ)
+    d = (np.sqrt(np.sum(a * a, axis=-1)) - gravity_mps2) / gravity_mps2
+    x = np.degrees(d)
+    return weight * (x * x)  # not ** 2: a numpy scalar's power calls pow(), an array's squares

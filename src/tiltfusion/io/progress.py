@@ -47,7 +47,7 @@ def bar(total: float | None, desc: str, unit: str = "it", force: bool | None = N
 def compile_note(echo: Callable[[str], None]) -> None:
     """Say so before the batch filters are compiled for the first time (numba caches them
     on disk: later runs load them in a fraction of a second)."""
-    here = Path(__file__).parent / "estimators"
+    here = Path(__file__).resolve().parent.parent / "estimators"  # tiltfusion/estimators, beside io/
     cache = Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else None
     dirs = [here / "__pycache__"] + ([cache] if cache else [])
     for d in dirs:
