@@ -390,7 +390,7 @@ def test_a_full_disk_names_the_file_and_keeps_the_old_output(ws, monkeypatch):
     def full(self, data):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(io.logs.CsvWriter, "write", full)
+    monkeypatch.setattr(logio.CsvWriter, "write", full)
     line = refused(ws, ["filter", "run.csv", "--no-tune", "--out", "e.csv"], "e.csv", "No space left")
     assert line.startswith("tiltfusion filter: error: e.csv: ")
 

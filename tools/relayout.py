@@ -258,9 +258,12 @@ def rewrite_dotted(text: str) -> str:
         if old in DIRS:
             return f"{PKG}/{DIRS[old]}{m.group(2)}"
         return m.group(0)
-    text = re.sub(PKG + r"/(\w+)(\.py\b|/)", psub, text)
-    # bare old file names in backticks (docs), and old module names that cannot be mistaken
-    # for words (logio.value_limits, imu_filter.AxisPremise)
+    return re.sub(PKG + r"/(\w+)(\.py\b|/)", psub, text)
+
+
+def rewrite_doc_words(text: str) -> str:
+    """Docs only: bare old file names in backticks, and old module names that cannot be
+    mistaken for words (`logio.value_limits`, `imu_filter.AxisPremise`)."""
     text = re.sub(r"`(\w+)\.py`", lambda m: f"`{MAPPING[m.group(1)].replace('.', '/')}.py`"
                   if m.group(1) in MAPPING and m.group(1) not in _basenames() else m.group(0), text)
     return re.sub(r"(?<![\w./])(" + "|".join(UNIQUE) + r")\.(\w+)",
@@ -308,7 +311,7 @@ def main(argv: list[str]) -> int:
     only_docs = "--docs" in argv
     for p in ([] if only_docs else files) + [d for d in docs if d.exists()]:
         text = p.read_text()
-        new = rewrite_python(text, p) if p.suffix == ".py" else rewrite_dotted(text)
+        new = rewrite_python(text, p) if p.suffix == ".py" else rewrite_doc_words(rewrite_dotted(text))
         if new != text:
             p.write_text(new)
             changed += 1
