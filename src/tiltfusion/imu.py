@@ -360,5 +360,9 @@ def disturbance_var_deg2(acc: np.ndarray, gravity_mps2: float = 9.81, weight: fl
     """Extra variance [deg^2] of an accelerometer's tilt reading from its magnitude: a
     magnitude d m/s^2 away from g means the body accelerates by at least d, which tilts
     the reading by up to about d/g rad; ``weight`` scales it (0: off)."""
-    d = (np.linalg.norm(np.asarray(acc, dtype=float), axis=-1) - gravity_mps2) / gravity_mps2
-    return weight * np.degrees(d) ** 2
+    a = np.asarray(acc, dtype=float)
+    # the norm written out, not np.linalg.norm: one row (a stream) and many (a log) then
+    # round alike, so `stream` and `filter` give the same bits
+    mag = np.sqrt(a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1] + a[..., 2] * a[..., 2])
+    d = np.degrees((mag - gravity_mps2) / gravity_mps2)
+    return weight * (d * d)
