@@ -362,8 +362,8 @@ def disturbance_var_deg2(acc: np.ndarray, gravity_mps2: float = GRAVITY_MPS2, we
     magnitude d m/s^2 away from g means the body accelerates by at least d, which tilts
     the reading by up to about d/g rad; ``weight`` scales it (0: off)."""
     a = np.asarray(acc, dtype=float)
-    # the same sum for one sample (the stream) and for a chunk (a log): bit-equal results
-    # (np.linalg.norm takes a BLAS dot for a 1-D vector, whose rounding may differ)
-    d = (np.sqrt(np.sum(a * a, axis=-1)) - gravity_mps2) / gravity_mps2
-    x = np.degrees(d)
-    return weight * (x * x)  # not ** 2: a numpy scalar's power calls pow(), an array's squares
+    # the norm written out, not np.linalg.norm: one row (a stream) and many (a log) then
+    # round alike, so `stream` and `filter` give the same bits
+    mag = np.sqrt(a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1] + a[..., 2] * a[..., 2])
+    d = np.degrees((mag - gravity_mps2) / gravity_mps2)
+    return weight * (d * d)
