@@ -56,6 +56,7 @@ MAPPING = {  # old -> new, relative to the package
     "plots": "plots.figures",
     "tuning_plots": "plots.tuning",
     "imu_filter": "filtering",
+    # batch.py (t11) stays at the top: the per-file filter job sits above io/, tuning/ and filtering
 }
 DIRS = {"c_templates": "export/templates"}  # resource folders (git mv only)
 LITERAL = {  # resource lookups and paths written out (exact text -> new text)
