@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tiltfusion import AdaptiveTiltKalman, KalmanParams, TiltKalman
-from tiltfusion.reference import ReferenceAdaptiveTiltKalman, ReferenceTiltKalman, _noisy_log, compare
+from tiltfusion.reference import ReferenceAdaptiveTiltKalman, ReferenceTiltKalman, noisy_log as _noisy_log, compare
 
 FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation_var")
 CASES = [dict(gyro_timing=timing, drift_T_s=T) for timing in ("current", "previous") for T in (math.inf, 12.0)]

@@ -1,15 +1,4 @@
-"""Plain references of the fast filters, written to be read, not to be fast.
-
-Each class here takes the same constructor arguments as its fast counterpart and its
-``run(...)`` returns the same :class:`~tiltfusion.estimators.base.Estimates`, but it is the
-textbook Kalman filter in dense NumPy matrices: a state vector ``x``, its covariance ``P``,
-the transition ``F``, the process noise ``Q``, the measurement row ``H``, the gain ``K``
-and the Joseph-form covariance update. No code generation, no numba, no closures. The tests
-hold every fast path (numba batch, streaming closure, C export) equal to these per step on
-noisy data where the update acts; ``python -m tiltfusion.reference`` prints the same check.
-
-Units as everywhere: angles deg, rates deg/s, time s, variances in those units squared.
-"""
+"""Plain references of the single-axis filters: TiltKalman and AdaptiveTiltKalman."""
 
 from __future__ import annotations
 
@@ -17,11 +6,11 @@ import math
 
 import numpy as np
 
-from .estimators.adaptive import CHI2_1DOF_999
-from .estimators.base import Estimates
-from .estimators.kalman import KalmanParams
+from ..estimators.adaptive import CHI2_1DOF_999
+from ..estimators.base import Estimates
+from ..estimators.kalman import KalmanParams
 
-__all__ = ["ReferenceTiltKalman", "ReferenceAdaptiveTiltKalman", "compare"]
+__all__ = ["ReferenceTiltKalman", "ReferenceAdaptiveTiltKalman", "noisy_log"]
 
 
 class ReferenceTiltKalman:
@@ -104,7 +93,7 @@ class ReferenceAdaptiveTiltKalman(ReferenceTiltKalman):
         return r
 
 
-def _noisy_log(seed: int = 0, n: int = 3000, dt: float = 0.01):
+def noisy_log(seed: int = 0, n: int = 3000, dt: float = 0.01):
     """A log where every update acts: irregular steps, a moving angle, a drifting gyro,
     white inclinometer noise with outliers (so the adaptive gate fires), missing readings."""
     rng = np.random.default_rng(seed)
@@ -120,12 +109,12 @@ def _noisy_log(seed: int = 0, n: int = 3000, dt: float = 0.01):
     return t, gyro, incl, extra
 
 
-def compare(seed: int = 0) -> dict[str, float]:
-    """Largest difference [deg] between each fast path and its reference on a noisy log."""
-    from .estimators.adaptive import AdaptiveTiltKalman
-    from .estimators.kalman import TiltKalman
+def compare_single_axis(seed: int = 0) -> dict[str, float]:
+    """Largest difference [deg] between each single-axis fast path and its reference on a noisy log."""
+    from ..estimators.adaptive import AdaptiveTiltKalman
+    from ..estimators.kalman import TiltKalman
 
-    t, gyro, incl, extra = _noisy_log(seed)
+    t, gyro, incl, extra = noisy_log(seed)
     out = {}
     for timing in ("current", "previous"):
         for T in (math.inf, 12.0):
@@ -143,8 +132,3 @@ def compare(seed: int = 0) -> dict[str, float]:
             out[f"TiltKalman.update {key}"] = float(np.max(np.abs(stream - ref.angle)))
             out[f"AdaptiveTiltKalman.run {key}"] = float(np.max(np.abs(afast.angle - aref.angle)))
     return out
-
-
-if __name__ == "__main__":  # pragma: no cover - a check for people, the tests do the same
-    for name, diff in compare().items():
-        print(f"{name:45s} max |fast - reference| = {diff:.2e} deg")
