@@ -20,13 +20,16 @@ lags the rate (the CRS03's 10 Hz low-pass: 16 ms), so "previous" adds a second s
 delay: about 4 times the angle error wherever the gyro's error dominates; with the WQ90's
 lag dominating instead, the two are within 10 % (``benchmarks/run.py`` measures both).
 
-One core: the arithmetic of a step is written once (``_STEP``) and compiled into the
-general :func:`kalman_step` on plain floats, which numba compiles for the batch ``run``,
-and into the streaming ``update`` closures (no numpy, no attribute look-ups per sample).
+One core: the arithmetic of a step is the plain function :func:`kalman_step` in
+``kalman_equations.py`` (the paper's equations, with the variants as flags). numba compiles it
+into the batch ``run`` with the flags as constants, and :func:`stream_factory` inlines it into
+the streaming ``update`` closures with the flags folded (no numpy, no attribute look-ups per
+sample): the same operations in the same order, so stream and batch agree to the bit.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from dataclasses import asdict, dataclass, replace
@@ -35,8 +38,11 @@ import numpy as np
 
 from ..errors import ParameterError, TiltfusionWarning
 from .base import MAX_TIME_S, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
+from .kalman_equations import MAX_READING, kalman_step, make_adaptive_update, make_update
+from .kalman_equations import as_floats as _as_floats, refuse as _refuse
+from .specialize import specialize
 
-__all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step"]
+__all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step", "next_dt", "stream_factory", "MAX_READING"]
 
 _NAN = float("nan")
 _new_estimate = tuple.__new__
@@ -149,142 +155,13 @@ class KalmanParams:
         return asdict(self)
 
 
-# The arithmetic of one step, written once. It becomes five functions (see _generate):
-# kalman_step (general, on plain floats: the reference, and what numba compiles for the
-# batch loop) and four closures for the streaming path, specialised for the gyro timing
-# and for the random-walk drift, where 1/T = 0 drops the multiplications by a = 1 and the
-# additions of 0. Those are exact in IEEE arithmetic, so every variant gives the same
-# bits (the tests check it).
-_STEP = """\
-{g}
-{a}
-angle = angle + dt * (g - drift)
-{drift}
-# P <- F P F' + Qd,  F = [[1, -dt], [0, a]]
-p01_dt = p01 - dt * p11
-p00 = p00 + dt * (q_angle - p01 - p01_dt)
-p01 = {a_}p01_dt
-p11 = {aa_}p11 + q_drift * dt
-s = p00 + r
-{gate}if incl == incl:
-    y = incl - angle
-    k0 = p00 / s
-    k1 = p01 / s
-    angle = angle + k0 * y
-    drift = drift + k1 * y
-    p11 = p11 - k1 * p01
-    p00 = k0 * r
-    p01 = k1 * r
-else:
-    y = incl
-"""
-
-_GENERAL = dict(g="g = gyro_prev if use_prev else gyro", a="a = 1.0 / (1.0 + dt * inv_T)",
-                drift="drift = a * (drift + dt * inv_T * drift_target)", a_="a * ", aa_="a * a * ",
-                gate="")  # the opt-in variant of estimators/adaptive.py fills this; "" here changes nothing
-
-_STEP_FUNCTION = """
-def kalman_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,
-                inv_T, drift_target, q_angle, q_drift, r, use_prev):
-    '''One predict + update of the [angle, drift] filter on plain floats.
-
-    ``inv_T`` is 1/T (0 for the random-walk drift), ``drift_target`` is C1 + C2,
-    ``use_prev`` selects the paper's literal timing. A ``nan`` inclinometer reading
-    skips the update. Returns the new state, the innovation and its variance.
-    '''
-{body}
-    return angle, drift, p00, p01, p11, y, s
-"""
-
-# {r}, {params}, {args} and {r_line} are filled by variants with a per-reading variance
-# (estimators/adaptive.py); TiltKalman's own leave them plain.
-_STREAM_FACTORY = """
-def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_angle, q_drift, {r}{params}):
-    def update(gyro, incl, dt{args}):
-        nonlocal angle, drift, p00, p01, p11, gyro_prev
-        if incl is None:
-            incl = _NAN
-        # the arguments are checked before the state is touched (ints, numpy scalars: converted)
-        if type(gyro) is not float or type(incl) is not float or type(dt) is not float{arg_types}:
-            gyro, incl, dt{arg_names} = _as_floats(gyro, incl, dt{arg_names})
-        if not (0.0 <= dt <= _MAX_DT and -_MAX_X <= gyro <= _MAX_X and (-_MAX_X <= incl <= _MAX_X or incl != incl){arg_checks}):
-            _refuse(gyro, incl, dt{arg_names})
-{r_line}{body}
-        {keep_prev}
-        return _new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
-
-    def get_state():
-        return angle, drift, p00, p01, p11, gyro_prev
-
-    def set_state(state):
-        nonlocal angle, drift, p00, p01, p11, gyro_prev
-        angle, drift, p00, p01, p11, gyro_prev = state
-
-    return update, get_state, set_state
-"""
-
-
-#: the largest |gyro| [deg/s] and |incl| [deg] update() takes: far beyond any sensor, and
-#: a square of it (the adaptive gate's y^2) still far from overflow
-MAX_READING = 1e100
-
-
-def _as_floats(*values):
-    """update()'s arguments as floats: Python and numpy numbers are taken, anything else
-    (an array, a string, a bool) is refused."""
-    out = []
-    for name, v in zip(("gyro", "incl", "dt", "extra_var"), values):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise ParameterError(f"{name} must be a number (one sample), got {type(v).__name__} {_short(v)}")
-        out.append(float(v))
-    return out
-
-
-def _short(v) -> str:
-    text = repr(v)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _refuse(gyro, incl, dt, extra_var=0.0):
-    """The ParameterError for update() arguments that failed its check."""
-    if not 0.0 <= dt <= MAX_TIME_S:
-        raise ParameterError(f"dt must be a step in s, 0 <= dt <= {MAX_TIME_S:g}, got {dt!r} (the filter is unchanged)")
-    if not -MAX_READING <= gyro <= MAX_READING:
-        raise ParameterError(f"gyro must be a finite rate in deg/s (at most {MAX_READING:g}), got {gyro!r} "
-                             f"(the filter is unchanged)")
-    if not 0.0 <= extra_var < math.inf:
-        raise ParameterError(f"extra_var must be a finite variance >= 0 in deg^2, got {extra_var!r} "
-                             f"(the filter is unchanged)")
-    raise ParameterError(f"incl must be a finite angle in deg (at most {MAX_READING:g}), or None/nan for no "
-                         f"reading, got {incl!r} "
-                         f"(the filter is unchanged)")
-
-
-# the argument checks of update() with no extra argument (the adaptive filter adds extra_var)
-_PLAIN_ARGS = dict(arg_types="", arg_names="", arg_checks="")
-
-
-def _generate(first_order: bool, use_prev: bool | None):
-    """Compile one variant of _STEP; ``use_prev=None`` is the general kalman_step."""
-    import textwrap
-
-    if use_prev is None:
-        src = _STEP_FUNCTION.format(body=textwrap.indent(_STEP.format(**_GENERAL), "    "))
-        name = "kalman_step"
-    else:
-        parts = dict(_GENERAL, g="g = gyro_prev" if use_prev else "g = gyro")
-        if not first_order:
-            parts.update(a="", drift="", a_="", aa_="")
-        body = textwrap.indent(_STEP.format(**parts), "        ")
-        src = _STREAM_FACTORY.format(body=body, keep_prev="gyro_prev = gyro" if use_prev else "pass",
-                                     r="r", params="", args="", r_line="", **_PLAIN_ARGS)
-        name = "make_update"
-    return compile_generated(src, name, __file__, __name__)
-
+# The step is estimators/kalman_equations.py's kalman_step; here it becomes the streaming closures
+# (specialised, flags folded) and the numba kernels (flags as closure constants, folded by the compiler).
 
 def compile_generated(src: str, name: str, filename: str, module: str):
-    """Compile generated source and return its function ``name``. It is compiled under
-    ``filename`` (a real file) so that numba's on-disk cache can locate it."""
+    """Compile generated source and return its function ``name``, compiled under ``filename`` (a
+    real file) so that numba's on-disk cache can locate it. The single-axis filters no longer use
+    it (their step is a real function); the model-aided filter's text step still does."""
     namespace = {"_NAN": _NAN, "_new_estimate": _new_estimate, "Estimate": Estimate, "_INF": math.inf,
                  "_MAX_DT": MAX_TIME_S, "_MAX_X": MAX_READING, "_as_floats": _as_floats, "_refuse": _refuse}
     exec(compile(src, filename, "exec"), namespace)
@@ -294,8 +171,18 @@ def compile_generated(src: str, name: str, filename: str, module: str):
     return fn
 
 
-kalman_step = _generate(first_order=True, use_prev=None)
-_STREAM_FACTORIES = {(fo, prev): _generate(fo, prev) for fo in (False, True) for prev in (False, True)}
+#: the limits update() checks, as literals of the specialised closures
+_LIMITS = dict(MAX_TIME_S=MAX_TIME_S, MAX_READING=MAX_READING, INF=math.inf)
+
+
+@functools.cache
+def stream_factory(first_order: bool, use_prev: bool, adaptive: bool = False):
+    """The streaming factory of one variant: :func:`~.kalman_equations.make_update` (or, ``adaptive``,
+    ``make_adaptive_update``) with the flags folded and :func:`kalman_step` inlined; its ``source``
+    attribute shows the code that runs."""
+    factory = make_adaptive_update if adaptive else make_update
+    return specialize(factory, dict(_LIMITS, first_order=first_order, use_prev=use_prev),
+                      inline={"kalman_step": kalman_step})
 
 
 def next_dt(t_i, t_prev, steps_given):
@@ -310,15 +197,26 @@ def next_dt(t_i, t_prev, steps_given):
     return 0.0, t_i, t_i == t_i
 
 
-def _build_batch_kernel():
-    """Compile the batch loop around :func:`kalman_step` (cached on disk by numba)."""
+@functools.cache
+def _jitted():
+    """kalman_step and next_dt compiled by numba to be inlined into the kernels (cached on disk)."""
     import numba
 
-    step = numba.njit(cache=True, inline="always")(kalman_step)
-    step_dt = numba.njit(cache=True, inline="always")(next_dt)
+    return (numba.njit(cache=True, inline="always")(kalman_step),
+            numba.njit(cache=True, inline="always")(next_dt))
+
+
+@functools.cache
+def _kernel(first_order: bool = True, use_prev: bool = False, adaptive: bool = False):
+    """The batch loop around :func:`kalman_step` for one variant; the flags are constants of the
+    closure, so numba folds them. ``adaptive``: each reading's variance is r + extra[i] and the
+    chi-square gate acts (AdaptiveTiltKalman); otherwise ``extra`` is not read."""
+    import numba
+
+    step, step_dt = _jitted()
 
     @numba.njit(cache=True)
-    def run_kernel(t, steps_given, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev,
+    def run_kernel(t, steps_given, gyro, incl, extra, state, inv_T, drift_target, q_angle, q_drift, r, chi2_gate,
                    angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out):
         """Filter every sample; ``t`` holds time stamps, or step lengths if ``steps_given``.
         Returns -1, or the index of the first time stamp that does not increase (the
@@ -330,8 +228,10 @@ def _build_batch_kernel():
             if not ok:
                 return i
             g = gyro[i]
-            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
-                                                     dt, inv_T, drift_target, q_angle, q_drift, r, use_prev)
+            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
+                                                     inv_T, drift_target, q_angle, q_drift,
+                                                     r + extra[i] if adaptive else r, use_prev,
+                                                     first_order, adaptive, chi2_gate)
             gyro_prev = g
             angle_out[i] = angle
             rate_out[i] = g - drift
@@ -347,18 +247,12 @@ def _build_batch_kernel():
     return run_kernel
 
 
-_batch_kernel = None
 _OUT_FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
+_NO_EXTRA = np.zeros(1)  # the kernels' extra-variance argument where it is not read
 
 
-def _kernel():
-    global _batch_kernel
-    if _batch_kernel is None:
-        _batch_kernel = _build_batch_kernel()
-    return _batch_kernel
-
-
-def _build_record_kernel():
+@functools.cache
+def _record_kernel(first_order: bool, use_prev: bool):
     """A batch loop that also records each step's prior (predicted) state and covariance
     and the posterior P01, for the Rauch-Tung-Striebel smoother. It calls the same
     :func:`kalman_step` twice per sample: once with no reading (the prediction), then
@@ -366,11 +260,10 @@ def _build_record_kernel():
     its posterior is the batch ``run``'s to the bit."""
     import numba
 
-    step = numba.njit(cache=True, inline="always")(kalman_step)
-    step_dt = numba.njit(cache=True, inline="always")(next_dt)
+    step, step_dt = _jitted()
 
     @numba.njit(cache=True)
-    def record_kernel(t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev, post, prior):
+    def record_kernel(t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, post, prior):
         angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
         gyro_prev, t_prev = state[5], state[6]
         for i in range(t.shape[0]):
@@ -379,10 +272,12 @@ def _build_record_kernel():
                 return i
             g = gyro[i]
             angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
-                                                     dt, inv_T, drift_target, q_angle, q_drift, r, use_prev)
+                                                     dt, inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                                                     first_order)
             prior[i, 0], prior[i, 1], prior[i, 2], prior[i, 3], prior[i, 4] = angle, drift, p00, p01, p11
             angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
-                                                     0.0, inv_T, drift_target, q_angle, q_drift, r, use_prev)
+                                                     0.0, inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                                                     first_order)
             gyro_prev = g
             post[i, 0], post[i, 1], post[i, 2], post[i, 3], post[i, 4] = angle, drift, p00, p01, p11
             post[i, 5], post[i, 6] = y, s
@@ -391,9 +286,6 @@ def _build_record_kernel():
         return -1
 
     return record_kernel
-
-
-_record_kernel = None
 
 
 @dataclass
@@ -424,6 +316,7 @@ class TiltKalman(Estimator):
     """
 
     name = "kalman"
+    _chi2_gate = math.inf  # no gate (AdaptiveTiltKalman has one)
 
     def __init__(self, params: KalmanParams | None = None, **kwargs):
         super().__init__()
@@ -444,7 +337,7 @@ class TiltKalman(Estimator):
         """Back to the initial state and covariance."""
         super().reset()
         p = self.params
-        make = _STREAM_FACTORIES[(self._inv_T != 0.0, self._use_prev)]
+        make = stream_factory(self._inv_T != 0.0, self._use_prev)
         # the streaming step is a closure over the state: no attribute look-ups per sample
         self.update, self._get_state, self._set_state = make(
             p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0,
@@ -551,16 +444,14 @@ class TiltKalman(Estimator):
     def _batch(self, t, steps_given, gyro, incl, state, out, extra) -> int:
         """Run the compiled loop over the samples (``extra``: a subclass's per-sample input)."""
         p = self.params
-        return _kernel()(t, steps_given, gyro, incl, state, self._inv_T, self._target, p.q_angle, p.q_drift, p.r,
-                         self._use_prev, out.angle, out.rate, out.drift, out.angle_var, out.drift_var,
-                         out.innovation, out.innovation_var)
+        kernel = _kernel(self._inv_T != 0.0, self._use_prev, extra is not None)
+        return kernel(t, steps_given, gyro, incl, _NO_EXTRA if extra is None else extra, state, self._inv_T,
+                      self._target, p.q_angle, p.q_drift, p.r, self._chi2_gate, out.angle, out.rate, out.drift,
+                      out.angle_var, out.drift_var, out.innovation, out.innovation_var)
 
     def run_record(self, t, gyro, incl) -> FilterRecord:
         """Like :meth:`run` from a fresh filter (it resets first), recording priors and
         posteriors for a smoother (see :mod:`tiltfusion.estimators.rts`)."""
-        global _record_kernel
-        if _record_kernel is None:
-            _record_kernel = _build_record_kernel()
         self.reset()
         t = np.ascontiguousarray(t, dtype=float)
         gyro = np.ascontiguousarray(gyro, dtype=float)
@@ -570,8 +461,8 @@ class TiltKalman(Estimator):
         post, prior = np.empty((n, 7)), np.empty((n, 5))
         state = np.array(self._get_state() + (_NAN,), dtype=float)
         p = self.params
-        bad = _record_kernel(t, gyro, incl, state, self._inv_T, self._target, p.q_angle, p.q_drift, p.r,
-                             self._use_prev, post, prior)
+        bad = _record_kernel(self._inv_T != 0.0, self._use_prev)(t, gyro, incl, state, self._inv_T, self._target,
+                                                                   p.q_angle, p.q_drift, p.r, post, prior)
         if bad >= 0:
             raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {t[bad - 1]!r}")
         self._set_state(tuple(float(v) for v in state[:6]))

@@ -1,0 +1,328 @@
+"""Specialise a real Python function for speed: constant flags folded, small step functions inlined.
+
+A filter's step is written once as a plain function (e.g. :func:`~tiltfusion.estimators.kalman_step.kalman_step`)
+with its variants as flag arguments, and its streaming wrapper as a plain factory that *calls* it. Both
+run as they are (tests and coverage see them). :func:`specialize` makes the fast copy of such a factory
+from their source, by rewriting the syntax tree, never by splicing text:
+
+1. the names given in ``constants`` (flags, limits) become literals, and the factory's parameters of
+   those names are dropped from its signature;
+2. each statement ``a, b, ... = step(x, y, ...)`` calling a function of ``inline`` is replaced by that
+   function's body, its parameters renamed to the arguments (or bound to a temporary when the body
+   assigns one whose argument is not also a result), its ``return`` turned into the assignment;
+3. ``if``/``x if c else y``/``and``/``or``/``not`` on literals are folded, a local assigned a literal
+   once (at the top of a function body) is replaced by it, and ``x * 1.0``, ``1.0 * x`` by ``x``: exact
+   in IEEE arithmetic for float ``x``, so every variant gives the bits of the general function.
+
+What numba compiles and what export-c translates is the original function; this only saves CPython
+the call, the argument tuple and the operations a flag makes pointless.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import itertools
+import linecache
+import operator
+import textwrap
+from typing import Any, Callable
+
+__all__ = ["specialize", "body_source", "SpecializeError"]
+
+_FOLD_BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
+_serial = itertools.count()
+
+
+class SpecializeError(ValueError):
+    """The source is outside what :func:`specialize` rewrites (a programming error, not bad input)."""
+
+
+def _function_def(fn: Callable) -> ast.FunctionDef:
+    tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
+    node = tree.body[0]
+    if not isinstance(node, ast.FunctionDef):
+        raise SpecializeError(f"{fn.__qualname__}: not a plain function")
+    node.decorator_list = []
+    return node
+
+
+def _stores(node: ast.AST) -> list[str]:
+    return [n.id for n in ast.walk(node) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store)]
+
+
+class _Rename(ast.NodeTransformer):
+    def __init__(self, names: dict[str, ast.expr]):
+        self.names = names
+
+    def visit_Name(self, node: ast.Name):
+        new = self.names.get(node.id)
+        if new is None:
+            return node
+        if isinstance(new, ast.Name):
+            return ast.copy_location(ast.Name(new.id, node.ctx), node)
+        if not isinstance(node.ctx, ast.Load):
+            raise SpecializeError(f"'{node.id}' is a constant here and cannot be assigned")
+        return ast.copy_location(ast.Constant(new.value), node)
+
+
+def _inline(call_stmt: ast.Assign, fn: Callable, caller: ast.FunctionDef) -> list[ast.stmt]:
+    """The statements that replace ``targets = fn(args)`` inside ``caller``."""
+    target = call_stmt.targets[0]
+    targets = [t.id for t in target.elts] if isinstance(target, ast.Tuple) else [target.id]
+    call = call_stmt.value
+    fdef = _function_def(fn)
+    body = list(fdef.body)
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        body = body[1:]  # the docstring
+    if not body or not isinstance(body[-1], ast.Return) or \
+            any(isinstance(n, ast.Return) for s in body[:-1] for n in ast.walk(s)):
+        raise SpecializeError(f"{fn.__name__}: one return, as the last statement, can be inlined")
+    ret = body[-1].value
+    results = list(ret.elts) if isinstance(ret, ast.Tuple) else [ret]
+    if len(results) != len(targets):
+        raise SpecializeError(f"{fn.__name__} returns {len(results)} values, {len(targets)} assigned")
+    params = [a.arg for a in fdef.args.args]
+    if fdef.args.vararg or fdef.args.kwarg or fdef.args.kwonlyargs:
+        raise SpecializeError(f"{fn.__name__}: positional parameters only")
+    defaults = dict(zip(params[len(params) - len(fdef.args.defaults):], fdef.args.defaults))
+    args = dict(zip(params, call.args))
+    for kw in call.keywords:
+        args[kw.arg] = kw.value
+    args = {p: args.get(p, defaults.get(p)) for p in params}
+    if any(v is None for v in args.values()) or len(call.args) > len(params):
+        raise SpecializeError(f"the call of {fn.__name__} does not match its parameters")
+
+    # the literal arguments first (flags), and the branches they decide folded: what is left assigns
+    consts = {p: a for p, a in args.items() if isinstance(a, ast.Constant)}
+    never_assigned = set(params) - set(_stores(ast.Module(body=body[:-1], type_ignores=[])))
+    holder = ast.FunctionDef(name="_", args=fdef.args, body=body, decorator_list=[], returns=None, type_comment=None)
+    _Rename({p: a for p, a in consts.items() if p in never_assigned}).visit(holder)
+    _fold(holder)
+    body = holder.body
+    ret = body[-1].value
+    results = list(ret.elts) if isinstance(ret, ast.Tuple) else [ret]
+    assigned = set(_stores(ast.Module(body=body[:-1], type_ignores=[])))
+    caller_names = {n.id for n in ast.walk(caller) if isinstance(n, ast.Name)}
+    result_of = {t: r for t, r in zip(targets, results)}
+    arg_names = [a.id for a in args.values() if isinstance(a, ast.Name)]
+    rename: dict[str, ast.expr] = {}
+    prelude: list[ast.stmt] = []
+    for p, a in args.items():
+        if isinstance(a, ast.Constant) and p not in assigned:
+            rename[p] = a
+        elif isinstance(a, ast.Name) and (p not in assigned or (
+                isinstance(result_of.get(a.id), ast.Name) and result_of[a.id].id == p and arg_names.count(a.id) == 1)):
+            rename[p] = a  # read only, or written where the caller takes it back as this result
+        else:
+            tmp = f"{p}_{fn.__name__}"
+            prelude.append(ast.Assign([ast.Name(tmp, ast.Store())], a))
+            rename[p] = ast.Name(tmp, ast.Load())
+    for local in assigned - set(params):
+        result = result_of.get(local)
+        if local in caller_names and not (isinstance(result, ast.Name) and result.id == local):
+            rename[local] = ast.Name(f"{local}_{fn.__name__}", ast.Load())
+    # a read-only parameter whose caller name the body writes (through another name) reads it before
+    written = {rename[n].id if isinstance(rename.get(n), ast.Name) else n for n in assigned}
+    for p, a in args.items():
+        if p not in assigned and isinstance(a, ast.Name) and a.id in written:
+            tmp = f"{p}_{fn.__name__}"
+            prelude.append(ast.Assign([ast.Name(tmp, ast.Store())], a))
+            rename[p] = ast.Name(tmp, ast.Load())
+    renamer = _Rename(rename)
+    out = prelude + [renamer.visit(s) for s in body[:-1]]
+    pairs = [(t, renamer.visit(r)) for t, r in zip(targets, results)]
+    pairs = [(t, r) for t, r in pairs if not (isinstance(r, ast.Name) and r.id == t)]
+    if pairs:
+        out.append(ast.Assign([ast.Tuple([ast.Name(t, ast.Store()) for t, _ in pairs], ast.Store())],
+                              ast.Tuple([r for _, r in pairs], ast.Load())))
+    return out or [ast.Pass()]
+
+
+class _Inliner(ast.NodeTransformer):
+    def __init__(self, functions: dict[str, Callable]):
+        self.functions = functions
+        self.caller: list[ast.FunctionDef] = []
+
+    def visit_FunctionDef(self, node):
+        self.caller.append(node)
+        self.generic_visit(node)
+        self.caller.pop()
+        return node
+
+    def visit_Assign(self, node):
+        call = node.value
+        if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id in self.functions:
+            t = node.targets
+            if len(t) != 1 or not (isinstance(t[0], ast.Name) or (
+                    isinstance(t[0], ast.Tuple) and all(isinstance(e, ast.Name) for e in t[0].elts))):
+                raise SpecializeError(f"line {node.lineno}: assign {call.func.id}(...) to names")
+            return _inline(node, self.functions[call.func.id], self.caller[-1])
+        return node
+
+
+def _is_float_one(e: ast.expr) -> bool:
+    return isinstance(e, ast.Constant) and type(e.value) is float and e.value == 1.0
+
+
+class _Fold(ast.NodeTransformer):
+    """One pass of folding on literals; ``changed`` says whether it did anything."""
+
+    changed = False
+
+    def visit_If(self, node):
+        node.test = self.visit(node.test)
+        if not isinstance(node.test, ast.Constant):
+            return self.generic_visit(node)
+        self.changed = True
+        out = []
+        for s in node.body if node.test.value else node.orelse:
+            r = self.visit(s)
+            out.extend(r if isinstance(r, list) else [] if r is None else [r])
+        return out  # the branch taken, in place of the if
+
+    def visit_IfExp(self, node):
+        node = self.generic_visit(node)
+        if isinstance(node.test, ast.Constant):
+            self.changed = True
+            return node.body if node.test.value else node.orelse
+        return node
+
+    def visit_UnaryOp(self, node):
+        node = self.generic_visit(node)
+        if isinstance(node.op, ast.Not) and isinstance(node.operand, ast.Constant):
+            self.changed = True
+            return ast.copy_location(ast.Constant(not node.operand.value), node)
+        return node
+
+    def visit_BoolOp(self, node):
+        node = self.generic_visit(node)
+        is_and = isinstance(node.op, ast.And)
+        values = []
+        for k, v in enumerate(node.values):
+            if isinstance(v, ast.Constant):
+                if bool(v.value) != is_and:  # False in an and, True in an or: the rest is never evaluated
+                    self.changed |= k < len(node.values) - 1
+                    if not values:
+                        self.changed = True
+                        return ast.copy_location(ast.Constant(v.value), node)
+                    values.append(v)
+                    break
+                if k < len(node.values) - 1:  # True in an and, False in an or, not last: its value is never the result
+                    self.changed = True
+                    continue
+            values.append(v)
+        if len(values) == 1:
+            return values[0]
+        node.values = values
+        return node
+
+    def visit_BinOp(self, node):
+        node = self.generic_visit(node)
+        op = _FOLD_BINOPS.get(type(node.op))
+        if op is None:
+            return node
+        if isinstance(node.left, ast.Constant) and isinstance(node.right, ast.Constant):
+            try:
+                value = op(node.left.value, node.right.value)
+            except (ArithmeticError, TypeError):
+                return node
+            self.changed = True
+            return ast.copy_location(ast.Constant(value), node)
+        if isinstance(node.op, ast.Mult) and (_is_float_one(node.left) or _is_float_one(node.right)):
+            self.changed = True
+            return node.right if _is_float_one(node.left) else node.left
+        return node
+
+
+def _assigns_literal(s: ast.stmt) -> bool:
+    return isinstance(s, ast.Assign) and len(s.targets) == 1 and isinstance(s.targets[0], ast.Name) \
+        and isinstance(s.value, ast.Constant)
+
+
+def _propagate(fdef: ast.FunctionDef) -> bool:
+    """Replace the locals of ``fdef`` (and of the functions in it) that are assigned a literal once,
+    at the top of a body, by it; True if any was."""
+    changed = False
+    for node in [n for n in ast.walk(fdef) if isinstance(n, ast.FunctionDef)]:
+        declared = {name for n in ast.walk(fdef) if isinstance(n, (ast.Nonlocal, ast.Global)) for name in n.names}
+        params = {a.arg for a in node.args.args}
+        counts: dict[str, int] = {}
+        for name in _stores(node):
+            counts[name] = counts.get(name, 0) + 1
+        for s, after in zip(list(node.body), list(node.body[1:])):
+            # x = literal overwritten by the next statement, which does not read x: a dead store
+            if _assigns_literal(s) and isinstance(after, ast.Assign) and len(after.targets) == 1 \
+                    and isinstance(after.targets[0], ast.Name) and after.targets[0].id == s.targets[0].id \
+                    and s.targets[0].id not in {n.id for n in ast.walk(after.value) if isinstance(n, ast.Name)}:
+                node.body.remove(s)
+                counts[s.targets[0].id] -= 1
+                changed = True
+        for s in list(node.body):
+            if isinstance(s, ast.Assign) and len(s.targets) == 1 and isinstance(s.targets[0], ast.Name) \
+                    and isinstance(s.value, ast.Constant):
+                name = s.targets[0].id
+                if counts.get(name) == 1 and name not in declared and name not in params:
+                    node.body.remove(s)
+                    _Rename({name: s.value}).visit(node)
+                    changed = True
+    return changed
+
+
+def _fold(fdef: ast.FunctionDef) -> None:
+    """Fold ``fdef`` in place until nothing changes."""
+    while True:
+        fold = _Fold()
+        fold.visit(fdef)
+        if not (fold.changed | _propagate(fdef)):
+            return
+
+
+def specialize(factory: Callable, constants: dict[str, Any] | None = None,
+               inline: dict[str, Callable] | None = None, namespace: dict[str, Any] | None = None) -> Callable:
+    """A copy of ``factory`` with ``constants`` (name -> literal) folded and the calls of ``inline``
+    (name -> function) replaced by their bodies (see the module doc). ``namespace``: extra globals of
+    the copy (the factory's and the inlined functions' globals are there). The copy's source is in its
+    ``source`` attribute and in tracebacks."""
+    constants = dict(constants or {})
+    inline = dict(inline or {})
+    fdef = _function_def(factory)
+    fdef.args.args = [a for a in fdef.args.args if a.arg not in constants]
+    fdef.args.defaults = fdef.args.defaults[max(0, len(fdef.args.defaults) - len(fdef.args.args)):]
+    fdef = _Rename({k: ast.Constant(v) for k, v in constants.items()}).visit(fdef)
+    _fold(fdef)
+    fdef = _Inliner(inline).visit(fdef)
+    _fold(fdef)
+    for node in ast.walk(fdef):  # a body that folded away
+        if isinstance(getattr(node, "body", None), list) and not node.body:
+            node.body = [ast.Pass()]
+    module = ast.fix_missing_locations(ast.Module(body=[fdef], type_ignores=[]))
+    src = ast.unparse(module) + "\n"
+    flags = ", ".join(f"{k}={v!r}" for k, v in constants.items() if isinstance(v, bool))
+    filename = f"<specialized {factory.__module__}.{factory.__qualname__}({flags}) #{next(_serial)}>"
+    linecache.cache[filename] = (len(src), None, src.splitlines(True), filename)
+    env: dict[str, Any] = {}
+    for fn in inline.values():
+        env.update(fn.__globals__)
+    env.update(factory.__globals__)
+    env.update(namespace or {})
+    exec(compile(src, filename, "exec"), env)
+    out = env[fdef.name]
+    out.__module__ = factory.__module__
+    out.__qualname__ = factory.__qualname__
+    out.source = src
+    return out
+
+
+def body_source(fn: Callable, constants: dict[str, Any] | None = None) -> str:
+    """The statements of ``fn``'s body as source text, ``constants`` folded, without its docstring
+    and final ``return``: for a step still assembled as text around this one."""
+    fdef = _function_def(fn)
+    fdef = _Rename({k: ast.Constant(v) for k, v in (constants or {}).items()}).visit(fdef)
+    _fold(fdef)
+    body = fdef.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        body = body[1:]
+    if body and isinstance(body[-1], ast.Return):
+        body = body[:-1]
+    return ast.unparse(ast.fix_missing_locations(ast.Module(body=body, type_ignores=[]))) + "\n"
