@@ -57,8 +57,8 @@ def kalman_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,
     # F = [[1, -dt], [0, a]]; the random walk (eq. (5)) keeps the drift: a = 1
     a = 1.0
     if first_order:
-        # eq. (7), backward Euler: drift(k) = a (drift(k-1) + dt (C1 + C2) / T), a = T / (T + dt),
-        # written as an increment towards C1 + C2 (the same value; a float32 C keeps its rounding)
+        # eq. (7), backward Euler: drift(k) = a (drift(k-1) + dt (C1 + C2) / T), a = T / (T + dt)
+        # (written as an increment towards C1 + C2: the same value, and a float32 C keeps its rounding)
         a = 1.0 / (1.0 + dt * inv_T)
         drift = drift + a * dt * inv_T * (drift_target - drift)
     # P <- F P F' + Qd, Qd = diag(q_angle, q_drift) dt, on the three numbers of a symmetric P

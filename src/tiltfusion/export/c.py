@@ -65,7 +65,31 @@ class CFilter:
     params: type
 
 
+# kalman_step's names in tf_tilt.c: the parameters (the struct tf_tilt_params *p) and the flags
+# that stay run-time choices there; the adaptive gate is not exported (gated folds to False)
+_TILT_NAMES = {"inv_T": "p->drift_inv_T", "drift_target": "p->drift_target", "q_angle": "p->q_angle",
+               "q_drift": "p->q_drift", "r": "p->r", "use_prev": "p->gyro_previous",
+               "first_order": "(p->drift_inv_T != 0.0f)"}
+_TILT_STATE = ("angle", "drift", "p00", "p01", "p11", "gyro_prev")
+# kept as two floats (hi + lo): the sums that take a small increment every step
+_TILT_WIDE = frozenset({"angle", "drift", "y"})
+
+
+def tilt_step_c():
+    """The C of the single-axis step: :func:`~tiltfusion.estimators.kalman_equations.kalman_step`'s
+    source translated (the flags use_prev and first_order become the parameters' run-time tests)."""
+    import inspect
+
+    from tiltfusion.estimators.kalman_equations import kalman_step
+    from tiltfusion.export.codegen import to_c
+
+    return to_c(inspect.getsource(kalman_step), names=_TILT_NAMES, functions={}, constants={"gated": False},
+                bool_names={"use_prev", "first_order"}, external=set(_TILT_STATE) | {"gyro", "incl", "dt"},
+                wide=_TILT_WIDE, wide_type="tf_tilt_f2", wide_prefix="tf_tilt_f2_", float_type="tf_tilt_real")
+
+
 def _tilt_values(p: KalmanParams, profile: SensorProfile) -> dict[str, str]:
+    step = tilt_step_c()
     if math.isinf(p.drift_T_s):
         inv_T, model = 0.0, "Drift model: random walk (eq. (5))."
     else:
@@ -85,6 +109,7 @@ def _tilt_values(p: KalmanParams, profile: SensorProfile) -> dict[str, str]:
         "incl_zero_v": c_float(inc.zero_v), "incl_v_per_deg": c_float(inc.sensitivity_v_per_deg),
         "incl_range_deg": c_float(inc.range_deg), "period_us": str(round(adc.ts_s * 1e6)),
         "period_ms": f"{adc.ts_s * 1e3:g}",
+        "locals": step.declarations(), "step": step.body, "innovation": "y.hi" if "y" in _TILT_WIDE else "y",
     }
 
 

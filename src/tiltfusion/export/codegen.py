@@ -73,14 +73,15 @@ class CCode:
     ints: list[str] = field(default_factory=list)
     wides: list[str] = field(default_factory=list)
     wide_type: str = ""
+    float_type: str = "float"
 
     def declarations(self, indent: str = "    ") -> str:
         """The locals' declarations, initialised to 0 (gcc cannot always see that every
         path assigns before use; the compiler drops the dead stores)."""
         out = []
-        for kind, names in (("float", self.floats), ("int", self.ints), (self.wide_type, self.wides)):
-            zero = {"float": "0.0f", "int": "0"}.get(kind, "{0.0f, 0.0f}")
-            per = 8 if kind in ("float", "int") else 5
+        for kind, names in ((self.float_type, self.floats), ("int", self.ints), (self.wide_type, self.wides)):
+            zero = "0" if kind == "int" else "0.0f" if kind == self.float_type else "{0.0f, 0.0f}"
+            per = 8 if kind in (self.float_type, "int") else 5
             for k in range(0, len(names), per):
                 out.append(indent + kind + " " + ", ".join(f"{n} = {zero}" for n in names[k:k + per]) + ";")
         return "\n".join(out)
@@ -99,8 +100,9 @@ def _comments(src: str) -> tuple[dict[int, str], set[int]]:
 
 class _Translator:
     def __init__(self, src: str, names: dict[str, str], functions: dict[str, str], keep: set[str],
-                 bool_names: set[str], wide: set[str], wide_prefix: str):
+                 bool_names: set[str], wide: set[str], wide_prefix: str, constants: dict | None = None):
         self.src = src
+        self.constants = dict(constants or {})  # flags decided here: their if/else folds to one branch
         self.wide = wide            # names kept as two floats (hi + lo)
         self.w = wide_prefix        # the C helpers of the two-float arithmetic: {w}add, ...
         self.names = names          # Python name -> C expression (constants, macros)
@@ -167,6 +169,8 @@ class _Translator:
             if isinstance(e.value, (int, float)):
                 return c_float(e.value)
             self.fail(e, f"the constant {e.value!r}")
+        if isinstance(e, ast.Name) and e.id in self.constants:
+            return self.expr(ast.Constant(self.constants[e.id]))
         if isinstance(e, ast.Name):
             return f"{e.id}.hi" if e.id in self.wide else self.names.get(e.id, e.id)
         if isinstance(e, ast.BinOp) and type(e.op) in _BINOPS:
@@ -183,6 +187,8 @@ class _Translator:
             op = " && " if isinstance(e.op, ast.And) else " || "
             return "(" + op.join(self.expr(v) for v in e.values) + ")"
         if isinstance(e, ast.IfExp):
+            if self.decided(e.test) is not None:
+                return self.expr(e.body if self.decided(e.test) else e.orelse)
             return f"({self.expr(e.test)} ? {self.expr(e.body)} : {self.expr(e.orelse)})"
         if isinstance(e, ast.Call) and isinstance(e.func, ast.Name) and e.func.id in self.functions \
                 and not e.keywords:
@@ -245,11 +251,20 @@ class _Translator:
     def _strip(text: str) -> str:
         return text[1:-1] if text.startswith("(") and text.endswith(")") and _balanced(text[1:-1]) else text
 
+    def decided(self, test: ast.expr) -> bool | None:
+        """The value of a test that is one of the ``constants``, else None."""
+        if isinstance(test, ast.Name) and test.id in self.constants:
+            return bool(self.constants[test.id])
+        return None
+
     # -- statements
     def stmts(self, body: list[ast.stmt], depth: int) -> list[str]:
         out = []
         for s in body:
             pad = "    " * depth
+            if isinstance(s, ast.If) and self.decided(s.test) is not None:
+                out.extend(self.stmts(s.body if self.decided(s.test) else s.orelse, depth))
+                continue
             note = self.note(s)
             if isinstance(s, ast.Assign):
                 lines = self.assign(s)
@@ -344,8 +359,12 @@ def _balanced(text: str) -> bool:
 def to_c(src: str, *, names: dict[str, str], functions: dict[str, str], keep: set[str] | frozenset[str] = frozenset(),
          bool_names: set[str] | frozenset[str] = frozenset(), external: set[str] | frozenset[str] = frozenset(),
          wide: set[str] | frozenset[str] = frozenset(), wide_type: str = "tf_f2", wide_prefix: str = "tf_f2_",
-         depth: int = 1) -> CCode:
-    """Translate ``src`` (Python statements) into C statements.
+         depth: int = 1, constants: dict | None = None, float_type: str = "float") -> CCode:
+    """Translate ``src`` (Python statements, or one function: ``inspect.getsource`` of a step)
+    into C statements.
+
+    A function's body is translated without its docstring; its final ``return a, b, ...`` (names)
+    is dropped and those names are kept (they are the outputs the caller stores).
 
     names:      Python names that are constants, and the C text for each (macros, literals)
     functions:  the callable names and their C functions
@@ -358,13 +377,28 @@ def to_c(src: str, *, names: dict[str, str], functions: dict[str, str], keep: se
                 of, sum, diff, neg, add, addf, sub, mul, div, scale; elsewhere they read as
                 their hi part
     depth:      indentation level of the statements
+    constants:  flags decided at translation (name -> value): ``if flag:`` and ``x if flag else y``
+                keep the branch taken, a read of the name is the literal
+    float_type: the C type of the float locals (``float``; a typedef to compile the same code in double)
     """
     tree = ast.parse(src)
-    tr = _Translator(src, names, functions, set(keep), set(bool_names), set(wide), wide_prefix)
+    if len(tree.body) == 1 and isinstance(tree.body[0], ast.FunctionDef):
+        body = tree.body[0].body
+        if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+            body = body[1:]  # the docstring
+        if body and isinstance(body[-1], ast.Return):
+            ret = body[-1].value
+            outs = ret.elts if isinstance(ret, ast.Tuple) else [ret]
+            if not all(isinstance(n, ast.Name) for n in outs):
+                raise ParameterError(f"cannot translate to C (line {ret.lineno}): return names only")
+            keep = set(keep) | {n.id for n in outs}
+            body = body[:-1]
+        tree = ast.Module(body=body, type_ignores=[])
+    tr = _Translator(src, names, functions, set(keep), set(bool_names), set(wide), wide_prefix, constants)
     tr.analyse(tree)
     if tr.bools & tr.wide:
         raise ParameterError(f"truth values cannot be two floats: {sorted(tr.bools & tr.wide)}")
     body = "\n".join(tr.stmts(tree.body, depth))
     local = [n for n in tr.assigned if n not in external]
     return CCode(body, [n for n in local if n not in tr.bools and n not in tr.wide],
-                 [n for n in local if n in tr.bools], [n for n in local if n in tr.wide], wide_type)
+                 [n for n in local if n in tr.bools], [n for n in local if n in tr.wide], wide_type, float_type)
