@@ -77,7 +77,7 @@ def test_c_matches_python_over_ten_minutes(tmp_path, ten_minutes, params):
     py = TiltKalman(params).run(log.t, log.gyro, log.incl)
     assert len(c) == len(py) == 30000
     err = np.abs(c[:, 1] - py.angle).max()
-    assert err < 1e-4, err  # the requirement; measured: about 4e-6 deg
+    assert err < 1e-4, err  # the requirement; measured: 3.6e-6 (paper-eq7), 4.7e-6 deg (the C step translated from kalman_step)
     assert np.abs(c[:, 2] - py.rate).max() < 1e-3 and np.abs(c[:, 3] - py.drift).max() < 1e-3
     np.testing.assert_allclose(c[:, 4], py.angle_std, rtol=1e-5)
     np.testing.assert_allclose(c[:, 5], py.drift_std, rtol=1e-5)

@@ -1,12 +1,16 @@
-"""Every fast single-axis path equals the plain dense-matrix reference (tiltfusion.reference)
-per step, on a noisy log where the update acts, the gate fires and readings are missing."""
+"""Every fast single-axis path (numba batch, streaming closure, the exported C compiled in double)
+equals the plain dense-matrix reference (tiltfusion.reference) per step, on a noisy log where the
+update acts, the gate fires and readings are missing."""
 
 import math
+import shutil
+import subprocess
 
 import numpy as np
 import pytest
 
-from tiltfusion import AdaptiveTiltKalman, KalmanParams, TiltKalman
+from tiltfusion import AdaptiveTiltKalman, Estimates, KalmanParams, TiltKalman, get_profile
+from tiltfusion.export.c import export_c
 from tiltfusion.reference import ReferenceAdaptiveTiltKalman, ReferenceTiltKalman, noisy_log as _noisy_log, compare
 
 FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation_var")
@@ -25,24 +29,33 @@ def _assert_equal(fast, ref, tol=1e-9):
     np.testing.assert_array_equal(np.isnan(fast.innovation), np.isnan(ref.innovation))
 
 
+def _streamed(kf, t, gyro, incl, extra=None) -> Estimates:
+    """``update`` on every row, as Estimates."""
+    dts = np.diff(t, prepend=t[0])
+    more = [()] * len(t) if extra is None else [(x,) for x in extra.tolist()]
+    rows = [kf.update(g, i, dt, *x) for g, i, dt, x in zip(gyro.tolist(), incl.tolist(), dts.tolist(), more)]
+    return Estimates(t, *np.array(rows).T)
+
+
+@pytest.mark.parametrize("path", ["batch", "stream"])
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c['gyro_timing']}-T{c['drift_T_s']}")
-def test_tiltkalman_batch_and_stream_equal_the_reference(case):
+def test_tiltkalman_batch_and_stream_equal_the_reference(case, path):
     t, gyro, incl, _ = _noisy_log(seed=3)
     kp = _params(**case)
     ref = ReferenceTiltKalman(kp).run(t, gyro, incl)
-    _assert_equal(TiltKalman(kp).run(t, gyro, incl), ref)
-    kf = TiltKalman(kp)
-    steps = [kf.update(g, i, dt) for g, i, dt in zip(gyro, incl, np.diff(t, prepend=t[0]))]
-    np.testing.assert_allclose([e.angle for e in steps], ref.angle, rtol=0, atol=1e-9)
-    np.testing.assert_allclose([e.drift for e in steps], ref.drift, rtol=0, atol=1e-9)
+    fast = TiltKalman(kp).run(t, gyro, incl) if path == "batch" else _streamed(TiltKalman(kp), t, gyro, incl)
+    _assert_equal(fast, ref)
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c['gyro_timing']}-T{c['drift_T_s']}")
-def test_adaptive_batch_equals_the_reference_with_the_gate_acting(case):
+@pytest.mark.parametrize("path", ["batch", "stream"])
+def test_adaptive_batch_and_stream_equal_the_reference_with_the_gate_acting(case, path):
     t, gyro, incl, extra = _noisy_log(seed=4)
     kp = _params(**case)
     ref = ReferenceAdaptiveTiltKalman(kp).run(t, gyro, incl, extra)
-    _assert_equal(AdaptiveTiltKalman(kp).run(t, gyro, incl, extra_var=extra), ref)
+    fast = AdaptiveTiltKalman(kp).run(t, gyro, incl, extra_var=extra) if path == "batch" else \
+        _streamed(AdaptiveTiltKalman(kp), t, gyro, incl, extra)
+    _assert_equal(fast, ref)
     # the case exercises the gate and the extra variance: without them the result differs
     plain = ReferenceTiltKalman(kp).run(t, gyro, incl)
     assert np.max(np.abs(plain.angle - ref.angle)) > 0.05
@@ -60,3 +73,71 @@ def test_the_check_is_sensitive():
 def test_compare_reports_every_path_below_1e9():
     diffs = compare(seed=1)
     assert len(diffs) == 12 and max(diffs.values()) < 1e-9
+
+
+# --- the exported C (export-c's tf_tilt.c, the step translated from kalman_step), compiled in double
+
+GCC = shutil.which("gcc")
+_DRIVER = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "tf_tilt.h"
+/* argv: q_angle q_drift r inv_T target gyro_previous; stdin: t gyro incl; stdout: the state per row */
+int main(int argc, char **argv)
+{
+    tf_tilt_params p;
+    tf_tilt f;
+    double t, g, z, t_prev = 0.0;
+    int first = 1;
+    char line[512];
+    if (argc != 7)
+        return 2;
+    p.q_angle = strtod(argv[1], 0); p.q_drift = strtod(argv[2], 0); p.r = strtod(argv[3], 0);
+    p.drift_inv_T = strtod(argv[4], 0); p.drift_target = strtod(argv[5], 0); p.gyro_previous = atoi(argv[6]);
+    p.angle0 = 0.0; p.drift0 = 0.0; p.p0_angle = 100.0; p.p0_drift = 25.0;
+    tf_tilt_init(&f, &p);
+    while (fgets(line, sizeof line, stdin)) {
+        char *end;
+        t = strtod(line, &end); g = strtod(end, &end); z = strtod(end, &end);
+        tf_tilt_update(&f, g, z, first ? 0.0 : t - t_prev);
+        first = 0;
+        t_prev = t;
+        printf("%.17g %.17g %.17g %.17g %.17g %.17g %.17g\n", f.angle, f.rate, f.drift, f.p00, f.p11,
+               f.innovation, f.innovation_var);
+    }
+    return 0;
+}
+"""
+C_FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
+
+
+def run_exported_c(tmp_path, kp, t, gyro, incl, compensated=True):
+    """export-c's single-axis filter built with TF_TILT_REAL=double and run on the log: Estimates."""
+    export_c(tmp_path, kp, get_profile("paper"))
+    (tmp_path / "driver.c").write_text(_DRIVER)
+    exe = tmp_path / ("run_c" if compensated else "run_plain")
+    subprocess.run([GCC, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off",
+                    "-DTF_TILT_REAL=double", "-DTF_TILT_SQRT=sqrt", f"-DTF_TILT_COMPENSATED={int(compensated)}",
+                    f"-I{tmp_path}", str(tmp_path / "driver.c"), str(tmp_path / "tf_tilt.c"), "-lm", "-o", str(exe)],
+                   check=True, capture_output=True, text=True)
+    inv_T = 0.0 if math.isinf(kp.drift_T_s) else 1.0 / kp.drift_T_s
+    args = [repr(float(v)) for v in (kp.q_angle, kp.q_drift, kp.r, inv_T, kp.drift_c1_dps + kp.drift_c2_dps)]
+    text = "".join(f"{a!r} {b!r} {c!r}\n" for a, b, c in zip(t.tolist(), gyro.tolist(), incl.tolist()))
+    out = subprocess.run([str(exe), *args, "1" if kp.gyro_timing == "previous" else "0"], input=text,
+                         capture_output=True, text=True, check=True).stdout
+    cols = np.loadtxt(out.splitlines()).T
+    return Estimates(t, *cols)
+
+
+@pytest.mark.skipif(GCC is None, reason="needs gcc")
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c['gyro_timing']}-T{c['drift_T_s']}")
+def test_exported_c_in_double_equals_the_reference(tmp_path, case):
+    t, gyro, incl, _ = _noisy_log(seed=5)
+    kp = _params(**case)
+    ref = ReferenceTiltKalman(kp).run(t, gyro, incl)
+    _assert_equal(run_exported_c(tmp_path, kp, t, gyro, incl), ref)
+    # with plain sums it is the Python step's operations one for one: the batch's bits, or within an ulp
+    plain = run_exported_c(tmp_path, kp, t, gyro, incl, compensated=False)
+    fast = TiltKalman(kp).run(t, gyro, incl)
+    for name in C_FIELDS:
+        np.testing.assert_allclose(getattr(plain, name), getattr(fast, name), rtol=1e-15, atol=0, err_msg=name)
