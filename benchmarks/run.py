@@ -33,7 +33,7 @@ from tiltfusion import PRESETS, Estimates, KalmanParams, TiltKalman, simulate
 from tiltfusion.estimators.base import time_steps
 
 try:  # private: only for the informational "numba loop alone" row
-    from tiltfusion.estimators.kalman import _kernel
+    from tiltfusion.estimators.kalman import _NO_EXTRA, _kernel
 except ImportError:
     _kernel = None
 
@@ -74,60 +74,54 @@ def race(fns: dict, repeats: int) -> dict:
 
 # ----------------------------------------------------------------------------- the C loop
 
-# The same arithmetic as kalman_step, in the same order, on doubles; the same six outputs
-# as the numba kernel. No -ffast-math, so the compiler may not reorder it.
-C_SOURCE = r"""
+# The C reference is export-c's own tf_tilt.c (its step translated from kalman_step), compiled in
+# double with plain sums (TF_TILT_COMPENSATED=0): the Python step's operations one for one. The loop
+# around it only turns time stamps into steps and stores the seven outputs; tf_tilt.c is included
+# so that gcc inlines the step, as numba inlines kalman_step into run's loop.
+C_LOOP = r"""
+#include "tf_tilt.c"
+
 void run_kernel(long n, const double *t, const double *gyro, const double *incl,
                 double *state, double inv_T, double drift_target,
                 double q_angle, double q_drift, double r, int use_prev,
                 double *angle_out, double *rate_out, double *drift_out, double *p00_out,
                 double *p11_out, double *innov_out, double *s_out)
 {
-    double angle = state[0], drift = state[1], p00 = state[2], p01 = state[3],
-           p11 = state[4], gyro_prev = state[5], t_prev = state[6];
+    tf_tilt f;
+    tf_tilt_params p = {q_angle, q_drift, r, inv_T, drift_target, use_prev, state[0], state[1], state[2], state[4]};
+    double t_prev = state[6];
+    tf_tilt_init(&f, &p);
+    f.p01 = state[3];
+    f.gyro_prev = state[5];
     for (long i = 0; i < n; i++) {
         double d = (t_prev == t_prev) ? t[i] - t_prev : 0.0;
         t_prev = t[i];
-        double g = use_prev ? gyro_prev : gyro[i];
-        double z = incl[i], y;
-        double a = 1.0 / (1.0 + d * inv_T);
-        angle = angle + d * (g - drift);
-        drift = a * (drift + d * inv_T * drift_target);
-        double p01_dt = p01 - d * p11;
-        p00 = p00 + d * (q_angle - p01 - p01_dt);
-        p01 = a * p01_dt;
-        p11 = a * a * p11 + q_drift * d;
-        double s = p00 + r;
-        if (z == z) {
-            y = z - angle;
-            double k0 = p00 / s, k1 = p01 / s;
-            angle = angle + k0 * y;
-            drift = drift + k1 * y;
-            p11 = p11 - k1 * p01;
-            p00 = k0 * r;
-            p01 = k1 * r;
-        } else {
-            y = z;
-        }
-        gyro_prev = gyro[i];
-        angle_out[i] = angle; rate_out[i] = gyro[i] - drift; drift_out[i] = drift;
-        p00_out[i] = p00; p11_out[i] = p11; innov_out[i] = y; s_out[i] = s;
+        tf_tilt_update(&f, gyro[i], incl[i], d);
+        angle_out[i] = f.angle; rate_out[i] = f.rate; drift_out[i] = f.drift;
+        p00_out[i] = f.p00; p11_out[i] = f.p11; innov_out[i] = f.innovation; s_out[i] = f.innovation_var;
     }
-    state[0] = angle; state[1] = drift; state[2] = p00; state[3] = p01; state[4] = p11;
-    state[5] = gyro_prev; state[6] = t_prev;
+    state[0] = f.angle; state[1] = f.drift; state[2] = f.p00; state[3] = f.p01; state[4] = f.p11;
+    state[5] = f.gyro_prev; state[6] = t_prev;
 }
 """
 
 
 def build_c():
-    """Compile the C loop into benchmarks/_build/ and load it; None (and why) if no gcc."""
+    """Export the single-axis filter into benchmarks/_build/, compile it in double with the loop
+    above and load it; None (and why) if no gcc."""
     gcc = shutil.which("gcc")
     if gcc is None:
         return None, "gcc not found"
+    from tiltfusion import get_profile
+    from tiltfusion.export.c import export_c
+
     BUILD.mkdir(exist_ok=True)
+    export_c(BUILD / "export", KalmanParams(), get_profile("paper"), filters=("tilt",))
     src, lib = BUILD / "kalman_loop.c", BUILD / "kalman_loop.so"
-    src.write_text(C_SOURCE)
-    res = subprocess.run([gcc, "-O3", "-shared", "-fPIC", "-o", str(lib), str(src)], capture_output=True, text=True)
+    src.write_text(C_LOOP)
+    res = subprocess.run([gcc, "-O3", "-shared", "-fPIC", "-ffp-contract=off", "-DTF_TILT_REAL=double",
+                          "-DTF_TILT_SQRT=sqrt", "-DTF_TILT_COMPENSATED=0", f"-I{BUILD / 'export'}",
+                          "-o", str(lib), str(src), "-lm"], capture_output=True, text=True)
     if res.returncode:
         return None, f"gcc failed: {res.stderr.strip()}"
     so = ctypes.CDLL(str(lib))
@@ -204,8 +198,9 @@ def speed(n: int, quick: bool) -> dict:
     fast["run_irregular"] = lambda: TiltKalman(params).run(tj, gyro, incl)
     # run's compiled loop alone on preallocated outputs: separates the loop from run()'s allocations
     if _kernel is not None:
-        outs, kern = [np.empty(n) for _ in OUTPUTS], _kernel()
-        fast["kernel"] = lambda: kern(t, False, gyro, incl, *kernel_args(params), *outs)
+        outs, kern = [np.empty(n) for _ in OUTPUTS], _kernel(False, False, False)  # random walk, current timing
+        state, *consts, _ = kernel_args(params)
+        fast["kernel"] = lambda: kern(t, False, gyro, incl, _NO_EXTRA, state.copy(), *consts, math.inf, *outs)
 
     # --- run == per-sample update, compared in chunks to keep memory small
     kf, diff, step = TiltKalman(params), 0.0, 100_000

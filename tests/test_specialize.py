@@ -1,0 +1,150 @@
+"""The streaming closures are kalman_step, inlined: estimators/specialize.py folds the flags and
+inlines the step into the plain wrappers of kalman_equations.py, and the result gives the bits of
+those wrappers run as written (calling the function), for every variant."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tiltfusion.estimators import kalman_equations as ke
+from tiltfusion.estimators.kalman import stream_factory
+from tiltfusion.estimators.specialize import SpecializeError, body_source, specialize
+from tiltfusion.reference import noisy_log
+
+VARIANTS = [(fo, prev, ad) for fo in (False, True) for prev in (False, True) for ad in (False, True)]
+STATE0 = (1.0, 0.5, 100.0, 0.0, 25.0, 0.0)
+CONSTS = (1.0 / 12.0, 3.0, 0.01, 0.003)  # inv_T, drift_target, q_angle, q_drift
+
+
+def _plain(first_order, use_prev, adaptive):
+    inv_T = CONSTS[0] if first_order else 0.0
+    if adaptive:
+        return ke.make_adaptive_update(*STATE0, inv_T, *CONSTS[1:], 0.16, 10.83, first_order, use_prev)
+    return ke.make_update(*STATE0, inv_T, *CONSTS[1:], 0.16, first_order, use_prev)
+
+
+def _fast(first_order, use_prev, adaptive):
+    inv_T = CONSTS[0] if first_order else 0.0
+    make = stream_factory(first_order, use_prev, adaptive)
+    return make(*STATE0, inv_T, *CONSTS[1:], 0.16, *((10.83,) if adaptive else ()))
+
+
+@pytest.mark.parametrize("variant", VARIANTS, ids=lambda v: "fo%d-prev%d-adaptive%d" % v)
+def test_specialised_closure_gives_the_bits_of_the_wrapper_calling_kalman_step(variant):
+    t, gyro, incl, extra = noisy_log(seed=7, n=2000)
+    dts = np.diff(t, prepend=t[0]).tolist()
+    (u1, get1, _), (u2, get2, _) = _plain(*variant), _fast(*variant)
+    more = [(x,) for x in extra.tolist()] if variant[2] else [()] * len(t)
+    a = [u1(g, i, d, *x) for g, i, d, x in zip(gyro.tolist(), incl.tolist(), dts, more)]
+    b = [u2(g, i, d, *x) for g, i, d, x in zip(gyro.tolist(), incl.tolist(), dts, more)]
+    np.testing.assert_array_equal(np.array(a), np.array(b))  # nan where nan: no reading
+    assert get1() == get2()
+    # None, ints and numpy numbers take the slow path of the check, with the same result
+    assert u1(np.float64(1.5), None, 1) == u2(np.float64(1.5), None, 1)
+
+
+def test_flags_are_folded_and_the_step_is_inlined():
+    rw = stream_factory(False, False).source
+    fo = stream_factory(True, True).source
+    gated = stream_factory(False, False, True).source
+    for src in (rw, fo, gated):
+        assert "kalman_step(" not in src and "first_order" not in src and "use_prev" not in src
+        assert "gated" not in src and "MAX_READING" not in src
+    assert "p01 = p01_dt" in rw and "a *" not in rw and "inv_T *" not in rw  # a = 1 multiplies nothing
+    assert "a = 1.0 / (1.0 + dt * inv_T)" in fo and "g = gyro_prev" in fo and "a = 1.0\n" not in fo
+    assert "chi2_gate" in gated and "chi2_gate" not in rw
+
+
+def test_folding_keeps_python_semantics():
+    def f(x, flag, other):
+        u = flag and x  # True and x is x
+        v = x and flag  # x and True: True when x is truthy, x otherwise (not folded to x)
+        w = other or x
+        z = 2.0 * 1.0 * x if flag else -x
+        return u, v, w, z
+
+    def g(x):
+        a, b, c, d = f(x, True, False)
+        return a, b, c, d
+
+    fast = specialize(g, inline={"f": f})
+    for x in (0.0, 3.0):
+        assert fast(x) == g(x)
+    assert "if" not in fast.source and "1.0" not in fast.source
+
+
+def test_inlining_keeps_arguments_the_body_overwrites():
+    def step(a, b):
+        b = b + 1.0  # the parameter b is written, the caller's b is not
+        a = a * b
+        return a, b
+
+    def caller(a, b):
+        c = b
+        a, c = step(a, b)  # b is read-only for the caller: it must not change
+        return a, b, c
+
+    fast = specialize(caller, inline={"step": step})
+    assert fast(2.0, 3.0) == caller(2.0, 3.0) == (8.0, 3.0, 4.0)
+    assert "step(" not in fast.source
+
+
+def test_refuses_what_it_cannot_inline():
+    def two_returns(x):
+        if x:
+            return x
+        return -x
+
+    def caller(x):
+        y = two_returns(x)
+        return y
+
+    with pytest.raises(SpecializeError, match="one return"):
+        specialize(caller, inline={"two_returns": two_returns})
+
+    def const_assigned(flag):
+        flag = 1.0
+        return flag
+
+    with pytest.raises(SpecializeError, match="constant"):
+        specialize(const_assigned, {"flag": True})
+
+
+def test_body_source_is_the_gated_step_for_the_text_steps():
+    src = body_source(ke.kalman_step, dict(first_order=True, gated=True))
+    assert "return" not in src and "if gated" not in src and "chi2_gate" in src
+    assert "a = 1.0 / (1.0 + dt * inv_T)" in src and "a = 1.0\n" not in src
+    ns = dict(angle=0.0, drift=0.0, p00=1.0, p01=0.0, p11=1.0, gyro_prev=0.0, gyro=1.0, incl=50.0, dt=0.01,
+              inv_T=0.1, drift_target=1.0, q_angle=0.01, q_drift=0.001, r=0.1, use_prev=False, chi2_gate=10.83)
+    exec(src, ns)
+    want = ke.kalman_step(0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 50.0, 0.01, 0.1, 1.0, 0.01, 0.001, 0.1, False,
+                          True, True, 10.83)
+    assert tuple(ns[k] for k in ("angle", "drift", "p00", "p01", "p11", "y", "s")) == want
+    assert ns["s"] > 1.1 * (1.01 + 0.1)  # the gate raised r: the reading is an outlier
+
+
+def test_kalman_step_random_walk_flag_changes_no_bit():
+    """first_order=False only leaves out operations that are exact with inv_T = 0."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        x = rng.normal(size=9) * [5, 1, 3, 0.5, 2, 4, 4, 5, 0.02]
+        args = (x[0], x[1], abs(x[2]), x[3], abs(x[4]), x[5], x[6], x[7], abs(x[8]), 0.0, 2.0, 0.01, 0.003, 0.1)
+        for prev in (False, True):
+            assert ke.kalman_step(*args, prev, True) == ke.kalman_step(*args, prev, False)
+    assert math.isnan(ke.kalman_step(0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, math.nan, 0.01, 0.0, 0.0, 0.01, 0.01,
+                                     0.1, False)[5])
+
+
+def test_inlining_keeps_an_argument_the_body_overwrites_through_a_local():
+    def step(u):
+        y = u * 2.0  # a local of the caller's name, written before u is read again
+        z = u + 1.0
+        return y, z
+
+    def caller(y):
+        y, z = step(y)
+        return y, z
+
+    fast = specialize(caller, inline={"step": step})
+    assert fast(3.0) == caller(3.0) == (6.0, 4.0)
