@@ -47,7 +47,6 @@ LONG_MODULES = {
     "io.stream": "the live serial stream: reader, reconnecting source, stop signals and the filter loop",
     "estimators.tilt3d": "the 3-D tilt filter: parameters, its generated step and the numba kernel",
     "tuning.selftune": "the self-tuning: the innovation likelihood, its optimiser and the confidence intervals",
-    "estimators.kalman": "the single-axis filter: parameters, step template, the numba and streaming paths",
     "estimators.matched": "the model-matched filter: parameters, step, kernel, streaming and smoothing",
     "estimators.model_aided": "the model-aided filter: geometry, parameters, step and kernel",
     "sim.robot.closedloop": "the closed-loop balance simulation: scenarios, the loop and its metrics",

@@ -1,9 +1,10 @@
-"""Python scalar arithmetic (the source text a numba kernel is compiled from) as C99 float32.
+"""Python scalar arithmetic (the source a numba kernel is compiled from) as C99 float32.
 
-The 3-D tilt filter's step is written once, as Python source text
-(``estimators.tilt3d._STEP``), compiled by numba for batch runs and run as a closure for
-streaming. :func:`to_c` translates that same text into the body of a C function, so the
-exported C filter is that core too, not a port written beside it. The text uses a small
+A filter's step is written once in Python, compiled by numba for batch runs and run as a
+closure for streaming: a real function (the single-axis ``estimators.kalman_equations.kalman_step``,
+given as ``inspect.getsource``; its constant flags folded by ``constants``) or source text
+(the 3-D tilt filter's ``estimators.tilt3d._STEP``). :func:`to_c` translates it into the body of
+a C function, so the exported C filter is that core too, not a port written beside it. The text uses a small
 subset of Python, and anything outside it is refused (a :class:`ParameterError` naming the
 line) rather than guessed at:
 
