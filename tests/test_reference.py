@@ -136,8 +136,8 @@ def test_exported_c_in_double_equals_the_reference(tmp_path, case):
     kp = _params(**case)
     ref = ReferenceTiltKalman(kp).run(t, gyro, incl)
     _assert_equal(run_exported_c(tmp_path, kp, t, gyro, incl), ref)
-    # with plain sums it is the Python step's operations one for one: the batch's bits, or within an ulp
+    # with plain sums it is the Python step's operations one for one: the batch's bits
     plain = run_exported_c(tmp_path, kp, t, gyro, incl, compensated=False)
     fast = TiltKalman(kp).run(t, gyro, incl)
     for name in C_FIELDS:
-        np.testing.assert_allclose(getattr(plain, name), getattr(fast, name), rtol=1e-15, atol=0, err_msg=name)
+        np.testing.assert_array_equal(getattr(plain, name), getattr(fast, name), err_msg=name)
