@@ -82,7 +82,7 @@ _DRIVER = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include "tf_tilt.h"
-/* argv: q_angle q_drift r inv_T target gyro_previous; stdin: t gyro incl; stdout: the state per row */
+/* argv: q_angle q_drift r inv_T target gyro_previous chi2_gate; stdin: t gyro incl; stdout: the state per row */
 int main(int argc, char **argv)
 {
     tf_tilt_params p;
@@ -90,11 +90,11 @@ int main(int argc, char **argv)
     double t, g, z, t_prev = 0.0;
     int first = 1;
     char line[512];
-    if (argc != 7)
+    if (argc != 8)
         return 2;
     p.q_angle = strtod(argv[1], 0); p.q_drift = strtod(argv[2], 0); p.r = strtod(argv[3], 0);
     p.drift_inv_T = strtod(argv[4], 0); p.drift_target = strtod(argv[5], 0); p.gyro_previous = atoi(argv[6]);
-    p.angle0 = 0.0; p.drift0 = 0.0; p.p0_angle = 100.0; p.p0_drift = 25.0;
+    p.angle0 = 0.0; p.drift0 = 0.0; p.p0_angle = 100.0; p.p0_drift = 25.0; p.chi2_gate = strtod(argv[7], 0);
     tf_tilt_init(&f, &p);
     while (fgets(line, sizeof line, stdin)) {
         char *end;
@@ -111,8 +111,9 @@ int main(int argc, char **argv)
 C_FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
 
 
-def run_exported_c(tmp_path, kp, t, gyro, incl, compensated=True):
-    """export-c's single-axis filter built with TF_TILT_REAL=double and run on the log: Estimates."""
+def run_exported_c(tmp_path, kp, t, gyro, incl, compensated=True, chi2_gate=0.0):
+    """export-c's single-axis filter built with TF_TILT_REAL=double and run on the log: Estimates
+    (``chi2_gate`` > 0: with AdaptiveTiltKalman's gate)."""
     export_c(tmp_path, kp, get_profile("paper"))
     (tmp_path / "driver.c").write_text(_DRIVER)
     exe = tmp_path / ("run_c" if compensated else "run_plain")
@@ -123,7 +124,7 @@ def run_exported_c(tmp_path, kp, t, gyro, incl, compensated=True):
     inv_T = 0.0 if math.isinf(kp.drift_T_s) else 1.0 / kp.drift_T_s
     args = [repr(float(v)) for v in (kp.q_angle, kp.q_drift, kp.r, inv_T, kp.drift_c1_dps + kp.drift_c2_dps)]
     text = "".join(f"{a!r} {b!r} {c!r}\n" for a, b, c in zip(t.tolist(), gyro.tolist(), incl.tolist()))
-    out = subprocess.run([str(exe), *args, "1" if kp.gyro_timing == "previous" else "0"], input=text,
+    out = subprocess.run([str(exe), *args, "1" if kp.gyro_timing == "previous" else "0", repr(chi2_gate)], input=text,
                          capture_output=True, text=True, check=True).stdout
     cols = np.loadtxt(out.splitlines()).T
     return Estimates(t, *cols)
@@ -141,3 +142,13 @@ def test_exported_c_in_double_equals_the_reference(tmp_path, case):
     fast = TiltKalman(kp).run(t, gyro, incl)
     for name in C_FIELDS:
         np.testing.assert_array_equal(getattr(plain, name), getattr(fast, name), err_msg=name)
+
+
+@pytest.mark.skipif(GCC is None, reason="needs gcc")
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c['gyro_timing']}-T{c['drift_T_s']}")
+def test_exported_c_with_the_gate_equals_the_adaptive_reference(tmp_path, case):
+    t, gyro, incl, _ = _noisy_log(seed=6)
+    kp = _params(**case)
+    ref = ReferenceAdaptiveTiltKalman(kp).run(t, gyro, incl)
+    _assert_equal(run_exported_c(tmp_path, kp, t, gyro, incl, chi2_gate=10.83), ref)
+    assert np.max(np.abs(ReferenceTiltKalman(kp).run(t, gyro, incl).angle - ref.angle)) > 0.05  # the gate acts

@@ -65,26 +65,27 @@ class CFilter:
     params: type
 
 
-# kalman_step's names in tf_tilt.c: the parameters (the struct tf_tilt_params *p) and the flags
-# that stay run-time choices there; the adaptive gate is not exported (gated folds to False)
+# kalman_step's names in tf_tilt.c: the parameters (the struct tf_tilt_params *p), and the flags as
+# the run-time tests of those (the gate: AdaptiveTiltKalman's, on with a chi2_gate > 0); r is a local
+# (the gate raises it for one reading)
 _TILT_NAMES = {"inv_T": "p->drift_inv_T", "drift_target": "p->drift_target", "q_angle": "p->q_angle",
-               "q_drift": "p->q_drift", "r": "p->r", "use_prev": "p->gyro_previous",
-               "first_order": "(p->drift_inv_T != 0.0f)"}
-_TILT_STATE = ("angle", "drift", "p00", "p01", "p11", "gyro_prev")
+               "q_drift": "p->q_drift", "use_prev": "p->gyro_previous", "first_order": "(p->drift_inv_T != 0.0f)",
+               "gated": "(p->chi2_gate > 0.0f)", "chi2_gate": "p->chi2_gate"}
+_TILT_STATE = ("angle", "drift", "p00", "p01", "p11", "gyro_prev", "r")
 # kept as two floats (hi + lo): the sums that take a small increment every step
 _TILT_WIDE = frozenset({"angle", "drift", "y"})
 
 
 def tilt_step_c():
     """The C of the single-axis step: :func:`~tiltfusion.estimators.kalman_equations.kalman_step`'s
-    source translated (the flags use_prev and first_order become the parameters' run-time tests)."""
+    source translated (its flags become the parameters' run-time tests)."""
     import inspect
 
     from tiltfusion.estimators.kalman_equations import kalman_step
     from tiltfusion.export.codegen import to_c
 
-    return to_c(inspect.getsource(kalman_step), names=_TILT_NAMES, functions={}, constants={"gated": False},
-                bool_names={"use_prev", "first_order"}, external=set(_TILT_STATE) | {"gyro", "incl", "dt"},
+    return to_c(inspect.getsource(kalman_step), names=_TILT_NAMES, functions={},
+                bool_names={"use_prev", "first_order", "gated"}, external=set(_TILT_STATE) | {"gyro", "incl", "dt"},
                 wide=_TILT_WIDE, wide_type="tf_tilt_f2", wide_prefix="tf_tilt_f2_", float_type="tf_tilt_real")
 
 

@@ -75,7 +75,7 @@ void tf_tilt_update(tf_tilt *f, tf_tilt_real gyro, tf_tilt_real incl, tf_tilt_re
 {
     const tf_tilt_params *p = &f->p;
     tf_tilt_f2 angle, drift;
-    tf_tilt_real p00 = f->p00, p01 = f->p01, p11 = f->p11, gyro_prev = f->gyro_prev;
+    tf_tilt_real p00 = f->p00, p01 = f->p01, p11 = f->p11, gyro_prev = f->gyro_prev, r = p->r;
 ${locals}
     angle.hi = f->angle;
     angle.lo = f->angle_lo;

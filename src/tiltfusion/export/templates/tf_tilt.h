@@ -39,6 +39,7 @@ typedef TF_TILT_REAL tf_tilt_real;
 #define TF_TILT_DRIFT0        ${drift0}  /* initial drift [deg/s] */
 #define TF_TILT_P0_ANGLE      ${p0_angle}  /* initial angle variance [deg^2] */
 #define TF_TILT_P0_DRIFT      ${p0_drift}  /* initial drift variance [(deg/s)^2] */
+#define TF_TILT_CHI2_GATE     0.0f  /* > 0: raise r for a reading whose y^2/s exceeds it (10.83: 99.9 %); 0: off */
 
 /* Filter parameters; TF_TILT_PARAMS_TUNED initialises one with the values above. */
 typedef struct {
@@ -47,10 +48,12 @@ typedef struct {
     int gyro_previous;                      /* 0 or 1 */
     tf_tilt_real angle0, drift0;            /* [deg], [deg/s] */
     tf_tilt_real p0_angle, p0_drift;        /* [deg^2], [(deg/s)^2] */
+    tf_tilt_real chi2_gate;                 /* AdaptiveTiltKalman's gate; 0: none */
 } tf_tilt_params;
 
 #define TF_TILT_PARAMS_TUNED { TF_TILT_Q_ANGLE, TF_TILT_Q_DRIFT, TF_TILT_R, TF_TILT_DRIFT_INV_T, \
-    TF_TILT_DRIFT_TARGET, TF_TILT_GYRO_PREVIOUS, TF_TILT_ANGLE0, TF_TILT_DRIFT0, TF_TILT_P0_ANGLE, TF_TILT_P0_DRIFT }
+    TF_TILT_DRIFT_TARGET, TF_TILT_GYRO_PREVIOUS, TF_TILT_ANGLE0, TF_TILT_DRIFT0, TF_TILT_P0_ANGLE, TF_TILT_P0_DRIFT, \
+    TF_TILT_CHI2_GATE }
 
 /* The filter's state. Read angle, rate and drift directly; leave the rest alone. */
 typedef struct {
