@@ -72,7 +72,8 @@ def test_the_check_is_sensitive():
 
 def test_compare_reports_every_path_below_1e9():
     diffs = compare(seed=1)
-    assert len(diffs) == 12 and max(diffs.values()) < 1e-9
+    single_axis = [k for k in diffs if "TiltKalman." in k]  # run and update, both filters, 4 variants
+    assert len(single_axis) == 16 and max(diffs.values()) < 1e-9
 
 
 # --- the exported C (export-c's tf_tilt.c, the step translated from kalman_step), compiled in double

@@ -1,4 +1,8 @@
-"""Plain references of the single-axis filters: TiltKalman and AdaptiveTiltKalman."""
+"""Plain references of the single-axis filters: TiltKalman and AdaptiveTiltKalman.
+
+The fast filters' arithmetic is ``estimators/kalman_equations.py``'s ``kalman_step`` (scalar, P as
+three numbers, the gain update without the Joseph form); this is the textbook filter it must equal.
+"""
 
 from __future__ import annotations
 
@@ -127,8 +131,12 @@ def compare_single_axis(seed: int = 0) -> dict[str, float]:
                                for g, i, dt in zip(gyro, incl, np.diff(t, prepend=t[0]))])
             aref = ReferenceAdaptiveTiltKalman(kp).run(t, gyro, incl, extra)
             afast = AdaptiveTiltKalman(kp).run(t, gyro, incl, extra_var=extra)
+            akf = AdaptiveTiltKalman(kp)
+            astream = np.array([akf.update(g, i, dt, x).angle
+                                for g, i, dt, x in zip(gyro, incl, np.diff(t, prepend=t[0]), extra)])
             key = f"{timing}/T={T}"
             out[f"TiltKalman.run {key}"] = float(np.max(np.abs(fast.angle - ref.angle)))
             out[f"TiltKalman.update {key}"] = float(np.max(np.abs(stream - ref.angle)))
             out[f"AdaptiveTiltKalman.run {key}"] = float(np.max(np.abs(afast.angle - aref.angle)))
+            out[f"AdaptiveTiltKalman.update {key}"] = float(np.max(np.abs(astream - aref.angle)))
     return out
