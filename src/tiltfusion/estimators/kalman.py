@@ -197,13 +197,19 @@ def next_dt(t_i, t_prev, steps_given):
     return 0.0, t_i, t_i == t_i
 
 
-@functools.cache
-def _jitted():
-    """kalman_step and next_dt compiled by numba to be inlined into the kernels (cached on disk)."""
-    import numba
+_jit_step = _jit_next_dt = None  # kalman_step and next_dt as numba functions, made on first use
 
-    return (numba.njit(cache=True, inline="always")(kalman_step),
-            numba.njit(cache=True, inline="always")(next_dt))
+
+def _jitted() -> None:
+    """Compile kalman_step and next_dt with numba, to be inlined into the kernels. The kernels
+    read them as globals, not closure variables: numba's on-disk cache keys a closure by its
+    variables' pickles, and a dispatcher's pickle holds a fresh id in every process."""
+    global _jit_step, _jit_next_dt
+    if _jit_step is None:
+        import numba
+
+        _jit_step = numba.njit(cache=True, inline="always")(kalman_step)
+        _jit_next_dt = numba.njit(cache=True, inline="always")(next_dt)
 
 
 @functools.cache
@@ -213,7 +219,7 @@ def _kernel(first_order: bool = True, use_prev: bool = False, adaptive: bool = F
     chi-square gate acts (AdaptiveTiltKalman); otherwise ``extra`` is not read."""
     import numba
 
-    step, step_dt = _jitted()
+    _jitted()
 
     @numba.njit(cache=True)
     def run_kernel(t, steps_given, gyro, incl, extra, state, inv_T, drift_target, q_angle, q_drift, r, chi2_gate,
@@ -224,14 +230,14 @@ def _kernel(first_order: bool = True, use_prev: bool = False, adaptive: bool = F
         angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
         gyro_prev, t_prev = state[5], state[6]
         for i in range(t.shape[0]):
-            dt, t_prev, ok = step_dt(t[i], t_prev, steps_given)
+            dt, t_prev, ok = _jit_next_dt(t[i], t_prev, steps_given)
             if not ok:
                 return i
             g = gyro[i]
-            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
-                                                     inv_T, drift_target, q_angle, q_drift,
-                                                     r + extra[i] if adaptive else r, use_prev,
-                                                     first_order, adaptive, chi2_gate)
+            angle, drift, p00, p01, p11, y, s = _jit_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
+                                                          inv_T, drift_target, q_angle, q_drift,
+                                                          r + extra[i] if adaptive else r, use_prev,
+                                                          first_order, adaptive, chi2_gate)
             gyro_prev = g
             angle_out[i] = angle
             rate_out[i] = g - drift
@@ -260,24 +266,24 @@ def _record_kernel(first_order: bool, use_prev: bool):
     its posterior is the batch ``run``'s to the bit."""
     import numba
 
-    step, step_dt = _jitted()
+    _jitted()
 
     @numba.njit(cache=True)
     def record_kernel(t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, post, prior):
         angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
         gyro_prev, t_prev = state[5], state[6]
         for i in range(t.shape[0]):
-            dt, t_prev, ok = step_dt(t[i], t_prev, False)
+            dt, t_prev, ok = _jit_next_dt(t[i], t_prev, False)
             if not ok:
                 return i
             g = gyro[i]
-            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
-                                                     dt, inv_T, drift_target, q_angle, q_drift, r, use_prev,
-                                                     first_order)
+            angle, drift, p00, p01, p11, y, s = _jit_step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
+                                                          dt, inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                                                          first_order)
             prior[i, 0], prior[i, 1], prior[i, 2], prior[i, 3], prior[i, 4] = angle, drift, p00, p01, p11
-            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
-                                                     0.0, inv_T, drift_target, q_angle, q_drift, r, use_prev,
-                                                     first_order)
+            angle, drift, p00, p01, p11, y, s = _jit_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
+                                                          0.0, inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                                                          first_order)
             gyro_prev = g
             post[i, 0], post[i, 1], post[i, 2], post[i, 3], post[i, 4] = angle, drift, p00, p01, p11
             post[i, 5], post[i, 6] = y, s
