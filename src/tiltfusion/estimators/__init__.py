@@ -1,6 +1,9 @@
 """Tilt estimators behind one interface (see :mod:`tiltfusion.estimators.base`).
 
 * :mod:`.kalman` -- the paper's [angle, drift] filter; :mod:`.adaptive` -- its adaptive variant;
+  :mod:`.kalman_equations` -- their one step, ``kalman_step`` (eq. (5)-(7), a plain function), and
+  its streaming wrappers; :mod:`.specialize` -- the syntax-tree rewrite that inlines a step into
+  its wrapper with the flags folded;
 * :mod:`.matched` -- the model-matched filter; :mod:`.model_aided` -- the balancing robot's
   model-aided filter; :mod:`.baselines` -- inclinometer only, gyro integration, complementary;
 * :mod:`.tilt3d` -- the 3-D tilt filter of a 6-axis IMU, :mod:`.tilt3d_smoother` its offline
@@ -13,7 +16,7 @@ above (io, tuning, sim, export, ...) may import this.
 from .base import Estimate, Estimates, Estimator
 from .baselines import Complementary, GyroIntegration, InclinometerOnly
 from .kalman import KalmanParams, TiltKalman, kalman_step
-from .adaptive import AdaptiveTiltKalman  # noqa: E402  (after kalman, whose template it uses)
+from .adaptive import AdaptiveTiltKalman  # noqa: E402  (after kalman, whose step it uses)
 from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
 from .model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry  # noqa: E402  (uses adaptive's step)
 
