@@ -40,9 +40,9 @@ def kalman_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,
                 first_order=True, gated=False, chi2_gate=INF):
     """One predict + update of the [angle, drift] filter on plain floats.
 
-    State x = [angle, drift] [deg, deg/s] with covariance [[p00, p01], [p01, p11]]; the gyro
-    reading [deg/s] is the input, the inclinometer reading ``incl`` [deg] the measurement (nan:
-    none, predict only); ``dt`` [s] the step. ``inv_T`` = 1/T and ``drift_target`` = C1 + C2 of
+    State ``x = [angle, drift]`` (deg, deg/s) with covariance ``[[p00, p01], [p01, p11]]``; the
+    gyro reading (deg/s) is the input, the inclinometer reading ``incl`` (deg) the measurement
+    (nan: none, predict only); ``dt`` (s) the step. ``inv_T`` = 1/T and ``drift_target`` = C1 + C2 of
     eq. (7); ``q_angle``, ``q_drift`` spectral densities, ``r`` the reading's variance [deg^2].
     Flags: ``use_prev`` integrates the previous row's gyro sample (eq. (6) read literally);
     ``first_order`` the drift model of eq. (7) (False: the random walk of eq. (5), where
