@@ -52,7 +52,7 @@ def test_flags_are_folded_and_the_step_is_inlined():
         assert "kalman_step(" not in src and "first_order" not in src and "use_prev" not in src
         assert "gated" not in src and "MAX_READING" not in src
     assert "p01 = p01_dt" in rw and "a *" not in rw and "inv_T *" not in rw  # a = 1 multiplies nothing
-    assert "a = 1.0 / (1.0 + dt * inv_T)" in fo and "g = gyro_prev" in fo and "a = 1.0\n" not in fo
+    assert "a = 1.0 / (1.0 + dt * inv_T)" in fo and "dt * (gyro_prev - drift)" in fo and "a = 1.0\n" not in fo
     assert "chi2_gate" in gated and "chi2_gate" not in rw
 
 
@@ -148,3 +148,17 @@ def test_inlining_keeps_an_argument_the_body_overwrites_through_a_local():
 
     fast = specialize(caller, inline={"step": step})
     assert fast(3.0) == caller(3.0) == (6.0, 4.0)
+
+
+def test_a_copy_is_replaced_only_while_its_source_stays():
+    def f(y, flag):
+        x = y  # y changes below: x must keep the old value
+        y = y + 1.0
+        z = y  # nothing changes y after this: z is y
+        if flag:
+            z = z * 2.0
+        return x, y, z
+
+    fast = specialize(f, {"flag": False})
+    assert fast(1.0) == f(1.0, False) == (1.0, 2.0, 2.0)
+    assert "x = y" in fast.source and "z = y" not in fast.source

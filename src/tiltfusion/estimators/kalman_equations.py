@@ -147,7 +147,8 @@ def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_a
         angle, drift, p00, p01, p11, y, s = kalman_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,
                                                         inv_T, drift_target, q_angle, q_drift, r, use_prev,
                                                         first_order, False, INF)
-        gyro_prev = gyro
+        if use_prev:  # the current timing never reads it (the batch stores it anyway)
+            gyro_prev = gyro
         return new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
 
     def get_state():

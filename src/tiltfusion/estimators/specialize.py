@@ -258,6 +258,18 @@ def _propagate(fdef: ast.FunctionDef) -> bool:
                 node.body.remove(s)
                 counts[s.targets[0].id] -= 1
                 changed = True
+        for k, s in enumerate(list(node.body)):
+            # x = y, where nothing assigns y after it: x is y (a copy such as g = gyro)
+            if isinstance(s, ast.Assign) and len(s.targets) == 1 and isinstance(s.targets[0], ast.Name) \
+                    and isinstance(s.value, ast.Name) and s in node.body:
+                x, y = s.targets[0].id, s.value.id
+                k = node.body.index(s)
+                later = [n for t in node.body[k + 1:] for n in _stores(t)]
+                if counts.get(x) == 1 and x not in declared | params and y not in declared and y not in later \
+                        and not any(isinstance(n, ast.FunctionDef) for t in node.body[k + 1:] for n in ast.walk(t)):
+                    node.body.remove(s)
+                    _Rename({x: ast.Name(y, ast.Load())}).visit(node)
+                    changed = True
         for s in list(node.body):
             if isinstance(s, ast.Assign) and len(s.targets) == 1 and isinstance(s.targets[0], ast.Name) \
                     and isinstance(s.value, ast.Constant):
