@@ -19,7 +19,7 @@ HERE = Path(__file__).resolve().parent
 # (script, full arguments, quick arguments)
 SCRIPTS = [
     ("run.py", [], ["--quick"]),                      # filter speed vs filterpy, vqf, C; gyro timing
-    ("bench_update.py", [], ["--n", "20000"]),        # update from Python beside vqf's C++ update
+    ("bench_update.py", [], ["--rounds", "10"]),      # update from Python beside vqf's C++ update
     ("bench_tuning.py", [], ["--seeds", "1"]),        # calibration and tuning accuracy, tuning time
     ("bench_balance.py", [], ["--repeats", "1"]),     # closed-loop simulation vs real time
     ("bench_broad.py", [], []),                       # BROAD inclination RMSE and batch cost vs vqf

@@ -1,12 +1,12 @@
 """The streaming step from Python: ``TiltKalman.update`` beside vqf's C++ ``VQF.update``, one process.
 
-    python benchmarks/bench_update.py             # 200,000 calls each, best of 7 rounds
-    python benchmarks/bench_update.py --n 50000   # quicker
+    python benchmarks/bench_update.py             # 20,000 calls each, best of 60 rounds
 
 Issue 12's target: ``TiltKalman.update`` called from a Python loop at or below vqf's
 ``update`` (a C++ call with two 3-element float64 arrays made beforehand). The loops take
 turns within each round, so a burst of load from elsewhere hits them alike; the figure is
-the best round, garbage collector off (as in timeit). ``benchmarks/run.py`` times the same
+the best round in CPU time (process_time: on a shared machine wall time counts the others'
+work too), garbage collector off (as in timeit). ``benchmarks/run.py`` times the same
 loop beside filterpy and a C loop on 1M samples.
 """
 
@@ -73,8 +73,8 @@ def loops(n: int) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=200_000, help="calls per loop (default 200,000)")
-    ap.add_argument("--rounds", type=int, default=7, help="rounds; the best is reported (default 7)")
+    ap.add_argument("--n", type=int, default=20_000, help="calls per loop (default 20,000)")
+    ap.add_argument("--rounds", type=int, default=60, help="rounds; the best is reported (default 60)")
     args = ap.parse_args(argv)
     fns = loops(args.n)
     best = dict.fromkeys(fns, math.inf)
@@ -82,9 +82,9 @@ def main(argv=None) -> int:
     try:
         for _ in range(args.rounds):
             for key, fn in fns.items():
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 fn()
-                best[key] = min(best[key], time.perf_counter() - t0)
+                best[key] = min(best[key], time.process_time() - t0)
     finally:
         gc.enable()
     ref = best.get("vqf VQF.update (C++, arrays made beforehand)")
