@@ -26,11 +26,11 @@ LAYERS = {
 }
 #: imports between rooms of one layer (importer, imported): the simulations write logs and wire
 #: frames (io) and score the self-tuning on held-out logs (tuning); calibration and the 3-D tuning
-#: read 6-axis logs and profiles (io); the 6-axis log filter reads and writes logs (io) and the
-#: live stream runs its columns and premise check (filtering); the experiments and the per-file
-#: filter job draw (plots)
+#: read 6-axis logs and profiles (io); the log filters read and write logs (io) and take the
+#: tuning policy's filter choice (tuning), the live stream runs their columns and premise check
+#: (filtering); the experiments and the per-file filter job draw (plots)
 SAME_LAYER = {("sim", "io"), ("sim", "tuning"), ("tuning", "io"), ("filtering", "io"), ("io", "filtering"),
-              ("experiments", "plots"), ("batch", "plots"), ("batch", "filtering")}
+              ("filtering", "tuning"), ("experiments", "plots"), ("batch", "plots"), ("batch", "filtering")}
 #: the imports against the layers still there, each with why (lazy, inside one function)
 UPWARD = {
     ("sensors.models", "io.profile"): "load_profile refuses a bad [filter] table in the sensors file; "

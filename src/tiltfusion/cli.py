@@ -15,18 +15,33 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import ParameterError, TiltfusionError
-from .io.profile import load_filter_section
+from .errors import ParameterError, TiltfusionError, as_flags
 
 EXIT_USAGE = 2
 
+#: the library's settings (tiltfusion.errors.setting) as this command line's flags: the
+#: library's messages name `bad_acc='predict'`, the user reads --bad-acc predict
+FLAGS = {name: "--" + name.replace("_", "-") for name in (
+    "sensors", "q_angle", "q_drift", "r", "no_tune", "two_state", "drift", "axis", "up", "tilt2d", "tilt3d",
+    "smooth", "bad_acc", "bad_gyro", "gyro_range", "acc_unit", "gyro_unit", "angle_unit", "time_unit",
+    "all_samples", "view_port", "no_view", "timestamps", "protocol", "baud", "columns", "speed", "replay",
+    "fixed_r", "out", "chunk_rows")} | {"rate_hz": "--rate", "rest": "--no-rest", "view": "--no-view"}
+
+
+def _flags(msg: str) -> str:
+    return as_flags(msg, FLAGS)
+
 
 def _fail(msg: str) -> None:
-    raise click.UsageError(msg)
+    raise click.UsageError(_flags(msg))
 
 
 def _echo_err(msg: str) -> None:
-    click.echo(msg, err=True)
+    click.echo(_flags(msg), err=True)
+
+
+def _echo(msg: str) -> None:
+    click.echo(_flags(msg))
 
 
 def _check_paths(outputs: list, inputs: dict | None = None) -> None:
@@ -37,24 +52,14 @@ def _check_paths(outputs: list, inputs: dict | None = None) -> None:
     check_outputs(outputs, inputs or {})
 
 
-from .batch import choose_matched as _choose_matched, matched_filter as _matched_filter  # noqa: E402
-from .batch import matched_summary as _matched_summary  # noqa: E402
-
-
 def _matched_params(sensors: str, options: dict, two_state: bool):
-    """The profile's [matched] filter (batch.matched_params), a bad table as a usage error."""
-    from .batch import matched_params
+    """The profile's [matched] filter (tuning.policy.matched_params), a bad table as a usage error."""
+    from .tuning.policy import matched_params
 
     try:
         return matched_params(sensors, options, two_state)
     except ParameterError as e:
         _fail(str(e))
-
-
-def _ranges_seen(profile, gyro, incl) -> None:
-    from .batch import ranges_seen
-
-    ranges_seen(profile, gyro, incl, _echo_err)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -159,7 +164,7 @@ def simulate(scenario, out, seed, sensors, duration, motion, rate_hz, gyro_range
 
 def _filter_params(profile_path: str | None, overrides: dict):
     """Filter parameters: defaults, then the profile's [filter] section, then options."""
-    from .batch import kalman_params
+    from .tuning.policy import kalman_params
 
     try:
         return kalman_params(profile_path, overrides)
@@ -276,18 +281,10 @@ _ROBOT_LOG_OPTIONS = ("model_aided", "robot", "imu_height", "wheel_radius")
 
 
 def _robot_log_params(opts: dict, log: str):
-    from .sim.robot.robot_log import model_aided_params
+    from .sim.robot.robot_log import params_for_log
 
-    given = {k: opts.get(k) for k in _ROBOT_LOG_OPTIONS}
-    encoder = "wheel"
-    try:
-        with open(log, encoding="utf-8-sig") as fh:
-            if "wheel" not in [h.strip() for h in fh.readline().split(",")]:
-                encoder = "x"
-    except OSError:
-        pass
-    return model_aided_params(given["robot"], given["imu_height"], given["wheel_radius"], given["model_aided"],
-                              encoder)
+    return params_for_log(log, opts.get("robot"), opts.get("imu_height"), opts.get("wheel_radius"),
+                          opts.get("model_aided"))
 
 
 @cli.command("filter")
@@ -488,6 +485,7 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     from .io import stream as st
     from .estimators import TiltKalman
     from .sensors.models import get_profile
+    from .tuning.policy import matched_filter, matched_summary, tuning_source
 
     imu = None
     if axis is not None or tilt3d:
@@ -541,9 +539,8 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
             kf = AdaptiveTiltKalman(kp)
             step = st.imu_step(imu, kf)
         else:
-            kf = TiltKalman(kp) if matched is None else _matched_filter(matched)
-        untuned = matched is None and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
-            and not (Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
+            kf = TiltKalman(kp) if matched is None else matched_filter(matched)
+        untuned = matched is None and tuning_source(sensors, options) == "defaults"
     if replay is not None:
         source = st.ReplaySource(replay, profile, speed=speed, fmt=fmt) if imu is None else \
             st.ImuReplaySource(replay, imu, speed=speed, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
@@ -575,7 +572,7 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     if imu is not None and imu.tilt3d:
         notify(f"3-D tilt filter with {what3}")
     if matched is not None and imu is None:
-        notify(f"filter: the profile's {_matched_summary(matched)}")
+        notify(f"filter: the profile's {matched_summary(matched)}")
     premise = None
     if imu is not None and not imu.tilt3d:
         premise = st.AxisPremiseSink(imu.axis)
@@ -650,11 +647,9 @@ def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, 
     elif model_aided is not None:
         _fail("--model-aided goes with --filter model-aided")
     if axis is None or up is None:  # the axes `tune --axis` tuned for
-        from .io.profile import read_profile
+        from .io.profile import imu_axes
 
-        tuned = read_profile(sensors).tuning
-        axis = axis or tuned.get("imu_axis", "y")
-        up = up or tuned.get("imu_up", "z")
+        axis, up = (a or b for a, b in zip((axis, up), imu_axes(sensors)))
     p3, what3 = _tilt3d_params(sensors) if "tilt3d" in filters else (None, "")
     files = export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
                      tilt3d_params=p3, axis=axis, up=up,
@@ -680,9 +675,6 @@ def _tilt3d_params(sensors: str):
 
 # ---------------------------------------------------------------------------- calibrate, tune
 
-from .batch import AUTO_TUNE_WINDOW_S, read_window as _read_window, tune_summary as _tune_summary  # noqa: E402
-
-
 @cli.command()
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
@@ -699,26 +691,24 @@ def calibrate(log, out, sensors, plot, gravity_mps2, **options):
     or more): zero offsets, noise levels, the drift model and the Allan deviation. A 6-axis
     log (t, gx, gy, gz, ax, ay, az): gyro bias, noise densities, accelerometer offset (all
     axes from 4+ still poses, else the one along gravity) and the Allan deviation per axis."""
-    from .tuning.calibrate import apply_calibration, calibrate as run_calibration
     from .io.outputs import Output
-    from .io.imu_logs import is_imu_header
-    from .io.profile import Profile, calibration_table, read_profile, write_profile
+    from .tuning.policy import calibrate_profile
 
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
                  {"the input log": log, "the profile": sensors})
-    fmt = _log_format(options)
-    base = read_profile(sensors)
-    if is_imu_header(log, fmt):
-        return _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2)
-    data, report, _ = _read_window(log, base.sensors, None, fmt=fmt)
-    cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
-    prof = Profile(apply_calibration(base.sensors, cal), calibration=calibration_table(cal, log))
-    write_profile(prof, out)
-    _ranges_seen(base.sensors, data.gyro, data.incl)  # after the checks: an error stays one line
-    for w in report.warnings() + cal.notes:
+    res = calibrate_profile(log, out, sensors, fmt=_log_format(options), gravity_mps2=gravity_mps2, echo=_echo_err)
+    for w in res.notes:
         _echo_err(f"note: {w}")
-    if base.filter:
-        _echo_err(f"note: the [filter] table of '{sensors}' was not carried over: tune again on a run")
+    (_print_imu_calibration if res.kind == "imu" else _print_calibration)(res.cal)
+    _echo(f"wrote {out}")
+    if plot:
+        from .plots.tuning import plot_calibration, plot_imu_calibration
+
+        (plot_imu_calibration if res.kind == "imu" else plot_calibration)(plot, res.cal, title=Path(log).name)
+        _echo(f"wrote {plot}")
+
+
+def _print_calibration(cal) -> None:
     d, ag, ai = cal.drift, cal.allan_gyro, cal.allan_incl
     drift = "constant" if d.constant else \
         f"T = {d.T_s.value:.4g} +- {d.T_s.std:.2g} s, C1 = {d.c1_dps.value:.4g} +- {d.c1_dps.std:.2g}, " \
@@ -737,37 +727,10 @@ def calibrate(log, out, sensors, plot, gravity_mps2, **options):
     click.echo(f"Allan, inclinometer: white {ai.white_density:.4g} deg sqrt(s), floor {ai.bias_instability:.3g} deg "
                f"at {ai.tau_min_s:.3g} s, random walk {'' if ai.resolved_random_walk else '<= '}"
                f"{ai.random_walk:.3g} deg/sqrt(s)")
-    click.echo(f"wrote {out}")
-    if plot:
-        from .plots.tuning import plot_calibration
-
-        plot_calibration(plot, cal, title=Path(log).name)
-        click.echo(f"wrote {plot}")
 
 
-def _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2):
-    """`calibrate` on a still 6-axis log: the values to [calibration], the noise to [tilt3d]."""
-    import numpy as np
-
-    from .tuning.calibrate import CalibrationError, calibrate_imu
-    from .io.imu_logs import ImuReport, read_imu_chunks
-    from .io.profile import imu_calibration_table, write_profile
-
-    if Path(out).resolve() == Path(log).resolve():
-        _fail("--out must not be the input log")
-    report = ImuReport(file=log)
-    parts = list(read_imu_chunks(log, fmt=fmt, bad_acc="predict", report=report))
-    t = np.concatenate([c.t for c in parts])
-    try:
-        cal = calibrate_imu(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]),
-                            gravity_mps2=gravity_mps2)
-    except CalibrationError as e:
-        raise CalibrationError(f"{log}: {e}") from None
-    base.calibration = imu_calibration_table(cal, log)
-    _set_tilt3d_from_calibration(base, cal)
-    write_profile(base, out)
-    for w in report.warnings() + cal.notes:
-        _echo_err(f"note: {w}")
+def _print_imu_calibration(cal) -> None:
+    from .geometry import GRAVITY_MPS2
 
     def three(ms, fmt=".4g"):
         return ", ".join(f"{a} {m.value:{fmt}} +- {m.std:.2g}" if m.value == m.value else f"{a} not determined"
@@ -776,7 +739,7 @@ def _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2):
     click.echo(f"still: {cal.still_s:.4g} s in {len(cal.poses)} pose(s), {cal.samples} samples at {cal.ts_s:g} s")
     click.echo(f"gyro bias [deg/s]: {three(cal.gyro_bias_dps)}")
     click.echo(f"gyro noise [deg/s/sqrt(Hz)]: {three(cal.gyro_noise_dps_per_sqrt_hz)}")
-    ug = ", ".join(f"{m.value / 9.80665e-6:.0f}" for m in cal.acc_noise_mps2_per_sqrt_hz)
+    ug = ", ".join(f"{m.value / (GRAVITY_MPS2 * 1e-6):.0f}" for m in cal.acc_noise_mps2_per_sqrt_hz)
     click.echo(f"accelerometer noise [m/s^2/sqrt(Hz)]: {three(cal.acc_noise_mps2_per_sqrt_hz)} ({ug} ug/sqrt(Hz))")
     click.echo(f"accelerometer offset [m/s^2]: {three(cal.acc_bias_mps2)}; |a| at rest "
                f"{cal.gravity_mps2.value:.5g} m/s^2")
@@ -784,22 +747,6 @@ def _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2):
         click.echo(f"Allan, {name} [{unit}]: " + "; ".join(
             f"{a}: N {f.white_density:.3g}/sqrt(Hz), B {f.bias_instability:.3g} at {f.tau_min_s:.3g} s, "
             f"K {'' if f.resolved_random_walk else '<= '}{f.random_walk:.3g}/sqrt(s)" for a, f in zip("xyz", fits)))
-    click.echo(f"wrote {out}")
-    if plot:
-        from .plots.tuning import plot_imu_calibration
-
-        plot_imu_calibration(plot, cal, title=Path(log).name)
-        click.echo(f"wrote {plot}")
-
-
-def _set_tilt3d_from_calibration(profile, cal) -> None:
-    """The measured noise densities (the largest axis), and the rate random walk where
-    resolved, as the profile's 3-D filter values (a [tilt3d] table, to tune from)."""
-    values = {"gyro_noise_dps_per_sqrt_hz": max(m.value for m in cal.gyro_noise_dps_per_sqrt_hz),
-              "acc_noise_mps2_per_sqrt_hz": max(m.value for m in cal.acc_noise_mps2_per_sqrt_hz)}
-    if cal.gyro_bias_rw_dps_per_sqrt_s > 0:
-        values["bias_rw_dps_per_sqrt_s"] = cal.gyro_bias_rw_dps_per_sqrt_s
-    profile.calibration["tilt3d"] = values
 
 
 @cli.command()
@@ -848,8 +795,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, **op
                    f"residual {fit.residual_deg:.3g} deg")
         click.echo(f"wrote {out}")
         return
-    from .io.profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
-    from .tuning.selftune import tune as run_tune
+    from .tuning.policy import matched_summary, tune_profile, tune_summary
 
     fmt = _log_format(options)
     if truth is None and any(n == "truth" for n, _ in fmt.columns):
@@ -870,49 +816,35 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, **op
         for line in tune_imu_profile(log, out, sensors, axis=axis, up=up, read_kwargs={"fmt": fmt}):
             (_echo_err if line.startswith("note:") else click.echo)(line)
         return
-    base = read_profile(sensors)
-    data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else (), fmt=fmt)
-    inputs = tuning_inputs(base)
-    if drift == "profile":
-        if inputs["drift"] == "auto":
-            _fail(f"--drift profile: '{sensors}' has no calibrated drift model (run `tiltfusion calibrate` first)")
-    elif drift is not None:
-        inputs["drift"] = drift
-    res = run_tune(data.t, data.gyro, data.incl, truth=data.extra[truth] if truth else None, **inputs)
-    matched, ratio, why, notes = (None, math.nan, "", []) if truth else _choose_matched(data, res, base, False)
-    base.matched = matched_table(matched) if matched is not None else {}
-    base.filter = filter_table(res.params)
-    base.tuning = tuning_table(res, log)
-    base.sensors = dataclasses.replace(base.sensors, source="tuned" if base.sensors.source == "preset"
-                                       else base.sensors.source)
-    write_profile(base, out)
-    _ranges_seen(base.sensors, data.gyro, data.incl)
-    for w in report.warnings() + res.notes:
+    done = tune_profile(log, out, sensors, truth=truth, drift=drift, window_s=window_s, fmt=fmt, echo=_echo_err)
+    res = done.res
+    for w in done.report.warnings() + res.notes:
         _echo_err(f"note: {w}")
     for w in res.warnings:
         _echo_err(f"warning: {w}")
-    click.echo(f"tuned on {data.t[-1] - data.t[0]:.4g} s ({len(data.t)} rows"
-               f"{', the first ' + format(window_s, 'g') + ' s' if cut else ''}) by "
-               f"{'minimum RMSE against ' + repr(truth) if truth else 'the identified model: likelihood, then expected error'}")
-    click.echo(f"filter: {_tune_summary(res)}")
-    for n in notes:
-        click.echo(f"  {n}")
-    if matched is not None:
-        click.echo(f"model-matched filter ([matched], used by filter, stream and export-c; --two-state: the above): "
-                   f"{_matched_summary(matched)}; {why}")
+    rows = len(done.data.t)
+    _echo(f"tuned on {done.data.t[-1] - done.data.t[0]:.4g} s ({rows} rows"
+          f"{', the first ' + format(window_s, 'g') + ' s' if done.cut else ''}) by "
+          f"{'minimum RMSE against ' + repr(truth) if truth else 'the identified model: likelihood, then expected error'}")
+    _echo(f"filter: {tune_summary(res)}")
+    for n in done.notes:
+        _echo(f"  {n}")
+    if done.matched is not None:
+        _echo(f"model-matched filter ([matched], used by filter, stream and export-c; --two-state: the above): "
+              f"{matched_summary(done.matched)}; {done.why}")
     if res.identified is not None:
         for k, e in res.identified.estimates.items():
             ci = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else \
                 ("held fixed" if e.fixed else "not determined by this log")
-            click.echo(f"  identified {k} = {e.value:.4g} {e.unit} ({ci})")
+            _echo(f"  identified {k} = {e.value:.4g} {e.unit} ({ci})")
         c = res.identified.consistency
-        click.echo(f"  sensor-error model NIS: mean {c.mean:.3g}, {100 * c.inside_95:.1f} % inside the 95 % bounds")
-    click.echo(f"wrote {out}")
+        _echo(f"  sensor-error model NIS: mean {c.mean:.3g}, {100 * c.inside_95:.1f} % inside the 95 % bounds")
+    _echo(f"wrote {out}")
     if plot:
         from .plots.tuning import plot_nis
 
         plot_nis(plot, res, title=Path(log).name)
-        click.echo(f"wrote {plot}")
+        _echo(f"wrote {plot}")
 
 
 # ---------------------------------------------------------------------------- bench
@@ -1127,7 +1059,7 @@ def main(argv: list[str] | None = None) -> int:
         _echo_err(f"{prog}: interrupted")
         return 130
     except TiltfusionError as e:
-        _echo_err(f"{cmd}: error: {e}")
+        _echo_err(f"{cmd}: error: {e}")  # the library's settings as flags (FLAGS)
         return EXIT_USAGE
     except OSError as e:
         name = f"{e.filename}: " if e.filename else ""

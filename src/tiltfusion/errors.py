@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 
 class TiltfusionError(Exception):
     """Base of the errors the command line turns into one line and exit code 2."""
@@ -38,3 +40,27 @@ class ParameterError(TiltfusionError, ValueError):
 class TiltfusionWarning(UserWarning):
     """A setting or input that works but gives a result a user should know about (a
     filter that ignores a sensor); the command line prints it as one line."""
+
+
+def setting(name: str, value: object = None) -> str:
+    """A library setting as a message names it: `` `name` `` or `` `name='value'` `` (the
+    keyword argument of the function that takes it). The command line shows each as its own
+    flag (:func:`as_flags`), so the library's messages need not know the command line."""
+    return f"`{name}`" if value is None else f"`{name}={value!r}`"
+
+
+_SETTING = re.compile(r"`([a-z][a-z0-9_]*)(?:=('[^'`]*'|[^`']*))?`")
+
+
+def as_flags(text: str, flags: dict[str, str]) -> str:
+    """``text`` with every :func:`setting` whose name ``flags`` knows written as that flag
+    (`bad_acc='predict'` -> --bad-acc predict); the others are left as they are."""
+    def flag(m: re.Match) -> str:
+        if m.group(1) not in flags:
+            return m.group(0)
+        value = m.group(2)
+        if value is None:
+            return flags[m.group(1)]
+        return f"{flags[m.group(1)]} {value[1:-1] if value.startswith(chr(39)) else value}"
+
+    return _SETTING.sub(flag, text)

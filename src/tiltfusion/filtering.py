@@ -1,6 +1,9 @@
-"""`tiltfusion filter` on a 6-axis log: the single-axis filter on the accelerometer's tilt
-(``--axis``), or the 3-D tilt filter (``--tilt2d``, ``--smooth`` for the offline mode).
-Read and filtered chunk by chunk (the smoother holds the log), written atomically."""
+"""The filtering loops of `tiltfusion filter`, one place for every kind of log: a
+single-axis log (t, gyro, incl) through the 2-state or the model-matched filter
+(:func:`filter_single_log`, or the RTS smoother: :func:`smooth_single_log`); a 6-axis
+log (:func:`filter_imu_log`) through the single-axis filter on the accelerometer's tilt
+(``axis``), or the 3-D tilt filter (``tilt2d``, ``smooth`` for the offline mode).
+Read and filtered chunk by chunk (the smoothers hold the log), written atomically."""
 
 from __future__ import annotations
 
@@ -10,13 +13,110 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import InputError, ParameterError
+from .errors import InputError, ParameterError, setting
 from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
 from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
 from tiltfusion.io.imu_logs import AXES, ImuLimits, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks
-from tiltfusion.io.logs import CsvWriter, LogFormat, atomic_write, in_output_unit, precision_format, write_units
+from tiltfusion.io.logs import (ESTIMATE_UNITS, CsvWriter, LogFormat, LogReport, atomic_write, in_output_unit,
+                                precision_format, read_log_chunks, read_window, write_csv, write_units)
 
-__all__ = ["filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS", "AxisPremise", "axis_premise_warning"]
+__all__ = ["filter_single_log", "smooth_single_log", "filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS",
+           "AxisPremise", "axis_premise_warning"]
+
+Echo = Callable[[str], None]
+
+
+def _estimate_columns(est, output_unit: str) -> dict[str, np.ndarray]:
+    """The single-axis estimate columns (ESTIMATE_UNITS) in the output unit."""
+    data = {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
+            "angle_std": est.angle_std, "drift_std": est.drift_std}
+    return in_output_unit(data, ESTIMATE_UNITS, output_unit)[0]
+
+
+def filter_single_log(log: str, out: str, profile, params, *, matched=None, fmt: LogFormat | None = None,
+                      chunk_rows: int = 65536, output_unit: str = "deg", precision: int | None = None,
+                      plot: str | None = None, echo: Echo = lambda m: None,
+                      progress: Callable[[int, int], None] | None = None) -> int:
+    """Filter a single-axis log chunk by chunk into ``out`` (written whole or not at all) with
+    the 2-state filter of ``params`` (KalmanParams), or the model-matched filter of ``matched``
+    (MatchedParams) when given; ``plot``: a PNG too. Warnings and the summary line go to
+    ``echo``, ``progress(bytes read, file size)`` after each chunk. Returns the rows filtered."""
+    import os
+
+    from tiltfusion.estimators import Estimates, TiltKalman
+    from tiltfusion.tuning.policy import matched_filter, matched_summary, ranges_seen
+
+    fmt = fmt or LogFormat()
+    kf = TiltKalman(params) if matched is None else matched_filter(matched)
+    seen = [math.inf, -math.inf, math.inf, -math.inf]
+    report = LogReport(file=log)
+    keep = [] if plot else None
+    total = os.path.getsize(log)
+    buf = None
+    with atomic_write(out) as f:
+        writer = CsvWriter(f, tuple(ESTIMATE_UNITS), precision_format(precision))
+        for chunk in read_log_chunks(log, profile, chunk_rows=chunk_rows, report=report, fmt=fmt):
+            n = len(chunk.t)
+            if buf is None or len(buf.t) != n:  # one set of buffers for the whole log
+                buf = Estimates(*(np.empty(n) for _ in range(8)))
+            if matched is None:
+                est = kf.run(chunk.t, chunk.gyro, chunk.incl, out=buf if keep is None else None)
+            else:
+                est = kf.run(chunk.t, chunk.gyro, chunk.incl)
+            seen[0], seen[1] = min(seen[0], float(np.min(chunk.gyro))), max(seen[1], float(np.max(chunk.gyro)))
+            if np.isfinite(chunk.incl).any():
+                seen[2] = min(seen[2], float(np.nanmin(chunk.incl)))
+                seen[3] = max(seen[3], float(np.nanmax(chunk.incl)))
+            writer.write(_estimate_columns(est, output_unit))
+            if keep is not None:
+                keep.append((chunk, est))
+            if progress is not None:
+                progress(report.bytes_read, total)
+    for w in report.warnings():
+        echo(f"warning: {w}")
+    ranges_seen(profile, np.array(seen[:2]), np.array(seen[2:]), echo)
+    p = params
+    model = "random-walk drift" if math.isinf(p.drift_T_s) else f"first-order drift T={p.drift_T_s:g} s"
+    what = matched_summary(matched) if matched is not None else \
+        f"q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g}, {model}, {p.gyro_timing} gyro timing"
+    fmt_note = fmt.describe()
+    echo(f"filtered {report.rows} rows ({report.columns[1]}, {report.columns[2]}"
+         f"{'; ' + fmt_note if fmt_note else ''}; time from {report.time_source}; sensors "
+         f"'{profile.name}'; {what}; angles in {output_unit})")
+    if keep is not None:
+        from tiltfusion.plots.figures import plot_estimates
+
+        est = Estimates.concatenate([e for _, e in keep])
+        plot_estimates(plot, est.t, np.concatenate([c.gyro for c, _ in keep]),
+                       np.concatenate([c.incl for c, _ in keep]), est, title=Path(log).name)
+    return report.rows
+
+
+def smooth_single_log(log: str, out: str, profile, params, *, matched=None, fmt: LogFormat | None = None,
+                      output_unit: str = "deg", precision: int | None = None, plot: str | None = None,
+                      echo: Echo = lambda m: None) -> int:
+    """:func:`filter_single_log`'s offline twin: the whole log through the Rauch-Tung-Striebel
+    smoother (of the model-matched filter's model where ``matched`` is given). Returns the rows."""
+    from tiltfusion.estimators.rts import smooth
+    from tiltfusion.tuning.policy import matched_filter, matched_summary, ranges_seen
+
+    data, report, _ = read_window(log, profile, None, fmt=fmt)
+    if matched is not None:
+        est = matched_filter(matched).smooth(data.t, data.gyro, data.incl)
+    else:
+        est = smooth(params, data.t, data.gyro, data.incl)
+    write_csv(out, _estimate_columns(est, output_unit), tuple(ESTIMATE_UNITS), precision_format(precision))
+    for w in report.warnings():
+        echo(f"warning: {w}")
+    ranges_seen(profile, data.gyro, data.incl, echo)
+    what = matched_summary(matched) if matched is not None else \
+        f"q_angle={params.q_angle:g}, q_drift={params.q_drift:g}, r={params.r:g}"
+    echo(f"smoothed {report.rows} rows (Rauch-Tung-Striebel; {what})")
+    if plot:
+        from tiltfusion.plots.figures import plot_estimates
+
+        plot_estimates(plot, est.t, data.gyro, data.incl, est, title=f"{Path(log).name} (smoothed)")
+    return report.rows
 
 AXIS_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
 TILT2D_COLUMNS = ("t", "pitch", "roll", "up_x", "up_y", "up_z", "qw", "qx", "qy", "qz", "bias_x", "bias_y",
@@ -97,7 +197,7 @@ class AxisPremise:
         return (f"{file}: the sensor does not turn about {self.axis} alone (off-axis gyro rate {off:.3g} deg/s RMS "
                 f"against {on:.3g} deg/s about {self.axis}; the {self.axis} axis tilts up to {self.max_out_deg:.0f} "
                 f"deg from horizontal, beyond {self.OUT_OF_PLANE_DEG:g} deg in {100 * share:.0f} % of the time): "
-                f"the single-axis angle is not a tilt in this motion; use --tilt3d for 3-D motion")
+                f"the single-axis angle is not a tilt in this motion; use {setting('tilt3d')} for 3-D motion")
 
 
 def axis_premise_warning(log: str, axis: str, *, acc_unit: str = "m/s2", gyro_unit: str = "deg/s",
@@ -125,11 +225,11 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
     is an error naming its row, and nothing is written. ``acc_offset`` (3,) [m/s^2], a
     calibrated accelerometer offset, is subtracted from every reading."""
     if (axis is None) == (not tilt2d):
-        raise ParameterError("a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z for the tilt about one "
-                             "axis, or --tilt2d for pitch and roll in any motion" if axis is None else
-                             "--axis and --tilt2d exclude each other")
+        raise ParameterError(f"a 6-axis log (gx, gy, gz, ax, ay, az): give {setting('axis')} x|y|z for the tilt "
+                             f"about one axis, or {setting('tilt2d')} for pitch and roll in any motion" if axis is None
+                             else f"{setting('axis')} and {setting('tilt2d')} exclude each other")
     if Path(out).resolve() == Path(log).resolve():
-        raise ParameterError("--out must not be the input log")
+        raise ParameterError(f"the output {out} must not be the input log")
     report = ImuReport(file=log)
     chunks = read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
                              bad_acc=bad_acc, bad_gyro=bad_gyro, report=report, fmt=fmt,
@@ -165,10 +265,10 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                 f"{'fixed' if fixed_r else 'adaptive'} accelerometer weight; rest detection {'on' if rest else 'off'})")
     else:
         if smooth:
-            raise ParameterError("--smooth with --axis: the accelerometer's single-axis filter has no offline "
-                                 "mode; use --tilt2d --smooth")
+            raise ParameterError(f"{setting('smooth')} with {setting('axis')}: the accelerometer's single-axis filter "
+                                 f"has no offline mode; use {setting('tilt2d')} {setting('smooth')}")
         if axis not in AXES:
-            raise ParameterError(f"--axis must be x, y or z, got {axis!r}")
+            raise ParameterError(f"{setting('axis')} must be x, y or z, got {axis!r}")
         kp = kalman_params()
         kf = AdaptiveTiltKalman(kp, chi2_gate=math.inf if fixed_r else CHI2_1DOF_999)
         unwrap = TiltUnwrapper()

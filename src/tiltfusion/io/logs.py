@@ -60,7 +60,7 @@ from tiltfusion.files import atomic_write, remove_stale_temps  # noqa: F401  (re
 from tiltfusion.estimators.base import MAX_TIME_S
 from tiltfusion.sensors.models import SensorProfile
 
-__all__ = ["atomic_write", "remove_stale_temps", "check_time_stamp", "open_csv", "data_rows", "LogChunk", "LogReport", "read_log_chunks", "read_log", "write_csv", "CsvWriter",
+__all__ = ["atomic_write", "remove_stale_temps", "check_time_stamp", "open_csv", "data_rows", "LogChunk", "LogReport", "read_log_chunks", "read_log", "read_window", "write_csv", "CsvWriter",
            "ValueLimits", "value_limits", "LogFormat", "CsvLog", "RawChunk", "write_units", "read_units",
            "TIME_UNITS", "GYRO_UNITS", "ANGLE_UNITS", "ACC_UNITS", "COLUMN_NAMES"]
 
@@ -766,10 +766,32 @@ def _located(e: InputError, file: str) -> InputError:
 def read_log(path: str | os.PathLike, profile: SensorProfile, extra_columns: tuple[str, ...] = (),
              report: LogReport | None = None, fmt: LogFormat | None = None) -> LogChunk:
     """Read a whole log into memory (see :func:`read_log_chunks`)."""
-    parts = list(read_log_chunks(path, profile, extra_columns=extra_columns, report=report, fmt=fmt))
-    return LogChunk(parts[0].first_row, np.concatenate([p.t for p in parts]),
-                    np.concatenate([p.gyro for p in parts]), np.concatenate([p.incl for p in parts]),
-                    {k: np.concatenate([p.extra[k] for p in parts]) for k in extra_columns})
+    return read_window(path, profile, None, extra_columns, fmt=fmt, report=report)[0]
+
+
+def read_window(path: str | os.PathLike, profile: SensorProfile, seconds: float | None,
+                extra_columns: tuple[str, ...] = (), fmt: LogFormat | None = None,
+                report: LogReport | None = None) -> tuple[LogChunk, LogReport, bool]:
+    """The first ``seconds`` of a log (all of it for None), read chunk by chunk so that no
+    more than the window and one chunk is ever held; returns the rows, the report and
+    whether the log was cut."""
+    report = report if report is not None else LogReport(file=str(path))
+    parts, cut = [], False
+    for chunk in read_log_chunks(path, profile, extra_columns=extra_columns, report=report, fmt=fmt):
+        if seconds is not None and parts and chunk.t[0] >= parts[0].t[0] + seconds:
+            cut = True
+            break
+        parts.append(chunk)
+        if seconds is not None and chunk.t[-1] >= parts[0].t[0] + seconds:
+            cut = True
+            break
+    t = np.concatenate([p.t for p in parts])
+    keep = slice(None) if seconds is None else t < t[0] + seconds
+    cut = cut or (seconds is not None and not np.all(keep))
+    data = LogChunk(parts[0].first_row, t[keep], np.concatenate([p.gyro for p in parts])[keep],
+                    np.concatenate([p.incl for p in parts])[keep],
+                    {k: np.concatenate([p.extra[k] for p in parts])[keep] for k in extra_columns})
+    return data, report, cut
 
 
 class CsvWriter:

@@ -34,7 +34,7 @@ from tiltfusion.sensors.models import PRESETS, SensorProfile, get_profile, read_
 
 __all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "load_matched_section", "calibration_table",
            "tuning_table", "filter_table", "tuning_inputs", "load_tilt3d_section", "tilt3d_params", "tilt3d_table",
-           "tilt3d_tuning_table", "imu_calibration_table"]
+           "tilt3d_tuning_table", "imu_calibration_table", "imu_axes"]
 
 
 @dataclass
@@ -266,6 +266,14 @@ def tuning_inputs(profile: Profile) -> dict[str, Any]:
     law: Any = "auto" if s.name == "generic" else inc.sensitivity_law == "sine"
     return {"drift": drift, "sine_law": law,
             "quant_var": (inc.resolution_deg ** 2 + lsb_deg ** 2) / 12 + 1e-8}
+
+
+def imu_axes(name_or_path: str | Path) -> tuple[str, str]:
+    """The sensor axes a profile's single-axis filter was tuned for on a 6-axis log (the
+    tilt axis and the one up at zero tilt: `tune --axis` writes them into [tuning]);
+    ("y", "z"), a balancing robot's, when it says nothing."""
+    tuned = read_profile(name_or_path).tuning
+    return tuned.get("imu_axis", "y"), tuned.get("imu_up", "z")
 
 
 def _tilt3d_section(data: dict, path: str) -> dict:

@@ -32,20 +32,26 @@ from tiltfusion.estimators.model_aided import GeometryFit, ModelAidedParams, Mod
 from tiltfusion.io.logs import _number, atomic_write, data_rows, open_csv
 
 __all__ = ["RobotLog", "is_robot_log_header", "read_robot_log", "filter_robot_log", "tune_robot_log",
-           "model_aided_params", "load_model_aided", "save_model_aided", "ENCODER_COLUMNS"]
+           "model_aided_params", "params_for_log", "encoder_column", "load_model_aided", "save_model_aided", "ENCODER_COLUMNS"]
 
 ENCODER_COLUMNS = ("wheel", "x")
 OUT_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std", "axle_acc", "correction")
 
 
-def is_robot_log_header(path: str | os.PathLike) -> bool:
-    """Whether a log's header has an encoder column (``wheel`` or ``x``) beside ``t``."""
+def encoder_column(path: str | os.PathLike) -> str | None:
+    """The encoder column of a robot log (the first of ENCODER_COLUMNS in its header, beside
+    ``t``), or None: not a robot log (or no readable header)."""
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
             header = [h.strip() for h in next(csv.reader(fh), [])]
     except (OSError, UnicodeDecodeError, csv.Error):
-        return False
-    return "t" in header and any(c in header for c in ENCODER_COLUMNS)
+        return None
+    return next((c for c in ENCODER_COLUMNS if c in header), None) if "t" in header else None
+
+
+def is_robot_log_header(path: str | os.PathLike) -> bool:
+    """Whether a log's header has an encoder column (``wheel`` or ``x``) beside ``t``."""
+    return encoder_column(path) is not None
 
 
 @dataclass
@@ -120,6 +126,12 @@ def model_aided_params(robot=None, imu_height_m: float | None = None, wheel_radi
     if wheel_radius_m is not None:
         changes["wheel_radius_m"] = wheel_radius_m
     return p.replace(**changes)
+
+
+def params_for_log(log: str, robot=None, imu_height_m: float | None = None, wheel_radius_m: float | None = None,
+                   params_file: str | None = None) -> ModelAidedParams:
+    """:func:`model_aided_params` on the encoder column ``log`` has (``wheel``, else ``x``)."""
+    return model_aided_params(robot, imu_height_m, wheel_radius_m, params_file, encoder_column(log) or "wheel")
 
 
 def filter_robot_log(log: str, out: str, params: ModelAidedParams) -> tuple[RobotLog, object]:
