@@ -69,7 +69,7 @@ def test_synthetic_trials_loaded_and_benchmarked(tmp_path):
 
 def test_missing_movement_mask(tmp_path):
     write_trial(tmp_path / "x.hdf5", movement=False, n_s=3)
-    with pytest.raises(InputError, match="--all-samples"):
+    with pytest.raises(InputError, match="`all_samples`"):
         load_trial(tmp_path / "x.hdf5")
     assert load_trial(tmp_path / "x.hdf5", all_samples=True).movement.all()
     res = run("bench", "broad", tmp_path / "x.hdf5", "--estimators", "tiltfusion", "--no-timing",

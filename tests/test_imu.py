@@ -437,4 +437,4 @@ def test_axis_premise_api_figures():
     p = AxisPremise("y")
     for k in range(0, len(roll), 997):  # chunk by chunk, as filter reads
         p.add(roll.t[k:k + 997], roll.gyro[k:k + 997], roll.acc[k:k + 997])
-    assert p.off_axis_rms_dps > 10 and "use --tilt3d" in p.verdict("f")
+    assert p.off_axis_rms_dps > 10 and "use `tilt3d`" in p.verdict("f")

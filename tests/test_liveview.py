@@ -68,7 +68,7 @@ def test_page_and_errors(view):
             get(view.url + path)
         assert e.value.code == want
     port = view.server.server_address[1]
-    with pytest.raises(TiltfusionError, match="--view-port"):
+    with pytest.raises(TiltfusionError, match="`view_port`"):
         LiveView(port=port)
 
 

@@ -75,14 +75,14 @@ def test_milliseconds_read_as_seconds_are_refused_and_slow_steps_warned(tmp_path
     t, g, i = _log(100)
     ms = _write_rows(tmp_path / "ms.csv", ["t", "gyro", "incl"], [(f"{k * 20}", _r(b), _r(c))
                                                                   for k, (b, c) in enumerate(zip(g, i))])
-    with pytest.raises(InputError, match="--time-unit") as e:
+    with pytest.raises(InputError, match="`time_unit`") as e:
         read_log(ms, PAPER)
     assert e.value.column == "t" and "20 s" in str(e.value)
     assert len(read_log(ms, PAPER, fmt=LogFormat(time_unit="ms")).t) == 100
     slow = _write_rows(tmp_path / "slow.csv", ["t", "gyro", "incl"], [(f"{k * 2}", "0", "0") for k in range(10)])
     rep = LogReport(file=str(slow))
     read_log(slow, PAPER, report=rep)
-    assert any("--time-unit" in w and "median time step is 2 s" in w for w in rep.warnings())
+    assert any("`time_unit`" in w and "median time step is 2 s" in w for w in rep.warnings())
 
 
 def test_duplicate_column_names_are_refused(tmp_path):

@@ -169,7 +169,7 @@ def test_single_axis_stream_refuses_a_6axis_device(tmp_path):
             dev.write(b"t,gx,gy,gz,ax,ay,az\n0.01,1,2,3,0,0,9.8\n0.02,1,2,3,0,0,9.8\n")
 
         threading.Thread(target=send, daemon=True).start()
-        with pytest.raises(st.ProtocolMismatch, match="--axis or --tilt3d"):
+        with pytest.raises(st.ProtocolMismatch, match="`axis` or `tilt3d`"):
             st.run_stream(source, AdaptiveTiltKalman(), [], duration_s=10)
     finally:
         dev.close()

@@ -25,7 +25,7 @@ FLAGS = {name: "--" + name.replace("_", "-") for name in (
     "sensors", "q_angle", "q_drift", "r", "no_tune", "two_state", "drift", "axis", "up", "tilt2d", "tilt3d",
     "smooth", "bad_acc", "bad_gyro", "gyro_range", "acc_unit", "gyro_unit", "angle_unit", "time_unit",
     "all_samples", "view_port", "no_view", "timestamps", "protocol", "baud", "columns", "speed", "replay",
-    "fixed_r", "out", "chunk_rows")} | {"rate_hz": "--rate", "rest": "--no-rest", "view": "--no-view"}
+    "fixed_r", "out", "chunk_rows", "port")} | {"rate_hz": "--rate", "rest=False": "--no-rest", "view=False": "--no-view"}
 
 
 def _flags(msg: str) -> str:

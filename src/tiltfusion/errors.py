@@ -54,13 +54,16 @@ _SETTING = re.compile(r"`([a-z][a-z0-9_]*)(?:=('[^'`]*'|[^`']*))?`")
 
 def as_flags(text: str, flags: dict[str, str]) -> str:
     """``text`` with every :func:`setting` whose name ``flags`` knows written as that flag
-    (`bad_acc='predict'` -> --bad-acc predict); the others are left as they are."""
+    (`bad_acc='predict'` -> --bad-acc predict; a key ``name=value`` maps a setting with that
+    value to a flag of its own); the others are left as they are."""
     def flag(m: re.Match) -> str:
-        if m.group(1) not in flags:
+        name, value = m.group(1), m.group(2)
+        if value is not None and f"{name}={value}" in flags:  # a flag of its own: view=False -> --no-view
+            return flags[f"{name}={value}"]
+        if name not in flags:
             return m.group(0)
-        value = m.group(2)
         if value is None:
-            return flags[m.group(1)]
-        return f"{flags[m.group(1)]} {value[1:-1] if value.startswith(chr(39)) else value}"
+            return flags[name]
+        return f"{flags[name]} {value[1:-1] if value.startswith(chr(39)) else value}"
 
     return _SETTING.sub(flag, text)

@@ -28,7 +28,7 @@ from typing import Callable
 
 import numpy as np
 
-from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.errors import InputError, ParameterError, setting
 from tiltfusion.geometry import GRAVITY_MPS2, inclination_error_deg  # noqa: F401  (re-exported)
 
 __all__ = ["ATTRIBUTION", "BroadTrial", "load_trial", "find_trials", "inclination_error_deg", "ESTIMATORS",
@@ -101,7 +101,7 @@ def load_trial(path: str | Path, all_samples: bool = False) -> BroadTrial:
             movement = np.ones(len(gyr), dtype=bool)
         else:
             raise InputError(file, "no 'movement' mask: the benchmark scores only the samples it marks as "
-                             "movement; use --all-samples to score every sample that has a reference")
+                             f"movement; use {setting('all_samples')} to score every sample that has a reference")
     n = len(gyr)
     if not (rate > 0 and math.isfinite(rate)):
         raise InputError(file, f"sampling_rate must be > 0, got {rate!r}")

@@ -47,7 +47,7 @@ from typing import Iterator
 
 import numpy as np
 
-from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.errors import InputError, ParameterError, setting
 from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.io.logs import ACC_UNITS, GYRO_UNITS, STANDARD_GRAVITY, CsvLog, LogFormat, TimeCheck, first_bad
 
@@ -236,19 +236,19 @@ def check_imu_rows(file: str, lines: np.ndarray, t_raw: np.ndarray | None, times
     if which == 1:
         k = int(np.argmax(~(np.abs(gyro[i]) <= g_max)))
         raise InputError(file, f"{float(gyro[i, k])!r} {u.gyro_unit} is beyond what a MEMS gyro reads "
-                         f"(+-{lim.gyro_dps:g} deg/s): a fault, not a motion; use --bad-gyro skip "
-                         f"to skip such rows (or give the part's --gyro-range)", row=int(lines[i]),
+                         f"(+-{lim.gyro_dps:g} deg/s): a fault, not a motion; use {setting('bad_gyro', 'skip')} "
+                         f"to skip such rows (or give the part's {setting('gyro_range')})", row=int(lines[i]),
                          column=GYRO_COLUMNS[k])
     if which == 2:
         if wild_a[i]:
             k = int(np.argmax(np.abs(acc[i]) > a_max))
             raise InputError(file, f"{float(acc[i, k])!r} {u.acc_unit} is beyond what a MEMS "
                              f"accelerometer reads (+-{lim.acc_g:g} g): raw counts (convert them to "
-                             f"m/s^2 or g), or a fault (use --bad-acc predict to filter such rows "
+                             f"m/s^2 or g), or a fault (use {setting('bad_acc', 'predict')} to filter such rows "
                              f"by the gyro alone)", row=int(lines[i]), column=ACC_COLUMNS[k])
         what = "reads zero (ax, ay, az all 0)" if np.all(acc[i] == 0.0) else "has no reading (nan or empty)"
         empty = np.flatnonzero(np.isnan(acc[i]))
-        raise InputError(file, f"the accelerometer {what}: no tilt in it; use --bad-acc predict to "
+        raise InputError(file, f"the accelerometer {what}: no tilt in it; use {setting('bad_acc', 'predict')} to "
                          f"filter such rows by the gyro alone", row=int(lines[i]),
                          column=ACC_COLUMNS[empty[0]] if len(empty) else None)
     keep = None
@@ -280,7 +280,7 @@ def check_units(chunk: ImuChunk, acc_unit: str, gyro_unit: str, file: str | None
         if (5.0 if other == "m/s2" else 0.5) <= med <= (20.0 if other == "m/s2" else 2.0):
             raise InputError(file, f"the accelerometer's magnitude is {med:.3g} {acc_unit} (median of the first "
                              f"{len(mag)} rows), where gravity alone is {GRAVITY_MPS2 if acc_unit == 'm/s2' else 1:g}: "
-                             f"the log looks like it is in {other}; use --acc-unit {other}")
+                             f"the log looks like it is in {other}; use {setting('acc_unit', other)}")
         raise InputError(file, f"the accelerometer's magnitude is {med:.3g} {acc_unit} (median of the first "
                          f"{len(mag)} rows): neither m/s^2 nor g (raw counts?); convert it to m/s^2 or g")
     ratio = _gyro_to_acc_turn_ratio(chunk)
@@ -289,7 +289,7 @@ def check_units(chunk: ImuChunk, acc_unit: str, gyro_unit: str, file: str | None
         if ratio < 1 / 8 and gyro_unit == "deg/s" or ratio > 8 and gyro_unit == "rad/s":
             raise InputError(file, f"the gyro turns the sensor {1 / ratio if ratio < 1 else ratio:.0f} times "
                              f"{'less' if ratio < 1 else 'more'} than the accelerometer's direction shows (first "
-                             f"{len(chunk.t)} rows): it looks like {other}; use --gyro-unit {other}")
+                             f"{len(chunk.t)} rows): it looks like {other}; use {setting('gyro_unit', other)}")
 
 
 def _gyro_to_acc_turn_ratio(chunk: ImuChunk, window_s: float = 0.1, min_turn_deg: float = 20.0):
@@ -330,7 +330,7 @@ def accel_tilt_deg(acc: np.ndarray, axis: str = "y", up: str = "z") -> np.ndarra
         raise ParameterError(f"axis and up must be x, y or z, got {axis!r}, {up!r}")
     if axis == up:
         raise ParameterError(f"the tilt about the axis that points up ({axis}) does not change gravity's "
-                             f"direction: choose --up as one of the other axes")
+                             f"direction: choose {setting('up')} as one of the other axes")
     e_a, e_c = np.eye(3)[AXES.index(axis)], np.eye(3)[AXES.index(up)]
     side = np.cross(e_a, e_c)
     acc = np.asarray(acc, dtype=float)

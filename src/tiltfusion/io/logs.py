@@ -54,7 +54,7 @@ from typing import Iterator, NamedTuple
 
 import numpy as np
 
-from tiltfusion.errors import InputError
+from tiltfusion.errors import InputError, setting
 from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.files import atomic_write, remove_stale_temps  # noqa: F401  (re-exported: the log writers' home)
 from tiltfusion.estimators.base import MAX_TIME_S
@@ -659,8 +659,8 @@ class TimeCheck:
         if med < SLOW_STEP_WARN_S:
             return
         u = self.fmt.time_unit
-        hint = (f"time stamps in ms or us read as {u}? Give the log's time unit (--time-unit ms|us|ns) or "
-                f"its rate (--rate HZ)")
+        hint = (f"time stamps in ms or us read as {u}? Give the log's time unit ({setting('time_unit')} ms|us|ns) "
+                f"or its rate ({setting('rate_hz')} HZ)")
         if med >= SLOW_STEP_REFUSE_S:
             raise InputError(self.file, f"the median time step is {med:.4g} s: {hint}", row=line, column=self.column)
         self.notes.append(f"{self.file}: the median time step is {med:.4g} s: {hint}")
@@ -729,9 +729,9 @@ def read_log_chunks(path: str | os.PathLike, profile: SensorProfile, chunk_rows:
                     if which == 1:
                         raise InputError(file, f"{float(gv[i])!r} {g_unit} is beyond the gyro's range [{g_lo:g}, "
                                          f"{g_hi:g}] {g_unit} of profile '{profile.name}' (wrong unit, or use "
-                                         f"--sensors)", row=line, column=gname)
+                                         f"{setting('sensors')})", row=line, column=gname)
                     raise InputError(file, f"{float(iv[i])!r} {i_unit} is beyond the inclinometer's range [{i_lo:g}, "
-                                     f"{i_hi:g}] {i_unit} of profile '{profile.name}' (wrong unit, or use --sensors)",
+                                     f"{i_hi:g}] {i_unit} of profile '{profile.name}' (wrong unit, or use {setting('sensors')})",
                                      row=line, column=iname)
                 t = times.seconds(tr, n)
                 times.after(t, raw.lines, float(tr[-1]) if tr is not None else None)

@@ -58,7 +58,7 @@ import struct
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from tiltfusion.errors import ParameterError
+from tiltfusion.errors import ParameterError, setting
 
 __all__ = ["Frame", "ParserStats", "Parser", "CsvParser", "BinaryParser", "AutoParser", "make_parser",
            "encode_binary", "encode_csv", "diagnose", "FRAME_SIZE", "KIND_UNITS", "KIND_VOLTS", "csv_checksum",
@@ -454,17 +454,18 @@ def diagnose(stats: ParserStats, protocol: str, columns: tuple[str, ...] = ("t",
     printable = sum(32 <= b < 127 or b in (9, 10, 13) for b in head) / len(head)
     if SYNC in head:
         if protocol == "csv":
-            return (f"binary frames (sync bytes a5 5a in {shown.hex(' ')}) but --protocol csv: "
-                    f"try --protocol binary or auto")
+            return (f"binary frames (sync bytes a5 5a in {shown.hex(' ')}) but {setting('protocol', 'csv')}: "
+                    f"try {setting('protocol', 'binary')} or auto")
         return (f"binary frames whose checksum or kind is wrong ({stats.example or shown.hex(' ')}): "
                 f"the firmware's frame layout differs from docs/stream.md (re-export it with "
                 f"tiltfusion export-c), or the baud rate is wrong")
     if printable > 0.9 and (b"\n" in head or len(head) < 64):
         text = head.decode("ascii", "replace").strip().splitlines()[0][:60] if head.strip() else ""
         if protocol == "binary":
-            return f"text lines (e.g. {text!r}) but --protocol binary: try --protocol csv or auto"
+            return (f"text lines (e.g. {text!r}) but {setting('protocol', 'binary')}: try {setting('protocol', 'csv')} "
+                    f"or auto")
         return (f"text lines that are not samples with columns {','.join(columns)} (e.g. {text!r}): "
                 f"the firmware must print numbers separated by commas; send a header line naming the "
-                f"columns, or give --columns in the firmware's order")
+                f"columns, or give {setting('columns')} in the firmware's order")
     return (f"unreadable bytes ({shown.hex(' ')}): most likely a wrong baud rate; use the firmware's "
-            f"Serial.begin() rate, e.g. --baud 115200 (common: 9600, 57600, 115200, 230400, 460800)")
+            f"Serial.begin() rate, e.g. {setting('baud', 115200)} (common: 9600, 57600, 115200, 230400, 460800)")

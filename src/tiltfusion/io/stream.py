@@ -29,7 +29,7 @@ from typing import Callable, Iterator, NamedTuple, Protocol, TextIO
 
 import numpy as np
 
-from tiltfusion.errors import InputError, TiltfusionError
+from tiltfusion.errors import InputError, TiltfusionError, setting
 from tiltfusion.estimators import Estimate, TiltKalman
 from tiltfusion.io.logs import CsvWriter, LogReport, read_log_chunks, value_limits
 from .protocol import IMU_COLUMNS, Frame, ImuFrame, Parser, diagnose, make_parser
@@ -235,7 +235,7 @@ class Clock:
             self.prev = (t, t, host_s)
             return t
         if t_dev is None:
-            raise ProtocolMismatch("the device sends no time stamps (no 't' column): use --timestamps host")
+            raise ProtocolMismatch(f"the device sends no time stamps (no 't' column): use {setting('timestamps', 'host')}")
         if self.prev is None:
             self.prev = (t_dev, t_dev, host_s)
             return t_dev
@@ -286,10 +286,10 @@ class SampleChecker:
                                 f"{','.join(f.columns)}: those samples are skipped")
                 return True
             if isinstance(f, ImuFrame) != (self.imu is not None):
-                raise ProtocolMismatch("the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give --axis or "
-                                       "--tilt3d" if self.imu is None else
+                raise ProtocolMismatch(f"the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give {setting('axis')} "
+                                       f"or {setting('tilt3d')}" if self.imu is None else
                                        f"the device sends {','.join(f.columns)}, not a 6-axis IMU's gx, gy, gz, "
-                                       f"ax, ay, az: drop --axis/--tilt3d")
+                                       f"ax, ay, az: drop {setting('axis')}/{setting('tilt3d')}")
             self.columns = f.columns
         return False
 
@@ -334,7 +334,7 @@ class SampleChecker:
             st.out_of_range += 1
             if st.out_of_range == 1:
                 self.notify(f"a sample beyond the sensors' range (gyro {g!r} {lim.g_unit}, incl {i!r} {lim.i_unit}; "
-                            f"profile '{self.profile.name}'): skipped; wrong unit, or use --sensors")
+                            f"profile '{self.profile.name}'): skipped; wrong unit, or use {setting('sensors')}")
             return None
         t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
         if t is None:
@@ -373,8 +373,9 @@ class ImuMode:
         from tiltfusion.io.imu_logs import accel_tilt_deg
 
         if (self.axis is None) != self.tilt3d:
-            raise TiltfusionError("a 6-axis stream: give --axis x|y|z for the tilt about one axis, or --tilt3d"
-                                  if self.axis is None else "--axis and --tilt3d exclude each other")
+            raise TiltfusionError(f"a 6-axis stream: give {setting('axis')} x|y|z for the tilt about one axis, or "
+                                  f"{setting('tilt3d')}" if self.axis is None else
+                                  f"{setting('axis')} and {setting('tilt3d')} exclude each other")
         if self.axis is not None:
             accel_tilt_deg(np.zeros((0, 3)), self.axis, self.up)  # refuses axis == up
 
@@ -464,7 +465,7 @@ def open_port(port: str, baud: int, timeout_s: float = TICK_EVERY_S):
                             f"sudo usermod -aG dialout $USER, then log in again)") from None
         if "Inappropriate ioctl" in text or code == errno.ENOTTY:
             raise PortError(f"{port}: not a serial port (a plain file?); give the device, e.g. /dev/ttyUSB0, "
-                            f"or replay a recorded log with --replay") from None
+                            f"or replay a recorded log with {setting('replay')}") from None
         raise PortError(f"{port}: cannot open: {text}") from None
     except (ValueError, OverflowError) as e:
         raise PortError(f"{port}: cannot open at {baud} baud: {e}") from None
@@ -607,7 +608,7 @@ class PortSource:
     def _mismatch(self) -> None:
         ps = self.parser.stats
         raise ProtocolMismatch(f"{self.port}: no sample in {ps.bytes_in} bytes received at {self.baud} baud "
-                               f"(--protocol {self.protocol}): {diagnose(ps, self.protocol, self.columns)}")
+                               f"({setting('protocol', self.protocol)}): {diagnose(ps, self.protocol, self.columns)}")
 
     def _reconnect(self, notify: Notify):
         """Reopen the port until it works or the time is up; yields empty batches while waiting."""
@@ -633,7 +634,7 @@ class ReplaySource:
     def __init__(self, path: str, profile: SensorProfile, speed: float = 1.0, chunk_rows: int = 65536,
                  fmt=None):
         if not (speed >= 0 and math.isfinite(speed)):
-            raise TiltfusionError(f"--speed must be a finite number >= 0, got {speed!r}")
+            raise TiltfusionError(f"{setting('speed')} must be a finite number >= 0, got {speed!r}")
         self.path = path
         self.profile = profile
         self.speed = speed

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tiltfusion.errors import ParameterError
+from tiltfusion.errors import ParameterError, setting
 from tiltfusion.estimators.tilt3d import Tilt3D, Tilt3DParams
 from tiltfusion.tuning.selftune import Estimate1
 
@@ -285,7 +285,7 @@ def filter_params(log: str, profile: str | None, *, tune: bool, read_kwargs: dic
     except ParameterError as e:
         echo(f"warning: cannot tune the 3-D filter on the log ({e}); filtered with the defaults")
         return Tilt3DParams(**changes)
-    echo("no [tilt3d] table in the profile: tuned on the log (--no-tune uses the defaults; "
+    echo(f"no [tilt3d] table in the profile: tuned on the log ({setting('no_tune')} uses the defaults; "
          "`tiltfusion tune LOG --tilt3d --out P.toml` keeps a tuning)")
     for line in summary(res):
         echo(line)

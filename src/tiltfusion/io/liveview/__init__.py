@@ -24,7 +24,7 @@ from importlib import resources
 from itertools import islice
 from urllib.parse import parse_qs, urlparse
 
-from tiltfusion.errors import TiltfusionError
+from tiltfusion.errors import TiltfusionError, setting
 
 __all__ = ["LiveView", "ROW_FIELDS"]
 
@@ -78,7 +78,7 @@ class LiveView:
             self.server = ThreadingHTTPServer((host, port), Handler)
         except OSError as e:
             raise TiltfusionError(f"live view: cannot listen on {host}:{port} ({e.strerror or e}): choose another "
-                                  f"--view-port (0: any free port), or --no-view") from None
+                                  f"{setting('view_port')} (0: any free port), or {setting('view', False)}") from None
         self.server.daemon_threads = True
         self._thread = threading.Thread(target=self.server.serve_forever, name="tiltfusion-liveview",
                                         kwargs={"poll_interval": 0.1}, daemon=True)

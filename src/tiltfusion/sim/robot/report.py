@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.errors import InputError, ParameterError, setting
 from tiltfusion.estimators import KalmanParams, TiltKalman
 from tiltfusion.files import jsonable as _jsonable
 from tiltfusion.io.logs import atomic_write
@@ -133,7 +133,7 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
     for e in est_names:
         if e not in known:
             raise ParameterError(f"unknown estimator '{e}' (known{' on an IMU' if on_imu else ''}: {', '.join(known)}"
-                                 f"{'' if on_imu else '; adaptive, tilt3d, model-aided, perfect need --sensors mpu6050'})")
+                                 f"{'' if on_imu else '; adaptive, tilt3d, model-aided, perfect need ' + setting('sensors', 'mpu6050')})")
     if controller not in CONTROLLERS:
         raise ParameterError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLERS)})")
     if len(set(sc_names)) != len(sc_names) or len(set(est_names)) != len(est_names):
