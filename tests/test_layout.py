@@ -33,8 +33,6 @@ SAME_LAYER = {("sim", "io"), ("sim", "tuning"), ("tuning", "io"), ("filtering", 
               ("filtering", "tuning"), ("experiments", "plots"), ("batch", "plots"), ("batch", "filtering")}
 #: the imports against the layers still there, each with why (lazy, inside one function)
 UPWARD = {
-    ("sensors.models", "io.profile"): "load_profile refuses a bad [filter] table in the sensors file; "
-                                      "the two TOML readers are still two (issue 13, item 5)",
     ("sensors.models", "sensors.presets"): "get_profile falls back to the datasheet presets, which build "
                                            "SensorProfiles: a lazy cycle inside sensors/ (presets should own get_profile)",
     ("filtering", "plots.figures"): "filter --plot on a 6-axis log: the figure is drawn from the chunked "

@@ -115,7 +115,7 @@ def simulate(scenario, out, seed, sensors, duration, motion, rate_hz, gyro_range
     swinging body / a driving robot (t, gyro, incl and the truth; docs/tuning.md)."""
     from .io.logs import write_csv
     from .sim.scenarios import simulate as sim
-    from .sensors.models import get_profile
+    from .io.profile import sensors_of
 
     from .io.outputs import Output
     from .sim.scenarios import SCENARIOS
@@ -153,7 +153,7 @@ def simulate(scenario, out, seed, sensors, duration, motion, rate_hz, gyro_range
                   f"sensors '{m.sensor.name}' +-{m.sensor.gyro_range_dps:g} deg/s +-{m.sensor.acc_range_g:g} g)")
         click.echo(f"wrote {out}")
         return
-    log = sim(scenario, get_profile(sensors), seed=seed, duration_s=duration)
+    log = sim(scenario, sensors_of(sensors), seed=seed, duration_s=duration)
     write_csv(out, log.as_columns())
     _echo_err(f"simulated '{log.scenario}' ({len(log)} samples, {log.t[-1] + log.profile.adc.ts_s:g} s, "
               f"seed {seed}, sensors '{log.profile.name}')")
@@ -360,9 +360,9 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
     if any(v is not None for v in robot_opts.values()):
         _fail(f"{logs[0]}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
               f"column (wheel [rad] or x [m])")
-    from .sensors.models import get_profile
+    from .io.profile import sensors_of
 
-    get_profile(sensors)  # a broken profile is refused on every path, the 6-axis one too
+    sensors_of(sensors)  # a broken profile is refused on every path, the 6-axis one too
     bars.FORCE = progress
     fmt = _log_format(options)
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
@@ -484,7 +484,7 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     --axis or --tilt3d."""
     from .io import stream as st
     from .estimators import TiltKalman
-    from .sensors.models import get_profile
+    from .io.profile import sensors_of
     from .tuning.policy import matched_filter, matched_summary, tuning_source
 
     imu = None
@@ -521,7 +521,7 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     # short, nor (in a process of its own) kill it afterwards
     signals = st.StopSignals(restore=not _PROCESS["entry"]).__enter__()
     click.get_current_context().call_on_close(lambda: signals.__exit__(None, None, None))
-    profile = get_profile(sensors)
+    profile = sensors_of(sensors)
     step = None
     matched = _matched_params(sensors, options, options.pop("two_state"))
     if imu is not None and imu.tilt3d:
@@ -624,7 +624,7 @@ def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, 
     3-D tilt filter (6-axis IMU) with the profile's [tilt3d] table (docs/export-c.md)."""
     from .export.c import export_c, planned_files
     from .io.outputs import OutputFolder
-    from .sensors.models import get_profile
+    from .io.profile import sensors_of
 
     matched = _matched_params(sensors, options, options.pop("two_state"))
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
@@ -651,7 +651,7 @@ def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, 
 
         axis, up = (a or b for a, b in zip((axis, up), imu_axes(sensors)))
     p3, what3 = _tilt3d_params(sensors) if "tilt3d" in filters else (None, "")
-    files = export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
+    files = export_c(out_dir, _filter_params(sensors, options), sensors_of(sensors), filters=filters,
                      tilt3d_params=p3, axis=axis, up=up,
                      source_3d=f"the [tilt3d] table of '{sensors}'" if p3 is not None else None,
                      matched_params=matched, model_aided_params=ma)
@@ -899,7 +899,8 @@ def sensors(preset, out, list_):
     import tomli_w
 
     from .io.outputs import Output
-    from .sensors.models import PRESETS, get_profile, save_profile
+    from .io.profile import sensors_of
+    from .sensors.models import PRESETS, save_profile
 
     if list_:
         from .sensors.presets import DATASHEETS
@@ -919,7 +920,7 @@ def sensors(preset, out, list_):
             click.echo("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
         return
     _check_paths([Output(out, "--out")], {"the profile": preset})
-    profile = get_profile(preset)
+    profile = sensors_of(preset)
     if out:
         if preset in PRESETS:  # the copy goes by its own name, and says where it began
             profile = dataclasses.replace(profile, name=Path(out).stem, source=f"preset '{preset}'")

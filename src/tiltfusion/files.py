@@ -1,6 +1,7 @@
 """Whole-or-nothing file writes: :func:`atomic_write` (a temp file beside the target, renamed
-over it on success, removed on any error), the clean-up of temp files a killed writer left, and
-:func:`jsonable` (the values every JSON output holds).
+over it on success, removed on any error), the clean-up of temp files a killed writer left,
+:func:`jsonable` (the values every JSON output holds), and the one TOML reader and writer
+(:func:`read_toml`, :func:`write_toml`: profiles, robot files, model-aided files).
 The bottom layer (it imports only :mod:`tiltfusion.errors`), so a sensor profile, a log and a C
 export are all written the same way."""
 
@@ -16,7 +17,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["atomic_write", "remove_stale_temps", "jsonable"]
+__all__ = ["atomic_write", "remove_stale_temps", "jsonable", "read_toml", "write_toml"]
 
 
 def _umask() -> int:
@@ -116,3 +117,32 @@ def jsonable(x):
             return "inf" if x > 0 else "-inf"
         return x
     return x
+
+
+def read_toml(path: str | os.PathLike, kind: str = "profile") -> dict:
+    """Parse a TOML file (a ``kind`` of file: profile, robot file, model-aided file), every
+    defect of it as one :class:`InputError` naming the file: missing, a folder, not UTF-8,
+    not TOML."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise InputError(str(path), f"no such {kind} file") from None
+    except IsADirectoryError:
+        raise InputError(str(path), f"is a folder, not a {kind} file") from None
+    except UnicodeDecodeError as e:
+        raise InputError(str(path), f"not a UTF-8 text file (byte 0x{e.object[e.start]:02x} at offset "
+                                    f"{e.start}): a {kind} file is TOML text") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(str(path), f"not valid TOML: {e}") from None
+
+
+def write_toml(path: str | os.PathLike, data: dict, header: str = "") -> None:
+    """Write ``data`` as TOML after the comment lines ``header``, whole or not at all."""
+    import tomli_w
+
+    with atomic_write(path, "w") as f:
+        f.write(header + tomli_w.dumps(data))

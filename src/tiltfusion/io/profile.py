@@ -30,11 +30,12 @@ from pathlib import Path
 from typing import Any
 
 from tiltfusion.errors import InputError
-from tiltfusion.sensors.models import PRESETS, SensorProfile, get_profile, read_toml, save_profile
+from tiltfusion.files import read_toml
+from tiltfusion.sensors.models import PRESETS, SensorProfile, get_profile, save_profile
 
 __all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "load_matched_section", "calibration_table",
            "tuning_table", "filter_table", "tuning_inputs", "load_tilt3d_section", "tilt3d_params", "tilt3d_table",
-           "tilt3d_tuning_table", "imu_calibration_table", "imu_axes"]
+           "tilt3d_tuning_table", "imu_calibration_table", "imu_axes", "sensors_of"]
 
 
 @dataclass
@@ -52,7 +53,7 @@ class Profile:
 
 def load_filter_section(path: str) -> dict:
     """The [filter] table of a profile: KalmanParams field names and values."""
-    section = _read_toml(path).get("filter", {})
+    section = read_toml(path).get("filter", {})
     check_filter_table(section, path)
     return dict(section)
 
@@ -62,7 +63,7 @@ def check_filter_table(section, path: str | None) -> None:
     from tiltfusion.estimators import KalmanParams
 
     if not isinstance(section, dict):
-        raise InputError(path, "[filter] must be a table")
+        raise InputError(path, f"[filter] must be a table, got filter = {section!r}")
     known = {f.name for f in dataclasses.fields(KalmanParams)}
     for key, value in section.items():
         if key not in known:
@@ -78,7 +79,7 @@ def load_matched_section(path: str) -> dict:
     """The [matched] table of a profile (MatchedParams field names and values), {} if none."""
     from tiltfusion.estimators.matched import MatchedParams
 
-    section = _read_toml(path).get("matched", {})
+    section = read_toml(path).get("matched", {})
     if not isinstance(section, dict):
         raise InputError(path, "[matched] must be a table")
     known = {f.name for f in dataclasses.fields(MatchedParams)}
@@ -96,27 +97,30 @@ def matched_table(params) -> dict[str, Any]:
     return {k: (v if isinstance(v, bool) else float(v)) for k, v in params.to_dict().items()}
 
 
-def _read_toml(path: str | Path) -> dict:
-    return read_toml(path)
-
-
 def read_profile(name_or_path: str | Path) -> Profile:
-    """A preset by name, or a profile file with its tables."""
+    """A preset by name, or a profile file with its tables, each checked (the one reader of
+    a whole profile file: sensors.models reads only the sensor tables)."""
     key = str(name_or_path)
     sensors = get_profile(key)
     if key in PRESETS:
         return Profile(sensors)
-    data = _read_toml(key)
+    data = read_toml(key)
     tables = {}
     for name in ("calibration", "tuning"):
         tables[name] = data.get(name, {})
         if not isinstance(tables[name], dict):
-            raise InputError(key, f"[{name}] must be a table")
+            raise InputError(key, f"[{name}] must be a table, got {name} = {tables[name]!r}")
     t3 = data.get("tilt3d_tuning", {})
     if not isinstance(t3, dict):
         raise InputError(key, "[tilt3d_tuning] must be a table")
     return Profile(sensors, load_filter_section(key), tables["calibration"], tables["tuning"],
                    matched=load_matched_section(key), tilt3d=_tilt3d_section(data, key), tilt3d_tuning=t3)
+
+
+def sensors_of(name_or_path: str | Path) -> SensorProfile:
+    """The sensors of a preset or a profile file, the whole file checked first
+    (:func:`read_profile`): what every command that takes ``--sensors`` reads."""
+    return read_profile(name_or_path).sensors
 
 
 def write_profile(profile: Profile, path: str | Path) -> None:
@@ -300,7 +304,7 @@ def _tilt3d_section(data: dict, path: str) -> dict:
 
 def load_tilt3d_section(path: str | Path) -> dict:
     """The [tilt3d] table of a profile file: Tilt3DParams field names and values ({} if none)."""
-    return _tilt3d_section(_read_toml(path), str(path))
+    return _tilt3d_section(read_toml(path), str(path))
 
 
 def tilt3d_params(name_or_path: str | Path | None, **changes):

@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,10 +23,11 @@ from typing import Any
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.files import read_toml, write_toml
 
 __all__ = [
     "ADC", "GyroModel", "InclinometerModel", "SensorProfile", "PRESETS", "register_preset",
-    "get_profile", "load_profile", "save_profile", "profile_from_dict", "read_toml",
+    "get_profile", "load_profile", "save_profile", "profile_from_dict",
 ]
 
 
@@ -290,7 +290,8 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
     """Build a profile from parsed TOML, naming the file and key of anything wrong.
 
     Sections other than [profile], [gyro], [inclinometer] and [adc] are left for other
-    parts of tiltfusion (the filter tuning lives in [filter]).
+    parts of tiltfusion: tiltfusion.io.profile reads and checks the whole file ([filter],
+    [calibration], [tuning], ...).
     """
     meta = data.get("profile", {})
     if not isinstance(meta, dict):
@@ -319,13 +320,6 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
             kwargs[section] = cls(**vals)
         except ParameterError as e:
             raise InputError(file, str(e)) from None
-    for name in ("filter", "calibration", "tuning"):  # the other tables' shapes, so no command trips on them
-        if name in data and not isinstance(data[name], dict):
-            raise InputError(file, f"[{name}] must be a table, got {name} = {data[name]!r}")
-    if "filter" in data:
-        from tiltfusion.io.profile import check_filter_table
-
-        check_filter_table(data["filter"], file)
     prof = SensorProfile(name=str(meta.get("name", Path(file).stem if file else "custom")),
                          source=str(meta.get("source", "file")), created=str(meta.get("created", "")),
                          **kwargs)
@@ -336,41 +330,17 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
     return prof
 
 
-def read_toml(path: str | Path, kind: str = "profile") -> dict[str, Any]:
-    """Parse a TOML file (a ``kind`` of file: profile, robot file), every defect of it as
-    one :class:`InputError` naming the file: missing, a folder, not UTF-8, not TOML."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise InputError(str(path), f"no such {kind} file") from None
-    except IsADirectoryError:
-        raise InputError(str(path), f"is a folder, not a {kind} file") from None
-    except UnicodeDecodeError as e:
-        raise InputError(str(path), f"not a UTF-8 text file (byte 0x{e.object[e.start]:02x} at offset "
-                                    f"{e.start}): a {kind} file is TOML text") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(str(path), f"not valid TOML: {e}") from None
-
-
 def load_profile(path: str | Path) -> SensorProfile:
     return profile_from_dict(read_toml(path), str(path))
 
 
 def save_profile(profile: SensorProfile, path: str | Path, extra: dict[str, Any] | None = None) -> None:
     """Write a profile as TOML, whole or not at all."""
-    import tomli_w
-
-    from tiltfusion.files import atomic_write
-
     data = profile.to_dict()
     if extra:
         data.update(extra)
-    text = "# tiltfusion sensor profile; units are in the key names (_v volts, _dps deg/s, _deg deg, _s s, _hz Hz)\n"
-    text += tomli_w.dumps(data)
-    with atomic_write(path, "w") as f:
-        f.write(text)
+    write_toml(path, data, "# tiltfusion sensor profile; units are in the key names (_v volts, _dps deg/s, _deg deg, "
+                           "_s s, _hz Hz)\n")
 
 
 def measure(profile: SensorProfile, t_fine_s: np.ndarray, angle_deg: np.ndarray, rate_dps: np.ndarray,

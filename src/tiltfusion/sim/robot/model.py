@@ -183,7 +183,7 @@ def robot_from_dict(data: dict[str, Any], file: str | None = None) -> RobotParam
 
 def read_robot_file(path: str | Path) -> dict[str, Any]:
     """The parsed TOML of a robot file, with file errors as :class:`InputError`."""
-    from tiltfusion.sensors.models import read_toml
+    from tiltfusion.files import read_toml
 
     return read_toml(path, "robot")
 
@@ -197,9 +197,7 @@ def load_robot(path: str | Path) -> RobotParams:
 def save_robot(params: RobotParams, path: str | Path, tunings: dict[str, Any] | None = None) -> None:
     """Write a robot as TOML, whole or not at all: a ``[robot]`` table, then one table per
     controller tuning given (``{"lqr": LQRWeights(...), "pid": PIDGains(...)}``)."""
-    import tomli_w
-
-    from tiltfusion.io.logs import atomic_write
+    from tiltfusion.files import write_toml
 
     data: dict[str, Any] = {"robot": params.to_dict()}
     for name, tuning in (tunings or {}).items():
@@ -207,9 +205,7 @@ def save_robot(params: RobotParams, path: str | Path, tunings: dict[str, Any] | 
     text = ("# tiltfusion robot; units are in the key names (_kg, _m, _kgm2 kg m^2, _ohm, _nm_per_a N m/A,\n"
             "# _v_s_per_rad V s/rad, _nm_s_per_rad N m s/rad, _v, _mps2, _deg, _dps deg/s); see docs/robot.md.\n"
             "# [lqr]: the LQR's Bryson weights (largest acceptable values); [pid]: the cascaded PID's gains.\n")
-    text += tomli_w.dumps(data)
-    with atomic_write(path, "w") as f:
-        f.write(text)
+    write_toml(path, data, text)
 
 
 def get_robot(name_or_path: str | Path | RobotParams) -> RobotParams:

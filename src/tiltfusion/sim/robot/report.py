@@ -27,7 +27,8 @@ from tiltfusion.estimators import KalmanParams, TiltKalman
 from tiltfusion.files import jsonable as _jsonable
 from tiltfusion.io.logs import atomic_write
 from ..scenarios import check_seed
-from tiltfusion.sensors.models import SensorProfile, get_profile
+from tiltfusion.io.profile import sensors_of
+from tiltfusion.sensors.models import SensorProfile
 from .closedloop import (BALANCE_ESTIMATORS, DEFAULT_IMU_SCENARIOS, DEFAULT_SCENARIOS, METRIC_DEFINITIONS, BalanceRun,
                          SimConfig, describe,
                          get_balance_scenario, kalman_for_balance, simulate_balance)
@@ -143,7 +144,7 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
         prof = get_imu(sensors, height_m=imu_height_m, rate_hz=imu_rate_hz)
         ts = prof.ts_s
     else:
-        prof = sensors if isinstance(sensors, SensorProfile) else get_profile(sensors)
+        prof = sensors if isinstance(sensors, SensorProfile) else sensors_of(sensors)  # the whole file checked
         ts = prof.adc.ts_s
     cfg = config if config is not None else SimConfig()
     # a robot file may carry the controllers' tunings, a sensor profile the Kalman filter's

@@ -164,7 +164,7 @@ def tune_robot_log(log: str, params: ModelAidedParams) -> tuple[GeometryFit, Mod
 
 def save_model_aided(p: ModelAidedParams, path: str, fit: GeometryFit | None = None, source: str = "") -> None:
     """Write a ``[model_aided]`` table (and ``[model_aided.kalman]``, ``[geometry_fit]``) as TOML."""
-    import tomli_w
+    from tiltfusion.files import write_toml
 
     data = {"model_aided": p.to_dict()}
     if fit is not None:
@@ -173,9 +173,7 @@ def save_model_aided(p: ModelAidedParams, path: str, fit: GeometryFit | None = N
         data["geometry_fit"] = {k: v for k, v in data["geometry_fit"].items() if v is not None}
     text = (f"# tiltfusion model-aided tilt{' tuned on ' + source if source else ''}; units in the names "
             f"(docs/robot.md). Use: tiltfusion filter LOG --model-aided THIS.toml; export-c --filter model-aided.\n")
-    text += tomli_w.dumps(_finite(data))
-    with atomic_write(path, "w") as f:
-        f.write(text)
+    write_toml(path, _finite(data), text)
 
 
 def _finite(x):
@@ -185,15 +183,9 @@ def _finite(x):
 
 
 def load_model_aided(path: str) -> ModelAidedParams:
-    import tomllib
+    from tiltfusion.files import read_toml
 
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(path, f"not valid TOML: {e}") from None
+    data = read_toml(path, "model-aided")
     table = data.get("model_aided")
     if not isinstance(table, dict):
         raise InputError(path, "needs a [model_aided] table (written by tiltfusion tune on a robot log)")
