@@ -208,6 +208,12 @@ def _format_options(columns: bool = True):
     return deco
 
 
+def _progress_option(f):
+    """--progress: a bar on stderr even when it is not a terminal (tiltfusion.io.progress)."""
+    return click.option("--progress", is_flag=True,
+                        help="Draw a progress bar on stderr even when it is not a terminal.")(f)
+
+
 _FORMAT_OPTIONS = ("columns", "no_header", "delimiter", "time_unit", "rate_hz", "gyro_unit", "angle_unit", "acc_unit")
 
 
@@ -773,14 +779,17 @@ def _print_imu_calibration(cal) -> None:
               help="With --axis: the sensor axis that points up at zero tilt.")
 @_format_options()
 @_robot_log_options
-def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, **options):
+@_progress_option
+def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, progress, **options):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth). A 6-axis log
     takes --tilt3d (the 3-D filter) or --axis (the single-axis filter). On a robot log
     with an encoder column: the accelerometer's height and the encoders' scale for model-aided tilt."""
+    from .io import progress as bars
     from .io.outputs import Output
     from .sim.robot.robot_log import is_robot_log_header
 
+    bars.FORCE = progress
     robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
                  {"the input log": log, "the profile": sensors, "the robot file": robot_opts.get("robot"),
@@ -807,16 +816,26 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, **op
 
         if tilt3d == (axis is not None):
             _fail("a 6-axis log: give --tilt3d (the 3-D filter) or --axis x|y|z (the single-axis filter)")
-        if axis is not None:
-            from .filtering import axis_premise_warning
+        bars.compile_note(_echo_err, "tilt3d")
+        with bars.bar(2, Path(log).name, unit="step", echo=_echo_err) as show:
+            if axis is not None:
+                from .filtering import axis_premise_warning
 
-            warning = axis_premise_warning(log, axis, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
-            if warning:
-                _echo_err(f"warning: {warning}")
-        for line in tune_imu_profile(log, out, sensors, axis=axis, up=up, read_kwargs={"fmt": fmt}):
-            (_echo_err if line.startswith("note:") else click.echo)(line)
+                show.stage("checking the single-axis premise")
+                warning = axis_premise_warning(log, axis, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
+                if warning:
+                    show.write(_flags(f"warning: {warning}"))
+            show.stage("tuning the 3-D filter" if axis is None else f"tuning the filter about {axis}")
+            lines = tune_imu_profile(log, out, sensors, axis=axis, up=up, read_kwargs={"fmt": fmt})
+        for line in lines:
+            (_echo_err if line.startswith("note:") else _echo)(line)
         return
-    done = tune_profile(log, out, sensors, truth=truth, drift=drift, window_s=window_s, fmt=fmt, echo=_echo_err)
+    from .tuning.policy import TUNE_STAGES
+
+    bars.compile_note(_echo_err, "tune")
+    with bars.bar(len(TUNE_STAGES), Path(log).name, unit="step", echo=_echo_err) as show:
+        done = tune_profile(log, out, sensors, truth=truth, drift=drift, window_s=window_s, fmt=fmt,
+                            echo=lambda m: show.write(_flags(m)), stage=show.stage)
     res = done.res
     for w in done.report.warnings() + res.notes:
         _echo_err(f"note: {w}")
@@ -862,7 +881,8 @@ def bench():
               help="Only these (tiltfusion, tiltfusion-tuned, tiltfusion-offline, vqf, offlineVQF, imufusion, madgwick).")
 @click.option("--all-samples", is_flag=True, help="Score files without a movement mask over every sample.")
 @click.option("--no-timing", is_flag=True, help="Skip the batch-cost comparison with vqf's updateBatch.")
-def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
+@_progress_option
+def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing, progress):
     """Inclination RMSE on BROAD trials (HDF5 files, or folders of them) for tiltfusion's
     online filter and smoother and, where installed (pip install 'tiltfusion[peers]'),
     vqf, offlineVQF, imufusion and ahrs' Madgwick; with the batch cost beside vqf's."""
@@ -874,9 +894,15 @@ def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
     except TiltfusionError:
         trials = {}  # run_benchmark says what is wrong with the paths
     _check_paths([Output(json_out, "--json"), Output(plot, "--plot")], trials)
+    from .io import progress as bars
+
+    bars.FORCE = progress
     names = None if estimators is None else [e.strip() for e in estimators.split(",") if e.strip()]
-    res = run_benchmark(paths, names, all_samples=all_samples, timing=not no_timing,
-                        progress=lambda m: _echo_err(f"tiltfusion bench broad: {m}"))
+    bars.compile_note(_echo_err, "tilt3d")
+    with bars.bar(None, "bench broad", unit="run", echo=_echo_err) as show:
+        res = run_benchmark(paths, names, all_samples=all_samples, timing=not no_timing,
+                            progress=lambda m: show.write(f"tiltfusion bench broad: {m}"),
+                            step=lambda done, total: _total(show, total)(done))
     click.echo(format_table(res))
     if json_out:
         write_json(res, json_out)
@@ -932,6 +958,12 @@ def sensors(preset, out, list_):
 
 # ---------------------------------------------------------------------------- balance
 
+def _total(show, total: int):
+    """The bar ``show`` with its total set (known only once the library has checked the names)."""
+    show.total(total)
+    return show
+
+
 def _names(values: tuple[str, ...]) -> list[str]:
     """Repeated options and comma-separated lists alike: --estimator kalman,gyro --estimator pid."""
     return [n.strip() for v in values for n in v.split(",") if n.strip()]
@@ -960,7 +992,9 @@ def _names(values: tuple[str, ...]) -> list[str]:
               help="With --sensors mpu6050: the IMU's output rate [Hz] (default 200).")
 @click.option("--animate", default="auto", show_default=True, metavar="auto|none|SCENARIO",
               help="Scenario to animate as a GIF (auto: push if run, else the first).")
-def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate):
+@_progress_option
+def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate,
+            progress):
     """Balance the simulated two-wheeled robot with each estimator in turn and show which
     keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
     from .io.outputs import OutputFolder
@@ -969,9 +1003,14 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, im
     anim = {"auto": True, "none": False}.get(animate, animate)
     _check_paths([OutputFolder(out_dir, "--out", planned_files(_names(scenarios), anim, sensors))],
                  {"the robot file": robot, "the profile": sensors})
-    res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
-                      controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
-                      progress=_echo_err, imu_height_m=imu_height, imu_rate_hz=imu_rate)
+    from .io import progress as bars
+
+    bars.FORCE = progress
+    with bars.bar(None, "balance", unit="run", echo=_echo_err) as show:
+        res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
+                          controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
+                          progress=lambda m: show.write(_flags(m)), imu_height_m=imu_height, imu_rate_hz=imu_rate,
+                          step=lambda done, total: _total(show, total)(done))
     click.echo(res["table"], nl=False)
     for f in res["files"]:
         click.echo(f"wrote {f}")

@@ -348,8 +348,10 @@ def honesty(tr: BroadTrial) -> dict[str, float]:
 
 
 def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool = False, timing: bool = True,
-                  progress: Callable[[str], None] | None = None) -> BenchResult:
-    """Score every estimator on every trial (see the module doc)."""
+                  progress: Callable[[str], None] | None = None,
+                  step: Callable[[int, int], None] | None = None) -> BenchResult:
+    """Score every estimator on every trial (see the module doc); ``progress`` hears what
+    runs, ``step(done, total)`` the runs done (a progress bar)."""
     labels = list(ESTIMATORS) if estimators is None else list(estimators)
     for lab in labels:
         if lab not in ESTIMATORS:
@@ -358,6 +360,7 @@ def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool 
     trials = [load_trial(f, all_samples=all_samples) for f in files]
     res = BenchResult(trials=[t.name for t in trials], samples={t.name: int(t.scored.sum()) for t in trials},
                       rmse={lab: {} for lab in labels}, seconds=dict.fromkeys(labels, 0.0))
+    done, total = 0, len(labels) * len(trials)
     for lab in labels:
         e = ESTIMATORS[lab]
         ok = _installed(e.module)
@@ -374,6 +377,9 @@ def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool 
             res.seconds[lab] += time.perf_counter() - t0
             err = inclination_error_deg(q, tr.quat_ref)[tr.scored]
             res.rmse[lab][tr.name] = float(np.sqrt(np.mean(err ** 2)))
+            done += 1
+            if step:
+                step(done, total)
     from tiltfusion import __version__
 
     res.versions.update(tiltfusion=__version__, python=platform.python_version(), numpy=np.__version__)

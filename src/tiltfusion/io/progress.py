@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Iterator
 
-__all__ = ["bar", "wanted", "compile_note"]
+__all__ = ["Bar", "bar", "wanted", "compile_note"]
 
 #: set by --progress: draw bars even when stderr is not a terminal
 FORCE = False
@@ -26,32 +26,68 @@ def wanted(force: bool | None = None) -> bool:
         return False
 
 
+class Bar:
+    """What :func:`bar` yields: ``bar(done)`` sets the amount done, ``bar.total(n)`` the total,
+    ``bar.stage(what)`` counts one step and names it, ``bar.write(line)`` prints a line above
+    the bar (to ``echo`` when there is no bar). Without a bar every call but ``write`` does
+    nothing."""
+
+    def __init__(self, tqdm=None, echo: Callable[[str], None] | None = None):
+        self._t = tqdm
+        self._echo = echo
+        self._staged = False
+
+    def __call__(self, done: float) -> None:
+        if self._t is not None:
+            self._t.update(done - self._t.n)
+
+    def total(self, total: float) -> None:
+        """Set the total (when the caller learns it only once the work starts)."""
+        if self._t is not None and self._t.total != total:
+            self._t.total = total
+            self._t.refresh()
+
+    def stage(self, what: str) -> None:
+        if self._t is not None:
+            if self._staged:  # the step before is done
+                self._t.update(1)
+            self._staged = True
+            self._t.set_postfix_str(what)
+
+    def write(self, line: str) -> None:
+        if self._t is not None:
+            self._t.write(line, file=sys.stderr)
+        elif self._echo is not None:
+            self._echo(line)
+
+
 @contextlib.contextmanager
 def bar(total: float | None, desc: str, unit: str = "it", force: bool | None = None,
-        scale: bool = False) -> Iterator[Callable[[float], None]]:
-    """A bar for ``total`` units; yields ``set(done)``, to call with the amount done so far
-    (a no-op when no bar is wanted)."""
+        scale: bool = False, echo: Callable[[str], None] | None = None) -> Iterator[Bar]:
+    """A bar for ``total`` units (module doc); yields a :class:`Bar`."""
     if not wanted(force):
-        yield lambda done: None
+        yield Bar(echo=echo)
         return
     from tqdm import tqdm
 
     with tqdm(total=total, desc=desc, unit=unit, unit_scale=scale, file=sys.stderr, leave=False,
               dynamic_ncols=True, mininterval=0.2) as t:
-        def set_done(done: float) -> None:
-            t.update(done - t.n)
-
-        yield set_done
+        yield Bar(t, echo)
 
 
-def compile_note(echo: Callable[[str], None]) -> None:
-    """Say so before the batch filters are compiled for the first time (numba caches them
-    on disk: later runs load them in a fraction of a second)."""
-    here = Path(__file__).resolve().parent.parent / "estimators"  # tiltfusion/estimators, beside io/
+#: numba's cache files of the kernels a command compiles, by the module that holds them
+KERNELS = {"filter": ("estimators", "kalman"), "tune": ("tuning", "selftune"),
+           "tilt3d": ("estimators", "tilt3d"), "balance": ("estimators", "tilt3d")}
+
+
+def compile_note(echo: Callable[[str], None], kernels: str = "filter") -> None:
+    """Say so before the filters of ``kernels`` (a key of :data:`KERNELS`) are compiled for
+    the first time (numba caches them on disk: later runs load them in a fraction of a second)."""
+    room, module = KERNELS[kernels]
+    here = Path(__file__).resolve().parent.parent / room / "__pycache__"  # tiltfusion/<room>, beside io/
     cache = Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else None
-    dirs = [here / "__pycache__"] + ([cache] if cache else [])
-    for d in dirs:
+    for d in [here] + ([cache] if cache else []):
         with contextlib.suppress(OSError):
-            if any(d.rglob("kalman*run_kernel*.nbi")):
+            if any(d.rglob(f"{module}*.nbi")):
                 return
     echo("compiling the filters, first run only")

@@ -26,12 +26,14 @@ import numpy as np
 from tiltfusion.errors import ParameterError, setting
 from tiltfusion.io.logs import LogChunk, LogFormat, LogReport, read_window
 
-__all__ = ["AUTO_TUNE_WINDOW_S", "TWO_STATE_SETTINGS", "kalman_params", "tuning_source", "matched_params",
+__all__ = ["AUTO_TUNE_WINDOW_S", "TUNE_STAGES", "TWO_STATE_SETTINGS", "kalman_params", "tuning_source", "matched_params",
            "matched_filter", "matched_summary", "choose_matched", "tune_before_filter", "ranges_seen",
            "tune_summary", "TuneOutcome", "tune_profile", "CalibrationOutcome", "calibrate_profile"]
 
 #: `filter` tunes itself on at most this much of the start of a log [s]
 AUTO_TUNE_WINDOW_S = 300.0
+#: what :func:`tune_profile` does, in order (its ``stage`` callback hears each name)
+TUNE_STAGES = ("reading the log", "identifying the sensors' errors", "choosing the filter")
 #: the settings that are a 2-state tuning (given, they rule out self-tuning and [matched])
 TWO_STATE_SETTINGS = ("q_angle", "q_drift", "r")
 
@@ -188,15 +190,19 @@ class TuneOutcome:
 
 
 def tune_profile(log: str, out: str, sensors: str, *, truth: str | None = None, drift: str | None = None,
-                 window_s: float | None = None, fmt: LogFormat | None = None, echo: Echo | None = None) -> TuneOutcome:
+                 window_s: float | None = None, fmt: LogFormat | None = None, echo: Echo | None = None,
+                 stage: Echo | None = None) -> TuneOutcome:
     """`tune` on a single-axis log: tune on (the first ``window_s`` of) ``log``, pick the
     model-matched filter where it wins (not with ``truth``), and write the profile ``out``:
     ``sensors``' tables with [filter], [tuning] and [matched] set. ``drift``: "auto", "fit",
     "random-walk", or "profile" (the calibrated drift model of ``sensors``, which must have one);
-    None: the profile's if calibrated. ``echo`` hears the notes on the ranges seen."""
+    None: the profile's if calibrated. ``echo`` hears the notes on the ranges seen, ``stage``
+    the name of each of the :data:`TUNE_STAGES` as it starts (a progress bar)."""
     from tiltfusion.io.profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
     from tiltfusion.tuning.selftune import tune
 
+    stage = stage or (lambda what: None)
+    stage(TUNE_STAGES[0])
     base = read_profile(sensors)
     data, report, cut = read_window(log, base.sensors, window_s, (truth,) if truth else (), fmt=fmt)
     inputs = tuning_inputs(base)
@@ -206,7 +212,9 @@ def tune_profile(log: str, out: str, sensors: str, *, truth: str | None = None, 
                                  f"(run `tiltfusion calibrate` first)")
     elif drift is not None:
         inputs["drift"] = drift
+    stage(TUNE_STAGES[1])
     res = tune(data.t, data.gyro, data.incl, truth=data.extra[truth] if truth else None, **inputs)
+    stage(TUNE_STAGES[2])
     matched, _, why, notes = (None, math.nan, "", []) if truth else choose_matched(data, res, base, False)
     base.matched = matched_table(matched) if matched is not None else {}
     base.filter = filter_table(res.params)

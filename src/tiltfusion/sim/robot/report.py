@@ -111,8 +111,9 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
                 robot: str | RobotParams = "small", sensors: str | SensorProfile = "paper", seed: int = 0,
                 config: SimConfig | None = None, animate: str | bool | None = True,
                 progress: Callable[[str], None] | None = None, imu_height_m: float | None = None,
-                imu_rate_hz: float | None = None) -> dict[str, Any]:
-    """Run every scenario with every estimator and write the results into ``out_dir``.
+                imu_rate_hz: float | None = None, step: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Run every scenario with every estimator and write the results into ``out_dir``;
+    ``progress`` hears each run's summary, ``step(done, total)`` the runs done (a progress bar).
 
     animate: a scenario name, True (``push`` if run, else the first scenario) or False.
     sensors: a sensor profile, or a MEMS IMU preset (``"mpu6050"``, :mod:`.imu`) mounted
@@ -173,10 +174,13 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
     runs: dict[str, list[BalanceRun]] = {}
     files: list[str] = []
     sim_s = wall_s = 0.0
+    total = len(scs) * len(est_names) + (anim is not None)
     for sc in scs:
         runs[sc.name] = []
         metrics[sc.name] = {}
         for est in est_names:
+            if step:
+                step(sum(map(len, runs.values())), total)
             run = simulate_balance(sc, factories[est], ctrl, rp, prof, seed=seed, config=cfg)
             runs[sc.name].append(run)
             metrics[sc.name][est] = run.metrics
@@ -186,12 +190,16 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
         png = out / f"balance_{sc.name}.png"
         plot_scenario(png, runs[sc.name])
         files.append(str(png))
+    if step:
+        step(total - (anim is not None), total)
     if anim is not None:
         gif = out / f"balance_{anim}.gif"
         t0 = time.perf_counter()
         frames = animate_runs(gif, runs[anim], t_end_s=ANIMATION_MAX_S)
         say(f"animated '{anim}': {frames} frames in {time.perf_counter() - t0:.1f} s")
         files.append(str(gif))
+        if step:
+            step(total, total)
 
     table = format_table(metrics)
     settings = {
