@@ -50,7 +50,7 @@ def test_c_float_literals():
 def test_sources_are_strict_c99_float32_and_need_only_sqrtf(tmp_path):
     files = export_c(tmp_path, KalmanParams.paper(), PAPER)
     assert {p.replace(str(tmp_path) + "/", "") for p in files} == {
-        "tf_tilt.h", "tf_tilt.c", "tf_frame.h", "tf_frame.c", "library.properties",
+        "tf_tilt.h", "tf_tilt.c", "tf_frame.h", "tf_frame.c", "tf_csv_io.h", "library.properties",
         "extras/tf_log_filter.c", "examples/tiltfusion_tilt/tiltfusion_tilt.ino",
         "examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino"}
     for src in ("tf_tilt.c", "tf_frame.c"):

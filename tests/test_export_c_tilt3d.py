@@ -26,7 +26,7 @@ pytestmark = pytest.mark.skipif(GCC is None, reason="needs gcc")
 PAPER = get_profile("paper")
 FILES_3D = {"tf_tilt3d.h", "tf_tilt3d.c", "extras/tf_log_filter3d.c",
             "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino"}
-COMMON = {"tf_frame.h", "tf_frame.c", "library.properties"}
+COMMON = {"tf_frame.h", "tf_frame.c", "tf_csv_io.h", "library.properties"}
 COLUMNS = ("t,pitch,roll,up_x,up_y,up_z,qw,qx,qy,qz,bias_x,bias_y,bias_z,tilt_std,bias_std_x,bias_std_y,"
            "bias_std_z,at_rest")
 

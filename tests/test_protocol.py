@@ -190,7 +190,10 @@ def test_bad_columns_and_protocol():
 def test_diagnose_says_what_was_seen_and_what_to_try(protocol, data, words):
     p = make_parser(protocol)
     assert p.feed(data) == []
-    msg = diagnose(p.stats, protocol)
+    from tiltfusion.cli import FLAGS
+    from tiltfusion.errors import as_flags
+
+    msg = as_flags(diagnose(p.stats, protocol), FLAGS)  # as the command line shows it
     for w in words:
         assert w in msg, msg
 

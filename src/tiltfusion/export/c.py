@@ -8,6 +8,7 @@ tuned values and the sensor profile are filled in with :class:`string.Template`
     OUT/tf_tilt.h, tf_tilt.c        the single-axis filter, tuned values in tf_tilt.h
     OUT/tf_tilt3d.h, tf_tilt3d.c    the 3-D tilt filter (6-axis IMU), its values in tf_tilt3d.h
     OUT/tf_frame.h, tf_frame.c      the binary frame encoder of `tiltfusion stream`
+    OUT/tf_csv_io.h                 the CSV reading (log filters) and printing (sketches) they share
     OUT/library.properties          makes OUT an Arduino library
     OUT/examples/tiltfusion_tilt/tiltfusion_tilt.ino       the Arduino example (analog sensors)
     OUT/examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino   the Arduino example (MPU-6050)
@@ -300,6 +301,7 @@ def _model_aided_entry() -> CFilter:
 
 FILTERS["model-aided"] = _model_aided_entry()  # the balancing robot's model-aided tilt (issue 14)
 COMMON_FILES = (("tf_frame.h", "tf_frame.h"), ("tf_frame.c", "tf_frame.c"),
+                ("tf_csv_io.h", "tf_csv_io.h"),  # the CSV reading and printing of the programs and sketches
                 ("library.properties", "library.properties"))
 
 

@@ -9,91 +9,33 @@
  * t,angle,rate,drift,angle_std,drift_std, one row per input row. Time steps are taken
  * in double from the time stamps, as firmware takes them from an integer timer.
  */
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-
+#include "tf_csv_io.h"
 #include "tf_tilt.h"
-
-#define MAX_LINE 4096
-#define MAX_FIELDS 64
-
-static int split(char *line, char **fields)
-{
-    int n = 0;
-    char *p = line;
-    fields[n++] = p;
-    for (; *p && n < MAX_FIELDS; p++) {
-        if (*p == ',') {
-            *p = '\0';
-            fields[n++] = p + 1;
-        } else if (*p == '\n' || *p == '\r') {
-            *p = '\0';
-            break;
-        }
-    }
-    return n;
-}
-
-static int column(char **fields, int n, const char *name)
-{
-    int i;
-    for (i = 0; i < n; i++)
-        if (strcmp(fields[i], name) == 0)
-            return i;
-    return -1;
-}
 
 int main(int argc, char **argv)
 {
-    static char line[MAX_LINE];
-    char *fields[MAX_FIELDS], *end;
-    FILE *in;
+    static const char *const names[3] = {"t", "gyro", "incl"};
+    tf_csv c;
     tf_tilt f;
-    int n, it, ig, ii, row = 1, first = 1;
+    int col[3], r, first = 1;
     double t, t_prev = 0.0;
 
-    if (argc != 2) {
-        fprintf(stderr, "usage: %s LOG.csv > EST.csv\n", argv[0]);
+    if (tf_csv_open(&c, argc, argv, "LOG.csv > EST.csv") ||
+        tf_csv_columns(&c, names, 3, col, "need the columns t, gyro [deg/s] and incl [deg]"))
         return 2;
-    }
-    in = fopen(argv[1], "r");
-    if (!in) {
-        perror(argv[1]);
-        return 2;
-    }
-    if (!fgets(line, sizeof line, in)) {
-        fprintf(stderr, "%s: empty file\n", argv[1]);
-        return 2;
-    }
-    n = split(line, fields);
-    it = column(fields, n, "t");
-    ig = column(fields, n, "gyro");
-    ii = column(fields, n, "incl");
-    if (it < 0 || ig < 0 || ii < 0) {
-        fprintf(stderr, "%s: need the columns t, gyro [deg/s] and incl [deg]\n", argv[1]);
-        return 2;
-    }
     tf_tilt_init(&f, 0);
     printf("t,angle,rate,drift,angle_std,drift_std\n");
-    while (fgets(line, sizeof line, in)) {
+    while ((r = tf_csv_next(&c)) > 0) {
         float gyro, incl;
-        row++;
-        if (line[0] == '\n' || line[0] == '\r')
-            continue;
-        if (split(line, fields) < n) {
-            fprintf(stderr, "%s:%d: too few fields\n", argv[1], row);
-            return 2;
-        }
-        t = strtod(fields[it], &end);
-        gyro = (float)strtod(fields[ig], &end);
-        incl = fields[ii][0] ? (float)strtod(fields[ii], &end) : (float)strtod("nan", &end);
+        t = strtod(c.fields[col[0]], NULL);
+        gyro = (float)strtod(c.fields[col[1]], NULL);
+        incl = (float)tf_csv_value(c.fields[col[2]]);
         tf_tilt_update(&f, gyro, incl, first ? 0.0f : (float)(t - t_prev));
         first = 0;
         t_prev = t;
         printf("%.10g,%.9g,%.9g,%.9g,%.9g,%.9g\n", t, f.angle, f.rate, f.drift, tf_tilt_angle_std(&f),
                tf_tilt_drift_std(&f));
     }
-    fclose(in);
-    return 0;
+    fclose(c.in);
+    return r < 0 ? 2 : 0;
 }

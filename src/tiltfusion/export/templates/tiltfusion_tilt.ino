@@ -12,6 +12,8 @@
  */
 #include "tf_tilt.h"
 #include "tf_frame.h"
+#define TF_CSV_SERIAL 1  /* tf_csv_io.h: the CSV lines' printing */
+#include "tf_csv_io.h"
 
 /* The sensors of profile '${profile}' (volts to units as tiltfusion's profile does). */
 const int GYRO_PIN = A0;
@@ -32,19 +34,6 @@ static unsigned long last_us;
 static int started = 0;
 #if SEND_BINARY
 static uint8_t seq = 0;
-#endif
-
-#if !SEND_BINARY
-static void print_seconds(unsigned long us)
-{
-    /* t [s] with 6 decimals from the integer microseconds (a float would lose them) */
-    unsigned long frac = us % 1000000UL;
-    Serial.print(us / 1000000UL);
-    Serial.print('.');
-    for (unsigned long d = 100000UL; d > 1 && frac < d; d /= 10)
-        Serial.print('0');
-    Serial.print(frac);
-}
 #endif
 
 void setup()
@@ -79,15 +68,9 @@ void loop()
     tf_frame_encode(frame, TF_FRAME_UNITS, seq++, (uint32_t)now, gyro, incl);
     Serial.write(frame, TF_FRAME_SIZE);
 #else
-    print_seconds(now);
-    Serial.print(',');
-    Serial.print(gyro, 3);
-    Serial.print(',');
-    Serial.print(incl, 3);
-    Serial.print(',');
-    Serial.print(kf.angle, 3);
-    Serial.print(',');
-    Serial.print(kf.rate, 3);
+    const float v[4] = {gyro, incl, kf.angle, kf.rate};
+    tf_csv_print_seconds(now);
+    tf_csv_print_values(v, 4, 3);
     Serial.print(',');
     Serial.println(kf.drift, 3);
 #endif

@@ -23,6 +23,8 @@
 #include <Wire.h>
 
 #include "tf_tilt3d.h"
+#define TF_CSV_SERIAL 1  /* tf_csv_io.h: the CSV lines' printing */
+#include "tf_csv_io.h"
 
 const uint8_t MPU_ADDR = 0x68;                         /* AD0 low; 0x69 with AD0 high */
 const float GYRO_DPS_PER_COUNT = 1.0f / 65.5f;         /* FS_SEL = 1: +-500 deg/s */
@@ -76,17 +78,6 @@ static void mpu_setup(void)
 }
 /* ---- end of the sensor read ---- */
 
-static void print_seconds(unsigned long us)
-{
-    /* t [s] with 6 decimals from the integer microseconds (a float would lose them) */
-    unsigned long frac = us % 1000000UL;
-    Serial.print(us / 1000000UL);
-    Serial.print('.');
-    for (unsigned long d = 100000UL; d > 1 && frac < d; d /= 10)
-        Serial.print('0');
-    Serial.print(frac);
-}
-
 void setup()
 {
     Serial.begin(115200);
@@ -112,17 +103,10 @@ void loop()
     /* your code here: imu_filter.pitch, imu_filter.roll [deg], imu_filter.up[3],
        imu_filter.bias[3] [deg/s], tf_tilt3d_tilt_std(&imu_filter) [deg] */
 
-    print_seconds(now);
-    for (int i = 0; i < 3; i++) {
-        Serial.print(',');
-        Serial.print(g[i], 3);
-    }
-    for (int i = 0; i < 3; i++) {
-        Serial.print(',');
-        Serial.print(a[i], 4);
-    }
-    Serial.print(',');
-    Serial.print(imu_filter.pitch, 3);
+    tf_csv_print_seconds(now);
+    tf_csv_print_values(g, 3, 3);
+    tf_csv_print_values(a, 3, 4);
+    tf_csv_print_values(&imu_filter.pitch, 1, 3);
     Serial.print(',');
     Serial.println(imu_filter.roll, 3);
 }

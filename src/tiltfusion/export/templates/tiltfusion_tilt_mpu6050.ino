@@ -29,6 +29,8 @@
 
 #include "tf_tilt.h"
 #include "tf_frame.h"
+#define TF_CSV_SERIAL 1  /* tf_csv_io.h: the CSV lines' printing */
+#include "tf_csv_io.h"
 
 /* The robot's axes: TILT_AXIS the axle, UP_AXIS up at zero tilt (0 = x, 1 = y, 2 = z). */
 #define TILT_AXIS ${tilt_axis}
@@ -96,19 +98,6 @@ static int read_imu(float g[3], float a[3])
     return 1;
 }
 
-#if !SEND_BINARY
-static void print_seconds(unsigned long us)
-{
-    /* t [s] with 6 decimals from the integer microseconds (a float would lose them) */
-    unsigned long frac = us % 1000000UL;
-    Serial.print(us / 1000000UL);
-    Serial.print('.');
-    for (unsigned long d = 100000UL; d > 1 && frac < d; d /= 10)
-        Serial.print('0');
-    Serial.print(frac);
-}
-#endif
-
 void setup()
 {
     Serial.begin(115200);
@@ -146,19 +135,11 @@ void loop()
     tf_frame_encode_imu(frame, seq++, (uint32_t)now, g, a);
     Serial.write(frame, TF_FRAME_IMU_SIZE);
 #else
-    print_seconds(now);
-    for (uint8_t i = 0; i < 3; i++) {
-        Serial.print(',');
-        Serial.print(g[i], 3);
-    }
-    for (uint8_t i = 0; i < 3; i++) {
-        Serial.print(',');
-        Serial.print(a[i], 4);
-    }
-    Serial.print(',');
-    Serial.print(kf.angle, 3);
-    Serial.print(',');
-    Serial.print(kf.rate, 3);
+    const float est[2] = {kf.angle, kf.rate};
+    tf_csv_print_seconds(now);
+    tf_csv_print_values(g, 3, 3);
+    tf_csv_print_values(a, 3, 4);
+    tf_csv_print_values(est, 2, 3);
     Serial.print(',');
     Serial.println(kf.drift, 3);
 #endif
