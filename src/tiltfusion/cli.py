@@ -25,7 +25,9 @@ FLAGS = {name: "--" + name.replace("_", "-") for name in (
     "sensors", "q_angle", "q_drift", "r", "no_tune", "two_state", "drift", "axis", "up", "tilt2d", "tilt3d",
     "smooth", "bad_acc", "bad_gyro", "gyro_range", "acc_unit", "gyro_unit", "angle_unit", "time_unit",
     "all_samples", "view_port", "no_view", "timestamps", "protocol", "baud", "columns", "speed", "replay",
-    "fixed_r", "out", "chunk_rows", "port")} | {"rate_hz": "--rate", "rest=False": "--no-rest", "view=False": "--no-view"}
+    "fixed_r", "out", "chunk_rows", "port", "motion")} | {
+    "rate_hz": "--rate", "rest=False": "--no-rest", "view=False": "--no-view", "gyro_range_dps": "--gyro-range",
+    "acc_range_g": "--acc-range", "duration_s": "--duration"}
 
 
 def _flags(msg: str) -> str:
@@ -113,51 +115,14 @@ def simulate(scenario, out, seed, sensors, duration, motion, rate_hz, gyro_range
     true_roll, true_up_*, true_bias_*, true_acc_bias_*), for `filter --tilt3d`, `--axis`
     and `calibrate` (--motion still); or `pendulum` / `drive`: an accelerometer's tilt on a
     swinging body / a driving robot (t, gyro, incl and the truth; docs/tuning.md)."""
-    from .io.logs import write_csv
-    from .sim.scenarios import simulate as sim
-    from .io.profile import sensors_of
-
     from .io.outputs import Output
-    from .sim.scenarios import SCENARIOS
-
-    from .sim.pendulum import BODY_SCENARIOS
+    from .sim.logs import ImuOptions, simulate_file
 
     _check_paths([Output(out, "--out")], {"the profile": sensors})
-    if scenario not in SCENARIOS and scenario != "imu" and scenario not in BODY_SCENARIOS:
-        _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu, {', '.join(BODY_SCENARIOS)})")
-    if scenario != "imu" and (motion or rate_hz or gyro_range or acc_range or no_rest):
-        _fail("--motion, --rate, --gyro-range, --acc-range and --no-rest are for `simulate imu`")
-    if scenario in BODY_SCENARIOS:
-        try:
-            body = BODY_SCENARIOS[scenario](60.0 if duration is None else duration, seed=seed)
-        except ParameterError as e:
-            _fail(str(e))
-        write_csv(out, body.as_columns())
-        _echo_err(f"simulated '{scenario}' ({len(body)} samples at 100 Hz, accelerometer tilt at 25 Hz held, "
-                  f"+-500 deg/s gyro, seed {seed})")
-        click.echo(f"wrote {out}")
-        return
-    if scenario == "imu":
-        from .sim.imu import cli_motion, simulate_imu
-
-        if duration is not None and not (math.isfinite(duration) and duration > 0):
-            _fail(f"--duration must be a positive number of seconds, got {duration}")
-        dur = 20.0 if duration is None else duration
-        rate = 100.0 if rate_hz is None else rate_hz
-        m = cli_motion(motion or "free", dur, "mpu6050" if sensors == "paper" else sensors,
-                       gyro_range_dps=gyro_range and float(gyro_range), acc_range_g=acc_range and float(acc_range),
-                       rest=not no_rest)
-        imu = simulate_imu(dur, rate, m, seed=seed)
-        write_csv(out, imu.as_columns())
-        _echo_err(f"simulated 'imu' ({len(imu)} samples at {rate:g} Hz, seed {seed}, {motion or 'free'} motion, "
-                  f"sensors '{m.sensor.name}' +-{m.sensor.gyro_range_dps:g} deg/s +-{m.sensor.acc_range_g:g} g)")
-        click.echo(f"wrote {out}")
-        return
-    log = sim(scenario, sensors_of(sensors), seed=seed, duration_s=duration)
-    write_csv(out, log.as_columns())
-    _echo_err(f"simulated '{log.scenario}' ({len(log)} samples, {log.t[-1] + log.profile.adc.ts_s:g} s, "
-              f"seed {seed}, sensors '{log.profile.name}')")
-    click.echo(f"wrote {out}")
+    imu = ImuOptions(motion=motion, rate_hz=rate_hz, gyro_range_dps=gyro_range and float(gyro_range),
+                     acc_range_g=acc_range and float(acc_range), rest=not no_rest)
+    _echo_err(simulate_file(scenario, out, seed=seed, sensors=sensors, duration_s=duration, imu=imu))
+    _echo(f"wrote {out}")
 
 
 # ---------------------------------------------------------------------------- filter

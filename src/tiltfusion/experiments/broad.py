@@ -29,6 +29,7 @@ from typing import Callable
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError, setting
+from tiltfusion.registry import Registry
 from tiltfusion.geometry import GRAVITY_MPS2, inclination_error_deg  # noqa: F401  (re-exported)
 
 __all__ = ["ATTRIBUTION", "BroadTrial", "load_trial", "find_trials", "inclination_error_deg", "ESTIMATORS",
@@ -193,7 +194,7 @@ class Entrant:
     what: str
 
 
-ESTIMATORS: dict[str, Entrant] = {e.label: e for e in (
+ESTIMATORS: Registry = Registry("estimator", {e.label: e for e in (
     Entrant("tiltfusion", _tiltfusion, None, "Tilt3D online filter, defaults (Tilt3D().run)"),
     Entrant("tiltfusion-tuned", _tiltfusion_tuned, None, "Tilt3D online filter tuned on the trial's own log, "
             "no truth (tune3d.tune_tilt3d)"),
@@ -202,7 +203,7 @@ ESTIMATORS: dict[str, Entrant] = {e.label: e for e in (
     Entrant("offlineVQF", _offline_vqf, "vqf", "vqf.offlineVQF 6D, defaults"),
     Entrant("imufusion", _imufusion, "imufusion", "x-io Fusion AHRS, defaults, no magnetometer"),
     Entrant("madgwick", _madgwick, "ahrs", "ahrs.filters.Madgwick, IMU gain 0.033"),
-)}
+)})
 
 
 def _installed(module: str | None) -> bool:
@@ -354,8 +355,7 @@ def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool 
     runs, ``step(done, total)`` the runs done (a progress bar)."""
     labels = list(ESTIMATORS) if estimators is None else list(estimators)
     for lab in labels:
-        if lab not in ESTIMATORS:
-            raise ParameterError(f"unknown estimator '{lab}' (known: {', '.join(ESTIMATORS)})")
+        ESTIMATORS[lab]  # an unknown name is refused before any work
     files = find_trials(paths)
     trials = [load_trial(f, all_samples=all_samples) for f in files]
     res = BenchResult(trials=[t.name for t in trials], samples={t.name: int(t.scored.sum()) for t in trials},

@@ -24,6 +24,7 @@ import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
 from tiltfusion.files import read_toml, write_toml
+from tiltfusion.registry import Registry
 
 __all__ = [
     "ADC", "GyroModel", "InclinometerModel", "SensorProfile", "PRESETS", "register_preset",
@@ -225,7 +226,7 @@ class SensorProfile:
         }
 
 
-PRESETS: dict[str, SensorProfile] = {
+PRESETS: Registry = Registry("sensor preset", {
     # WQ90 inclinometer + CRS03 gyro + 12-bit ADC at Ts = 0.02 s, noise and drift set so
     # that the raw sensors behave as the paper reports (see docs/sensors.md).
     "paper": SensorProfile(name="paper"),
@@ -250,7 +251,7 @@ PRESETS: dict[str, SensorProfile] = {
                                        sensitivity_law="linear"),
         adc=ADC(bits=32),
     ),
-}
+}, label="presets", hint="; or give a .toml profile")
 
 #: the profile of a log given with no --sensors (filter, tune, calibrate)
 DEFAULT_LOG_PROFILE = "generic"
@@ -258,8 +259,7 @@ DEFAULT_LOG_PROFILE = "generic"
 
 def register_preset(profile: SensorProfile) -> SensorProfile:
     """Add a preset to the registry under its name (what --sensors NAME finds)."""
-    PRESETS[profile.name] = profile
-    return profile
+    return PRESETS.add(profile.name, profile)
 
 
 def _register_datasheets() -> None:
@@ -274,13 +274,7 @@ _register_datasheets()
 
 def get_profile(name_or_path: str | Path) -> SensorProfile:
     """A preset by name, or a profile read from a TOML file."""
-    key = str(name_or_path)
-    if key in PRESETS:
-        return PRESETS[key]
-    p = Path(key)
-    if p.suffix.lower() == ".toml" or p.exists():
-        return load_profile(p)
-    raise ParameterError(f"unknown sensor preset '{key}' (presets: {', '.join(PRESETS)}; or give a .toml profile)")
+    return PRESETS.named_or_file(name_or_path, load_profile)
 
 
 _SECTIONS = {"gyro": GyroModel, "inclinometer": InclinometerModel, "adc": ADC}

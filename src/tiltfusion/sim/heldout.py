@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from tiltfusion.registry import Registry
 from tiltfusion.estimators.kalman import KalmanParams
 
 __all__ = ["LogSpec", "SimLog", "SCENARIOS", "simulate_log", "exact_model", "exact_params", "Score", "score"]
@@ -64,7 +65,7 @@ class LogSpec:
                 and math.isinf(self.gyro_range_dps))
 
 
-SCENARIOS: dict[str, LogSpec] = {
+SCENARIOS: Registry = Registry("held-out log", {
     "white": LogSpec(),
     "correlated": LogSpec(incl_std_deg=0.25, incl_corr_s=0.08),
     "lag": LogSpec(incl_std_deg=0.2, incl_lag_s=0.1),
@@ -75,7 +76,7 @@ SCENARIOS: dict[str, LogSpec] = {
     # issue 9, measured case 1: 50 Hz, 180 s, +-30 deg sine, exact 2-state structure
     "case1": LogSpec(duration_s=180.0, motion=((30.0, 0.2),), gyro_noise_density=0.0128, bias_offset_dps=3.6,
                      bias_tau_s=600.0, bias_walk=0.0018, incl_std_deg=math.sqrt(0.109)),
-}
+})
 
 
 @dataclass

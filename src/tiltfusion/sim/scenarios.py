@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.registry import Registry
 from tiltfusion.sensors.models import PRESETS, SensorProfile, measure
 
 __all__ = ["Scenario", "SCENARIOS", "SimLog", "simulate", "get_scenario", "check_seed", "check_samples",
@@ -64,7 +65,7 @@ class Scenario:
         return r
 
 
-SCENARIOS: dict[str, Scenario] = {
+SCENARIOS: Registry = Registry("scenario", {
     "static": Scenario("static", "robot held at balance (paper Fig. 6)", 20.0),
     "dynamic": Scenario(
         "dynamic", "a large tilt given by hand (paper Fig. 7)", 20.0,
@@ -74,7 +75,7 @@ SCENARIOS: dict[str, Scenario] = {
     "balance": Scenario(
         "balance", "balancing-like sway of a few degrees", 60.0,
         sines=((2.0, 0.7, 0.0), (1.0, 1.9, 1.0), (0.5, 3.3, 2.0), (3.0, 0.11, 0.5))),
-}
+})
 
 
 #: the most samples one simulation makes (its fine grid is 20 times that, held in memory)
@@ -105,10 +106,7 @@ def check_samples(duration_s: float, ts_s: float, what: str = "simulation") -> i
 
 
 def get_scenario(name: str) -> Scenario:
-    try:
-        return SCENARIOS[name]
-    except KeyError:
-        raise ParameterError(f"unknown scenario '{name}' (known: {', '.join(SCENARIOS)})") from None
+    return SCENARIOS[name]
 
 
 @dataclass

@@ -27,6 +27,7 @@ from typing import Any, Callable
 import numpy as np
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.registry import Registry
 from tiltfusion.estimators import Complementary, Estimator, KalmanParams, TiltKalman, make_estimator
 from tiltfusion.sensors.models import SensorProfile, get_profile
 from .control import Controller, Observation, Reference, make_controller
@@ -151,7 +152,7 @@ def _push_series(start_s: float, every_s: float, impulses_ns: tuple[float, ...])
 
 
 #: the built-in scenarios; ``tiltfusion balance`` runs them all by default
-SCENARIOS: dict[str, BalanceScenario] = {s.name: s for s in (
+SCENARIOS: Registry = Registry("scenario", {s.name: s for s in (
     BalanceScenario("stand", "stand still for 60 s (gyro warmed up)", 60.0),
     BalanceScenario("push", "pushes of growing size, forward and back in turn, every 4 s", 36.0,
                     pushes=_push_series(3.0, 4.0, (0.15, 0.3, 0.45, 0.6, 0.75, 0.9, 1.05, 1.2))),
@@ -168,7 +169,7 @@ SCENARIOS: dict[str, BalanceScenario] = {s.name: s for s in (
                     incl_dropouts=((14.0, 16.0),)),
     BalanceScenario("warmup", "stand from a cold start: the gyro drift rises as it warms up (paper eq. 2)", 60.0,
                     gyro_on_s=0.0),
-)}
+)})
 
 
 #: what `tiltfusion balance` runs by default with the paper's sensors (the paper's point)
@@ -178,12 +179,7 @@ DEFAULT_IMU_SCENARIOS = ("stand", "push", "drive", "stop", "slope")
 
 
 def get_balance_scenario(name: str | BalanceScenario) -> BalanceScenario:
-    if isinstance(name, BalanceScenario):
-        return name
-    try:
-        return SCENARIOS[name]
-    except KeyError:
-        raise ParameterError(f"unknown scenario '{name}' (known: {', '.join(SCENARIOS)})") from None
+    return name if isinstance(name, BalanceScenario) else SCENARIOS[name]
 
 
 @dataclass(frozen=True)
@@ -228,19 +224,16 @@ def kalman_for_balance(profile: SensorProfile) -> KalmanParams:
 
 
 #: estimator names for balance runs, and how each is built for a sensor profile
-BALANCE_ESTIMATORS: dict[str, Callable[[SensorProfile], Estimator]] = {
+BALANCE_ESTIMATORS: Registry = Registry("estimator", {
     "kalman": lambda prof: TiltKalman(kalman_for_balance(prof)),
     "complementary": lambda prof: Complementary(tau_s=0.5),
     "inclinometer": lambda prof: make_estimator("inclinometer"),
     "gyro": lambda prof: make_estimator("gyro"),
-}
+})
 
 
 def balance_estimator(name: str, profile: SensorProfile) -> Estimator:
-    try:
-        return BALANCE_ESTIMATORS[name](profile)
-    except KeyError:
-        raise ParameterError(f"unknown estimator '{name}' (known: {', '.join(BALANCE_ESTIMATORS)})") from None
+    return BALANCE_ESTIMATORS[name](profile)
 
 
 # ------------------------------------------------------------------------------ the loop

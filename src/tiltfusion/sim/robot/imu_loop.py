@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.registry import Registry
 from tiltfusion.estimators import AdaptiveTiltKalman, Complementary, KalmanParams, Tilt3D, Tilt3DParams, TiltKalman, make_estimator
 from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt
 from tiltfusion.io.imu_logs import disturbance_var_deg2
@@ -145,7 +146,7 @@ class _Perfect(_OnImu):
 
 
 #: estimator names on the IMU, and how each is built for (imu, robot)
-IMU_ESTIMATORS: dict[str, Callable[[MemsImuParams, object], _OnImu]] = {
+IMU_ESTIMATORS: Registry = Registry("estimator", where=" on the IMU", items={
     "kalman": lambda imu, rp: _SingleAxis("kalman", lambda: TiltKalman(mems_kalman(imu))),
     "complementary": lambda imu, rp: _SingleAxis("complementary", lambda: Complementary(tau_s=0.5)),
     "inclinometer": lambda imu, rp: _SingleAxis("inclinometer", lambda: make_estimator("inclinometer")),
@@ -156,19 +157,14 @@ IMU_ESTIMATORS: dict[str, Callable[[MemsImuParams, object], _OnImu]] = {
                                                    gravity_mps2=rp.gravity_mps2)),
     "model-aided": lambda imu, rp: _ModelAided(model_aided_for(imu, rp)),
     "perfect": lambda imu, rp: _Perfect(),
-}
+})
 
 
 def imu_estimator(estimator, imu: MemsImuParams, robot) -> tuple[str, _OnImu]:
     """A name of :data:`IMU_ESTIMATORS`, a :class:`ModelAidedParams`, or an object with
     ``reset()`` and ``step(sample, dt, truth)``."""
     if isinstance(estimator, str):
-        try:
-            est = IMU_ESTIMATORS[estimator](imu, robot)
-        except KeyError:
-            raise ParameterError(f"unknown estimator '{estimator}' on the IMU "
-                                 f"(known: {', '.join(IMU_ESTIMATORS)})") from None
-        return estimator, est
+        return estimator, IMU_ESTIMATORS[estimator](imu, robot)
     if isinstance(estimator, ModelAidedParams):
         return "model-aided", _ModelAided(estimator)
     if callable(estimator) and not hasattr(estimator, "step"):

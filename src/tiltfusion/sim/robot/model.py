@@ -39,6 +39,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.registry import Registry
 from tiltfusion.geometry import GRAVITY_MPS2
 
 __all__ = ["RobotParams", "ROBOT_PRESETS", "get_robot", "load_robot", "save_robot", "robot_from_dict", "read_robot_file",
@@ -150,7 +151,8 @@ class RobotParams:
         return dataclasses.asdict(self)
 
 
-ROBOT_PRESETS: dict[str, RobotParams] = {"small": RobotParams()}
+ROBOT_PRESETS: Registry = Registry("robot preset", {"small": RobotParams()}, label="presets",
+                                  hint="; or give a .toml file")
 
 
 def robot_from_dict(data: dict[str, Any], file: str | None = None) -> RobotParams:
@@ -212,13 +214,7 @@ def get_robot(name_or_path: str | Path | RobotParams) -> RobotParams:
     """A robot preset by name, a TOML file, or a :class:`RobotParams` as it is."""
     if isinstance(name_or_path, RobotParams):
         return name_or_path
-    key = str(name_or_path)
-    if key in ROBOT_PRESETS:
-        return ROBOT_PRESETS[key]
-    p = Path(key)
-    if p.suffix.lower() == ".toml" or p.exists():
-        return load_robot(p)
-    raise ParameterError(f"unknown robot preset '{key}' (presets: {', '.join(ROBOT_PRESETS)}; or give a .toml file)")
+    return ROBOT_PRESETS.named_or_file(name_or_path, load_robot)
 
 
 class LinearModel(NamedTuple):
