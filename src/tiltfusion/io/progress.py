@@ -40,6 +40,8 @@ class Bar:
     def __call__(self, done: float) -> None:
         if self._t is not None:
             self._t.update(done - self._t.n)
+            if self._t.total is not None and done >= self._t.total:
+                self._t.refresh()  # the last step is drawn, however soon after the one before
 
     def total(self, total: float) -> None:
         """Set the total (when the caller learns it only once the work starts)."""

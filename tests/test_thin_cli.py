@@ -1,0 +1,206 @@
+"""The thin command line (issue 13 items 4-5, issue 11 item 6): the policy and the loops live in
+the library and give what the commands give; the library's messages name settings, which the
+command line shows as its flags; one registry per concept; one CSV header for the C programs;
+progress bars on the long commands."""
+
+from __future__ import annotations
+
+import ast
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tiltfusion.cli import FLAGS, main
+from tiltfusion.errors import ParameterError, as_flags, setting
+from tiltfusion.estimators import KalmanParams, TiltKalman
+from tiltfusion.filtering import filter_single_log, smooth_single_log
+from tiltfusion.io.logs import read_log, write_csv
+from tiltfusion.registry import Registry
+from tiltfusion.sensors.models import PRESETS
+from tiltfusion.sim.scenarios import simulate
+from tiltfusion.tuning.policy import TUNE_STAGES, calibrate_profile, tune_profile, tuning_source
+
+SRC = Path(__file__).resolve().parent.parent / "src" / "tiltfusion"
+PAPER = PRESETS["paper"]
+
+
+def _cli(args, tmp_path):
+    return subprocess.run([sys.executable, "-m", "tiltfusion", *map(str, args)], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("thin")
+    for name, scenario, seed, dur in (("run", "dynamic", 11, 14.0), ("still", "static", 12, 30.0)):
+        write_csv(d / f"{name}.csv", simulate(scenario, PAPER, seed=seed, duration_s=dur).as_columns())
+    return d
+
+
+# ------------------------------------------------------------------ settings in messages, flags on the CLI
+
+def test_a_setting_reads_as_its_flag():
+    msg = f"use {setting('bad_acc', 'predict')} or give {setting('gyro_range')}; {setting('view', False)}"
+    assert msg == "use `bad_acc='predict'` or give `gyro_range`; `view=False`"
+    assert as_flags(msg, FLAGS) == "use --bad-acc predict or give --gyro-range; --no-view"
+    assert as_flags(f"{setting('baud', 115200)} {setting('rate_hz')} `nobody`", FLAGS) == "--baud 115200 --rate `nobody`"
+
+
+def _library_strings():
+    """Every string literal of the library (not the CLI), docstrings left out."""
+    for f in SRC.rglob("*.py"):
+        if f.name == "cli.py":
+            continue
+        tree = ast.parse(f.read_text(encoding="utf-8"))
+        docs = {id(n.body[0].value) for n in ast.walk(tree)
+                if isinstance(n, (ast.Module, ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and n.body
+                and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.JoinedStr):
+                text = "".join(v.value for v in node.values if isinstance(v, ast.Constant))
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docs:
+                text = node.value
+            else:
+                continue
+            yield f.relative_to(SRC), node.lineno, text
+
+
+def test_library_messages_name_no_command_line_flag():
+    flag = re.compile(r"(?<![\w`-])--[a-z][a-z0-9-]+")
+    bad = [f"{f}:{line}: {text[:70]!r}" for f, line, text in _library_strings()
+           if flag.search(text) and "tiltfusion " not in text]  # a whole command line shown as an example is fine
+    assert not bad, "library strings that name a CLI flag (use tiltfusion.errors.setting):\n" + "\n".join(bad)
+
+
+def test_the_cli_shows_the_library_setting_as_its_flag(tmp_path):
+    write_csv(tmp_path / "imu.csv", {"t": np.arange(50) * 0.01, "gx": np.zeros(50), "gy": np.zeros(50),
+                                     "gz": np.zeros(50), "ax": np.zeros(50), "ay": np.zeros(50),
+                                     "az": np.full(50, 9.8)})
+    res = _cli(["filter", "imu.csv", "--axis", "x", "--up", "x", "--out", "e.csv"], tmp_path)
+    assert res.returncode == 2 and "choose --up as one of the other axes" in res.stderr and "`" not in res.stderr
+    assert not (tmp_path / "e.csv").exists()
+
+
+# ------------------------------------------------------------------ the policy, one place
+
+def test_the_tuning_comes_from_one_rule(tmp_path):
+    prof = tmp_path / "p.toml"
+    assert main(["sensors", "paper", "--out", str(prof)]) == 0
+    assert tuning_source(str(prof), {}) == "defaults" and tuning_source("paper", {"q_drift": None}) == "defaults"
+    assert tuning_source("paper", {"r": 0.1}) == "options"
+    prof.write_text(prof.read_text() + "\n[filter]\nq_angle = 0.002\n")
+    assert tuning_source(str(prof), {"r": 0.1}) == "profile [filter]"
+
+
+def test_tune_and_calibrate_profiles_from_the_library(logs, tmp_path):
+    stages = []
+    done = tune_profile(str(logs / "run.csv"), str(tmp_path / "t.toml"), "paper", drift="random-walk",
+                        stage=stages.append)
+    assert stages == list(TUNE_STAGES) and len(done.data.t) == 700 and not done.cut
+    text = (tmp_path / "t.toml").read_text()
+    assert "[filter]" in text and "[tuning]" in text and f"q_angle = {done.res.params.q_angle!r}" in text
+    cut = tune_profile(str(logs / "run.csv"), str(tmp_path / "w.toml"), "paper", drift="random-walk", window_s=11.0)
+    assert cut.cut and cut.data.t[-1] < 11.0
+    with pytest.raises(ParameterError, match="`drift='profile'`: 'paper' has no calibrated drift model"):
+        tune_profile(str(logs / "run.csv"), str(tmp_path / "x.toml"), "paper", drift="profile")
+    cal = calibrate_profile(str(logs / "still.csv"), str(tmp_path / "c.toml"), "paper")
+    assert cal.kind == "single-axis" and "[calibration]" in (tmp_path / "c.toml").read_text()
+
+
+@pytest.mark.parametrize("matched", [False, True])
+def test_the_single_axis_loop_is_the_filter_chunk_by_chunk(logs, tmp_path, matched):
+    from tiltfusion.estimators.matched import MatchedFilter, MatchedParams
+
+    params = KalmanParams(q_angle=0.002, q_drift=0.004, r=0.05)
+    mp = MatchedParams(q_angle=0.002, q_drift=0.004, incl_var=0.05, incl_corr_s=0.05) if matched else None
+    lines = []
+    for rows in (7, 65536):  # chunks of 7 rows: the filter's state carries over, the output is the same
+        n = filter_single_log(str(logs / "run.csv"), str(tmp_path / f"e{rows}.csv"), PAPER, params, matched=mp,
+                              chunk_rows=rows, echo=lines.append, precision=None)
+        assert n == 700
+    assert (tmp_path / "e7.csv").read_bytes() == (tmp_path / "e65536.csv").read_bytes()
+    log = read_log(logs / "run.csv", PAPER)
+    want = (MatchedFilter(mp) if matched else TiltKalman(params)).run(log.t, log.gyro, log.incl)
+    got = np.genfromtxt(tmp_path / "e7.csv", delimiter=",", names=True)
+    np.testing.assert_array_equal(got["angle"], want.angle)
+    np.testing.assert_array_equal(got["drift_std"], want.drift_std)
+    assert lines[-1].startswith("filtered 700 rows")
+    smooth_single_log(str(logs / "run.csv"), str(tmp_path / "s.csv"), PAPER, params, matched=mp)
+    s = np.genfromtxt(tmp_path / "s.csv", delimiter=",", names=True)
+    assert len(s) == 700 and np.mean(s["angle_std"]) < np.mean(got["angle_std"])  # the smoother knows more
+
+
+# ------------------------------------------------------------------ one registry per concept
+
+def test_a_registry_names_what_it_holds(tmp_path):
+    reg = Registry("gadget", {"a": 1, "b": 2}, label="presets", hint="; or give a .toml file")
+    with pytest.raises(ParameterError, match=r"unknown gadget 'c' \(presets: a, b; or give a .toml file\)"):
+        reg["c"]
+    assert reg.named_or_file("a", lambda p: 0) == 1
+    assert reg.named_or_file(tmp_path / "x.toml", lambda p: p.name) == "x.toml"
+    from tiltfusion.sim.logs import SIMULATIONS
+
+    with pytest.raises(ParameterError, match="unknown scenario 'walk' .*static, dynamic, balance, imu, pendulum"):
+        SIMULATIONS["walk"]
+
+
+# ------------------------------------------------------------------ the C programs share tf_csv_io.h
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_exported_log_filter_reads_through_the_shared_header(tmp_path):
+    from tiltfusion.export.c import export_c
+
+    files = export_c(tmp_path, KalmanParams(), PAPER)
+    assert str(tmp_path / "tf_csv_io.h") in files
+    for src in tmp_path.rglob("*.[ci]*"):  # every program and sketch reads and prints through it
+        if src.name.startswith(("tf_log_", "tiltfusion_")):
+            assert '#include "tf_csv_io.h"' in src.read_text(), src
+    exe = tmp_path / "run"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", f"-I{tmp_path}",
+                    str(tmp_path / "extras/tf_log_filter.c"), str(tmp_path / "tf_tilt.c"), "-lm", "-o", str(exe)],
+                   check=True)
+    (tmp_path / "ok.csv").write_text("incl,t,other,gyro\n0.5,0,x,1\n\n,0.02,y,1\n0.7,0.04,z,1\n")
+    out = subprocess.run([str(exe), str(tmp_path / "ok.csv")], capture_output=True, text=True, check=True).stdout
+    rows = out.splitlines()
+    assert rows[0] == "t,angle,rate,drift,angle_std,drift_std" and len(rows) == 4  # the blank line skipped
+    assert [r.split(",")[0] for r in rows[1:]] == ["0", "0.02", "0.04"]
+    (tmp_path / "short.csv").write_text("t,gyro,incl\n0,1,0.5\n0.02,1\n")
+    bad = subprocess.run([str(exe), str(tmp_path / "short.csv")], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip() == f"{tmp_path / 'short.csv'}:3: too few fields"
+    (tmp_path / "nogyro.csv").write_text("t,incl\n0,1\n")
+    bad = subprocess.run([str(exe), str(tmp_path / "nogyro.csv")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "need the columns t, gyro" in bad.stderr
+
+
+# ------------------------------------------------------------------ progress bars
+
+def test_progress_bars_on_tune_and_balance(logs, tmp_path):
+    shutil.copy(logs / "run.csv", tmp_path / "run.csv")
+    res = _cli(["tune", "run.csv", "--sensors", "paper", "--drift", "random-walk", "--out", "t.toml", "--progress"],
+               tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "run.csv:" in res.stderr and "step" in res.stderr and TUNE_STAGES[-1] in res.stderr
+    plain = _cli(["tune", "run.csv", "--sensors", "paper", "--drift", "random-walk", "--out", "u.toml"], tmp_path)
+    assert plain.returncode == 0 and "step" not in plain.stderr and "\r" not in plain.stderr  # not a terminal
+    args = ["balance", "--scenario", "stand", "--estimator", "kalman,gyro", "--animate", "none"]
+    res = _cli(args + ["--out", "bal", "--progress"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "balance:" in res.stderr and "2/2" in res.stderr and "stand" in res.stderr
+    plain = _cli(args + ["--out", "bal2"], tmp_path)
+    assert plain.returncode == 0 and "\r" not in plain.stderr and "2/2" not in plain.stderr
+
+
+def test_progress_bar_on_bench_broad(tmp_path):
+    from test_broad import write_trial
+
+    write_trial(tmp_path / "a.hdf5", n_s=4.0)
+    write_trial(tmp_path / "b.hdf5", seed=1, n_s=4.0)
+    res = _cli(["bench", "broad", "a.hdf5", "b.hdf5", "--estimators", "tiltfusion", "--no-timing", "--progress"],
+               tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "bench broad:" in res.stderr and "2/2" in res.stderr and "| tiltfusion |" in res.stdout
