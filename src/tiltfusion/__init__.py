@@ -4,16 +4,18 @@ of an inclinometer (or accelerometer) with a rate gyro (after Gao et al. 2010).
 The map (one room per idea; an import points down this list, never up; tests/test_layout.py
 holds it)::
 
-    errors.py, files.py, geometry.py   errors; whole-or-nothing writes; gravity, quaternions, tilt errors
+    errors.py, files.py, geometry.py   errors; whole-or-nothing writes, the TOML reader; gravity, quaternions, tilt errors
+    registry.py     one registry per concept (presets, scenarios, estimators): one lookup, one error
     sensors/        the sensor models, the ADC, the presets (what the sensors report)
     estimators/     the filters: single-axis Kalman, adaptive, model-matched, model-aided,
                     baselines, the 3-D tilt filter and its smoother, the RTS smoother
     reference.py    plain dense-matrix versions of the filters, written to be read
     io/             logs (single-axis, 6-axis), TOML profiles, wire protocol, serial stream,
                     live view, output-path checks
-    tuning/         calibration, self-tuning, expected error, the matched filter's fit
+    tuning/         calibration, self-tuning, expected error, the matched filter's fit, the policy
+                    of filter/tune/calibrate (which tuning applies; the profiles they write)
     sim/            simulated logs with truth, held-out logs, a fake device, the balancing robot
-    filtering.py    filtering a 6-axis log (the library loop `tiltfusion filter` and the stream call)
+    filtering.py    the filtering loops of a single-axis and a 6-axis log (`tiltfusion filter`, the stream)
     batch.py        the per-file filter job of `tiltfusion filter` (tunes first where nothing is given), many logs
     export/         the filters as C99 (translator, templates)
     experiments/    the paper's reproduction, the BROAD benchmark

@@ -3,6 +3,7 @@
 * :mod:`.scenarios` -- the paper's static/dynamic/balance runs through the sensor models;
 * :mod:`.imu` -- 6-axis IMU logs; :mod:`.pendulum` -- a swinging body and a driving robot;
 * :mod:`.heldout` -- held-out logs for the self-tuning, written independently of the sensor models;
+* :mod:`.logs` -- every log `tiltfusion simulate` writes, in one registry (``simulate_file``);
 * :mod:`.fakedevice` -- a serial device that speaks the wire protocol;
 * :mod:`.robot` -- the two-wheeled robot in closed loop (model, sensing, control, report).
 
