@@ -135,6 +135,32 @@ def test_the_single_axis_loop_is_the_filter_chunk_by_chunk(logs, tmp_path, match
     assert len(s) == 700 and np.mean(s["angle_std"]) < np.mean(got["angle_std"])  # the smoother knows more
 
 
+# ------------------------------------------------------------------ one TOML table check for every table
+
+def test_every_table_is_checked_by_one_rule():
+    from dataclasses import dataclass
+
+    from tiltfusion.errors import InputError
+    from tiltfusion.files import toml_table
+
+    @dataclass
+    class T:
+        x: float = 1.0
+        n: int = 2
+        on: bool = True
+        name: str = "a"
+
+    assert toml_table({"t": {"x": 3, "n": 4, "on": False}}, "t", T, "f.toml") == {"x": 3.0, "n": 4, "on": False}
+    assert toml_table({}, "t", T, "f.toml") == {}
+    for table, words in (({"y": 1.0}, "unknown key 'y' in [t] (known: x, n, on, name)"),
+                         ({"x": True}, "[t] x = True is not a number"), ({"n": 2.5}, "is not a whole number"),
+                         ({"on": 1}, "is not true or false"), ({"name": 3}, "is not a string")):
+        with pytest.raises(InputError, match=re.escape(words)):
+            toml_table({"t": table}, "t", T, "f.toml")
+    with pytest.raises(InputError, match=r"f.toml: \[t\] must be a table, got t = 3"):
+        toml_table({"t": 3}, "t", T, "f.toml")
+
+
 # ------------------------------------------------------------------ one registry per concept
 
 def test_a_registry_names_what_it_holds(tmp_path):

@@ -12,12 +12,13 @@ import math
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .errors import InputError
 
-__all__ = ["atomic_write", "remove_stale_temps", "jsonable", "read_toml", "write_toml"]
+__all__ = ["atomic_write", "remove_stale_temps", "jsonable", "read_toml", "write_toml", "toml_table"]
 
 
 def _umask() -> int:
@@ -146,3 +147,35 @@ def write_toml(path: str | os.PathLike, data: dict, header: str = "") -> None:
 
     with atomic_write(path, "w") as f:
         f.write(header + tomli_w.dumps(data))
+
+
+_KINDS = {bool: "true or false", str: "a string", int: "a whole number", float: "a number"}
+
+
+def toml_table(data: dict, name: str, cls, file: str | None) -> dict[str, Any]:
+    """The ``[name]`` table of parsed TOML ``data`` ({} if absent) checked against the fields
+    of the dataclass ``cls``: every key one of them, every value of its default's type (a
+    field without a default takes a number); floats as float. Each defect is one
+    :class:`InputError` naming the file, the table and the key."""
+    import dataclasses
+
+    table = data.get(name, {})
+    if not isinstance(table, dict):
+        raise InputError(file, f"[{name}] must be a table, got {name} = {table!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    out = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise InputError(file, f"unknown key '{key}' in [{name}] (known: {', '.join(fields)})")
+        default = fields[key].default
+        kind = type(default) if type(default) in _KINDS else float
+        if kind is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        elif kind is int:
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        else:
+            ok = isinstance(value, kind)
+        if not ok:
+            raise InputError(file, f"[{name}] {key} = {value!r} is not {_KINDS[kind]}")
+        out[key] = float(value) if kind is float and not isinstance(default, int) else value
+    return out

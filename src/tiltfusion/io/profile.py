@@ -22,7 +22,6 @@ with :func:`write_profile`, keeping the tables they do not own.
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import math
 from dataclasses import dataclass, field
@@ -30,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from tiltfusion.errors import InputError
-from tiltfusion.files import read_toml
+from tiltfusion.files import read_toml, toml_table
 from tiltfusion.sensors.models import PRESETS, SensorProfile, get_profile, save_profile
 
 __all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "load_matched_section", "calibration_table",
@@ -53,43 +52,16 @@ class Profile:
 
 def load_filter_section(path: str) -> dict:
     """The [filter] table of a profile: KalmanParams field names and values."""
-    section = read_toml(path).get("filter", {})
-    check_filter_table(section, path)
-    return dict(section)
-
-
-def check_filter_table(section, path: str | None) -> None:
-    """Refuse a [filter] table that is no table, has unknown keys or values of the wrong type."""
     from tiltfusion.estimators import KalmanParams
 
-    if not isinstance(section, dict):
-        raise InputError(path, f"[filter] must be a table, got filter = {section!r}")
-    known = {f.name for f in dataclasses.fields(KalmanParams)}
-    for key, value in section.items():
-        if key not in known:
-            raise InputError(path, f"unknown key '{key}' in [filter] (known: {', '.join(sorted(known))})")
-        if key == "gyro_timing":
-            if not isinstance(value, str):
-                raise InputError(path, f"[filter] gyro_timing = {value!r} is not a string ('current' or 'previous')")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(path, f"[filter] {key} = {value!r} is not a number")
+    return toml_table(read_toml(path), "filter", KalmanParams, path)
 
 
 def load_matched_section(path: str) -> dict:
     """The [matched] table of a profile (MatchedParams field names and values), {} if none."""
     from tiltfusion.estimators.matched import MatchedParams
 
-    section = read_toml(path).get("matched", {})
-    if not isinstance(section, dict):
-        raise InputError(path, "[matched] must be a table")
-    known = {f.name for f in dataclasses.fields(MatchedParams)}
-    flags = ("sine_law", "held_readings")
-    for key, value in section.items():
-        if key not in known:
-            raise InputError(path, f"unknown key '{key}' in [matched] (known: {', '.join(sorted(known))})")
-        if (key in flags) != isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(path, f"[matched] {key} = {value!r} is not {'true or false' if key in flags else 'a number'}")
-    return dict(section)
+    return toml_table(read_toml(path), "matched", MatchedParams, path)
 
 
 def matched_table(params) -> dict[str, Any]:
@@ -283,18 +255,7 @@ def imu_axes(name_or_path: str | Path) -> tuple[str, str]:
 def _tilt3d_section(data: dict, path: str) -> dict:
     from tiltfusion.estimators.tilt3d import Tilt3DParams
 
-    section = data.get("tilt3d", {})
-    if not isinstance(section, dict):
-        raise InputError(path, "[tilt3d] must be a table")
-    known = {f.name for f in dataclasses.fields(Tilt3DParams)}
-    for key, value in section.items():
-        if key not in known:
-            raise InputError(path, f"unknown key '{key}' in [tilt3d] (known: {', '.join(sorted(known))})")
-        if key == "rest":
-            if not isinstance(value, bool):
-                raise InputError(path, f"[tilt3d] rest = {value!r} is not true or false")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(path, f"[tilt3d] {key} = {value!r} is not a number")
+    section = toml_table(data, "tilt3d", Tilt3DParams, path)
     try:
         Tilt3DParams(**section)
     except Exception as e:  # a value out of range: name the file

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
-from tiltfusion.files import read_toml, write_toml
+from tiltfusion.files import read_toml, toml_table, write_toml
 from tiltfusion.registry import Registry
 
 __all__ = [
@@ -292,24 +292,7 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
         raise InputError(file, f"[profile] must be a table, got profile = {meta!r}")
     kwargs: dict[str, Any] = {}
     for section, cls in _SECTIONS.items():
-        given = data.get(section, {})
-        if not isinstance(given, dict):
-            raise InputError(file, f"[{section}] must be a table")
-        known = {f.name: f for f in dataclasses.fields(cls)}
-        vals = {}
-        for key, value in given.items():
-            if key not in known:
-                raise InputError(file, f"unknown key '{key}' in [{section}] (known: {', '.join(known)})")
-            default = known[key].default
-            if isinstance(default, bool) or isinstance(default, str):
-                ok = isinstance(value, type(default))
-            elif isinstance(default, int):
-                ok = isinstance(value, int) and not isinstance(value, bool)
-            else:
-                ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not ok:
-                raise InputError(file, f"[{section}] {key} = {value!r} is not a {type(default).__name__}")
-            vals[key] = float(value) if isinstance(default, float) else value
+        vals = toml_table(data, section, cls, file)
         try:
             kwargs[section] = cls(**vals)
         except ParameterError as e:
