@@ -1,6 +1,7 @@
 """Whole-or-nothing file writes: :func:`atomic_write` (a temp file beside the target, renamed
-over it on success, removed on any error), the clean-up of temp files a killed writer left, and
-:func:`jsonable` (the values every JSON output holds).
+over it on success, removed on any error), the clean-up of temp files a killed writer left,
+:func:`jsonable` (the values every JSON output holds), and the one TOML reader and writer
+(:func:`read_toml`, :func:`write_toml`: profiles, robot files, model-aided files).
 The bottom layer (it imports only :mod:`tiltfusion.errors`), so a sensor profile, a log and a C
 export are all written the same way."""
 
@@ -11,12 +12,13 @@ import math
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .errors import InputError
 
-__all__ = ["atomic_write", "remove_stale_temps", "jsonable"]
+__all__ = ["atomic_write", "remove_stale_temps", "jsonable", "read_toml", "write_toml", "toml_table"]
 
 
 def _umask() -> int:
@@ -116,3 +118,64 @@ def jsonable(x):
             return "inf" if x > 0 else "-inf"
         return x
     return x
+
+
+def read_toml(path: str | os.PathLike, kind: str = "profile") -> dict:
+    """Parse a TOML file (a ``kind`` of file: profile, robot file, model-aided file), every
+    defect of it as one :class:`InputError` naming the file: missing, a folder, not UTF-8,
+    not TOML."""
+    import tomllib
+
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise InputError(str(path), f"no such {kind} file") from None
+    except IsADirectoryError:
+        raise InputError(str(path), f"is a folder, not a {kind} file") from None
+    except UnicodeDecodeError as e:
+        raise InputError(str(path), f"not a UTF-8 text file (byte 0x{e.object[e.start]:02x} at offset "
+                                    f"{e.start}): a {kind} file is TOML text") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(str(path), f"not valid TOML: {e}") from None
+
+
+def write_toml(path: str | os.PathLike, data: dict, header: str = "") -> None:
+    """Write ``data`` as TOML after the comment lines ``header``, whole or not at all."""
+    import tomli_w
+
+    with atomic_write(path, "w") as f:
+        f.write(header + tomli_w.dumps(data))
+
+
+_KINDS = {bool: "true or false", str: "a string", int: "a whole number", float: "a number"}
+
+
+def toml_table(data: dict, name: str, cls, file: str | None) -> dict[str, Any]:
+    """The ``[name]`` table of parsed TOML ``data`` ({} if absent) checked against the fields
+    of the dataclass ``cls``: every key one of them, every value of its default's type (a
+    field without a default takes a number); floats as float. Each defect is one
+    :class:`InputError` naming the file, the table and the key."""
+    import dataclasses
+
+    table = data.get(name, {})
+    if not isinstance(table, dict):
+        raise InputError(file, f"[{name}] must be a table, got {name} = {table!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    out = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise InputError(file, f"unknown key '{key}' in [{name}] (known: {', '.join(fields)})")
+        default = fields[key].default
+        kind = type(default) if type(default) in _KINDS else float
+        if kind is float:
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        elif kind is int:
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        else:
+            ok = isinstance(value, kind)
+        if not ok:
+            raise InputError(file, f"[{name}] {key} = {value!r} is not {_KINDS[kind]}")
+        out[key] = float(value) if kind is float and not isinstance(default, int) else value
+    return out

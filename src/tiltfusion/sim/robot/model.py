@@ -39,6 +39,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.registry import Registry
 from tiltfusion.geometry import GRAVITY_MPS2
 
 __all__ = ["RobotParams", "ROBOT_PRESETS", "get_robot", "load_robot", "save_robot", "robot_from_dict", "read_robot_file",
@@ -150,7 +151,8 @@ class RobotParams:
         return dataclasses.asdict(self)
 
 
-ROBOT_PRESETS: dict[str, RobotParams] = {"small": RobotParams()}
+ROBOT_PRESETS: Registry = Registry("robot preset", {"small": RobotParams()}, label="presets",
+                                  hint="; or give a .toml file")
 
 
 def robot_from_dict(data: dict[str, Any], file: str | None = None) -> RobotParams:
@@ -183,7 +185,7 @@ def robot_from_dict(data: dict[str, Any], file: str | None = None) -> RobotParam
 
 def read_robot_file(path: str | Path) -> dict[str, Any]:
     """The parsed TOML of a robot file, with file errors as :class:`InputError`."""
-    from tiltfusion.sensors.models import read_toml
+    from tiltfusion.files import read_toml
 
     return read_toml(path, "robot")
 
@@ -197,9 +199,7 @@ def load_robot(path: str | Path) -> RobotParams:
 def save_robot(params: RobotParams, path: str | Path, tunings: dict[str, Any] | None = None) -> None:
     """Write a robot as TOML, whole or not at all: a ``[robot]`` table, then one table per
     controller tuning given (``{"lqr": LQRWeights(...), "pid": PIDGains(...)}``)."""
-    import tomli_w
-
-    from tiltfusion.io.logs import atomic_write
+    from tiltfusion.files import write_toml
 
     data: dict[str, Any] = {"robot": params.to_dict()}
     for name, tuning in (tunings or {}).items():
@@ -207,22 +207,14 @@ def save_robot(params: RobotParams, path: str | Path, tunings: dict[str, Any] | 
     text = ("# tiltfusion robot; units are in the key names (_kg, _m, _kgm2 kg m^2, _ohm, _nm_per_a N m/A,\n"
             "# _v_s_per_rad V s/rad, _nm_s_per_rad N m s/rad, _v, _mps2, _deg, _dps deg/s); see docs/robot.md.\n"
             "# [lqr]: the LQR's Bryson weights (largest acceptable values); [pid]: the cascaded PID's gains.\n")
-    text += tomli_w.dumps(data)
-    with atomic_write(path, "w") as f:
-        f.write(text)
+    write_toml(path, data, text)
 
 
 def get_robot(name_or_path: str | Path | RobotParams) -> RobotParams:
     """A robot preset by name, a TOML file, or a :class:`RobotParams` as it is."""
     if isinstance(name_or_path, RobotParams):
         return name_or_path
-    key = str(name_or_path)
-    if key in ROBOT_PRESETS:
-        return ROBOT_PRESETS[key]
-    p = Path(key)
-    if p.suffix.lower() == ".toml" or p.exists():
-        return load_robot(p)
-    raise ParameterError(f"unknown robot preset '{key}' (presets: {', '.join(ROBOT_PRESETS)}; or give a .toml file)")
+    return ROBOT_PRESETS.named_or_file(name_or_path, load_robot)
 
 
 class LinearModel(NamedTuple):

@@ -22,12 +22,13 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.errors import InputError, ParameterError, setting
 from tiltfusion.estimators import KalmanParams, TiltKalman
 from tiltfusion.files import jsonable as _jsonable
 from tiltfusion.io.logs import atomic_write
 from ..scenarios import check_seed
-from tiltfusion.sensors.models import SensorProfile, get_profile
+from tiltfusion.io.profile import sensors_of
+from tiltfusion.sensors.models import SensorProfile
 from .closedloop import (BALANCE_ESTIMATORS, DEFAULT_IMU_SCENARIOS, DEFAULT_SCENARIOS, METRIC_DEFINITIONS, BalanceRun,
                          SimConfig, describe,
                          get_balance_scenario, kalman_for_balance, simulate_balance)
@@ -110,8 +111,9 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
                 robot: str | RobotParams = "small", sensors: str | SensorProfile = "paper", seed: int = 0,
                 config: SimConfig | None = None, animate: str | bool | None = True,
                 progress: Callable[[str], None] | None = None, imu_height_m: float | None = None,
-                imu_rate_hz: float | None = None) -> dict[str, Any]:
-    """Run every scenario with every estimator and write the results into ``out_dir``.
+                imu_rate_hz: float | None = None, step: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Run every scenario with every estimator and write the results into ``out_dir``;
+    ``progress`` hears each run's summary, ``step(done, total)`` the runs done (a progress bar).
 
     animate: a scenario name, True (``push`` if run, else the first scenario) or False.
     sensors: a sensor profile, or a MEMS IMU preset (``"mpu6050"``, :mod:`.imu`) mounted
@@ -133,7 +135,7 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
     for e in est_names:
         if e not in known:
             raise ParameterError(f"unknown estimator '{e}' (known{' on an IMU' if on_imu else ''}: {', '.join(known)}"
-                                 f"{'' if on_imu else '; adaptive, tilt3d, model-aided, perfect need --sensors mpu6050'})")
+                                 f"{'' if on_imu else '; adaptive, tilt3d, model-aided, perfect need ' + setting('sensors', 'mpu6050')})")
     if controller not in CONTROLLERS:
         raise ParameterError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLERS)})")
     if len(set(sc_names)) != len(sc_names) or len(set(est_names)) != len(est_names):
@@ -143,7 +145,7 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
         prof = get_imu(sensors, height_m=imu_height_m, rate_hz=imu_rate_hz)
         ts = prof.ts_s
     else:
-        prof = sensors if isinstance(sensors, SensorProfile) else get_profile(sensors)
+        prof = sensors if isinstance(sensors, SensorProfile) else sensors_of(sensors)  # the whole file checked
         ts = prof.adc.ts_s
     cfg = config if config is not None else SimConfig()
     # a robot file may carry the controllers' tunings, a sensor profile the Kalman filter's
@@ -172,10 +174,13 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
     runs: dict[str, list[BalanceRun]] = {}
     files: list[str] = []
     sim_s = wall_s = 0.0
+    total = len(scs) * len(est_names) + (anim is not None)
     for sc in scs:
         runs[sc.name] = []
         metrics[sc.name] = {}
         for est in est_names:
+            if step:
+                step(sum(map(len, runs.values())), total)
             run = simulate_balance(sc, factories[est], ctrl, rp, prof, seed=seed, config=cfg)
             runs[sc.name].append(run)
             metrics[sc.name][est] = run.metrics
@@ -185,12 +190,16 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
         png = out / f"balance_{sc.name}.png"
         plot_scenario(png, runs[sc.name])
         files.append(str(png))
+    if step:
+        step(total - (anim is not None), total)
     if anim is not None:
         gif = out / f"balance_{anim}.gif"
         t0 = time.perf_counter()
         frames = animate_runs(gif, runs[anim], t_end_s=ANIMATION_MAX_S)
         say(f"animated '{anim}': {frames} frames in {time.perf_counter() - t0:.1f} s")
         files.append(str(gif))
+        if step:
+            step(total, total)
 
     table = format_table(metrics)
     settings = {
