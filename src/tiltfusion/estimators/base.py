@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["Estimate", "Estimates", "DerivedEstimates", "Estimator", "time_steps", "MAX_TIME_S"]
+__all__ = ["Estimate", "Estimates", "DerivedEstimates", "Estimator", "ClosureFilter", "time_steps", "MAX_TIME_S"]
 
 _NAN = float("nan")
 
@@ -187,6 +187,54 @@ class Estimator:
         if len(t):
             self._t_prev = float(t[-1])
         return out
+
+
+class ClosureFilter:
+    """A filter whose streaming step is a closure over its state: ``update`` is bound per
+    instance (no attribute look-ups per sample), and the state is read and written through
+    the two functions bound beside it. A subclass gives
+
+    * ``params_class``: its parameter dataclass (with a ``replace`` method);
+    * ``_configure()``: what it derives from ``self.params`` once (optional);
+    * ``_bind()``: ``(update, get_state, set_state)`` for a fresh state, the state's first
+      two entries being the angle [deg] and the drift [deg/s].
+
+    ``Filter(params)``, ``Filter(**fields)`` and ``Filter(params, **changes)`` all work.
+    Mix it in before :class:`Estimator` (``class F(ClosureFilter, Estimator)``) where the
+    filter is an estimator of gyro and inclinometer; ``reset`` also forgets the last time
+    stamp ``_t_prev`` of a batch ``run``."""
+
+    params_class: type = type(None)
+
+    def __init__(self, params=None, **kwargs):
+        if params is None:
+            params = self.params_class(**kwargs)
+        elif kwargs:
+            params = params.replace(**kwargs)
+        self.params = params
+        self._configure()
+        self.reset()
+
+    def _configure(self) -> None:
+        """Derive what the step needs from ``self.params`` (once, before the first reset)."""
+
+    def _bind(self) -> tuple:  # pragma: no cover
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Back to the initial state and covariance."""
+        self._t_prev = None
+        self.update, self._get_state, self._set_state = self._bind()
+
+    @property
+    def angle(self) -> float:
+        """Current angle estimate [deg]."""
+        return self._get_state()[0]
+
+    @property
+    def drift(self) -> float:
+        """Current drift estimate [deg/s]."""
+        return self._get_state()[1]
 
 
 def _check_lengths(t, gyro, incl) -> None:

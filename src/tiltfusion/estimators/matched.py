@@ -25,36 +25,33 @@ filter"):
   k sigma per reading but never zero, so unlike a chi-square gate it cannot lock the
   filter out: a filter far off is pulled back k sigma per reading until it is inside.
 
-One core, as for :class:`~tiltfusion.estimators.kalman.TiltKalman`: the step is written
-once as scalar source text (``_STEP``), compiled by numba for ``run`` (and the recording
-loop of the smoother), run as a closure for ``update`` (the same bits), and translated to
-C99 for ``export-c`` (:mod:`tiltfusion.export.codegen`).
+One core: the step is written once, as the two plain functions of :mod:`.matched_step`
+(the prediction and the update, with the structure of F); numba compiles them into the
+batch loop of ``run`` (and the recording loop of the smoother), ``update`` calls them as
+they are (the same bits), and ``export-c`` translates their bodies to C99
+(:mod:`tiltfusion.export.codegen`). :class:`tiltfusion.reference.ReferenceMatchedFilter`
+is the same model as dense textbook matrices; the tests hold every path equal to it.
 """
 
 from __future__ import annotations
 
 import math
-import textwrap
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
 from ..errors import ParameterError
 from ..geometry import GRAVITY_MPS2
-from .base import Estimate, Estimates, Estimator, _check_lengths
+from .base import ClosureFilter, Estimate, Estimates, Estimator, _check_lengths
 from .kalman import FilterRecord
+from .matched_step import ADAPT_MAX, ADAPT_MIN, HALF_NORMAL_MEAN  # noqa: F401  (the step's, re-exported)
+from .matched_step import CONSTS, F_ENTRIES, STATE, matched_predict, matched_update
 
 __all__ = ["MatchedParams", "MatchedFilter", "G0"]
 
 _NAN = float("nan")
-_D2R = math.pi / 180.0
-_R2D = 180.0 / math.pi
 #: standard gravity [m/s^2] (the lever-arm term's scale)
 G0 = GRAVITY_MPS2
-#: mean of a half-normal variable of scale 1
-HALF_NORMAL_MEAN = math.sqrt(2.0 / math.pi)
-#: bounds of the adaptive disturbance scale (``MatchedParams.adapt_rate``)
-ADAPT_MIN, ADAPT_MAX = 1e-3, 1e3
 
 
 @dataclass(frozen=True)
@@ -144,7 +141,7 @@ class MatchedParams:
         return asdict(self)
 
     def constants(self) -> tuple:
-        """The step's constants, in the order of ``_CONSTS``."""
+        """The step's constants, in the order of ``matched_step.CONSTS``."""
         inv = lambda x: math.inf if x == 0 else 1.0 / x  # noqa: E731  (0 lag / correlation time: instant)
         return (self.q_angle, self.q_drift, self.incl_var, inv(self.incl_corr_s), inv(self.incl_lag_s),
                 0.0 if math.isinf(self.drift_T_s) else 1.0 / self.drift_T_s, self.drift_target_dps,
@@ -159,297 +156,111 @@ class MatchedParams:
                 p0 + 1e-6, 0.0, p0, 0.0, self.p0_drift, 0.0, 0.0, p0, 0.0, self.incl_var)
 
 
-_CONSTS = ("qa", "qd", "var", "inv_tc", "inv_lag", "inv_T", "target", "sine", "quant", "grange", "clip_std",
-           "kl", "mv", "rk", "hold", "ad")
+_CONSTS = CONSTS
+_STATE = STATE
+_N_STATE = len(_STATE)
 _PAIRS = [(i, j) for i in range(4) for j in range(i, 4)]
 _P = tuple(f"p{i}{j}" for i, j in _PAIRS)
-# th angle, b drift, l lagged indicated angle, n correlated noise, gp the previous gyro
-# sample, nc the length of the current clipping episode (samples), zp the last reading,
-# w the adaptive scale of the noise's driving variance
-_STATE = ("th", "b", "l", "n", "gp", "nc", "zp", "w") + _P
-_N_STATE = len(_STATE)
-_F_OUT = ("dt", "a", "f20", "f21", "f22", "rho")  # a step's transition, for the smoother
+_I_P00, _I_P11 = _STATE.index("p00"), _STATE.index("p11")
 
 
-def _p(i: int, j: int) -> str:
-    return f"p{min(i, j)}{max(i, j)}"
+def _make_update(state: tuple, consts: tuple):
+    """The streaming step: ``update`` and the state's getter and setter, closures over it."""
+    st = state
+    predict, correct, new = matched_predict, matched_update, tuple.__new__
 
-
-def _covariance_code() -> str:
-    """P <- F P F' + Qd for the sparse F of one step (entries named as in ``_F_OUT``)."""
-    f = {0: {0: "1", 1: "mdt"}, 1: {1: "a"}, 2: {0: "f20", 1: "f21", 2: "f22"}, 3: {3: "rho"}}
-    term = lambda c, x: x if c == "1" else f"{c} * {x}"  # noqa: E731
-    lines = ["mdt = -dt"]
-    A = {}
-    for i in range(4):
-        for j in range(4):
-            A[i, j] = f"a{i}{j}"
-            lines.append(f"a{i}{j} = " + " + ".join(term(c, _p(k, j)) for k, c in f[i].items()))
-    q = {(0, 0): "q0", (0, 2): "q02", (1, 1): "qd * dt", (2, 2): "q22", (3, 3): "q33"}
-    for i, j in _PAIRS:
-        terms = [term(c, A[i, k]) for k, c in f[j].items()]
-        if (i, j) in q:
-            terms.append(q[i, j])
-        lines.append(f"n{i}{j} = " + " + ".join(terms))
-    lines += [f"p{i}{j} = n{i}{j}" for i, j in _PAIRS]
-    return "\n".join(lines)
-
-
-def _update_code() -> str:
-    """The scalar measurement with H = [h0, 0, 1, 1]: ph = P H', s = H P H' + quant."""
-    lines = [f"ph{i} = h0 * {_p(i, 0)} + {_p(i, 2)} + {_p(i, 3)}" for i in range(4)]
-    lines += ["s = h0 * ph0 + ph2 + ph3 + (quant + mv * gyro * gyro)"]
-    return "\n".join(lines)
-
-
-def _posterior_code() -> str:
-    lines = [f"k{i} = ph{i} / s" for i in range(4)]
-    lines += ["th = th + k0 * y", "b = b + k1 * y", "l = l + k2 * y", "n = n + k3 * y"]
-    # after a Huber weight (s > s0) the covariance of the estimate the weighted gain gives
-    # with the nominal innovation variance s0 (Joseph form): P - (2 - s0/s) K H P
-    lines += ["if s == s0:"] + [f"    p{i}{j} = p{i}{j} - k{i} * ph{j}" for i, j in _PAIRS]
-    lines += ["else:", "    cj = 2.0 - s0 / s"] + [f"    p{i}{j} = p{i}{j} - cj * k{i} * ph{j}" for i, j in _PAIRS]
-    return "\n".join(lines)
-
-
-# One step. dt = 0 (the first sample of a fresh filter) is an update only.
-_STEP = """\
-alpha = 0.0
-if dt > 0.0:
-    # the clipped gyro: the true rate is beyond the range by a half-normal excess that
-    # stays the same over the episode (nc samples), so its variance grows like nc^2
-    g = gyro
-    q0 = qa * dt
-    if gyro >= grange or gyro <= -grange:
-        nc = nc + 1.0
-        ce = dt * clip_std
-        q0 = q0 + ce * ce * (1.0 - HNM * HNM) * (2.0 * nc - 1.0)
-        if gyro > 0.0:
-            g = gyro + clip_std * HNM
-        else:
-            g = gyro - clip_std * HNM
-    else:
-        nc = 0.0
-    alpha = (gyro - gp) / dt
-    a = 1.0 / (1.0 + dt * inv_T)
-    th0 = th
-    th = th + dt * (g - b)
-    b = a * (b + dt * inv_T * target)
-    # the lag, exact for an indicated angle that moves linearly over the step (as the
-    # identification's): l = al l + (1 - cl) S(angle) + (cl - al) S(previous angle)
-    al = exp(-dt * inv_lag)
-    cl = (1.0 - al) / (dt * inv_lag)
-    if sine != 0.0:
-        ind = sin(th * D2R) * R2D
-        c = cos(th * D2R)
-        ind0 = sin(th0 * D2R) * R2D
-        c0 = cos(th0 * D2R)
-    else:
-        ind = th
-        c = 1.0
-        ind0 = th0
-        c0 = 1.0
-    rho = exp(-dt * inv_tc)
-    l = al * l + (1.0 - cl) * ind + (cl - al) * ind0
-    n = rho * n
-    gc = (1.0 - cl) * c
-    f20 = gc + (cl - al) * c0
-    f21 = -(gc * dt)
-    f22 = al
-    q02 = gc * q0
-    q22 = gc * q02 + 1e-9 * dt  # keeps Pp invertible for the smoother at lag 0
-    q33 = var * (1.0 - rho * rho) * w
-{covariance}
-else:
-    a = 1.0
-    f20 = 0.0
-    f21 = 0.0
-    f22 = 1.0
-    rho = 1.0
-gp = gyro
-{record_prior}
-y = NAN
-s = NAN
-s0 = NAN
-if hold != 0.0:
-    # a held reading: only a change is a new measurement
-    if incl == zp:
-        incl = NAN
-    elif incl == incl:
-        zp = incl
-if incl == incl:
-    # an accelerometer's tilt at lever arm L reads atan2(g sin + L alpha, g cos + L omega^2):
-    # e is that less the angle [deg], h0 its derivative less 1
-    e = 0.0
-    h0 = 0.0
-    if kl != 0.0:
-        sn = sin(th * D2R)
-        cs = cos(th * D2R)
-        ta = kl * alpha * D2R
-        rc = kl * gyro * gyro * D2R * D2R
-        fa = sn + ta
-        fb = cs + rc
-        e = atan2(fa, fb) * R2D - th
-        h0 = (1.0 + ta * sn + rc * cs) / (fa * fa + fb * fb) - 1.0
-    y = incl - l - n - e
-{update}
-    s0 = s
-    if y * y > rk * rk * s:
-        # Huber: weight k sqrt(s)/|y| as an inflated variance; never zero, so never locked out
-        s = s * sqrt(y * y / s) / rk
-{posterior}
-    if ad != 0.0:
-        # adaptive disturbance: the driving variance follows the recent innovations
-        u2 = y * y / s0
-        if u2 > 25.0:
-            u2 = 25.0
-        w0 = w
-        w = w * exp(ad * (u2 - 1.0))
-        if w < {wmin!r}:
-            w = {wmin!r}
-        elif w > {wmax!r}:
-            w = {wmax!r}
-        # the noise's whole variance follows at once (not only its driving term), so
-        # the filter is not overconfident at the onset of a burst
-        cw = w / w0
-        sw = sqrt(cw)
-        p33 = p33 * cw
-        p03 = p03 * sw
-        p13 = p13 * sw
-        p23 = p23 * sw
-"""
-
-
-def _indent(code: str, n: int) -> str:
-    return textwrap.indent(code, " " * (4 * n))
-
-
-def _step(record_prior: str = "") -> str:
-    return _STEP.format(covariance=_indent(_covariance_code(), 1), update=_indent(_update_code(), 1),
-                        posterior=_indent(_posterior_code(), 1), record_prior=record_prior,
-                        wmin=ADAPT_MIN, wmax=ADAPT_MAX)
-
-
-_STREAM_FACTORY = """
-def make_update({state}, {consts}):
     def update(gyro, incl, dt):
-        nonlocal {state}
+        nonlocal st
         if incl is None:
-            incl = NAN
+            incl = _NAN
         if not dt >= 0.0:
-            raise ParameterError(f"dt must be >= 0 [s], got {{dt!r}}")
-{body}
-        return new_estimate(Estimate, (th, gyro - b, b, p00, p11, y, s))
+            raise ParameterError(f"dt must be >= 0 [s], got {dt!r}")
+        x, f = predict(*st, gyro, dt, *consts)
+        st, (y, s, _) = correct(*x, f[0], gyro, incl, *consts)
+        return new(Estimate, (st[0], gyro - st[1], st[1], st[_I_P00], st[_I_P11], y, s))
 
     def get_state():
-        return ({state},)
+        return st
 
-    def set_state(st):
-        nonlocal {state}
-        ({state},) = st
+    def set_state(value):
+        nonlocal st
+        st = tuple(value)
 
     return update, get_state, set_state
-"""
-
-# The batch loop: state in locals, loaded from and stored back to an array; the
-# log-likelihood of the innovations (their nominal variance, after ``burn`` readings)
-_KERNEL = """
-def {name}(t, gyro_arr, incl_arr, state, {consts}, burn, angle_out, rate_out, drift_out, p00_out, p11_out, y_out,
-           s_out, {rec_args}):
-    {state_tuple} = {state_load}
-    t_prev = state[{n_state}]
-    nll = 0.0
-    seen = 0
-    for i in range(t.shape[0]):
-        dt, t_prev, ok = next_dt(t[i], t_prev, False)
-        if not ok:
-            state[{n_state} + 1] = nll
-            return i
-        gyro = gyro_arr[i]
-        incl = incl_arr[i]
-{body}
-        if incl == incl:
-            seen += 1
-            if seen > burn:
-                # Gaussian, or with the Huber update Huber's density (its tails are exponential)
-                u = y * y / s0
-                if u > rk * rk:
-                    nll += 0.5 * log(2.0 * PI * s0) + rk * sqrt(u) - 0.5 * rk * rk
-                else:
-                    nll += 0.5 * (log(2.0 * PI * s0) + u)
-        angle_out[i] = th
-        rate_out[i] = gyro - b
-        drift_out[i] = b
-        p00_out[i] = p00
-        p11_out[i] = p11
-        y_out[i] = y
-        s_out[i] = s
-{record_post}
-    {state_store} = {state_tuple}
-    state[{n_state}] = t_prev
-    state[{n_state} + 1] = nll
-    return -1
-"""
-_RECORD_PRIOR = "\n".join(
-    [f"rec_xp[i, {k}] = {v}" for k, v in enumerate(("th", "b", "l", "n"))]
-    + [f"rec_pp[i, {k}] = {name}" for k, name in enumerate(_P)]
-    + ["rec_f[i, 0] = dt", "rec_f[i, 1] = a", "rec_f[i, 2] = f20", "rec_f[i, 3] = f21", "rec_f[i, 4] = f22",
-       "rec_f[i, 5] = rho"])
-_RECORD_POST = "\n".join([f"rec_xf[i, {k}] = {v}" for k, v in enumerate(("th", "b", "l", "n"))]
-                         + [f"rec_pf[i, {k}] = {name}" for k, name in enumerate(_P)])
 
 
-def _namespace() -> dict:
+def _build_kernel(record: bool):
+    """The numba batch loop over the step functions; ``record`` (a constant the compiler
+    folds) also writes each step's prior, posterior and transition, for the smoother. The
+    log-likelihood of the innovations (their nominal variance, after ``burn`` readings)
+    goes to ``io[1]``, the last time stamp to ``io[0]``."""
+    import numba
+
     from .kalman import next_dt
 
-    return {"sqrt": math.sqrt, "atan2": math.atan2, "sin": math.sin, "cos": math.cos, "exp": math.exp, "log": math.log,
-            "NAN": _NAN, "PI": math.pi, "D2R": _D2R, "R2D": _R2D, "HNM": HALF_NORMAL_MEAN, "Estimate": Estimate,
-            "new_estimate": tuple.__new__, "ParameterError": ParameterError, "next_dt": next_dt}
+    predict = numba.njit(cache=True)(matched_predict)  # LLVM inlines it (numba's inliner takes no *args)
+    correct = numba.njit(cache=True)(matched_update)
+    step_dt = numba.njit(cache=True, inline="always")(next_dt)
+    n_state, i00, i11, n_f = _N_STATE, _I_P00, _I_P11, len(F_ENTRIES)
+
+    def kernel(t, gyro_arr, incl_arr, st, c, io, burn, angle_out, rate_out, drift_out, p00_out, p11_out, y_out,
+               s_out, state_out, rec_x, rec_f):
+        t_prev = io[0]
+        nll = 0.0
+        seen = 0
+        rk = c[13]
+        for i in range(t.shape[0]):
+            dt, t_prev, ok = step_dt(t[i], t_prev, False)
+            if not ok:
+                io[1] = nll
+                return i
+            gyro = gyro_arr[i]
+            incl = incl_arr[i]
+            x, f = predict(*st, gyro, dt, *c)
+            if record:
+                for j in range(n_state):
+                    rec_x[i, 0, j] = x[j]
+                rec_f[i, 0] = dt
+                for j in range(n_f):
+                    rec_f[i, j + 1] = f[j + 1]
+            st, o = correct(*x, f[0], gyro, incl, *c)
+            if record:
+                for j in range(n_state):
+                    rec_x[i, 1, j] = st[j]
+            y, s, s0 = o
+            if y == y:  # a reading was used (a held one is not)
+                seen += 1
+                if seen > burn:
+                    # Gaussian, or with the Huber update Huber's density (its tails are exponential)
+                    u = y * y / s0
+                    if u > rk * rk:
+                        nll += 0.5 * math.log(2.0 * math.pi * s0) + rk * math.sqrt(u) - 0.5 * rk * rk
+                    else:
+                        nll += 0.5 * (math.log(2.0 * math.pi * s0) + u)
+            angle_out[i] = st[0]
+            rate_out[i] = gyro - st[1]
+            drift_out[i] = st[1]
+            p00_out[i] = st[i00]
+            p11_out[i] = st[i11]
+            y_out[i] = y
+            s_out[i] = s
+        for j in range(n_state):
+            state_out[j] = st[j]
+        io[0] = t_prev
+        io[1] = nll
+        return -1
+
+    kernel.__qualname__ = kernel.__name__ = "matched_record_kernel" if record else "matched_kernel"
+    return numba.njit(cache=True, error_model="numpy")(kernel)
 
 
-def _compile(src: str, name: str):
-    ns = _namespace()
-    try:  # compiled under this file's name so that numba's on-disk cache can locate it
-        code = compile(src, __file__, "exec")
-    except SyntaxError as e:  # pragma: no cover - a bug in the generator: show the generated line
-        raise SyntaxError(f"generated {name}, line {e.lineno}: {src.splitlines()[e.lineno - 1]!r}") from None
-    exec(code, ns)
-    fn = ns[name]
-    fn.__module__ = __name__
-    fn.source = src
-    return fn
-
-
-def _stream_source() -> str:
-    return _STREAM_FACTORY.format(state=", ".join(_STATE), consts=", ".join(_CONSTS), body=_indent(_step(), 2))
-
-
-def _kernel_source(record: bool) -> tuple[str, str]:
-    name = "matched_record_kernel" if record else "matched_kernel"
-    st = ", ".join(_STATE)
-    src = _KERNEL.format(
-        name=name, consts=", ".join(_CONSTS), rec_args="rec_xp, rec_pp, rec_f, rec_xf, rec_pf" if record else "unused",
-        state_tuple=st, state_load=", ".join(f"state[{k}]" for k in range(_N_STATE)),
-        state_store=", ".join(f"state[{k}]" for k in range(_N_STATE)), n_state=_N_STATE,
-        body=_indent(_step(_RECORD_PRIOR if record else ""), 2),
-        record_post=_indent(_RECORD_POST, 2) if record else "")
-    return src, name
-
-
-_make_update = _compile(_stream_source(), "make_update")
 _KERNELS: dict[bool, object] = {}
 
 
 def _kernel(record: bool = False):
     """The numba batch loop (compiled on first use, cached on disk)."""
     if record not in _KERNELS:
-        import numba
-
-        src, name = _kernel_source(record)
-        fn = _compile(src, name)
-        fn.__globals__["next_dt"] = numba.njit(cache=True, inline="always")(fn.__globals__["next_dt"])
-        _KERNELS[record] = numba.njit(cache=True, error_model="numpy")(fn)
-        _KERNELS[record].source = src
+        _KERNELS[record] = _build_kernel(record)
     return _KERNELS[record]
 
 
@@ -472,7 +283,7 @@ def looks_held(incl) -> bool:
     return bool(mode >= 2 and np.mean(np.abs(gaps - mode) <= 1) > 0.8)
 
 
-class MatchedFilter(Estimator):
+class MatchedFilter(ClosureFilter, Estimator):
     """The model-matched filter (module doc) for one tilt axis.
 
     >>> f = MatchedFilter(MatchedParams(q_angle=1e-3, q_drift=1e-6, incl_var=0.01, incl_lag_s=0.1))
@@ -482,21 +293,14 @@ class MatchedFilter(Estimator):
     """
 
     name = "matched"
+    params_class = MatchedParams
 
-    def __init__(self, params: MatchedParams | None = None, **kwargs):
-        super().__init__()
-        if params is None:
-            params = MatchedParams(**kwargs)
-        elif kwargs:
-            params = params.replace(**kwargs)
-        self.params = params
-        self._consts = params.constants()
+    def _configure(self) -> None:
+        self._consts = self.params.constants()
         self.nll = math.nan
-        self.reset()
 
-    def reset(self) -> None:
-        super().reset()
-        self.update, self._get_state, self._set_state = _make_update(*self.params.initial_state(), *self._consts)
+    def _bind(self) -> tuple:
+        return _make_update(self.params.initial_state(), self._consts)
 
     def update(self, gyro: float, incl: float | None, dt: float) -> Estimate:  # replaced in reset()
         """Advance by ``dt`` [s] with a gyro [deg/s] and an inclinometer reading [deg]
@@ -504,21 +308,9 @@ class MatchedFilter(Estimator):
         raise AssertionError("reset() binds the streaming step")  # pragma: no cover
 
     @property
-    def angle(self) -> float:
-        return self._get_state()[0]
-
-    @property
-    def drift(self) -> float:
-        return self._get_state()[1]
-
-    @property
     def P(self) -> np.ndarray:
         """The 4x4 covariance of [angle, drift, lagged reading, inclinometer noise]."""
-        st = self._get_state()
-        out = np.empty((4, 4))
-        for k, (i, j) in enumerate(_PAIRS):
-            out[i, j] = out[j, i] = st[_N_STATE - len(_P) + k]
-        return out
+        return _full(np.array([self._get_state()[_N_STATE - len(_P):]]))[0]
 
     def run(self, t, gyro, incl, out: Estimates | None = None, burn: int = 3) -> Estimates:
         """Filter a log (time stamps [s], gyro [deg/s], inclinometer [deg], nan where
@@ -543,15 +335,17 @@ class MatchedFilter(Estimator):
         return t, gyro, incl
 
     def _batch(self, t, gyro, incl, out, rec, burn) -> None:
-        state = np.array(self._get_state() + (_NAN if self._t_prev is None else self._t_prev, 0.0), dtype=float)
-        bad = _kernel(rec is not None)(t, gyro, incl, state, *self._consts, burn, out.angle, out.rate, out.drift,
-                                       out.angle_var, out.drift_var, out.innovation, out.innovation_var,
-                                       *(rec if rec is not None else (0,)))
+        io = np.array([_NAN if self._t_prev is None else self._t_prev, 0.0])
+        state = np.empty(_N_STATE)
+        rec_x, rec_f = rec if rec is not None else (np.empty((1, 2, _N_STATE)), np.empty((1, 1 + len(F_ENTRIES))))
+        bad = _kernel(rec is not None)(t, gyro, incl, tuple(self._get_state()), tuple(self._consts), io, burn,
+                                       out.angle, out.rate, out.drift, out.angle_var, out.drift_var,
+                                       out.innovation, out.innovation_var, state, rec_x, rec_f)
         if bad >= 0:
             before = t[bad - 1] if bad else self._t_prev
             raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")
-        self._set_state(tuple(float(v) for v in state[:_N_STATE]))
-        self.nll = float(state[_N_STATE + 1])
+        self._set_state(tuple(float(v) for v in state))
+        self.nll = float(io[1])
         if len(t):
             self._t_prev = float(t[-1])
 
@@ -563,18 +357,11 @@ class MatchedFilter(Estimator):
         t, gyro, incl = self._inputs(t, gyro, incl)
         n = len(t)
         out = Estimates(t, *(np.empty(n) for _ in range(7)))
-        rec = (np.empty((n, 4)), np.empty((n, len(_P))), np.empty((n, len(_F_OUT))), np.empty((n, 4)),
-               np.empty((n, len(_P))))
-        self._batch(t, gyro, incl, out, rec, 3)
-        xp, pp, fo, xf, pf = rec
-        F = np.zeros((n, 4, 4))
-        F[:, 0, 0] = 1.0
-        F[:, 0, 1] = -fo[:, 0]
-        F[:, 1, 1] = fo[:, 1]
-        F[:, 2, 0], F[:, 2, 1], F[:, 2, 2] = fo[:, 2], fo[:, 3], fo[:, 4]
-        F[:, 3, 3] = fo[:, 5]
-        return out, FilterRecord(prior=np.hstack([xp, pp]), posterior=np.hstack([xf, pf]),
-                                 dt=fo[:, 0].copy()), F
+        rec_x, rec_f = np.empty((n, 2, _N_STATE)), np.empty((n, 1 + len(F_ENTRIES)))
+        self._batch(t, gyro, incl, out, (rec_x, rec_f), 3)
+        cols = [0, 1, 2, 3] + [_STATE.index(name) for name in _P]
+        return out, FilterRecord(prior=rec_x[:, 0, cols], posterior=rec_x[:, 1, cols], dt=rec_f[:, 0].copy()), \
+            transition_matrices(rec_f[:, 1:])
 
     def smooth(self, t, gyro, incl) -> Estimates:
         """Offline: this filter forwards from a fresh state and the Rauch-Tung-Striebel pass
@@ -595,3 +382,13 @@ def _full(cols: np.ndarray) -> np.ndarray:
         P[:, i, j] = cols[:, k]
         P[:, j, i] = cols[:, k]
     return P
+
+
+def transition_matrices(entries: np.ndarray) -> np.ndarray:
+    """(n, 6) F entries as :func:`~.matched_step.matched_predict` returns them (after alpha)
+    -> (n, 4, 4) transitions, placed by :data:`~.matched_step.F_ENTRIES`."""
+    F = np.zeros((len(entries), 4, 4))
+    F[:, 0, 0] = 1.0
+    for k, (i, j) in enumerate(F_ENTRIES.values()):
+        F[:, i, j] = entries[:, k]
+    return F
