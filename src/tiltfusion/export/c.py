@@ -229,13 +229,16 @@ _TILT3D_FIELD_DOCS = {
 
 
 def _matched_step_c():
-    """The C of MatchedFilter's step: its source text (``matched._step``) translated."""
-    from tiltfusion.export.codegen import to_c
-    from tiltfusion.estimators import matched as m
+    """The C of MatchedFilter's step: the bodies of ``matched_step.matched_predict`` and
+    ``matched_update`` translated, one after the other (the names they share are one state)."""
+    from tiltfusion.export.codegen import function_body, to_c
+    from tiltfusion.estimators import matched_step as m
 
-    return to_c(m._step(""), names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D", "HNM": "TFM_HNM"},
+    src = function_body(m.matched_predict) + function_body(m.matched_update)
+    return to_c(src, names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D", "HNM": "TFM_HNM",
+                            "ADAPT_MIN": c_float(m.ADAPT_MIN), "ADAPT_MAX": c_float(m.ADAPT_MAX)},
                 functions={"sqrt": "sqrtf", "sin": "sinf", "cos": "cosf", "exp": "expf", "atan2": "atan2f"},
-                keep=set(m._STATE) | {"y", "s"}, external=set(m._STATE) | set(m._CONSTS) | {"gyro", "incl", "dt"})
+                keep=set(m.STATE) | {"y", "s"}, external=set(m.STATE) | set(m.CONSTS) | {"gyro", "incl", "dt"})
 
 
 def _matched_values(p, profile: SensorProfile) -> dict[str, str]:

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 from tiltfusion.errors import ParameterError
 
-__all__ = ["CCode", "to_c", "c_float"]
+__all__ = ["CCode", "to_c", "c_float", "function_body"]
 
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
 _CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
@@ -368,3 +368,27 @@ def to_c(src: str, *, names: dict[str, str], functions: dict[str, str], keep: se
     local = [n for n in tr.assigned if n not in external]
     return CCode(body, [n for n in local if n not in tr.bools and n not in tr.wide],
                  [n for n in local if n in tr.bools], [n for n in local if n in tr.wide], wide_type)
+
+
+def function_body(fn) -> str:
+    """The statements of the plain Python function ``fn`` as source text for :func:`to_c`:
+    its body dedented, without its docstring and its final ``return`` (the caller maps the
+    returned names to C outputs), comments kept. Its parameters are the caller's externals."""
+    import inspect
+    import textwrap
+
+    lines = textwrap.dedent(inspect.getsource(fn)).splitlines()
+    tree = ast.parse("\n".join(lines))
+    body = tree.body[0].body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+            and isinstance(body[0].value.value, str):
+        body = body[1:]
+    if body and isinstance(body[-1], ast.Return):
+        body = body[:-1]
+    if not body:
+        raise ParameterError(f"{fn.__name__} has no statements to translate")
+    # from the first statement (or the comment lines just above it) to the end of the last
+    first = body[0].lineno - 1
+    while first > 0 and lines[first - 1].strip().startswith("#"):
+        first -= 1
+    return textwrap.dedent("\n".join(lines[first:body[-1].end_lineno])) + "\n"
