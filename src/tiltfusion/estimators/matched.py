@@ -15,8 +15,8 @@ filter"):
 * **an accelerometer on a moving body**: its tilt reads the motion too. At a lever arm L
   from the centre of rotation the tangential acceleration L*alpha and the centripetal
   L*omega^2 add to the specific force: it reads atan2(g sin(angle) + L alpha,
-  g cos(angle) + L omega^2); omega comes from the gyro, alpha from its differences. ``lever_arm_m`` (identified by likelihood) puts that term
-  into the measurement.
+  g cos(angle) + L omega^2); omega comes from the gyro, alpha from its differences.
+  ``lever_arm_m`` (identified by likelihood) puts that term into the measurement.
 * **vibration**: a body in motion shakes its accelerometer; ``motion_var`` adds a white
   measurement variance that grows with the squared gyro rate.
 * **a robust update**: what is left can be heavy-tailed. With ``robust_k`` finite, a

@@ -1,7 +1,7 @@
 """One step of the model-matched filter (:mod:`.matched`), as two plain functions on floats.
 
-The state is x = [th, b, l, n]: the angle [deg], the gyro drift [deg/s], the lagged
-indicated angle [deg] and the correlated inclinometer noise [deg]; P its 4x4 covariance,
+The state is x = [th, b, li, n]: the angle [deg], the gyro drift [deg/s], the lagged
+indicated angle li [deg] and the correlated inclinometer noise [deg]; P its 4x4 covariance,
 kept as its upper triangle p00, p01, ..., p33. Beside them the step carries gp (the
 previous gyro sample), nc (the length of the current clipping episode, in samples), zp
 (the last inclinometer reading) and w (the adaptive scale of the noise's driving
@@ -9,11 +9,11 @@ variance). The model, for a step of length dt:
 
     th <- th + dt (g - b)                   g: the gyro, or beyond a clip bound its expected rate
     b  <- a (b + dt target / T),             a = 1 / (1 + dt / T)
-    l  <- al l + (1 - cl) S(th) + (cl - al) S(th_prev)
+    li <- al li + (1 - cl) S(th) + (cl - al) S(th_prev)
                                              al = exp(-dt / lag), cl = (1 - al) lag / dt,
                                              S the inclinometer's law (sin or linear)
     n  <- rho n,                             rho = exp(-dt / corr)
-    z   = l + n + e(th) + v                  e: the lever arm's reading less the angle
+    z   = li + n + e(th) + v                  e: the lever arm's reading less the angle
 
 so the (linearised) transition is
 
@@ -51,7 +51,7 @@ ADAPT_MIN = 1e-3
 ADAPT_MAX = 1e3
 
 #: the step's state, in the order the functions take and return it
-STATE = ("th", "b", "l", "n", "gp", "nc", "zp", "w",
+STATE = ("th", "b", "li", "n", "gp", "nc", "zp", "w",
          "p00", "p01", "p02", "p03", "p11", "p12", "p13", "p22", "p23", "p33")
 #: the step's constants (``MatchedParams.constants()``), in the order the functions take them
 CONSTS = ("qa", "qd", "var", "inv_tc", "inv_lag", "inv_T", "target", "sine", "quant", "grange", "clip_std",
@@ -60,7 +60,7 @@ CONSTS = ("qa", "qd", "var", "inv_tc", "inv_lag", "inv_T", "target", "sine", "qu
 F_ENTRIES = {"f01": (0, 1), "f11": (1, 1), "f20": (2, 0), "f21": (2, 1), "f22": (2, 2), "f33": (3, 3)}
 
 
-def matched_predict(th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33,
+def matched_predict(th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33,
                     gyro, dt,
                     qa, qd, var, inv_tc, inv_lag, inv_T, target, sine, quant, grange, clip_std,
                     kl, mv, rk, hold, ad):
@@ -95,7 +95,7 @@ def matched_predict(th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p1
         th = th + dt * (g - b)
         b = a * (b + dt * inv_T * target)
         # the lag, exact for an indicated angle that moves linearly over the step (as the
-        # identification's): l = al l + (1 - cl) S(angle) + (cl - al) S(previous angle)
+        # identification's): li = al li + (1 - cl) S(angle) + (cl - al) S(previous angle)
         al = exp(-dt * inv_lag)
         cl = (1.0 - al) / (dt * inv_lag)
         if sine != 0.0:
@@ -109,7 +109,7 @@ def matched_predict(th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p1
             ind0 = th0
             c0 = 1.0
         rho = exp(-dt * inv_tc)
-        l = al * l + (1.0 - cl) * ind + (cl - al) * ind0
+        li = al * li + (1.0 - cl) * ind + (cl - al) * ind0
         n = rho * n
         # F's entries (F_ENTRIES) and Q = [[q0, 0, q02, 0], [0, qd dt, 0, 0], [q02, 0, q22, 0], [0, 0, 0, q33]]
         gc = (1.0 - cl) * c
@@ -135,10 +135,7 @@ def matched_predict(th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p1
         a21 = f20 * p01 + f21 * p11 + f22 * p12
         a22 = f20 * p02 + f21 * p12 + f22 * p22
         a23 = f20 * p03 + f21 * p13 + f22 * p23
-        a30 = f33 * p03
-        a31 = f33 * p13
-        a32 = f33 * p23
-        a33 = f33 * p33
+        a33 = f33 * p33  # (A's row 3 is needed only where F' has column 3 nonzero)
         # ... then P = A F' + Q, the upper triangle
         p00 = a00 + f01 * a01 + q0
         p01 = f11 * a01
@@ -151,11 +148,11 @@ def matched_predict(th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p1
         p23 = f33 * a23
         p33 = f33 * a33 + q33
     gp = gyro
-    return ((th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33),
+    return ((th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33),
             (alpha, f01, f11, f20, f21, f22, f33))
 
 
-def matched_update(th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33,
+def matched_update(th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33,
                    alpha, gyro, incl,
                    qa, qd, var, inv_tc, inv_lag, inv_T, target, sine, quant, grange, clip_std,
                    kl, mv, rk, hold, ad):
@@ -185,7 +182,7 @@ def matched_update(th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13
             fb = cs + rc
             e = atan2(fa, fb) * R2D - th
             h0 = (1.0 + ta * sn + rc * cs) / (fa * fa + fb * fb) - 1.0
-        y = incl - l - n - e
+        y = incl - li - n - e
         # H = [1 + h0, 0, 1, 1]: ph = P H' (less P's first column, added as h0 p.0 + p.0 ...)
         ph0 = h0 * p00 + p02 + p03
         ph1 = h0 * p01 + p12 + p13
@@ -202,7 +199,7 @@ def matched_update(th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13
         k3 = ph3 / s
         th = th + k0 * y
         b = b + k1 * y
-        l = l + k2 * y
+        li = li + k2 * y
         n = n + k3 * y
         if s == s0:
             p00 = p00 - k0 * ph0
@@ -248,5 +245,5 @@ def matched_update(th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13
             p03 = p03 * sw
             p13 = p13 * sw
             p23 = p23 * sw
-    return ((th, b, l, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33),
+    return ((th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33),
             (y, s, s0))

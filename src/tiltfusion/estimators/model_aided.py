@@ -30,23 +30,25 @@ against body [rad] (what the encoders count: the axle then travels r (wheel + th
 The first sample sets the tilt from the accelerometer as it reads (the robot at rest, as
 it is when it is switched on); from then on the corrections' variances hold.
 
-Streaming (:meth:`ModelAidedTilt.update`) and batch (:meth:`ModelAidedTilt.run`, a numba
-loop) run one generated step function and agree to the bit.
+The step is one plain function, :func:`.model_aided_step.model_aided_step`: streaming
+(:meth:`ModelAidedTilt.update`) calls it, batch (:meth:`ModelAidedTilt.run`) is a numba loop
+over it (they agree to the bit) and ``export-c`` translates it to C.
+:class:`tiltfusion.reference.ReferenceModelAided` is the same filter as dense matrices.
 """
 
 from __future__ import annotations
 
 import math
-import textwrap
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from ..errors import ParameterError
 from ..geometry import GRAVITY_MPS2
-from .adaptive import _BODY, CHI2_1DOF_999
-from .base import Estimate, Estimates, _check_lengths
-from .kalman import KalmanParams, compile_generated, next_dt
+from .adaptive import CHI2_1DOF_999
+from .base import ClosureFilter, Estimate, Estimates, _check_lengths
+from .kalman import KalmanParams, next_dt
+from .model_aided_step import CONSTS, OUTPUTS, STATE, model_aided_step
 
 __all__ = ["ModelAidedParams", "ModelAidedTilt", "ModelAidedEstimates", "identify_geometry", "GeometryFit"]
 
@@ -107,8 +109,8 @@ class ModelAidedParams:
             raise ParameterError(f"encoder must be 'wheel' [rad] or 'x' [m], got {self.encoder!r}")
         if not isinstance(self.kalman, KalmanParams):
             raise ParameterError(f"kalman must be KalmanParams, got {self.kalman!r}")
-        for n in ("dyn_gain_mps2", "dyn_k_m", "height_m", "offset_m", "height_std_m", "wheel_radius_m", "encoder_scale", "encoder_noise_m",
-                  "jerk_psd", "gyro_noise_dps", "ang_jerk_psd", "chi2_gate", "gravity_mps2"):
+        for n in ("dyn_gain_mps2", "dyn_k_m", "height_m", "offset_m", "height_std_m", "wheel_radius_m", "encoder_scale",
+                  "encoder_noise_m", "jerk_psd", "gyro_noise_dps", "ang_jerk_psd", "chi2_gate", "gravity_mps2"):
             v = getattr(self, n)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
                 raise ParameterError(f"{n} must be a number, got {v!r}")
@@ -139,7 +141,7 @@ class ModelAidedParams:
         return cls(**d)
 
     def constants(self) -> tuple:
-        """The step's constants, in the order of the generated function's arguments."""
+        """The step's constants, in the order of ``model_aided_step.CONSTS``."""
         k = self.kalman
         inv_T = 0.0 if math.isinf(k.drift_T_s) else 1.0 / k.drift_T_s
         unit = self.encoder_scale * (self.wheel_radius_m if self.encoder == "wheel" else 1.0)
@@ -150,133 +152,39 @@ class ModelAidedParams:
                 float(self.dyn_gain_mps2 != 0.0 or self.dyn_k_m != 0.0), self.dyn_gain_mps2, self.dyn_k_m)
 
 
-_CONSTS = ("inv_T", "drift_target", "q_angle", "q_drift", "r_base", "use_prev", "chi2_gate", "h", "d", "h_var",
-           "r_body", "unit", "enc_var", "q_jerk", "gyro_var", "q_ajerk", "grav", "use_dyn", "dyn_gain", "dyn_k")
-#: the step's state: the [angle, drift] filter, the encoder's (p, v, a) filter, the gyro's (w, w') filter
-_STATE = ("angle", "drift", "p00", "p01", "p11", "gyro_prev", "ep", "ev", "ea", "e00", "e01", "e02", "e11", "e12",
-          "e22", "w", "wa", "g00", "g01", "g11", "ready")
-_OUT = ("angle", "rate", "drift", "p00", "p11", "y", "s", "acc", "corr", "corr_var")
-
-_PRE = """\
-pos = unit * enc
-if ready == 0.0:
-    ep = pos
-    ev = 0.0
-    ea = 0.0
-    e00 = enc_var
-    e01 = 0.0
-    e02 = 0.0
-    e11 = 1.0
-    e12 = 0.0
-    e22 = 1.0
-    w = gyro
-    wa = 0.0
-    g00 = gyro_var
-    g01 = 0.0
-    g11 = 1e4
-    gyro_prev = gyro
-    ready = 1.0
-    dt = 0.0
-else:
-    dt2 = dt * dt
-    # the gyro's rate filter (w, w'): theta'' is w'
-    w = w + dt * wa
-    g00 = g00 + dt * (2.0 * g01 + dt * g11) + q_ajerk * dt2 * dt / 3.0
-    g01 = g01 + dt * g11 + q_ajerk * dt2 / 2.0
-    g11 = g11 + q_ajerk * dt
-    sg = g00 + gyro_var
-    yg = gyro - w
-    k0 = g00 / sg
-    k1 = g01 / sg
-    w = w + k0 * yg
-    wa = wa + k1 * yg
-    g11 = g11 - k1 * g01
-    g01 = g01 - k0 * g01
-    g00 = g00 - k0 * g00
-    # the encoder's filter (p, v, a): a is the acceleration, or with the dynamics the
-    # remainder b on top of the modelled u; predict over dt ...
-    u = use_dyn * (dyn_gain * sin(angle * D2R) - (dyn_k + r_body) * wa * D2R)
-    h2 = 0.5 * dt2
-    ep = ep + dt * ev + h2 * (ea + u)
-    ev = ev + dt * (ea + u)
-    r00 = e00 + dt * e01 + h2 * e02
-    r01 = e01 + dt * e11 + h2 * e12
-    r02 = e02 + dt * e12 + h2 * e22
-    r11 = e11 + dt * e12
-    r12 = e12 + dt * e22
-    e00 = r00 + dt * r01 + h2 * r02 + q_jerk * dt2 * dt2 * dt / 20.0
-    e01 = r01 + dt * r02 + q_jerk * dt2 * dt2 / 8.0
-    e02 = r02 + q_jerk * dt2 * dt / 6.0
-    e11 = r11 + dt * r12 + q_jerk * dt2 * dt / 3.0
-    e12 = r12 + q_jerk * dt2 / 2.0
-    e22 = e22 + q_jerk * dt
-    # ... and update with the travel read now
-    se = e00 + enc_var
-    ye = pos - ep
-    k0 = e00 / se
-    k1 = e01 / se
-    k2 = e02 / se
-    ep = ep + k0 * ye
-    ev = ev + k1 * ye
-    ea = ea + k2 * ye
-    e22 = e22 - k2 * e02
-    e12 = e12 - k1 * e02
-    e11 = e11 - k1 * e01
-    e02 = e02 - k0 * e02
-    e01 = e01 - k0 * e01
-    e00 = e00 - k0 * e00
-# what the accelerometer feels apart from gravity, at the predicted tilt
-th = (angle + dt * (gyro - drift)) * D2R
-cth = cos(th)
-sth = sin(th)
-om = (gyro - drift) * D2R
-al = wa * D2R
-al_var = g11 * D2R * D2R
-u = use_dyn * (dyn_gain * sth - (dyn_k + r_body) * al)
-acc = ea + u + r_body * al
-k_al = r_body - use_dyn * (dyn_k + r_body)  # d acc / d theta''
-cx = acc * cth + h * al - d * om * om
-cz = acc * sth - h * om * om - d * al
-vx = cth * cth * e22 + (k_al * cth + h) * (k_al * cth + h) * al_var + al * al * h_var
-vz = sth * sth * e22 + (k_al * sth - d) * (k_al * sth - d) * al_var + om * om * om * om * h_var
-corr_var = (cth * cth * vx + sth * sth * vz) / (grav * grav) * R2D * R2D
-if dt == 0.0:
-    corr_var = 0.0  # the first sample sets the tilt from the accelerometer as it reads: start at rest
-if ax == ax and az == az:
-    incl = atan2(cx - ax, az - cz) * R2D
-    corr = incl - atan2(-ax, az) * R2D
-else:
-    incl = _NAN
-    corr = _NAN
-r = r_base + corr_var
-"""
-
-_POST = """\
-if use_prev == 0.0:
-    gyro_prev = gyro
-"""
-#: the whole step as one text: what numba compiles, the streaming path runs and export-c translates to C
-STEP_SOURCE = _PRE + _BODY + _POST
-
-_FUNC = """
-from math import atan2, cos, sin
-R2D = 57.29577951308232
-D2R = 0.017453292519943295
+_CONSTS, _STATE = CONSTS, STATE
+_N_STATE = len(STATE)
+_I_READY = STATE.index("ready")
 
 
-def model_aided_step({state}, gyro, ax, az, enc, dt, {consts}):
-    '''One sample of the model-aided filter on plain floats (see the module doc).'''
-{step}
-    return ({state}), (angle, gyro - drift, drift, p00, p11, y, s, acc, corr, corr_var)
-"""
+def _make_update(state: tuple, consts: tuple, last: list):
+    """The streaming step: ``update`` and the state's getter and setter, closures over the
+    state; ``last[0]`` gets the sample's (axle acceleration, correction, its variance)."""
+    st = state
+    step = model_aided_step
+
+    def update(gyro, ax, az, enc, dt):
+        """One sample: gyro [deg/s], ax, az [m/s^2] (nan: no reading), encoder [rad or m],
+        step [s] (ignored for the first sample)."""
+        nonlocal st
+        if st[_I_READY] != 0.0 and not dt > 0.0:
+            raise ParameterError(f"dt must be > 0 after the first sample, got {dt!r}")
+        if not (gyro == gyro and enc == enc):
+            raise ParameterError(f"the gyro and the encoder need a reading every sample, got {gyro!r}, {enc!r}")
+        st, o = step(*st, gyro, ax, az, enc, dt, *consts)
+        last[0] = o[7:]
+        return Estimate(*o[:7])
+
+    def get_state():
+        return st
+
+    def set_state(value):
+        nonlocal st
+        st = tuple(value)
+
+    return update, get_state, set_state
 
 
-def _generate():
-    src = _FUNC.format(state=", ".join(_STATE), consts=", ".join(_CONSTS), step=textwrap.indent(STEP_SOURCE, "    "))
-    return compile_generated(src, "model_aided_step", __file__, __name__)
-
-
-model_aided_step = _generate()
 _batch_kernel = None
 
 
@@ -287,27 +195,21 @@ def _kernel():
 
         step = numba.njit(cache=True)(model_aided_step)
         step_dt = numba.njit(cache=True, inline="always")(next_dt)
+        n_state, n_out = _N_STATE, len(OUTPUTS)
 
         @numba.njit(cache=True)
-        def run_model_aided(t, gyro, ax, az, enc, state, consts, out):
-            st = (state[0], state[1], state[2], state[3], state[4], state[5], state[6], state[7], state[8],
-                  state[9], state[10], state[11], state[12], state[13], state[14], state[15], state[16],
-                  state[17], state[18], state[19], state[20])
-            t_prev = state[21]
-            c = consts
+        def run_model_aided(t, gyro, ax, az, enc, st, c, io, state_out, out):
+            t_prev = io[0]
             for i in range(t.shape[0]):
                 dt, t_prev, ok = step_dt(t[i], t_prev, False)
                 if not ok:
                     return i
-                st, o = step(st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7], st[8], st[9], st[10], st[11],
-                             st[12], st[13], st[14], st[15], st[16], st[17], st[18], st[19], st[20],
-                             gyro[i], ax[i], az[i], enc[i], dt, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
-                             c[8], c[9], c[10], c[11], c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19])
-                for j in range(10):
+                st, o = step(*st, gyro[i], ax[i], az[i], enc[i], dt, *c)
+                for j in range(n_out):
                     out[j, i] = o[j]
-            for j in range(21):
-                state[j] = st[j]
-            state[21] = t_prev
+            for j in range(n_state):
+                state_out[j] = st[j]
+            io[0] = t_prev
             return -1
 
         _batch_kernel = run_model_aided
@@ -324,7 +226,7 @@ class ModelAidedEstimates(Estimates):
     correction_var: np.ndarray = None
 
 
-class ModelAidedTilt:
+class ModelAidedTilt(ClosureFilter):
     """Tilt from gyro, accelerometer and wheel encoders with the robot's own acceleration
     subtracted (module doc).
 
@@ -337,32 +239,27 @@ class ModelAidedTilt:
     """
 
     name = "model-aided"
+    params_class = ModelAidedParams
 
-    def __init__(self, params: ModelAidedParams | None = None, **kwargs):
-        if params is None:
-            params = ModelAidedParams(**kwargs)
-        elif kwargs:
-            params = params.replace(**kwargs)
-        self.params = params
-        self._consts = params.constants()
-        self.reset()
+    def _configure(self) -> None:
+        self._consts = self.params.constants()
+        self._last = [(_NAN, _NAN, _NAN)]
 
-    def reset(self) -> None:
+    def _bind(self) -> tuple:
         k = self.params.kalman
-        self._state = (k.angle0_deg, k.drift0_dps, k.p0_angle, 0.0, k.p0_drift, 0.0) + (0.0,) * 15
-        self._t_prev: float | None = None
-        self.last_correction = (_NAN, _NAN, _NAN)
+        self._last[0] = (_NAN, _NAN, _NAN)
+        state = (k.angle0_deg, k.drift0_dps, k.p0_angle, 0.0, k.p0_drift) + (0.0,) * (_N_STATE - 5)
+        return _make_update(state, self._consts, self._last)
 
-    def update(self, gyro: float, ax: float, az: float, enc: float, dt: float) -> Estimate:
+    @property
+    def last_correction(self) -> tuple:
+        """The last sample's axle acceleration [m/s^2], correction [deg] and its variance [deg^2]."""
+        return self._last[0]
+
+    def update(self, gyro: float, ax: float, az: float, enc: float, dt: float) -> Estimate:  # replaced in reset()
         """One sample: gyro [deg/s], ax, az [m/s^2] (nan: no reading), encoder [rad or m],
         step [s] (ignored for the first sample)."""
-        if self._state[20] != 0.0 and not dt > 0.0:
-            raise ParameterError(f"dt must be > 0 after the first sample, got {dt!r}")
-        if not (gyro == gyro and enc == enc):
-            raise ParameterError(f"the gyro and the encoder need a reading every sample, got {gyro!r}, {enc!r}")
-        self._state, o = model_aided_step(*self._state, gyro, ax, az, enc, dt, *self._consts)
-        self.last_correction = o[7:]
-        return Estimate(*o[:7])
+        raise AssertionError("reset() binds the streaming step")  # pragma: no cover
 
     def run(self, t, gyro, ax, az, enc) -> ModelAidedEstimates:
         """Filter a log (arrays of one length); continues from the current state."""
@@ -376,15 +273,16 @@ class ModelAidedTilt:
                                  f"gyro {gyro[k]!r}, encoder {enc[k]!r}")
         n = len(t)
         out = np.empty((10, n))
-        state = np.array(self._state + (_NAN if self._t_prev is None else self._t_prev,), dtype=float)
-        bad = _kernel()(t, gyro, ax, az, enc, state, np.array(self._consts, dtype=float), out)
+        io = np.array([_NAN if self._t_prev is None else self._t_prev])
+        state = np.empty(_N_STATE)
+        bad = _kernel()(t, gyro, ax, az, enc, tuple(self._get_state()), tuple(self._consts), io, state, out)
         if bad >= 0:
             before = t[bad - 1] if bad else self._t_prev
             raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")
-        self._state = tuple(float(v) for v in state[:21])
+        self._set_state(tuple(float(v) for v in state))
         if n:
             self._t_prev = float(t[-1])
-            self.last_correction = tuple(float(v) for v in out[7:, -1])
+            self._last[0] = tuple(float(v) for v in out[7:, -1])
         return ModelAidedEstimates(t, *out[:7], axle_acc_mps2=out[7], correction_deg=out[8], correction_var=out[9])
 
 

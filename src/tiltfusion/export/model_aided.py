@@ -1,7 +1,8 @@
 """The C export of the model-aided filter (``tiltfusion export-c --filter model-aided``).
 
-The C step is translated (:func:`tiltfusion.export.codegen.to_c`) from
-:data:`.model_aided.STEP_SOURCE`, the text numba compiles for :class:`ModelAidedTilt`; the
+The C step is translated (:func:`tiltfusion.export.codegen.to_c`) from the body of
+:func:`tiltfusion.estimators.model_aided_step.model_aided_step`, the function numba compiles
+for :class:`ModelAidedTilt` and its ``update`` calls; the
 constants are :meth:`ModelAidedParams.constants`, computed here in float64 and written as
 float32 literals. Plain float32 throughout (no two-float state): the test compares the C
 with the Python filter on a closed-loop robot log (``tests/test_model_aided.py``).
@@ -11,7 +12,10 @@ from __future__ import annotations
 
 import math
 
-from tiltfusion.estimators.model_aided import _CONSTS, _STATE, STEP_SOURCE, ModelAidedParams
+from tiltfusion.estimators.model_aided import ModelAidedParams
+from tiltfusion.estimators.model_aided_step import CONSTS as _CONSTS
+from tiltfusion.estimators.model_aided_step import STATE as _STATE
+from tiltfusion.estimators.model_aided_step import model_aided_step
 
 __all__ = ["model_aided_c_values", "MODEL_AIDED_C_FILES"]
 
@@ -36,9 +40,9 @@ def _lit(x: float) -> str:
 
 
 def model_aided_c_values(p: ModelAidedParams, profile=None) -> dict[str, str]:
-    from ..export.codegen import to_c
+    from ..export.codegen import function_body, to_c
 
-    code = to_c(STEP_SOURCE, names={"_NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D"},
+    code = to_c(function_body(model_aided_step), names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D"},
                 functions={"atan2": "atan2f", "cos": "cosf", "sin": "sinf"},
                 keep=set(_STATE) | set(_OUTPUTS),
                 external=set(_STATE) | set(_CONSTS) | {"gyro", "ax", "az", "enc", "dt"})
