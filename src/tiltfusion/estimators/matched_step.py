@@ -23,7 +23,7 @@ so the (linearised) transition is
          [0,   0,   0,   f33]]
 
 with the entries :func:`matched_predict` returns (:data:`F_ENTRIES` says where each goes; the
-smoother builds F from them), and H = [1 + h0, 0, 1, 1].
+smoother builds F from them), and H = [h0, 0, 1, 1], h0 = de/dth.
 
 These functions are the filter: numba compiles them for the batch loop, the streaming
 ``update`` calls them as they are (the same operations, the same bits), and
@@ -183,7 +183,7 @@ def matched_update(th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p1
             e = atan2(fa, fb) * R2D - th
             h0 = (1.0 + ta * sn + rc * cs) / (fa * fa + fb * fb) - 1.0
         y = incl - li - n - e
-        # H = [1 + h0, 0, 1, 1]: ph = P H' (less P's first column, added as h0 p.0 + p.0 ...)
+        # H = [h0, 0, 1, 1]: ph = P H', s = H P H' + R
         ph0 = h0 * p00 + p02 + p03
         ph1 = h0 * p01 + p12 + p13
         ph2 = h0 * p02 + p22 + p23

@@ -10,19 +10,23 @@ noisy data where the update acts; ``python -m tiltfusion.reference`` prints the 
 
 Units as everywhere: angles deg, rates deg/s, time s, variances in those units squared.
 
-One module a family: ``single_axis`` (TiltKalman, AdaptiveTiltKalman). A module here may import
+One module a family: ``single_axis`` (TiltKalman, AdaptiveTiltKalman), ``matched``
+(MatchedFilter), ``model_aided`` (ModelAidedTilt). A module here may import
 ``estimators`` (for the parameter dataclasses and the fast classes it is compared with), ``geometry``
 and numpy; nothing above it imports it except the tests and ``experiments``.
 """
 
 from __future__ import annotations
 
+from .matched import ReferenceMatchedFilter, compare_matched
+from .model_aided import ReferenceModelAided, compare_model_aided
 from .single_axis import ReferenceAdaptiveTiltKalman, ReferenceTiltKalman, compare_single_axis, noisy_log
 
-__all__ = ["ReferenceTiltKalman", "ReferenceAdaptiveTiltKalman", "compare", "noisy_log"]
+__all__ = ["ReferenceTiltKalman", "ReferenceAdaptiveTiltKalman", "ReferenceMatchedFilter", "ReferenceModelAided",
+           "compare", "noisy_log"]
 
 # one comparison per family of filters; each returns {path name: max |fast - reference| [deg]}
-_COMPARISONS = (compare_single_axis,)
+_COMPARISONS = (compare_single_axis, compare_matched, compare_model_aided)
 
 
 def compare(seed: int = 0) -> dict[str, float]:
