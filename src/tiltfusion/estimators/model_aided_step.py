@@ -167,8 +167,7 @@ def model_aided_step(angle, drift, p00, p01, p11, gyro_prev, ep, ev, ea, e00, e0
         p01 = k1 * r
     else:
         y = incl
-    if use_prev == 0.0:
-        gyro_prev = gyro
+    gyro_prev = gyro  # the next step's, with the paper's timing (use_prev)
     return ((angle, drift, p00, p01, p11, gyro_prev, ep, ev, ea, e00, e01, e02, e11, e12, e22, w, wa, g00, g01, g11,
              ready),
             (angle, gyro - drift, drift, p00, p11, y, s, acc, corr, corr_var))

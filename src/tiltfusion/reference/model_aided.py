@@ -134,8 +134,7 @@ class ReferenceModelAided:
                     counts["gated"] += 1
                     R = nu * nu / p.chi2_gate - P[0, 0]
                 x, P, y, s = _kalman_update(x, P, H1, z, R)
-            if k.gyro_timing == "current":
-                gyro_prev = gyro[i]
+            gyro_prev = gyro[i]
             out.angle[i], out.drift[i], out.rate[i] = x[0], x[1], gyro[i] - x[1]
             out.angle_var[i], out.drift_var[i] = P[0, 0], P[1, 1]
             out.innovation[i], out.innovation_var[i] = y, s
@@ -177,7 +176,7 @@ def _params() -> dict[str, ModelAidedParams]:
     base = ModelAidedParams(height_m=0.12, wheel_radius_m=0.04)
     return {"defaults": base,
             "dynamics, previous timing": base.replace(
-                dyn_gain_mps2=12.0, dyn_k_m=0.05, height_std_m=0.02, offset_m=0.01, chi2_gate=3.0,
+                dyn_gain_mps2=0.5, dyn_k_m=0.01, height_std_m=0.02, offset_m=0.01, chi2_gate=6.0,
                 kalman=KalmanParams(q_angle=1e-3, q_drift=1e-4, r=0.1, gyro_timing="previous", drift_T_s=20.0,
                                     drift_c1_dps=0.5, p0_angle=100.0, p0_drift=4.0)),
             "travel encoder": base.replace(encoder="x", encoder_scale=0.04)}
