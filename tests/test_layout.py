@@ -48,8 +48,6 @@ LONG_MODULES = {
     "estimators.tilt3d": "the 3-D tilt filter: parameters, its generated step and the numba kernel",
     "tuning.selftune": "the self-tuning: the innovation likelihood, its optimiser and the confidence intervals",
     "estimators.kalman": "the single-axis filter: parameters, step template, the numba and streaming paths",
-    "estimators.matched": "the model-matched filter: parameters, step, kernel, streaming and smoothing",
-    "estimators.model_aided": "the model-aided filter: geometry, parameters, step and kernel",
     "sim.robot.closedloop": "the closed-loop balance simulation: scenarios, the loop and its metrics",
     "io.logs": "the single-axis log: its format (columns, units, delimiters), the fast reader, checks and "
                "writers; TO SPLIT (format / read / write) once t11's work settles",

@@ -26,11 +26,11 @@ class ReferenceModelAided:
     """The model-aided filter, written as the equations (module doc of
     :mod:`tiltfusion.estimators.model_aided`). Per sample, with dt the step:
 
-    1. gyro filter, x = [omega, alpha] [deg/s, deg/s^2], white d(alpha)/dt of density q_a::
+    1. gyro filter, x = (omega, alpha) in deg/s and deg/s^2, white d(alpha)/dt of density q_a::
 
            F = [[1, dt], [0, 1]],  Q = q_a [[dt^3/3, dt^2/2], [dt^2/2, dt]],  H = [1, 0],  R = gyro_var
 
-    2. encoder filter, x = [p, v, a] of the axle's travel [m, m/s, m/s^2], white jerk of
+    2. encoder filter, x = (p, v, a) of the axle's travel in m, m/s and m/s^2, white jerk of
        density q_j, and with the robot's dynamics the known input u = gain sin(theta) - (k + r) alpha::
 
            F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]],  B = [dt^2/2, dt, 0]',
