@@ -59,4 +59,6 @@ def test_the_check_is_sensitive():
 
 def test_compare_reports_every_path_below_1e9():
     diffs = compare(seed=1)
-    assert len(diffs) == 12 and max(diffs.values()) < 1e-9
+    families = ("TiltKalman", "AdaptiveTiltKalman", "MatchedFilter", "ModelAidedTilt")
+    assert all(any(k.startswith(f + ".") for k in diffs) for f in families), list(diffs)
+    assert len(diffs) >= 12 and max(diffs.values()) < 1e-9
