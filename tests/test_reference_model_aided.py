@@ -138,3 +138,22 @@ def test_a_mutated_step_fails_the_comparison(monkeypatch, text, mutant):
     r = ReferenceModelAided(p).run(*log)
     worst = max(np.nanmax(np.abs(s[:, 0] - r.angle)), np.nanmax(np.abs(s[:, 3] / r.angle_var - 1)))
     assert worst > 1e-6
+
+
+def test_the_tilt_step_is_the_adaptive_filters():
+    """The [angle, drift] part of the model-aided step is AdaptiveTiltKalman's step: with
+    nothing to subtract (no height, no offset, a still travel encoder) it gives the adaptive
+    filter's estimates on the accelerometer's tilt with the correction's variance as extra_var."""
+    from tiltfusion.estimators.adaptive import AdaptiveTiltKalman
+
+    t, gy, ax, az, _ = robot_log(2)
+    for timing, T in (("current", np.inf), ("previous", 20.0)):
+        base = CASES["defaults"]
+        p = base.replace(height_m=0.0, offset_m=0.0, encoder="x",
+                         kalman=base.kalman.replace(gyro_timing=timing, drift_T_s=T, drift_c1_dps=0.5))
+        ma = ModelAidedTilt(p).run(t, gy, ax, az, np.zeros_like(t))
+        assert np.all(ma.correction_var[1:] > 0)
+        incl = np.degrees(np.arctan2(-ax, az))
+        ad = AdaptiveTiltKalman(p.kalman, chi2_gate=p.chi2_gate).run(t, gy, incl, extra_var=ma.correction_var)
+        for name in FIELDS:
+            np.testing.assert_allclose(getattr(ma, name), getattr(ad, name), rtol=1e-12, atol=1e-12, err_msg=name)

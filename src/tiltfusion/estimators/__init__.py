@@ -1,8 +1,9 @@
 """Tilt estimators behind one interface (see :mod:`tiltfusion.estimators.base`).
 
 * :mod:`.kalman` -- the paper's [angle, drift] filter; :mod:`.adaptive` -- its adaptive variant;
-* :mod:`.matched` -- the model-matched filter; :mod:`.model_aided` -- the balancing robot's
-  model-aided filter; :mod:`.baselines` -- inclinometer only, gyro integration, complementary;
+* :mod:`.matched` -- the model-matched filter (its step: :mod:`.matched_step`);
+  :mod:`.model_aided` -- the balancing robot's model-aided filter (its step:
+  :mod:`.model_aided_step`); :mod:`.baselines` -- inclinometer only, gyro integration, complementary;
 * :mod:`.tilt3d` -- the 3-D tilt filter of a 6-axis IMU, :mod:`.tilt3d_smoother` its offline
   pass, :mod:`.tilt3d_state` their shared error state; :mod:`.rts` -- the single-axis smoother.
 
@@ -15,7 +16,7 @@ from .baselines import Complementary, GyroIntegration, InclinometerOnly
 from .kalman import KalmanParams, TiltKalman, kalman_step
 from .adaptive import AdaptiveTiltKalman  # noqa: E402  (after kalman, whose template it uses)
 from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
-from .model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry  # noqa: E402  (uses adaptive's step)
+from .model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry
 
 __all__ = ["Estimate", "Estimates", "Estimator", "TiltKalman", "KalmanParams", "kalman_step",
            "InclinometerOnly", "GyroIntegration", "Complementary", "ESTIMATORS", "make_estimator",

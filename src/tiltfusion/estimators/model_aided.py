@@ -20,8 +20,9 @@ variant treat a, theta'' and theta'^2 as noise; but the robot measures most of t
 
 Per sample the filter subtracts the predicted ``(ax, az)`` apart from gravity, takes
 ``atan2(-ax', az')`` as the inclinometer reading and adds the correction's variance
-(mapped to deg^2) to r; then it is the adaptive [angle, drift] step
-(:mod:`.adaptive`: the paper's eq. (7) step with a chi-square gate), the same source.
+(mapped to deg^2) to r; then it is the adaptive [angle, drift] step (:mod:`.adaptive`:
+the paper's eq. (7) step with a chi-square gate), written out in the step function (the
+C translator inlines no calls) and held to ``AdaptiveTiltKalman``'s estimates by a test.
 
 Encoder input: ``encoder="wheel"``: the mean of the two wheels' encoder angles, wheel
 against body [rad] (what the encoders count: the axle then travels r (wheel + theta));
