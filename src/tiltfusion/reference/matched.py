@@ -180,8 +180,8 @@ class ReferenceMatchedFilter:
         return x[2] + x[3] + e, de
 
 
-#: every extension at once: clipping, lever arm (sine law), lag, correlated noise, motion
-#: variance, Huber, held readings, the adaptive variance
+#: every extension at once but held readings (their own case): clipping, the lever arm, the
+#: sine law, lag, correlated noise, motion variance, Huber, the adaptive variance, a first-order drift
 EVERY_BRANCH = MatchedParams(q_angle=0.01, q_drift=4e-4, incl_var=0.5, incl_corr_s=0.05, incl_lag_s=0.03,
                              sine_law=True, quant_var=0.05, gyro_range_dps=25.0, clip_rate_std_dps=30.0,
                              lever_arm_m=0.3, motion_var=1e-4, robust_k=2.0, held_readings=False, adapt_rate=0.1,
