@@ -189,79 +189,81 @@ def _make_update(state: tuple, consts: tuple):
     return update, get_state, set_state
 
 
-def _build_kernel(record: bool):
-    """The numba batch loop over the step functions; ``record`` (a constant the compiler
-    folds) also writes each step's prior, posterior and transition, for the smoother. The
-    log-likelihood of the innovations (their nominal variance, after ``burn`` readings)
-    goes to ``io[1]``, the last time stamp to ``io[0]``."""
-    import numba
-
-    from .kalman import next_dt
-
-    predict = numba.njit(cache=True)(matched_predict)  # LLVM inlines it (numba's inliner takes no *args)
-    correct = numba.njit(cache=True)(matched_update)
-    step_dt = numba.njit(cache=True, inline="always")(next_dt)
-    n_state, i00, i11, n_f = _N_STATE, _I_P00, _I_P11, len(F_ENTRIES)
-
-    def kernel(t, gyro_arr, incl_arr, st, c, io, burn, angle_out, rate_out, drift_out, p00_out, p11_out, y_out,
-               s_out, state_out, rec_x, rec_f):
-        t_prev = io[0]
-        nll = 0.0
-        seen = 0
-        rk = c[13]
-        for i in range(t.shape[0]):
-            dt, t_prev, ok = step_dt(t[i], t_prev, False)
-            if not ok:
-                io[1] = nll
-                return i
-            gyro = gyro_arr[i]
-            incl = incl_arr[i]
-            x, f = predict(*st, gyro, dt, *c)
-            if record:
-                for j in range(n_state):
-                    rec_x[i, 0, j] = x[j]
-                rec_f[i, 0] = dt
-                for j in range(n_f):
-                    rec_f[i, j + 1] = f[j + 1]
-            st, o = correct(*x, f[0], gyro, incl, *c)
-            if record:
-                for j in range(n_state):
-                    rec_x[i, 1, j] = st[j]
-            y, s, s0 = o
-            if y == y:  # a reading was used (a held one is not)
-                seen += 1
-                if seen > burn:
-                    # Gaussian, or with the Huber update Huber's density (its tails are exponential)
-                    u = y * y / s0
-                    if u > rk * rk:
-                        nll += 0.5 * math.log(2.0 * math.pi * s0) + rk * math.sqrt(u) - 0.5 * rk * rk
-                    else:
-                        nll += 0.5 * (math.log(2.0 * math.pi * s0) + u)
-            angle_out[i] = st[0]
-            rate_out[i] = gyro - st[1]
-            drift_out[i] = st[1]
-            p00_out[i] = st[i00]
-            p11_out[i] = st[i11]
-            y_out[i] = y
-            s_out[i] = s
-        for j in range(n_state):
-            state_out[j] = st[j]
-        io[0] = t_prev
-        io[1] = nll
-        return -1
-
-    kernel.__qualname__ = kernel.__name__ = "matched_record_kernel" if record else "matched_kernel"
-    return numba.njit(cache=True, error_model="numpy")(kernel)
+# the step functions compiled by numba, set by _kernel() before the loop is compiled (module
+# globals, not closure cells: a closure over dispatchers would miss numba's on-disk cache)
+_jit_predict = _jit_update = _jit_next_dt = None
 
 
-_KERNELS: dict[bool, object] = {}
+def _loop(t, gyro_arr, incl_arr, st, c, io, burn, record, angle_out, rate_out, drift_out, p00_out, p11_out, y_out,
+          s_out, state_out, rec_x, rec_f):
+    """The batch loop over the step functions (numba compiles it). ``record`` also writes
+    each step's prior and posterior state (rec_x) and its step and F entries (rec_f), for the
+    smoother. The log-likelihood of the innovations (their nominal variance, after ``burn``
+    readings) goes to ``io[1]``, the last time stamp to ``io[0]``. Returns -1, or the index
+    of the first time stamp that does not increase."""
+    t_prev = io[0]
+    nll = 0.0
+    seen = 0
+    rk = c[13]
+    for i in range(t.shape[0]):
+        dt, t_prev, ok = _jit_next_dt(t[i], t_prev, False)
+        if not ok:
+            io[1] = nll
+            return i
+        gyro = gyro_arr[i]
+        incl = incl_arr[i]
+        x, f = _jit_predict(*st, gyro, dt, *c)
+        if record:
+            for j in range(_N_STATE):
+                rec_x[i, 0, j] = x[j]
+            rec_f[i, 0] = dt
+            for j in range(_N_F):
+                rec_f[i, j + 1] = f[j + 1]
+        st, o = _jit_update(*x, f[0], gyro, incl, *c)
+        if record:
+            for j in range(_N_STATE):
+                rec_x[i, 1, j] = st[j]
+        y, s, s0 = o
+        if y == y:  # a reading was used (a held one is not)
+            seen += 1
+            if seen > burn:
+                # Gaussian, or with the Huber update Huber's density (its tails are exponential)
+                u = y * y / s0
+                if u > rk * rk:
+                    nll += 0.5 * math.log(2.0 * math.pi * s0) + rk * math.sqrt(u) - 0.5 * rk * rk
+                else:
+                    nll += 0.5 * (math.log(2.0 * math.pi * s0) + u)
+        angle_out[i] = st[0]
+        rate_out[i] = gyro - st[1]
+        drift_out[i] = st[1]
+        p00_out[i] = st[_I_P00]
+        p11_out[i] = st[_I_P11]
+        y_out[i] = y
+        s_out[i] = s
+    for j in range(_N_STATE):
+        state_out[j] = st[j]
+    io[0] = t_prev
+    io[1] = nll
+    return -1
 
 
-def _kernel(record: bool = False):
+_N_F = len(F_ENTRIES)
+_KERNEL = None
+
+
+def _kernel():
     """The numba batch loop (compiled on first use, cached on disk)."""
-    if record not in _KERNELS:
-        _KERNELS[record] = _build_kernel(record)
-    return _KERNELS[record]
+    global _KERNEL, _jit_predict, _jit_update, _jit_next_dt
+    if _KERNEL is None:
+        import numba
+
+        from .kalman import next_dt
+
+        _jit_predict = numba.njit(cache=True)(matched_predict)  # numba's own inliner takes no *args; LLVM inlines
+        _jit_update = numba.njit(cache=True)(matched_update)
+        _jit_next_dt = numba.njit(cache=True, inline="always")(next_dt)
+        _KERNEL = numba.njit(cache=True, error_model="numpy")(_loop)
+    return _KERNEL
 
 
 def looks_held(incl) -> bool:
@@ -338,7 +340,7 @@ class MatchedFilter(ClosureFilter, Estimator):
         io = np.array([_NAN if self._t_prev is None else self._t_prev, 0.0])
         state = np.empty(_N_STATE)
         rec_x, rec_f = rec if rec is not None else (np.empty((1, 2, _N_STATE)), np.empty((1, 1 + len(F_ENTRIES))))
-        bad = _kernel(rec is not None)(t, gyro, incl, tuple(self._get_state()), tuple(self._consts), io, burn,
+        bad = _kernel()(t, gyro, incl, tuple(self._get_state()), tuple(self._consts), io, burn, rec is not None,
                                        out.angle, out.rate, out.drift, out.angle_var, out.drift_var,
                                        out.innovation, out.innovation_var, state, rec_x, rec_f)
         if bad >= 0:

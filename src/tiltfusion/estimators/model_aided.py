@@ -186,34 +186,41 @@ def _make_update(state: tuple, consts: tuple, last: list):
     return update, get_state, set_state
 
 
+# the step compiled by numba, set by _kernel() before the loop is compiled (module globals,
+# not closure cells: a closure over dispatchers would miss numba's on-disk cache)
+_jit_step = _jit_next_dt = None
+_N_OUT = len(OUTPUTS)
+
+
+def _loop(t, gyro, ax, az, enc, st, c, io, state_out, out):
+    """The batch loop over :func:`model_aided_step` (numba compiles it): the outputs to
+    ``out`` (one row each), the state to ``state_out``, the last time stamp to ``io[0]``.
+    Returns -1, or the index of the first time stamp that does not increase."""
+    t_prev = io[0]
+    for i in range(t.shape[0]):
+        dt, t_prev, ok = _jit_next_dt(t[i], t_prev, False)
+        if not ok:
+            return i
+        st, o = _jit_step(*st, gyro[i], ax[i], az[i], enc[i], dt, *c)
+        for j in range(_N_OUT):
+            out[j, i] = o[j]
+    for j in range(_N_STATE):
+        state_out[j] = st[j]
+    io[0] = t_prev
+    return -1
+
+
 _batch_kernel = None
 
 
 def _kernel():
-    global _batch_kernel
+    global _batch_kernel, _jit_step, _jit_next_dt
     if _batch_kernel is None:
         import numba
 
-        step = numba.njit(cache=True)(model_aided_step)
-        step_dt = numba.njit(cache=True, inline="always")(next_dt)
-        n_state, n_out = _N_STATE, len(OUTPUTS)
-
-        @numba.njit(cache=True)
-        def run_model_aided(t, gyro, ax, az, enc, st, c, io, state_out, out):
-            t_prev = io[0]
-            for i in range(t.shape[0]):
-                dt, t_prev, ok = step_dt(t[i], t_prev, False)
-                if not ok:
-                    return i
-                st, o = step(*st, gyro[i], ax[i], az[i], enc[i], dt, *c)
-                for j in range(n_out):
-                    out[j, i] = o[j]
-            for j in range(n_state):
-                state_out[j] = st[j]
-            io[0] = t_prev
-            return -1
-
-        _batch_kernel = run_model_aided
+        _jit_step = numba.njit(cache=True)(model_aided_step)
+        _jit_next_dt = numba.njit(cache=True, inline="always")(next_dt)
+        _batch_kernel = numba.njit(cache=True)(_loop)
     return _batch_kernel
 
 
