@@ -74,6 +74,8 @@ def test_compare_reports_every_path_below_1e9():
     diffs = compare(seed=1)
     single_axis = [k for k in diffs if "TiltKalman." in k]  # run and update, both filters, 4 variants
     assert len(single_axis) == 16 and max(diffs.values()) < 1e-9
+    families = ("TiltKalman", "AdaptiveTiltKalman", "MatchedFilter", "ModelAidedTilt")
+    assert all(any(k.startswith(f + ".") for k in diffs) for f in families), list(diffs)
 
 
 # --- the exported C (export-c's tf_tilt.c, the step translated from kalman_step), compiled in double
