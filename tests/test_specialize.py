@@ -9,7 +9,7 @@ import pytest
 
 from tiltfusion.estimators import kalman_equations as ke
 from tiltfusion.estimators.kalman import stream_factory
-from tiltfusion.estimators.specialize import SpecializeError, body_source, specialize
+from tiltfusion.estimators.specialize import SpecializeError, specialize
 from tiltfusion.reference import noisy_log
 
 VARIANTS = [(fo, prev, ad) for fo in (False, True) for prev in (False, True) for ad in (False, True)]
@@ -109,19 +109,6 @@ def test_refuses_what_it_cannot_inline():
 
     with pytest.raises(SpecializeError, match="constant"):
         specialize(const_assigned, {"flag": True})
-
-
-def test_body_source_is_the_gated_step_for_the_text_steps():
-    src = body_source(ke.kalman_step, dict(first_order=True, gated=True))
-    assert "return" not in src and "if gated" not in src and "chi2_gate" in src
-    assert "a = 1.0 / (1.0 + dt * inv_T)" in src and "a = 1.0\n" not in src
-    ns = dict(angle=0.0, drift=0.0, p00=1.0, p01=0.0, p11=1.0, gyro_prev=0.0, gyro=1.0, incl=50.0, dt=0.01,
-              inv_T=0.1, drift_target=1.0, q_angle=0.01, q_drift=0.001, r=0.1, use_prev=False, chi2_gate=10.83)
-    exec(src, ns)
-    want = ke.kalman_step(0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 50.0, 0.01, 0.1, 1.0, 0.01, 0.001, 0.1, False,
-                          True, True, 10.83)
-    assert tuple(ns[k] for k in ("angle", "drift", "p00", "p01", "p11", "y", "s")) == want
-    assert ns["s"] > 1.1 * (1.01 + 0.1)  # the gate raised r: the reading is an outlier
 
 
 def test_kalman_step_random_walk_flag_changes_no_bit():

@@ -22,17 +22,12 @@ import numpy as np
 
 from ..errors import ParameterError
 from .base import Estimate, Estimates
-from .kalman import TiltKalman, kalman_step, stream_factory
-from .specialize import body_source
+from .kalman import TiltKalman, stream_factory
 
 __all__ = ["AdaptiveTiltKalman", "CHI2_1DOF_999"]
 
 #: the 99.9 % point of the chi-square distribution with one degree of freedom
 CHI2_1DOF_999 = 10.83
-
-#: the gated step's body as text (kalman_step with first_order and gated on, use_prev a variable):
-#: model_aided.py still assembles its step as text around it
-_BODY = body_source(kalman_step, dict(first_order=True, gated=True))
 
 class AdaptiveTiltKalman(TiltKalman):
     """:class:`TiltKalman` whose inclinometer weight adapts (see the module doc).

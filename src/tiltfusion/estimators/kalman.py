@@ -39,13 +39,11 @@ import numpy as np
 from ..errors import ParameterError, TiltfusionWarning
 from .base import MAX_TIME_S, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
 from .kalman_equations import MAX_READING, kalman_step, make_adaptive_update, make_update
-from .kalman_equations import as_floats as _as_floats, refuse as _refuse
 from .specialize import specialize
 
 __all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step", "next_dt", "stream_factory", "MAX_READING"]
 
 _NAN = float("nan")
-_new_estimate = tuple.__new__
 
 
 #: r [deg^2] from which the inclinometer carries no weight (a noise beyond 1000 deg), and
@@ -157,19 +155,6 @@ class KalmanParams:
 
 # The step is estimators/kalman_equations.py's kalman_step; here it becomes the streaming closures
 # (specialised, flags folded) and the numba kernels (flags as closure constants, folded by the compiler).
-
-def compile_generated(src: str, name: str, filename: str, module: str):
-    """Compile generated source and return its function ``name``, compiled under ``filename`` (a
-    real file) so that numba's on-disk cache can locate it. The single-axis filters no longer use
-    it (their step is a real function); the model-aided filter's text step still does."""
-    namespace = {"_NAN": _NAN, "_new_estimate": _new_estimate, "Estimate": Estimate, "_INF": math.inf,
-                 "_MAX_DT": MAX_TIME_S, "_MAX_X": MAX_READING, "_as_floats": _as_floats, "_refuse": _refuse}
-    exec(compile(src, filename, "exec"), namespace)
-    fn = namespace[name]
-    fn.__module__ = module
-    fn.source = src  # for the curious: the code that runs
-    return fn
-
 
 #: the limits update() checks, as literals of the specialised closures
 _LIMITS = dict(MAX_TIME_S=MAX_TIME_S, MAX_READING=MAX_READING, INF=math.inf)

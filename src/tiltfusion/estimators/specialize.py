@@ -28,7 +28,7 @@ import operator
 import textwrap
 from typing import Any, Callable
 
-__all__ = ["specialize", "body_source", "SpecializeError"]
+__all__ = ["specialize", "SpecializeError"]
 
 _FOLD_BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
 _serial = itertools.count()
@@ -325,16 +325,3 @@ def specialize(factory: Callable, constants: dict[str, Any] | None = None,
     out.source = src
     return out
 
-
-def body_source(fn: Callable, constants: dict[str, Any] | None = None) -> str:
-    """The statements of ``fn``'s body as source text, ``constants`` folded, without its docstring
-    and final ``return``: for a step still assembled as text around this one."""
-    fdef = _function_def(fn)
-    fdef = _Rename({k: ast.Constant(v) for k, v in (constants or {}).items()}).visit(fdef)
-    _fold(fdef)
-    body = fdef.body
-    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
-        body = body[1:]
-    if body and isinstance(body[-1], ast.Return):
-        body = body[:-1]
-    return ast.unparse(ast.fix_missing_locations(ast.Module(body=body, type_ignores=[]))) + "\n"
