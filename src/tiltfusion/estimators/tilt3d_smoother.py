@@ -24,6 +24,7 @@ import numpy as np
 from typing import TYPE_CHECKING
 
 from .tilt3d_state import _PAIRS, N_ERR
+from .tilt3d_step import transition_matrix
 
 if TYPE_CHECKING:
     from .tilt3d import TiltEstimates
@@ -61,11 +62,7 @@ def _backward(quat, bias_dps, cov, rec_qp, rec_vp, rec_pp, rec_f, rec_v):
             break
         _unpack(cov[k], Pk)
         _unpack(rec_pp[k + 1], Pp)
-        F[:, :] = 0.0
-        for i in range(N_ERR):
-            F[i, i] = 1.0
-        F[0, 2], F[0, 3], F[0, 4], F[1, 2], F[1, 3], F[1, 4] = f[0], f[1], f[2], f[3], f[4], f[5]
-        F[5, 5], F[6, 6], F[5, 1], F[6, 0] = f[6], f[6], f[7], -f[7]
+        transition_matrix(f, F)  # the step's F (tilt3d_step: its structure written once)
         # C' = Pp^-1 (F Pk), Pp and Pk symmetric
         Ct = np.linalg.solve(Pp, F @ Pk)
         C = Ct.T.copy()
@@ -115,8 +112,8 @@ def tilt3d_rts_backward(est: TiltEstimates, rec_qp, rec_vp, rec_pp, rec_f, rec_v
     the smoothed one, in place; ``rec_po`` (the posterior covariance) becomes the smoothed one."""
     _backward(est.quat, est.bias, rec_po, rec_qp, rec_vp, rec_pp, rec_f, rec_v)
     est.cov_full = rec_po
-    est.tilt_cov[:] = rec_po[:, [_PAIRS.index(p) for p in ((0, 0), (0, 1), (1, 1))]]
-    est.bias_var[:] = rec_po[:, [_PAIRS.index((k, k)) for k in (2, 3, 4)]]
+    est.tilt_cov_rad2[:] = rec_po[:, [_PAIRS.index(p) for p in ((0, 0), (0, 1), (1, 1))]]
+    est.bias_var_rad2[:] = rec_po[:, [_PAIRS.index((k, k)) for k in (2, 3, 4)]]
     qw, qx, qy, qz = est.quat.T
     up = np.stack([2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)], -1)
     up[~np.isfinite(est.up[:, 0])] = np.nan

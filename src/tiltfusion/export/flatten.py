@@ -1,0 +1,294 @@
+"""Python functions that work on small arrays -> flat scalar statements for :func:`.codegen.to_c`.
+
+A filter's step is written as real Python functions (numba compiles them as they are). For
+C, this module turns the body of one of them into straight-line scalar code:
+
+* calls of the other functions are inlined: the parameters replaced by the arguments (names,
+  constants or subscripts, so nothing is evaluated twice), the callee's ``return`` (its last
+  statement) assigned to the call's targets; the callee's locals share the caller's names,
+  as C function-level locals do;
+* ``for v in range(...)`` over constants is unrolled; integer arithmetic on constants, module
+  constants (``QW``, ``N_ERR``, ...) and ``len`` of constant tuples are folded; ``if`` on a
+  constant keeps the branch taken (the flags);
+* arrays become names: a root array maps each index to a name (``x[0]`` -> ``qw``), a view
+  (``P = x[9:58].reshape((7, 7))``, ``d = w[5:12]``) maps onto its root, so ``P[0, 2]`` is
+  ``x[9 + 2]``'s name; assignments of a name to itself disappear.
+
+Anything else is refused with a :class:`ParameterError` naming the function and the line.
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+import inspect
+import textwrap
+from dataclasses import dataclass
+
+from tiltfusion.errors import ParameterError
+
+__all__ = ["flatten"]
+
+
+@dataclass
+class _View:
+    root: str
+    offset: int
+    ncols: int | None  # None: a vector
+
+
+class _Flattener:
+    def __init__(self, functions: dict[str, ast.FunctionDef], constants: dict, roots: dict[str, tuple[str, ...]]):
+        self.functions = functions
+        self.constants = constants
+        self.roots = roots
+        self.views: dict[str, _View] = {}
+        self.where = ""
+
+    def fail(self, node: ast.AST, what: str):
+        raise ParameterError(f"cannot flatten {self.where} (line {getattr(node, 'lineno', '?')}): {what}")
+
+    # -- expressions: substitute, fold, scalarise
+    def expr(self, e: ast.expr, env: dict[str, ast.expr]) -> ast.expr:
+        e = _Substitute(env).visit(copy.deepcopy(e))
+        return self._fold(e)
+
+    def _fold(self, e: ast.expr) -> ast.expr:
+        flattener = self
+
+        class Fold(ast.NodeTransformer):
+            def visit_Name(self, node):
+                if isinstance(node.ctx, ast.Load) and node.id in flattener.constants:
+                    v = flattener.constants[node.id]
+                    if isinstance(v, (bool, int, tuple)):
+                        return ast.copy_location(ast.Constant(v), node)
+                return node
+
+            def visit_BinOp(self, node):
+                self.generic_visit(node)
+                if _is_int(node.left) and _is_int(node.right) and type(node.op) in _INT_OPS:
+                    return ast.copy_location(ast.Constant(_INT_OPS[type(node.op)](node.left.value,
+                                                                                  node.right.value)), node)
+                return node
+
+            def visit_Call(self, node):
+                self.generic_visit(node)
+                if isinstance(node.func, ast.Name) and node.func.id == "len" and len(node.args) == 1 \
+                        and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, tuple):
+                    return ast.copy_location(ast.Constant(len(node.args[0].value)), node)
+                return node
+
+            def visit_Subscript(self, node):
+                self.generic_visit(node)
+                # a subscript of a constant tuple (PAIRS[m][0])
+                if isinstance(node.value, ast.Constant) and isinstance(node.value.value, tuple) \
+                        and _is_int(node.slice):
+                    return ast.copy_location(ast.Constant(node.value.value[node.slice.value]), node)
+                name = flattener.scalar(node)
+                return ast.copy_location(ast.Name(name, node.ctx), node) if name else node
+
+        return Fold().visit(e)
+
+    def scalar(self, node: ast.Subscript) -> str | None:
+        """The name of an array element, or None if ``node`` is not one of the arrays'."""
+        if not isinstance(node.value, ast.Name):
+            return None
+        arr = node.value.id
+        idx = node.slice.elts if isinstance(node.slice, ast.Tuple) else [node.slice]
+        if arr not in self.views and arr not in self.roots:
+            return None
+        if not all(_is_int(i) for i in idx):
+            self.fail(node, f"the index of {ast.unparse(node)!r} is not a constant")
+        idx = [i.value for i in idx]
+        if arr in self.views:
+            v = self.views[arr]
+            if (v.ncols is None) != (len(idx) == 1):
+                self.fail(node, f"{ast.unparse(node)!r}: wrong number of indices")
+            flat = v.offset + (idx[0] if v.ncols is None else idx[0] * v.ncols + idx[1])
+            arr = v.root
+        else:
+            if len(idx) != 1:
+                self.fail(node, f"{ast.unparse(node)!r}: a root array has one index")
+            flat = idx[0]
+        names = self.roots[arr]
+        if not 0 <= flat < len(names):
+            self.fail(node, f"{ast.unparse(node)!r} is out of range")
+        return names[flat]
+
+    def view(self, value: ast.expr) -> _View | None:
+        """``arr[a:b]`` or ``arr[a:b].reshape((r, c))`` of a root or a view (folded)."""
+        ncols = None
+        if isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute) and value.func.attr == "reshape":
+            shape = value.args[0] if len(value.args) == 1 else None
+            if not (isinstance(shape, ast.Tuple) and len(shape.elts) == 2 and all(_is_int(s) for s in shape.elts)):
+                return None
+            ncols = shape.elts[1].value
+            value = value.func.value
+        if not (isinstance(value, ast.Subscript) and isinstance(value.slice, ast.Slice)
+                and isinstance(value.value, ast.Name)):
+            return None
+        base = value.value.id
+        lo = value.slice.lower
+        if not (lo is None or _is_int(lo)):
+            return None
+        offset = 0 if lo is None else lo.value
+        if base in self.views:
+            if self.views[base].ncols is not None:
+                return None
+            return _View(self.views[base].root, self.views[base].offset + offset, ncols)
+        if base in self.roots:
+            return _View(base, offset, ncols)
+        return None
+
+    # -- statements
+    def stmts(self, body: list[ast.stmt], env: dict[str, ast.expr]) -> list[ast.stmt]:
+        out: list[ast.stmt] = []
+        for s in body:
+            out.extend(self.stmt(s, env))
+        return out
+
+    def stmt(self, s: ast.stmt, env: dict[str, ast.expr]) -> list[ast.stmt]:
+        if isinstance(s, ast.Expr):
+            if isinstance(s.value, ast.Constant) and isinstance(s.value.value, str):
+                return []  # a docstring
+            if isinstance(s.value, ast.Call):
+                return self.call(s.value, None, env)
+            self.fail(s, "an expression statement")
+        if isinstance(s, ast.Pass):
+            return []
+        if isinstance(s, ast.Assign):
+            if len(s.targets) == 1 and isinstance(s.value, ast.Call) and isinstance(s.value.func, ast.Name) \
+                    and s.value.func.id in self.functions:
+                return self.call(s.value, s.targets[0], env)
+            if len(s.targets) == 1 and isinstance(s.targets[0], ast.Name):
+                v = self.view(self._fold(_Substitute(env).visit(copy.deepcopy(s.value))))
+                if v is not None:
+                    self.views[s.targets[0].id] = v
+                    return []
+            targets = [self.target(t, env) for t in s.targets]
+            return _assignments(targets, self.expr(s.value, env), s)
+        if isinstance(s, ast.If):
+            test = self.expr(s.test, env)
+            if isinstance(test, ast.Constant):
+                return self.stmts(s.body if test.value else s.orelse, env)
+            node = ast.If(test=test, body=self.stmts(s.body, env) or [ast.Pass()], orelse=self.stmts(s.orelse, env))
+            return [ast.copy_location(node, s)]
+        if isinstance(s, ast.For):
+            rng = self.expr(s.iter, env)
+            if not (isinstance(s.target, ast.Name) and isinstance(rng, ast.Call) and isinstance(rng.func, ast.Name)
+                    and rng.func.id == "range" and all(_is_int(a) for a in rng.args) and not s.orelse):
+                self.fail(s, "a loop that is not over a range of constants")
+            out = []
+            for v in range(*(a.value for a in rng.args)):
+                out.extend(self.stmts(s.body, {**env, s.target.id: ast.Constant(v)}))
+            return out
+        self.fail(s, f"the statement {type(s).__name__}")
+
+    def target(self, t: ast.expr, env) -> ast.expr:
+        if isinstance(t, ast.Name):
+            if t.id in env:
+                self.fail(t, f"assigns to its parameter {t.id!r}")
+            return t
+        if isinstance(t, ast.Tuple):
+            return ast.Tuple([self.target(e, env) for e in t.elts], ast.Store())
+        if isinstance(t, ast.Subscript):
+            e = self.expr(ast.Subscript(t.value, t.slice, ast.Load()), env)
+            if not isinstance(e, ast.Name):
+                self.fail(t, f"{ast.unparse(t)!r} is not an element of a known array")
+            return ast.Name(e.id, ast.Store())
+        self.fail(t, f"the target {ast.unparse(t)!r}")
+
+    def call(self, c: ast.Call, target: ast.expr | None, env) -> list[ast.stmt]:
+        name = c.func.id if isinstance(c.func, ast.Name) else None
+        if name not in self.functions:
+            self.fail(c, f"a call of {ast.unparse(c.func)!r}, not one of the step's functions")
+        f = self.functions[name]
+        params = [a.arg for a in f.args.args]
+        if c.keywords or len(c.args) != len(params):
+            self.fail(c, f"{name}() takes its {len(params)} arguments by position")
+        inner = {}
+        for p, a in zip(params, c.args):
+            a = self.expr(a, env)
+            if not isinstance(a, (ast.Name, ast.Constant)):
+                self.fail(c, f"the argument {ast.unparse(a)!r} of {name}(): give a name, a constant or an element")
+            inner[p] = a
+        body = [s for s in f.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant))]
+        ret = None
+        if body and isinstance(body[-1], ast.Return):
+            ret = body.pop()
+        if any(isinstance(n, ast.Return) for s in body for n in ast.walk(s)):
+            self.fail(c, f"{name}() returns before its end")
+        passed = {a.id for a in inner.values() if isinstance(a, ast.Name)} - set(inner)
+        for s in body:
+            for n in ast.walk(s):
+                if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store) and n.id in passed:
+                    self.fail(n, f"{name}() assigns {n.id!r}, a name its caller passes")
+        where, self.where = self.where, f"{name}()"
+        out = self.stmts(body, inner)
+        if target is not None:
+            if ret is None or ret.value is None:
+                self.fail(c, f"{name}() returns nothing")
+            out += _assignments([self.target(target, env)], self.expr(ret.value, inner), c)
+        self.where = where
+        return out
+
+
+class _Substitute(ast.NodeTransformer):
+    def __init__(self, env: dict[str, ast.expr]):
+        self.env = env
+
+    def visit_Name(self, node):
+        if isinstance(node.ctx, ast.Load) and node.id in self.env:
+            return ast.copy_location(copy.deepcopy(self.env[node.id]), node)
+        return node
+
+
+_INT_OPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b, ast.Mult: lambda a, b: a * b}
+
+
+def _is_int(e) -> bool:
+    return isinstance(e, ast.Constant) and type(e.value) is int
+
+
+def _assignments(targets: list[ast.expr], value: ast.expr, at: ast.AST) -> list[ast.stmt]:
+    """``targets = value`` without the parts that assign a name to itself."""
+    if len(targets) == 1 and isinstance(targets[0], ast.Tuple):
+        t = targets[0]
+        if not (isinstance(value, ast.Tuple) and len(value.elts) == len(t.elts)):
+            raise ParameterError(f"cannot flatten (line {getattr(at, 'lineno', '?')}): a tuple target needs a tuple "
+                                 f"of as many values")
+        pairs = [(a, b) for a, b in zip(t.elts, value.elts) if not _same(a, b)]
+        if not pairs:
+            return []
+        if len(pairs) == 1:
+            return [ast.copy_location(ast.Assign([pairs[0][0]], pairs[0][1]), at)]
+        node = ast.Assign([ast.Tuple([a for a, _ in pairs], ast.Store())], ast.Tuple([b for _, b in pairs], ast.Load()))
+        return [ast.copy_location(node, at)]
+    targets = [t for t in targets if not _same(t, value)]
+    return [ast.copy_location(ast.Assign(targets, value), at)] if targets else []
+
+
+def _same(target: ast.expr, value: ast.expr) -> bool:
+    return isinstance(target, ast.Name) and isinstance(value, ast.Name) and target.id == value.id
+
+
+def flatten(module, entry: str, roots: dict[str, tuple[str, ...]], fixed: dict | None = None) -> str:
+    """The body of ``module.entry`` as flat scalar Python source (see the module doc).
+
+    roots: the arrays ``entry`` takes, each with the name of every element
+    fixed:  parameters of ``entry`` fixed to constants (the flags)
+    Functions called are looked up among ``module``'s; its int, bool and tuple globals are
+    the constants folded."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(module)))
+    functions = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
+    constants = {k: v for k, v in vars(module).items()
+                 if isinstance(v, (bool, int, tuple)) and not k.startswith("__")}
+    fl = _Flattener(functions, constants, roots)
+    fl.where = f"{entry}()"
+    f = functions[entry]
+    env = {k: ast.Constant(v) for k, v in (fixed or {}).items()}
+    body = [s for s in f.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant))]
+    if body and isinstance(body[-1], ast.Return):
+        body = body[:-1]  # what it returns are names the caller reads
+    out = fl.stmts(body, env)
+    return ast.unparse(ast.Module(out, type_ignores=[])) + "\n"
