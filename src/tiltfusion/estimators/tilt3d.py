@@ -59,6 +59,7 @@ from ..geometry import GRAVITY_MPS2
 __all__ = ["Tilt3DParams", "Tilt3D", "TiltSample", "TiltEstimates", "N_ERR", "pitch_roll_deg"]
 
 from . import tilt3d_state as _s
+from .tilt3d_compiled import compiled, compiled_update
 from .tilt3d_state import CONSTS as _CONSTS, N_ERR, P0_VEL, PAIRS as _PAIRS  # noqa: F401  (re-exported)
 
 _NAN = float("nan")
@@ -233,11 +234,9 @@ class TiltSample(NamedTuple):
 def pitch_roll_deg(up: np.ndarray) -> np.ndarray:
     """(n, 2) pitch and roll [deg] (ZYX Euler angles) of (n, 3) up vectors in the sensor
     frame: pitch = atan2(-up_x, hypot(up_y, up_z)) in [-90, 90], roll = atan2(up_y, up_z)."""
-    from .tilt3d_step import pitch_roll_rows
-
     up = np.ascontiguousarray(up, dtype=float).reshape(-1, 3)
     out = np.empty((len(up), 2))
-    pitch_roll_rows(up, out)
+    compiled("pitch_roll_rows")(up, out)
     return out
 
 
@@ -401,15 +400,13 @@ class Tilt3D:
 
     def reset(self) -> None:
         """Back to the uninitialised state: the next valid accelerometer sample sets the tilt."""
-        from . import tilt3d_step as st
-
         self._t_prev: float | None = None
         # one array holds the state, the constants and the step's scratch: one argument
-        self._buf = buf = np.zeros(st.N_BUF)
+        self._buf = buf = np.zeros(_s.N_BUF)
         buf[_s.QW] = 1.0
-        buf[st.B_CONST:st.B_CONST + _s.N_CONST] = self._consts
+        buf[_s.K0:_s.K0 + _s.N_CONST] = self._consts
         self._state = buf[:_s.N_STATE]
-        step = _compiled_update()
+        step = compiled_update()
         new = tuple.__new__
         ready = _s.READY
 
@@ -461,16 +458,14 @@ class Tilt3D:
         return out
 
     def _run(self, t, gyro, acc, out, record, loglik=False):
-        from .tilt3d_step import run_batch
-
+        run_batch = compiled("run_batch", loglik=bool(loglik), record=record is not None)
         out._pitch_roll = None
         if out.tilt_extra_rad2 is None or len(out.tilt_extra_rad2) != len(t):
             out.tilt_extra_rad2 = np.empty(len(t))
-        rec = record if record is not None else _records(0)
-        bad = run_batch(t, gyro, acc, self._state, self._buf[_s.N_STATE:_s.N_STATE + _s.N_CONST],
-                        _NAN if self._t_prev is None else self._t_prev, out.quat, out.up, out.bias,
+        rec = [r.reshape(-1) for r in (record if record is not None else _records(0))]
+        bad = run_batch(t, gyro, acc, self._buf, _NAN if self._t_prev is None else self._t_prev, out.quat, out.up, out.bias,
                         out.tilt_cov_rad2, out.tilt_extra_rad2, out.bias_var_rad2, out.nis, out.at_rest,
-                        out.loglik if loglik else out.nis, *rec, bool(loglik), record is not None)
+                        out.loglik if loglik else out.nis, *rec)
         if bad >= 0:
             before = t[bad - 1] if bad else self._t_prev
             raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")
@@ -499,19 +494,3 @@ def _records(n: int) -> tuple[np.ndarray, ...]:
     """Buffers of the recording kernel: prior q, prior v, prior P, transition, posterior v, posterior P."""
     return (np.empty((n, 4)), np.empty((n, 2)), np.empty((n, len(_PAIRS))), np.empty((n, _s.N_F)),
             np.empty((n, 2)), np.empty((n, len(_PAIRS))))
-
-
-_update_entry = None
-
-
-def _compiled_update():
-    """The compiled one-sample step, called past numba's dispatcher (its argument types are
-    fixed: one float64 array and seven floats), which saves about a third of a call."""
-    global _update_entry
-    if _update_entry is None:
-        from .tilt3d_step import N_BUF, update_one
-
-        update_one(np.zeros(N_BUF), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # compiles (or loads the cache)
-        entry = getattr(update_one.overloads.get(update_one.signatures[0]), "entry_point", None)
-        _update_entry = entry if callable(entry) else update_one
-    return _update_entry

@@ -24,7 +24,9 @@ import numpy as np
 from typing import TYPE_CHECKING
 
 from .tilt3d_state import _PAIRS, N_ERR
-from .tilt3d_step import transition_matrix
+from .tilt3d_compiled import compiled
+
+transition_matrix = compiled("transition_matrix")  # the step's F (tilt3d_step.f_times)
 
 if TYPE_CHECKING:
     from .tilt3d import TiltEstimates

@@ -11,6 +11,10 @@ load time (and none needs numba for it).
 * ``k``, the constants of :meth:`~tiltfusion.estimators.tilt3d.Tilt3DParams.constants`.
 * ``w``, scratch: ``A`` (F P), the gains, the error-state estimate ``d``, the transition's
   terms ``f`` (what a record keeps for the smoother) and the gyro reading in rad/s.
+
+The three live in one float64 buffer, one after the other (the slot constants below are
+indices into it), so that a call passes one array and makes no views: the step functions
+take ``x``, ``k`` and ``w`` apart for the reader, and are given the same buffer three times.
 """
 
 import math
@@ -36,12 +40,14 @@ STATE_NAMES = (("qw", "qx", "qy", "qz", "bx", "by", "bz", "vx", "vy")
 CONSTS = ("q_gyro", "q_bias", "q_vel", "r_acc", "k_mag", "gate_acc", "r_vel", "use_vel", "inv_tau_v",
           "gate_vel", "g0", "use_rest", "rest_g2", "rest_a2", "rest_time", "rest_tau", "p0_tilt", "p0_bias",
           "rest_rate", "bias_max", "rest_tilt2", "q_scale", "tilt_floor")
-(Q_GYRO, Q_BIAS, Q_VEL, R_ACC, K_MAG, GATE_ACC, R_VEL, USE_VEL, INV_TAU_V, GATE_VEL, G0, USE_REST, REST_G2,
- REST_A2, REST_TIME, REST_TAU, P0_TILT, P0_BIAS, REST_RATE, BIAS_MAX, REST_TILT2, Q_SCALE, TILT_FLOOR) = range(23)
 N_CONST = len(CONSTS)
+K0 = N_STATE                    # the constants follow the state in one buffer: k[Q_GYRO] = buf[K0]
+(Q_GYRO, Q_BIAS, Q_VEL, R_ACC, K_MAG, GATE_ACC, R_VEL, USE_VEL, INV_TAU_V, GATE_VEL, G0, USE_REST, REST_G2,
+ REST_A2, REST_TIME, REST_TAU, P0_TILT, P0_BIAS, REST_RATE, BIAS_MAX, REST_TILT2, Q_SCALE,
+ TILT_FLOOR) = range(K0, K0 + N_CONST)
 
-# -- the scratch vector w
-WA = 0                          # A = F P (7 x 7)
+# -- the scratch w, after the constants
+WA = K0 + N_CONST               # A = F P (7 x 7)
 WK = WA + N_ERR * N_ERR         # the accelerometer's gain K (7 x 2)
 WM = WK + 2 * N_ERR             # K S (7 x 2)
 WD = WM + 2 * N_ERR             # the error-state estimate d (7)
@@ -49,16 +55,21 @@ WKV = WD + N_ERR                # a scalar measurement's gain (7)
 WF = WKV + N_ERR                # the transition terms f (N_F)
 WG = WF + 8                     # the gyro reading [rad/s] (3)
 WY = WG + 3                     # a column of F P F' (7)
-N_WORK = WY + N_ERR
-#: the transition's terms, in the order of :func:`transition` (what a record keeps for the smoother)
+WSAVE = WY + N_ERR              # the state before the step (the guard's)
+N_BUF = WSAVE + N_STATE
+#: the transition's terms, in the order of :func:`.tilt3d_step.transition` (what a record keeps for the smoother)
 F_NAMES = ("f02", "f03", "f04", "f12", "f13", "f14", "phi", "f51")
 N_F = len(F_NAMES)
-#: the scratch's names in C (its arrays become locals)
-WORK_NAMES = (tuple(f"a{i}{j}" for i in range(N_ERR) for j in range(N_ERR))
-              + tuple(f"k{i}{c}" for i in range(N_ERR) for c in range(2))
-              + tuple(f"m{i}{c}" for i in range(N_ERR) for c in range(2))
-              + tuple(f"d{i}" for i in range(N_ERR)) + tuple(f"k{i}" for i in range(N_ERR)) + F_NAMES
-              + ("gxr", "gyr", "gzr") + tuple(f"y{i}" for i in range(N_ERR)))
+#: the name of each slot of the buffer (state, constants, scratch) in the C export, where the
+#: state is a struct, the constants another and the scratch locals (P's lower half names the upper one)
+BUF_NAMES = (STATE_NAMES + CONSTS
+             + tuple(f"a{i}{j}" for i in range(N_ERR) for j in range(N_ERR))
+             + tuple(f"k{i}{c}" for i in range(N_ERR) for c in range(2))
+             + tuple(f"m{i}{c}" for i in range(N_ERR) for c in range(2))
+             + tuple(f"d{i}" for i in range(N_ERR)) + tuple(f"k{i}" for i in range(N_ERR)) + F_NAMES
+             + ("gxr", "gyr", "gzr") + tuple(f"y{i}" for i in range(N_ERR))
+             + tuple(f"save_{n}" for n in STATE_NAMES))
+assert len(BUF_NAMES) == N_BUF
 
 NAN = math.nan
 INF = math.inf

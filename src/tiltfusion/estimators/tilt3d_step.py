@@ -1,13 +1,14 @@
 """One step of the 3-D tilt filter (:class:`~tiltfusion.estimators.tilt3d.Tilt3D`) as plain
 Python functions: the equations of :mod:`.tilt3d`'s module doc, written once.
 
-numba compiles these functions as they are into the batch loop (``Tilt3D.run``) and into
-the one-sample step of ``Tilt3D.update``; both call :func:`guarded_step`, so both give the
-same bits. The C export translates the same functions (:func:`c_step` is what it runs):
-:mod:`tiltfusion.export.flatten` inlines the calls, unrolls the loops over the error state,
-fixes the flags and turns the arrays into named scalars (``P[0, 2]`` -> ``p02``, ``x[QW]``
--> ``qw``), and :func:`~tiltfusion.export.codegen.to_c` writes the C99. So the code keeps to
-what both understand: float arithmetic, the ``math`` functions, ``if``/``else``, ``for``
+They run as they are (the tests run them, in Python), and :mod:`.flatten` turns them into
+straight-line scalar code: it inlines the calls, unrolls the loops over the error state,
+fixes the flags and turns the buffer's slots into named locals (``x[ip(0, 2)]`` -> ``p02``,
+``x[QW]`` -> ``qw``). numba compiles that code into the batch loop (:func:`run_batch`,
+``Tilt3D.run``) and the one-sample step (:func:`update_one`, ``Tilt3D.update``); both go
+through :func:`guarded_step`, so both give the same bits. The C export translates the same
+code (:func:`c_step` is what it runs) with :func:`~tiltfusion.export.codegen.to_c`. So the
+code keeps to what all three understand: float arithmetic, the ``math`` functions, ``if``/``else``, ``for``
 over a ``range`` of constants, subscripts the translation can fold, calls with names,
 constants or subscripts as arguments, and one ``return`` at the end of a function. The
 arrays (state ``x``, constants ``k``, scratch ``w``) and their slots: :mod:`.tilt3d_state`.
@@ -21,20 +22,33 @@ from __future__ import annotations
 
 from math import atan2, cos, exp, log, sin, sqrt
 
-import numpy as np
-from numba import literally, njit
 
-from .tilt3d_state import (BX, G0, GATE_ACC, GATE_VEL, INF, INV_TAU_V, K_MAG, LA, LG, LOG_2PI, N_ERR, N_F, N_STATE,
-                           NAN, P0, P0_BIAS, P0_TILT, P0_VEL, PAIRS, Q_BIAS, Q_GYRO, Q_SCALE, Q_VEL, QW, QX, QY, QZ,
-                           R2D, R_ACC, R_VEL, RA, READY, REST_A2, REST_G2, REST_RATE, REST_S, REST_TAU, REST_TILT2,
-                           REST_TIME, BIAS_MAX, D2R, TILT_FLOOR, N_CONST, N_WORK, USE_REST, USE_VEL, VS, VX, VY, WA, WD, WF, WG, WK,
-                           WKV, WM, WY)
+from .tilt3d_state import (BIAS_MAX, BX, D2R, G0, GATE_ACC, GATE_VEL, INF, INV_TAU_V, K0, K_MAG, LA, LG, LOG_2PI, NAN, N_CONST, N_ERR,
+                           N_F, N_STATE, P0, P0_BIAS, P0_TILT, P0_VEL, PAIRS, QW, QX, QY, QZ, Q_BIAS, Q_GYRO,
+                           Q_SCALE, Q_VEL, R2D, RA, READY, REST_A2, REST_G2, REST_RATE, REST_S, REST_TAU,
+                           REST_TILT2, REST_TIME, R_ACC, R_VEL, TILT_FLOOR, USE_REST, USE_VEL, VS, VX, VY, WA,
+                           WD, WF, WG, WK, WKV, WM, WSAVE, WY)
 
-# IEEE division (no zero-division checks: no step divides by zero); cached on disk
-jit = njit(cache=True, error_model="numpy")
+def ip(i, j):
+    """x[ip(i, j)] is P[i, j], the error covariance (both halves kept)."""
+    return P0 + N_ERR * i + j
 
 
-@jit
+def ia(i, j):
+    """w[ia(i, j)] is A[i, j], F P (the prediction's scratch)."""
+    return WA + N_ERR * i + j
+
+
+def ik(i, c):
+    """w[ik(i, c)] is K[i, c], the accelerometer's gain (7 x 2)."""
+    return WK + 2 * i + c
+
+
+def im(i, c):
+    """w[im(i, c)] is (K S)[i, c]."""
+    return WM + 2 * i + c
+
+
 def half_angle(th2):
     """c = cos(th/2) and s = sin(th/2)/th for a rotation by th (th2 = th^2): the Taylor series
     below (th/2)^2 = 0.01, whose first omitted term is under 3e-17, so exact to rounding and
@@ -50,35 +64,34 @@ def half_angle(th2):
     return c, s
 
 
-@jit
-def transition(f, dt, phi, g0, r00, r01, r02, r10, r11, r12):
-    """The terms of the error state's transition F over a step (R: the rotation's first two
-    rows): dtheta' = dtheta - dt R[0:2] db, db' = db, dv' = phi (dv + dt g (dtheta_y, -dtheta_x)).
-    F = I but for these; :func:`f_times` says where they go."""
-    f[0] = -dt * r00
-    f[1] = -dt * r01
-    f[2] = -dt * r02
-    f[3] = -dt * r10
-    f[4] = -dt * r11
-    f[5] = -dt * r12
-    f[6] = phi
-    f[7] = phi * dt * g0
+def transition(f, o, dt, phi, g0, r00, r01, r02, r10, r11, r12):
+    """The terms of the error state's transition F over a step into f[o:o + N_F] (R: the
+    rotation's first two rows): dtheta' = dtheta - dt R[0:2] db, db' = db,
+    dv' = phi (dv + dt g (dtheta_y, -dtheta_x)). F = I but for these; :func:`f_times` says
+    where they go."""
+    f[o] = -dt * r00
+    f[o + 1] = -dt * r01
+    f[o + 2] = -dt * r02
+    f[o + 3] = -dt * r10
+    f[o + 4] = -dt * r11
+    f[o + 5] = -dt * r12
+    f[o + 6] = phi
+    f[o + 7] = phi * dt * g0
 
 
-@jit
-def f_times(f, u0, u1, u2, u3, u4, u5, u6):
-    """F u for a vector u of the error state: the structure of F, written once (the
-    covariance's prediction below, the smoother's F via :func:`transition_matrix`)."""
-    return (u0 + f[0] * u2 + f[1] * u3 + f[2] * u4,
-            u1 + f[3] * u2 + f[4] * u3 + f[5] * u4,
+def f_times(f, o, u0, u1, u2, u3, u4, u5, u6):
+    """F u for a vector u of the error state, F's terms in f[o:o + N_F]: the structure of
+    F, written once (the covariance's prediction below, the smoother's F via
+    :func:`transition_matrix`)."""
+    return (u0 + f[o] * u2 + f[o + 1] * u3 + f[o + 2] * u4,
+            u1 + f[o + 3] * u2 + f[o + 4] * u3 + f[o + 5] * u4,
             u2,
             u3,
             u4,
-            f[6] * u5 + f[7] * u1,
-            f[6] * u6 - f[7] * u0)
+            f[o + 6] * u5 + f[o + 7] * u1,
+            f[o + 6] * u6 - f[o + 7] * u0)
 
 
-@jit
 def transition_matrix(f, F):
     """F, dense (7 x 7), from the terms of :func:`transition`: F e_j column by column."""
     for j in range(N_ERR):
@@ -86,55 +99,52 @@ def transition_matrix(f, F):
             F[i, j] = 0.0
         F[j, j] = 1.0
         F[0, j], F[1, j], F[2, j], F[3, j], F[4, j], F[5, j], F[6, j] = f_times(
-            f, F[0, j], F[1, j], F[2, j], F[3, j], F[4, j], F[5, j], F[6, j])
+            f, 0, F[0, j], F[1, j], F[2, j], F[3, j], F[4, j], F[5, j], F[6, j])
 
 
-@jit
-def predict_covariance(P, A, y, f, q_gyro, q_bias, q_vel, dt):
+def predict_covariance(x, w, q_gyro, q_bias, q_vel, dt):
     """P <- F P F' + Q dt with Q = diag(q_gyro, q_gyro, q_bias x 3, q_vel x 2): A = F P column
     by column, then F A' (= F P F', P symmetric) column by column, its upper half mirrored."""
     for j in range(N_ERR):
-        A[0, j], A[1, j], A[2, j], A[3, j], A[4, j], A[5, j], A[6, j] = f_times(
-            f, P[0, j], P[1, j], P[2, j], P[3, j], P[4, j], P[5, j], P[6, j])
+        w[ia(0, j)], w[ia(1, j)], w[ia(2, j)], w[ia(3, j)], w[ia(4, j)], w[ia(5, j)], w[ia(6, j)] = f_times(
+            w, WF, x[ip(0, j)], x[ip(1, j)], x[ip(2, j)], x[ip(3, j)], x[ip(4, j)], x[ip(5, j)], x[ip(6, j)])
     for i in range(N_ERR):  # column i of F A' is F times row i of A
-        y[0], y[1], y[2], y[3], y[4], y[5], y[6] = f_times(
-            f, A[i, 0], A[i, 1], A[i, 2], A[i, 3], A[i, 4], A[i, 5], A[i, 6])
+        w[WY], w[WY + 1], w[WY + 2], w[WY + 3], w[WY + 4], w[WY + 5], w[WY + 6] = f_times(
+            w, WF, w[ia(i, 0)], w[ia(i, 1)], w[ia(i, 2)], w[ia(i, 3)], w[ia(i, 4)], w[ia(i, 5)], w[ia(i, 6)])
         for j in range(i + 1):
-            P[j, i] = y[j]
-            P[i, j] = y[j]
-    P[0, 0] = P[0, 0] + q_gyro * dt
-    P[1, 1] = P[1, 1] + q_gyro * dt
-    P[2, 2] = P[2, 2] + q_bias * dt
-    P[3, 3] = P[3, 3] + q_bias * dt
-    P[4, 4] = P[4, 4] + q_bias * dt
-    P[5, 5] = P[5, 5] + q_vel * dt
-    P[6, 6] = P[6, 6] + q_vel * dt
+            x[ip(j, i)] = w[WY + j]
+            x[ip(i, j)] = w[WY + j]
+    x[ip(0, 0)] = x[ip(0, 0)] + q_gyro * dt
+    x[ip(1, 1)] = x[ip(1, 1)] + q_gyro * dt
+    x[ip(2, 2)] = x[ip(2, 2)] + q_bias * dt
+    x[ip(3, 3)] = x[ip(3, 3)] + q_bias * dt
+    x[ip(4, 4)] = x[ip(4, 4)] + q_bias * dt
+    x[ip(5, 5)] = x[ip(5, 5)] + q_vel * dt
+    x[ip(6, 6)] = x[ip(6, 6)] + q_vel * dt
 
 
-@jit
-def tilt_update(P, K, M, d, z0, z1, s00, s01, s11, i00, i01, i11):
+def tilt_update(x, w, z0, z1, s00, s01, s11, i00, i01, i11):
     """The accelerometer's direction z = (z0, z1), H = [I2 0]: the gain K = P H' S^-1 (S^-1 =
     [[i00, i01], [i01, i11]], S gated), d = K z (d starts at 0), P <- P - K S K'."""
     for i in range(N_ERR):
-        K[i, 0] = P[i, 0] * i00 + P[i, 1] * i01
-        K[i, 1] = P[i, 0] * i01 + P[i, 1] * i11
+        w[ik(i, 0)] = x[ip(i, 0)] * i00 + x[ip(i, 1)] * i01
+        w[ik(i, 1)] = x[ip(i, 0)] * i01 + x[ip(i, 1)] * i11
     for i in range(N_ERR):
-        d[i] = K[i, 0] * z0 + K[i, 1] * z1
+        w[WD + i] = w[ik(i, 0)] * z0 + w[ik(i, 1)] * z1
     for i in range(N_ERR):
-        M[i, 0] = s00 * K[i, 0] + s01 * K[i, 1]
-        M[i, 1] = s01 * K[i, 0] + s11 * K[i, 1]
+        w[im(i, 0)] = s00 * w[ik(i, 0)] + s01 * w[ik(i, 1)]
+        w[im(i, 1)] = s01 * w[ik(i, 0)] + s11 * w[ik(i, 1)]
     for i in range(N_ERR):
         for j in range(i, N_ERR):
-            P[i, j] = P[i, j] - (K[i, 0] * M[j, 0] + K[i, 1] * M[j, 1])
-            P[j, i] = P[i, j]
+            x[ip(i, j)] = x[ip(i, j)] - (w[ik(i, 0)] * w[im(j, 0)] + w[ik(i, 1)] * w[im(j, 1)])
+            x[ip(j, i)] = x[ip(i, j)]
 
 
-@jit
-def scalar_update(P, d, kv, j, y, r, gate, loglik):
+def scalar_update(x, w, j, y, r, gate, loglik):
     """A scalar measurement of error-state component j: the residual y (the measurement less
     the estimate, d included) with variance r, gated at gate (S raised until y^2/S is at the
     gate; inf: no gate); d and P updated. Returns its log-likelihood term (0 without loglik)."""
-    sj = P[j, j] + r
+    sj = x[ip(j, j)] + r
     if y * y > gate * sj:
         sj = y * y / gate
     hj = 1.0 / sj
@@ -142,18 +152,17 @@ def scalar_update(P, d, kv, j, y, r, gate, loglik):
     if loglik:
         lj = -0.5 * (y * y * hj + log(sj)) - 0.5 * LOG_2PI
     for i in range(N_ERR):
-        kv[i] = P[i, j] * hj
+        w[WKV + i] = x[ip(i, j)] * hj
     for i in range(N_ERR):
-        d[i] = d[i] + kv[i] * y
+        w[WD + i] = w[WD + i] + w[WKV + i] * y
     for a in range(N_ERR):
         for b in range(a, N_ERR):
-            P[a, b] = P[a, b] - sj * kv[a] * kv[b]
-            P[b, a] = P[a, b]
+            x[ip(a, b)] = x[ip(a, b)] - sj * w[WKV + a] * w[WKV + b]
+            x[ip(b, a)] = x[ip(a, b)]
     return lj
 
 
-@jit
-def initialise(x, k, P, g, ax, ay, az, an2):
+def initialise(x, k, w, ax, ay, az, an2):
     """The first tilt: the shortest rotation taking the measured up onto earth z; the
     covariance from the parameters; the rest detector's low-passes from this sample."""
     an = sqrt(an2)
@@ -182,17 +191,17 @@ def initialise(x, k, P, g, ax, ay, az, an2):
     x[VY] = 0.0
     for i in range(N_ERR):
         for j in range(i, N_ERR):
-            P[i, j] = 0.0
-            P[j, i] = 0.0
-    P[0, 0] = k[P0_TILT]
-    P[1, 1] = k[P0_TILT]
-    P[2, 2] = k[P0_BIAS]
-    P[3, 3] = k[P0_BIAS]
-    P[4, 4] = k[P0_BIAS]
-    P[5, 5] = P0_VEL
-    P[6, 6] = P0_VEL
+            x[ip(i, j)] = 0.0
+            x[ip(j, i)] = 0.0
+    x[ip(0, 0)] = k[P0_TILT]
+    x[ip(1, 1)] = k[P0_TILT]
+    x[ip(2, 2)] = k[P0_BIAS]
+    x[ip(3, 3)] = k[P0_BIAS]
+    x[ip(4, 4)] = k[P0_BIAS]
+    x[ip(5, 5)] = P0_VEL
+    x[ip(6, 6)] = P0_VEL
     for a in range(3):
-        x[LG + a] = g[a]
+        x[LG + a] = w[WG + a]
     x[LA] = ax
     x[LA + 1] = ay
     x[LA + 2] = az
@@ -203,8 +212,7 @@ def initialise(x, k, P, g, ax, ay, az, an2):
     x[READY] = 1.0
 
 
-@jit
-def predict(x, k, P, A, y, f, g, ax, ay, az, acc_ok, dt):
+def predict(x, k, w, ax, ay, az, acc_ok, dt):
     """The prediction over dt: the exact rotation for a constant rate, the high-passed
     velocity, the transition, P <- F P F' + Q, the scale-factor variance. Returns the first
     two rows of the rotation (sensor to earth)."""
@@ -212,9 +220,9 @@ def predict(x, k, P, A, y, f, g, ax, ay, az, acc_ok, dt):
     qx = x[QX]
     qy = x[QY]
     qz = x[QZ]
-    wx = (g[0] - x[BX]) * dt
-    wy = (g[1] - x[BX + 1]) * dt
-    wz = (g[2] - x[BX + 2]) * dt
+    wx = (w[WG] - x[BX]) * dt
+    wy = (w[WG + 1] - x[BX + 1]) * dt
+    wz = (w[WG + 2] - x[BX + 2]) * dt
     th2 = wx * wx + wy * wy + wz * wz
     c, s = half_angle(th2)
     ex = s * wx
@@ -247,13 +255,13 @@ def predict(x, k, P, A, y, f, g, ax, ay, az, acc_ok, dt):
     else:
         x[VX] = phi * x[VX]
         x[VY] = phi * x[VY]
-    transition(f, dt, phi, k[G0], r00, r01, r02, r10, r11, r12)
+    transition(w, WF, dt, phi, k[G0], r00, r01, r02, r10, r11, r12)
     # the scale-factor error's tilt variance (reported, not in the gain): driven by the rate
     # that tilts (earth x, y; correlated over ~1 s), corrected as the filter's own error is
     h = r00 * wx + r01 * wy + r02 * wz
     u = r10 * wx + r11 * wy + r12 * wz
     x[VS] = x[VS] + k[Q_SCALE] * (h * h + u * u) / dt
-    predict_covariance(P, A, y, f, k[Q_GYRO], k[Q_BIAS], k[Q_VEL], dt)
+    predict_covariance(x, w, k[Q_GYRO], k[Q_BIAS], k[Q_VEL], dt)
     x[QW] = qw
     x[QX] = qx
     x[QY] = qy
@@ -261,21 +269,20 @@ def predict(x, k, P, A, y, f, g, ax, ay, az, acc_ok, dt):
     return r00, r01, r02, r10, r11, r12
 
 
-@jit
-def rest_detect(x, k, P, g, ax, ay, az, acc_ok, dt):
+def rest_detect(x, k, w, ax, ay, az, acc_ok, dt):
     """The rest detector: small change (gyro and accelerometer close to their low-passed
     values), small rate (per axis, the low-passed rate less the bias within what the bias may
     be) and no tilt since the window began, for rest_time. Returns the verdict."""
     al = dt / (k[REST_TAU] + dt)
     for a in range(3):
-        x[LG + a] = x[LG + a] + al * (g[a] - x[LG + a])
+        x[LG + a] = x[LG + a] + al * (w[WG + a] - x[LG + a])
     if acc_ok:
         x[LA] = x[LA] + al * (ax - x[LA])
         x[LA + 1] = x[LA + 1] + al * (ay - x[LA + 1])
         x[LA + 2] = x[LA + 2] + al * (az - x[LA + 2])
-        e1 = g[0] - x[LG]
-        e2 = g[1] - x[LG + 1]
-        e3 = g[2] - x[LG + 2]
+        e1 = w[WG] - x[LG]
+        e2 = w[WG + 1] - x[LG + 1]
+        e3 = w[WG + 2] - x[LG + 2]
         dg2 = e1 * e1 + e2 * e2 + e3 * e3
         e1 = ax - x[LA]
         e2 = ay - x[LA + 1]
@@ -288,7 +295,7 @@ def rest_detect(x, k, P, g, ax, ay, az, acc_ok, dt):
         calm = dg2 < k[REST_G2] and da2 < k[REST_A2] and dr2 < k[REST_TILT2]
         for a in range(3):  # the per-axis rate bound, never above bias_max
             if calm:
-                h = k[REST_RATE] + 3.0 * sqrt(P[2 + a, 2 + a])
+                h = k[REST_RATE] + 3.0 * sqrt(x[ip(2 + a, 2 + a)])
                 if h > k[BIAS_MAX]:
                     h = k[BIAS_MAX]
                 e1 = x[LG + a] - x[BX + a]
@@ -309,15 +316,14 @@ def rest_detect(x, k, P, g, ax, ay, az, acc_ok, dt):
     return x[REST_S] >= k[REST_TIME]
 
 
-@jit
-def correct(x, k, P, K, M, d, kv, g, ax, ay, az, an2, acc_ok, rest_now, r00, r01, r02, r10, r11, r12, dt,
+def correct(x, k, w, ax, ay, az, an2, acc_ok, rest_now, r00, r01, r02, r10, r11, r12, dt,
             loglik):
     """The measurements, each on the error state d (from 0): the accelerometer's direction,
     the bounded velocity (v = 0), at rest the gyro as a reading of the bias; then the reset
     q <- exp(d_tilt/2) (x) q (earth frame), b += d_b, v += d_v. Returns (the direction's NIS,
     the log-likelihood of the innovations)."""
     for i in range(N_ERR):
-        d[i] = 0.0
+        w[WD + i] = 0.0
     nis = NAN
     ll = 0.0
     qw = x[QW]
@@ -342,9 +348,9 @@ def correct(x, k, P, K, M, d, kv, g, ax, ay, az, an2, acc_ok, rest_now, r00, r01
         z1 = -ux * h
         dm = (an - k[G0]) / k[G0]
         r = k[R_ACC] / dt + k[K_MAG] * dm * dm
-        s00 = P[0, 0] + r
-        s01 = P[0, 1]
-        s11 = P[1, 1] + r
+        s00 = x[ip(0, 0)] + r
+        s01 = x[ip(0, 1)]
+        s11 = x[ip(1, 1)] + r
         h = 1.0 / (s00 * s11 - s01 * s01)
         i00 = s11 * h
         i01 = -s01 * h
@@ -360,25 +366,25 @@ def correct(x, k, P, K, M, d, kv, g, ax, ay, az, an2, acc_ok, rest_now, r00, r01
             s11 = s11 / h
         if loglik:
             ll = ll - 0.5 * (min(nis, k[GATE_ACC]) + log(s00 * s11 - s01 * s01)) - LOG_2PI
-        tilt_update(P, K, M, d, z0, z1, s00, s01, s11, i00, i01, i11)
+        tilt_update(x, w, z0, z1, s00, s01, s11, i00, i01, i11)
         if k[USE_VEL]:
             rv = k[R_VEL] / dt
-            yv = -(x[VX] + d[5])
-            scalar_update(P, d, kv, 5, yv, rv, k[GATE_VEL], False)
-            yv = -(x[VY] + d[6])
-            scalar_update(P, d, kv, 6, yv, rv, k[GATE_VEL], False)
+            yv = -(x[VX] + w[WD + 5])
+            scalar_update(x, w, 5, yv, rv, k[GATE_VEL], False)
+            yv = -(x[VY] + w[WD + 6])
+            scalar_update(x, w, 6, yv, rv, k[GATE_VEL], False)
     if rest_now:
         rg = k[Q_GYRO] / dt
         for a in range(3):
-            yv = g[a] - (x[BX + a] + d[2 + a])
-            lj = scalar_update(P, d, kv, 2 + a, yv, rg, INF, loglik)
+            yv = w[WG + a] - (x[BX + a] + w[WD + 2 + a])
+            lj = scalar_update(x, w, 2 + a, yv, rg, INF, loglik)
             if loglik:
                 ll = ll + lj
     # the reset
-    th2 = d[0] * d[0] + d[1] * d[1]
+    th2 = w[WD] * w[WD] + w[WD + 1] * w[WD + 1]
     c, s = half_angle(th2)
-    ex = s * d[0]
-    ey = s * d[1]
+    ex = s * w[WD]
+    ey = s * w[WD + 1]
     nw = c * qw - ex * qx - ey * qy
     nx = c * qx + ex * qw + ey * qz
     ny = c * qy - ex * qz + ey * qw
@@ -389,45 +395,33 @@ def correct(x, k, P, K, M, d, kv, g, ax, ay, az, an2, acc_ok, rest_now, r00, r01
     x[QY] = ny * s
     x[QZ] = nz * s
     for a in range(3):
-        x[BX + a] = x[BX + a] + d[2 + a]
-    x[VX] = x[VX] + d[5]
-    x[VY] = x[VY] + d[6]
+        x[BX + a] = x[BX + a] + w[WD + 2 + a]
+    x[VX] = x[VX] + w[WD + 5]
+    x[VY] = x[VY] + w[WD + 6]
     return nis, ll
 
 
-@jit
-def record_prior(rec_q, rec_v, rec_p, rec_f, i, x, P, f):
-    """What the smoother needs of step i: the prior attitude, velocity and covariance (its
-    upper half, in PAIRS' order) and the transition's terms."""
-    rec_q[i, 0] = x[QW]
-    rec_q[i, 1] = x[QX]
-    rec_q[i, 2] = x[QY]
-    rec_q[i, 3] = x[QZ]
-    rec_v[i, 0] = x[VX]
-    rec_v[i, 1] = x[VY]
+def record_prior(rec_q, rec_v, rec_p, rec_f, i, x, w):
+    """What the smoother needs of step i, into row i of the records (flat, row-major): the
+    prior attitude (4), velocity (2) and covariance (its upper half in PAIRS' order, 28) and
+    the transition's terms (N_F)."""
+    for m in range(4):
+        rec_q[4 * i + m] = x[QW + m]
+    rec_v[2 * i] = x[VX]
+    rec_v[2 * i + 1] = x[VY]
     for m in range(len(PAIRS)):
-        rec_p[i, m] = P[PAIRS[m][0], PAIRS[m][1]]
+        rec_p[len(PAIRS) * i + m] = x[ip(PAIRS[m][0], PAIRS[m][1])]
     for m in range(N_F):
-        rec_f[i, m] = f[m]
+        rec_f[N_F * i + m] = w[WF + m]
 
 
-@jit
 def step(x, k, w, gx, gy, gz, ax, ay, az, dt, loglik, record, rec_q, rec_v, rec_p, rec_f, i):
     """One sample: gyro [deg/s], accelerometer [m/s^2] (nan or zero: none), dt [s] (0 for the
     first). Updates x; returns (the direction's NIS, the rest verdict, whether it predicted,
     the log-likelihood). With ``record``, row i of the rec_* arrays gets the priors."""
-    P = x[P0:P0 + N_ERR * N_ERR].reshape((N_ERR, N_ERR))
-    A = w[WA:WA + N_ERR * N_ERR].reshape((N_ERR, N_ERR))
-    K = w[WK:WK + 2 * N_ERR].reshape((N_ERR, 2))
-    M = w[WM:WM + 2 * N_ERR].reshape((N_ERR, 2))
-    d = w[WD:WD + N_ERR]
-    kv = w[WKV:WKV + N_ERR]
-    f = w[WF:WF + N_F]
-    g = w[WG:WG + 3]
-    y = w[WY:WY + N_ERR]
-    g[0] = gx * D2R
-    g[1] = gy * D2R
-    g[2] = gz * D2R
+    w[WG] = gx * D2R
+    w[WG + 1] = gy * D2R
+    w[WG + 2] = gz * D2R
     an2 = ax * ax + ay * ay + az * az
     acc_ok = an2 > 0.0 and an2 < INF  # false for nan, zero and inf
     nis = NAN
@@ -436,24 +430,23 @@ def step(x, k, w, gx, gy, gz, ax, ay, az, dt, loglik, record, rec_q, rec_v, rec_
     ll = 0.0
     if x[READY] == 0.0:
         if acc_ok:
-            initialise(x, k, P, g, ax, ay, az, an2)
+            initialise(x, k, w, ax, ay, az, an2)
     else:
         predicted = True
-        r00, r01, r02, r10, r11, r12 = predict(x, k, P, A, y, f, g, ax, ay, az, acc_ok, dt)
-        tp = P[0, 0] + P[1, 1]
+        r00, r01, r02, r10, r11, r12 = predict(x, k, w, ax, ay, az, acc_ok, dt)
+        tp = x[ip(0, 0)] + x[ip(1, 1)]
         if record:
-            record_prior(rec_q, rec_v, rec_p, rec_f, i, x, P, f)
+            record_prior(rec_q, rec_v, rec_p, rec_f, i, x, w)
         if k[USE_REST]:
-            rest_now = rest_detect(x, k, P, g, ax, ay, az, acc_ok, dt)
+            rest_now = rest_detect(x, k, w, ax, ay, az, acc_ok, dt)
         if acc_ok or rest_now:
-            nis, ll = correct(x, k, P, K, M, d, kv, g, ax, ay, az, an2, acc_ok, rest_now, r00, r01, r02, r10, r11,
-                              r12, dt, loglik)
+            nis, ll = correct(x, k, w, ax, ay, az, an2, acc_ok, rest_now, r00, r01, r02, r10, r11, r12, dt,
+                              loglik)
             if tp > 0.0:  # the scale-factor variance is corrected as the filter's own error is
-                x[VS] = x[VS] * (P[0, 0] + P[1, 1]) / tp
+                x[VS] = x[VS] * (x[ip(0, 0)] + x[ip(1, 1)]) / tp
     return nis, rest_now, predicted, ll
 
 
-@jit
 def up_vector(x):
     """The unit vector up in the sensor frame, R' e_z (what an ideal accelerometer at rest
     reads, normalised); nan before the first tilt."""
@@ -467,7 +460,6 @@ def up_vector(x):
     return upx, upy, upz
 
 
-@jit
 def pitch_roll(upx, upy, upz):
     """Pitch and roll [deg] (ZYX Euler angles) of the up vector: pitch in [-90, 90]."""
     pitch = atan2(-upx, sqrt(upy * upy + upz * upz)) * R2D
@@ -475,13 +467,12 @@ def pitch_roll(upx, upy, upz):
     return pitch, roll
 
 
-@jit
-def guarded_step(x, k, w, save, gx, gy, gz, ax, ay, az, dt, loglik, record, rec_q, rec_v, rec_p, rec_f, i):
+def guarded_step(x, k, w, gx, gy, gz, ax, ay, az, dt, loglik, record, rec_q, rec_v, rec_p, rec_f, i):
     """:func:`step`, dropped when it would leave the state non-finite (a nan or overflowing
     gyro reading, a time gap so long that the covariance overflows): the state stays as it
     was and the row has no estimate. Returns (up x, y, z, NIS, rest, predicted, loglik)."""
     for m in range(N_STATE):
-        save[m] = x[m]
+        w[WSAVE + m] = x[m]
     nis, rest_now, predicted, ll = step(x, k, w, gx, gy, gz, ax, ay, az, dt, loglik, record, rec_q, rec_v, rec_p,
                                         rec_f, i)
     h = 0.0
@@ -490,7 +481,7 @@ def guarded_step(x, k, w, save, gx, gy, gz, ax, ay, az, dt, loglik, record, rec_
     upx, upy, upz = up_vector(x)
     if not h - h == 0.0:
         for m in range(N_STATE):
-            x[m] = save[m]
+            x[m] = w[WSAVE + m]
         nis = NAN
         rest_now = False
         ll = 0.0
@@ -504,52 +495,32 @@ def c_step(x, k, w, gx, gy, gz, ax, ay, az, dt):
     """What the C export runs per sample (its caller checks dt): the step without the guard,
     the log-likelihood or the records, and its outputs. Not compiled by numba: the C
     translation reads its source; from Python it runs the compiled parts."""
-    nis, rest_now, predicted, ll = step(x, k, w, gx, gy, gz, ax, ay, az, dt, False, False, w, w, w, w, 0)
+    nis, rest_now, predicted, ll = step(x, k, w, gx, gy, gz, ax, ay, az, dt, False, False, x, x, x, x, 0)
     upx, upy, upz = up_vector(x)
     pitch, roll = pitch_roll(upx, upy, upz)
     return pitch, roll, upx, upy, upz, nis, rest_now
 
 
-# -- the two compiled paths: one sample from Python, and the batch loop
+# -- the two compiled paths: one sample from Python, and the batch loop (tilt3d.py compiles them)
 
-#: the streaming buffer: the state, the constants, the scratch, a copy of the state (the
-#: guard's) and room for one record (unused: the streaming step records nothing)
-B_CONST = N_STATE
-B_WORK = B_CONST + N_CONST
-B_SAVE = B_WORK + N_WORK
-B_REC = B_SAVE + N_STATE
-N_BUF = B_REC + 4 + 2 + len(PAIRS) + N_F
-
-
-@jit
 def update_one(buf, gx, gy, gz, ax, ay, az, dt):
-    """One sample on the state in ``buf`` (layout above): TiltSample's fields (bias [deg/s],
-    tilt variance [deg^2])."""
-    x = buf[:N_STATE]
-    k = buf[B_CONST:B_CONST + N_CONST]
-    rq = buf[B_REC:B_REC + 4].reshape((1, 4))
-    rv = buf[B_REC + 4:B_REC + 6].reshape((1, 2))
-    rp = buf[B_REC + 6:B_REC + 6 + len(PAIRS)].reshape((1, len(PAIRS)))
-    rf = buf[B_REC + 6 + len(PAIRS):N_BUF].reshape((1, N_F))
-    upx, upy, upz, nis, rest_now, predicted, ll = guarded_step(
-        x, k, buf[B_WORK:B_WORK + N_WORK], buf[B_SAVE:B_SAVE + N_STATE], gx, gy, gz, ax, ay, az, dt, False, False,
-        rq, rv, rp, rf, 0)
+    """One sample on the buffer (state, constants, scratch: tilt3d_state): TiltSample's fields
+    (bias [deg/s], tilt variance [deg^2]). One array and seven floats, no views: the
+    cheapest call from Python."""
+    upx, upy, upz, nis, rest_now, predicted, ll = guarded_step(buf, buf, buf, gx, gy, gz, ax, ay, az, dt, False,
+                                                               False, buf, buf, buf, buf, 0)
     pitch, roll = pitch_roll(upx, upy, upz)
-    tilt_var = (x[P0] + x[P0 + N_ERR + 1] + (x[VS] + 2.0 * k[TILT_FLOOR])) * R2D * R2D
-    return (pitch, roll, upx, upy, upz, x[QW], x[QX], x[QY], x[QZ], x[BX] * R2D, x[BX + 1] * R2D, x[BX + 2] * R2D,
-            tilt_var, nis, rest_now)
+    tilt_var = (buf[ip(0, 0)] + buf[ip(1, 1)] + (buf[VS] + 2.0 * buf[TILT_FLOOR])) * R2D * R2D
+    return (pitch, roll, upx, upy, upz, buf[QW], buf[QX], buf[QY], buf[QZ], buf[BX] * R2D, buf[BX + 1] * R2D,
+            buf[BX + 2] * R2D, tilt_var, nis, rest_now)
 
 
-@jit
-def run_batch(t, gyro, acc, x, k, t_prev, out_q, out_up, out_b, out_tc, out_tx, out_bv, out_nis, out_rest, out_ll,
+def run_batch(t, gyro, acc, buf, t_prev, out_q, out_up, out_b, out_tc, out_tx, out_bv, out_nis, out_rest, out_ll,
               rec_q, rec_v, rec_p, rec_f, rec_vpost, rec_ppost, loglik, record):
-    """The filter over a log from the state x (t_prev: the time of the sample before, nan if
-    none); the outputs (covariances in rad^2) row by row. Returns -1, or the index of the
-    first time stamp that does not increase. ``loglik`` and ``record`` are compiled apart."""
-    literally(loglik)
-    literally(record)
-    w = np.empty(N_WORK)
-    save = np.empty(N_STATE)
+    """The filter over a log from the state in buf (t_prev: the time of the sample before,
+    nan if none); the outputs (covariances in rad^2) row by row, the records (flat) with
+    ``record``. Returns -1, or the index of the first time stamp that does not increase.
+    ``loglik`` and ``record`` are fixed when it is compiled (their branches folded)."""
     for i in range(t.shape[0]):
         if t_prev == t_prev:
             dt = t[i] - t_prev
@@ -560,39 +531,43 @@ def run_batch(t, gyro, acc, x, k, t_prev, out_q, out_up, out_b, out_tc, out_tx, 
         else:
             return i
         t_prev = t[i]
-        upx, upy, upz, nis, rest_now, predicted, ll = guarded_step(
-            x, k, w, save, gyro[i, 0], gyro[i, 1], gyro[i, 2], acc[i, 0], acc[i, 1], acc[i, 2], dt, loglik, record,
-            rec_q, rec_v, rec_p, rec_f, i)
-        out_q[i, 0] = x[QW]
-        out_q[i, 1] = x[QX]
-        out_q[i, 2] = x[QY]
-        out_q[i, 3] = x[QZ]
+        gx = gyro[i, 0]
+        gy = gyro[i, 1]
+        gz = gyro[i, 2]
+        ax = acc[i, 0]
+        ay = acc[i, 1]
+        az = acc[i, 2]
+        upx, upy, upz, nis, rest_now, predicted, ll = guarded_step(buf, buf, buf, gx, gy, gz, ax, ay, az, dt, loglik,
+                                                                   record, rec_q, rec_v, rec_p, rec_f, i)
+        out_q[i, 0] = buf[QW]
+        out_q[i, 1] = buf[QX]
+        out_q[i, 2] = buf[QY]
+        out_q[i, 3] = buf[QZ]
         out_up[i, 0] = upx
         out_up[i, 1] = upy
         out_up[i, 2] = upz
         for a in range(3):
-            out_b[i, a] = x[BX + a] * R2D
-            out_bv[i, a] = x[P0 + (2 + a) * (N_ERR + 1)]
-        out_tc[i, 0] = x[P0]
-        out_tc[i, 1] = x[P0 + 1]
-        out_tc[i, 2] = x[P0 + N_ERR + 1]
-        out_tx[i] = x[VS] + 2.0 * k[TILT_FLOOR]
+            out_b[i, a] = buf[BX + a] * R2D
+            out_bv[i, a] = buf[ip(2 + a, 2 + a)]
+        out_tc[i, 0] = buf[ip(0, 0)]
+        out_tc[i, 1] = buf[ip(0, 1)]
+        out_tc[i, 2] = buf[ip(1, 1)]
+        out_tx[i] = buf[VS] + 2.0 * buf[TILT_FLOOR]
         out_nis[i] = nis
         out_rest[i] = rest_now
         if loglik:
             out_ll[i] = ll
         if record:
-            rec_vpost[i, 0] = x[VX]
-            rec_vpost[i, 1] = x[VY]
+            rec_vpost[2 * i] = buf[VX]
+            rec_vpost[2 * i + 1] = buf[VY]
             for m in range(len(PAIRS)):
-                rec_ppost[i, m] = x[P0 + PAIRS[m][0] * N_ERR + PAIRS[m][1]]
+                rec_ppost[len(PAIRS) * i + m] = buf[ip(PAIRS[m][0], PAIRS[m][1])]
             if not predicted:  # before and at the first tilt: no transition (a nan marks it)
                 for m in range(N_F):
-                    rec_f[i, m] = NAN
+                    rec_f[N_F * i + m] = NAN
     return -1
 
 
-@jit
 def pitch_roll_rows(up, out):
     """:func:`pitch_roll` of each row of up (n, 3) into out (n, 2)."""
     for i in range(up.shape[0]):

@@ -1,7 +1,9 @@
-"""Python functions that work on small arrays -> flat scalar statements for :func:`.codegen.to_c`.
+"""Python functions that work on small arrays -> flat scalar code, for numba and for C.
 
-A filter's step is written as real Python functions (numba compiles them as they are). For
-C, this module turns the body of one of them into straight-line scalar code:
+A filter's step is written as real Python functions on small arrays (readable, run as they
+are by the tests). This module turns one of them into straight-line scalar code, which
+numba compiles (:func:`kernel_source`: the arrays' elements in locals, so in registers) and
+:func:`tiltfusion.export.codegen.to_c` translates (:func:`flatten`):
 
 * calls of the other functions are inlined: the parameters replaced by the arguments (names,
   constants or subscripts, so nothing is evaluated twice), the callee's ``return`` (its last
@@ -27,7 +29,7 @@ from dataclasses import dataclass
 
 from tiltfusion.errors import ParameterError
 
-__all__ = ["flatten"]
+__all__ = ["flatten", "kernel_source"]
 
 
 @dataclass
@@ -44,6 +46,7 @@ class _Flattener:
         self.roots = roots
         self.views: dict[str, _View] = {}
         self.where = ""
+        self.returns = False  # the entry's own loops and returns are kept (a kernel's, not C's)
 
     def fail(self, node: ast.AST, what: str):
         raise ParameterError(f"cannot flatten {self.where} (line {getattr(node, 'lineno', '?')}): {what}")
@@ -73,6 +76,12 @@ class _Flattener:
 
             def visit_Call(self, node):
                 self.generic_visit(node)
+                f = flattener.functions.get(node.func.id) if isinstance(node.func, ast.Name) else None
+                body = [] if f is None else [s for s in f.body if not (isinstance(s, ast.Expr)
+                                                                        and isinstance(s.value, ast.Constant))]
+                if len(body) == 1 and isinstance(body[0], ast.Return) and all(_is_int(a) for a in node.args):
+                    env = dict(zip((a.arg for a in f.args.args), node.args))
+                    return flattener._fold(_Substitute(env).visit(copy.deepcopy(body[0].value)))
                 if isinstance(node.func, ast.Name) and node.func.id == "len" and len(node.args) == 1 \
                         and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, tuple):
                     return ast.copy_location(ast.Constant(len(node.args[0].value)), node)
@@ -116,7 +125,11 @@ class _Flattener:
         return names[flat]
 
     def view(self, value: ast.expr) -> _View | None:
-        """``arr[a:b]`` or ``arr[a:b].reshape((r, c))`` of a root or a view (folded)."""
+        """``arr``, ``arr[a:b]`` or ``arr[a:b].reshape((r, c))`` of a root or a view (folded)."""
+        if isinstance(value, ast.Name):
+            if value.id in self.views:
+                return self.views[value.id]
+            return _View(value.id, 0, None) if value.id in self.roots else None
         ncols = None
         if isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute) and value.func.attr == "reshape":
             shape = value.args[0] if len(value.args) == 1 else None
@@ -152,6 +165,8 @@ class _Flattener:
             if isinstance(s.value, ast.Constant) and isinstance(s.value.value, str):
                 return []  # a docstring
             if isinstance(s.value, ast.Call):
+                if isinstance(s.value.func, ast.Name) and s.value.func.id in _IGNORED:
+                    return []
                 return self.call(s.value, None, env)
             self.fail(s, "an expression statement")
         if isinstance(s, ast.Pass):
@@ -173,11 +188,18 @@ class _Flattener:
                 return self.stmts(s.body if test.value else s.orelse, env)
             node = ast.If(test=test, body=self.stmts(s.body, env) or [ast.Pass()], orelse=self.stmts(s.orelse, env))
             return [ast.copy_location(node, s)]
+        if isinstance(s, ast.Return) and self.returns:
+            return [ast.copy_location(ast.Return(self.expr(s.value, env)), s)]
         if isinstance(s, ast.For):
             rng = self.expr(s.iter, env)
             if not (isinstance(s.target, ast.Name) and isinstance(rng, ast.Call) and isinstance(rng.func, ast.Name)
-                    and rng.func.id == "range" and all(_is_int(a) for a in rng.args) and not s.orelse):
-                self.fail(s, "a loop that is not over a range of constants")
+                    and rng.func.id == "range" and not s.orelse):
+                self.fail(s, "a loop that is not over a range")
+            if not all(_is_int(a) for a in rng.args):
+                if not self.returns:
+                    self.fail(s, "a loop that is not over a range of constants")
+                node = ast.For(s.target, rng, self.stmts(s.body, env) or [ast.Pass()], [])
+                return [ast.copy_location(node, s)]
             out = []
             for v in range(*(a.value for a in rng.args)):
                 out.extend(self.stmts(s.body, {**env, s.target.id: ast.Constant(v)}))
@@ -193,8 +215,9 @@ class _Flattener:
             return ast.Tuple([self.target(e, env) for e in t.elts], ast.Store())
         if isinstance(t, ast.Subscript):
             e = self.expr(ast.Subscript(t.value, t.slice, ast.Load()), env)
-            if not isinstance(e, ast.Name):
-                self.fail(t, f"{ast.unparse(t)!r} is not an element of a known array")
+            if isinstance(e, ast.Subscript):  # an element of an array that stays one (an output)
+                e.ctx = ast.Store()
+                return e
             return ast.Name(e.id, ast.Store())
         self.fail(t, f"the target {ast.unparse(t)!r}")
 
@@ -206,10 +229,15 @@ class _Flattener:
         params = [a.arg for a in f.args.args]
         if c.keywords or len(c.args) != len(params):
             self.fail(c, f"{name}() takes its {len(params)} arguments by position")
+        stored = {n.value.id for n in ast.walk(f) if isinstance(n, ast.Subscript) and isinstance(n.ctx, ast.Store)
+                  and isinstance(n.value, ast.Name)}
         inner = {}
         for p, a in zip(params, c.args):
             a = self.expr(a, env)
-            if not isinstance(a, (ast.Name, ast.Constant)):
+            # an element of another array is read where the parameter is (so the callee must not write that array)
+            element = isinstance(a, ast.Subscript) and isinstance(a.value, ast.Name) and a.value.id not in {
+                q.id for p2, q in zip(params, c.args) if isinstance(q, ast.Name) and p2 in stored}
+            if not (isinstance(a, (ast.Name, ast.Constant)) or element):
                 self.fail(c, f"the argument {ast.unparse(a)!r} of {name}(): give a name, a constant or an element")
             inner[p] = a
         body = [s for s in f.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant))]
@@ -224,7 +252,9 @@ class _Flattener:
                 if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store) and n.id in passed:
                     self.fail(n, f"{name}() assigns {n.id!r}, a name its caller passes")
         where, self.where = self.where, f"{name}()"
+        returns, self.returns = self.returns, False
         out = self.stmts(body, inner)
+        self.returns = returns
         if target is not None:
             if ret is None or ret.value is None:
                 self.fail(c, f"{name}() returns nothing")
@@ -243,6 +273,7 @@ class _Substitute(ast.NodeTransformer):
         return node
 
 
+_IGNORED = {"literally"}  # numba's: a call that only tells numba to compile per value
 _INT_OPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b, ast.Mult: lambda a, b: a * b}
 
 
@@ -272,23 +303,65 @@ def _same(target: ast.expr, value: ast.expr) -> bool:
     return isinstance(target, ast.Name) and isinstance(value, ast.Name) and target.id == value.id
 
 
-def flatten(module, entry: str, roots: dict[str, tuple[str, ...]], fixed: dict | None = None) -> str:
-    """The body of ``module.entry`` as flat scalar Python source (see the module doc).
-
-    roots: the arrays ``entry`` takes, each with the name of every element
-    fixed:  parameters of ``entry`` fixed to constants (the flags)
-    Functions called are looked up among ``module``'s; its int, bool and tuple globals are
-    the constants folded."""
+def _parse(module):
     tree = ast.parse(textwrap.dedent(inspect.getsource(module)))
     functions = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
     constants = {k: v for k, v in vars(module).items()
                  if isinstance(v, (bool, int, tuple)) and not k.startswith("__")}
+    return functions, constants
+
+
+def _body(f: ast.FunctionDef) -> list[ast.stmt]:
+    return [s for s in f.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant))]
+
+
+def flatten(module, entry: str, roots: dict[str, tuple[str, ...]], fixed: dict | None = None) -> str:
+    """The body of ``module.entry`` as flat scalar Python source (see the module doc), for C.
+
+    roots: the arrays ``entry`` takes, each with the name of every element
+    fixed:  parameters of ``entry`` fixed to constants (the flags)
+    Functions called are looked up among ``module``'s; its int, bool and tuple globals are
+    the constants folded. The final ``return`` is left out: what it returns are names."""
+    functions, constants = _parse(module)
     fl = _Flattener(functions, constants, roots)
     fl.where = f"{entry}()"
-    f = functions[entry]
-    env = {k: ast.Constant(v) for k, v in (fixed or {}).items()}
-    body = [s for s in f.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant))]
+    body = _body(functions[entry])
     if body and isinstance(body[-1], ast.Return):
-        body = body[:-1]  # what it returns are names the caller reads
-    out = fl.stmts(body, env)
-    return ast.unparse(ast.Module(out, type_ignores=[])) + "\n"
+        body = body[:-1]
+    env = {k: ast.Constant(v) for k, v in (fixed or {}).items()}
+    return ast.unparse(ast.Module(fl.stmts(body, env), type_ignores=[])) + "\n"
+
+
+def kernel_source(module, entry: str, root: str | None = None, names: tuple[str, ...] = (),
+                  persistent: frozenset[str] | set[str] = frozenset(), fixed: dict | None = None,
+                  name: str | None = None) -> str:
+    """``module.entry`` as one function ``name`` of flat scalar code, for numba: the calls
+    inlined, the loops over constants unrolled, the array ``root`` (its elements ``names``)
+    in locals, those in ``persistent`` loaded at the start and stored back before the final
+    ``return`` (an early one, inside a loop, leaves ``root`` as it was); ``fixed``
+    parameters dropped from the signature. The entry's own loops over other ranges stay."""
+    functions, constants = _parse(module)
+    fl = _Flattener(functions, constants, {root: names} if root else {})
+    fl.where = f"{entry}()"
+    f = functions[entry]
+    fixed = fixed or {}
+    body = _body(f)
+    ret = body.pop() if body and isinstance(body[-1], ast.Return) else None
+    fl.returns = True
+    stmts = fl.stmts(body, {k: ast.Constant(v) for k, v in fixed.items()})
+    final = fl.expr(ret.value, {}) if ret is not None and ret.value is not None else None
+    code = ast.Module(stmts + ([ast.Return(final)] if final is not None else []), type_ignores=[])
+    used = {n.id for n in ast.walk(code) if isinstance(n, ast.Name)}
+    stored = {n.id for n in ast.walk(code) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store)}
+    first = {}
+    for i, n in enumerate(names):
+        first.setdefault(n, i)
+    loads = [f"{n} = {root}[{i}]" for n, i in first.items() if n in persistent and n in used]
+    stores = [f"{root}[{i}] = {n}" for i, n in enumerate(names) if n in persistent and n in stored]
+    params = [a.arg for a in f.args.args if a.arg not in fixed]
+    lines = [f"def {name or entry}({', '.join(params)}):"] + ["    " + x for x in loads]
+    lines += textwrap.indent(ast.unparse(ast.Module(stmts, type_ignores=[])), "    ").splitlines()
+    lines += ["    " + x for x in stores]
+    if final is not None:
+        lines.append(f"    return {ast.unparse(final)}")
+    return "\n".join(lines) + "\n"
