@@ -30,7 +30,7 @@ def tilt_error_vec(est_quat, true_quat):
 def nees(est, log, skip_s=2.0):
     """Mean normalised estimation error squared of the tilt, per degree of freedom."""
     d = tilt_error_vec(est.quat, log.quat)
-    c = est.tilt_cov
+    c = est.tilt_cov_rad2  # [rad^2], as d
     det = c[:, 0] * c[:, 2] - c[:, 1] ** 2
     val = (d[:, 0] ** 2 * c[:, 2] - 2 * d[:, 0] * d[:, 1] * c[:, 1] + d[:, 1] ** 2 * c[:, 0]) / det / 2
     return float(val[log.t > skip_s].mean())
@@ -65,7 +65,7 @@ def test_streaming_equals_batch_bit_for_bit_and_chunks():
     assert np.array_equal(s[:, 0:2], est.pitch_roll)
     assert np.array_equal(s[:, 9:12], est.bias)
     r2d = 180 / math.pi
-    assert np.array_equal(s[:, 12], (est.tilt_cov[:, 0] + est.tilt_cov[:, 2] + est.tilt_extra) * r2d * r2d)
+    assert np.array_equal(s[:, 12], (est.tilt_cov_rad2[:, 0] + est.tilt_cov_rad2[:, 2] + est.tilt_extra_rad2) * r2d * r2d)
     g = Tilt3D()
     parts = [g.run(log.t[a:b], log.gyro[a:b], log.acc[a:b]) for a, b in ((0, 1), (1, 333), (333, len(log)))]
     assert np.array_equal(np.concatenate([p.quat for p in parts]), est.quat)
@@ -133,7 +133,8 @@ def test_smoother_exact_and_better_than_the_filter():
     assert rms[1] < 0.7 * rms[0]
     assert np.all(s.tilt_std <= f.tilt_std + 1e-12)
     assert s.P.shape == (len(log), 7, 7)
-    np.testing.assert_allclose(s.P[:, 0, 0], s.tilt_cov[:, 0])
+    np.testing.assert_allclose(s.P[:, 0, 0], s.tilt_cov_rad2[:, 0])  # P in rad, tilt_cov in deg^2
+    np.testing.assert_allclose(s.tilt_cov[:, 0], s.tilt_cov_rad2[:, 0] * (180 / math.pi) ** 2)
 
 
 def test_no_accelerometer_first_rows_and_full_cov():

@@ -425,6 +425,12 @@ class Tilt3D:
         about a microsecond; the same bits as :meth:`run`)."""
         raise AssertionError("reset() binds the compiled step")  # pragma: no cover
 
+    def _get_state(self) -> tuple:
+        return tuple(self._state.tolist())
+
+    def _set_state(self, st) -> None:
+        self._state[:] = st
+
     @property
     def tilt_extra(self) -> float:
         """Current tilt variance beyond the covariance [rad^2] (TiltEstimates.tilt_extra_rad2)."""
