@@ -157,7 +157,10 @@ class _Flattener:
     def stmts(self, body: list[ast.stmt], env: dict[str, ast.expr]) -> list[ast.stmt]:
         out: list[ast.stmt] = []
         for s in body:
-            out.extend(self.stmt(s, env))
+            for new in self.stmt(s, env):
+                if out and _repeats(out[-1], new):
+                    continue  # P[i, j] = v; P[j, i] = v: one name, said once
+                out.append(new)
         return out
 
     def stmt(self, s: ast.stmt, env: dict[str, ast.expr]) -> list[ast.stmt]:
@@ -297,6 +300,14 @@ def _assignments(targets: list[ast.expr], value: ast.expr, at: ast.AST) -> list[
         return [ast.copy_location(node, at)]
     targets = [t for t in targets if not _same(t, value)]
     return [ast.copy_location(ast.Assign(targets, value), at)] if targets else []
+
+
+def _repeats(before: ast.stmt, s: ast.stmt) -> bool:
+    """``s`` is ``before`` again, and ``before`` did not change what ``s`` reads."""
+    if not (isinstance(s, ast.Assign) and isinstance(before, ast.Assign) and ast.dump(s) == ast.dump(before)):
+        return False
+    targets = {n.id for t in s.targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+    return not any(isinstance(n, ast.Name) and n.id in targets for n in ast.walk(s.value))
 
 
 def _same(target: ast.expr, value: ast.expr) -> bool:

@@ -19,8 +19,9 @@ tuned values and the sensor profile are filled in with :class:`string.Template`
 
 Each exportable filter is a :class:`CFilter` in ``FILTERS``: its templates and the
 function turning its parameters into C. The 3-D filter's step is not a port: it is
-translated (``tiltfusion.export.codegen``) from the source text that numba compiles for
-``Tilt3D``, with the state that collects rounding errors kept as two floats. Decisions
+translated (``tiltfusion.export.codegen``) from the functions of
+``estimators/tilt3d_step.py`` as flattened for numba (``estimators/flatten.py``), with the
+state that collects rounding errors kept as two floats. Decisions
 (float32 numerics, compensated sums): ``docs/export-c.md``.
 """
 
@@ -97,7 +98,7 @@ def _c_value(x) -> str:
     return c_float(x)
 
 
-# Tilt3DParams.constants() in C: the step's constants (tilt3d._CONSTS) from the parameters
+# Tilt3DParams.constants() in C: the step's constants (tilt3d_state.CONSTS) from the parameters
 # p (tf_tilt3d_params) with d2 = (pi/180)^2, in the same operations
 _TILT3D_CONSTS = {
     "q_gyro": "p->gyro_noise_dps_per_sqrt_hz * p->gyro_noise_dps_per_sqrt_hz * d2",
@@ -131,39 +132,49 @@ _TILT3D_INPUTS = ("gx", "gy", "gz", "ax", "ay", "az", "dt")
 _TILT3D_OUTPUTS = ("pitch", "roll", "upx", "upy", "upz", "nis", "rest_now")
 # kept as two floats (hi + lo) in C: the state that takes a small increment every sample
 # and would collect its float32 rounding (the quaternion and its products, the gyro bias,
-# the bias block of the covariance), with the locals that carry them (docs/export-c.md)
+# the bias block of the covariance), with the locals that carry them: F P's and F P F''s
+# bias blocks (docs/export-c.md)
 _TILT3D_WIDE = frozenset({"qw", "qx", "qy", "qz", "nw", "nx", "ny", "nz", "c", "s", "bx", "by", "bz",
                           "upx", "upy", "upz", "p22", "p23", "p24", "p33", "p34", "p44",
-                          "n22", "n23", "n24", "n33", "n34", "n44"})
+                          "a22", "a23", "a24", "a32", "a33", "a34", "a42", "a43", "a44", "y2", "y3", "y4"})
+
+
+def tilt3d_step_source() -> str:
+    """The 3-D step as C sees it: ``tilt3d_step.c_step`` flattened (calls inlined, loops
+    unrolled, the buffer's slots as names), before the translation to C."""
+    from tiltfusion.estimators import tilt3d_state as ts
+    from tiltfusion.estimators import tilt3d_step
+    from tiltfusion.estimators.flatten import flatten
+
+    return flatten(tilt3d_step, "c_step", {"x": ts.BUF_NAMES, "k": ts.BUF_NAMES, "w": ts.BUF_NAMES})
 
 
 def _tilt3d_step_c():
-    """The C of Tilt3D's step: its source text (``_STEP`` and ``_EULER``) translated."""
+    """The C of Tilt3D's step: the functions of estimators/tilt3d_step.py, flattened, translated."""
     from tiltfusion.export.codegen import to_c
-    from tiltfusion.estimators import tilt3d as t3
+    from tiltfusion.estimators import tilt3d_state as ts
 
-    if tuple(_TILT3D_CONSTS) != t3._CONSTS:
-        raise AssertionError(f"Tilt3D's constants changed: {t3._CONSTS}; update export.c._TILT3D_CONSTS")
-    src = t3.step_source(guard=False) + t3._EULER
-    consts = set(t3._CONSTS)
-    return to_c(src, names={"NAN": "NAN", "INF": "INFINITY", "D2R": "TF3_D2R", "R2D": "TF3_R2D",
-                            "P0_VEL": "TF3_P0_VEL"},
+    if tuple(_TILT3D_CONSTS) != ts.CONSTS:
+        raise AssertionError(f"Tilt3D's constants changed: {ts.CONSTS}; update export.c._TILT3D_CONSTS")
+    state = tuple(dict.fromkeys(ts.STATE_NAMES))
+    return to_c(tilt3d_step_source(), names={"NAN": "NAN", "INF": "INFINITY", "D2R": "TF3_D2R", "R2D": "TF3_R2D",
+                                             "P0_VEL": "TF3_P0_VEL"},
                 functions={"sqrt": "sqrtf", "atan2": "atan2f", "sin": "tf3_sinf", "cos": "tf3_cosf",
                            "exp": "tf3_expf"},
-                keep=set(t3._STATE) | set(_TILT3D_OUTPUTS), bool_names=set(_TILT3D_INT_CONSTS),
-                external=set(t3._STATE) | consts | set(_TILT3D_INPUTS), wide=_TILT3D_WIDE,
+                keep=set(state) | set(_TILT3D_OUTPUTS), bool_names=set(_TILT3D_INT_CONSTS),
+                external=set(state) | set(ts.CONSTS) | set(_TILT3D_INPUTS), wide=_TILT3D_WIDE,
                 wide_type="tf3_f2", wide_prefix="tf3_")
 
 
 def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
-    from tiltfusion.estimators import tilt3d as t3
+    from tiltfusion.estimators import tilt3d_state as ts
 
     fields = [f.name for f in dataclasses.fields(p)]
     width = max(len(n) for n in fields)
     docs = _TILT3D_FIELD_DOCS
     step = _tilt3d_step_c()
-    state = t3._STATE
-    consts = t3._CONSTS
+    state = tuple(dict.fromkeys(ts.STATE_NAMES))
+    consts = ts.CONSTS
     wide = [n for n in state if n in _TILT3D_WIDE]
     flat = [n for n in state if n not in _TILT3D_WIDE]
 
@@ -197,7 +208,7 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
         "init_state": "\n".join(init_state),
         "load": "\n".join(load), "store": "\n".join(store),
         "locals": step.declarations(), "step": step.body,
-        "d2r": c_float(math.pi / 180.0), "r2d": c_float(180.0 / math.pi), "p0_vel": c_float(t3.P0_VEL),
+        "d2r": c_float(math.pi / 180.0), "r2d": c_float(180.0 / math.pi), "p0_vel": c_float(ts.P0_VEL),
     }
 
 

@@ -1,9 +1,9 @@
 /* tf_tilt3d.c - 3-D tilt filter exported by tiltfusion; see tf_tilt3d.h.
  *
  * tf_tilt3d_update's body between "the step" and "end of the step" is generated: it is
- * tiltfusion's Tilt3D step (estimators/tilt3d.py, _STEP and _EULER), translated statement
- * by statement from the same source text that numba compiles for the Python filter
- * (tiltfusion/c_codegen.py). Edit the Python, not this.
+ * tiltfusion's Tilt3D step (the functions of estimators/tilt3d_step.py, c_step), flattened
+ * as numba compiles it for the Python filter (estimators/flatten.py) and translated
+ * statement by statement (export/codegen.py). Edit the Python, not this.
  */
 #include <math.h>
 #include <stdint.h>
@@ -210,7 +210,7 @@ ${locals}
     if (ready != 0.0f && !(dt > 0.0f))
         return -1;
 
-    /* ---- the step (generated from Tilt3D's source text) ---- */
+    /* ---- the step (generated from estimators/tilt3d_step.py) ---- */
 ${step}
     /* ---- end of the step ---- */
 

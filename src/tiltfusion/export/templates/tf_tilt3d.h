@@ -7,8 +7,8 @@
  * rejects the body's own accelerations, and at rest the gyro teaches the bias. Any 3-D
  * motion: full turns, upside down, irregular time steps.
  *
- * The step is tiltfusion's Tilt3D step (estimators/tilt3d.py): its arithmetic is
- * translated from the very source text that tiltfusion compiles for its Python filter,
+ * The step is tiltfusion's Tilt3D step (estimators/tilt3d_step.py): its arithmetic is
+ * translated from the very functions that tiltfusion compiles for its Python filter,
  * so the two compute the same operations in the same order. C99, float32, no malloc, no
  * libm but sqrtf and atan2f. It matches the Python filter (float64) within 1.1e-5 deg in
  * pitch and roll over 10-minute logs at 100 and 200 Hz (docs/export-c.md). Do not
