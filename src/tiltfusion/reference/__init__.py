@@ -10,7 +10,8 @@ noisy data where the update acts; ``python -m tiltfusion.reference`` prints the 
 
 Units as everywhere: angles deg, rates deg/s, time s, variances in those units squared.
 
-One module a family: ``single_axis`` (TiltKalman, AdaptiveTiltKalman). A module here may import
+One module a family: ``single_axis`` (TiltKalman, AdaptiveTiltKalman), ``tilt3d`` (Tilt3D, the
+error-state filter of a 6-axis IMU). A module here may import
 ``estimators`` (for the parameter dataclasses and the fast classes it is compared with), ``geometry``
 and numpy; nothing above it imports it except the tests and ``experiments``.
 """
@@ -18,11 +19,13 @@ and numpy; nothing above it imports it except the tests and ``experiments``.
 from __future__ import annotations
 
 from .single_axis import ReferenceAdaptiveTiltKalman, ReferenceTiltKalman, compare_single_axis, noisy_log
+from .tilt3d import ReferenceTilt3D, compare_tilt3d, noisy_imu_log
 
-__all__ = ["ReferenceTiltKalman", "ReferenceAdaptiveTiltKalman", "compare", "noisy_log"]
+__all__ = ["ReferenceTiltKalman", "ReferenceAdaptiveTiltKalman", "ReferenceTilt3D", "compare", "noisy_log",
+           "noisy_imu_log"]
 
-# one comparison per family of filters; each returns {path name: max |fast - reference| [deg]}
-_COMPARISONS = (compare_single_axis,)
+# one comparison per family of filters; each returns {path name: max |fast - reference|}
+_COMPARISONS = (compare_single_axis, compare_tilt3d)
 
 
 def compare(seed: int = 0) -> dict[str, float]:
