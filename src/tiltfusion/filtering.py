@@ -242,5 +242,5 @@ def _concat(parts: list[TiltEstimates]) -> TiltEstimates:
     if len(parts) == 1:
         return parts[0]
     return TiltEstimates(*(np.concatenate([getattr(p, f) for p in parts])
-                           for f in ("t", "quat", "up", "bias", "tilt_cov", "bias_var", "nis", "at_rest")),
-                         tilt_extra=np.concatenate([p.tilt_extra for p in parts]))
+                           for f in ("t", "quat", "up", "bias", "tilt_cov_rad2", "bias_var_rad2", "nis", "at_rest")),
+                         tilt_extra_rad2=np.concatenate([p.tilt_extra_rad2 for p in parts]))

@@ -23,7 +23,7 @@ from __future__ import annotations
 from math import atan2, cos, exp, log, sin, sqrt
 
 
-from .tilt3d_state import (BIAS_MAX, BX, D2R, G0, GATE_ACC, GATE_VEL, INF, INV_TAU_V, K0, K_MAG, LA, LG, LOG_2PI, NAN, N_CONST, N_ERR,
+from .tilt3d_state import (BIAS_MAX, BX, D2R, G0, GATE_ACC, GATE_VEL, INF, INV_TAU_V, K_MAG, LA, LG, LOG_2PI, NAN, N_ERR,
                            N_F, N_STATE, P0, P0_BIAS, P0_TILT, P0_VEL, PAIRS, QW, QX, QY, QZ, Q_BIAS, Q_GYRO,
                            Q_SCALE, Q_VEL, R2D, RA, READY, REST_A2, REST_G2, REST_RATE, REST_S, REST_TAU,
                            REST_TILT2, REST_TIME, R_ACC, R_VEL, TILT_FLOOR, USE_REST, USE_VEL, VS, VX, VY, WA,

@@ -864,8 +864,8 @@ class Tilt3DEstimateSink(LiveCsv):
 
         n = cols.shape[1]
         est = TiltEstimates(t=cols[0], quat=cols[6:10].T, up=cols[3:6].T, bias=cols[10:13].T,
-                            tilt_cov=np.stack([cols[13], np.zeros(n), cols[14]], 1), bias_var=cols[15:18].T,
-                            nis=np.full(n, np.nan), at_rest=cols[18] > 0.5, tilt_extra=cols[19])
+                            tilt_cov_rad2=np.stack([cols[13], np.zeros(n), cols[14]], 1), bias_var_rad2=cols[15:18].T,
+                            nis=np.full(n, np.nan), at_rest=cols[18] > 0.5, tilt_extra_rad2=cols[19])
         return est.columns()
 
 
