@@ -3,8 +3,10 @@
 * :mod:`.kalman` -- the paper's [angle, drift] filter; :mod:`.adaptive` -- its adaptive variant;
 * :mod:`.matched` -- the model-matched filter; :mod:`.model_aided` -- the balancing robot's
   model-aided filter; :mod:`.baselines` -- inclinometer only, gyro integration, complementary;
-* :mod:`.tilt3d` -- the 3-D tilt filter of a 6-axis IMU, :mod:`.tilt3d_smoother` its offline
-  pass, :mod:`.tilt3d_state` their shared error state; :mod:`.rts` -- the single-axis smoother.
+* :mod:`.tilt3d` -- the 3-D tilt filter of a 6-axis IMU, :mod:`.tilt3d_step` its step as plain
+  functions, :mod:`.tilt3d_compiled` that step compiled, :mod:`.tilt3d_smoother` its offline
+  pass, :mod:`.tilt3d_state` the layout of their shared buffer; :mod:`.flatten` -- step functions
+  to straight-line code (for numba and C); :mod:`.rts` -- the single-axis smoother.
 
 May import: the bottom layer (errors, files, geometry) and :mod:`tiltfusion.sensors`. Everything
 above (io, tuning, sim, export, ...) may import this.
