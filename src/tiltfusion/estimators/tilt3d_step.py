@@ -8,14 +8,15 @@ fixes the flags and turns the buffer's slots into named locals (``x[ip(0, 2)]`` 
 ``Tilt3D.run``) and the one-sample step (:func:`update_one`, ``Tilt3D.update``); both go
 through :func:`guarded_step`, so both give the same bits. The C export translates the same
 code (:func:`c_step` is what it runs) with :func:`~tiltfusion.export.codegen.to_c`. So the
-code keeps to what all three understand: float arithmetic, the ``math`` functions, ``if``/``else``, ``for``
-over a ``range`` of constants, subscripts the translation can fold, calls with names,
+code keeps to what all three understand: float arithmetic, the ``math`` functions,
+``if``/``else``, ``for`` over a ``range`` of constants, subscripts the translation can fold, calls with names,
 constants or subscripts as arguments, and one ``return`` at the end of a function. The
 arrays (state ``x``, constants ``k``, scratch ``w``) and their slots: :mod:`.tilt3d_state`.
 
 Variants are flags, constant at each call: ``loglik`` (each sample's innovation
-log-likelihood, for tuning) and ``record`` (the priors the smoother needs); the batch
-kernel is compiled once per value (``numba.literally``), the C translation fixes both False.
+log-likelihood, for tuning) and ``record`` (the priors the smoother needs): the flattening
+fixes them, so their branches are folded away before numba or C sees the code (one compiled
+batch loop per value; the C has both False).
 """
 
 from __future__ import annotations
