@@ -70,6 +70,7 @@ def test_streaming_equals_batch_bit_for_bit_and_chunks():
     parts = [g.run(log.t[a:b], log.gyro[a:b], log.acc[a:b]) for a, b in ((0, 1), (1, 333), (333, len(log)))]
     assert np.array_equal(np.concatenate([p.quat for p in parts]), est.quat)
     np.testing.assert_array_equal(g.P, f.P)
+    assert f.tilt_extra == est.tilt_extra_rad2[-1] and est.tilt_extra[-1] == est.tilt_extra_rad2[-1] * r2d * r2d
 
 
 def test_bias_converges_in_motion():

@@ -434,7 +434,7 @@ class Tilt3D:
     @property
     def tilt_extra(self) -> float:
         """Current tilt variance beyond the covariance [rad^2] (TiltEstimates.tilt_extra_rad2)."""
-        return float(self._state[_s.VS]) + 2.0 * self._consts[_s.TILT_FLOOR]
+        return float(self._buf[_s.VS]) + 2.0 * float(self._buf[_s.TILT_FLOOR])
 
     @property
     def P(self) -> np.ndarray:
