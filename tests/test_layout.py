@@ -43,7 +43,7 @@ MAX_LINES = 520
 LONG_MODULES = {
     "cli": "the command-line layer: one click command per CLI verb, each a thin call into the library",
     "io.stream": "the live serial stream: reader, reconnecting source, stop signals and the filter loop",
-    "estimators.tilt3d": "the 3-D tilt filter: parameters, its generated step and the numba kernel",
+    "estimators.tilt3d_step": "the 3-D tilt filter's step, as plain functions, and its two compiled entry points",
     "tuning.selftune": "the self-tuning: the innovation likelihood, its optimiser and the confidence intervals",
     "sim.robot.closedloop": "the closed-loop balance simulation: scenarios, the loop and its metrics",
     "io.logs": "the single-axis log: its format (columns, units, delimiters), the fast reader, checks and "

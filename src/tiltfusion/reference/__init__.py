@@ -11,7 +11,8 @@ noisy data where the update acts; ``python -m tiltfusion.reference`` prints the 
 Units as everywhere: angles deg, rates deg/s, time s, variances in those units squared.
 
 One module a family: ``single_axis`` (TiltKalman, AdaptiveTiltKalman), ``matched``
-(MatchedFilter), ``model_aided`` (ModelAidedTilt). A module here may import
+(MatchedFilter), ``model_aided`` (ModelAidedTilt), ``tilt3d`` (Tilt3D, the error-state filter of a
+6-axis IMU). A module here may import
 ``estimators`` (for the parameter dataclasses and the fast classes it is compared with), ``geometry``
 and numpy; nothing above it imports it except the tests and ``experiments``.
 """
@@ -21,12 +22,13 @@ from __future__ import annotations
 from .matched import ReferenceMatchedFilter, compare_matched
 from .model_aided import ReferenceModelAided, compare_model_aided
 from .single_axis import ReferenceAdaptiveTiltKalman, ReferenceTiltKalman, compare_single_axis, noisy_log
+from .tilt3d import ReferenceTilt3D, compare_tilt3d, noisy_imu_log
 
 __all__ = ["ReferenceTiltKalman", "ReferenceAdaptiveTiltKalman", "ReferenceMatchedFilter", "ReferenceModelAided",
-           "compare", "noisy_log"]
+           "ReferenceTilt3D", "compare", "noisy_log", "noisy_imu_log"]
 
-# one comparison per family of filters; each returns {path name: max |fast - reference| [deg]}
-_COMPARISONS = (compare_single_axis, compare_matched, compare_model_aided)
+# one comparison per family of filters; each returns {path name: max |fast - reference|}
+_COMPARISONS = (compare_single_axis, compare_matched, compare_model_aided, compare_tilt3d)
 
 
 def compare(seed: int = 0) -> dict[str, float]:
