@@ -61,12 +61,14 @@ _batch_kernel = None
 
 
 def _kernel():
-    global _batch_kernel
+    # the step functions are module globals, not closure cells: a cell enters numba's cache key,
+    # and a dispatcher pickles differently in each process (the kernel compiled on every run)
+    global _batch_kernel, _ad_step, _ad_step_dt
     if _batch_kernel is None:
         import numba
 
-        step = numba.njit(cache=True, inline="always")(adaptive_step)
-        step_dt = numba.njit(cache=True, inline="always")(next_dt)
+        _ad_step = numba.njit(cache=True, inline="always")(adaptive_step)
+        _ad_step_dt = numba.njit(cache=True, inline="always")(next_dt)
 
         @numba.njit(cache=True)
         def run_adaptive(t, steps_given, gyro, incl, extra, state, inv_T, drift_target, q_angle, q_drift, r,
@@ -75,11 +77,11 @@ def _kernel():
             angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
             gyro_prev, t_prev = state[5], state[6]
             for i in range(t.shape[0]):
-                dt, t_prev, ok = step_dt(t[i], t_prev, steps_given)
+                dt, t_prev, ok = _ad_step_dt(t[i], t_prev, steps_given)
                 if not ok:
                     return i
                 g = gyro[i]
-                angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
+                angle, drift, p00, p01, p11, y, s = _ad_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
                                                          inv_T, drift_target, q_angle, q_drift, r + extra[i],
                                                          use_prev, chi2_gate)
                 gyro_prev = g

@@ -35,6 +35,7 @@ import numpy as np
 
 from ..errors import ParameterError, TiltfusionWarning
 from .base import MAX_TIME_S, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
+from .native import NativeKernel
 
 __all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step"]
 
@@ -310,52 +311,53 @@ def next_dt(t_i, t_prev, steps_given):
     return 0.0, t_i, t_i == t_i
 
 
-def _build_batch_kernel():
-    """Compile the batch loop around :func:`kalman_step` (cached on disk by numba)."""
-    import numba
+# numba's step functions, module globals the kernels call (bound by _bind_steps): a closure
+# cell would enter numba's cache key, and a dispatcher pickles differently in each process
+_step = _step_dt = None
 
-    step = numba.njit(cache=True, inline="always")(kalman_step)
-    step_dt = numba.njit(cache=True, inline="always")(next_dt)
 
-    @numba.njit(cache=True)
-    def run_kernel(t, steps_given, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev,
-                   angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out):
-        """Filter every sample; ``t`` holds time stamps, or step lengths if ``steps_given``.
-        Returns -1, or the index of the first time stamp that does not increase (the
-        state is then left as it was)."""
-        angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
-        gyro_prev, t_prev = state[5], state[6]
-        for i in range(t.shape[0]):
-            dt, t_prev, ok = step_dt(t[i], t_prev, steps_given)
-            if not ok:
-                return i
-            g = gyro[i]
-            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
-                                                     dt, inv_T, drift_target, q_angle, q_drift, r, use_prev)
-            gyro_prev = g
-            angle_out[i] = angle
+def _bind_steps() -> None:
+    global _step, _step_dt
+    if _step is None:
+        import numba
+
+        _step = numba.njit(cache=True, inline="always")(kalman_step)
+        _step_dt = numba.njit(cache=True, inline="always")(next_dt)
+
+
+def run_kernel(n, t, steps_given, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev, full,
+               angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out):
+    """Filter ``n`` samples (pointers: compiled by :data:`BATCH_KERNEL`); ``t`` holds time
+    stamps, or step lengths if ``steps_given``; the rate, variances and innovations are
+    written only if ``full``. Returns -1, or the index of the first time stamp that does
+    not increase (the state is then left as it was)."""
+    angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
+    gyro_prev, t_prev = state[5], state[6]
+    for i in range(n):
+        dt, t_prev, ok = _step_dt(t[i], t_prev, steps_given)
+        if not ok:
+            return i
+        g = gyro[i]
+        angle, drift, p00, p01, p11, y, s = _step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
+                                                  dt, inv_T, drift_target, q_angle, q_drift, r, use_prev)
+        gyro_prev = g
+        angle_out[i] = angle
+        drift_out[i] = drift
+        if full:
             rate_out[i] = g - drift
-            drift_out[i] = drift
             p00_out[i] = p00
             p11_out[i] = p11
             innov_out[i] = y
             s_out[i] = s
-        state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
-        state[5], state[6] = gyro_prev, t_prev
-        return -1
-
-    return run_kernel
+    state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
+    state[5], state[6] = gyro_prev, t_prev
+    return -1
 
 
-_batch_kernel = None
+#: the batch loop as machine code a `filter` run loads without importing numba (estimators/native.py)
+BATCH_KERNEL = NativeKernel("kalman_run", run_kernel, "i8 p b1 p p p f8 f8 f8 f8 f8 b1 b1 p p p p p p p",
+                             [__file__], prepare=_bind_steps)
 _OUT_FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
-
-
-def _kernel():
-    global _batch_kernel
-    if _batch_kernel is None:
-        _batch_kernel = _build_batch_kernel()
-    return _batch_kernel
 
 
 def _build_record_kernel():
@@ -366,22 +368,21 @@ def _build_record_kernel():
     its posterior is the batch ``run``'s to the bit."""
     import numba
 
-    step = numba.njit(cache=True, inline="always")(kalman_step)
-    step_dt = numba.njit(cache=True, inline="always")(next_dt)
+    _bind_steps()
 
     @numba.njit(cache=True)
     def record_kernel(t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, use_prev, post, prior):
         angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
         gyro_prev, t_prev = state[5], state[6]
         for i in range(t.shape[0]):
-            dt, t_prev, ok = step_dt(t[i], t_prev, False)
+            dt, t_prev, ok = _step_dt(t[i], t_prev, False)
             if not ok:
                 return i
             g = gyro[i]
-            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
+            angle, drift, p00, p01, p11, y, s = _step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
                                                      dt, inv_T, drift_target, q_angle, q_drift, r, use_prev)
             prior[i, 0], prior[i, 1], prior[i, 2], prior[i, 3], prior[i, 4] = angle, drift, p00, p01, p11
-            angle, drift, p00, p01, p11, y, s = step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
+            angle, drift, p00, p01, p11, y, s = _step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
                                                      0.0, inv_T, drift_target, q_angle, q_drift, r, use_prev)
             gyro_prev = g
             post[i, 0], post[i, 1], post[i, 2], post[i, 3], post[i, 4] = angle, drift, p00, p01, p11
@@ -551,9 +552,18 @@ class TiltKalman(Estimator):
     def _batch(self, t, steps_given, gyro, incl, state, out, extra) -> int:
         """Run the compiled loop over the samples (``extra``: a subclass's per-sample input)."""
         p = self.params
-        return _kernel()(t, steps_given, gyro, incl, state, self._inv_T, self._target, p.q_angle, p.q_drift, p.r,
-                         self._use_prev, out.angle, out.rate, out.drift, out.angle_var, out.drift_var,
-                         out.innovation, out.innovation_var)
+        n = len(t)
+        derived = (out.rate, out.angle_var, out.drift_var, out.innovation, out.innovation_var)
+        full = derived[0].strides != (0,)  # a fresh run's stride-0 sink: derived on demand
+        for a in (t, gyro, incl, out.angle, out.drift) + (derived if full else ()):
+            if not (a.dtype == np.float64 and a.shape == (n,) and a.flags.c_contiguous):  # pointers below
+                raise AssertionError("the batch loop takes contiguous float64 arrays of one length")
+        if not (state.dtype == np.float64 and state.shape == (7,)):
+            raise AssertionError("the batch loop's state is 7 float64")
+        return BATCH_KERNEL(n, t.ctypes.data, steps_given, gyro.ctypes.data, incl.ctypes.data, state.ctypes.data,
+                             self._inv_T, self._target, p.q_angle, p.q_drift, p.r, self._use_prev, full,
+                             out.angle.ctypes.data, derived[0].ctypes.data, out.drift.ctypes.data,
+                             *(a.ctypes.data for a in derived[1:]))
 
     def run_record(self, t, gyro, incl) -> FilterRecord:
         """Like :meth:`run` from a fresh filter (it resets first), recording priors and

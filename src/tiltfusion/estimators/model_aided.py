@@ -281,12 +281,13 @@ _batch_kernel = None
 
 
 def _kernel():
-    global _batch_kernel
+    # module globals, not closure cells, so numba's cache is reused (estimators/adaptive.py says why)
+    global _batch_kernel, _ma_step, _ma_step_dt
     if _batch_kernel is None:
         import numba
 
-        step = numba.njit(cache=True)(model_aided_step)
-        step_dt = numba.njit(cache=True, inline="always")(next_dt)
+        _ma_step = numba.njit(cache=True)(model_aided_step)
+        _ma_step_dt = numba.njit(cache=True, inline="always")(next_dt)
 
         @numba.njit(cache=True)
         def run_model_aided(t, gyro, ax, az, enc, state, consts, out):
@@ -296,10 +297,10 @@ def _kernel():
             t_prev = state[21]
             c = consts
             for i in range(t.shape[0]):
-                dt, t_prev, ok = step_dt(t[i], t_prev, False)
+                dt, t_prev, ok = _ma_step_dt(t[i], t_prev, False)
                 if not ok:
                     return i
-                st, o = step(st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7], st[8], st[9], st[10], st[11],
+                st, o = _ma_step(st[0], st[1], st[2], st[3], st[4], st[5], st[6], st[7], st[8], st[9], st[10], st[11],
                              st[12], st[13], st[14], st[15], st[16], st[17], st[18], st[19], st[20],
                              gyro[i], ax[i], az[i], enc[i], dt, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
                              c[8], c[9], c[10], c[11], c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19])

@@ -5,9 +5,7 @@ the one-line note before numba's first compilation of the filters."""
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
-from pathlib import Path
 from typing import Callable, Iterator
 
 __all__ = ["bar", "wanted", "compile_note"]
@@ -45,13 +43,9 @@ def bar(total: float | None, desc: str, unit: str = "it", force: bool | None = N
 
 
 def compile_note(echo: Callable[[str], None]) -> None:
-    """Say so before the batch filters are compiled for the first time (numba caches them
-    on disk: later runs load them in a fraction of a second)."""
-    here = Path(__file__).resolve().parent.parent / "estimators"  # tiltfusion/estimators, beside io/
-    cache = Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else None
-    dirs = [here / "__pycache__"] + ([cache] if cache else [])
-    for d in dirs:
-        with contextlib.suppress(OSError):
-            if any(d.rglob("kalman*run_kernel*.nbi")):
-                return
-    echo("compiling the filters, first run only")
+    """Say so before the batch filter is compiled for the first time (it is kept on disk:
+    later runs load it in a fraction of a second, see estimators/native.py)."""
+    from tiltfusion.estimators.kalman import BATCH_KERNEL
+
+    if not BATCH_KERNEL.cached():
+        echo("compiling the filters, first run only")

@@ -1,0 +1,191 @@
+"""Compiled kernels that start without numba.
+
+A numba kernel loaded from numba's own cache still costs ``import numba`` (~0.3 s) and the
+start of its CPU target (~0.4 s, scipy's BLAS included): most of a `tiltfusion filter` run
+on a million rows. A :class:`NativeKernel` is a loop over raw pointers that numba compiles
+once into a C-callable function (``numba.cfunc``); its machine code is kept on disk, and
+later processes load it with llvmlite (~50 ms) and call it through ctypes, never importing
+numba. The code that runs is numba's either way, so the results are the same to the bit.
+
+The file is keyed by the text of the source files the kernel is built from, its argument
+types, the platform and the host CPU (name and features: the code uses what this CPU has),
+so an edit, another machine or another CPU compiles afresh. A file that fails its checksum
+or does not load is compiled again. Where it lives: ``$NUMBA_CACHE_DIR`` when set, else the
+``__pycache__`` beside the kernel's module, else ``~/.cache/tiltfusion`` (numba's order).
+
+A kernel may not raise, allocate or call back into Python (a ``cfunc`` with
+``error_model="numpy"``): the compiled object must reference no symbol of numba's runtime,
+which :meth:`NativeKernel.compile` checks.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import os
+import platform
+import sys
+import threading
+from pathlib import Path
+from typing import Callable, Iterable
+
+__all__ = ["NativeKernel", "cache_dirs"]
+
+#: argument type codes: numba's type name, ctypes' type
+_TYPES = {"i8": ("int64", ctypes.c_int64), "f8": ("float64", ctypes.c_double), "b1": ("boolean", ctypes.c_bool),
+          "p": (None, ctypes.c_void_p)}  # p: a pointer to float64 (an array's data)
+_FORMAT = b"tiltfusion-native 1\n"
+
+
+def cache_dirs(module_file: str) -> list[Path]:
+    """Where compiled kernels are looked for and written, in order (module doc)."""
+    dirs = []
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]) / "tiltfusion")
+    dirs.append(Path(module_file).resolve().parent / "__pycache__")
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    dirs.append(Path(base) / "tiltfusion")
+    return dirs
+
+
+class NativeKernel:
+    """A kernel ``py_func`` over pointers, loaded from disk or compiled on first call.
+
+    ``args``: its argument types, codes of ``i8`` (int64), ``f8`` (float64), ``b1`` (bool)
+    and ``p`` (pointer to float64); it returns an int64. ``prepare()`` runs before numba
+    compiles it (it binds the jitted functions the kernel calls, as module globals).
+    ``sources``: the files whose text the compiled code depends on (the key)."""
+
+    def __init__(self, name: str, py_func: Callable, args: str, sources: Iterable[str],
+                 prepare: Callable[[], None] | None = None):
+        self.name = name
+        self.py_func = py_func
+        self.args = tuple(args.split())
+        for a in self.args:
+            if a not in _TYPES:
+                raise ValueError(f"unknown argument type {a!r} (known: {', '.join(_TYPES)})")
+        self.sources = tuple(sources)
+        self.prepare = prepare
+        self._fn = None
+        self._keep = None  # what must outlive the function pointer (llvmlite's engine, numba's cfunc)
+        self._lock = threading.Lock()
+        self.origin = None  # "loaded" (from disk) or "compiled" (by numba, in this process)
+
+    def __call__(self, *args) -> int:
+        fn = self._fn or self._load_or_compile()
+        return fn(*args)
+
+    # ------------------------------------------------------------------ key and files
+    def _host(self) -> tuple[str, str]:
+        import llvmlite.binding as llvm
+
+        return llvm.get_host_cpu_name(), llvm.get_host_cpu_features().flatten()
+
+    def key(self) -> str:
+        h = hashlib.sha256()
+        for f in self.sources + (__file__,):
+            h.update(Path(f).read_bytes())
+        cpu, features = self._host()
+        h.update(repr((self.name, self.args, sys.platform, platform.machine(), cpu, features)).encode())
+        return h.hexdigest()[:24]
+
+    def files(self) -> list[Path]:
+        """The candidate files of this kernel on this machine (the first that exists is used)."""
+        return [d / f"{self.name}-{self.key()}.native" for d in cache_dirs(self.sources[0])]
+
+    def cached(self) -> bool:
+        """Whether a compiled copy is on disk (so the first call will not compile)."""
+        try:
+            return any(f.is_file() for f in self.files())
+        except OSError:
+            return False
+
+    # ------------------------------------------------------------------ load, compile
+    def _load_or_compile(self):
+        with self._lock:
+            if self._fn is None:
+                paths = self.files()
+                for p in paths:
+                    if self._load(p):
+                        self.origin = "loaded"
+                        break
+                else:
+                    obj, symbol = self.compile()
+                    self.origin = "compiled"
+                    for p in paths:
+                        if _save(p, obj, symbol):
+                            break
+        return self._fn
+
+    def _prototype(self):
+        return ctypes.CFUNCTYPE(ctypes.c_int64, *(_TYPES[a][1] for a in self.args))
+
+    def _load(self, path: Path) -> bool:
+        try:
+            data = path.read_bytes()
+        except OSError:
+            return False
+        if not data.startswith(_FORMAT):
+            return False
+        head, _, obj = data[len(_FORMAT):].partition(b"\n")
+        try:
+            meta = json.loads(head)
+        except ValueError:
+            return False
+        if hashlib.sha256(obj).hexdigest() != meta.get("sha256"):
+            return False  # damaged: compiled afresh (and rewritten)
+        try:
+            import llvmlite.binding as llvm
+
+            llvm.initialize_native_target()
+            llvm.initialize_native_asmprinter()
+            cpu, features = self._host()
+            tm = llvm.Target.from_default_triple().create_target_machine(cpu=cpu, features=features, jit=True)
+            engine = llvm.create_mcjit_compiler(llvm.parse_assembly(""), tm)
+            engine.add_object_file(llvm.ObjectFileRef.from_data(obj))
+            engine.finalize_object()
+            addr = engine.get_function_address(meta["symbol"])
+        except Exception:  # an object this llvmlite cannot take: compiled afresh
+            return False
+        if not addr:
+            return False
+        self._keep = engine
+        self._fn = self._prototype()(addr)
+        return True
+
+    def compile(self) -> tuple[bytes, str]:
+        """Compile with numba (this process then calls numba's function); returns the object
+        code and its symbol, for the disk."""
+        import numba
+        from numba import types
+
+        if self.prepare is not None:
+            self.prepare()
+        ptr = types.CPointer(types.float64)
+        sig = types.int64(*(ptr if a == "p" else getattr(types, _TYPES[a][0]) for a in self.args))
+        cf = numba.cfunc(sig, error_model="numpy")(self.py_func)
+        lib = cf._library
+        module = lib._final_module
+        undefined = sorted(f.name for f in module.functions if f.is_declaration and not f.name.startswith("llvm."))
+        if any(n.startswith(("NRT_", "numba_", "Py")) for n in undefined):
+            raise RuntimeError(f"kernel {self.name} calls numba's runtime ({', '.join(undefined)}): it must not "
+                               f"raise, allocate or call Python")
+        obj = lib._codegen._tm.emit_object(module)
+        self._keep = cf
+        self._fn = self._prototype()(cf.address)
+        return obj, cf.native_name
+
+
+def _save(path: Path, obj: bytes, symbol: str) -> bool:
+    """Write a compiled kernel (whole or not at all); False where the folder is not writable."""
+    from tiltfusion.files import atomic_write
+
+    head = json.dumps({"symbol": symbol, "sha256": hashlib.sha256(obj).hexdigest()}).encode()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(path, "wb") as f:
+            f.write(_FORMAT + head + b"\n" + obj)
+        return True
+    except Exception:  # a read-only install, a full disk: try the next folder, else compile next time
+        return False
