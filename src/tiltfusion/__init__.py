@@ -23,12 +23,45 @@ holds it)::
 The public API below is the package's top level (``tiltfusion.TiltKalman``, ...).
 """
 
+from typing import TYPE_CHECKING
+
 from .errors import InputError, ParameterError, TiltfusionError
-from .estimators import (ESTIMATORS, Complementary, Estimate, Estimates, Estimator, GyroIntegration,
-                         InclinometerOnly, KalmanParams, TiltKalman, make_estimator)
-from .estimators import AdaptiveTiltKalman, Tilt3D, Tilt3DParams
-from .sim.scenarios import SCENARIOS, Scenario, SimLog, simulate
-from .sensors.models import ADC, PRESETS, GyroModel, InclinometerModel, SensorProfile, get_profile, load_profile, save_profile
+
+# The public names are imported on first use (PEP 562), so a command such as `tiltfusion filter`
+# imports only the rooms it runs (the 3-D filter, the simulations and scipy stay unloaded).
+_LAZY = {
+    ".estimators": ("ESTIMATORS", "Complementary", "Estimate", "Estimates", "Estimator", "GyroIntegration",
+                    "InclinometerOnly", "KalmanParams", "TiltKalman", "make_estimator", "AdaptiveTiltKalman",
+                    "Tilt3D", "Tilt3DParams"),
+    ".sim.scenarios": ("SCENARIOS", "Scenario", "SimLog", "simulate"),
+    ".sensors.models": ("ADC", "PRESETS", "GyroModel", "InclinometerModel", "SensorProfile", "get_profile",
+                        "load_profile", "save_profile"),
+}
+_WHERE = {name: mod for mod, names in _LAZY.items() for name in names}
+
+if TYPE_CHECKING:  # the same names, for readers and type checkers
+    from .estimators import (ESTIMATORS, AdaptiveTiltKalman, Complementary, Estimate, Estimates, Estimator,
+                             GyroIntegration, InclinometerOnly, KalmanParams, Tilt3D, Tilt3DParams, TiltKalman,
+                             make_estimator)
+    from .sensors.models import (ADC, PRESETS, GyroModel, InclinometerModel, SensorProfile, get_profile,
+                                 load_profile, save_profile)
+    from .sim.scenarios import SCENARIOS, Scenario, SimLog, simulate
+
+
+def __getattr__(name: str):
+    mod = _WHERE.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'tiltfusion' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))
+
 
 __version__ = "0.1.0"
 

@@ -13,9 +13,27 @@ above (io, tuning, sim, export, ...) may import this.
 from .base import Estimate, Estimates, Estimator
 from .baselines import Complementary, GyroIntegration, InclinometerOnly
 from .kalman import KalmanParams, TiltKalman, kalman_step
-from .adaptive import AdaptiveTiltKalman  # noqa: E402  (after kalman, whose template it uses)
-from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
-from .model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry  # noqa: E402  (uses adaptive's step)
+from typing import TYPE_CHECKING
+
+# the other filters are imported on first use (PEP 562): a single-axis run loads none of them
+_LAZY = {"AdaptiveTiltKalman": ".adaptive", "Tilt3D": ".tilt3d", "Tilt3DParams": ".tilt3d",
+         "TiltEstimates": ".tilt3d", "TiltSample": ".tilt3d", "ModelAidedParams": ".model_aided",
+         "ModelAidedTilt": ".model_aided", "identify_geometry": ".model_aided"}
+if TYPE_CHECKING:
+    from .adaptive import AdaptiveTiltKalman
+    from .model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry
+    from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
+
+
+def __getattr__(name: str):
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'tiltfusion.estimators' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
 
 __all__ = ["Estimate", "Estimates", "Estimator", "TiltKalman", "KalmanParams", "kalman_step",
            "InclinometerOnly", "GyroIntegration", "Complementary", "ESTIMATORS", "make_estimator",

@@ -11,16 +11,47 @@ the ``tiltfusion balance`` report (:mod:`.figures`, :mod:`.animate`, :mod:`.repo
 >>> run.metrics["survived"], run.metrics["rms_tilt_deg"]                  # doctest: +SKIP
 """
 
-from .closedloop import (BALANCE_ESTIMATORS, METRIC_DEFINITIONS, SCENARIOS, BalanceRun, BalanceScenario, Push,
-                         SimConfig, SpeedChange, Turn, balance_estimator, get_balance_scenario, kalman_for_balance,
-                         simulate_balance)
-from .control import (CONTROLLERS, LQR, CascadedPID, Controller, LQRWeights, Observation, PIDGains, Reference,
-                      make_controller, wheel_feedback)
-from .model import ROBOT_PRESETS, LinearModel, RobotModel, RobotParams, get_robot, load_robot, save_robot
-from .report import DEFAULT_ESTIMATORS, format_table, run_balance
-from .imu import IMU_PRESETS, ImuSample, MemsImuParams, get_imu, specific_force
-from .imu_loop import IMU_ESTIMATORS, model_aided_for
-from .sensing import SensorStepper
+from typing import TYPE_CHECKING
+
+# imported on first use (PEP 562): `tiltfusion filter` reads a robot log's header without loading
+# the whole simulation
+_LAZY = {
+    ".closedloop": ("BALANCE_ESTIMATORS", "METRIC_DEFINITIONS", "SCENARIOS", "BalanceRun", "BalanceScenario",
+                    "Push", "SimConfig", "SpeedChange", "Turn", "balance_estimator", "get_balance_scenario",
+                    "kalman_for_balance", "simulate_balance"),
+    ".control": ("CONTROLLERS", "LQR", "CascadedPID", "Controller", "LQRWeights", "Observation", "PIDGains",
+                 "Reference", "make_controller", "wheel_feedback"),
+    ".model": ("ROBOT_PRESETS", "LinearModel", "RobotModel", "RobotParams", "get_robot", "load_robot", "save_robot"),
+    ".report": ("DEFAULT_ESTIMATORS", "format_table", "run_balance"),
+    ".imu": ("IMU_PRESETS", "ImuSample", "MemsImuParams", "get_imu", "specific_force"),
+    ".imu_loop": ("IMU_ESTIMATORS", "model_aided_for"),
+    ".sensing": ("SensorStepper",),
+}
+_WHERE = {name: mod for mod, names in _LAZY.items() for name in names}
+
+if TYPE_CHECKING:
+    from .closedloop import (BALANCE_ESTIMATORS, METRIC_DEFINITIONS, SCENARIOS, BalanceRun, BalanceScenario, Push,
+                             SimConfig, SpeedChange, Turn, balance_estimator, get_balance_scenario, kalman_for_balance,
+                             simulate_balance)
+    from .control import (CONTROLLERS, LQR, CascadedPID, Controller, LQRWeights, Observation, PIDGains, Reference,
+                          make_controller, wheel_feedback)
+    from .model import ROBOT_PRESETS, LinearModel, RobotModel, RobotParams, get_robot, load_robot, save_robot
+    from .report import DEFAULT_ESTIMATORS, format_table, run_balance
+    from .imu import IMU_PRESETS, ImuSample, MemsImuParams, get_imu, specific_force
+    from .imu_loop import IMU_ESTIMATORS, model_aided_for
+    from .sensing import SensorStepper
+
+
+def __getattr__(name: str):
+    mod = _WHERE.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'tiltfusion.sim.robot' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "RobotParams", "RobotModel", "LinearModel", "ROBOT_PRESETS", "get_robot", "load_robot", "save_robot",
