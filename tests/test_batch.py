@@ -51,6 +51,25 @@ def test_jobs_2_gives_the_same_files(logs, tmp_path):
         assert (tmp_path / "a" / g.name).read_bytes() == (tmp_path / "b" / g.name).read_bytes()
 
 
+def test_jobs_2_in_a_fresh_process_finishes_and_reports_each_file(logs, tmp_path):
+    """--jobs 2 as a user runs it (a fresh interpreter, polars and the compiled filter loaded
+    by two threads at once, one bad file, no parameters: each log tunes itself first) ends within a timeout:
+    a deadlock fails here instead of hanging."""
+    import os
+    import subprocess
+    import sys
+
+    good, bad = logs
+    out = tmp_path / "est"
+    cmd = [sys.executable, "-m", "tiltfusion", "filter", *map(str, good), str(bad), "--out-dir", str(out),
+           "--jobs", "2"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=dict(os.environ))
+    assert res.returncode == 2, res.stderr
+    assert "3 of 4 log(s) filtered" in res.stdout and "bad.csv:3: column 'gyro'" in res.stderr
+    assert all((out / g.name).stat().st_size > 0 for g in good) and not (out / bad.name).exists()
+    assert "options" not in res.stdout  # no parameters given: each log went through the self-tuning first
+
+
 def test_outputs_are_planned_before_any_work(logs, tmp_path):
     good, _ = logs
     with pytest.raises(Exception, match="two logs are named"):

@@ -442,8 +442,14 @@ def plan_outputs(logs: Iterable[str], out_dir: str) -> list[tuple[str, str]]:
 
 def run_many(pairs: list[tuple[str, str]], job: FilterJob, jobs: int = 1,
              done: Callable[[FileResult], None] | None = None) -> list[FileResult]:
-    """Filter every (log, out) pair, ``jobs`` processes at a time; ``done`` is told of each
-    file as it finishes. Results come back in the order of ``pairs``."""
+    """Filter every (log, out) pair, ``jobs`` at a time; ``done`` is told of each file as it
+    finishes. Results come back in the order of ``pairs``.
+
+    The logs run in threads of this process: reading (polars), the filter (compiled, called
+    through ctypes) and writing release the GIL, so two threads keep two cores busy with
+    nothing to start or import per worker (a process pool paid ~0.4-1.5 s a worker for
+    Python and its imports, about the work of a 250k-row log) and no fork (polars' thread
+    pool does not survive one)."""
     if not pairs:
         return []
     Path(pairs[0][1]).parent.mkdir(parents=True, exist_ok=True)
@@ -454,17 +460,18 @@ def run_many(pairs: list[tuple[str, str]], job: FilterJob, jobs: int = 1,
             if done is not None:
                 done(results[k])
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import ThreadPoolExecutor, as_completed
 
-        ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
-        with ProcessPoolExecutor(max_workers=min(jobs, len(pairs)), mp_context=ctx) as pool:
+        pool = ThreadPoolExecutor(max_workers=min(jobs, len(pairs)), thread_name_prefix="tiltfusion-filter")
+        try:
             futures = {pool.submit(run_file, log, out, job): k for k, (log, out) in enumerate(pairs)}
             for fut in as_completed(futures):
                 k = futures[fut]
                 results[k] = fut.result()
                 if done is not None:
                     done(results[k])
+        finally:  # on Ctrl-C or SIGTERM: no new file starts; the running ones finish whole
+            pool.shutdown(wait=True, cancel_futures=True)
     return [results[k] for k in range(len(pairs))]
 
 

@@ -297,7 +297,7 @@ def _robot_log_params(opts: dict, log: str):
 @click.option("--out-dir", "out_dir", default=None, type=click.Path(file_okay=False),
               help="Many logs: write each one's estimates to OUT_DIR/<log name> and print a summary table.")
 @click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
-              help="With --out-dir: filter this many logs at once (processes).")
+              help="With --out-dir: filter this many logs at once (threads).")
 @click.option("--sensors", "--profile", "sensors", default="generic", show_default=True,
               metavar="PRESET|PROFILE.toml",
               help="Sensor profile: converts gyro_v/incl_v columns, sets the range checks; a TOML "
