@@ -51,8 +51,6 @@ LONG_MODULES = {
     "estimators.matched": "the model-matched filter: parameters, step, kernel, streaming and smoothing",
     "estimators.model_aided": "the model-aided filter: geometry, parameters, step and kernel",
     "sim.robot.closedloop": "the closed-loop balance simulation: scenarios, the loop and its metrics",
-    "io.logs": "the single-axis log: its format (columns, units, delimiters), the fast reader, checks and "
-               "writers; TO SPLIT (format / read / write) once t11's work settles",
     "tuning.calibrate": "calibration from a still log: offsets, noise, drift model, Allan fits (1- and 6-axis)",
 }
 

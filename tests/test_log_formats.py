@@ -128,6 +128,26 @@ def test_defects_far_into_a_long_log_are_told_as_the_line_by_line_reader_tells_t
     assert e.value.row == 1002 and "beyond" in str(e.value)
 
 
+@pytest.mark.parametrize("header, short, long_", [
+    (["t", "gyro", "incl", "temp"], "0.02,1.5,0.25", "0.03,1.5,0.25,20,7"),  # 'temp' not read: no polars error
+    (["t", "gyro", "incl", "temp"], "0.02,1.5", "0.03,1.5,0.25,20,7,8"),     # the short one lacks incl too
+    (["t", "gyro", "incl"], "0.02,1.5", "0.03,1.5,0.25,20"),                   # every column read
+])
+def test_a_short_and_a_long_line_that_add_up_are_refused_as_line_by_line(tmp_path, header, short, long_):
+    """A block with the right total of fields (one line short, one long) is not taken by the
+    fast path: the short line is refused as the line-by-line reader refuses it."""
+    n = len(header)
+    rows = [",".join([f"{0.01 * k:.2f}", "1.5", "0.25", "20"][:n]) for k in range(2)] + [short, long_] + \
+        [",".join([f"{0.01 * k:.2f}", "1.5", "0.25", "20"][:n]) for k in range(4, 5000)]
+    path = tmp_path / "ragged.csv"
+    path.write_text(",".join(header) + "\n" + "\n".join(rows) + "\n")
+    with pytest.raises(InputError) as e:
+        read_log(path, PAPER)
+    assert e.value.row == 4 and f"has {short.count(',') + 1} field(s), the header has {n}" in str(e.value)
+    path.write_text(",".join(header) + "\n" + "\n".join(r for r in rows if r != short) + "\n")
+    assert len(read_log(path, PAPER).t) == len(rows) - 1  # a long line alone is read (its extra fields ignored)
+
+
 def test_clean_logs_take_the_fast_path(tmp_path, monkeypatch):
     rows = [f"{0.01 * k:.2f},1.5,0.25" for k in range(50_000)]
     p = tmp_path / "clean.csv"
