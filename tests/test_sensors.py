@@ -339,3 +339,19 @@ def test_get_profile():
 def test_input_error_is_a_tiltfusion_error(tmp_path):
     with pytest.raises(tf.TiltfusionError):
         load_profile(tmp_path / "missing.toml")
+
+
+def test_the_simulated_imus_take_the_datasheet_figures_from_the_presets():
+    """One place for a part's figures: the robot's IMU and the 6-axis simulator read the MPU-6050's
+    (and BMI160's) noise densities from sensors/presets.py."""
+    from tiltfusion.sensors.presets import DATASHEETS
+    from tiltfusion.sim.imu import IMU_PRESETS
+    from tiltfusion.sim.robot.imu import MemsImuParams
+
+    mpu = DATASHEETS["mpu6050"]
+    robot = MemsImuParams()
+    assert (robot.gyro_noise_dps_per_sqrt_hz, robot.rate_hz) == (mpu.gyro_noise_dps_rthz, mpu.rate_hz)
+    assert robot.acc_noise_mps2_per_sqrt_hz == mpu.acc_noise_ug_rthz / 1e6 * 9.80665
+    for name in ("mpu6050", "bmi160"):
+        assert IMU_PRESETS[name].gyro_noise_dps_per_sqrt_hz == DATASHEETS[name].gyro_noise_dps_rthz
+        assert IMU_PRESETS[name].acc_noise_ug_per_sqrt_hz == DATASHEETS[name].acc_noise_ug_rthz

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.sensors.presets import DATASHEETS
 from tiltfusion.geometry import GRAVITY_MPS2, quat_exp, quat_mul, quat_up, tilt_error_deg  # noqa: F401  (re-exported)
 
 __all__ = ["ImuSensor", "IMU_PRESETS", "get_imu_sensor", "ImuMotion", "ImuLog", "simulate_imu", "cli_motion", "quat_mul", "quat_exp", "quat_up", "tilt_error_deg"]
@@ -89,21 +90,25 @@ class ImuSensor:
         return 2 * self.acc_range_g * STANDARD_GRAVITY / 2 ** self.adc_bits
 
 
-STANDARD_GRAVITY = 9.80665
+STANDARD_GRAVITY = GRAVITY_MPS2
 
-#: 6-axis parts by name. Noise densities and ranges are the datasheets'; the turn-on
+#: 6-axis parts by name. Noise densities are the datasheets' (sensors/presets.py, one place); the turn-on
 #: spreads are typical units (datasheets bound them far wider: MPU-6050 ZRO +-20 deg/s,
 #: zero-g +-50 mg x/y, +-80 mg z); instability and random walk are typical Allan figures.
 IMU_PRESETS: dict[str, ImuSensor] = {
-    "mpu6050": ImuSensor("mpu6050", gyro_noise_dps_per_sqrt_hz=0.005, gyro_bias_std_dps=2.0,
+    "mpu6050": ImuSensor("mpu6050", gyro_noise_dps_per_sqrt_hz=DATASHEETS["mpu6050"].gyro_noise_dps_rthz,
+                         gyro_bias_std_dps=2.0,
                          gyro_bias_instability_dps=0.01, bias_instability_tau_s=100.0,
-                         gyro_bias_rw_dps_per_sqrt_s=3e-4, acc_noise_ug_per_sqrt_hz=400.0, acc_bias_std_mg=30.0,
+                         gyro_bias_rw_dps_per_sqrt_s=3e-4,
+                         acc_noise_ug_per_sqrt_hz=DATASHEETS["mpu6050"].acc_noise_ug_rthz, acc_bias_std_mg=30.0,
                          gyro_range_dps=500.0, acc_range_g=4.0, gyro_ranges_dps=(250.0, 500.0, 1000.0, 2000.0),
                          acc_ranges_g=(2.0, 4.0, 8.0, 16.0)),
-    # Bosch BMI160 (datasheet: 0.007 deg/s/sqrt(Hz), 180 ug/sqrt(Hz)), for logs from another part
-    "bmi160": ImuSensor("bmi160", gyro_noise_dps_per_sqrt_hz=0.007, gyro_bias_std_dps=1.0,
+    # Bosch BMI160, for logs from another part
+    "bmi160": ImuSensor("bmi160", gyro_noise_dps_per_sqrt_hz=DATASHEETS["bmi160"].gyro_noise_dps_rthz,
+                        gyro_bias_std_dps=1.0,
                         gyro_bias_instability_dps=0.005, bias_instability_tau_s=100.0,
-                        gyro_bias_rw_dps_per_sqrt_s=2e-4, acc_noise_ug_per_sqrt_hz=180.0, acc_bias_std_mg=20.0,
+                        gyro_bias_rw_dps_per_sqrt_s=2e-4,
+                        acc_noise_ug_per_sqrt_hz=DATASHEETS["bmi160"].acc_noise_ug_rthz, acc_bias_std_mg=20.0,
                         gyro_range_dps=500.0, acc_range_g=4.0,
                         gyro_ranges_dps=(125.0, 250.0, 500.0, 1000.0, 2000.0), acc_ranges_g=(2.0, 4.0, 8.0, 16.0)),
 }

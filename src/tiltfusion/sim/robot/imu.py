@@ -43,21 +43,23 @@ import numpy as np
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.geometry import GRAVITY_MPS2
+from tiltfusion.sensors.presets import DATASHEETS
 
 __all__ = ["MemsImuParams", "IMU_PRESETS", "get_imu", "is_imu_name", "specific_force", "body_rates",
            "ImuSample", "ImuStepper"]
 
 _G0 = GRAVITY_MPS2
 _R2D = 180.0 / math.pi
+_MPU6050 = DATASHEETS["mpu6050"]  # the datasheet figures live in one place: sensors/presets.py
 
 
 @dataclass(frozen=True)
 class MemsImuParams:
     """A 6-axis MEMS IMU and where it is mounted; units are in the names.
 
-    The defaults are the InvenSense MPU-6050's datasheet figures (rev. 3.4) at
-    FS_SEL = 0 (+-250 deg/s, 131 LSB/(deg/s)) and AFS_SEL = 0 (+-2 g, 16384 LSB/g):
-    gyro noise 0.005 deg/s/sqrt(Hz), accelerometer 400 ug/sqrt(Hz). The offsets are what
+    The defaults are the InvenSense MPU-6050's datasheet figures (``sensors.presets.DATASHEETS``:
+    gyro noise 0.005 deg/s/sqrt(Hz), accelerometer 400 ug/sqrt(Hz), 200 Hz) at FS_SEL = 0
+    (+-250 deg/s, 131 LSB/(deg/s)) and AFS_SEL = 0 (+-2 g, 16384 LSB/g). The offsets are what
     calibration leaves (the datasheet's +-20 deg/s and +-50 mg are before it): the gyro's
     zero rate is learnt by every filter here; the accelerometer's zero-g offset after a
     level calibration drifts with temperature by +-0.35 mg/degC, 1.7 mg (0.017 m/s^2,
@@ -65,13 +67,13 @@ class MemsImuParams:
     """
 
     name: str = "mpu6050"
-    rate_hz: float = 200.0                          # output data rate = the control rate
-    gyro_noise_dps_per_sqrt_hz: float = 0.005
+    rate_hz: float = _MPU6050.rate_hz               # output data rate = the control rate
+    gyro_noise_dps_per_sqrt_hz: float = _MPU6050.gyro_noise_dps_rthz
     gyro_bias_dps: tuple[float, float, float] = (0.4, -0.8, 0.3)
     gyro_bias_rw_dps_per_sqrt_s: float = 0.002      # bias instability as a random walk
     gyro_range_dps: float = 250.0
     gyro_lsb_dps: float = 1.0 / 131.0
-    acc_noise_mps2_per_sqrt_hz: float = 400e-6 * _G0
+    acc_noise_mps2_per_sqrt_hz: float = _MPU6050.acc_noise_ug_rthz / 1e6 * _G0
     acc_bias_mps2: tuple[float, float, float] = (0.017, -0.017, 0.03)
     acc_range_mps2: float = 2.0 * _G0
     acc_lsb_mps2: float = _G0 / 16384.0
