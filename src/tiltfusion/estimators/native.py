@@ -10,8 +10,9 @@ numba. The code that runs is numba's either way, so the results are the same to 
 The file is keyed by the text of the source files the kernel is built from, its argument
 types, the platform and the host CPU (name and features: the code uses what this CPU has),
 so an edit, another machine or another CPU compiles afresh. A file that fails its checksum
-or does not load is compiled again. Where it lives: ``$NUMBA_CACHE_DIR`` when set, else the
-``__pycache__`` beside the kernel's module, else ``~/.cache/tiltfusion`` (numba's order).
+or does not load is compiled again. Where it lives: ``$NUMBA_CACHE_DIR/tiltfusion`` when that is
+set (as numba, only there), else the ``__pycache__`` beside the kernel's module, else
+``~/.cache/tiltfusion``.
 
 A kernel may not raise, allocate or call back into Python (a ``cfunc`` with
 ``error_model="numpy"``): the compiled object must reference no symbol of numba's runtime,
@@ -40,10 +41,9 @@ _FORMAT = b"tiltfusion-native 1\n"
 
 def cache_dirs(module_file: str) -> list[Path]:
     """Where compiled kernels are looked for and written, in order (module doc)."""
-    dirs = []
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]) / "tiltfusion")
-    dirs.append(Path(module_file).resolve().parent / "__pycache__")
+    if os.environ.get("NUMBA_CACHE_DIR"):  # as numba: that folder only
+        return [Path(os.environ["NUMBA_CACHE_DIR"]) / "tiltfusion"]
+    dirs = [Path(module_file).resolve().parent / "__pycache__"]
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     dirs.append(Path(base) / "tiltfusion")
     return dirs
