@@ -132,3 +132,33 @@ def test_atomic_write_into_missing_directory(tmp_path):
     with pytest.raises(InputError, match="does not exist"):
         with atomic_write(tmp_path / "no" / "x.csv") as f:
             f.write("x")
+
+
+def test_write_behind_keeps_the_order_and_raises_a_write_error():
+    """The writer thread of `filter` (io.log_writers.WriteBehind): chunks land in order, and a
+    failed write is raised at the next write or on leaving, never lost."""
+    import errno
+    import io
+
+    import numpy as np
+    import pytest
+
+    from tiltfusion.io.log_writers import CsvWriter, WriteBehind
+
+    buf = io.StringIO()
+    with WriteBehind(CsvWriter(buf, ("a",))) as w:
+        for k in range(50):
+            w.write({"a": np.array([float(k)])})
+    assert buf.getvalue().split() == ["a"] + [repr(float(k)) for k in range(50)]
+
+    class Full(CsvWriter):
+        def write(self, data):
+            if data["a"][0] == 3:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            super().write(data)
+
+    for last in (3, 10):  # the failing write is the last one, or one before more
+        with pytest.raises(OSError, match="No space"):
+            with WriteBehind(Full(io.StringIO(), ("a",))) as w:
+                for k in range(last + 1):
+                    w.write({"a": np.array([float(k)])})

@@ -16,7 +16,6 @@ On a cluster (``pip install 'tiltfusion[cluster]'``)::
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import os
@@ -322,6 +321,7 @@ def filter_log(log: str, out: str, job: FilterJob, plot: str | None = None, echo
 def _filter_single(log, out, profile, params, plot, job: FilterJob, say: Echo, progress, matched=None) -> int:
     from tiltfusion.estimators import Estimates, TiltKalman
     from tiltfusion.io.logs import CsvWriter, LogReport, atomic_write, in_output_unit, precision_format, read_log_chunks
+    from tiltfusion.io.log_writers import WriteBehind
 
     kf = TiltKalman(params) if matched is None else matched_filter(matched)
     seen = [math.inf, -math.inf, math.inf, -math.inf]
@@ -329,45 +329,28 @@ def _filter_single(log, out, profile, params, plot, job: FilterJob, say: Echo, p
     keep = [] if plot else None
     cols = tuple(ESTIMATE_UNITS)
     total = os.path.getsize(log)
-    bufs: list = [None, None]  # two sets of buffers: chunk k is filtered into one while k-1 is written
-    # a thread writes chunk k-1 while chunk k is read and filtered (polars and the filter release
-    # the GIL, so the two take two cores); at most one write is in flight, and a buffer set is
-    # refilled only once the write that used it has finished
-    from concurrent.futures import ThreadPoolExecutor
-
-    with atomic_write(out) as f, ThreadPoolExecutor(1, thread_name_prefix="tiltfusion-write") as pool:
-        writer = CsvWriter(f, cols, precision_format(job.precision))
-        pending = None
-        try:
-            for k, chunk in enumerate(read_log_chunks(log, profile, chunk_rows=job.chunk_rows, report=report,
-                                                      fmt=job.fmt)):
-                n = len(chunk.t)
-                if bufs[k % 2] is None or len(bufs[k % 2].t) != n:  # two sets for the whole log
-                    bufs[k % 2] = Estimates(*(np.empty(n) for _ in range(8)))
-                if matched is None:
-                    est = kf.run(chunk.t, chunk.gyro, chunk.incl, out=bufs[k % 2] if keep is None else None)
-                else:
-                    est = kf.run(chunk.t, chunk.gyro, chunk.incl)
-                seen[0], seen[1] = min(seen[0], float(np.min(chunk.gyro))), max(seen[1], float(np.max(chunk.gyro)))
-                if np.isfinite(chunk.incl).any():
-                    seen[2] = min(seen[2], float(np.nanmin(chunk.incl)))
-                    seen[3] = max(seen[3], float(np.nanmax(chunk.incl)))
-                data = {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
-                        "angle_std": np.sqrt(est.angle_var), "drift_std": np.sqrt(est.drift_var)}
-                if pending is not None:
-                    pending.result()  # chunk k-1 written (its error, a full disk, raised here)
-                pending = pool.submit(writer.write, in_output_unit(data, ESTIMATE_UNITS, job.output_unit)[0])
-                if keep is not None:
-                    keep.append((chunk, est))
-                if progress is not None:
-                    progress(report.bytes_read, total)
-            if pending is not None:
-                pending.result()
-        except BaseException:
-            if pending is not None:  # let the write finish before the file is removed
-                with contextlib.suppress(BaseException):
-                    pending.result()
-            raise
+    bufs: list = [None, None]  # chunk k is filtered into one set while k-1 is written (WriteBehind)
+    with atomic_write(out) as f, WriteBehind(CsvWriter(f, cols, precision_format(job.precision))) as writer:
+        for k, chunk in enumerate(read_log_chunks(log, profile, chunk_rows=job.chunk_rows, report=report,
+                                                  fmt=job.fmt)):
+            n = len(chunk.t)
+            if bufs[k % 2] is None or len(bufs[k % 2].t) != n:  # two sets for the whole log
+                bufs[k % 2] = Estimates(*(np.empty(n) for _ in range(8)))
+            if matched is None:
+                est = kf.run(chunk.t, chunk.gyro, chunk.incl, out=bufs[k % 2] if keep is None else None)
+            else:
+                est = kf.run(chunk.t, chunk.gyro, chunk.incl)
+            seen[0], seen[1] = min(seen[0], float(np.min(chunk.gyro))), max(seen[1], float(np.max(chunk.gyro)))
+            if np.isfinite(chunk.incl).any():
+                seen[2] = min(seen[2], float(np.nanmin(chunk.incl)))
+                seen[3] = max(seen[3], float(np.nanmax(chunk.incl)))
+            data = {"t": est.t, "angle": est.angle, "rate": est.rate, "drift": est.drift,
+                    "angle_std": np.sqrt(est.angle_var), "drift_std": np.sqrt(est.drift_var)}
+            writer.write(in_output_unit(data, ESTIMATE_UNITS, job.output_unit)[0])
+            if keep is not None:
+                keep.append((chunk, est))
+            if progress is not None:
+                progress(report.bytes_read, total)
     for w in report.warnings():
         say(f"warning: {w}")
     ranges_seen(profile, np.array(seen[:2]), np.array(seen[2:]), say)

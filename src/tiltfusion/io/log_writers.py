@@ -4,6 +4,7 @@ sidecar (``est.csv.json``) that declares each column's unit."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
@@ -14,7 +15,7 @@ import numpy as np
 
 from tiltfusion.files import atomic_write
 
-__all__ = ["CsvWriter", "precision_format", "write_csv", "units_path", "write_units", "read_units",
+__all__ = ["CsvWriter", "WriteBehind", "precision_format", "write_csv", "units_path", "write_units", "read_units",
            "ESTIMATE_UNITS", "OUTPUT_UNITS", "in_output_unit"]
 
 
@@ -65,6 +66,43 @@ class _Into(CsvWriter):
 
     def __init__(self, f: io.TextIOBase, columns: tuple[str, ...], fmt: str | None):
         self.f, self.columns, self.fmt = f, columns, fmt
+
+
+class WriteBehind:
+    """A :class:`CsvWriter` run in a thread, one chunk in flight: the caller reads and filters
+    chunk k while chunk k-1 is written (polars' writer releases the GIL, so the two take two
+    cores). :meth:`write` first waits for the write before it and raises that one's error
+    (a full disk); the caller may refill the buffers of chunk k-2 once write(k-1) returns. On
+    leaving, the last write finishes, also after an error, before the file is closed."""
+
+    def __init__(self, writer: CsvWriter):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.writer = writer
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="tiltfusion-write")
+        self._pending = None
+
+    def write(self, data: dict[str, np.ndarray]) -> None:
+        self.wait()
+        self._pending = self._pool.submit(self.writer.write, data)
+
+    def wait(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def __enter__(self) -> "WriteBehind":
+        return self
+
+    def __exit__(self, kind, *exc) -> None:
+        try:
+            if kind is None:
+                self.wait()
+            else:
+                with contextlib.suppress(BaseException):  # the error being raised is the one to tell
+                    self.wait()
+        finally:
+            self._pool.shutdown(wait=True)
 
 
 def precision_format(digits: int | None) -> str | None:
