@@ -17,7 +17,7 @@ PKG = SRC / "tiltfusion"
 #: layer of each top-level room (subpackage or module); an import may only point to the same
 #: layer or a lower one, and within a layer only between the rooms listed in SAME_LAYER
 LAYERS = {
-    "errors": 0, "files": 0, "geometry": 0,
+    "errors": 0, "files": 0, "geometry": 0, "registry": 0,
     "sensors": 1,
     "estimators": 2,
     "io": 3, "tuning": 3, "sim": 3, "reference": 3, "filtering": 3,
@@ -26,15 +26,13 @@ LAYERS = {
 }
 #: imports between rooms of one layer (importer, imported): the simulations write logs and wire
 #: frames (io) and score the self-tuning on held-out logs (tuning); calibration and the 3-D tuning
-#: read 6-axis logs and profiles (io); the 6-axis log filter reads and writes logs (io) and the
-#: live stream runs its columns and premise check (filtering); the experiments and the per-file
-#: filter job draw (plots)
+#: read 6-axis logs and profiles (io); the log filters read and write logs (io) and take the
+#: tuning policy's filter choice (tuning), the live stream runs their columns and premise check
+#: (filtering); the experiments and the per-file filter job draw (plots)
 SAME_LAYER = {("sim", "io"), ("sim", "tuning"), ("tuning", "io"), ("filtering", "io"), ("io", "filtering"),
-              ("experiments", "plots"), ("batch", "plots"), ("batch", "filtering")}
+              ("filtering", "tuning"), ("experiments", "plots"), ("batch", "plots"), ("batch", "filtering")}
 #: the imports against the layers still there, each with why (lazy, inside one function)
 UPWARD = {
-    ("sensors.models", "io.profile"): "load_profile refuses a bad [filter] table in the sensors file; "
-                                      "the two TOML readers are still two (issue 13, item 5)",
     ("sensors.models", "sensors.presets"): "get_profile falls back to the datasheet presets, which build "
                                            "SensorProfiles: a lazy cycle inside sensors/ (presets should own get_profile)",
     ("filtering", "plots.figures"): "filter --plot on a 6-axis log: the figure is drawn from the chunked "

@@ -15,18 +15,35 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import ParameterError, TiltfusionError
-from .io.profile import load_filter_section
+from .errors import ParameterError, TiltfusionError, as_flags
 
 EXIT_USAGE = 2
 
+#: the library's settings (tiltfusion.errors.setting) as this command line's flags: the
+#: library's messages name `bad_acc='predict'`, the user reads --bad-acc predict
+FLAGS = {name: "--" + name.replace("_", "-") for name in (
+    "sensors", "q_angle", "q_drift", "r", "no_tune", "two_state", "drift", "axis", "up", "tilt2d", "tilt3d",
+    "smooth", "bad_acc", "bad_gyro", "gyro_range", "acc_unit", "gyro_unit", "angle_unit", "time_unit",
+    "all_samples", "view_port", "no_view", "timestamps", "protocol", "baud", "columns", "speed", "replay",
+    "fixed_r", "out", "chunk_rows", "port", "motion")} | {
+    "rate_hz": "--rate", "rest=False": "--no-rest", "view=False": "--no-view", "gyro_range_dps": "--gyro-range",
+    "acc_range_g": "--acc-range", "duration_s": "--duration"}
+
+
+def _flags(msg: str) -> str:
+    return as_flags(msg, FLAGS)
+
 
 def _fail(msg: str) -> None:
-    raise click.UsageError(msg)
+    raise click.UsageError(_flags(msg))
 
 
 def _echo_err(msg: str) -> None:
-    click.echo(msg, err=True)
+    click.echo(_flags(msg), err=True)
+
+
+def _echo(msg: str) -> None:
+    click.echo(_flags(msg))
 
 
 def _check_paths(outputs: list, inputs: dict | None = None) -> None:
@@ -37,24 +54,14 @@ def _check_paths(outputs: list, inputs: dict | None = None) -> None:
     check_outputs(outputs, inputs or {})
 
 
-from .batch import choose_matched as _choose_matched, matched_filter as _matched_filter  # noqa: E402
-from .batch import matched_summary as _matched_summary  # noqa: E402
-
-
 def _matched_params(sensors: str, options: dict, two_state: bool):
-    """The profile's [matched] filter (batch.matched_params), a bad table as a usage error."""
-    from .batch import matched_params
+    """The profile's [matched] filter (tuning.policy.matched_params), a bad table as a usage error."""
+    from .tuning.policy import matched_params
 
     try:
         return matched_params(sensors, options, two_state)
     except ParameterError as e:
         _fail(str(e))
-
-
-def _ranges_seen(profile, gyro, incl) -> None:
-    from .batch import ranges_seen
-
-    ranges_seen(profile, gyro, incl, _echo_err)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -108,58 +115,21 @@ def simulate(scenario, out, seed, sensors, duration, motion, rate_hz, gyro_range
     true_roll, true_up_*, true_bias_*, true_acc_bias_*), for `filter --tilt3d`, `--axis`
     and `calibrate` (--motion still); or `pendulum` / `drive`: an accelerometer's tilt on a
     swinging body / a driving robot (t, gyro, incl and the truth; docs/tuning.md)."""
-    from .io.logs import write_csv
-    from .sim.scenarios import simulate as sim
-    from .sensors.models import get_profile
-
     from .io.outputs import Output
-    from .sim.scenarios import SCENARIOS
-
-    from .sim.pendulum import BODY_SCENARIOS
+    from .sim.logs import ImuOptions, simulate_file
 
     _check_paths([Output(out, "--out")], {"the profile": sensors})
-    if scenario not in SCENARIOS and scenario != "imu" and scenario not in BODY_SCENARIOS:
-        _fail(f"unknown scenario '{scenario}' (known: {', '.join(SCENARIOS)}, imu, {', '.join(BODY_SCENARIOS)})")
-    if scenario != "imu" and (motion or rate_hz or gyro_range or acc_range or no_rest):
-        _fail("--motion, --rate, --gyro-range, --acc-range and --no-rest are for `simulate imu`")
-    if scenario in BODY_SCENARIOS:
-        try:
-            body = BODY_SCENARIOS[scenario](60.0 if duration is None else duration, seed=seed)
-        except ParameterError as e:
-            _fail(str(e))
-        write_csv(out, body.as_columns())
-        _echo_err(f"simulated '{scenario}' ({len(body)} samples at 100 Hz, accelerometer tilt at 25 Hz held, "
-                  f"+-500 deg/s gyro, seed {seed})")
-        click.echo(f"wrote {out}")
-        return
-    if scenario == "imu":
-        from .sim.imu import cli_motion, simulate_imu
-
-        if duration is not None and not (math.isfinite(duration) and duration > 0):
-            _fail(f"--duration must be a positive number of seconds, got {duration}")
-        dur = 20.0 if duration is None else duration
-        rate = 100.0 if rate_hz is None else rate_hz
-        m = cli_motion(motion or "free", dur, "mpu6050" if sensors == "paper" else sensors,
-                       gyro_range_dps=gyro_range and float(gyro_range), acc_range_g=acc_range and float(acc_range),
-                       rest=not no_rest)
-        imu = simulate_imu(dur, rate, m, seed=seed)
-        write_csv(out, imu.as_columns())
-        _echo_err(f"simulated 'imu' ({len(imu)} samples at {rate:g} Hz, seed {seed}, {motion or 'free'} motion, "
-                  f"sensors '{m.sensor.name}' +-{m.sensor.gyro_range_dps:g} deg/s +-{m.sensor.acc_range_g:g} g)")
-        click.echo(f"wrote {out}")
-        return
-    log = sim(scenario, get_profile(sensors), seed=seed, duration_s=duration)
-    write_csv(out, log.as_columns())
-    _echo_err(f"simulated '{log.scenario}' ({len(log)} samples, {log.t[-1] + log.profile.adc.ts_s:g} s, "
-              f"seed {seed}, sensors '{log.profile.name}')")
-    click.echo(f"wrote {out}")
+    imu = ImuOptions(motion=motion, rate_hz=rate_hz, gyro_range_dps=gyro_range and float(gyro_range),
+                     acc_range_g=acc_range and float(acc_range), rest=not no_rest)
+    _echo_err(simulate_file(scenario, out, seed=seed, sensors=sensors, duration_s=duration, imu=imu))
+    _echo(f"wrote {out}")
 
 
 # ---------------------------------------------------------------------------- filter
 
 def _filter_params(profile_path: str | None, overrides: dict):
     """Filter parameters: defaults, then the profile's [filter] section, then options."""
-    from .batch import kalman_params
+    from .tuning.policy import kalman_params
 
     try:
         return kalman_params(profile_path, overrides)
@@ -201,6 +171,12 @@ def _format_options(columns: bool = True):
             f = o(f)
         return f
     return deco
+
+
+def _progress_option(f):
+    """--progress: a bar on stderr even when it is not a terminal (tiltfusion.io.progress)."""
+    return click.option("--progress", is_flag=True,
+                        help="Draw a progress bar on stderr even when it is not a terminal.")(f)
 
 
 _FORMAT_OPTIONS = ("columns", "no_header", "delimiter", "time_unit", "rate_hz", "gyro_unit", "angle_unit", "acc_unit")
@@ -276,18 +252,10 @@ _ROBOT_LOG_OPTIONS = ("model_aided", "robot", "imu_height", "wheel_radius")
 
 
 def _robot_log_params(opts: dict, log: str):
-    from .sim.robot.robot_log import model_aided_params
+    from .sim.robot.robot_log import params_for_log
 
-    given = {k: opts.get(k) for k in _ROBOT_LOG_OPTIONS}
-    encoder = "wheel"
-    try:
-        with open(log, encoding="utf-8-sig") as fh:
-            if "wheel" not in [h.strip() for h in fh.readline().split(",")]:
-                encoder = "x"
-    except OSError:
-        pass
-    return model_aided_params(given["robot"], given["imu_height"], given["wheel_radius"], given["model_aided"],
-                              encoder)
+    return params_for_log(log, opts.get("robot"), opts.get("imu_height"), opts.get("wheel_radius"),
+                          opts.get("model_aided"))
 
 
 @cli.command("filter")
@@ -363,9 +331,9 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
     if any(v is not None for v in robot_opts.values()):
         _fail(f"{logs[0]}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
               f"column (wheel [rad] or x [m])")
-    from .sensors.models import get_profile
+    from .io.profile import sensors_of
 
-    get_profile(sensors)  # a broken profile is refused on every path, the 6-axis one too
+    sensors_of(sensors)  # a broken profile is refused on every path, the 6-axis one too
     bars.FORCE = progress
     fmt = _log_format(options)
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
@@ -487,7 +455,8 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     --axis or --tilt3d."""
     from .io import stream as st
     from .estimators import TiltKalman
-    from .sensors.models import get_profile
+    from .io.profile import sensors_of
+    from .tuning.policy import matched_filter, matched_summary, tuning_source
 
     imu = None
     if axis is not None or tilt3d:
@@ -523,7 +492,7 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     # short, nor (in a process of its own) kill it afterwards
     signals = st.StopSignals(restore=not _PROCESS["entry"]).__enter__()
     click.get_current_context().call_on_close(lambda: signals.__exit__(None, None, None))
-    profile = get_profile(sensors)
+    profile = sensors_of(sensors)
     step = None
     matched = _matched_params(sensors, options, options.pop("two_state"))
     if imu is not None and imu.tilt3d:
@@ -541,9 +510,8 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
             kf = AdaptiveTiltKalman(kp)
             step = st.imu_step(imu, kf)
         else:
-            kf = TiltKalman(kp) if matched is None else _matched_filter(matched)
-        untuned = matched is None and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
-            and not (Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
+            kf = TiltKalman(kp) if matched is None else matched_filter(matched)
+        untuned = matched is None and tuning_source(sensors, options) == "defaults"
     if replay is not None:
         source = st.ReplaySource(replay, profile, speed=speed, fmt=fmt) if imu is None else \
             st.ImuReplaySource(replay, imu, speed=speed, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
@@ -575,7 +543,7 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     if imu is not None and imu.tilt3d:
         notify(f"3-D tilt filter with {what3}")
     if matched is not None and imu is None:
-        notify(f"filter: the profile's {_matched_summary(matched)}")
+        notify(f"filter: the profile's {matched_summary(matched)}")
     premise = None
     if imu is not None and not imu.tilt3d:
         premise = st.AxisPremiseSink(imu.axis)
@@ -627,7 +595,7 @@ def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, 
     3-D tilt filter (6-axis IMU) with the profile's [tilt3d] table (docs/export-c.md)."""
     from .export.c import export_c, planned_files
     from .io.outputs import OutputFolder
-    from .sensors.models import get_profile
+    from .io.profile import sensors_of
 
     matched = _matched_params(sensors, options, options.pop("two_state"))
     filters = ("tilt", "tilt3d") if which == "all" else (which,)
@@ -650,13 +618,11 @@ def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, 
     elif model_aided is not None:
         _fail("--model-aided goes with --filter model-aided")
     if axis is None or up is None:  # the axes `tune --axis` tuned for
-        from .io.profile import read_profile
+        from .io.profile import imu_axes
 
-        tuned = read_profile(sensors).tuning
-        axis = axis or tuned.get("imu_axis", "y")
-        up = up or tuned.get("imu_up", "z")
+        axis, up = (a or b for a, b in zip((axis, up), imu_axes(sensors)))
     p3, what3 = _tilt3d_params(sensors) if "tilt3d" in filters else (None, "")
-    files = export_c(out_dir, _filter_params(sensors, options), get_profile(sensors), filters=filters,
+    files = export_c(out_dir, _filter_params(sensors, options), sensors_of(sensors), filters=filters,
                      tilt3d_params=p3, axis=axis, up=up,
                      source_3d=f"the [tilt3d] table of '{sensors}'" if p3 is not None else None,
                      matched_params=matched, model_aided_params=ma)
@@ -680,9 +646,6 @@ def _tilt3d_params(sensors: str):
 
 # ---------------------------------------------------------------------------- calibrate, tune
 
-from .batch import AUTO_TUNE_WINDOW_S, read_window as _read_window, tune_summary as _tune_summary  # noqa: E402
-
-
 @cli.command()
 @click.argument("log", type=click.Path(dir_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False),
@@ -699,26 +662,24 @@ def calibrate(log, out, sensors, plot, gravity_mps2, **options):
     or more): zero offsets, noise levels, the drift model and the Allan deviation. A 6-axis
     log (t, gx, gy, gz, ax, ay, az): gyro bias, noise densities, accelerometer offset (all
     axes from 4+ still poses, else the one along gravity) and the Allan deviation per axis."""
-    from .tuning.calibrate import apply_calibration, calibrate as run_calibration
     from .io.outputs import Output
-    from .io.imu_logs import is_imu_header
-    from .io.profile import Profile, calibration_table, read_profile, write_profile
+    from .tuning.policy import calibrate_profile
 
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
                  {"the input log": log, "the profile": sensors})
-    fmt = _log_format(options)
-    base = read_profile(sensors)
-    if is_imu_header(log, fmt):
-        return _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2)
-    data, report, _ = _read_window(log, base.sensors, None, fmt=fmt)
-    cal = run_calibration(data.t, data.gyro, data.incl, base.sensors)
-    prof = Profile(apply_calibration(base.sensors, cal), calibration=calibration_table(cal, log))
-    write_profile(prof, out)
-    _ranges_seen(base.sensors, data.gyro, data.incl)  # after the checks: an error stays one line
-    for w in report.warnings() + cal.notes:
+    res = calibrate_profile(log, out, sensors, fmt=_log_format(options), gravity_mps2=gravity_mps2, echo=_echo_err)
+    for w in res.notes:
         _echo_err(f"note: {w}")
-    if base.filter:
-        _echo_err(f"note: the [filter] table of '{sensors}' was not carried over: tune again on a run")
+    (_print_imu_calibration if res.kind == "imu" else _print_calibration)(res.cal)
+    _echo(f"wrote {out}")
+    if plot:
+        from .plots.tuning import plot_calibration, plot_imu_calibration
+
+        (plot_imu_calibration if res.kind == "imu" else plot_calibration)(plot, res.cal, title=Path(log).name)
+        _echo(f"wrote {plot}")
+
+
+def _print_calibration(cal) -> None:
     d, ag, ai = cal.drift, cal.allan_gyro, cal.allan_incl
     drift = "constant" if d.constant else \
         f"T = {d.T_s.value:.4g} +- {d.T_s.std:.2g} s, C1 = {d.c1_dps.value:.4g} +- {d.c1_dps.std:.2g}, " \
@@ -737,37 +698,10 @@ def calibrate(log, out, sensors, plot, gravity_mps2, **options):
     click.echo(f"Allan, inclinometer: white {ai.white_density:.4g} deg sqrt(s), floor {ai.bias_instability:.3g} deg "
                f"at {ai.tau_min_s:.3g} s, random walk {'' if ai.resolved_random_walk else '<= '}"
                f"{ai.random_walk:.3g} deg/sqrt(s)")
-    click.echo(f"wrote {out}")
-    if plot:
-        from .plots.tuning import plot_calibration
-
-        plot_calibration(plot, cal, title=Path(log).name)
-        click.echo(f"wrote {plot}")
 
 
-def _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2):
-    """`calibrate` on a still 6-axis log: the values to [calibration], the noise to [tilt3d]."""
-    import numpy as np
-
-    from .tuning.calibrate import CalibrationError, calibrate_imu
-    from .io.imu_logs import ImuReport, read_imu_chunks
-    from .io.profile import imu_calibration_table, write_profile
-
-    if Path(out).resolve() == Path(log).resolve():
-        _fail("--out must not be the input log")
-    report = ImuReport(file=log)
-    parts = list(read_imu_chunks(log, fmt=fmt, bad_acc="predict", report=report))
-    t = np.concatenate([c.t for c in parts])
-    try:
-        cal = calibrate_imu(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]),
-                            gravity_mps2=gravity_mps2)
-    except CalibrationError as e:
-        raise CalibrationError(f"{log}: {e}") from None
-    base.calibration = imu_calibration_table(cal, log)
-    _set_tilt3d_from_calibration(base, cal)
-    write_profile(base, out)
-    for w in report.warnings() + cal.notes:
-        _echo_err(f"note: {w}")
+def _print_imu_calibration(cal) -> None:
+    from .geometry import GRAVITY_MPS2
 
     def three(ms, fmt=".4g"):
         return ", ".join(f"{a} {m.value:{fmt}} +- {m.std:.2g}" if m.value == m.value else f"{a} not determined"
@@ -776,7 +710,7 @@ def _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2):
     click.echo(f"still: {cal.still_s:.4g} s in {len(cal.poses)} pose(s), {cal.samples} samples at {cal.ts_s:g} s")
     click.echo(f"gyro bias [deg/s]: {three(cal.gyro_bias_dps)}")
     click.echo(f"gyro noise [deg/s/sqrt(Hz)]: {three(cal.gyro_noise_dps_per_sqrt_hz)}")
-    ug = ", ".join(f"{m.value / 9.80665e-6:.0f}" for m in cal.acc_noise_mps2_per_sqrt_hz)
+    ug = ", ".join(f"{m.value / (GRAVITY_MPS2 * 1e-6):.0f}" for m in cal.acc_noise_mps2_per_sqrt_hz)
     click.echo(f"accelerometer noise [m/s^2/sqrt(Hz)]: {three(cal.acc_noise_mps2_per_sqrt_hz)} ({ug} ug/sqrt(Hz))")
     click.echo(f"accelerometer offset [m/s^2]: {three(cal.acc_bias_mps2)}; |a| at rest "
                f"{cal.gravity_mps2.value:.5g} m/s^2")
@@ -784,22 +718,6 @@ def _calibrate_imu(log, out, base, sensors, plot, fmt, gravity_mps2):
         click.echo(f"Allan, {name} [{unit}]: " + "; ".join(
             f"{a}: N {f.white_density:.3g}/sqrt(Hz), B {f.bias_instability:.3g} at {f.tau_min_s:.3g} s, "
             f"K {'' if f.resolved_random_walk else '<= '}{f.random_walk:.3g}/sqrt(s)" for a, f in zip("xyz", fits)))
-    click.echo(f"wrote {out}")
-    if plot:
-        from .plots.tuning import plot_imu_calibration
-
-        plot_imu_calibration(plot, cal, title=Path(log).name)
-        click.echo(f"wrote {plot}")
-
-
-def _set_tilt3d_from_calibration(profile, cal) -> None:
-    """The measured noise densities (the largest axis), and the rate random walk where
-    resolved, as the profile's 3-D filter values (a [tilt3d] table, to tune from)."""
-    values = {"gyro_noise_dps_per_sqrt_hz": max(m.value for m in cal.gyro_noise_dps_per_sqrt_hz),
-              "acc_noise_mps2_per_sqrt_hz": max(m.value for m in cal.acc_noise_mps2_per_sqrt_hz)}
-    if cal.gyro_bias_rw_dps_per_sqrt_s > 0:
-        values["bias_rw_dps_per_sqrt_s"] = cal.gyro_bias_rw_dps_per_sqrt_s
-    profile.calibration["tilt3d"] = values
 
 
 @cli.command()
@@ -826,14 +744,17 @@ def _set_tilt3d_from_calibration(profile, cal) -> None:
               help="With --axis: the sensor axis that points up at zero tilt.")
 @_format_options()
 @_robot_log_options
-def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, **options):
+@_progress_option
+def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, progress, **options):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth). A 6-axis log
     takes --tilt3d (the 3-D filter) or --axis (the single-axis filter). On a robot log
     with an encoder column: the accelerometer's height and the encoders' scale for model-aided tilt."""
+    from .io import progress as bars
     from .io.outputs import Output
     from .sim.robot.robot_log import is_robot_log_header
 
+    bars.FORCE = progress
     robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
     _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
                  {"the input log": log, "the profile": sensors, "the robot file": robot_opts.get("robot"),
@@ -848,8 +769,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, **op
                    f"residual {fit.residual_deg:.3g} deg")
         click.echo(f"wrote {out}")
         return
-    from .io.profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
-    from .tuning.selftune import tune as run_tune
+    from .tuning.policy import matched_summary, tune_profile, tune_summary
 
     fmt = _log_format(options)
     if truth is None and any(n == "truth" for n, _ in fmt.columns):
@@ -861,58 +781,54 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, **op
 
         if tilt3d == (axis is not None):
             _fail("a 6-axis log: give --tilt3d (the 3-D filter) or --axis x|y|z (the single-axis filter)")
-        if axis is not None:
-            from .filtering import axis_premise_warning
+        bars.compile_note(_echo_err, "tilt3d")
+        with bars.bar(2, Path(log).name, unit="step", echo=_echo_err) as show:
+            if axis is not None:
+                from .filtering import axis_premise_warning
 
-            warning = axis_premise_warning(log, axis, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
-            if warning:
-                _echo_err(f"warning: {warning}")
-        for line in tune_imu_profile(log, out, sensors, axis=axis, up=up, read_kwargs={"fmt": fmt}):
-            (_echo_err if line.startswith("note:") else click.echo)(line)
+                show.stage("checking the single-axis premise")
+                warning = axis_premise_warning(log, axis, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
+                if warning:
+                    show.write(_flags(f"warning: {warning}"))
+            show.stage("tuning the 3-D filter" if axis is None else f"tuning the filter about {axis}")
+            lines = tune_imu_profile(log, out, sensors, axis=axis, up=up, read_kwargs={"fmt": fmt})
+        for line in lines:
+            (_echo_err if line.startswith("note:") else _echo)(line)
         return
-    base = read_profile(sensors)
-    data, report, cut = _read_window(log, base.sensors, window_s, (truth,) if truth else (), fmt=fmt)
-    inputs = tuning_inputs(base)
-    if drift == "profile":
-        if inputs["drift"] == "auto":
-            _fail(f"--drift profile: '{sensors}' has no calibrated drift model (run `tiltfusion calibrate` first)")
-    elif drift is not None:
-        inputs["drift"] = drift
-    res = run_tune(data.t, data.gyro, data.incl, truth=data.extra[truth] if truth else None, **inputs)
-    matched, ratio, why, notes = (None, math.nan, "", []) if truth else _choose_matched(data, res, base, False)
-    base.matched = matched_table(matched) if matched is not None else {}
-    base.filter = filter_table(res.params)
-    base.tuning = tuning_table(res, log)
-    base.sensors = dataclasses.replace(base.sensors, source="tuned" if base.sensors.source == "preset"
-                                       else base.sensors.source)
-    write_profile(base, out)
-    _ranges_seen(base.sensors, data.gyro, data.incl)
-    for w in report.warnings() + res.notes:
+    from .tuning.policy import TUNE_STAGES
+
+    bars.compile_note(_echo_err, "tune")
+    with bars.bar(len(TUNE_STAGES), Path(log).name, unit="step", echo=_echo_err) as show:
+        done = tune_profile(log, out, sensors, truth=truth, drift=drift, window_s=window_s, fmt=fmt,
+                            echo=lambda m: show.write(_flags(m)), stage=show.stage)
+    res = done.res
+    for w in done.report.warnings() + res.notes:
         _echo_err(f"note: {w}")
     for w in res.warnings:
         _echo_err(f"warning: {w}")
-    click.echo(f"tuned on {data.t[-1] - data.t[0]:.4g} s ({len(data.t)} rows"
-               f"{', the first ' + format(window_s, 'g') + ' s' if cut else ''}) by "
-               f"{'minimum RMSE against ' + repr(truth) if truth else 'the identified model: likelihood, then expected error'}")
-    click.echo(f"filter: {_tune_summary(res)}")
-    for n in notes:
-        click.echo(f"  {n}")
-    if matched is not None:
-        click.echo(f"model-matched filter ([matched], used by filter, stream and export-c; --two-state: the above): "
-                   f"{_matched_summary(matched)}; {why}")
+    rows = len(done.data.t)
+    _echo(f"tuned on {done.data.t[-1] - done.data.t[0]:.4g} s ({rows} rows"
+          f"{', the first ' + format(window_s, 'g') + ' s' if done.cut else ''}) by "
+          f"{'minimum RMSE against ' + repr(truth) if truth else 'the identified model: likelihood, then expected error'}")
+    _echo(f"filter: {tune_summary(res)}")
+    for n in done.notes:
+        _echo(f"  {n}")
+    if done.matched is not None:
+        _echo(f"model-matched filter ([matched], used by filter, stream and export-c; --two-state: the above): "
+              f"{matched_summary(done.matched)}; {done.why}")
     if res.identified is not None:
         for k, e in res.identified.estimates.items():
             ci = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else \
                 ("held fixed" if e.fixed else "not determined by this log")
-            click.echo(f"  identified {k} = {e.value:.4g} {e.unit} ({ci})")
+            _echo(f"  identified {k} = {e.value:.4g} {e.unit} ({ci})")
         c = res.identified.consistency
-        click.echo(f"  sensor-error model NIS: mean {c.mean:.3g}, {100 * c.inside_95:.1f} % inside the 95 % bounds")
-    click.echo(f"wrote {out}")
+        _echo(f"  sensor-error model NIS: mean {c.mean:.3g}, {100 * c.inside_95:.1f} % inside the 95 % bounds")
+    _echo(f"wrote {out}")
     if plot:
         from .plots.tuning import plot_nis
 
         plot_nis(plot, res, title=Path(log).name)
-        click.echo(f"wrote {plot}")
+        _echo(f"wrote {plot}")
 
 
 # ---------------------------------------------------------------------------- bench
@@ -930,7 +846,8 @@ def bench():
               help="Only these (tiltfusion, tiltfusion-tuned, tiltfusion-offline, vqf, offlineVQF, imufusion, madgwick).")
 @click.option("--all-samples", is_flag=True, help="Score files without a movement mask over every sample.")
 @click.option("--no-timing", is_flag=True, help="Skip the batch-cost comparison with vqf's updateBatch.")
-def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
+@_progress_option
+def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing, progress):
     """Inclination RMSE on BROAD trials (HDF5 files, or folders of them) for tiltfusion's
     online filter and smoother and, where installed (pip install 'tiltfusion[peers]'),
     vqf, offlineVQF, imufusion and ahrs' Madgwick; with the batch cost beside vqf's."""
@@ -942,9 +859,15 @@ def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
     except TiltfusionError:
         trials = {}  # run_benchmark says what is wrong with the paths
     _check_paths([Output(json_out, "--json"), Output(plot, "--plot")], trials)
+    from .io import progress as bars
+
+    bars.FORCE = progress
     names = None if estimators is None else [e.strip() for e in estimators.split(",") if e.strip()]
-    res = run_benchmark(paths, names, all_samples=all_samples, timing=not no_timing,
-                        progress=lambda m: _echo_err(f"tiltfusion bench broad: {m}"))
+    bars.compile_note(_echo_err, "tilt3d")
+    with bars.bar(None, "bench broad", unit="run", echo=_echo_err) as show:
+        res = run_benchmark(paths, names, all_samples=all_samples, timing=not no_timing,
+                            progress=lambda m: show.write(f"tiltfusion bench broad: {m}"),
+                            step=lambda done, total: _total(show, total)(done))
     click.echo(format_table(res))
     if json_out:
         write_json(res, json_out)
@@ -967,7 +890,8 @@ def sensors(preset, out, list_):
     import tomli_w
 
     from .io.outputs import Output
-    from .sensors.models import PRESETS, get_profile, save_profile
+    from .io.profile import sensors_of
+    from .sensors.models import PRESETS, save_profile
 
     if list_:
         from .sensors.presets import DATASHEETS
@@ -987,7 +911,7 @@ def sensors(preset, out, list_):
             click.echo("  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip())
         return
     _check_paths([Output(out, "--out")], {"the profile": preset})
-    profile = get_profile(preset)
+    profile = sensors_of(preset)
     if out:
         if preset in PRESETS:  # the copy goes by its own name, and says where it began
             profile = dataclasses.replace(profile, name=Path(out).stem, source=f"preset '{preset}'")
@@ -998,6 +922,12 @@ def sensors(preset, out, list_):
 
 
 # ---------------------------------------------------------------------------- balance
+
+def _total(show, total: int):
+    """The bar ``show`` with its total set (known only once the library has checked the names)."""
+    show.total(total)
+    return show
+
 
 def _names(values: tuple[str, ...]) -> list[str]:
     """Repeated options and comma-separated lists alike: --estimator kalman,gyro --estimator pid."""
@@ -1027,7 +957,9 @@ def _names(values: tuple[str, ...]) -> list[str]:
               help="With --sensors mpu6050: the IMU's output rate [Hz] (default 200).")
 @click.option("--animate", default="auto", show_default=True, metavar="auto|none|SCENARIO",
               help="Scenario to animate as a GIF (auto: push if run, else the first).")
-def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate):
+@_progress_option
+def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, imu_height, imu_rate, animate,
+            progress):
     """Balance the simulated two-wheeled robot with each estimator in turn and show which
     keep it up: writes metrics.json, table.md, a plot per scenario and a GIF."""
     from .io.outputs import OutputFolder
@@ -1036,9 +968,14 @@ def balance(scenarios, estimators, controller, out_dir, seed, robot, sensors, im
     anim = {"auto": True, "none": False}.get(animate, animate)
     _check_paths([OutputFolder(out_dir, "--out", planned_files(_names(scenarios), anim, sensors))],
                  {"the robot file": robot, "the profile": sensors})
-    res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
-                      controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
-                      progress=_echo_err, imu_height_m=imu_height, imu_rate_hz=imu_rate)
+    from .io import progress as bars
+
+    bars.FORCE = progress
+    with bars.bar(None, "balance", unit="run", echo=_echo_err) as show:
+        res = run_balance(out_dir, scenarios=_names(scenarios), estimators=_names(estimators),
+                          controller=controller, robot=robot, sensors=sensors, seed=seed, animate=anim,
+                          progress=lambda m: show.write(_flags(m)), imu_height_m=imu_height, imu_rate_hz=imu_rate,
+                          step=lambda done, total: _total(show, total)(done))
     click.echo(res["table"], nl=False)
     for f in res["files"]:
         click.echo(f"wrote {f}")
@@ -1127,7 +1064,7 @@ def main(argv: list[str] | None = None) -> int:
         _echo_err(f"{prog}: interrupted")
         return 130
     except TiltfusionError as e:
-        _echo_err(f"{cmd}: error: {e}")
+        _echo_err(f"{cmd}: error: {e}")  # the library's settings as flags (FLAGS)
         return EXIT_USAGE
     except OSError as e:
         name = f"{e.filename}: " if e.filename else ""

@@ -28,7 +28,8 @@ from typing import Callable
 
 import numpy as np
 
-from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.errors import InputError, ParameterError, setting
+from tiltfusion.registry import Registry
 from tiltfusion.geometry import GRAVITY_MPS2, inclination_error_deg  # noqa: F401  (re-exported)
 
 __all__ = ["ATTRIBUTION", "BroadTrial", "load_trial", "find_trials", "inclination_error_deg", "ESTIMATORS",
@@ -101,7 +102,7 @@ def load_trial(path: str | Path, all_samples: bool = False) -> BroadTrial:
             movement = np.ones(len(gyr), dtype=bool)
         else:
             raise InputError(file, "no 'movement' mask: the benchmark scores only the samples it marks as "
-                             "movement; use --all-samples to score every sample that has a reference")
+                             f"movement; use {setting('all_samples')} to score every sample that has a reference")
     n = len(gyr)
     if not (rate > 0 and math.isfinite(rate)):
         raise InputError(file, f"sampling_rate must be > 0, got {rate!r}")
@@ -193,7 +194,7 @@ class Entrant:
     what: str
 
 
-ESTIMATORS: dict[str, Entrant] = {e.label: e for e in (
+ESTIMATORS: Registry = Registry("estimator", {e.label: e for e in (
     Entrant("tiltfusion", _tiltfusion, None, "Tilt3D online filter, defaults (Tilt3D().run)"),
     Entrant("tiltfusion-tuned", _tiltfusion_tuned, None, "Tilt3D online filter tuned on the trial's own log, "
             "no truth (tune3d.tune_tilt3d)"),
@@ -202,7 +203,7 @@ ESTIMATORS: dict[str, Entrant] = {e.label: e for e in (
     Entrant("offlineVQF", _offline_vqf, "vqf", "vqf.offlineVQF 6D, defaults"),
     Entrant("imufusion", _imufusion, "imufusion", "x-io Fusion AHRS, defaults, no magnetometer"),
     Entrant("madgwick", _madgwick, "ahrs", "ahrs.filters.Madgwick, IMU gain 0.033"),
-)}
+)})
 
 
 def _installed(module: str | None) -> bool:
@@ -348,16 +349,18 @@ def honesty(tr: BroadTrial) -> dict[str, float]:
 
 
 def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool = False, timing: bool = True,
-                  progress: Callable[[str], None] | None = None) -> BenchResult:
-    """Score every estimator on every trial (see the module doc)."""
+                  progress: Callable[[str], None] | None = None,
+                  step: Callable[[int, int], None] | None = None) -> BenchResult:
+    """Score every estimator on every trial (see the module doc); ``progress`` hears what
+    runs, ``step(done, total)`` the runs done (a progress bar)."""
     labels = list(ESTIMATORS) if estimators is None else list(estimators)
     for lab in labels:
-        if lab not in ESTIMATORS:
-            raise ParameterError(f"unknown estimator '{lab}' (known: {', '.join(ESTIMATORS)})")
+        ESTIMATORS[lab]  # an unknown name is refused before any work
     files = find_trials(paths)
     trials = [load_trial(f, all_samples=all_samples) for f in files]
     res = BenchResult(trials=[t.name for t in trials], samples={t.name: int(t.scored.sum()) for t in trials},
                       rmse={lab: {} for lab in labels}, seconds=dict.fromkeys(labels, 0.0))
+    done, total = 0, len(labels) * len(trials)
     for lab in labels:
         e = ESTIMATORS[lab]
         ok = _installed(e.module)
@@ -374,6 +377,9 @@ def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool 
             res.seconds[lab] += time.perf_counter() - t0
             err = inclination_error_deg(q, tr.quat_ref)[tr.scored]
             res.rmse[lab][tr.name] = float(np.sqrt(np.mean(err ** 2)))
+            done += 1
+            if step:
+                step(done, total)
     from tiltfusion import __version__
 
     res.versions.update(tiltfusion=__version__, python=platform.python_version(), numpy=np.__version__)

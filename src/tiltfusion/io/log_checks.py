@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tiltfusion.errors import InputError
+from tiltfusion.errors import InputError, setting
 from tiltfusion.estimators.base import MAX_TIME_S
 from tiltfusion.io.log_format import ANGLE_UNITS, GYRO_UNITS, SLOW_STEP_REFUSE_S, SLOW_STEP_WARN_S, LogFormat
 from tiltfusion.sensors.models import SensorProfile
@@ -144,8 +144,8 @@ class TimeCheck:
         if med < SLOW_STEP_WARN_S:
             return
         u = self.fmt.time_unit
-        hint = (f"time stamps in ms or us read as {u}? Give the log's time unit (--time-unit ms|us|ns) or "
-                f"its rate (--rate HZ)")
+        hint = (f"time stamps in ms or us read as {u}? Give the log's time unit ({setting('time_unit')} ms|us|ns) "
+                f"or its rate ({setting('rate_hz')} HZ)")
         if med >= SLOW_STEP_REFUSE_S:
             raise InputError(self.file, f"the median time step is {med:.4g} s: {hint}", row=line, column=self.column)
         self.notes.append(f"{self.file}: the median time step is {med:.4g} s: {hint}")

@@ -32,20 +32,26 @@ from tiltfusion.estimators.model_aided import GeometryFit, ModelAidedParams, Mod
 from tiltfusion.io.logs import _number, atomic_write, data_rows, open_csv
 
 __all__ = ["RobotLog", "is_robot_log_header", "read_robot_log", "filter_robot_log", "tune_robot_log",
-           "model_aided_params", "load_model_aided", "save_model_aided", "ENCODER_COLUMNS"]
+           "model_aided_params", "params_for_log", "encoder_column", "load_model_aided", "save_model_aided", "ENCODER_COLUMNS"]
 
 ENCODER_COLUMNS = ("wheel", "x")
 OUT_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std", "axle_acc", "correction")
 
 
-def is_robot_log_header(path: str | os.PathLike) -> bool:
-    """Whether a log's header has an encoder column (``wheel`` or ``x``) beside ``t``."""
+def encoder_column(path: str | os.PathLike) -> str | None:
+    """The encoder column of a robot log (the first of ENCODER_COLUMNS in its header, beside
+    ``t``), or None: not a robot log (or no readable header)."""
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
             header = [h.strip() for h in next(csv.reader(fh), [])]
     except (OSError, UnicodeDecodeError, csv.Error):
-        return False
-    return "t" in header and any(c in header for c in ENCODER_COLUMNS)
+        return None
+    return next((c for c in ENCODER_COLUMNS if c in header), None) if "t" in header else None
+
+
+def is_robot_log_header(path: str | os.PathLike) -> bool:
+    """Whether a log's header has an encoder column (``wheel`` or ``x``) beside ``t``."""
+    return encoder_column(path) is not None
 
 
 @dataclass
@@ -122,6 +128,12 @@ def model_aided_params(robot=None, imu_height_m: float | None = None, wheel_radi
     return p.replace(**changes)
 
 
+def params_for_log(log: str, robot=None, imu_height_m: float | None = None, wheel_radius_m: float | None = None,
+                   params_file: str | None = None) -> ModelAidedParams:
+    """:func:`model_aided_params` on the encoder column ``log`` has (``wheel``, else ``x``)."""
+    return model_aided_params(robot, imu_height_m, wheel_radius_m, params_file, encoder_column(log) or "wheel")
+
+
 def filter_robot_log(log: str, out: str, params: ModelAidedParams) -> tuple[RobotLog, object]:
     """Model-aided tilt on a robot log, written whole or not at all to ``out``."""
     if Path(out).resolve() == Path(log).resolve():
@@ -152,7 +164,7 @@ def tune_robot_log(log: str, params: ModelAidedParams) -> tuple[GeometryFit, Mod
 
 def save_model_aided(p: ModelAidedParams, path: str, fit: GeometryFit | None = None, source: str = "") -> None:
     """Write a ``[model_aided]`` table (and ``[model_aided.kalman]``, ``[geometry_fit]``) as TOML."""
-    import tomli_w
+    from tiltfusion.files import write_toml
 
     data = {"model_aided": p.to_dict()}
     if fit is not None:
@@ -161,9 +173,7 @@ def save_model_aided(p: ModelAidedParams, path: str, fit: GeometryFit | None = N
         data["geometry_fit"] = {k: v for k, v in data["geometry_fit"].items() if v is not None}
     text = (f"# tiltfusion model-aided tilt{' tuned on ' + source if source else ''}; units in the names "
             f"(docs/robot.md). Use: tiltfusion filter LOG --model-aided THIS.toml; export-c --filter model-aided.\n")
-    text += tomli_w.dumps(_finite(data))
-    with atomic_write(path, "w") as f:
-        f.write(text)
+    write_toml(path, _finite(data), text)
 
 
 def _finite(x):
@@ -173,15 +183,9 @@ def _finite(x):
 
 
 def load_model_aided(path: str) -> ModelAidedParams:
-    import tomllib
+    from tiltfusion.files import read_toml
 
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(path, f"not valid TOML: {e}") from None
+    data = read_toml(path, "model-aided")
     table = data.get("model_aided")
     if not isinstance(table, dict):
         raise InputError(path, "needs a [model_aided] table (written by tiltfusion tune on a robot log)")
