@@ -9,19 +9,19 @@ import numpy as np
 import pytest
 
 from tiltfusion import TiltKalman
-from tiltfusion.estimators.kalman import BATCH_KERNEL
+from tiltfusion.estimators.kalman import native_kernel
 from tiltfusion.estimators.native import NativeKernel
 
 RUN = """
 import sys, numpy as np
 from tiltfusion import TiltKalman
-from tiltfusion.estimators.kalman import BATCH_KERNEL
+from tiltfusion.estimators.kalman import native_kernel
 rng = np.random.default_rng(4)
 t = np.cumsum(rng.uniform(0.005, 0.015, 5000)); g = rng.normal(0, 2, 5000); i = rng.normal(0, 1, 5000)
 i[::7] = np.nan
 e = TiltKalman(q_angle=0.002, r=0.05, drift_T_s=30.0).run(t, g, i)
 np.save(sys.argv[1], np.stack([e.angle, e.rate, e.drift, e.angle_var, e.drift_var, e.innovation]))
-print(BATCH_KERNEL.origin, "numba" in sys.modules)
+print(native_kernel(True, False).origin, "numba" in sys.modules)
 """
 
 
@@ -35,7 +35,7 @@ def _run(tmp_path, out: str) -> list[str]:
 
 def test_a_second_process_loads_the_loop_without_numba_and_gets_the_same_bits(tmp_path):
     assert _run(tmp_path, "a.npy") == ["compiled", "True"]
-    files = list((tmp_path / "cache" / "tiltfusion").glob("kalman_run-*.native"))
+    files = list((tmp_path / "cache" / "tiltfusion").glob("kalman_run_10-*.native"))
     assert len(files) == 1
     assert _run(tmp_path, "b.npy") == ["loaded", "False"]  # numba is never imported
     assert np.array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"), equal_nan=True)
@@ -61,7 +61,7 @@ def test_the_loop_is_the_streaming_filter_to_the_bit():
         rows = [ref.update(g[0], i[0], 0.0)] + [ref.update(g[k], i[k], t[k] - t[k - 1]) for k in range(1, n)]
         assert np.array_equal(est.angle, [r.angle for r in rows]) and np.array_equal(est.rate, [r.rate for r in rows])
         assert np.array_equal(est.angle_var, [r.angle_var for r in rows])
-    assert BATCH_KERNEL.origin in ("loaded", "compiled")
+    assert native_kernel(True, True).origin in ("loaded", "compiled")
 
 
 def test_a_kernel_that_needs_numbas_runtime_is_refused(tmp_path):

@@ -1,8 +1,12 @@
 """Tilt estimators behind one interface (see :mod:`tiltfusion.estimators.base`).
 
 * :mod:`.kalman` -- the paper's [angle, drift] filter; :mod:`.adaptive` -- its adaptive variant;
-* :mod:`.matched` -- the model-matched filter; :mod:`.model_aided` -- the balancing robot's
-  model-aided filter; :mod:`.baselines` -- inclinometer only, gyro integration, complementary;
+  :mod:`.kalman_equations` -- their one step, ``kalman_step`` (eq. (5)-(7), a plain function), and
+  its streaming wrappers; :mod:`.specialize` -- the syntax-tree rewrite that inlines a step into
+  its wrapper with the flags folded;
+* :mod:`.matched` -- the model-matched filter (its step: :mod:`.matched_step`);
+  :mod:`.model_aided` -- the balancing robot's model-aided filter (its step:
+  :mod:`.model_aided_step`); :mod:`.baselines` -- inclinometer only, gyro integration, complementary;
 * :mod:`.tilt3d` -- the 3-D tilt filter of a 6-axis IMU, :mod:`.tilt3d_smoother` its offline
   pass, :mod:`.tilt3d_state` their shared error state; :mod:`.rts` -- the single-axis smoother.
 
@@ -13,27 +17,9 @@ above (io, tuning, sim, export, ...) may import this.
 from .base import Estimate, Estimates, Estimator
 from .baselines import Complementary, GyroIntegration, InclinometerOnly
 from .kalman import KalmanParams, TiltKalman, kalman_step
-from typing import TYPE_CHECKING
-
-# the other filters are imported on first use (PEP 562): a single-axis run loads none of them
-_LAZY = {"AdaptiveTiltKalman": ".adaptive", "Tilt3D": ".tilt3d", "Tilt3DParams": ".tilt3d",
-         "TiltEstimates": ".tilt3d", "TiltSample": ".tilt3d", "ModelAidedParams": ".model_aided",
-         "ModelAidedTilt": ".model_aided", "identify_geometry": ".model_aided"}
-if TYPE_CHECKING:
-    from .adaptive import AdaptiveTiltKalman
-    from .model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry
-    from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
-
-
-def __getattr__(name: str):
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'tiltfusion.estimators' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
+from .adaptive import AdaptiveTiltKalman  # noqa: E402  (after kalman, whose step it uses)
+from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
+from .model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry
 
 __all__ = ["Estimate", "Estimates", "Estimator", "TiltKalman", "KalmanParams", "kalman_step",
            "InclinometerOnly", "GyroIntegration", "Complementary", "ESTIMATORS", "make_estimator",

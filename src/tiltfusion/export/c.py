@@ -66,7 +66,32 @@ class CFilter:
     params: type
 
 
+# kalman_step's names in tf_tilt.c: the parameters (the struct tf_tilt_params *p), and the flags as
+# the run-time tests of those (the gate: AdaptiveTiltKalman's, on with a chi2_gate > 0); r is a local
+# (the gate raises it for one reading)
+_TILT_NAMES = {"inv_T": "p->drift_inv_T", "drift_target": "p->drift_target", "q_angle": "p->q_angle",
+               "q_drift": "p->q_drift", "use_prev": "p->gyro_previous", "first_order": "(p->drift_inv_T != 0.0f)",
+               "gated": "(p->chi2_gate > 0.0f)", "chi2_gate": "p->chi2_gate"}
+_TILT_STATE = ("angle", "drift", "p00", "p01", "p11", "gyro_prev", "r")
+# kept as two floats (hi + lo): the sums that take a small increment every step
+_TILT_WIDE = frozenset({"angle", "drift", "y"})
+
+
+def tilt_step_c():
+    """The C of the single-axis step: :func:`~tiltfusion.estimators.kalman_equations.kalman_step`'s
+    source translated (its flags become the parameters' run-time tests)."""
+    import inspect
+
+    from tiltfusion.estimators.kalman_equations import kalman_step
+    from tiltfusion.export.codegen import to_c
+
+    return to_c(inspect.getsource(kalman_step), names=_TILT_NAMES, functions={},
+                bool_names={"use_prev", "first_order", "gated"}, external=set(_TILT_STATE) | {"gyro", "incl", "dt"},
+                wide=_TILT_WIDE, wide_type="tf_tilt_f2", wide_prefix="tf_tilt_f2_", float_type="tf_tilt_real")
+
+
 def _tilt_values(p: KalmanParams, profile: SensorProfile) -> dict[str, str]:
+    step = tilt_step_c()
     if math.isinf(p.drift_T_s):
         inv_T, model = 0.0, "Drift model: random walk (eq. (5))."
     else:
@@ -86,6 +111,7 @@ def _tilt_values(p: KalmanParams, profile: SensorProfile) -> dict[str, str]:
         "incl_zero_v": c_float(inc.zero_v), "incl_v_per_deg": c_float(inc.sensitivity_v_per_deg),
         "incl_range_deg": c_float(inc.range_deg), "period_us": str(round(adc.ts_s * 1e6)),
         "period_ms": f"{adc.ts_s * 1e3:g}",
+        "locals": step.declarations(), "step": step.body, "innovation": "y.hi" if "y" in _TILT_WIDE else "y",
     }
 
 
@@ -230,13 +256,16 @@ _TILT3D_FIELD_DOCS = {
 
 
 def _matched_step_c():
-    """The C of MatchedFilter's step: its source text (``matched._step``) translated."""
-    from tiltfusion.export.codegen import to_c
-    from tiltfusion.estimators import matched as m
+    """The C of MatchedFilter's step: the bodies of ``matched_step.matched_predict`` and
+    ``matched_update`` translated, one after the other (the names they share are one state)."""
+    from tiltfusion.export.codegen import function_body, to_c
+    from tiltfusion.estimators import matched_step as m
 
-    return to_c(m._step(""), names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D", "HNM": "TFM_HNM"},
+    src = function_body(m.matched_predict) + function_body(m.matched_update)
+    return to_c(src, names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D", "HNM": "TFM_HNM",
+                            "ADAPT_MIN": c_float(m.ADAPT_MIN), "ADAPT_MAX": c_float(m.ADAPT_MAX)},
                 functions={"sqrt": "sqrtf", "sin": "sinf", "cos": "cosf", "exp": "expf", "atan2": "atan2f"},
-                keep=set(m._STATE) | {"y", "s"}, external=set(m._STATE) | set(m._CONSTS) | {"gyro", "incl", "dt"})
+                keep=set(m.STATE) | {"y", "s"}, external=set(m.STATE) | set(m.CONSTS) | {"gyro", "incl", "dt"})
 
 
 def _matched_values(p, profile: SensorProfile) -> dict[str, str]:
