@@ -46,8 +46,6 @@ LONG_MODULES = {
     "estimators.tilt3d_step": "the 3-D tilt filter's step, as plain functions, and its two compiled entry points",
     "tuning.selftune": "the self-tuning: the innovation likelihood, its optimiser and the confidence intervals",
     "sim.robot.closedloop": "the closed-loop balance simulation: scenarios, the loop and its metrics",
-    "io.logs": "the single-axis log: its format (columns, units, delimiters), the fast reader, checks and "
-               "writers; TO SPLIT (format / read / write) once t11's work settles",
     "tuning.calibrate": "calibration from a still log: offsets, noise, drift model, Allan fits (1- and 6-axis)",
 }
 

@@ -44,6 +44,7 @@ def filter_single_log(log: str, out: str, profile, params, *, matched=None, fmt:
     import os
 
     from tiltfusion.estimators import Estimates, TiltKalman
+    from tiltfusion.io.log_writers import WriteBehind
     from tiltfusion.tuning.policy import matched_filter, matched_summary, ranges_seen
 
     fmt = fmt or LogFormat()
@@ -52,15 +53,15 @@ def filter_single_log(log: str, out: str, profile, params, *, matched=None, fmt:
     report = LogReport(file=log)
     keep = [] if plot else None
     total = os.path.getsize(log)
-    buf = None
-    with atomic_write(out) as f:
-        writer = CsvWriter(f, tuple(ESTIMATE_UNITS), precision_format(precision))
-        for chunk in read_log_chunks(log, profile, chunk_rows=chunk_rows, report=report, fmt=fmt):
+    bufs: list = [None, None]  # chunk k is filtered into one set while k-1 is written (WriteBehind)
+    writer_of = lambda f: WriteBehind(CsvWriter(f, tuple(ESTIMATE_UNITS), precision_format(precision)))  # noqa: E731
+    with atomic_write(out) as f, writer_of(f) as writer:
+        for k, chunk in enumerate(read_log_chunks(log, profile, chunk_rows=chunk_rows, report=report, fmt=fmt)):
             n = len(chunk.t)
-            if buf is None or len(buf.t) != n:  # one set of buffers for the whole log
-                buf = Estimates(*(np.empty(n) for _ in range(8)))
+            if bufs[k % 2] is None or len(bufs[k % 2].t) != n:  # two sets for the whole log
+                bufs[k % 2] = Estimates(*(np.empty(n) for _ in range(8)))
             if matched is None:
-                est = kf.run(chunk.t, chunk.gyro, chunk.incl, out=buf if keep is None else None)
+                est = kf.run(chunk.t, chunk.gyro, chunk.incl, out=bufs[k % 2] if keep is None else None)
             else:
                 est = kf.run(chunk.t, chunk.gyro, chunk.incl)
             seen[0], seen[1] = min(seen[0], float(np.min(chunk.gyro))), max(seen[1], float(np.max(chunk.gyro)))

@@ -33,6 +33,7 @@ import functools
 import math
 import warnings
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -40,6 +41,7 @@ from ..errors import ParameterError, TiltfusionWarning
 from .base import MAX_TIME_S, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
 from .kalman_equations import MAX_READING, kalman_step, make_adaptive_update, make_update
 from .kalman_equations import as_floats as _as_floats, refuse as _refuse
+from .native import NativeKernel
 from .specialize import specialize
 
 __all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step", "next_dt", "stream_factory", "MAX_READING"]
@@ -253,6 +255,47 @@ def _kernel(first_order: bool = True, use_prev: bool = False, adaptive: bool = F
     return run_kernel
 
 
+@functools.cache
+def native_kernel(first_order: bool = True, use_prev: bool = False) -> NativeKernel:
+    """The plain (not adaptive) batch loop of one variant over pointers, as machine code a
+    `filter` run loads without importing numba (estimators/native.py): the same step as
+    :func:`_kernel`'s, the rate, variances and innovations written only if ``full``."""
+
+    def run_pointers(n, t, steps_given, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, full,
+                     angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out):
+        angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
+        gyro_prev, t_prev = state[5], state[6]
+        for i in range(n):
+            dt, t_prev, ok = _jit_next_dt(t[i], t_prev, steps_given)
+            if not ok:
+                return i
+            g = gyro[i]
+            angle, drift, p00, p01, p11, y, s = _jit_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
+                                                          inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                                                          first_order, False, 0.0)
+            gyro_prev = g
+            angle_out[i] = angle
+            drift_out[i] = drift
+            if full:
+                rate_out[i] = g - drift
+                p00_out[i] = p00
+                p11_out[i] = p11
+                innov_out[i] = y
+                s_out[i] = s
+        state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
+        state[5], state[6] = gyro_prev, t_prev
+        return -1
+
+    here = Path(__file__).resolve().parent
+    return NativeKernel(f"kalman_run_{int(first_order)}{int(use_prev)}", run_pointers,
+                        "i8 p b1 p p p f8 f8 f8 f8 f8 b1 p p p p p p p",
+                        [__file__, str(here / "kalman_equations.py")], prepare=_jitted)
+
+
+#: the default variant's loop (random-walk drift, current timing): what `filter` loads first
+BATCH_KERNEL = native_kernel(False, False)
+
+
 _OUT_FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation", "innovation_var")
 _NO_EXTRA = np.zeros(1)  # the kernels' extra-variance argument where it is not read
 
@@ -450,10 +493,27 @@ class TiltKalman(Estimator):
     def _batch(self, t, steps_given, gyro, incl, state, out, extra) -> int:
         """Run the compiled loop over the samples (``extra``: a subclass's per-sample input)."""
         p = self.params
+        if extra is None:  # the compiled loop loaded without numba
+            return self._native(t, steps_given, gyro, incl, state, out)
         kernel = _kernel(self._inv_T != 0.0, self._use_prev, extra is not None)
         return kernel(t, steps_given, gyro, incl, _NO_EXTRA if extra is None else extra, state, self._inv_T,
                       self._target, p.q_angle, p.q_drift, p.r, self._chi2_gate, out.angle, out.rate, out.drift,
                       out.angle_var, out.drift_var, out.innovation, out.innovation_var)
+
+    def _native(self, t, steps_given, gyro, incl, state, out) -> int:
+        p = self.params
+        n = len(t)
+        derived = (out.rate, out.angle_var, out.drift_var, out.innovation, out.innovation_var)
+        full = derived[0].strides != (0,)  # a fresh run's stride-0 sink: derived on demand
+        for a in (t, gyro, incl, out.angle, out.drift) + (derived if full else ()):
+            if not (a.dtype == np.float64 and a.shape == (n,) and a.flags.c_contiguous):  # pointers below
+                raise AssertionError("the batch loop takes contiguous float64 arrays of one length")
+        if not (state.dtype == np.float64 and state.shape == (7,)):
+            raise AssertionError("the batch loop's state is 7 float64")
+        kernel = native_kernel(self._inv_T != 0.0, self._use_prev)
+        return kernel(n, t.ctypes.data, steps_given, gyro.ctypes.data, incl.ctypes.data, state.ctypes.data,
+                      self._inv_T, self._target, p.q_angle, p.q_drift, p.r, full, out.angle.ctypes.data,
+                      derived[0].ctypes.data, out.drift.ctypes.data, *(a.ctypes.data for a in derived[1:]))
 
     def run_record(self, t, gyro, incl) -> FilterRecord:
         """Like :meth:`run` from a fresh filter (it resets first), recording priors and

@@ -78,13 +78,20 @@ def bar(total: float | None, desc: str, unit: str = "it", force: bool | None = N
 
 
 #: numba's cache files of the kernels a command compiles, by the module that holds them
+#: (``filter``'s single-axis loop is a NativeKernel instead: estimators/native.py)
 KERNELS = {"filter": ("estimators", "kalman"), "tune": ("tuning", "selftune"),
            "tilt3d": ("estimators", "tilt3d"), "balance": ("estimators", "tilt3d")}
 
 
 def compile_note(echo: Callable[[str], None], kernels: str = "filter") -> None:
     """Say so before the filters of ``kernels`` (a key of :data:`KERNELS`) are compiled for
-    the first time (numba caches them on disk: later runs load them in a fraction of a second)."""
+    the first time (they are kept on disk: later runs load them in a fraction of a second)."""
+    if kernels == "filter":
+        from tiltfusion.estimators.kalman import BATCH_KERNEL
+
+        if not BATCH_KERNEL.cached():
+            echo("compiling the filters, first run only")
+        return
     room, module = KERNELS[kernels]
     here = Path(__file__).resolve().parent.parent / room / "__pycache__"  # tiltfusion/<room>, beside io/
     cache = Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else None
