@@ -44,7 +44,6 @@ UPWARD = {
 MAX_LINES = 520
 LONG_MODULES = {
     "cli": "the command-line layer: one click command per CLI verb, each a thin call into the library",
-    "io.stream": "the live serial stream: reader, reconnecting source, stop signals and the filter loop",
     "estimators.tilt3d": "the 3-D tilt filter: parameters, its generated step and the numba kernel",
     "tuning.selftune": "the self-tuning: the innovation likelihood, its optimiser and the confidence intervals",
     "estimators.kalman": "the single-axis filter: parameters, step template, the numba and streaming paths",

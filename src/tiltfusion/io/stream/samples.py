@@ -1,0 +1,263 @@
+"""The stream's samples, counts and summary, and the checking of a decoded frame: the
+device's clock made into log time (:class:`Clock`) and the value limits of a log
+(:class:`SampleChecker`)."""
+
+from __future__ import annotations
+
+import math
+import signal
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable, NamedTuple
+
+from tiltfusion.errors import TiltfusionError
+from tiltfusion.io.logs import value_limits
+from tiltfusion.io.protocol import Frame, ImuFrame
+from tiltfusion.sensors.models import SensorProfile
+
+if TYPE_CHECKING:
+    from .imu import ImuSampler
+
+#: the columns of ``tiltfusion filter``'s output, which ``stream --out`` writes too
+ESTIMATE_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
+RECORD_FORMAT = None  # the shortest text that reads back exactly: a replay sees the same samples
+FLUSH_EVERY_S = 0.25  # a crash or kill loses at most this much of a recording
+TICK_EVERY_S = 0.05  # how often sinks refresh (the live view polls at 20 Hz)
+DRAIN_S = 0.1  # after a stop signal, the bytes already received (and arriving this long) are taken
+
+Notify = Callable[[str], None]
+
+
+class PortError(TiltfusionError):
+    """A serial port that cannot be opened: what was seen and what to try."""
+
+
+class ProtocolMismatch(TiltfusionError):
+    """Bytes arrive but no sample can be decoded from them."""
+
+
+class Sample(NamedTuple):
+    """One checked sample, ready for the filter.
+
+    t:        log time stamp [s], strictly increasing
+    gyro:     gyro rate [deg/s]
+    incl:     inclinometer angle [deg]; nan = no reading (missing or saturated)
+    raw:      (gyro, incl) as received, in the units of ``columns``, for the recording
+    columns:  the log column names of ``raw``: ("gyro" or "gyro_v", "incl" or "incl_v")
+    imu:      a 6-axis sample's (gx, gy, gz [deg/s], ax, ay, az [m/s^2]), else None; then
+              gyro and incl are the rate about the tilt axis and the accelerometer's tilt
+              (``ImuMode``), raw the six values and columns ``IMU_COLUMNS``
+    """
+
+    t: float
+    gyro: float
+    incl: float
+    raw: tuple[float, ...]
+    columns: tuple[str, ...]
+    imu: tuple[float, ...] | None = None
+
+
+@dataclass
+class StreamStats:
+    """Counts over a stream. ``garbled``, ``comments``, ``dropped`` come from the parser."""
+
+    samples: int = 0
+    garbled: int = 0
+    comments: int = 0
+    dropped: int = 0
+    out_of_range: int = 0
+    stale: int = 0
+    clock_jumps: int = 0
+    column_changes: int = 0
+    missing_incl: int = 0
+    saturated_incl: int = 0
+    disconnects: int = 0
+    first_t: float = math.nan
+    last_t: float = math.nan
+    state: str = "starting"  # starting, streaming, reconnecting, ended
+    encoding: str = ""
+
+    def line(self) -> str:
+        """The counts a user should know of, in one line."""
+        parts = [f"{self.samples} samples"]
+        for name in ("garbled", "dropped", "out_of_range", "stale", "clock_jumps", "column_changes",
+                     "missing_incl", "saturated_incl", "disconnects"):
+            v = getattr(self, name)
+            if v:
+                parts.append(f"{v} {name.replace('_', ' ')}")
+        return ", ".join(parts)
+
+
+@dataclass
+class StreamSummary:
+    """What a stream did."""
+
+    stats: StreamStats
+    wall_s: float
+    interrupted: bool
+    files: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    signum: int | None = None  # the signal that ended it (SIGINT for Ctrl-C), if one did
+
+    def line(self) -> str:
+        span = self.stats.last_t - self.stats.first_t if self.stats.samples > 1 else 0.0
+        rate = f", {(self.stats.samples - 1) / span:.1f} Hz" if span > 0 else ""
+        name = "Ctrl-C" if self.signum in (None, signal.SIGINT) else signal.Signals(self.signum).name
+        how = f"interrupted ({name})" if self.interrupted else "ended"
+        return f"stream {how} after {self.wall_s:.1f} s: {self.stats.line()} over {span:.2f} s of data{rate}"
+
+
+# ---------------------------------------------------------------------------- checking frames
+
+class Clock:
+    """Turns device time stamps (or the host's clock) into strictly increasing log time.
+
+    Device time is kept as it is (the recording shows the device's own clock) and
+    unwrapped where it wraps (the binary frame's 32-bit microseconds). A stamp that does
+    not increase by a little (a repeat, out of order) is *stale*: the sample is skipped.
+    A jump backwards by more than ``JUMP_S``, or forwards by more than the host's clock
+    moved plus ``JUMP_S`` (a device reset), is bridged: log time continues from the host's
+    clock. The first sample after a reconnect re-anchors the same way if its stamp does
+    not increase. With host stamps, a sample gets the time its bytes were read.
+    """
+
+    JUMP_S = 1.0
+
+    def __init__(self, use_host: bool, stats: StreamStats, notify: Notify):
+        self.use_host = use_host
+        self.stats = stats
+        self.notify = notify
+        self.offset_s = 0.0
+        self.host0: float | None = None
+        self.prev: tuple[float, float, float] | None = None  # device t, log t, host t
+        self.reanchor = False
+
+    def stamp(self, t_dev: float | None, wrap_s: float | None, host_s: float) -> float | None:
+        if self.use_host:
+            if self.host0 is None:
+                self.host0 = host_s
+            t = host_s - self.host0
+            if self.prev is not None and t <= self.prev[1]:
+                t = self.prev[1] + 1e-6  # several samples in one read: keep them apart
+            self.prev = (t, t, host_s)
+            return t
+        if t_dev is None:
+            raise ProtocolMismatch("the device sends no time stamps (no 't' column): use --timestamps host")
+        if self.prev is None:
+            self.prev = (t_dev, t_dev, host_s)
+            return t_dev
+        dev0, t0, host0 = self.prev
+        step = t_dev - dev0
+        if wrap_s is not None and step < -wrap_s / 2:
+            self.offset_s += wrap_s  # the device counter wrapped
+            step += wrap_s
+        host_step = host_s - host0
+        if 0.0 < step <= host_step + self.JUMP_S:
+            t = t_dev + self.offset_s
+        elif -self.JUMP_S < step <= 0.0 and not self.reanchor:
+            self.stats.stale += 1
+            return None
+        else:
+            t = t0 + max(host_step, 1e-6)
+            self.offset_s = t - t_dev
+            self.stats.clock_jumps += 1
+            self.notify(f"the device clock jumped by {step:+.3f} s (a reset?): log time continues from the "
+                        f"host clock at t = {t:.3f} s")
+        self.reanchor = False
+        self.prev = (t_dev, t, host_s)
+        return t
+
+
+class SampleChecker:
+    """Checks a frame as a log row is checked (``io.logs.value_limits``): a value beyond the
+    sensor's range is refused (counted, not filtered, not recorded, so that the recording
+    stays a valid log), a saturated inclinometer reading becomes "no reading"; volts are
+    converted with the profile; the clock stamps it."""
+
+    def __init__(self, profile: SensorProfile, clock: Clock, stats: StreamStats, notify: Notify,
+                 imu: "ImuSampler | None" = None):
+        self.profile = profile
+        self.clock = clock
+        self.stats = stats
+        self.notify = notify
+        self.columns: tuple[str, ...] | None = None
+        self.imu = imu
+
+    def _columns_changed(self, f) -> bool:
+        st = self.stats
+        if f.columns != self.columns:
+            if self.columns is not None:
+                st.column_changes += 1
+                if st.column_changes == 1:
+                    self.notify(f"the device changed its columns from {','.join(self.columns)} to "
+                                f"{','.join(f.columns)}: those samples are skipped")
+                return True
+            if isinstance(f, ImuFrame) != (self.imu is not None):
+                raise ProtocolMismatch("the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give --axis or "
+                                       "--tilt3d" if self.imu is None else
+                                       f"the device sends {','.join(f.columns)}, not a 6-axis IMU's gx, gy, gz, "
+                                       f"ax, ay, az: drop --axis/--tilt3d")
+            self.columns = f.columns
+        return False
+
+    def _imu_sample(self, f: ImuFrame, host_s: float) -> Sample | None:
+        if self._columns_changed(f):
+            return None
+        g, a = f.gyro, f.acc
+        g_max, a_max = _imu_limits()
+        if max(abs(v) for v in g) > g_max or any(abs(v) > a_max for v in a if v == v):
+            self.stats.out_of_range += 1
+            if self.stats.out_of_range == 1:
+                self.notify(f"a 6-axis sample beyond any IMU's range (gyro {g!r} deg/s, accelerometer {a!r} m/s^2): "
+                            f"skipped; the device must send deg/s and m/s^2")
+            return None
+        t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
+        if t is None:
+            return None
+        smp = self.imu(t, g, a)
+        if smp.incl != smp.incl:
+            self.stats.missing_incl += 1
+        return smp
+
+    def __call__(self, f: Frame, host_s: float) -> Sample | None:
+        if isinstance(f, ImuFrame) or self.imu is not None:
+            if not isinstance(f, ImuFrame):
+                self._columns_changed(f)  # refuses it (or counts a change of columns)
+                return None
+            return self._imu_sample(f, host_s)
+        st = self.stats
+        if f.columns != self.columns:
+            if self.columns is not None:
+                st.column_changes += 1
+                if st.column_changes == 1:
+                    self.notify(f"the device changed its columns from {','.join(self.columns)} to "
+                                f"{','.join(f.columns)}: those samples are skipped")
+                return None
+            self.columns = f.columns
+            self._limits = value_limits(self.profile, *f.columns)
+        lim = self._limits
+        g, i = f.gyro, f.incl
+        if not (lim.g_lo <= g <= lim.g_hi) or (i == i and not (lim.i_lo <= i <= lim.i_hi)):
+            st.out_of_range += 1
+            if st.out_of_range == 1:
+                self.notify(f"a sample beyond the sensors' range (gyro {g!r} {lim.g_unit}, incl {i!r} {lim.i_unit}; "
+                            f"profile '{self.profile.name}'): skipped; wrong unit, or use --sensors")
+            return None
+        t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
+        if t is None:
+            return None
+        gyro = g if f.columns[0] == "gyro" else float(self.profile.gyro.to_units(g))
+        incl = i if f.columns[1] == "incl" else float(self.profile.inclinometer.to_units(i))
+        if incl != incl:
+            st.missing_incl += 1
+        elif not (lim.sat_lo_deg < incl < lim.sat_hi_deg):
+            st.saturated_incl += 1
+            incl = math.nan
+        return Sample(t, gyro, incl, (g, i), f.columns)
+
+
+def _imu_limits() -> tuple[float, float]:
+    """A 6-axis sample beyond these is refused: a log's limits (imu.ImuLimits) [deg/s], [m/s^2]."""
+    from tiltfusion.io.imu_logs import STANDARD_GRAVITY, ImuLimits
+
+    lim = ImuLimits()
+    return lim.gyro_dps, lim.acc_g * STANDARD_GRAVITY
