@@ -13,11 +13,23 @@ import sys
 import numpy as np
 
 from tiltfusion.errors import ParameterError
-from tiltfusion.estimators.model_aided import identify_geometry
+import os
+
+from tiltfusion.tuning.geometry_fit import RobotDynamics, identify_geometry
 from tiltfusion.sim.robot import simulate_balance
 from tiltfusion.sim.robot.imu import get_imu
 from tiltfusion.sim.robot.imu_loop import model_aided_for
 from tiltfusion.sim.robot.model import RobotParams
+
+
+FULL = os.environ.get("LINEAR") is None
+
+
+def robot_dynamics_of(rp):
+    from tiltfusion.sim.robot.model import RobotModel
+
+    m = RobotModel(rp)
+    return RobotDynamics(m.m11, m.m22, m.mlr, m.two_nJ, m.mgl, m.r)
 
 
 class Recorder:
@@ -43,7 +55,8 @@ def main(scenarios):
                     run = simulate_balance(sc, rec, "lqr", "small", imu, seed=seed)
                     d = np.array(rec.rows)
                     try:
-                        f = identify_geometry(run.t, *d.T, model_aided_for(imu, RobotParams(), height_m=0.7 * h))
+                        f = identify_geometry(run.t, *d.T, model_aided_for(imu, RobotParams(), height_m=0.7 * h),
+                                              dynamics=robot_dynamics_of(RobotParams()) if FULL else None)
                     except ParameterError as e:
                         print(f"| {sc} | {h} | {rate:.0f} | {seed} | refused: {e} |||||")
                         summary.setdefault(sc, []).append((np.nan, np.nan))

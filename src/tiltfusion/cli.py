@@ -841,7 +841,8 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, **op
     if is_robot_log_header(log):
         from .sim.robot.robot_log import save_model_aided, tune_robot_log
 
-        fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log))
+        robot = robot_opts.get("robot") or (None if robot_opts.get("model_aided") else "small")
+        fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log), robot=robot)
         save_model_aided(params, out, fit, source=Path(log).name)
         click.echo(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
                    f"{fit.encoder_scale:.4g} (+- {fit.encoder_scale_std:.2g}) on {fit.samples} rows; "

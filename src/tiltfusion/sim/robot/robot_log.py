@@ -28,7 +28,8 @@ import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
 from tiltfusion.geometry import GRAVITY_MPS2
-from tiltfusion.estimators.model_aided import GeometryFit, ModelAidedParams, ModelAidedTilt, identify_geometry
+from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt
+from tiltfusion.tuning.geometry_fit import GeometryFit, RobotDynamics, identify_geometry
 from tiltfusion.io.logs import _number, atomic_write, data_rows, open_csv
 
 __all__ = ["RobotLog", "is_robot_log_header", "read_robot_log", "filter_robot_log", "tune_robot_log",
@@ -138,13 +139,24 @@ def filter_robot_log(log: str, out: str, params: ModelAidedParams) -> tuple[Robo
     return data, est
 
 
-def tune_robot_log(log: str, params: ModelAidedParams) -> tuple[GeometryFit, ModelAidedParams]:
+def robot_dynamics(robot) -> RobotDynamics:
+    """The equations of motion :func:`~tiltfusion.tuning.geometry_fit.identify_geometry`
+    finds the encoders' scale with, for a robot (preset name, TOML or RobotParams)."""
+    from .model import RobotModel, get_robot
+
+    m = RobotModel(get_robot(robot) if isinstance(robot, str) else robot)
+    return RobotDynamics(m.m11, m.m22, m.mlr, m.two_nJ, m.mgl, m.r)
+
+
+def tune_robot_log(log: str, params: ModelAidedParams, robot=None) -> tuple[GeometryFit, ModelAidedParams]:
     """Identify the sensor height and the encoder scale from a robot log
-    (:func:`~tiltfusion.estimators.model_aided.identify_geometry`)."""
+    (:func:`~tiltfusion.tuning.geometry_fit.identify_geometry`), with the robot's equations
+    of motion when ``robot`` (preset, TOML or RobotParams) is given, else the filter's."""
     data = read_robot_log(log, params.gravity_mps2)
     p = params.replace(encoder=data.encoder)
     try:
-        fit = identify_geometry(data.t, data.gyro, data.ax, data.az, data.enc, p)
+        fit = identify_geometry(data.t, data.gyro, data.ax, data.az, data.enc, p,
+                                dynamics=None if robot is None else robot_dynamics(robot))
     except ParameterError as e:
         raise InputError(log, str(e)) from None
     return fit, p.replace(height_m=fit.height_m, height_std_m=fit.height_std_m, encoder_scale=fit.encoder_scale)

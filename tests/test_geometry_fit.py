@@ -1,0 +1,56 @@
+"""The robot's geometry from its log (tuning/geometry_fit.py): h and the encoders' scale, and
+a standard error for h that holds over held-out seeds, heights and rates on pushes (it was
+about 5x too small: RMS z 7.4 over the benchmark's 18 push logs, 1.1 now)."""
+
+import numpy as np
+import pytest
+
+from tiltfusion.sim.robot import simulate_balance
+from tiltfusion.sim.robot.imu import get_imu
+from tiltfusion.sim.robot.imu_loop import model_aided_for
+from tiltfusion.sim.robot.model import RobotParams
+from tiltfusion.sim.robot.robot_log import robot_dynamics
+from tiltfusion.tuning.geometry_fit import identify_geometry
+
+
+class _Recorder:
+    name = "recorder"
+
+    def reset(self):
+        self.rows = []
+
+    def step(self, s, dt, truth):
+        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad))
+        return truth
+
+
+def _fit(scenario, h, rate, seed, scale=1.0, guess=0.7):
+    rec = _Recorder()
+    imu = get_imu("mpu6050", height_m=h, rate_hz=rate)
+    run = simulate_balance(scenario, rec, "lqr", "small", imu, seed=seed)
+    d = np.array(rec.rows)
+    return identify_geometry(run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3] * scale,
+                             model_aided_for(imu, RobotParams(), height_m=guess * h),
+                             dynamics=robot_dynamics("small"))
+
+
+def test_height_standard_error_covers_the_error_on_pushes():
+    # held-out seeds (the benchmark uses 1, 2), heights and rates; before: z of -26 to -2
+    z = []
+    for h, rate, seed in ((0.08, 200.0, 31), (0.12, 100.0, 32), (0.12, 200.0, 33), (0.15, 500.0, 34),
+                          (0.2, 100.0, 35), (0.2, 200.0, 36)):
+        f = _fit("push", h, rate, seed)
+        assert f.height_m == pytest.approx(h, rel=0.1)
+        z.append((f.height_m - h) / f.height_std_m)
+    rms = float(np.sqrt(np.mean(np.square(z))))
+    assert 0.3 < rms < 2.0, z
+    assert max(abs(v) for v in z) < 3.5, z
+
+
+def test_encoder_scale_from_the_equations_of_motion():
+    # encoders reading 10 % high: the scale is found within 1.5 % (1.1 % here) from the robot's own
+    # equations of motion (the pushes are rows beyond 3 robust sigma; an RMS sigma left the
+    # smaller pushes in and took it 2-5 % low)
+    f = _fit("push", 0.12, 200.0, 37, scale=1.1)
+    assert f.encoder_scale == pytest.approx(1 / 1.1, rel=0.015)
+    assert f.encoder_scale_std > 0
