@@ -478,16 +478,26 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @click.option("--tilt3d", "--tilt2d", "tilt3d", is_flag=True, help="6-axis device or log: the 3-D tilt filter "
               "(pitch, roll, gyro bias; the profile's [tilt3d] table).")
 @_format_options(columns=False)
+@_robot_log_options
 def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, record, out, speed, duration,
                reconnect_timeout, view, view_port, readout, sensors, axis, up, tilt3d, **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
     log. Ctrl-C, SIGTERM or SIGHUP end it cleanly, with the files complete (exit code 0). A
     6-axis IMU (CSV lines with a t,gx,gy,gz,ax,ay,az header, or 6-axis binary frames) takes
-    --axis or --tilt3d."""
+    --axis or --tilt3d. A robot with wheel encoders (a header such as t,gy,ax,az,wheel; a replayed
+    robot log; --robot or --model-aided) gets model-aided tilt, as `filter` on its recording."""
     from .io import stream as st
     from .estimators import TiltKalman
+    from .io.robot_logs import ENCODER_COLUMNS, is_robot_log_header
     from .sensors.models import get_profile
+
+    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    port_cols = tuple(c.strip() for c in columns.split(",")) if columns and port is not None else ()
+    robot = any(v is not None for v in robot_opts.values()) or any(c in ENCODER_COLUMNS for c in port_cols) \
+        or (replay is not None and is_robot_log_header(replay))
+    if robot and (axis is not None or tilt3d):
+        _fail("a robot's encoder column (wheel or x) gets model-aided tilt: drop --axis/--tilt3d")
 
     imu = None
     if axis is not None or tilt3d:
@@ -508,6 +518,9 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     if port is not None and given:
         _fail(f"--{given[0].replace('_', '-').replace('rate-hz', 'rate')} applies to --replay LOG only (a port's "
               f"frames carry their own columns, in deg/s, deg and s)")
+    if robot and replay is not None and (given or columns):
+        _fail(f"{replay}: a robot log is read by its header (t, gyro or gy, ax, az or incl, wheel or x): "
+              f"--{(given[0] if given else 'columns').replace('_', '-')} does not apply")
     fmt = _log_format(dict(options, columns=columns if replay is not None else None))
     for k in _FORMAT_OPTIONS:
         options.pop(k, None)
@@ -517,7 +530,8 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 
     _check_paths([Output(record, "--record"), Output(record and f"{record}.part", "--record's .part file"),
                   Output(out, "--out"), Output(out and f"{out}.part", "--out's .part file")],
-                 {"the replayed log": replay, "the profile": sensors})
+                 {"the replayed log": replay, "the profile": sensors, "the robot file": robot_opts.get("robot"),
+                  "the model-aided file": robot_opts.get("model_aided")})
     # SIGTERM and SIGHUP end it as Ctrl-C does, exit code 0, from here on (one during the set-up
     # stops the stream at its start); a burst of them cannot cut the completing of the files
     # short, nor (in a process of its own) kill it afterwards
@@ -525,8 +539,14 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     click.get_current_context().call_on_close(lambda: signals.__exit__(None, None, None))
     profile = get_profile(sensors)
     step = None
-    matched = _matched_params(sensors, options, options.pop("two_state"))
-    if imu is not None and imu.tilt3d:
+    two_state = options.pop("two_state")
+    matched = None if robot else _matched_params(sensors, options, two_state)
+    if robot:  # model-aided tilt, with what `filter` takes for a robot log
+        params = _robot_log_params(robot_opts, replay or "")
+        kf = None
+        step = st.RobotStep(params)
+        untuned = False
+    elif imu is not None and imu.tilt3d:
         from .estimators import Tilt3D
 
         p3, what3 = _tilt3d_params(sensors)
@@ -544,16 +564,20 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
             kf = TiltKalman(kp) if matched is None else _matched_filter(matched)
         untuned = matched is None and not any(options.get(k) is not None for k in ("q_angle", "q_drift", "r")) \
             and not (Path(sensors).suffix.lower() == ".toml" and load_filter_section(sensors))
-    if replay is not None:
+    if replay is not None and robot:
+        source = st.RobotReplaySource(replay, params.gravity_mps2, speed=speed)
+    elif replay is not None:
         source = st.ReplaySource(replay, profile, speed=speed, fmt=fmt) if imu is None else \
             st.ImuReplaySource(replay, imu, speed=speed, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
     else:
         cols = tuple(c.strip() for c in (columns or "t,gyro,incl").split(","))
         if imu is not None and columns is None:
             cols = ("t",) + st.IMU_COLUMNS  # a 6-axis device without a header line
+        if robot and columns is None:
+            cols = ("t", "gyro", "ax", "az", "wheel")  # a robot without a header line: the binary frame's order
         source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
                                timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout), checksum=checksum,
-                               imu=imu)
+                               imu=imu, robot=st.RobotSampler(params.gravity_mps2) if robot else None)
     shown = st.Readout() if readout else None
     sinks = [] if shown is None else [shown]
 
@@ -570,8 +594,13 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
         notify(f"live view on {view_sink.url}" + (" (pitch)" if imu is not None and imu.tilt3d else ""))
     if record is not None:
         sinks.append(st.RecordSink(record))
-    if out is not None:
+    if out is not None and robot:
+        sinks.append(st.ModelAidedEstimateSink(out, step))
+    elif out is not None:
         sinks.append(st.Tilt3DEstimateSink(out, kf) if imu is not None and imu.tilt3d else st.EstimateSink(out))
+    if robot:
+        notify(f"model-aided tilt: h = {params.height_m:g} m, wheel radius {params.wheel_radius_m:g} m, encoder "
+               f"scale {params.encoder_scale:g}")
     if imu is not None and imu.tilt3d:
         notify(f"3-D tilt filter with {what3}")
     if matched is not None and imu is None:

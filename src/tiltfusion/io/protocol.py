@@ -47,6 +47,24 @@ Binary frame, 18 bytes, little-endian:
 
 Both decode to :class:`ImuFrame`.
 
+Robots with wheel encoders (docs/stream.md): CSV lines whose header names an encoder column,
+``wheel`` [rad] or ``x`` [m], beside the pitch rate (``gyro`` or ``gy``) and the tilt sensor
+(``ax, az`` [m/s^2] or ``incl`` [deg]) -- the columns of a robot log (:mod:`.robot_logs`),
+e.g. ``t,gy,ax,az,wheel`` -- decode to :class:`RobotFrame`, every column by name; and the
+30-byte binary frame of kind 4 (encoder ``wheel``) or 5 (``x``):
+
+    0      2     sync bytes 0xA5 0x5A
+    2      1     kind = 4 (wheel [rad]) or 5 (x [m])
+    3      1     seq
+    4      4     t_us, uint32
+    8      4     gyro, the pitch rate [deg/s], float32
+    12     8     ax, az [m/s^2], float32 (NaN: no reading)
+    20     8     the encoder, float64 (a travel of kilometres keeps its counts)
+    28     2     CRC-16/CCITT-FALSE of bytes 2..27
+
+Columns a layout does not use (a sketch's own pitch, a PWM duty) are carried along as
+``extra`` (numbers; anything else is nan), so that a recording keeps them.
+
 The exported C firmware (``tiltfusion export-c``) has an encoder for it (``tf_frame.h``).
 """
 
@@ -59,10 +77,12 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.io.robot_logs import ENCODER_COLUMNS, GYRO_COLUMNS
 
 __all__ = ["Frame", "ParserStats", "Parser", "CsvParser", "BinaryParser", "AutoParser", "make_parser",
            "encode_binary", "encode_csv", "diagnose", "FRAME_SIZE", "KIND_UNITS", "KIND_VOLTS", "csv_checksum",
-           "CHECKSUMS", "ImuFrame", "encode_binary_imu", "IMU_FRAME_SIZE", "KIND_IMU", "IMU_COLUMNS"]
+           "CHECKSUMS", "ImuFrame", "encode_binary_imu", "IMU_FRAME_SIZE", "KIND_IMU", "IMU_COLUMNS",
+           "RobotFrame", "encode_binary_robot", "ROBOT_FRAME_SIZE", "KIND_ROBOT"]
 
 SYNC = b"\xa5\x5a"
 FRAME_SIZE = 18
@@ -80,6 +100,11 @@ KIND_IMU = 3
 IMU_FRAME_SIZE = 34
 _IMU_BODY = struct.Struct("<BBI6f")  # kind, seq, t_us, gx, gy, gz, ax, ay, az
 IMU_COLUMNS = ("gx", "gy", "gz", "ax", "ay", "az")
+
+#: robot frames: kind -> the encoder column
+KIND_ROBOT = {4: "wheel", 5: "x"}
+ROBOT_FRAME_SIZE = 30
+_ROBOT_BODY = struct.Struct("<BBIfffd")  # kind, seq, t_us, gyro, ax, az, encoder
 
 _GYRO_NAMES = ("gyro", "gyro_v")
 _INCL_NAMES = ("incl", "incl_v")
@@ -100,16 +125,32 @@ class Frame(NamedTuple):
     incl: float
     columns: tuple[str, str]
     wrap_s: float | None = None
+    extra_columns: tuple[str, ...] = ()
+    extra: tuple[float, ...] = ()
 
 
 class ImuFrame(NamedTuple):
     """One decoded 6-axis sample: t_s [s] or None, gyro (gx, gy, gz) [deg/s], acc (ax, ay,
-    az) [m/s^2] (nan: no reading), columns = IMU_COLUMNS, wrap_s as :class:`Frame`'s."""
+    az) [m/s^2] (nan: no reading), columns = IMU_COLUMNS, wrap_s and the extra columns as
+    :class:`Frame`'s."""
 
     t_s: float | None
     gyro: tuple[float, float, float]
     acc: tuple[float, float, float]
     columns: tuple[str, ...] = IMU_COLUMNS
+    wrap_s: float | None = None
+    extra_columns: tuple[str, ...] = ()
+    extra: tuple[float, ...] = ()
+
+
+class RobotFrame(NamedTuple):
+    """One decoded sample of a robot with wheel encoders: every column the device sent but
+    ``t``, by name (``columns``) and value (``values``; nan: empty or not a number in a
+    column the filter does not need). The pitch rate and the encoder are finite."""
+
+    t_s: float | None
+    values: tuple[float, ...]
+    columns: tuple[str, ...]
     wrap_s: float | None = None
 
 
@@ -146,6 +187,14 @@ def encode_binary(t_us: int, gyro: float, incl: float, seq: int = 0, kind: int =
 def encode_binary_imu(t_us: int, gyro, acc, seq: int = 0) -> bytes:
     """One 6-axis binary frame (kind 3; see the module doc)."""
     body = _IMU_BODY.pack(KIND_IMU, seq & 0xFF, t_us & 0xFFFFFFFF, *gyro, *acc)
+    return SYNC + body + _CRC.pack(crc16(body))
+
+
+def encode_binary_robot(t_us: int, gyro: float, ax: float, az: float, enc: float, seq: int = 0,
+                        encoder: str = "wheel") -> bytes:
+    """One robot frame (kind 4: ``encoder`` "wheel" [rad], kind 5: "x" [m]; module doc)."""
+    kind = next(k for k, c in KIND_ROBOT.items() if c == encoder)
+    body = _ROBOT_BODY.pack(kind, seq & 0xFF, t_us & 0xFFFFFFFF, gyro, ax, az, enc)
     return SYNC + body + _CRC.pack(crc16(body))
 
 
@@ -214,25 +263,60 @@ class CsvParser(_Parser):
         self._need_checksum = checksum == "required"  # "auto": from the first line that has one
 
     def _set_columns(self, columns: tuple[str, ...], adopt: bool) -> bool:
-        self._imu = None
-        if all(c in columns for c in IMU_COLUMNS):  # a 6-axis device
-            self.columns = columns
-            self._imu = [columns.index(c) for c in IMU_COLUMNS]
-            self._ti = columns.index("t") if "t" in columns else -1
-            self._n = max(self._imu + [self._ti]) + 1
-            return True
-        gyro = next((c for c in _GYRO_NAMES if c in columns), None)
-        incl = next((c for c in _INCL_NAMES if c in columns), None)
-        if gyro is None or incl is None:
+        """Take a header's columns; False (``adopt``) or an error if the filters can use none."""
+        if len(set(columns)) != len(columns):
             if adopt:
                 return False
-            raise ParameterError(f"columns {','.join(columns)!r} need gyro or gyro_v, and incl or incl_v")
+            raise ParameterError(f"columns {','.join(columns)!r} name a column twice")
+        ti = columns.index("t") if "t" in columns else -1
+        used: tuple[str, ...]
+        robot = imu = None
+        if any(c in columns for c in ENCODER_COLUMNS):  # a robot with wheel encoders: every column by name
+            gyro = next((c for c in GYRO_COLUMNS if c in columns), None)
+            tilt = ("ax", "az") if "ax" in columns and "az" in columns else ("incl",) if "incl" in columns else None
+            if gyro is None or tilt is None:
+                if adopt:
+                    return False
+                raise ParameterError(f"columns {','.join(columns)!r} have an encoder column: they need gyro or gy, "
+                                     f"and ax, az or incl")
+            robot = [j for j in range(len(columns)) if j != ti]
+            names = [columns[j] for j in robot]
+            enc = next(c for c in ENCODER_COLUMNS if c in columns)
+            self._must = [names.index(gyro), names.index(enc)]  # finite in every sample
+            self._need = [names.index(c) for c in (gyro, *tilt, enc)]  # numbers (or empty) in every sample
+            used = tuple(names)
+            need = (gyro, *tilt, enc)
+        elif all(c in columns for c in IMU_COLUMNS):  # a 6-axis device
+            imu = [columns.index(c) for c in IMU_COLUMNS]
+            used = need = IMU_COLUMNS
+        else:
+            gyro = next((c for c in _GYRO_NAMES if c in columns), None)
+            incl = next((c for c in _INCL_NAMES if c in columns), None)
+            if gyro is None or incl is None:
+                if adopt:
+                    return False
+                raise ParameterError(f"columns {','.join(columns)!r} need gyro or gyro_v, and incl or incl_v")
+            self._names = (gyro, incl)
+            self._gi, self._ii = columns.index(gyro), columns.index(incl)
+            used = need = (gyro, incl)
         self.columns = columns
-        self._names = (gyro, incl)
-        self._ti = columns.index("t") if "t" in columns else -1
-        self._gi, self._ii = columns.index(gyro), columns.index(incl)
-        self._n = len(columns)
+        self._robot, self._imu, self._ti = robot, imu, ti
+        self._robot_names = used if robot is not None else ()
+        # the columns no layout uses, carried along (a recording keeps them)
+        self._xi = [j for j, c in enumerate(columns) if j != ti and c not in used]
+        self._extra_names = tuple(columns[j] for j in self._xi)
+        # a line needs the fields up to the last one used; missing extras at its end are nan
+        self._n = max([ti] + [j for j, c in enumerate(columns) if c in need]) + 1
         return True
+
+    def _extras(self, fields: list[str]) -> tuple[float, ...]:
+        out = []
+        for j in self._xi:
+            try:
+                out.append(float(fields[j]) if j < len(fields) else math.nan)
+            except ValueError:
+                out.append(math.nan)
+        return tuple(out)
 
     def _parse(self) -> list[Frame]:
         out: list[Frame] = []
@@ -278,30 +362,12 @@ class CsvParser(_Parser):
             text = text[:star]
             self._need_checksum = True  # the device sends them: a line without one was cut short
         fields = text.split(",")
-        if self._imu is not None and len(fields) >= self._n and (star >= 0 or not self._need_checksum):
-            try:
-                v = [float(fields[j]) if fields[j].strip() else math.nan for j in self._imu]
-                t = float(fields[self._ti]) if self._ti >= 0 else None
-            except ValueError:
-                pass
-            else:
-                if all(math.isfinite(x) for x in v[:3]) and not any(math.isinf(x) for x in v[3:]) \
-                        and (t is None or math.isfinite(t)):
-                    st.frames += 1
-                    self._skipping = False
-                    return ImuFrame(t, tuple(v[:3]), tuple(v[3:]))
-        elif len(fields) >= self._n and (star >= 0 or not self._need_checksum):
-            try:
-                g = float(fields[self._gi])
-                i = float(fields[self._ii]) if fields[self._ii].strip() else math.nan
-                t = float(fields[self._ti]) if self._ti >= 0 else None
-            except ValueError:
-                pass
-            else:
-                if math.isfinite(g) and not math.isinf(i) and (t is None or math.isfinite(t)):
-                    st.frames += 1
-                    self._skipping = False
-                    return Frame(t, g, i, self._names)
+        if len(fields) >= self._n and (star >= 0 or not self._need_checksum):
+            frame = self._sample(fields)
+            if frame is not None:
+                st.frames += 1
+                self._skipping = False
+                return frame
         names = tuple(f.strip() for f in fields)
         if all(n.isidentifier() for n in names) and self._set_columns(names, adopt=True):
             st.comments += 1  # a header: the columns of the lines that follow
@@ -309,6 +375,41 @@ class CsvParser(_Parser):
             return None
         what = "a line without its checksum (cut short?)" if self._need_checksum and star < 0 else "the line"
         self._skip(len(raw) + 1, f"{what} {text[:60]!r}")
+        return None
+
+
+    def _sample(self, fields: list[str]):
+        """The frame of a line's fields in the current layout, or None (not a sample)."""
+        def num(j):
+            return float(fields[j]) if fields[j].strip() else math.nan
+
+        try:
+            t = float(fields[self._ti]) if self._ti >= 0 else None
+            if t is not None and not math.isfinite(t):
+                return None
+            if self._robot is not None:
+                v = [math.nan] * len(self._robot)
+                for k, j in enumerate(self._robot):
+                    try:
+                        v[k] = num(j) if j < len(fields) else math.nan
+                    except ValueError:
+                        if k in self._need:
+                            raise
+                if any(math.isinf(v[k]) for k in self._need) or not all(math.isfinite(v[k]) for k in self._must):
+                    return None
+                return RobotFrame(t, tuple(v), self._robot_names)
+            if self._imu is not None:
+                v = [num(j) for j in self._imu]
+                if all(math.isfinite(x) for x in v[:3]) and not any(math.isinf(x) for x in v[3:]):
+                    return ImuFrame(t, tuple(v[:3]), tuple(v[3:]), IMU_COLUMNS, None, self._extra_names,
+                                    self._extras(fields))
+                return None
+            g = float(fields[self._gi])
+            i = num(self._ii)
+        except ValueError:
+            return None
+        if math.isfinite(g) and not math.isinf(i):
+            return Frame(t, g, i, self._names, None, self._extra_names, self._extras(fields))
         return None
 
 
@@ -340,15 +441,20 @@ class BinaryParser(_Parser):
                 break
             if k > pos:
                 self._skip(k - pos, f"bytes without sync {bytes(buf[pos:min(k, pos + 16)]).hex(' ')}")
-            if n - k < FRAME_SIZE or (buf[k + 2] == KIND_IMU and n - k < IMU_FRAME_SIZE):
+            if n - k < 3:  # the kind is not here yet
                 pos = k
                 break
-            if buf[k + 2] == KIND_IMU:
-                frame = self._imu_frame(buf, k)
+            size = IMU_FRAME_SIZE if buf[k + 2] == KIND_IMU else ROBOT_FRAME_SIZE if buf[k + 2] in KIND_ROBOT \
+                else FRAME_SIZE
+            if n - k < max(FRAME_SIZE, size):
+                pos = k
+                break
+            if size != FRAME_SIZE:
+                frame = (self._imu_frame if size == IMU_FRAME_SIZE else self._robot_frame)(buf, k)
                 if frame is None:
                     pos = k + 1
                     continue
-                pos = k + IMU_FRAME_SIZE
+                pos = k + size
                 if frame is not True:
                     out.append(frame)
                 continue
@@ -394,6 +500,22 @@ class BinaryParser(_Parser):
         self.stats.frames += 1
         self._skipping = False
         return ImuFrame(t_us / 1e6, tuple(v[:3]), tuple(v[3:]), IMU_COLUMNS, US_WRAP_S)
+
+
+    def _robot_frame(self, buf: bytearray, k: int):
+        """The robot frame at ``k``, as :meth:`_imu_frame` returns."""
+        body = bytes(buf[k + 2:k + ROBOT_FRAME_SIZE - 2])
+        if _CRC.unpack_from(buf, k + ROBOT_FRAME_SIZE - 2)[0] != crc16(body):
+            self._skip(1, "a frame with a bad checksum")
+            return None
+        kind, seq, t_us, g, ax, az, enc = _ROBOT_BODY.unpack(body)
+        self._count_seq(seq)
+        if not (math.isfinite(g) and math.isfinite(enc)) or math.isinf(ax) or math.isinf(az):
+            self._skip(ROBOT_FRAME_SIZE, "a frame with a non-finite gyro or encoder reading")
+            return True
+        self.stats.frames += 1
+        self._skipping = False
+        return RobotFrame(t_us / 1e6, (g, ax, az, enc), ("gyro", "ax", "az", KIND_ROBOT[kind]), US_WRAP_S)
 
 
 class AutoParser:

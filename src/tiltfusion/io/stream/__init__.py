@@ -14,13 +14,15 @@ summary is returned. Decisions:
 ``docs/stream.md``.
 
 One module an idea: :mod:`.samples` (the sample, the counts, the clock and the checker),
-:mod:`.signals` (stop signals), :mod:`.imu` (6-axis samples), :mod:`.sources` (port, replay),
+:mod:`.signals` (stop signals), :mod:`.imu` (6-axis samples), :mod:`.robot` (a robot with wheel
+encoders: model-aided tilt), :mod:`.sources` (port, replay),
 :mod:`.sinks` (files, read-out), :mod:`.loop` (:func:`run_stream`). Every name is importable from
 here.
 """
 
 from .imu import ImuMode, ImuSampler, imu_step
 from .loop import run_stream
+from .robot import ModelAidedEstimateSink, RobotReplaySource, RobotSampler, RobotStep
 from .samples import (DRAIN_S, ESTIMATE_COLUMNS, FLUSH_EVERY_S, RECORD_FORMAT, TICK_EVERY_S, Clock, Notify,
                       PortError, ProtocolMismatch, Sample, SampleChecker, StreamStats, StreamSummary)
 from .signals import STOP_SIGNALS, StopSignals, Stopped
@@ -33,4 +35,5 @@ from tiltfusion.io.protocol import IMU_COLUMNS
 __all__ = ["Sample", "StreamStats", "StreamSummary", "PortSource", "ReplaySource", "LiveCsv", "RecordSink",
            "EstimateSink", "Readout", "run_stream", "open_port", "PortError", "ProtocolMismatch",
            "ESTIMATE_COLUMNS", "StopSignals", "Stopped", "ImuMode", "ImuSampler", "ImuReplaySource",
-           "Tilt3DEstimateSink", "imu_step"]
+           "Tilt3DEstimateSink", "imu_step", "RobotSampler", "RobotStep", "RobotReplaySource",
+           "ModelAidedEstimateSink"]

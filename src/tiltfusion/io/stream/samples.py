@@ -11,11 +11,12 @@ from typing import TYPE_CHECKING, Callable, NamedTuple
 
 from tiltfusion.errors import TiltfusionError
 from tiltfusion.io.logs import value_limits
-from tiltfusion.io.protocol import Frame, ImuFrame
+from tiltfusion.io.protocol import Frame, ImuFrame, RobotFrame
 from tiltfusion.sensors.models import SensorProfile
 
 if TYPE_CHECKING:
     from .imu import ImuSampler
+    from .robot import RobotSampler
 
 #: the columns of ``tiltfusion filter``'s output, which ``stream --out`` writes too
 ESTIMATE_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std")
@@ -46,6 +47,11 @@ class Sample(NamedTuple):
     imu:      a 6-axis sample's (gx, gy, gz [deg/s], ax, ay, az [m/s^2]), else None; then
               gyro and incl are the rate about the tilt axis and the accelerometer's tilt
               (``ImuMode``), raw the six values and columns ``IMU_COLUMNS``
+    robot:    a robot sample's model-aided inputs (gyro [deg/s], ax, az [m/s^2], encoder
+              [rad or m]), else None; then incl is the accelerometer's tilt, raw and columns
+              every column received (``robot.RobotSampler``)
+
+    raw and columns end with the columns no filter uses, as received (the recording keeps them).
     """
 
     t: float
@@ -54,6 +60,7 @@ class Sample(NamedTuple):
     raw: tuple[float, ...]
     columns: tuple[str, ...]
     imu: tuple[float, ...] | None = None
+    robot: tuple[float, float, float, float] | None = None
 
 
 @dataclass
@@ -171,44 +178,62 @@ class SampleChecker:
     """Checks a frame as a log row is checked (``io.logs.value_limits``): a value beyond the
     sensor's range is refused (counted, not filtered, not recorded, so that the recording
     stays a valid log), a saturated inclinometer reading becomes "no reading"; volts are
-    converted with the profile; the clock stamps it."""
+    converted with the profile; the clock stamps it. ``imu`` (a 6-axis stream) or ``robot``
+    (a robot with wheel encoders) turn those frames into samples; a frame of another kind
+    than the stream's is refused, saying what to give."""
 
     def __init__(self, profile: SensorProfile, clock: Clock, stats: StreamStats, notify: Notify,
-                 imu: "ImuSampler | None" = None):
+                 imu: "ImuSampler | None" = None, robot: "RobotSampler | None" = None):
         self.profile = profile
         self.clock = clock
         self.stats = stats
         self.notify = notify
         self.columns: tuple[str, ...] | None = None
         self.imu = imu
+        self.robot = robot
+
+    def _kind_refused(self, f) -> str | None:
+        want = ImuFrame if self.imu is not None else RobotFrame if self.robot is not None else Frame
+        if isinstance(f, want):
+            return None
+        if isinstance(f, ImuFrame):
+            return "the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give --axis or --tilt3d"
+        if isinstance(f, RobotFrame):
+            return (f"the device sends a robot's samples with an encoder column ({','.join(f.columns)}): give "
+                    f"--robot PRESET|ROBOT.toml or --model-aided PARAMS.toml (model-aided tilt)")
+        what = "a 6-axis IMU's gx, gy, gz, ax, ay, az: drop --axis/--tilt3d" if self.imu is not None else \
+            "an encoder column (wheel or x): drop --robot/--model-aided/--imu-height/--wheel-radius"
+        return f"the device sends {','.join(_names(f))}, not {what}"
 
     def _columns_changed(self, f) -> bool:
         st = self.stats
-        if f.columns != self.columns:
+        names = _names(f)
+        if names != self.columns:
             if self.columns is not None:
                 st.column_changes += 1
                 if st.column_changes == 1:
                     self.notify(f"the device changed its columns from {','.join(self.columns)} to "
-                                f"{','.join(f.columns)}: those samples are skipped")
+                                f"{','.join(names)}: those samples are skipped")
                 return True
-            if isinstance(f, ImuFrame) != (self.imu is not None):
-                raise ProtocolMismatch("the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give --axis or "
-                                       "--tilt3d" if self.imu is None else
-                                       f"the device sends {','.join(f.columns)}, not a 6-axis IMU's gx, gy, gz, "
-                                       f"ax, ay, az: drop --axis/--tilt3d")
-            self.columns = f.columns
+            refused = self._kind_refused(f)
+            if refused:
+                raise ProtocolMismatch(refused)
+            self.columns = names
+            if isinstance(f, Frame):
+                self._limits = value_limits(self.profile, *f.columns)
         return False
 
+    def _out_of_range(self, what: str) -> None:
+        self.stats.out_of_range += 1
+        if self.stats.out_of_range == 1:
+            self.notify(what)
+
     def _imu_sample(self, f: ImuFrame, host_s: float) -> Sample | None:
-        if self._columns_changed(f):
-            return None
         g, a = f.gyro, f.acc
         g_max, a_max = _imu_limits()
         if max(abs(v) for v in g) > g_max or any(abs(v) > a_max for v in a if v == v):
-            self.stats.out_of_range += 1
-            if self.stats.out_of_range == 1:
-                self.notify(f"a 6-axis sample beyond any IMU's range (gyro {g!r} deg/s, accelerometer {a!r} m/s^2): "
-                            f"skipped; the device must send deg/s and m/s^2")
+            self._out_of_range(f"a 6-axis sample beyond any IMU's range (gyro {g!r} deg/s, accelerometer {a!r} "
+                               f"m/s^2): skipped; the device must send deg/s and m/s^2")
             return None
         t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
         if t is None:
@@ -216,31 +241,36 @@ class SampleChecker:
         smp = self.imu(t, g, a)
         if smp.incl != smp.incl:
             self.stats.missing_incl += 1
+        return smp._replace(raw=smp.raw + f.extra, columns=smp.columns + f.extra_columns) if f.extra_columns else smp
+
+    def _robot_sample(self, f: RobotFrame, host_s: float) -> Sample | None:
+        values = self.robot.inputs(f)
+        g_max, a_max = _imu_limits()
+        if abs(values[0]) > g_max or any(abs(v) > a_max for v in values[1:3] if v == v):
+            self._out_of_range(f"a sample beyond any IMU's range (gyro {values[0]!r} deg/s, accelerometer "
+                               f"{values[1:3]!r} m/s^2): skipped; the device must send deg/s and m/s^2 (or deg)")
+            return None
+        t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
+        if t is None:
+            return None
+        smp = self.robot(t, f, values)
+        if smp.incl != smp.incl:
+            self.stats.missing_incl += 1
         return smp
 
     def __call__(self, f: Frame, host_s: float) -> Sample | None:
-        if isinstance(f, ImuFrame) or self.imu is not None:
-            if not isinstance(f, ImuFrame):
-                self._columns_changed(f)  # refuses it (or counts a change of columns)
-                return None
+        if self._columns_changed(f):
+            return None
+        if isinstance(f, ImuFrame):
             return self._imu_sample(f, host_s)
+        if isinstance(f, RobotFrame):
+            return self._robot_sample(f, host_s)
         st = self.stats
-        if f.columns != self.columns:
-            if self.columns is not None:
-                st.column_changes += 1
-                if st.column_changes == 1:
-                    self.notify(f"the device changed its columns from {','.join(self.columns)} to "
-                                f"{','.join(f.columns)}: those samples are skipped")
-                return None
-            self.columns = f.columns
-            self._limits = value_limits(self.profile, *f.columns)
         lim = self._limits
         g, i = f.gyro, f.incl
         if not (lim.g_lo <= g <= lim.g_hi) or (i == i and not (lim.i_lo <= i <= lim.i_hi)):
-            st.out_of_range += 1
-            if st.out_of_range == 1:
-                self.notify(f"a sample beyond the sensors' range (gyro {g!r} {lim.g_unit}, incl {i!r} {lim.i_unit}; "
-                            f"profile '{self.profile.name}'): skipped; wrong unit, or use --sensors")
+            self._out_of_range(f"a sample beyond the sensors' range (gyro {g!r} {lim.g_unit}, incl {i!r} "
+                               f"{lim.i_unit}; profile '{self.profile.name}'): skipped; wrong unit, or use --sensors")
             return None
         t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
         if t is None:
@@ -252,7 +282,12 @@ class SampleChecker:
         elif not (lim.sat_lo_deg < incl < lim.sat_hi_deg):
             st.saturated_incl += 1
             incl = math.nan
-        return Sample(t, gyro, incl, (g, i), f.columns)
+        return Sample(t, gyro, incl, (g, i) + f.extra, f.columns + f.extra_columns)
+
+
+def _names(f) -> tuple[str, ...]:
+    """Every column a frame carries but t (what a recording writes after t)."""
+    return tuple(f.columns) + tuple(getattr(f, "extra_columns", ()))
 
 
 def _imu_limits() -> tuple[float, float]:

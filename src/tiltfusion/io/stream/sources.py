@@ -8,7 +8,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
-from typing import Iterator, Protocol
+from typing import TYPE_CHECKING, Iterator, Protocol
 
 from tiltfusion.errors import TiltfusionError
 from tiltfusion.io.logs import LogReport, read_log_chunks
@@ -17,6 +17,9 @@ from tiltfusion.sensors.models import SensorProfile
 from .imu import ImuMode, ImuSampler
 from .samples import (DRAIN_S, TICK_EVERY_S, Clock, Notify, PortError, ProtocolMismatch, Sample, SampleChecker,
                       StreamStats)
+
+if TYPE_CHECKING:
+    from .robot import RobotSampler
 
 
 def _ports_found() -> str:
@@ -78,8 +81,10 @@ class PortSource:
 
     def __init__(self, port: str, baud: int, profile: SensorProfile, protocol: str = "auto",
                  columns: tuple[str, ...] = ("t", "gyro", "incl"), timestamps: str = "auto",
-                 timeouts: PortTimeouts | None = None, checksum: str = "auto", imu: ImuMode | None = None):
+                 timeouts: PortTimeouts | None = None, checksum: str = "auto", imu: ImuMode | None = None,
+                 robot: "RobotSampler | None" = None):
         self.imu = imu
+        self.robot = robot  # a robot with wheel encoders (robot.RobotSampler)
         self.port = port
         self.baud = baud
         self.protocol = protocol
@@ -100,7 +105,8 @@ class PortSource:
 
         to = self.timeouts
         clock = Clock(self.timestamps == "host", stats, notify)
-        check = SampleChecker(self.profile, clock, stats, notify, None if self.imu is None else ImuSampler(self.imu))
+        check = SampleChecker(self.profile, clock, stats, notify, None if self.imu is None else ImuSampler(self.imu),
+                              self.robot)
         parser = self.parser
         ser = self._ser
         stats.state = "streaming"

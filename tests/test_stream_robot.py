@@ -1,0 +1,192 @@
+"""`tiltfusion stream` with a robot's own columns (issue 14): CSV lines of a robot log
+(t,gy,ax,az,wheel and its kin, extra columns carried along) and the 30-byte robot binary
+frame, live from a pseudo-terminal and replayed; model-aided tilt runs live, the recording is
+a robot log, and `filter` on the recording equals `filter` on the original, to the byte."""
+
+import math
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from test_cli import one_error_line, run
+from test_stream_imu import interrupt_when_sent
+from tiltfusion.cli import main
+from tiltfusion.io import stream as st
+from tiltfusion.io.protocol import (ROBOT_FRAME_SIZE, BinaryParser, CsvParser, Frame, ImuFrame, RobotFrame,
+                                    encode_binary, encode_binary_robot)
+from tiltfusion.sensors.models import get_profile
+from tiltfusion.sim.fakedevice import FakeDevice
+from tiltfusion.sim.robot import simulate_balance
+from tiltfusion.sim.robot.imu import get_imu
+from tiltfusion.sim.robot.robot_log import model_aided_params
+
+PAPER = get_profile("paper")
+needs_pty = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs POSIX pseudo-terminals")
+
+
+class _Recorder:
+    name = "recorder"
+
+    def reset(self):
+        self.rows = []
+
+    def step(self, s, dt, truth):
+        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad))
+        return truth
+
+
+@pytest.fixture(scope="module")
+def robot_run():
+    """4 s of the `push` run with an MPU-6050 at 200 Hz, 0.12 m above the axle (seed 5)."""
+    rec = _Recorder()
+    r = simulate_balance("push", rec, "lqr", "small", get_imu("mpu6050", height_m=0.12), seed=5)
+    d = np.array(rec.rows)
+    n = 800
+    return r.t[:n], d[:n]
+
+
+def firmware_lines(t, d, header="t,gy,ax,az,wheel,pwm"):
+    """What a robot's firmware prints: a header, then the columns with a fixed number of
+    decimals, and a column of its own (a PWM duty) the filter does not use."""
+    out = [(header + "\n").encode()]
+    for k in range(len(t)):
+        g, ax, az, w = d[k]
+        ax_s = "" if k == 40 else f"{ax:.4f}"  # one sample without an accelerometer reading
+        out.append(f"{t[k]:.6f},{g:.3f},{ax_s},{az:.4f},{w:.6f},{k % 256}\n".encode())
+    return out
+
+
+@pytest.fixture(scope="module")
+def robot_log(robot_run, tmp_path_factory):
+    t, d = robot_run
+    path = tmp_path_factory.mktemp("robot") / "robot.csv"
+    path.write_bytes(b"".join(firmware_lines(t, d)))
+    return path
+
+
+def test_robot_lines_and_frames_decode():
+    p = CsvParser()
+    got = p.feed(b"t,gy,ax,az,wheel,pwm\n0.01,1.5,0.1,9.8,0.25,abc\n0.02,1.5,,,0.26\n0.03,x,1,1,1\n"
+                 b"0.04,1.5,0.1,9.8,\n0.05,1.5,0.1,9.8,0.3,7\n"
+                 b"t,gyro,incl,x\n0.06,1.0,2.0,1.5\nt,gyro,incl,note\n0.07,1.0,2.0,3\n")
+    assert [type(f) for f in got] == [RobotFrame, RobotFrame, RobotFrame, RobotFrame, Frame]
+    assert got[0].columns == ("gy", "ax", "az", "wheel", "pwm") and got[0].values[:4] == (1.5, 0.1, 9.8, 0.25)
+    assert math.isnan(got[0].values[4]) and math.isnan(got[1].values[1]) and got[2].values[4] == 7.0
+    assert got[3].columns == ("gyro", "incl", "x")
+    assert got[4].extra_columns == ("note",) and got[4].extra == (3.0,)
+    # the gyro is not a number, then the encoder is missing: one run of skipped lines
+    assert p.stats.garbled == 1 and p.stats.bytes_skipped == len("0.03,x,1,1,1\n0.04,1.5,0.1,9.8,\n")
+    frames = [encode_binary_robot(5000 * k, 0.5 * k, 0.1, 9.8, 1000.0 + k * 1e-6, seq=k) for k in range(10)]
+    bad = bytearray(frames[3])
+    bad[22] ^= 0x10
+    data = b"".join(frames[:3]) + bytes(bad) + b"junk" + b"".join(frames[4:6]) + b"".join(frames[7:])
+    data += encode_binary_robot(50_000, 1.0, 0.0, 9.8, 2.5, seq=10, encoder="x") + encode_binary(55_000, 1, 2, seq=11)
+    b = BinaryParser()
+    out = []
+    for k in range(0, len(data), 5):
+        out += b.feed(data[k:k + 5])
+    robot = [f for f in out if isinstance(f, RobotFrame)]
+    assert len(frames[0]) == ROBOT_FRAME_SIZE and len(robot) == 9 and isinstance(out[-1], Frame)
+    assert robot[4].values[3] == 1000.0 + 5e-6  # the encoder is a float64: a long travel keeps its counts
+    assert robot[-1].columns == ("gyro", "ax", "az", "x") and b.stats.dropped == 2 and b.stats.garbled == 1
+
+
+def test_replay_of_a_robot_log_equals_filter(robot_log, tmp_path):
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    res = run("stream", "--replay", robot_log, "--speed", 0, "--out", a, "--no-view", "--no-readout",
+              "--imu-height", 0.12)
+    assert res.returncode == 0, res.stderr
+    assert "model-aided tilt: h = 0.12 m" in res.stderr
+    assert main(["filter", str(robot_log), "--out", str(b), "--imu-height", "0.12"]) == 0
+    assert a.read_bytes() == b.read_bytes()
+    c = tmp_path / "c.csv"  # and the height is used: another gives other estimates
+    assert main(["stream", "--replay", str(robot_log), "--speed", "0", "--out", str(c), "--no-view",
+                 "--no-readout", "--imu-height", "0.05"]) == 0
+    assert c.read_bytes() != a.read_bytes()
+
+
+@needs_pty
+@pytest.mark.parametrize("protocol", ["csv", "binary"])
+def test_pty_robot_live_recorded_and_filtered_equals_filter_on_the_original(robot_run, robot_log, tmp_path,
+                                                                           protocol):
+    """The robot log played by a device on a pty (its firmware's lines, or robot binary
+    frames with a garbled one): model-aided tilt live; the recording is a robot log with the
+    device's own column; `filter` on the recording gives the estimates written live and,
+    for the CSV lines, those of `filter` on the original log, to the byte."""
+    t, d = robot_run
+    dev = FakeDevice(tmp_path / "ttyRobot")
+    try:
+        params = model_aided_params(imu_height_m=0.12)
+        step = st.RobotStep(params)
+        source = st.PortSource(str(dev.path), 115200, PAPER, robot=st.RobotSampler(params.gravity_mps2))
+        if protocol == "csv":
+            items = firmware_lines(t, d)
+        else:
+            items = [encode_binary_robot(round(t[k] * 1e6), *d[k], seq=k) for k in range(len(t))]
+            items.insert(100, b"\xa5\x5a\x04garbage")
+
+        def send():
+            assert dev.wait_for_reader(timeout_s=20)
+            for k in range(0, len(items), 25):
+                dev.write(b"".join(items[k:k + 25]))
+                time.sleep(0.01)
+            interrupt_when_sent(dev)
+
+        threading.Thread(target=send, daemon=True).start()
+        est, rec = tmp_path / "est.csv", tmp_path / "run.csv"
+        summary = st.run_stream(source, None, [st.RecordSink(rec), st.ModelAidedEstimateSink(est, step)],
+                                duration_s=60, step=step)
+    finally:
+        dev.close()
+    assert summary.interrupted and summary.stats.samples == len(t), summary.stats
+    assert (summary.stats.garbled >= 1) == (protocol == "binary")
+    head = rec.read_text().splitlines()[0]
+    assert head == ("t,gy,ax,az,wheel,pwm" if protocol == "csv" else "t,gyro,ax,az,wheel")
+    f_rec = tmp_path / "f_rec.csv"
+    assert main(["filter", str(rec), "--out", str(f_rec), "--imu-height", "0.12"]) == 0
+    assert est.read_bytes() == f_rec.read_bytes()
+    if protocol == "csv":
+        f_orig = tmp_path / "f_orig.csv"
+        assert main(["filter", str(robot_log), "--out", str(f_orig), "--imu-height", "0.12"]) == 0
+        assert f_rec.read_bytes() == f_orig.read_bytes()
+        assert rec.read_text().splitlines()[41].split(",")[2] in ("", "nan")  # stays missing
+
+
+def test_inclinometer_robot_lines_agree_with_filter(robot_run, tmp_path):
+    """t,gyro,incl,wheel (the paper's pair with encoders): incl is read as -g sin, g cos."""
+    t, d = robot_run
+    incl = np.degrees(np.arctan2(-d[:, 1], d[:, 2]))
+    path = tmp_path / "incl.csv"
+    path.write_text("t,gyro,incl,wheel\n" + "".join(f"{t[k]:.6f},{d[k, 0]:.3f},{incl[k]:.4f},{d[k, 3]:.6f}\n"
+                                                    for k in range(len(t))))
+    p = CsvParser()
+    frames = p.feed(path.read_bytes())
+    sampler = st.RobotSampler(9.80665)
+    params = model_aided_params()
+    step = st.RobotStep(params)
+    live = [step(sampler(f.t_s, f, sampler.inputs(f)), 0.0 if k == 0 else frames[k].t_s - frames[k - 1].t_s).angle
+            for k, f in enumerate(frames)]
+    out = tmp_path / "est.csv"
+    assert main(["filter", str(path), "--out", str(out)]) == 0
+    est = np.genfromtxt(out, delimiter=",", names=True)
+    np.testing.assert_allclose(live, est["angle"], rtol=0, atol=1e-9)
+
+
+def test_a_robot_device_without_a_robot_mode_is_refused_and_the_other_way(tmp_path):
+    checker = st.SampleChecker(PAPER, st.Clock(False, st.StreamStats(), print), st.StreamStats(), print)
+    with pytest.raises(st.ProtocolMismatch, match="--robot"):
+        checker(RobotFrame(0.0, (1.0, 0.0, 9.8, 0.0), ("gy", "ax", "az", "wheel")), 0.0)
+    robot = st.SampleChecker(PAPER, st.Clock(False, st.StreamStats(), print), st.StreamStats(), print,
+                             robot=st.RobotSampler(9.80665))
+    with pytest.raises(st.ProtocolMismatch, match="drop --robot"):
+        robot(Frame(0.0, 1.0, 2.0, ("gyro", "incl")), 0.0)
+    with pytest.raises(st.ProtocolMismatch, match="6-axis"):
+        robot(ImuFrame(0.0, (1.0, 2.0, 3.0), (0.0, 0.0, 9.8)), 0.0)
+
+
+def test_robot_stream_options_refused(robot_log, tmp_path):
+    one_error_line(run("stream", "--replay", robot_log, "--no-view", "--axis", "y"), "model-aided", "--axis")
+    one_error_line(run("stream", "--replay", robot_log, "--no-view", "--time-unit", "ms"), "header", "--time-unit")
