@@ -149,7 +149,8 @@ def test_pty_6axis_live_equals_filter_on_the_recording(imu_log, tmp_path, protoc
     assert main(["filter", str(tmp_path / "run.csv"), "--out", str(tmp_path / "f.csv"), *args]) == 0
     assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()
     head = (tmp_path / "run.csv").read_text().splitlines()[0]
-    assert head == "t,gx,gy,gz,ax,ay,az"
+    # the sketch's own pitch and roll are carried into the recording (filter reads past them)
+    assert head == "t,gx,gy,gz,ax,ay,az" + (",pitch,roll" if protocol == "csv" else "")
 
 
 def st_kalman_params():
