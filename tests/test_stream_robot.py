@@ -1,5 +1,5 @@
 """`tiltfusion stream` with a robot's own columns (issue 14): CSV lines of a robot log
-(t,gy,ax,az,wheel and its kin, extra columns carried along) and the 30-byte robot binary
+(t,gy,ax,az,wheel and its kin, extra columns carried along) and the 26-byte robot binary
 frame, live from a pseudo-terminal and replayed; model-aided tilt runs live, the recording is
 a robot log, and `filter` on the recording equals `filter` on the original, to the byte."""
 
@@ -79,7 +79,7 @@ def test_robot_lines_and_frames_decode():
     assert got[4].extra_columns == ("note",) and got[4].extra == (3.0,)
     # the gyro is not a number, then the encoder is missing: one run of skipped lines
     assert p.stats.garbled == 1 and p.stats.bytes_skipped == len("0.03,x,1,1,1\n0.04,1.5,0.1,9.8,\n")
-    frames = [encode_binary_robot(5000 * k, 0.5 * k, 0.1, 9.8, 1000.0 + k * 1e-6, seq=k) for k in range(10)]
+    frames = [encode_binary_robot(5000 * k, 0.5 * k, 0.1, 9.8, 1000.0 + k * 0.003, seq=k) for k in range(10)]
     bad = bytearray(frames[3])
     bad[22] ^= 0x10
     data = b"".join(frames[:3]) + bytes(bad) + b"junk" + b"".join(frames[4:6]) + b"".join(frames[7:])
@@ -90,7 +90,8 @@ def test_robot_lines_and_frames_decode():
         out += b.feed(data[k:k + 5])
     robot = [f for f in out if isinstance(f, RobotFrame)]
     assert len(frames[0]) == ROBOT_FRAME_SIZE and len(robot) == 9 and isinstance(out[-1], Frame)
-    assert robot[4].values[3] == 1000.0 + 5e-6  # the encoder is a float64: a long travel keeps its counts
+    # a float32 encoder: 1000 rad keeps a count of a 1920-count wheel (3.3 mrad) to 61 urad
+    assert robot[4].values[3] == pytest.approx(1000.015, abs=1e-4) and robot[4].t_s == 0.025
     assert robot[-1].columns == ("gyro", "ax", "az", "x") and b.stats.dropped == 2 and b.stats.garbled == 1
 
 
@@ -190,3 +191,36 @@ def test_a_robot_device_without_a_robot_mode_is_refused_and_the_other_way(tmp_pa
 def test_robot_stream_options_refused(robot_log, tmp_path):
     one_error_line(run("stream", "--replay", robot_log, "--no-view", "--axis", "y"), "model-aided", "--axis")
     one_error_line(run("stream", "--replay", robot_log, "--no-view", "--time-unit", "ms"), "header", "--time-unit")
+
+
+def test_c_robot_frame_encoder_speaks_the_stream_protocol(tmp_path):
+    import subprocess
+
+    from test_export_c import GCC, build
+    from tiltfusion.estimators import KalmanParams
+    from tiltfusion.export.c import export_c
+
+    if GCC is None:
+        pytest.skip("needs gcc")
+    export_c(tmp_path, KalmanParams(), PAPER)
+    (tmp_path / "enc.c").write_text("""
+#include <stdio.h>
+#include "tf_frame.h"
+int main(void) {
+    uint8_t buf[TF_FRAME_ROBOT_SIZE];
+    unsigned i;
+    for (i = 0; i < 200; i++) {
+        tf_frame_encode_robot(buf, i < 100 ? TF_FRAME_ROBOT_WHEEL : TF_FRAME_ROBOT_X, (uint8_t)i, 5000u * i,
+                              0.25f * (float)i, 0.5f, 9.75f, 0.003f * (float)i);
+        fwrite(buf, 1, TF_FRAME_ROBOT_SIZE, stdout);
+    }
+    return 0;
+}
+""")
+    exe = build(tmp_path, tmp_path / "enc.c", tmp_path / "tf_frame.c", exe=tmp_path / "enc")
+    p = BinaryParser()
+    frames = p.feed(subprocess.run([str(exe)], capture_output=True, check=True).stdout)
+    assert len(frames) == 200 and p.stats.garbled == 0 and p.stats.dropped == 0
+    assert all(isinstance(f, RobotFrame) for f in frames)
+    assert frames[3].values == (0.75, 0.5, 9.75, float(np.float32(0.003) * np.float32(3)))
+    assert frames[0].columns[3] == "wheel" and frames[150].columns[3] == "x" and frames[150].t_s == 0.75

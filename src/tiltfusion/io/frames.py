@@ -32,8 +32,8 @@ IMU_COLUMNS = ("gx", "gy", "gz", "ax", "ay", "az")
 
 #: robot frames: kind -> the encoder column
 KIND_ROBOT = {4: "wheel", 5: "x"}
-ROBOT_FRAME_SIZE = 30
-_ROBOT_BODY = struct.Struct("<BBIfffd")  # kind, seq, t_us, gyro, ax, az, encoder
+ROBOT_FRAME_SIZE = 26
+_ROBOT_BODY = struct.Struct("<BBIffff")  # kind, seq, t_us, gyro, ax, az, encoder
 
 _GYRO_NAMES = ("gyro", "gyro_v")
 _INCL_NAMES = ("incl", "incl_v")

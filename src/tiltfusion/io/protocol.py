@@ -51,7 +51,7 @@ Robots with wheel encoders (docs/stream.md): CSV lines whose header names an enc
 ``wheel`` [rad] or ``x`` [m], beside the pitch rate (``gyro`` or ``gy``) and the tilt sensor
 (``ax, az`` [m/s^2] or ``incl`` [deg]) -- the columns of a robot log (:mod:`.robot_logs`),
 e.g. ``t,gy,ax,az,wheel`` -- decode to :class:`RobotFrame`, every column by name; and the
-30-byte binary frame of kind 4 (encoder ``wheel``) or 5 (``x``):
+26-byte binary frame of kind 4 (encoder ``wheel``) or 5 (``x``):
 
     0      2     sync bytes 0xA5 0x5A
     2      1     kind = 4 (wheel [rad]) or 5 (x [m])
@@ -59,8 +59,9 @@ e.g. ``t,gy,ax,az,wheel`` -- decode to :class:`RobotFrame`, every column by name
     4      4     t_us, uint32
     8      4     gyro, the pitch rate [deg/s], float32
     12     8     ax, az [m/s^2], float32 (NaN: no reading)
-    20     8     the encoder, float64 (a travel of kilometres keeps its counts)
-    28     2     CRC-16/CCITT-FALSE of bytes 2..27
+    20     4     the encoder, float32 (an AVR has no 64-bit double; its 24-bit mantissa
+                 holds one count of a 1920-count wheel to 50,000 rad, 2 km on a 4 cm wheel)
+    24     2     CRC-16/CCITT-FALSE of bytes 2..23
 
 Columns a layout does not use (a sketch's own pitch, a PWM duty) are carried along as
 ``extra`` (numbers; anything else is nan), so that a recording keeps them.

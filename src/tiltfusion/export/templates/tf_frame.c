@@ -64,6 +64,25 @@ unsigned tf_frame_encode_imu(uint8_t *out, uint8_t seq, uint32_t t_us, const flo
     return TF_FRAME_IMU_SIZE;
 }
 
+unsigned tf_frame_encode_robot(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us, float gyro, float ax,
+                               float az, float encoder)
+{
+    uint16_t crc;
+    out[0] = 0xA5;
+    out[1] = 0x5A;
+    out[2] = kind;
+    out[3] = seq;
+    put_u32(out + 4, t_us);
+    put_f32(out + 8, gyro);
+    put_f32(out + 12, ax);
+    put_f32(out + 16, az);
+    put_f32(out + 20, encoder);
+    crc = tf_frame_crc16(out + 2, 22);
+    out[24] = (uint8_t)crc;
+    out[25] = (uint8_t)(crc >> 8);
+    return TF_FRAME_ROBOT_SIZE;
+}
+
 uint8_t tf_csv_checksum(const char *line, unsigned n)
 {
     uint8_t x = 0;

@@ -13,6 +13,11 @@
  * then gx, gy, gz [deg/s] and ax, ay, az [m/s^2] as float32 at 8..31, and the CRC of
  * bytes 2..31 at 32.
  *
+ * The robot frame (kind TF_FRAME_ROBOT_WHEEL: the encoders' mean wheel angle, wheel against
+ * body [rad]; TF_FRAME_ROBOT_X: the axle's travel [m]), 26 bytes: the header, then the pitch
+ * rate [deg/s], ax, az [m/s^2] (NaN: no reading) and the encoder as float32 at 8..23, and the
+ * CRC of bytes 2..23 at 24: what model-aided tilt reads (`tiltfusion stream --robot ...`).
+ *
  * C99, no malloc, no libm; byte order is written explicitly, so any CPU will do.
  *
  * CSV lines ("t,gyro,incl", e.g. from Serial.print) have no integrity check of their own;
@@ -33,6 +38,9 @@ extern "C" {
 #define TF_FRAME_VOLTS 2
 #define TF_FRAME_IMU 3
 #define TF_FRAME_IMU_SIZE 34
+#define TF_FRAME_ROBOT_WHEEL 4
+#define TF_FRAME_ROBOT_X 5
+#define TF_FRAME_ROBOT_SIZE 26
 
 /* CRC-16/CCITT-FALSE of n bytes. */
 uint16_t tf_frame_crc16(const uint8_t *data, unsigned n);
@@ -43,6 +51,11 @@ unsigned tf_frame_encode(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us,
 /* Write one 6-axis frame (gyro g [deg/s], accelerometer a [m/s^2]) into
  * out[TF_FRAME_IMU_SIZE]; returns TF_FRAME_IMU_SIZE. */
 unsigned tf_frame_encode_imu(uint8_t *out, uint8_t seq, uint32_t t_us, const float g[3], const float a[3]);
+
+/* Write one robot frame (kind TF_FRAME_ROBOT_WHEEL or TF_FRAME_ROBOT_X) into
+ * out[TF_FRAME_ROBOT_SIZE]; returns TF_FRAME_ROBOT_SIZE. */
+unsigned tf_frame_encode_robot(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us, float gyro, float ax,
+                               float az, float encoder);
 
 /* The checksum of a CSV line: the XOR of its n characters (those before the '*'). */
 uint8_t tf_csv_checksum(const char *line, unsigned n);
