@@ -110,7 +110,7 @@ def test_balance_on_the_mems_imu(tmp_path):
 
 @pytest.mark.parametrize("args, words", [
     (("--sensors", "mpu6050", "--estimator", "vqf"), ("unknown estimator 'vqf'", "on an IMU", "model-aided")),
-    (("--estimator", "model-aided"), ("unknown estimator 'model-aided'", "need --sensors mpu6050")),
+    (("--estimator", "tilt3d"), ("unknown estimator 'tilt3d'", "need --sensors mpu6050")),  # model-aided is offered
     (("--imu-height", "0.1"), ("needs a MEMS IMU",)),
     (("--sensors", "mpu6050", "--imu-height", "-1"), ("height_m",)),
 ])

@@ -1039,8 +1039,9 @@ def _names(values: tuple[str, ...]) -> list[str]:
               help="stand, push, drive, stop, slope, dropout, warmup; repeat or separate by commas (default: "
                    "stand, push, drive, dropout, warmup; with --sensors mpu6050 stand, push, drive, stop, slope).")
 @click.option("--estimator", "estimators", multiple=True, metavar="NAME",
-              help="kalman, complementary, inclinometer, gyro; with --sensors mpu6050 also adaptive, tilt3d, "
-                   "model-aided, perfect (the true state); repeat or separate by commas (default: all).")
+              help="kalman, complementary, inclinometer, gyro, model-aided (the encoders too); with --sensors "
+                   "mpu6050 also adaptive, tilt3d, perfect (the true state); repeat or separate by commas "
+                   "(default: all but model-aided on the paper's sensors).")
 @click.option("--controller", default="lqr", show_default=True, metavar="lqr|pid",
               help="Balance controller: LQR on the sampled linear model, or the hobby cascaded PID.")
 @click.option("--out", "out_dir", default="tiltfusion-balance", show_default=True,

@@ -358,6 +358,10 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
         return _simulate_on_imu(sc, estimator, controller, rp, get_imu(sensors), seed, cfg)
     prof = sensors if isinstance(sensors, SensorProfile) else get_profile(sensors)
     ts = prof.adc.ts_s
+    if isinstance(estimator, str) and estimator == "model-aided":  # the encoders' too (paper_aided)
+        from .paper_aided import PaperModelAided, paper_model_aided
+
+        estimator = PaperModelAided(paper_model_aided(prof, rp, kalman_for_balance(prof)))
     est_name, est = _resolve_estimator(estimator, prof)
     ctrl, ctrl_name = _resolve_controller(controller, rp, ts)
 
@@ -379,6 +383,7 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
     hs = rp.sensor_height_m
     accel_on = cfg.incl_senses_acceleration
     update = est.update
+    with_encoder = getattr(est, "update_with_encoder", None)  # model-aided: the encoders too
     rk4 = model.rk4_step
     advance = sens.advance
     floor = math.floor
@@ -410,7 +415,10 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
             rate_r = (enc_r - enc_prev[1]) / ts
         enc_prev = (enc_l, enc_r)
         # --- estimate and control
-        e = update(gyro, incl, 0.0 if k == 0 else ts)
+        if with_encoder is None:
+            e = update(gyro, incl, 0.0 if k == 0 else ts)
+        else:
+            e = with_encoder(gyro, incl, 0.5 * (enc_l + enc_r), 0.0 if k == 0 else ts)
         ref = sc.reference(t)
         vl, vr = ctrl(Observation(t, 0.0 if k == 0 else ts, float(e[0]), float(e[1]), enc_l, enc_r,
                                   rate_l, rate_r, ref))

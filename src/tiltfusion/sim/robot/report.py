@@ -129,11 +129,12 @@ def run_balance(out_dir: str | Path = "tiltfusion-balance", scenarios: Sequence[
         raise ParameterError(f"an IMU height or rate needs a MEMS IMU as the sensors (presets: {', '.join(IMU_PRESETS)})")
     est_names = list(estimators) if estimators else list(DEFAULT_IMU_ESTIMATORS if on_imu else DEFAULT_ESTIMATORS)
     scs = [get_balance_scenario(s) for s in sc_names]
-    known = IMU_ESTIMATORS if on_imu else BALANCE_ESTIMATORS
+    # model-aided on the paper's sensors: the inclinometer feels the specific force too (paper_aided)
+    known = tuple(IMU_ESTIMATORS) if on_imu else (*BALANCE_ESTIMATORS, "model-aided")
     for e in est_names:
         if e not in known:
             raise ParameterError(f"unknown estimator '{e}' (known{' on an IMU' if on_imu else ''}: {', '.join(known)}"
-                                 f"{'' if on_imu else '; adaptive, tilt3d, model-aided, perfect need --sensors mpu6050'})")
+                                 f"{'' if on_imu else '; adaptive, tilt3d, perfect need --sensors mpu6050'})")
     if controller not in CONTROLLERS:
         raise ParameterError(f"unknown controller '{controller}' (known: {', '.join(CONTROLLERS)})")
     if len(set(sc_names)) != len(sc_names) or len(set(est_names)) != len(est_names):
