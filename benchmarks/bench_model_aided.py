@@ -12,11 +12,12 @@ import time
 
 import numpy as np
 
-from tiltfusion.estimators.model_aided import identify_geometry
 from tiltfusion.sim.robot import BalanceScenario, Push, simulate_balance
 from tiltfusion.sim.robot.imu import get_imu
 from tiltfusion.sim.robot.imu_loop import _ModelAided, model_aided_for
 from tiltfusion.sim.robot.model import RobotParams
+from tiltfusion.sim.robot.robot_log import robot_dynamics
+from tiltfusion.tuning.geometry_fit import identify_geometry
 
 IMU = get_imu("mpu6050", height_m=0.12)
 
@@ -54,7 +55,7 @@ def tuned_from_log(guess, scenario="stop"):
     est = Logged(guess)
     run = simulate_balance(scenario, est, "lqr", "small", IMU, seed=5)
     d = np.array(est.rows)
-    fit = identify_geometry(run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3], guess)
+    fit = identify_geometry(run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3], guess, dynamics=robot_dynamics("small"))
     return guess.replace(height_m=fit.height_m, height_std_m=fit.height_std_m, encoder_scale=fit.encoder_scale), fit
 
 
