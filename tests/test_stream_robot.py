@@ -224,3 +224,54 @@ int main(void) {
     assert all(isinstance(f, RobotFrame) for f in frames)
     assert frames[3].values == (0.75, 0.5, 9.75, float(np.float32(0.003) * np.float32(3)))
     assert frames[0].columns[3] == "wheel" and frames[150].columns[3] == "x" and frames[150].t_s == 0.75
+
+
+@needs_pty
+def test_cli_stream_of_a_robot_device_records_a_log_filter_reads(robot_run, robot_log, tmp_path):
+    """From the command line: a robot's firmware lines on a pty, `stream --imu-height 0.12
+    --record --out`, ended with SIGTERM: the recording filters to the live estimates."""
+    import signal
+    import subprocess
+    import sys
+
+    t, d = robot_run
+    n = 300
+    dev = FakeDevice(tmp_path / "ttyRobot")
+    rec, est = tmp_path / "run.csv", tmp_path / "est.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "tiltfusion", "stream", "--port", str(dev.path), "--imu-height",
+                             "0.12", "--record", str(rec), "--out", str(est), "--no-view", "--no-readout",
+                             "--duration", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert dev.wait_for_reader(timeout_s=30)
+        items = firmware_lines(t[:n], d[:n])
+        for k in range(0, len(items), 25):
+            dev.write(b"".join(items[k:k + 25]))
+            time.sleep(0.01)
+        dev.drain(5)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        dev.close()
+    assert proc.returncode == 0, err
+    assert "model-aided tilt: h = 0.12 m" in err and f"{n} samples" in err
+    f_rec = tmp_path / "f_rec.csv"
+    assert main(["filter", str(rec), "--out", str(f_rec), "--imu-height", "0.12"]) == 0
+    assert est.read_bytes() == f_rec.read_bytes()
+    assert rec.read_text().splitlines()[0] == "t,gy,ax,az,wheel,pwm"
+    # the same device without a robot option: one line saying what to give, exit 2
+    dev = FakeDevice(tmp_path / "ttyRobot2")
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "tiltfusion", "stream", "--port", str(dev.path), "--no-view",
+                                 "--no-readout", "--duration", "30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        assert dev.wait_for_reader(timeout_s=30)
+        dev.write(b"".join(firmware_lines(t[:5], d[:5])))
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        dev.close()
+    last = err.strip().splitlines()[-1]  # after the start-up notices: one error line
+    assert proc.returncode == 2 and last.startswith("tiltfusion stream: error:") and "--robot" in last, err
+    assert "Traceback" not in err
