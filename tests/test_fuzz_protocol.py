@@ -12,7 +12,8 @@ import struct
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tiltfusion.io.protocol import AutoParser, BinaryParser, CsvParser, FRAME_SIZE, encode_binary, encode_csv, make_parser
+from tiltfusion.io.protocol import (AutoParser, BinaryParser, CsvParser, FRAME_SIZE, ImuFrame, RobotFrame, encode_binary,
+                                    encode_binary_robot, encode_csv, make_parser)
 
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 any_f32 = st.floats(width=32)
@@ -34,8 +35,18 @@ def feed_all(parser, parts: list[bytes]):
 
 
 def usable(frame) -> bool:
-    return (math.isfinite(frame.gyro) and not math.isinf(frame.incl)
-            and (frame.t_s is None or math.isfinite(frame.t_s)))
+    if frame.t_s is not None and not math.isfinite(frame.t_s):
+        return False
+    if isinstance(frame, RobotFrame):  # the pitch rate and the encoder finite, the tilt sensor finite or nan
+        v = dict(zip(frame.columns, frame.values))
+        g = v.get("gyro", v.get("gy"))
+        enc = v.get("wheel", v.get("x"))
+        tilt = [v[c] for c in ("ax", "az", "incl") if c in v]
+        return g is not None and enc is not None and math.isfinite(g) and math.isfinite(enc) and tilt \
+            and not any(math.isinf(x) for x in tilt)
+    if isinstance(frame, ImuFrame):
+        return all(math.isfinite(x) for x in frame.gyro) and not any(math.isinf(x) for x in frame.acc)
+    return math.isfinite(frame.gyro) and not math.isinf(frame.incl)
 
 
 @given(st.binary(max_size=600), st.lists(st.integers(0, 10_000), max_size=8),
@@ -55,7 +66,10 @@ piece = st.one_of(
     st.builds(lambda t, g, i, s: encode_binary(t, g, i, s), st.integers(0, 2 ** 32 - 1), any_f32, any_f32,
               st.integers(0, 255)),
     st.builds(lambda v: encode_csv(v), st.tuples(st.floats(), st.floats(), st.floats())),
-    st.sampled_from([b"t,gyro,incl\n", b"# comment\n", b"\r\n", b"gyro_v,incl_v\n", b",,\n", b"1,2\n"]),
+    st.sampled_from([b"t,gyro,incl\n", b"# comment\n", b"\r\n", b"gyro_v,incl_v\n", b",,\n", b"1,2\n",
+                     b"t,gy,ax,az,wheel,pwm\n", b"t,gyro,incl,x\n", b"1,2,,,4\n", b"1,2,3,inf,5,x\n"]),
+    st.builds(lambda t, v, s, e: encode_binary_robot(t, *v, seq=s, encoder=e), st.integers(0, 2 ** 32 - 1),
+              st.tuples(any_f32, any_f32, any_f32, any_f32), st.integers(0, 255), st.sampled_from(["wheel", "x"])),
 )
 
 
