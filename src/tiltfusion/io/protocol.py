@@ -18,7 +18,7 @@ CSV lines (text, one sample a line, ``\\n`` or ``\\r\\n``):
   is garbled too.
 
   Columns are those of the log format (``t``; ``gyro`` or ``gyro_v``; ``incl`` or
-  ``incl_v``; others ignored). Without a header the columns are the parser's
+  ``incl_v``; others carried along as ``extra``, below). Without a header the columns are the parser's
   ``columns`` (default ``t,gyro,incl``); a header line may come at any time (a device
   that reboots prints it again). Without a ``t`` column the host stamps the samples.
 
