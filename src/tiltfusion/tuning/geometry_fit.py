@@ -141,6 +141,11 @@ def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, lags: int, passes: int = 6, k: 
     return coef, np.sqrt(np.maximum(var, 0.0)), m, res[m]
 
 
+def _half_back(x: np.ndarray) -> np.ndarray:
+    """x half a sample earlier (the mean of each sample and the one before)."""
+    return np.append(x[0], 0.5 * (x[1:] + x[:-1]))
+
+
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
                       window_s: float = 0.1, dynamics: RobotDynamics | None = None) -> GeometryFit:
     """Identify the accelerometer's height above the axle and the encoders' scale from a
@@ -235,7 +240,9 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
             # error too. On pushes it is the largest term, about the error itself
             h3 = regress(p, th, om, *kernels[0], ax_c=ax)[0]
             h_std = math.sqrt(h_std ** 2 + (h - h2) ** 2 + (h - h3) ** 2)
-            scale_std = math.hypot(scale_std, scale - scale2)
+            # the scale's likewise: the tilt and rate read half a step earlier than the travel
+            scale3 = regress(p, _half_back(th), _half_back(om), *kernels[0])[2]
+            scale_std = math.sqrt(scale_std ** 2 + (scale - scale2) ** 2 + (scale - scale3) ** 2)
         fit = GeometryFit(float(h), float(h_std), float(scale), float(scale_std),
                           float(np.degrees(np.sqrt(np.mean(res ** 2)) / p.gravity_mps2)), int(m.sum()), it)
         p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale)
