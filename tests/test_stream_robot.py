@@ -178,11 +178,11 @@ def test_inclinometer_robot_lines_agree_with_filter(robot_run, tmp_path):
 
 def test_a_robot_device_without_a_robot_mode_is_refused_and_the_other_way(tmp_path):
     checker = st.SampleChecker(PAPER, st.Clock(False, st.StreamStats(), print), st.StreamStats(), print)
-    with pytest.raises(st.ProtocolMismatch, match="--robot"):
+    with pytest.raises(st.ProtocolMismatch, match="`robot`"):
         checker(RobotFrame(0.0, (1.0, 0.0, 9.8, 0.0), ("gy", "ax", "az", "wheel")), 0.0)
     robot = st.SampleChecker(PAPER, st.Clock(False, st.StreamStats(), print), st.StreamStats(), print,
                              robot=st.RobotSampler(9.80665))
-    with pytest.raises(st.ProtocolMismatch, match="drop --robot"):
+    with pytest.raises(st.ProtocolMismatch, match="drop `robot`"):
         robot(Frame(0.0, 1.0, 2.0, ("gyro", "incl")), 0.0)
     with pytest.raises(st.ProtocolMismatch, match="6-axis"):
         robot(ImuFrame(0.0, (1.0, 2.0, 3.0), (0.0, 0.0, 9.8)), 0.0)

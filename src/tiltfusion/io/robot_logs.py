@@ -31,7 +31,8 @@ from tiltfusion.errors import InputError
 from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.io.logs import _number, data_rows, open_csv
 
-__all__ = ["RobotLog", "is_robot_log_header", "read_robot_log", "incl_to_acc", "encoder_of", "ENCODER_COLUMNS",
+__all__ = ["RobotLog", "is_robot_log_header", "encoder_column", "read_robot_log", "incl_to_acc", "encoder_of",
+           "ENCODER_COLUMNS",
            "OUT_COLUMNS", "GYRO_COLUMNS"]
 
 ENCODER_COLUMNS = ("wheel", "x")
@@ -39,14 +40,20 @@ GYRO_COLUMNS = ("gyro", "gy")  # the pitch rate: the first of these a log has
 OUT_COLUMNS = ("t", "angle", "rate", "drift", "angle_std", "drift_std", "axle_acc", "correction")
 
 
-def is_robot_log_header(path: str | os.PathLike) -> bool:
-    """Whether a log's header has an encoder column (``wheel`` or ``x``) beside ``t``."""
+def encoder_column(path: str | os.PathLike) -> str | None:
+    """The encoder column of a robot log (the first of ENCODER_COLUMNS in its header, beside
+    ``t``), or None: not a robot log (or no readable header)."""
     try:
         with open(path, newline="", encoding="utf-8-sig") as fh:
             header = [h.strip() for h in next(csv.reader(fh), [])]
     except (OSError, UnicodeDecodeError, csv.Error):
-        return False
-    return "t" in header and any(c in header for c in ENCODER_COLUMNS)
+        return None
+    return encoder_of(header) if "t" in header else None
+
+
+def is_robot_log_header(path: str | os.PathLike) -> bool:
+    """Whether a log's header has an encoder column (``wheel`` or ``x``) beside ``t``."""
+    return encoder_column(path) is not None
 
 
 @dataclass

@@ -9,7 +9,7 @@ from typing import Callable
 
 import numpy as np
 
-from tiltfusion.errors import TiltfusionError
+from tiltfusion.errors import TiltfusionError, setting
 from tiltfusion.io.protocol import IMU_COLUMNS
 from .samples import Sample
 
@@ -28,8 +28,9 @@ class ImuMode:
         from tiltfusion.io.imu_logs import accel_tilt_deg
 
         if (self.axis is None) != self.tilt3d:
-            raise TiltfusionError("a 6-axis stream: give --axis x|y|z for the tilt about one axis, or --tilt3d"
-                                  if self.axis is None else "--axis and --tilt3d exclude each other")
+            raise TiltfusionError(f"a 6-axis stream: give {setting('axis')} x|y|z for the tilt about one axis, or "
+                                  f"{setting('tilt3d')}" if self.axis is None else
+                                  f"{setting('axis')} and {setting('tilt3d')} exclude each other")
         if self.axis is not None:
             accel_tilt_deg(np.zeros((0, 3)), self.axis, self.up)  # refuses axis == up
 

@@ -9,7 +9,7 @@ import signal
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, NamedTuple
 
-from tiltfusion.errors import TiltfusionError
+from tiltfusion.errors import TiltfusionError, setting
 from tiltfusion.io.logs import value_limits
 from tiltfusion.io.protocol import Frame, ImuFrame, RobotFrame
 from tiltfusion.sensors.models import SensorProfile
@@ -148,7 +148,7 @@ class Clock:
             self.prev = (t, t, host_s)
             return t
         if t_dev is None:
-            raise ProtocolMismatch("the device sends no time stamps (no 't' column): use --timestamps host")
+            raise ProtocolMismatch(f"the device sends no time stamps (no 't' column): use {setting('timestamps', 'host')}")
         if self.prev is None:
             self.prev = (t_dev, t_dev, host_s)
             return t_dev
@@ -197,12 +197,14 @@ class SampleChecker:
         if isinstance(f, want):
             return None
         if isinstance(f, ImuFrame):
-            return "the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give --axis or --tilt3d"
+            return (f"the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give {setting('axis')} or "
+                    f"{setting('tilt3d')}")
         if isinstance(f, RobotFrame):
             return (f"the device sends a robot's samples with an encoder column ({','.join(f.columns)}): give "
-                    f"--robot PRESET|ROBOT.toml or --model-aided PARAMS.toml (model-aided tilt)")
-        what = "a 6-axis IMU's gx, gy, gz, ax, ay, az: drop --axis/--tilt3d" if self.imu is not None else \
-            "an encoder column (wheel or x): drop --robot/--model-aided/--imu-height/--wheel-radius"
+                    f"{setting('robot')} PRESET|ROBOT.toml or {setting('model_aided')} PARAMS.toml (model-aided tilt)")
+        what = f"a 6-axis IMU's gx, gy, gz, ax, ay, az: drop {setting('axis')}/{setting('tilt3d')}" \
+            if self.imu is not None else (f"an encoder column (wheel or x): drop {setting('robot')}/"
+                                          f"{setting('model_aided')}/{setting('imu_height')}/{setting('wheel_radius')}")
         return f"the device sends {','.join(_names(f))}, not {what}"
 
     def _columns_changed(self, f) -> bool:
@@ -270,7 +272,8 @@ class SampleChecker:
         g, i = f.gyro, f.incl
         if not (lim.g_lo <= g <= lim.g_hi) or (i == i and not (lim.i_lo <= i <= lim.i_hi)):
             self._out_of_range(f"a sample beyond the sensors' range (gyro {g!r} {lim.g_unit}, incl {i!r} "
-                               f"{lim.i_unit}; profile '{self.profile.name}'): skipped; wrong unit, or use --sensors")
+                               f"{lim.i_unit}; profile '{self.profile.name}'): skipped; wrong unit, or use "
+                               f"{setting('sensors')}")
             return None
         t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
         if t is None:

@@ -10,7 +10,7 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Iterator, Protocol
 
-from tiltfusion.errors import TiltfusionError
+from tiltfusion.errors import TiltfusionError, setting
 from tiltfusion.io.logs import LogReport, read_log_chunks
 from tiltfusion.io.protocol import Frame, Parser, diagnose, make_parser
 from tiltfusion.sensors.models import SensorProfile
@@ -53,7 +53,7 @@ def open_port(port: str, baud: int, timeout_s: float = TICK_EVERY_S):
                             f"sudo usermod -aG dialout $USER, then log in again)") from None
         if "Inappropriate ioctl" in text or code == errno.ENOTTY:
             raise PortError(f"{port}: not a serial port (a plain file?); give the device, e.g. /dev/ttyUSB0, "
-                            f"or replay a recorded log with --replay") from None
+                            f"or replay a recorded log with {setting('replay')}") from None
         raise PortError(f"{port}: cannot open: {text}") from None
     except (ValueError, OverflowError) as e:
         raise PortError(f"{port}: cannot open at {baud} baud: {e}") from None
@@ -199,7 +199,7 @@ class PortSource:
     def _mismatch(self) -> None:
         ps = self.parser.stats
         raise ProtocolMismatch(f"{self.port}: no sample in {ps.bytes_in} bytes received at {self.baud} baud "
-                               f"(--protocol {self.protocol}): {diagnose(ps, self.protocol, self.columns)}")
+                               f"({setting('protocol', self.protocol)}): {diagnose(ps, self.protocol, self.columns)}")
 
     def _reconnect(self, notify: Notify):
         """Reopen the port until it works or the time is up; yields empty batches while waiting."""
@@ -225,7 +225,7 @@ class ReplaySource:
     def __init__(self, path: str, profile: SensorProfile, speed: float = 1.0, chunk_rows: int = 65536,
                  fmt=None):
         if not (speed >= 0 and math.isfinite(speed)):
-            raise TiltfusionError(f"--speed must be a finite number >= 0, got {speed!r}")
+            raise TiltfusionError(f"{setting('speed')} must be a finite number >= 0, got {speed!r}")
         self.path = path
         self.profile = profile
         self.speed = speed

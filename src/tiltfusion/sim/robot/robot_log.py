@@ -11,12 +11,13 @@ from pathlib import Path
 from tiltfusion.errors import InputError, ParameterError
 from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt
 from tiltfusion.io.logs import atomic_write
-from tiltfusion.io.robot_logs import ENCODER_COLUMNS, OUT_COLUMNS, RobotLog, is_robot_log_header, read_robot_log
+from tiltfusion.io.robot_logs import (ENCODER_COLUMNS, OUT_COLUMNS, RobotLog, encoder_column, is_robot_log_header,
+                                      read_robot_log)
 from tiltfusion.tuning.geometry_fit import GeometryFit, RobotDynamics, identify_geometry
 
 __all__ = ["RobotLog", "is_robot_log_header", "read_robot_log", "filter_robot_log", "tune_robot_log",
-           "model_aided_params", "load_model_aided", "save_model_aided", "ENCODER_COLUMNS", "robot_dynamics",
-           "OUT_COLUMNS"]
+           "model_aided_params", "params_for_log", "encoder_column", "load_model_aided", "save_model_aided",
+           "ENCODER_COLUMNS", "robot_dynamics", "OUT_COLUMNS"]
 
 
 def model_aided_params(robot=None, imu_height_m: float | None = None, wheel_radius_m: float | None = None,
@@ -39,6 +40,12 @@ def model_aided_params(robot=None, imu_height_m: float | None = None, wheel_radi
     if wheel_radius_m is not None:
         changes["wheel_radius_m"] = wheel_radius_m
     return p.replace(**changes)
+
+
+def params_for_log(log: str, robot=None, imu_height_m: float | None = None, wheel_radius_m: float | None = None,
+                   params_file: str | None = None) -> ModelAidedParams:
+    """:func:`model_aided_params` on the encoder column ``log`` has (``wheel``, else ``x``)."""
+    return model_aided_params(robot, imu_height_m, wheel_radius_m, params_file, encoder_column(log) or "wheel")
 
 
 def filter_robot_log(log: str, out: str, params: ModelAidedParams) -> tuple[RobotLog, object]:
@@ -82,7 +89,7 @@ def tune_robot_log(log: str, params: ModelAidedParams, robot=None) -> tuple[Geom
 
 def save_model_aided(p: ModelAidedParams, path: str, fit: GeometryFit | None = None, source: str = "") -> None:
     """Write a ``[model_aided]`` table (and ``[model_aided.kalman]``, ``[geometry_fit]``) as TOML."""
-    import tomli_w
+    from tiltfusion.files import write_toml
 
     data = {"model_aided": p.to_dict()}
     if fit is not None:
@@ -91,9 +98,7 @@ def save_model_aided(p: ModelAidedParams, path: str, fit: GeometryFit | None = N
         data["geometry_fit"] = {k: v for k, v in data["geometry_fit"].items() if v is not None}
     text = (f"# tiltfusion model-aided tilt{' tuned on ' + source if source else ''}; units in the names "
             f"(docs/robot.md). Use: tiltfusion filter LOG --model-aided THIS.toml; export-c --filter model-aided.\n")
-    text += tomli_w.dumps(_finite(data))
-    with atomic_write(path, "w") as f:
-        f.write(text)
+    write_toml(path, _finite(data), text)
 
 
 def _finite(x):
@@ -103,15 +108,9 @@ def _finite(x):
 
 
 def load_model_aided(path: str) -> ModelAidedParams:
-    import tomllib
+    from tiltfusion.files import read_toml
 
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise InputError(path, "no such file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(path, f"not valid TOML: {e}") from None
+    data = read_toml(path, "model-aided")
     table = data.get("model_aided")
     if not isinstance(table, dict):
         raise InputError(path, "needs a [model_aided] table (written by tiltfusion tune on a robot log)")
