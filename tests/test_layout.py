@@ -44,7 +44,6 @@ LONG_MODULES = {
     "cli": "the command-line layer: one click command per CLI verb, each a thin call into the library",
     "estimators.tilt3d": "the 3-D tilt filter: parameters, its generated step and the numba kernel",
     "tuning.selftune": "the self-tuning: the innovation likelihood, its optimiser and the confidence intervals",
-    "estimators.kalman": "the single-axis filter: parameters, step template, the numba and streaming paths",
     "estimators.matched": "the model-matched filter: parameters, step, kernel, streaming and smoothing",
     "estimators.model_aided": "the model-aided filter: geometry, parameters, step and kernel",
     "sim.robot.closedloop": "the closed-loop balance simulation: scenarios, the loop and its metrics",
