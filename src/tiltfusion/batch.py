@@ -52,6 +52,7 @@ class FilterJob:
     output_unit:  angles in the estimates in deg or rad (declared in the .json sidecar)
     precision:    significant digits of the numbers written (None: full float64 precision)
     two_state:    always the [angle, drift] filter, never the model-matched one
+    latency_s:    6-axis --tilt3d: the sensor's readings lag the motion by this [s] (estimators/latency.py)
     """
 
     sensors: str = "generic"
@@ -71,6 +72,7 @@ class FilterJob:
     output_unit: str = "deg"
     precision: int | None = None
     two_state: bool = False
+    latency_s: float = 0.0
 
 
 @dataclass
@@ -280,7 +282,8 @@ def filter_log(log: str, out: str, job: FilterJob, plot: str | None = None, echo
                                    echo=say, axis=job.axis, up=job.up, tilt2d=job.tilt2d, acc_unit=None,
                                    gyro_unit=None, bad_acc=job.bad_acc, bad_gyro=job.bad_gyro,
                                    gyro_range=job.gyro_range, fixed_r=job.fixed_r, fmt=job.fmt,
-                                   output_unit=job.output_unit, precision=job.precision)
+                                   output_unit=job.output_unit, precision=job.precision,
+                                   latency_s=job.latency_s)
         for line in tuned:
             say(line)
         res.tuning = "3-D filter" if job.tilt2d else "accelerometer tilt"

@@ -246,13 +246,17 @@ def _imu_options(f):
         click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
                      "magnitude test, no chi-square gate)."),
         click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
+        click.option("--latency-ms", type=click.FloatRange(-1000.0, 1000.0), default=None,
+                     help="With --tilt3d: the sensor's readings lag the motion by this [ms] (its low-pass "
+                          "filter, a clock offset): each row's estimate is of the motion at its own time "
+                          "(predicted ahead with the gyro; with --smooth, the smoothed attitude then).")
     ]
     for o in reversed(opts):
         f = o(f)
     return f
 
 
-_IMU_OPTIONS = ("axis", "up", "tilt2d", "bad_acc", "bad_gyro", "gyro_range", "fixed_r", "no_rest")
+_IMU_OPTIONS = ("axis", "up", "tilt2d", "bad_acc", "bad_gyro", "gyro_range", "fixed_r", "no_rest", "latency_ms")
 
 
 def _robot_log_options(f):
@@ -374,7 +378,10 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
                     tilt2d=imu["tilt2d"], bad_acc=imu["bad_acc"] or "refuse", bad_gyro=imu["bad_gyro"] or "refuse",
                     gyro_range=imu["gyro_range"], fixed_r=imu["fixed_r"],
                     rest=not imu["no_rest"], smooth=smooth, no_tune=no_tune, chunk_rows=chunk_rows,
-                    output_unit=output_unit, precision=precision, two_state=two_state)
+                    output_unit=output_unit, precision=precision, two_state=two_state,
+                    latency_s=(imu["latency_ms"] or 0.0) / 1000.0)
+    if imu["latency_ms"] is not None and not imu["tilt2d"]:
+        _fail("--latency-ms applies with --tilt3d only")
     if imu["up"] is not None and imu["axis"] is None:
         _fail("--up applies with --axis only")
     if imu["no_rest"] and not imu["tilt2d"]:

@@ -13,6 +13,7 @@ import numpy as np
 from .errors import InputError, ParameterError
 from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
 from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
+from .estimators.latency import compensate_latency
 from tiltfusion.io.imu_logs import AXES, ImuLimits, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks
 from tiltfusion.io.logs import CsvWriter, LogFormat, atomic_write, in_output_unit, precision_format, write_units
 
@@ -115,7 +116,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
                    kalman_params: Callable, echo: Callable[[str], None], fmt: LogFormat | None = None,
                    output_unit: str = "deg", precision: int | None = None,
                    tilt3d_params: Callable | None = None, bad_gyro: str = "refuse",
-                   gyro_range: float | None = None, acc_offset: np.ndarray | None = None) -> list[str]:
+                   gyro_range: float | None = None, acc_offset: np.ndarray | None = None,
+                   latency_s: float = 0.0) -> list[str]:
     """Filter a 6-axis log into ``out`` (and ``plot``); returns the files written.
     ``kalman_params()`` gives the single-axis filter's parameters (options, profile),
     ``tilt3d_params()`` the 3-D filter's (profile or tuned; default: Tilt3DParams());
@@ -123,7 +125,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
     ``.json`` sidecar says it), ``precision`` the significant digits (None: all).
     Every estimate written is finite: one that is not (an input the checks let through)
     is an error naming its row, and nothing is written. ``acc_offset`` (3,) [m/s^2], a
-    calibrated accelerometer offset, is subtracted from every reading."""
+    calibrated accelerometer offset, is subtracted from every reading; ``latency_s`` [s], the
+    sensor's lag behind the motion, is compensated (estimators/latency.py, --tilt3d only)."""
     if (axis is None) == (not tilt2d):
         raise ParameterError("a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z for the tilt about one "
                              "axis, or --tilt2d for pitch and roll in any motion" if axis is None else
@@ -150,7 +153,10 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
             if smooth:  # the offline mode needs the whole log
                 parts = list(chunks)
                 t = np.concatenate([c.t for c in parts])
-                est = f.smooth(t, np.concatenate([c.gyro for c in parts]), np.concatenate([c.acc for c in parts]))
+                gyro = np.concatenate([c.gyro for c in parts])
+                est = f.smooth(t, gyro, np.concatenate([c.acc for c in parts]))
+                if latency_s:
+                    compensate_latency(est, gyro, latency_s, offline=True)
                 lines = np.concatenate([c.lines for c in parts])
                 writer.write(conv(_finite(est.columns(), lines, log)))
                 if keep is not None:
@@ -158,10 +164,13 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
             else:
                 for c in chunks:
                     est = f.run(c.t, c.gyro, c.acc)
+                    if latency_s:
+                        compensate_latency(est, c.gyro, latency_s, offline=False)
                     writer.write(conv(_finite(est.columns(), c.lines, log)))
                     if keep is not None:
                         keep.append(est)
         what = (f"pitch and roll ({'offline smoother' if smooth else 'online filter'}; "
+                + (f"latency {1000 * latency_s:g} ms compensated; " if latency_s else "") +
                 f"{'fixed' if fixed_r else 'adaptive'} accelerometer weight; rest detection {'on' if rest else 'off'})")
     else:
         if smooth:

@@ -32,7 +32,8 @@ from tiltfusion.errors import InputError, ParameterError
 from tiltfusion.geometry import GRAVITY_MPS2, inclination_error_deg  # noqa: F401  (re-exported)
 
 __all__ = ["ATTRIBUTION", "BroadTrial", "load_trial", "find_trials", "inclination_error_deg", "ESTIMATORS",
-           "BenchResult", "run_benchmark", "format_table", "plot_bars"]
+           "BenchResult", "run_benchmark", "format_table", "plot_bars", "LATENCY_GRID_S", "latency_table",
+           "fit_latency"]
 
 ATTRIBUTION = ("BROAD data: D. Laidig, M. Caruso, A. Cereatti, T. Seel, BROAD - A Benchmark for Robust "
                "Inertial Orientation Estimation, Data 6(7):72, 2021, doi:10.3390/data6070072, CC BY 4.0")
@@ -185,12 +186,15 @@ def _madgwick(tr: BroadTrial) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Entrant:
-    """An estimator in the benchmark: ``run`` gives sensor-to-earth quaternions (n, 4)."""
+    """An estimator in the benchmark: ``run`` gives sensor-to-earth quaternions (n, 4);
+    ``latency`` (None, "online", "offline"): Tilt3D with the sensor's latency compensated,
+    the latency fitted on the other trials' reference (leave-one-out, :func:`fit_latency`)."""
 
     label: str
-    run: Callable[[BroadTrial], np.ndarray]
+    run: Callable[[BroadTrial], np.ndarray] | None
     module: str | None  # the optional package it needs (None: tiltfusion itself)
     what: str
+    latency: str | None = None
 
 
 ESTIMATORS: dict[str, Entrant] = {e.label: e for e in (
@@ -198,6 +202,10 @@ ESTIMATORS: dict[str, Entrant] = {e.label: e for e in (
     Entrant("tiltfusion-tuned", _tiltfusion_tuned, None, "Tilt3D online filter tuned on the trial's own log, "
             "no truth (tune3d.tune_tilt3d)"),
     Entrant("tiltfusion-offline", _tiltfusion_offline, None, "Tilt3D offline smoother, defaults (Tilt3D().smooth)"),
+    Entrant("tiltfusion+latency", None, None, "Tilt3D online, defaults, predicted ahead by the IMU's latency "
+            "fitted leave-one-out on the other trials' reference", latency="online"),
+    Entrant("tiltfusion-offline+latency", None, None, "Tilt3D smoother, defaults, at t + the IMU's latency "
+            "fitted leave-one-out on the other trials' reference", latency="offline"),
     Entrant("vqf", _vqf, "vqf", "VQF online 6D, defaults (VQF(Ts).updateBatch, quat6D)"),
     Entrant("offlineVQF", _offline_vqf, "vqf", "vqf.offlineVQF 6D, defaults"),
     Entrant("imufusion", _imufusion, "imufusion", "x-io Fusion AHRS, defaults, no magnetometer"),
@@ -223,6 +231,36 @@ def _version(module: str) -> str:
         return "?"
 
 
+# ------------------------------------------------------------------ the sensor's latency
+
+#: the latencies tried [s]: 0 to 10 ms (three samples at BROAD's 286 Hz) in 0.1-ms steps
+LATENCY_GRID_S = tuple(np.round(np.arange(0.0, 10.05e-3, 0.1e-3), 7))
+
+
+def _tilt3d(tr: BroadTrial, offline: bool):
+    from tiltfusion.estimators.tilt3d import Tilt3D
+
+    return (Tilt3D().smooth if offline else Tilt3D().run)(tr.t, tr.gyro, tr.acc)
+
+
+def latency_table(tr: BroadTrial, est, offline: bool, grid=LATENCY_GRID_S) -> np.ndarray:
+    """The inclination RMSE [deg] of a Tilt3D run ``est`` on a trial with each latency of
+    ``grid`` compensated (tiltfusion.estimators.latency)."""
+    from tiltfusion.estimators.latency import compensate_latency
+
+    out = np.empty(len(grid))
+    for k, lat in enumerate(grid):
+        e = dataclasses.replace(est, quat=est.quat.copy(), up=est.up.copy())
+        q = compensate_latency(e, tr.gyro, lat, offline=offline).quat
+        out[k] = np.sqrt(np.mean(inclination_error_deg(q, tr.quat_ref)[tr.scored] ** 2))
+    return out
+
+
+def fit_latency(tables: list[np.ndarray], grid=LATENCY_GRID_S) -> float:
+    """The latency [s] of ``grid`` with the least mean RMSE over trials (their latency_table rows)."""
+    return float(grid[int(np.argmin(np.mean(tables, axis=0)))])
+
+
 # ------------------------------------------------------------------ the benchmark
 
 @dataclass
@@ -237,6 +275,7 @@ class BenchResult:
     timing: dict[str, float] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
     honesty: dict[str, dict[str, float]] = field(default_factory=dict)  # trial -> nees, rest_rmse_deg
+    latency_s: dict[str, dict[str, float]] = field(default_factory=dict)  # estimator -> trial -> latency used
     notes: list[str] = field(default_factory=list)
 
     def mean(self, label: str) -> float | None:
@@ -330,21 +369,23 @@ def _time_update(trial: BroadTrial, n: int = 20000, repeats: int = 5) -> dict[st
     return {key: v / n * 1e9 for key, v in best.items()}
 
 
-def honesty(tr: BroadTrial) -> dict[str, float]:
+def honesty(tr: BroadTrial, latency_s: float = 0.0) -> dict[str, float]:
     """Is the online filter's tilt_std honest on a trial? NEES = mean squared error over
     mean tilt_std^2 on the movement samples, and the error's RMS on the still samples with
     a reference (the filter then reads the accelerometer: what is left is mostly the
-    reference's own error and the sensor's calibration), which bounds what NEES may exceed 1 by."""
+    reference's own error and the sensor's calibration), which bounds what NEES may exceed 1 by.
+    ``latency_s``: the IMU's latency against the reference, compensated first."""
+    from tiltfusion.estimators.latency import compensate_latency
     from tiltfusion.estimators.tilt3d import Tilt3D
 
-    est = Tilt3D().run(tr.t, tr.gyro, tr.acc)
+    est = compensate_latency(Tilt3D().run(tr.t, tr.gyro, tr.acc), tr.gyro, latency_s, offline=False)
     e = inclination_error_deg(est.quat, tr.quat_ref)
     k = tr.scored
     still = ~tr.movement & np.all(np.isfinite(tr.quat_ref), axis=1)
     e2, s2 = float(np.mean(e[k] ** 2)), float(np.mean(est.tilt_std[k] ** 2))
     rest = float(np.sqrt(np.mean(e[still] ** 2))) if still.any() else math.nan
     return {"nees": e2 / s2, "rest_rmse_deg": rest, "nees_less_reference": max(e2 - rest ** 2, 0.0) / s2
-            if math.isfinite(rest) else math.nan, "tilt_std_deg": math.sqrt(s2)}
+            if math.isfinite(rest) else math.nan, "tilt_std_deg": math.sqrt(s2), "latency_s": latency_s}
 
 
 def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool = False, timing: bool = True,
@@ -363,6 +404,9 @@ def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool 
         ok = _installed(e.module)
         if e.module is not None:
             res.versions[e.module] = _version(e.module) if ok else "not installed"
+        if e.latency is not None:
+            _latency_entrant(res, lab, e.latency == "offline", trials, progress)
+            continue
         for tr in trials:
             if not ok:
                 res.rmse[lab][tr.name] = None
@@ -378,12 +422,33 @@ def run_benchmark(paths, estimators: list[str] | None = None, all_samples: bool 
 
     res.versions.update(tiltfusion=__version__, python=platform.python_version(), numpy=np.__version__)
     if "tiltfusion" in labels:
-        res.honesty = {tr.name: honesty(tr) for tr in trials}
+        lat = res.latency_s.get("tiltfusion+latency", {})
+        res.honesty = {tr.name: honesty(tr, lat.get(tr.name) or 0.0) for tr in trials}
+        for tr in trials:  # and without it: what the latency did to the figure
+            h = res.honesty[tr.name]
+            h["nees_uncompensated"] = honesty(tr)["nees"] if h["latency_s"] else h["nees"]
     if timing and trials:
         res.timing = _time_batch(max(trials, key=len))
         res.timing["trial"] = max(trials, key=len).name
     res.notes.append(ATTRIBUTION)
     return res
+
+
+def _latency_entrant(res: BenchResult, label: str, offline: bool, trials, progress) -> None:
+    """Score a +latency entrant: each trial with the latency fitted on the others (none: 0)."""
+    tables = []
+    for tr in trials:
+        if progress:
+            progress(f"{label} on {tr.name}")
+        t0 = time.perf_counter()
+        tables.append(latency_table(tr, _tilt3d(tr, offline), offline))
+        res.seconds[label] += time.perf_counter() - t0
+    res.latency_s[label] = {}
+    for h, tr in enumerate(trials):
+        others = [tb for j, tb in enumerate(tables) if j != h]
+        lat = fit_latency(others) if others else 0.0
+        res.latency_s[label][tr.name] = lat
+        res.rmse[label][tr.name] = float(tables[h][LATENCY_GRID_S.index(lat)])
 
 
 def format_table(res: BenchResult) -> str:
@@ -413,10 +478,16 @@ def format_table(res: BenchResult) -> str:
         worst = max(res.trials, key=lambda tr: res.rmse["tiltfusion"][tr] / res.rmse["vqf"][tr])
         lines.append(f"Worst trial against vqf: {worst}, tiltfusion {res.rmse['tiltfusion'][worst]:.3f} vs "
                      f"{res.rmse['vqf'][worst]:.3f} ({100 * (res.rmse['tiltfusion'][worst] / res.rmse['vqf'][worst] - 1):+.1f} %).")
+    for lab, lat in res.latency_s.items():
+        lines.append(f"{lab}: the IMU's latency against the reference, each trial's fitted on the other trials "
+                     f"(leave-one-out; one trial alone: 0): " + ", ".join(
+                         f"{tr.split('_')[0]} {1000 * v:.1f} ms" for tr, v in lat.items()) + ".")
     if res.honesty:
-        lines.append("Honest sigma (tiltfusion online): " + "; ".join(
+        lat = "with the latency compensated, " if res.latency_s.get("tiltfusion+latency") else ""
+        lines.append(f"Honest sigma (tiltfusion online, {lat}defaults): " + "; ".join(
             f"{tr.split('_')[0]}: NEES {h['nees']:.2f}, {h['nees_less_reference']:.2f} less the still-sample error "
-            f"{h['rest_rmse_deg']:.2f} deg (tilt_std {h['tilt_std_deg']:.2f} deg)" for tr, h in res.honesty.items()) + ".")
+            f"{h['rest_rmse_deg']:.2f} deg (tilt_std {h['tilt_std_deg']:.2f} deg; NEES {h['nees_uncompensated']:.2f} "
+            f"without the latency)" for tr, h in res.honesty.items()) + ".")
     lines.append(ATTRIBUTION + ".")
     return "\n".join(lines)
 
