@@ -127,3 +127,40 @@ def test_cli_tune_axis_then_filter_axis(tmp_path):
     assert f"r={api.params.r:g}" in res.stderr
     _, data = read(tmp_path / "e.csv")
     assert np.sqrt(np.mean((data[t > 10, 1] - angle[t > 10]) ** 2)) < 0.5
+
+
+def test_tune_subtracts_the_calibrated_accelerometer_offset(tmp_path, capsys):
+    """`tune --tilt3d` and `filter --tilt3d`'s own tuning run on the readings the filter will
+    see: less the offset a six-face `calibrate` wrote into the profile. The tuning equals
+    tune_tilt3d on the log less that offset, bit for bit, and differs from the raw log's."""
+    from test_calibration import six_face_log
+    from tiltfusion.cli import main
+    from tiltfusion.io.logs import write_csv
+    from tiltfusion.sim.imu import cli_motion, get_imu_sensor
+    from tiltfusion.tuning.calibrate import imu_acc_offset
+
+    part = get_imu_sensor("mpu6050")
+    t, g, a, _ = six_face_log(part, seed=71)
+    write_csv(tmp_path / "faces.csv", {"t": t, "gx": g[:, 0], "gy": g[:, 1], "gz": g[:, 2],
+                                       "ax": a[:, 0], "ay": a[:, 1], "az": a[:, 2]})
+    assert main(["calibrate", str(tmp_path / "faces.csv"), "--out", str(tmp_path / "cal.toml")]) == 0
+    off = imu_acc_offset(tmp_path / "cal.toml")
+    assert off is not None and np.max(np.abs(off)) > 0.1  # the MPU-6050's zero-g offset, tens of mg
+    run_log = simulate_imu(20, 100, cli_motion("free", 20), seed=71)  # the same part (seed): its offsets
+    write_csv(tmp_path / "run.csv", run_log.as_columns())
+    capsys.readouterr()
+    assert main(["tune", str(tmp_path / "run.csv"), "--tilt3d", "--profile", str(tmp_path / "cal.toml"),
+                 "--out", str(tmp_path / "imu.toml")]) == 0
+    err = capsys.readouterr().err
+    assert "offset" in err and "subtracted" in err, err
+    got = tilt3d_params(tmp_path / "imu.toml")
+    tt, gg, aa, _ = read_imu_log(str(tmp_path / "run.csv"))
+    want = tune_tilt3d(tt, gg, aa - off).params
+    raw = tune_tilt3d(tt, gg, aa).params
+    assert got.acc_mag_weight == pytest.approx(want.acc_mag_weight, rel=1e-9)
+    assert got.acc_mag_weight != pytest.approx(raw.acc_mag_weight, rel=1e-3)
+    # filter --tilt3d without a [tilt3d] table tunes itself on the same readings
+    assert main(["filter", str(tmp_path / "run.csv"), "--tilt3d", "--profile", str(tmp_path / "cal.toml"),
+                 "--out", str(tmp_path / "est.csv")]) == 0
+    err = capsys.readouterr().err
+    assert f"acc_mag_weight = {want.acc_mag_weight:.4g}" in err, err

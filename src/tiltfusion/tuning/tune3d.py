@@ -239,10 +239,11 @@ def tune_axis(t, gyro, acc, axis: str, up: str = "z", **kwargs):
 
 
 def read_imu_log(log: str, *, acc_unit: str | None = None, gyro_unit: str | None = None, bad_acc: str = "refuse",
-                 **checks):
+                 acc_offset=None, **checks):
     """A whole 6-axis log as (t, gyro [deg/s], acc [m/s^2], ImuReport), checked as `filter`
     checks it (``checks``: read_imu_chunks' bad_gyro, limits, fmt; the units, if given,
-    override the format's)."""
+    override the format's); ``acc_offset`` (3,) [m/s^2], a calibrated accelerometer offset,
+    is subtracted from every reading, as `filter` does."""
     from tiltfusion.io.imu_logs import ImuReport, read_imu_chunks
 
     report = ImuReport(file=log)
@@ -251,7 +252,10 @@ def read_imu_log(log: str, *, acc_unit: str | None = None, gyro_unit: str | None
     if not parts:
         raise ParameterError(f"{log}: no data rows")
     cat = np.concatenate
-    return cat([c.t for c in parts]), cat([c.gyro for c in parts]), cat([c.acc for c in parts]), report
+    acc = cat([c.acc for c in parts])
+    if acc_offset is not None:
+        acc = acc - np.asarray(acc_offset, dtype=float)
+    return cat([c.t for c in parts]), cat([c.gyro for c in parts]), acc, report
 
 
 def summary(res: Tilt3DTuning) -> list[str]:
@@ -274,12 +278,15 @@ def filter_params(log: str, profile: str | None, *, tune: bool, read_kwargs: dic
     ``changes`` (e.g. rest=False) apply on top."""
     from tiltfusion.io.profile import tilt3d_params
 
+    from tiltfusion.tuning.calibrate import imu_acc_offset
+
     p = tilt3d_params(profile)
     if p is not None:
         return p.replace(**changes)
     if not tune:
         return Tilt3DParams(**changes)
-    t, gyro, acc, _ = read_imu_log(log, **read_kwargs)
+    # tuned on the readings the filter will run on: less the calibrated offset
+    t, gyro, acc, _ = read_imu_log(log, acc_offset=imu_acc_offset(profile), **read_kwargs)
     try:
         res = tune_tilt3d(t, gyro, acc, Tilt3DParams(**changes))
     except ParameterError as e:
@@ -296,7 +303,11 @@ def tune_imu_profile(log: str, out: str, profile: str, *, axis: str | None = Non
                      read_kwargs: dict | None = None) -> list[str]:
     """`tune LOG --tilt3d` (``axis`` None) or `tune LOG --axis A`: tune on a 6-axis log and
     write the profile ``out`` (the [tilt3d] and [tilt3d_tuning] tables, or [filter] and
-    [tuning]), keeping the tables of ``profile`` that this does not set. Returns what to print."""
+    [tuning]), keeping the tables of ``profile`` that this does not set. The accelerometer
+    offset a 6-axis `calibrate` wrote into ``profile`` is subtracted first (the filters
+    subtract it too). Returns what to print."""
+    from tiltfusion.tuning.calibrate import imu_acc_offset
+
     from pathlib import Path
 
     from tiltfusion.io.profile import filter_table, read_profile, tilt3d_table, tilt3d_tuning_table, tuning_table, write_profile
@@ -304,8 +315,11 @@ def tune_imu_profile(log: str, out: str, profile: str, *, axis: str | None = Non
     if Path(out).resolve() == Path(log).resolve():
         raise ParameterError(f"the profile to write ({out}) must not be the log ({log})")
     base = read_profile(profile)
-    t, gyro, acc, report = read_imu_log(log, **(read_kwargs or {}))
+    offset = imu_acc_offset(profile)
+    t, gyro, acc, report = read_imu_log(log, acc_offset=offset, **(read_kwargs or {}))
     lines = [f"note: {w}" for w in report.warnings()]
+    if offset is not None:
+        lines.append(f"note: the calibrated accelerometer offset {np.round(offset, 4).tolist()} m/s^2 is subtracted")
     if axis is None:
         start = Tilt3DParams(**base.tilt3d) if base.tilt3d else None
         res = tune_tilt3d(t, gyro, acc, start)
