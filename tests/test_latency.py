@@ -107,3 +107,20 @@ def test_cli_latency_ms(tmp_path):
     res = run("filter", tmp_path / "run.csv", "--axis", "y", "--latency-ms", "5", "--out", tmp_path / "x.csv")
     assert res.returncode == 2 and res.stderr.count("\n") == 1 and "--latency-ms applies with --tilt3d only" in res.stderr
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_the_simulator_lags_and_scales_the_readings():
+    """ImuMotion(latency_s=...) reads the motion of a latency earlier (whole samples: exactly
+    the rows before), gyro_scale multiplies each axis' rate; the truth stays where it was."""
+    m = ImuMotion(rate_dps=120.0, sway_mps2=1.0)
+    base = simulate_imu(5, RATE, m, seed=3)
+    lag = simulate_imu(5, RATE, ImuMotion(rate_dps=120.0, sway_mps2=1.0, latency_s=LAG / RATE), seed=3)
+    assert np.array_equal(lag.up, base.up)
+    assert np.allclose(lag.gyro[LAG:], base.gyro[:-LAG], atol=1e-9)
+    assert np.allclose(lag.acc[LAG:], base.acc[:-LAG], atol=1e-9)
+    sc = simulate_imu(5, RATE, ImuMotion(rate_dps=120.0, sway_mps2=1.0, gyro_scale=(0.01, 0.0, -0.02)), seed=3)
+    assert np.allclose(sc.gyro, base.gyro * [1.01, 1.0, 0.98], atol=1e-9) and np.array_equal(sc.acc, base.acc)
+    with pytest.raises(ParameterError, match="latency_s"):
+        ImuMotion(latency_s=-0.001)
+    with pytest.raises(ParameterError, match="gyro_scale"):
+        ImuMotion(gyro_scale=(0.0, 0.0))

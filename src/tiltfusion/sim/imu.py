@@ -138,6 +138,9 @@ class ImuMotion:
     turn_axes:           the sensor axes the body turns about ("y": a balancing robot's pitch only)
     vibration_mps2, vibration_hz: a motor's vibration on the sensor's axes (amplitude per axis)
     rest_s:              (start, end) intervals [s] in which the body is still
+    gyro_scale:          the gyro's scale-factor error per axis (a fraction: reads (1 + s) times the rate)
+    latency_s:           the readings lag the motion by this [s] (a low-pass filter's group delay, a
+                         clock offset): row k reads the motion of t_k - latency_s (linear interpolation)
     sensor:              a real part's errors (ImuSensor), on top of the fields above; None: ideal
     """
 
@@ -157,9 +160,15 @@ class ImuMotion:
     vibration_mps2: float = 0.0
     vibration_hz: float = 23.0
     rest_s: tuple[tuple[float, float], ...] = ()
+    gyro_scale: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    latency_s: float = 0.0
     sensor: ImuSensor | None = None
 
     def __post_init__(self):
+        if not (len(self.gyro_scale) == 3 and all(math.isfinite(v) and abs(v) < 0.5 for v in self.gyro_scale)):
+            raise ParameterError(f"gyro_scale must be 3 fractions within +-0.5, got {self.gyro_scale!r}")
+        if not (math.isfinite(self.latency_s) and 0.0 <= self.latency_s <= 1.0):
+            raise ParameterError(f"latency_s must be in [0, 1] s, got {self.latency_s!r}")
         if not 0 <= self.jitter < 1:
             raise ParameterError(f"jitter must be in [0, 1), got {self.jitter!r}")
         if not self.turn_axes or any(a not in "xyz" for a in self.turn_axes):
@@ -316,12 +325,15 @@ def simulate_imu(duration_s: float = 20.0, rate_hz: float = 200.0, motion: ImuMo
                   np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
                   np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
     acc = np.einsum("nji,nj->ni", R, f_earth)
+    rate = omega_dps * (1.0 + np.asarray(m.gyro_scale, dtype=float))
+    if m.latency_s > 0:  # what the sensor reads at t_k is the motion of t_k - latency
+        rate, acc = (np.stack([np.interp(t - m.latency_s, t, x[:, k]) for k in range(3)], -1) for x in (rate, acc))
     bias = np.tile(np.asarray(m.gyro_bias_dps, dtype=float), (n, 1))
     if m.gyro_bias_rw_dps_per_sqrt_s > 0:
         walk = rng.standard_normal((n, 3)) * m.gyro_bias_rw_dps_per_sqrt_s * np.sqrt(dt)[:, None]
         bias += np.cumsum(walk, axis=0)
     per_sample = 1.0 / np.sqrt(np.where(dt > 0, dt, 1 / rate_hz))[:, None]
-    gyro = omega_dps + bias + rng.standard_normal((n, 3)) * m.gyro_noise_dps_per_sqrt_hz * per_sample
+    gyro = rate + bias + rng.standard_normal((n, 3)) * m.gyro_noise_dps_per_sqrt_hz * per_sample
     acc = acc + rng.standard_normal((n, 3)) * m.acc_noise_mps2_per_sqrt_hz * per_sample
     # what is new draws from its own streams, so the logs above stay those of earlier versions
     if m.vibration_mps2 > 0:
