@@ -3,6 +3,7 @@ in one run (issue 12, items 1, 6).
 
     python benchmarks/bench_imu_sim.py            # seeds 100-104 (held out: the code was shaped on 0-40)
     python benchmarks/bench_imu_sim.py --seeds 2  # quicker
+    python benchmarks/bench_imu_sim.py --honesty  # also: NEES per condition, gyro scale, latency
 
 Calibration: `calibrate_imu` on a 60-s still log per seed: the gyro bias error against
 the log's mean true bias and its NEES (mean z^2, 1 is honest), the noise densities
@@ -14,6 +15,16 @@ tuned on the log (no truth), of the gyro alone (from the true first attitude), a
 Tilt3D on the same logs without the zero-g offset: the part of the error no run can
 remove (only a six-face calibration measures it), and with the offset a six-face
 calibration of the same part measured subtracted (what `filter --profile` does).
+
+``--honesty`` (issue 12, item 2): the tilt NEES (mean squared tilt-error angle over the mean
+tilt_std^2; 1 is honest) of Tilt3D with its defaults and tuned on the log, on 40-s logs of a
+real-like sensor in five conditions (still, moving, bumped, vibrating at 25 Hz, 3 m/s^2, fast
+turns at 200 deg/s, where the gyro's scale matters most; gyro
+bias, walk and noise; the defaults' residual accelerometer bias, random signs), each with a
+gyro scale-factor error drawn per axis from N(0, s^2) for s = 0, 0.1, 0.2 (the default
+gyro_scale_std), 0.5 %: the NEES should sit near 1 where s equals gyro_scale_std and tell
+how far off a wrong s is. Then the latency: the same conditions with readings that lag the
+motion by 10 ms, RMSE of the filter and the smoother with and without it compensated.
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ from tiltfusion.geometry import GRAVITY_MPS2
 
 from tiltfusion.tuning.calibrate import calibrate_imu
 from tiltfusion.estimators import Tilt3D
+from tiltfusion.estimators.latency import compensate_latency
 from tiltfusion.sim.imu import ImuMotion, cli_motion, get_imu_sensor, quat_exp, quat_mul, quat_up, simulate_imu, tilt_error_deg
 from tiltfusion.tuning.tune3d import tune_tilt3d
 
@@ -43,9 +55,64 @@ def gyro_only_up(t, gyro, q0):
     return quat_up(q)
 
 
+SENSOR = dict(gyro_bias_dps=(0.5, -0.3, 0.2), gyro_noise_dps_per_sqrt_hz=0.005, acc_noise_mps2_per_sqrt_hz=0.004,
+              gyro_bias_rw_dps_per_sqrt_s=0.0005)
+CONDITIONS = {"still": dict(rate_dps=0, q0=(0.98, 0.1, 0.17, 0.0)), "moving": dict(rate_dps=60, sway_mps2=0.5),
+              "bumped": dict(rate_dps=60, bumps_per_s=0.5, bump_mps=0.5),
+              "vibrating": dict(rate_dps=30, vibration_mps2=3.0, vibration_hz=25.0),
+              "fast turns": dict(rate_dps=200, sway_mps2=0.5)}
+SCALES = (0.0, 0.001, 0.002, 0.005)
+
+
+def condition_log(name: str, seed: int, scale_std: float = 0.002, latency_s: float = 0.0, seconds: float = 40):
+    """A real-like sensor's log in one of CONDITIONS: the gyro's scale error per axis drawn
+    from N(0, scale_std^2), the defaults' residual accelerometer bias with random signs."""
+    rng = np.random.default_rng([seed, 12])
+    scale = tuple(float(v) for v in scale_std * rng.standard_normal(3))
+    log = simulate_imu(seconds, 200, ImuMotion(**CONDITIONS[name], **SENSOR, gyro_scale=scale, latency_s=latency_s),
+                       seed=seed)
+    log.acc += Tilt3D().params.acc_bias_mps2 * rng.choice([-1.0, 1.0], 3)
+    return log
+
+
+def honesty_tables(seeds) -> None:
+    def nees(est, log):
+        k = log.t > 5
+        return float(np.mean(tilt_error_deg(est.up, log.up)[k] ** 2) / np.mean(est.tilt_std[k] ** 2))
+
+    print(f"\n| tilt NEES, mean over seeds {seeds.start}-{seeds.stop - 1} (gyro scale error s per axis) | "
+          + " | ".join(f"s = {100 * s:g} %" for s in SCALES) + " |")
+    print("|---" * (len(SCALES) + 1) + "|")
+    for name in CONDITIONS:
+        for tuned in (False, True):
+            cells = []
+            for s in SCALES:
+                vals = []
+                for seed in seeds:
+                    log = condition_log(name, seed, s)
+                    p = tune_tilt3d(log.t, log.gyro, log.acc).params if tuned else None
+                    vals.append(nees(Tilt3D(p).run(log.t, log.gyro, log.acc), log))
+                cells.append(f"{np.mean(vals):.2f}")
+            print(f"| {name}, {'tuned on the log' if tuned else 'defaults'} | " + " | ".join(cells) + " |")
+    lat = 0.010
+    print(f"\n| inclination RMSE after 5 s [deg], readings {1000 * lat:g} ms late | filter | filter, compensated | "
+          "smoother | smoother, compensated |\n|---|---|---|---|---|")
+    for name in CONDITIONS:
+        cells = np.zeros(4)
+        for seed in seeds:
+            log = condition_log(name, seed, latency_s=lat)
+            k = log.t > 5
+            for j, (off, comp) in enumerate(((False, 0.0), (False, lat), (True, 0.0), (True, lat))):
+                est = (Tilt3D().smooth if off else Tilt3D().run)(log.t, log.gyro, log.acc)
+                compensate_latency(est, log.gyro, comp, offline=off)
+                cells[j] += np.sqrt(np.mean(tilt_error_deg(est.up, log.up)[k] ** 2)) / len(seeds)
+        print(f"| {name} | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--honesty", action="store_true")
     args = ap.parse_args()
     seeds = range(100, 100 + args.seeds)
     part = get_imu_sensor("mpu6050")
@@ -101,6 +168,8 @@ def main() -> None:
     print("|---|---|---|")
     for k, v in rows.items():
         print(f"| {k} | {np.mean(v):.3f} | {np.max(v):.3f} |")
+    if args.honesty:
+        honesty_tables(seeds)
 
 
 if __name__ == "__main__":
