@@ -14,6 +14,13 @@ each trial, choose the accuracy parameters (a grid about the defaults) on the ot
 and on simulated logs (still, moving, bumped, vibrating; relative RMSE, equal weight per
 log), then score the held-out trial. The mean held-out RMSE is the honest figure for
 trials the defaults were not shaped on.
+
+The ``+latency`` rows (as in `tiltfusion bench broad`): the IMU's readings lag the optical
+reference (2.4 ms); the rule for that one number: each trial's latency is fitted (0-10 ms,
+0.1-ms steps) on the other trials' reference only, then compensated on the held-out trial
+(tiltfusion.estimators.latency). Simulated logs cannot choose it (it belongs to the
+recording); simulated logs with a known lag check the compensation (tests/test_latency.py,
+bench_imu_sim.py --honesty).
 BROAD: Laidig et al., Data 6(7):72, 2021, doi:10.3390/data6070072, CC BY 4.0.
 """
 
