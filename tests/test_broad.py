@@ -23,10 +23,12 @@ needs_real = pytest.mark.skipif(not REAL, reason=f"no BROAD sample trials in {BR
 
 
 
-def write_trial(path, seed=0, movement=True, n_s=20.0):
-    """A synthetic trial in BROAD's layout (rad/s, m/s^2, opt_quat with gaps, movement)."""
-    log = simulate_imu(n_s, 286.0, ImuMotion(rate_dps=60, sway_mps2=0.5, gyro_bias_dps=(0.3, -0.2, 0.1),
-                                             gyro_noise_dps_per_sqrt_hz=0.01, acc_noise_mps2_per_sqrt_hz=0.002),
+def write_trial(path, seed=0, movement=True, n_s=20.0, rate_dps=60.0, latency_s=0.0):
+    """A synthetic trial in BROAD's layout (rad/s, m/s^2, opt_quat with gaps, movement);
+    ``latency_s``: the IMU's readings lag the reference by this."""
+    log = simulate_imu(n_s, 286.0, ImuMotion(rate_dps=rate_dps, sway_mps2=0.5, gyro_bias_dps=(0.3, -0.2, 0.1),
+                                             gyro_noise_dps_per_sqrt_hz=0.01, acc_noise_mps2_per_sqrt_hz=0.002,
+                                             latency_s=latency_s),
                        seed=seed)
     quat = log.quat.copy()
     quat[100:120] = np.nan
@@ -108,6 +110,33 @@ def test_real_trials_targets():
         assert v < 1.2, (name, v)
         if res.mean("vqf") is not None:  # no trial worse than VQF by more than 10 %
             assert v < 1.10 * res.rmse["vqf"][name], (name, v, res.rmse["vqf"][name])
+
+
+def test_the_latency_is_fitted_leave_one_out(tmp_path):
+    """Trials whose IMU lags the reference by 7 ms (2 samples): each trial's latency comes
+    from the other trials' reference alone and is found within 0.5 ms; compensated, the
+    error falls below half (online and offline); one trial alone has no other: 0."""
+    for k in range(3):
+        write_trial(tmp_path / f"0{k}_lagged.hdf5", seed=40 + k, rate_dps=150.0, latency_s=0.007)
+    labels = ["tiltfusion", "tiltfusion-offline", "tiltfusion+latency", "tiltfusion-offline+latency"]
+    res = run_benchmark([tmp_path], labels, timing=False)
+    for lab, plain in (("tiltfusion+latency", "tiltfusion"), ("tiltfusion-offline+latency", "tiltfusion-offline")):
+        for name in res.trials:
+            assert abs(res.latency_s[lab][name] - 0.007) <= 0.5e-3, (lab, res.latency_s[lab])
+            assert res.rmse[lab][name] < 0.5 * res.rmse[plain][name], format_table(res)
+    assert "leave-one-out" in format_table(res)
+    one = run_benchmark([tmp_path / "00_lagged.hdf5"], ["tiltfusion-offline+latency"], timing=False)
+    assert one.latency_s["tiltfusion-offline+latency"] == {"00_lagged": 0.0}
+
+
+@needs_real
+def test_real_trials_offline_target_with_the_latency():
+    """The issue's offline target (< 0.50 deg, offlineVQF 0.524 on these trials) with the
+    IMU's latency fitted on the other trials (2.4 ms in every fold); the smoother alone is
+    on offlineVQF's level (0.522)."""
+    res = run_benchmark(REAL, ["tiltfusion-offline+latency"], timing=False)
+    assert res.mean("tiltfusion-offline+latency") < 0.50, format_table(res)
+    assert all(1.5e-3 < v < 3.5e-3 for v in res.latency_s["tiltfusion-offline+latency"].values()), res.latency_s
 
 
 @needs_real
