@@ -94,6 +94,13 @@ def honesty_tables(seeds) -> None:
                     vals.append(nees(Tilt3D(p).run(log.t, log.gyro, log.acc), log))
                 cells.append(f"{np.mean(vals):.2f}")
             print(f"| {name}, {'tuned on the log' if tuned else 'defaults'} | " + " | ".join(cells) + " |")
+        if name == "fast turns":  # the value the rule supports (docs/imu.md, gyro_scale_std)
+            cells = []
+            for sc in SCALES:
+                logs = [condition_log(name, seed, sc) for seed in seeds]
+                vals = [nees(Tilt3D(gyro_scale_std=0.0005).run(g.t, g.gyro, g.acc), g) for g in logs]
+                cells.append(f"{np.mean(vals):.2f}")
+            print(f"| {name}, gyro_scale_std 0.05 % | " + " | ".join(cells) + " |")
     lat = 0.010
     print(f"\n| inclination RMSE after 5 s [deg], readings {1000 * lat:g} ms late | filter | filter, compensated | "
           "smoother | smoother, compensated |\n|---|---|---|---|---|")

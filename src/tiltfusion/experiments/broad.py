@@ -30,6 +30,7 @@ import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
 from tiltfusion.geometry import GRAVITY_MPS2, inclination_error_deg  # noqa: F401  (re-exported)
+from tiltfusion.experiments.broad_latency import LATENCY_GRID_S, fit_latency, latency_table, tilt3d_run
 
 __all__ = ["ATTRIBUTION", "BroadTrial", "load_trial", "find_trials", "inclination_error_deg", "ESTIMATORS",
            "BenchResult", "run_benchmark", "format_table", "plot_bars", "LATENCY_GRID_S", "latency_table",
@@ -231,36 +232,6 @@ def _version(module: str) -> str:
         return "?"
 
 
-# ------------------------------------------------------------------ the sensor's latency
-
-#: the latencies tried [s]: 0 to 10 ms (three samples at BROAD's 286 Hz) in 0.1-ms steps
-LATENCY_GRID_S = tuple(np.round(np.arange(0.0, 10.05e-3, 0.1e-3), 7))
-
-
-def _tilt3d(tr: BroadTrial, offline: bool):
-    from tiltfusion.estimators.tilt3d import Tilt3D
-
-    return (Tilt3D().smooth if offline else Tilt3D().run)(tr.t, tr.gyro, tr.acc)
-
-
-def latency_table(tr: BroadTrial, est, offline: bool, grid=LATENCY_GRID_S) -> np.ndarray:
-    """The inclination RMSE [deg] of a Tilt3D run ``est`` on a trial with each latency of
-    ``grid`` compensated (tiltfusion.estimators.latency)."""
-    from tiltfusion.estimators.latency import compensate_latency
-
-    out = np.empty(len(grid))
-    for k, lat in enumerate(grid):
-        e = dataclasses.replace(est, quat=est.quat.copy(), up=est.up.copy())
-        q = compensate_latency(e, tr.gyro, lat, offline=offline).quat
-        out[k] = np.sqrt(np.mean(inclination_error_deg(q, tr.quat_ref)[tr.scored] ** 2))
-    return out
-
-
-def fit_latency(tables: list[np.ndarray], grid=LATENCY_GRID_S) -> float:
-    """The latency [s] of ``grid`` with the least mean RMSE over trials (their latency_table rows)."""
-    return float(grid[int(np.argmin(np.mean(tables, axis=0)))])
-
-
 # ------------------------------------------------------------------ the benchmark
 
 @dataclass
@@ -441,7 +412,7 @@ def _latency_entrant(res: BenchResult, label: str, offline: bool, trials, progre
         if progress:
             progress(f"{label} on {tr.name}")
         t0 = time.perf_counter()
-        tables.append(latency_table(tr, _tilt3d(tr, offline), offline))
+        tables.append(latency_table(tr, tilt3d_run(tr, offline), offline))
         res.seconds[label] += time.perf_counter() - t0
     res.latency_s[label] = {}
     for h, tr in enumerate(trials):
