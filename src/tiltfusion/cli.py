@@ -934,7 +934,8 @@ def bench():
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Also write the results as JSON.")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, help="Also draw a bar chart (PNG).")
 @click.option("--estimators", default=None, metavar="A,B,...",
-              help="Only these (tiltfusion, tiltfusion-tuned, tiltfusion-offline, vqf, offlineVQF, imufusion, madgwick).")
+              help="Only these (tiltfusion, tiltfusion-tuned, tiltfusion-offline, tiltfusion+latency, "
+                   "tiltfusion-offline+latency, vqf, offlineVQF, imufusion, madgwick).")
 @click.option("--all-samples", is_flag=True, help="Score files without a movement mask over every sample.")
 @click.option("--no-timing", is_flag=True, help="Skip the batch-cost comparison with vqf's updateBatch.")
 def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing):
