@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,10 +23,12 @@ from typing import Any
 import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError
+from tiltfusion.files import read_toml, toml_table, write_toml
+from tiltfusion.registry import Registry
 
 __all__ = [
     "ADC", "GyroModel", "InclinometerModel", "SensorProfile", "PRESETS", "register_preset",
-    "get_profile", "load_profile", "save_profile", "profile_from_dict", "read_toml",
+    "get_profile", "load_profile", "save_profile", "profile_from_dict",
 ]
 
 
@@ -225,7 +226,7 @@ class SensorProfile:
         }
 
 
-PRESETS: dict[str, SensorProfile] = {
+PRESETS: Registry = Registry("sensor preset", {
     # WQ90 inclinometer + CRS03 gyro + 12-bit ADC at Ts = 0.02 s, noise and drift set so
     # that the raw sensors behave as the paper reports (see docs/sensors.md).
     "paper": SensorProfile(name="paper"),
@@ -250,7 +251,7 @@ PRESETS: dict[str, SensorProfile] = {
                                        sensitivity_law="linear"),
         adc=ADC(bits=32),
     ),
-}
+}, label="presets", hint="; or give a .toml profile")
 
 #: the profile of a log given with no --sensors (filter, tune, calibrate)
 DEFAULT_LOG_PROFILE = "generic"
@@ -258,8 +259,7 @@ DEFAULT_LOG_PROFILE = "generic"
 
 def register_preset(profile: SensorProfile) -> SensorProfile:
     """Add a preset to the registry under its name (what --sensors NAME finds)."""
-    PRESETS[profile.name] = profile
-    return profile
+    return PRESETS.add(profile.name, profile)
 
 
 def _register_datasheets() -> None:
@@ -274,13 +274,7 @@ _register_datasheets()
 
 def get_profile(name_or_path: str | Path) -> SensorProfile:
     """A preset by name, or a profile read from a TOML file."""
-    key = str(name_or_path)
-    if key in PRESETS:
-        return PRESETS[key]
-    p = Path(key)
-    if p.suffix.lower() == ".toml" or p.exists():
-        return load_profile(p)
-    raise ParameterError(f"unknown sensor preset '{key}' (presets: {', '.join(PRESETS)}; or give a .toml profile)")
+    return PRESETS.named_or_file(name_or_path, load_profile)
 
 
 _SECTIONS = {"gyro": GyroModel, "inclinometer": InclinometerModel, "adc": ADC}
@@ -290,42 +284,19 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
     """Build a profile from parsed TOML, naming the file and key of anything wrong.
 
     Sections other than [profile], [gyro], [inclinometer] and [adc] are left for other
-    parts of tiltfusion (the filter tuning lives in [filter]).
+    parts of tiltfusion: tiltfusion.io.profile reads and checks the whole file ([filter],
+    [calibration], [tuning], ...).
     """
     meta = data.get("profile", {})
     if not isinstance(meta, dict):
         raise InputError(file, f"[profile] must be a table, got profile = {meta!r}")
     kwargs: dict[str, Any] = {}
     for section, cls in _SECTIONS.items():
-        given = data.get(section, {})
-        if not isinstance(given, dict):
-            raise InputError(file, f"[{section}] must be a table")
-        known = {f.name: f for f in dataclasses.fields(cls)}
-        vals = {}
-        for key, value in given.items():
-            if key not in known:
-                raise InputError(file, f"unknown key '{key}' in [{section}] (known: {', '.join(known)})")
-            default = known[key].default
-            if isinstance(default, bool) or isinstance(default, str):
-                ok = isinstance(value, type(default))
-            elif isinstance(default, int):
-                ok = isinstance(value, int) and not isinstance(value, bool)
-            else:
-                ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if not ok:
-                raise InputError(file, f"[{section}] {key} = {value!r} is not a {type(default).__name__}")
-            vals[key] = float(value) if isinstance(default, float) else value
+        vals = toml_table(data, section, cls, file)
         try:
             kwargs[section] = cls(**vals)
         except ParameterError as e:
             raise InputError(file, str(e)) from None
-    for name in ("filter", "calibration", "tuning"):  # the other tables' shapes, so no command trips on them
-        if name in data and not isinstance(data[name], dict):
-            raise InputError(file, f"[{name}] must be a table, got {name} = {data[name]!r}")
-    if "filter" in data:
-        from tiltfusion.io.profile import check_filter_table
-
-        check_filter_table(data["filter"], file)
     prof = SensorProfile(name=str(meta.get("name", Path(file).stem if file else "custom")),
                          source=str(meta.get("source", "file")), created=str(meta.get("created", "")),
                          **kwargs)
@@ -336,41 +307,17 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
     return prof
 
 
-def read_toml(path: str | Path, kind: str = "profile") -> dict[str, Any]:
-    """Parse a TOML file (a ``kind`` of file: profile, robot file), every defect of it as
-    one :class:`InputError` naming the file: missing, a folder, not UTF-8, not TOML."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise InputError(str(path), f"no such {kind} file") from None
-    except IsADirectoryError:
-        raise InputError(str(path), f"is a folder, not a {kind} file") from None
-    except UnicodeDecodeError as e:
-        raise InputError(str(path), f"not a UTF-8 text file (byte 0x{e.object[e.start]:02x} at offset "
-                                    f"{e.start}): a {kind} file is TOML text") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(str(path), f"not valid TOML: {e}") from None
-
-
 def load_profile(path: str | Path) -> SensorProfile:
     return profile_from_dict(read_toml(path), str(path))
 
 
 def save_profile(profile: SensorProfile, path: str | Path, extra: dict[str, Any] | None = None) -> None:
     """Write a profile as TOML, whole or not at all."""
-    import tomli_w
-
-    from tiltfusion.files import atomic_write
-
     data = profile.to_dict()
     if extra:
         data.update(extra)
-    text = "# tiltfusion sensor profile; units are in the key names (_v volts, _dps deg/s, _deg deg, _s s, _hz Hz)\n"
-    text += tomli_w.dumps(data)
-    with atomic_write(path, "w") as f:
-        f.write(text)
+    write_toml(path, data, "# tiltfusion sensor profile; units are in the key names (_v volts, _dps deg/s, _deg deg, "
+                           "_s s, _hz Hz)\n")
 
 
 def measure(profile: SensorProfile, t_fine_s: np.ndarray, angle_deg: np.ndarray, rate_dps: np.ndarray,
