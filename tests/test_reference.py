@@ -71,7 +71,7 @@ def test_the_check_is_sensitive():
 
 
 def test_compare_reports_every_path_below_1e9():
-    diffs = compare(seed=1)
+    diffs = {k: v for k, v in compare(seed=1).items() if not k.startswith("Tilt3D")}  # test_reference_tilt3d
     single_axis = [k for k in diffs if "TiltKalman." in k]  # run and update, both filters, 4 variants
     assert len(single_axis) == 16 and max(diffs.values()) < 1e-9
     families = ("TiltKalman", "AdaptiveTiltKalman", "MatchedFilter", "ModelAidedTilt")
