@@ -47,6 +47,7 @@ class FilterJob:
     output_unit:  angles in the estimates in deg or rad (declared in the .json sidecar)
     precision:    significant digits of the numbers written (None: full float64 precision)
     two_state:    always the [angle, drift] filter, never the model-matched one
+    latency_s:    6-axis, the 3-D filter: the sensor's readings lag the motion by this [s] (estimators/latency.py)
     """
 
     sensors: str = "generic"
@@ -66,6 +67,7 @@ class FilterJob:
     output_unit: str = "deg"
     precision: int | None = None
     two_state: bool = False
+    latency_s: float = 0.0
 
 
 @dataclass
@@ -132,7 +134,8 @@ def filter_log(log: str, out: str, job: FilterJob, plot: str | None = None, echo
                                    echo=say, axis=job.axis, up=job.up, tilt2d=job.tilt2d, acc_unit=None,
                                    gyro_unit=None, bad_acc=job.bad_acc, bad_gyro=job.bad_gyro,
                                    gyro_range=job.gyro_range, fixed_r=job.fixed_r, fmt=job.fmt,
-                                   output_unit=job.output_unit, precision=job.precision)
+                                   output_unit=job.output_unit, precision=job.precision,
+                                   latency_s=job.latency_s)
         for line in tuned:
             say(line)
         res.tuning = "3-D filter" if job.tilt2d else "accelerometer tilt"
@@ -216,8 +219,14 @@ def plan_outputs(logs: Iterable[str], out_dir: str) -> list[tuple[str, str]]:
 
 def run_many(pairs: list[tuple[str, str]], job: FilterJob, jobs: int = 1,
              done: Callable[[FileResult], None] | None = None) -> list[FileResult]:
-    """Filter every (log, out) pair, ``jobs`` processes at a time; ``done`` is told of each
-    file as it finishes. Results come back in the order of ``pairs``."""
+    """Filter every (log, out) pair, ``jobs`` at a time; ``done`` is told of each file as it
+    finishes. Results come back in the order of ``pairs``.
+
+    The logs run in threads of this process: reading (polars), the filter (compiled, called
+    through ctypes) and writing release the GIL, so two threads keep two cores busy with
+    nothing to start or import per worker (a process pool paid ~0.4-1.5 s a worker for
+    Python and its imports, about the work of a 250k-row log) and no fork (polars' thread
+    pool does not survive one)."""
     if not pairs:
         return []
     Path(pairs[0][1]).parent.mkdir(parents=True, exist_ok=True)
@@ -228,17 +237,18 @@ def run_many(pairs: list[tuple[str, str]], job: FilterJob, jobs: int = 1,
             if done is not None:
                 done(results[k])
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import ThreadPoolExecutor, as_completed
 
-        ctx = multiprocessing.get_context("forkserver" if os.name == "posix" else "spawn")
-        with ProcessPoolExecutor(max_workers=min(jobs, len(pairs)), mp_context=ctx) as pool:
+        pool = ThreadPoolExecutor(max_workers=min(jobs, len(pairs)), thread_name_prefix="tiltfusion-filter")
+        try:
             futures = {pool.submit(run_file, log, out, job): k for k, (log, out) in enumerate(pairs)}
             for fut in as_completed(futures):
                 k = futures[fut]
                 results[k] = fut.result()
                 if done is not None:
                     done(results[k])
+        finally:  # on Ctrl-C or SIGTERM: no new file starts; the running ones finish whole
+            pool.shutdown(wait=True, cancel_futures=True)
     return [results[k] for k in range(len(pairs))]
 
 

@@ -25,7 +25,7 @@ FLAGS = {name: "--" + name.replace("_", "-") for name in (
     "sensors", "q_angle", "q_drift", "r", "no_tune", "two_state", "drift", "axis", "up", "tilt2d", "tilt3d",
     "smooth", "bad_acc", "bad_gyro", "gyro_range", "acc_unit", "gyro_unit", "angle_unit", "time_unit",
     "all_samples", "view_port", "no_view", "timestamps", "protocol", "baud", "columns", "speed", "replay",
-    "fixed_r", "out", "chunk_rows", "port", "motion")} | {
+    "fixed_r", "out", "chunk_rows", "port", "motion", "robot", "model_aided", "imu_height", "wheel_radius")} | {
     "rate_hz": "--rate", "rest=False": "--no-rest", "view=False": "--no-view", "gyro_range_dps": "--gyro-range",
     "acc_range_g": "--acc-range", "duration_s": "--duration"}
 
@@ -222,13 +222,17 @@ def _imu_options(f):
         click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
                      "magnitude test, no chi-square gate)."),
         click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
+        click.option("--latency-ms", type=click.FloatRange(-1000.0, 1000.0), default=None,
+                     help="With --tilt3d: the sensor's readings lag the motion by this [ms] (its low-pass "
+                          "filter, a clock offset): each row's estimate is of the motion at its own time "
+                          "(predicted ahead with the gyro; with --smooth, the smoothed attitude then).")
     ]
     for o in reversed(opts):
         f = o(f)
     return f
 
 
-_IMU_OPTIONS = ("axis", "up", "tilt2d", "bad_acc", "bad_gyro", "gyro_range", "fixed_r", "no_rest")
+_IMU_OPTIONS = ("axis", "up", "tilt2d", "bad_acc", "bad_gyro", "gyro_range", "fixed_r", "no_rest", "latency_ms")
 
 
 def _robot_log_options(f):
@@ -265,7 +269,7 @@ def _robot_log_params(opts: dict, log: str):
 @click.option("--out-dir", "out_dir", default=None, type=click.Path(file_okay=False),
               help="Many logs: write each one's estimates to OUT_DIR/<log name> and print a summary table.")
 @click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
-              help="With --out-dir: filter this many logs at once (processes).")
+              help="With --out-dir: filter this many logs at once (threads).")
 @click.option("--sensors", "--profile", "sensors", default="generic", show_default=True,
               metavar="PRESET|PROFILE.toml",
               help="Sensor profile: converts gyro_v/incl_v columns, sets the range checks; a TOML "
@@ -342,7 +346,10 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
                     tilt2d=imu["tilt2d"], bad_acc=imu["bad_acc"] or "refuse", bad_gyro=imu["bad_gyro"] or "refuse",
                     gyro_range=imu["gyro_range"], fixed_r=imu["fixed_r"],
                     rest=not imu["no_rest"], smooth=smooth, no_tune=no_tune, chunk_rows=chunk_rows,
-                    output_unit=output_unit, precision=precision, two_state=two_state)
+                    output_unit=output_unit, precision=precision, two_state=two_state,
+                    latency_s=(imu["latency_ms"] or 0.0) / 1000.0)
+    if imu["latency_ms"] is not None and not imu["tilt2d"]:
+        _fail("--latency-ms applies with --tilt3d only")
     if imu["up"] is not None and imu["axis"] is None:
         _fail("--up applies with --axis only")
     if imu["no_rest"] and not imu["tilt2d"]:
@@ -446,17 +453,27 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @click.option("--tilt3d", "--tilt2d", "tilt3d", is_flag=True, help="6-axis device or log: the 3-D tilt filter "
               "(pitch, roll, gyro bias; the profile's [tilt3d] table).")
 @_format_options(columns=False)
+@_robot_log_options
 def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, record, out, speed, duration,
                reconnect_timeout, view, view_port, readout, sensors, axis, up, tilt3d, **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
     log. Ctrl-C, SIGTERM or SIGHUP end it cleanly, with the files complete (exit code 0). A
     6-axis IMU (CSV lines with a t,gx,gy,gz,ax,ay,az header, or 6-axis binary frames) takes
-    --axis or --tilt3d."""
+    --axis or --tilt3d. A robot with wheel encoders (a header such as t,gy,ax,az,wheel; a replayed
+    robot log; --robot or --model-aided) gets model-aided tilt, as `filter` on its recording."""
     from .io import stream as st
     from .estimators import TiltKalman
     from .io.profile import sensors_of
+    from .io.robot_logs import ENCODER_COLUMNS, is_robot_log_header
     from .tuning.policy import matched_filter, matched_summary, tuning_source
+
+    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    port_cols = tuple(c.strip() for c in columns.split(",")) if columns and port is not None else ()
+    robot = any(v is not None for v in robot_opts.values()) or any(c in ENCODER_COLUMNS for c in port_cols) \
+        or (replay is not None and is_robot_log_header(replay))
+    if robot and (axis is not None or tilt3d):
+        _fail("a robot's encoder column (wheel or x) gets model-aided tilt: drop --axis/--tilt3d")
 
     imu = None
     if axis is not None or tilt3d:
@@ -477,6 +494,9 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     if port is not None and given:
         _fail(f"--{given[0].replace('_', '-').replace('rate-hz', 'rate')} applies to --replay LOG only (a port's "
               f"frames carry their own columns, in deg/s, deg and s)")
+    if robot and replay is not None and (given or columns):
+        _fail(f"{replay}: a robot log is read by its header (t, gyro or gy, ax, az or incl, wheel or x): "
+              f"--{(given[0] if given else 'columns').replace('_', '-')} does not apply")
     fmt = _log_format(dict(options, columns=columns if replay is not None else None))
     for k in _FORMAT_OPTIONS:
         options.pop(k, None)
@@ -486,7 +506,8 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 
     _check_paths([Output(record, "--record"), Output(record and f"{record}.part", "--record's .part file"),
                   Output(out, "--out"), Output(out and f"{out}.part", "--out's .part file")],
-                 {"the replayed log": replay, "the profile": sensors})
+                 {"the replayed log": replay, "the profile": sensors, "the robot file": robot_opts.get("robot"),
+                  "the model-aided file": robot_opts.get("model_aided")})
     # SIGTERM and SIGHUP end it as Ctrl-C does, exit code 0, from here on (one during the set-up
     # stops the stream at its start); a burst of them cannot cut the completing of the files
     # short, nor (in a process of its own) kill it afterwards
@@ -494,8 +515,14 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     click.get_current_context().call_on_close(lambda: signals.__exit__(None, None, None))
     profile = sensors_of(sensors)
     step = None
-    matched = _matched_params(sensors, options, options.pop("two_state"))
-    if imu is not None and imu.tilt3d:
+    two_state = options.pop("two_state")
+    matched = None if robot else _matched_params(sensors, options, two_state)
+    if robot:  # model-aided tilt, with what `filter` takes for a robot log
+        params = _robot_log_params(robot_opts, replay or "")
+        kf = None
+        step = st.RobotStep(params)
+        untuned = False
+    elif imu is not None and imu.tilt3d:
         from .estimators import Tilt3D
 
         p3, what3 = _tilt3d_params(sensors)
@@ -512,16 +539,20 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
         else:
             kf = TiltKalman(kp) if matched is None else matched_filter(matched)
         untuned = matched is None and tuning_source(sensors, options) == "defaults"
-    if replay is not None:
+    if replay is not None and robot:
+        source = st.RobotReplaySource(replay, params.gravity_mps2, speed=speed)
+    elif replay is not None:
         source = st.ReplaySource(replay, profile, speed=speed, fmt=fmt) if imu is None else \
             st.ImuReplaySource(replay, imu, speed=speed, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
     else:
         cols = tuple(c.strip() for c in (columns or "t,gyro,incl").split(","))
         if imu is not None and columns is None:
             cols = ("t",) + st.IMU_COLUMNS  # a 6-axis device without a header line
+        if robot and columns is None:
+            cols = ("t", "gyro", "ax", "az", "wheel")  # a robot without a header line: the binary frame's order
         source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
                                timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout), checksum=checksum,
-                               imu=imu)
+                               imu=imu, robot=st.RobotSampler(params.gravity_mps2) if robot else None)
     shown = st.Readout() if readout else None
     sinks = [] if shown is None else [shown]
 
@@ -538,8 +569,13 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
         notify(f"live view on {view_sink.url}" + (" (pitch)" if imu is not None and imu.tilt3d else ""))
     if record is not None:
         sinks.append(st.RecordSink(record))
-    if out is not None:
+    if out is not None and robot:
+        sinks.append(st.ModelAidedEstimateSink(out, step))
+    elif out is not None:
         sinks.append(st.Tilt3DEstimateSink(out, kf) if imu is not None and imu.tilt3d else st.EstimateSink(out))
+    if robot:
+        notify(f"model-aided tilt: h = {params.height_m:g} m, wheel radius {params.wheel_radius_m:g} m, encoder "
+               f"scale {params.encoder_scale:g}")
     if imu is not None and imu.tilt3d:
         notify(f"3-D tilt filter with {what3}")
     if matched is not None and imu is None:
@@ -762,7 +798,8 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, prog
     if is_robot_log_header(log):
         from .sim.robot.robot_log import save_model_aided, tune_robot_log
 
-        fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log))
+        robot = robot_opts.get("robot") or (None if robot_opts.get("model_aided") else "small")
+        fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log), robot=robot)
         save_model_aided(params, out, fit, source=Path(log).name)
         click.echo(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
                    f"{fit.encoder_scale:.4g} (+- {fit.encoder_scale_std:.2g}) on {fit.samples} rows; "
@@ -843,7 +880,8 @@ def bench():
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), default=None, help="Also write the results as JSON.")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None, help="Also draw a bar chart (PNG).")
 @click.option("--estimators", default=None, metavar="A,B,...",
-              help="Only these (tiltfusion, tiltfusion-tuned, tiltfusion-offline, vqf, offlineVQF, imufusion, madgwick).")
+              help="Only these (tiltfusion, tiltfusion-tuned, tiltfusion-offline, tiltfusion+latency, "
+                   "tiltfusion-offline+latency, vqf, offlineVQF, imufusion, madgwick).")
 @click.option("--all-samples", is_flag=True, help="Score files without a movement mask over every sample.")
 @click.option("--no-timing", is_flag=True, help="Skip the batch-cost comparison with vqf's updateBatch.")
 @_progress_option
@@ -939,8 +977,9 @@ def _names(values: tuple[str, ...]) -> list[str]:
               help="stand, push, drive, stop, slope, dropout, warmup; repeat or separate by commas (default: "
                    "stand, push, drive, dropout, warmup; with --sensors mpu6050 stand, push, drive, stop, slope).")
 @click.option("--estimator", "estimators", multiple=True, metavar="NAME",
-              help="kalman, complementary, inclinometer, gyro; with --sensors mpu6050 also adaptive, tilt3d, "
-                   "model-aided, perfect (the true state); repeat or separate by commas (default: all).")
+              help="kalman, complementary, inclinometer, gyro, model-aided (the encoders too); with --sensors "
+                   "mpu6050 also adaptive, tilt3d, perfect (the true state); repeat or separate by commas "
+                   "(default: all but model-aided on the paper's sensors).")
 @click.option("--controller", default="lqr", show_default=True, metavar="lqr|pid",
               help="Balance controller: LQR on the sampled linear model, or the hobby cascaded PID.")
 @click.option("--out", "out_dir", default="tiltfusion-balance", show_default=True,

@@ -18,7 +18,7 @@ CSV lines (text, one sample a line, ``\\n`` or ``\\r\\n``):
   is garbled too.
 
   Columns are those of the log format (``t``; ``gyro`` or ``gyro_v``; ``incl`` or
-  ``incl_v``; others ignored). Without a header the columns are the parser's
+  ``incl_v``; others carried along as ``extra``, below). Without a header the columns are the parser's
   ``columns`` (default ``t,gyro,incl``); a header line may come at any time (a device
   that reboots prints it again). Without a ``t`` column the host stamps the samples.
 
@@ -47,158 +47,44 @@ Binary frame, 18 bytes, little-endian:
 
 Both decode to :class:`ImuFrame`.
 
+Robots with wheel encoders (docs/stream.md): CSV lines whose header names an encoder column,
+``wheel`` [rad] or ``x`` [m], beside the pitch rate (``gyro`` or ``gy``) and the tilt sensor
+(``ax, az`` [m/s^2] or ``incl`` [deg]) -- the columns of a robot log (:mod:`.robot_logs`),
+e.g. ``t,gy,ax,az,wheel`` -- decode to :class:`RobotFrame`, every column by name; and the
+26-byte binary frame of kind 4 (encoder ``wheel``) or 5 (``x``):
+
+    0      2     sync bytes 0xA5 0x5A
+    2      1     kind = 4 (wheel [rad]) or 5 (x [m])
+    3      1     seq
+    4      4     t_us, uint32
+    8      4     gyro, the pitch rate [deg/s], float32
+    12     8     ax, az [m/s^2], float32 (NaN: no reading)
+    20     4     the encoder, float32 (an AVR has no 64-bit double; its 24-bit mantissa
+                 holds one count of a 1920-count wheel to 50,000 rad, 2 km on a 4 cm wheel)
+    24     2     CRC-16/CCITT-FALSE of bytes 2..23
+
+Columns a layout does not use (a sketch's own pitch, a PWM duty) are carried along as
+``extra`` (numbers; anything else is nan), so that a recording keeps them.
+
 The exported C firmware (``tiltfusion export-c``) has an encoder for it (``tf_frame.h``).
 """
 
 from __future__ import annotations
 
-import binascii
 import math
-import struct
-from dataclasses import dataclass
-from typing import NamedTuple
 
 from tiltfusion.errors import ParameterError, setting
+from tiltfusion.io.robot_logs import ENCODER_COLUMNS, GYRO_COLUMNS
+from .frames import (_CRC, _BODY, _GYRO_NAMES, _IMU_BODY, _INCL_NAMES, _KIND_COLUMNS, _ROBOT_BODY, CHECKSUMS,  # noqa: F401
+                     FRAME_SIZE, IMU_COLUMNS, IMU_FRAME_SIZE, KIND_IMU, KIND_ROBOT, KIND_UNITS, KIND_VOLTS,
+                     MAX_LINE_BYTES, PROTOCOLS, ROBOT_FRAME_SIZE, SYNC, US_WRAP_S, Frame, ImuFrame, ParserStats,
+                     RobotFrame, _Parser, crc16, csv_checksum, encode_binary, encode_binary_imu,
+                     encode_binary_robot, encode_csv)
 
 __all__ = ["Frame", "ParserStats", "Parser", "CsvParser", "BinaryParser", "AutoParser", "make_parser",
            "encode_binary", "encode_csv", "diagnose", "FRAME_SIZE", "KIND_UNITS", "KIND_VOLTS", "csv_checksum",
-           "CHECKSUMS", "ImuFrame", "encode_binary_imu", "IMU_FRAME_SIZE", "KIND_IMU", "IMU_COLUMNS"]
-
-SYNC = b"\xa5\x5a"
-FRAME_SIZE = 18
-KIND_UNITS = 1
-KIND_VOLTS = 2
-_BODY = struct.Struct("<BBIff")  # kind, seq, t_us, gyro, incl
-_CRC = struct.Struct("<H")
-_KIND_COLUMNS = {KIND_UNITS: ("gyro", "incl"), KIND_VOLTS: ("gyro_v", "incl_v")}
-US_WRAP_S = 2 ** 32 / 1e6  # the binary frame's clock wraps after this many seconds
-MAX_LINE_BYTES = 256  # a longer "line" is garbage (a wrong baud rate, binary data)
-PROTOCOLS = ("auto", "csv", "binary")
-CHECKSUMS = ("auto", "required")  # CSV checksums: checked when sent (then required), or always required
-
-KIND_IMU = 3
-IMU_FRAME_SIZE = 34
-_IMU_BODY = struct.Struct("<BBI6f")  # kind, seq, t_us, gx, gy, gz, ax, ay, az
-IMU_COLUMNS = ("gx", "gy", "gz", "ax", "ay", "az")
-
-_GYRO_NAMES = ("gyro", "gyro_v")
-_INCL_NAMES = ("incl", "incl_v")
-
-
-class Frame(NamedTuple):
-    """One decoded sample, as the device sent it.
-
-    t_s:      device time stamp [s], or None (the host stamps it)
-    gyro:     gyro reading, in the unit of ``columns[0]`` (deg/s for ``gyro``, V for ``gyro_v``)
-    incl:     inclinometer reading, unit of ``columns[1]``; nan = no reading
-    columns:  the log column names of gyro and incl
-    wrap_s:   period after which ``t_s`` wraps to 0 (binary frames), or None
-    """
-
-    t_s: float | None
-    gyro: float
-    incl: float
-    columns: tuple[str, str]
-    wrap_s: float | None = None
-
-
-class ImuFrame(NamedTuple):
-    """One decoded 6-axis sample: t_s [s] or None, gyro (gx, gy, gz) [deg/s], acc (ax, ay,
-    az) [m/s^2] (nan: no reading), columns = IMU_COLUMNS, wrap_s as :class:`Frame`'s."""
-
-    t_s: float | None
-    gyro: tuple[float, float, float]
-    acc: tuple[float, float, float]
-    columns: tuple[str, ...] = IMU_COLUMNS
-    wrap_s: float | None = None
-
-
-@dataclass
-class ParserStats:
-    """What a parser has seen. ``garbled`` counts the places where data had to be skipped
-    (a bad line, a run of junk bytes, a frame with a bad checksum), ``dropped`` the frames
-    missing from the binary frame counter."""
-
-    bytes_in: int = 0
-    frames: int = 0
-    garbled: int = 0
-    comments: int = 0
-    dropped: int = 0
-    bytes_skipped: int = 0
-    head: bytes = b""  # the first bytes received, for diagnosing a mismatch
-    example: str = ""  # the first garbled item, for diagnosing a mismatch
-
-
-_HEAD_BYTES = 96
-
-
-def crc16(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor)."""
-    return binascii.crc_hqx(data, 0xFFFF)
-
-
-def encode_binary(t_us: int, gyro: float, incl: float, seq: int = 0, kind: int = KIND_UNITS) -> bytes:
-    """One binary frame (see the module doc); ``t_us`` is taken mod 2**32."""
-    body = _BODY.pack(kind, seq & 0xFF, t_us & 0xFFFFFFFF, gyro, incl)
-    return SYNC + body + _CRC.pack(crc16(body))
-
-
-def encode_binary_imu(t_us: int, gyro, acc, seq: int = 0) -> bytes:
-    """One 6-axis binary frame (kind 3; see the module doc)."""
-    body = _IMU_BODY.pack(KIND_IMU, seq & 0xFF, t_us & 0xFFFFFFFF, *gyro, *acc)
-    return SYNC + body + _CRC.pack(crc16(body))
-
-
-def csv_checksum(text: str | bytes) -> int:
-    """The CSV line checksum: the XOR of its bytes (those before the ``*``)."""
-    x = 0
-    for b in text.encode("ascii") if isinstance(text, str) else text:
-        x ^= b
-    return x
-
-
-def encode_csv(values: tuple[float, ...], checksum: bool = False) -> bytes:
-    """One CSV line; nan is written as an empty field; ``checksum`` appends ``*HH``."""
-    text = ",".join("" if v != v else repr(float(v)) for v in values)
-    return (text + (f"*{csv_checksum(text):02X}" if checksum else "") + "\n").encode()
-
-
-class _Parser:
-    """Bytes in, frames out; keeps a partial frame between calls."""
-
-    name = ""
-
-    def __init__(self) -> None:
-        self.stats = ParserStats()
-        self._buf = bytearray()
-        self._skipping = False
-
-    def feed(self, data: bytes) -> list[Frame]:
-        st = self.stats
-        st.bytes_in += len(data)
-        if len(st.head) < _HEAD_BYTES:
-            st.head += data[:_HEAD_BYTES - len(st.head)]
-        self._buf += data
-        return self._parse()
-
-    def reset(self) -> None:
-        """Forget a partial frame (after a reconnect); it counts as garbled."""
-        if self._buf:
-            self._skip(len(self._buf), "a partial frame before a disconnect")
-            self._buf.clear()
-        self._skipping = False
-
-    def _skip(self, n: int, what: str) -> None:
-        st = self.stats
-        st.bytes_skipped += n
-        if not self._skipping:
-            st.garbled += 1
-            self._skipping = True
-            if not st.example:
-                st.example = what
-
-    def _parse(self) -> list[Frame]:  # pragma: no cover
-        raise NotImplementedError
+           "CHECKSUMS", "ImuFrame", "encode_binary_imu", "IMU_FRAME_SIZE", "KIND_IMU", "IMU_COLUMNS",
+           "RobotFrame", "encode_binary_robot", "ROBOT_FRAME_SIZE", "KIND_ROBOT"]
 
 
 class CsvParser(_Parser):
@@ -214,25 +100,60 @@ class CsvParser(_Parser):
         self._need_checksum = checksum == "required"  # "auto": from the first line that has one
 
     def _set_columns(self, columns: tuple[str, ...], adopt: bool) -> bool:
-        self._imu = None
-        if all(c in columns for c in IMU_COLUMNS):  # a 6-axis device
-            self.columns = columns
-            self._imu = [columns.index(c) for c in IMU_COLUMNS]
-            self._ti = columns.index("t") if "t" in columns else -1
-            self._n = max(self._imu + [self._ti]) + 1
-            return True
-        gyro = next((c for c in _GYRO_NAMES if c in columns), None)
-        incl = next((c for c in _INCL_NAMES if c in columns), None)
-        if gyro is None or incl is None:
+        """Take a header's columns; False (``adopt``) or an error if the filters can use none."""
+        if len(set(columns)) != len(columns):
             if adopt:
                 return False
-            raise ParameterError(f"columns {','.join(columns)!r} need gyro or gyro_v, and incl or incl_v")
+            raise ParameterError(f"columns {','.join(columns)!r} name a column twice")
+        ti = columns.index("t") if "t" in columns else -1
+        used: tuple[str, ...]
+        robot = imu = None
+        if any(c in columns for c in ENCODER_COLUMNS):  # a robot with wheel encoders: every column by name
+            gyro = next((c for c in GYRO_COLUMNS if c in columns), None)
+            tilt = ("ax", "az") if "ax" in columns and "az" in columns else ("incl",) if "incl" in columns else None
+            if gyro is None or tilt is None:
+                if adopt:
+                    return False
+                raise ParameterError(f"columns {','.join(columns)!r} have an encoder column: they need gyro or gy, "
+                                     f"and ax, az or incl")
+            robot = [j for j in range(len(columns)) if j != ti]
+            names = [columns[j] for j in robot]
+            enc = next(c for c in ENCODER_COLUMNS if c in columns)
+            self._must = [names.index(gyro), names.index(enc)]  # finite in every sample
+            self._need = [names.index(c) for c in (gyro, *tilt, enc)]  # numbers (or empty) in every sample
+            used = tuple(names)
+            need = (gyro, *tilt, enc)
+        elif all(c in columns for c in IMU_COLUMNS):  # a 6-axis device
+            imu = [columns.index(c) for c in IMU_COLUMNS]
+            used = need = IMU_COLUMNS
+        else:
+            gyro = next((c for c in _GYRO_NAMES if c in columns), None)
+            incl = next((c for c in _INCL_NAMES if c in columns), None)
+            if gyro is None or incl is None:
+                if adopt:
+                    return False
+                raise ParameterError(f"columns {','.join(columns)!r} need gyro or gyro_v, and incl or incl_v")
+            self._names = (gyro, incl)
+            self._gi, self._ii = columns.index(gyro), columns.index(incl)
+            used = need = (gyro, incl)
         self.columns = columns
-        self._names = (gyro, incl)
-        self._ti = columns.index("t") if "t" in columns else -1
-        self._gi, self._ii = columns.index(gyro), columns.index(incl)
-        self._n = len(columns)
+        self._robot, self._imu, self._ti = robot, imu, ti
+        self._robot_names = used if robot is not None else ()
+        # the columns no layout uses, carried along (a recording keeps them)
+        self._xi = [j for j, c in enumerate(columns) if j != ti and c not in used]
+        self._extra_names = tuple(columns[j] for j in self._xi)
+        # a line needs the fields up to the last one used; missing extras at its end are nan
+        self._n = max([ti] + [j for j, c in enumerate(columns) if c in need]) + 1
         return True
+
+    def _extras(self, fields: list[str]) -> tuple[float, ...]:
+        out = []
+        for j in self._xi:
+            try:
+                out.append(float(fields[j]) if j < len(fields) else math.nan)
+            except ValueError:
+                out.append(math.nan)
+        return tuple(out)
 
     def _parse(self) -> list[Frame]:
         out: list[Frame] = []
@@ -278,30 +199,12 @@ class CsvParser(_Parser):
             text = text[:star]
             self._need_checksum = True  # the device sends them: a line without one was cut short
         fields = text.split(",")
-        if self._imu is not None and len(fields) >= self._n and (star >= 0 or not self._need_checksum):
-            try:
-                v = [float(fields[j]) if fields[j].strip() else math.nan for j in self._imu]
-                t = float(fields[self._ti]) if self._ti >= 0 else None
-            except ValueError:
-                pass
-            else:
-                if all(math.isfinite(x) for x in v[:3]) and not any(math.isinf(x) for x in v[3:]) \
-                        and (t is None or math.isfinite(t)):
-                    st.frames += 1
-                    self._skipping = False
-                    return ImuFrame(t, tuple(v[:3]), tuple(v[3:]))
-        elif len(fields) >= self._n and (star >= 0 or not self._need_checksum):
-            try:
-                g = float(fields[self._gi])
-                i = float(fields[self._ii]) if fields[self._ii].strip() else math.nan
-                t = float(fields[self._ti]) if self._ti >= 0 else None
-            except ValueError:
-                pass
-            else:
-                if math.isfinite(g) and not math.isinf(i) and (t is None or math.isfinite(t)):
-                    st.frames += 1
-                    self._skipping = False
-                    return Frame(t, g, i, self._names)
+        if len(fields) >= self._n and (star >= 0 or not self._need_checksum):
+            frame = self._sample(fields)
+            if frame is not None:
+                st.frames += 1
+                self._skipping = False
+                return frame
         names = tuple(f.strip() for f in fields)
         if all(n.isidentifier() for n in names) and self._set_columns(names, adopt=True):
             st.comments += 1  # a header: the columns of the lines that follow
@@ -309,6 +212,41 @@ class CsvParser(_Parser):
             return None
         what = "a line without its checksum (cut short?)" if self._need_checksum and star < 0 else "the line"
         self._skip(len(raw) + 1, f"{what} {text[:60]!r}")
+        return None
+
+
+    def _sample(self, fields: list[str]):
+        """The frame of a line's fields in the current layout, or None (not a sample)."""
+        def num(j):
+            return float(fields[j]) if fields[j].strip() else math.nan
+
+        try:
+            t = float(fields[self._ti]) if self._ti >= 0 else None
+            if t is not None and not math.isfinite(t):
+                return None
+            if self._robot is not None:
+                v = [math.nan] * len(self._robot)
+                for k, j in enumerate(self._robot):
+                    try:
+                        v[k] = num(j) if j < len(fields) else math.nan
+                    except ValueError:
+                        if k in self._need:
+                            raise
+                if any(math.isinf(v[k]) for k in self._need) or not all(math.isfinite(v[k]) for k in self._must):
+                    return None
+                return RobotFrame(t, tuple(v), self._robot_names)
+            if self._imu is not None:
+                v = [num(j) for j in self._imu]
+                if all(math.isfinite(x) for x in v[:3]) and not any(math.isinf(x) for x in v[3:]):
+                    return ImuFrame(t, tuple(v[:3]), tuple(v[3:]), IMU_COLUMNS, None, self._extra_names,
+                                    self._extras(fields))
+                return None
+            g = float(fields[self._gi])
+            i = num(self._ii)
+        except ValueError:
+            return None
+        if math.isfinite(g) and not math.isinf(i):
+            return Frame(t, g, i, self._names, None, self._extra_names, self._extras(fields))
         return None
 
 
@@ -340,15 +278,20 @@ class BinaryParser(_Parser):
                 break
             if k > pos:
                 self._skip(k - pos, f"bytes without sync {bytes(buf[pos:min(k, pos + 16)]).hex(' ')}")
-            if n - k < FRAME_SIZE or (buf[k + 2] == KIND_IMU and n - k < IMU_FRAME_SIZE):
+            if n - k < 3:  # the kind is not here yet
                 pos = k
                 break
-            if buf[k + 2] == KIND_IMU:
-                frame = self._imu_frame(buf, k)
+            size = IMU_FRAME_SIZE if buf[k + 2] == KIND_IMU else ROBOT_FRAME_SIZE if buf[k + 2] in KIND_ROBOT \
+                else FRAME_SIZE
+            if n - k < max(FRAME_SIZE, size):
+                pos = k
+                break
+            if size != FRAME_SIZE:
+                frame = (self._imu_frame if size == IMU_FRAME_SIZE else self._robot_frame)(buf, k)
                 if frame is None:
                     pos = k + 1
                     continue
-                pos = k + IMU_FRAME_SIZE
+                pos = k + size
                 if frame is not True:
                     out.append(frame)
                 continue
@@ -394,6 +337,22 @@ class BinaryParser(_Parser):
         self.stats.frames += 1
         self._skipping = False
         return ImuFrame(t_us / 1e6, tuple(v[:3]), tuple(v[3:]), IMU_COLUMNS, US_WRAP_S)
+
+
+    def _robot_frame(self, buf: bytearray, k: int):
+        """The robot frame at ``k``, as :meth:`_imu_frame` returns."""
+        body = bytes(buf[k + 2:k + ROBOT_FRAME_SIZE - 2])
+        if _CRC.unpack_from(buf, k + ROBOT_FRAME_SIZE - 2)[0] != crc16(body):
+            self._skip(1, "a frame with a bad checksum")
+            return None
+        kind, seq, t_us, g, ax, az, enc = _ROBOT_BODY.unpack(body)
+        self._count_seq(seq)
+        if not (math.isfinite(g) and math.isfinite(enc)) or math.isinf(ax) or math.isinf(az):
+            self._skip(ROBOT_FRAME_SIZE, "a frame with a non-finite gyro or encoder reading")
+            return True
+        self.stats.frames += 1
+        self._skipping = False
+        return RobotFrame(t_us / 1e6, (g, ax, az, enc), ("gyro", "ax", "az", KIND_ROBOT[kind]), US_WRAP_S)
 
 
 class AutoParser:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.sensors.presets import DATASHEETS
 from tiltfusion.geometry import GRAVITY_MPS2, quat_exp, quat_mul, quat_up, tilt_error_deg  # noqa: F401  (re-exported)
 
 __all__ = ["ImuSensor", "IMU_PRESETS", "get_imu_sensor", "ImuMotion", "ImuLog", "simulate_imu", "cli_motion", "quat_mul", "quat_exp", "quat_up", "tilt_error_deg"]
@@ -89,21 +90,25 @@ class ImuSensor:
         return 2 * self.acc_range_g * STANDARD_GRAVITY / 2 ** self.adc_bits
 
 
-STANDARD_GRAVITY = 9.80665
+STANDARD_GRAVITY = GRAVITY_MPS2
 
-#: 6-axis parts by name. Noise densities and ranges are the datasheets'; the turn-on
+#: 6-axis parts by name. Noise densities are the datasheets' (sensors/presets.py, one place); the turn-on
 #: spreads are typical units (datasheets bound them far wider: MPU-6050 ZRO +-20 deg/s,
 #: zero-g +-50 mg x/y, +-80 mg z); instability and random walk are typical Allan figures.
 IMU_PRESETS: dict[str, ImuSensor] = {
-    "mpu6050": ImuSensor("mpu6050", gyro_noise_dps_per_sqrt_hz=0.005, gyro_bias_std_dps=2.0,
+    "mpu6050": ImuSensor("mpu6050", gyro_noise_dps_per_sqrt_hz=DATASHEETS["mpu6050"].gyro_noise_dps_rthz,
+                         gyro_bias_std_dps=2.0,
                          gyro_bias_instability_dps=0.01, bias_instability_tau_s=100.0,
-                         gyro_bias_rw_dps_per_sqrt_s=3e-4, acc_noise_ug_per_sqrt_hz=400.0, acc_bias_std_mg=30.0,
+                         gyro_bias_rw_dps_per_sqrt_s=3e-4,
+                         acc_noise_ug_per_sqrt_hz=DATASHEETS["mpu6050"].acc_noise_ug_rthz, acc_bias_std_mg=30.0,
                          gyro_range_dps=500.0, acc_range_g=4.0, gyro_ranges_dps=(250.0, 500.0, 1000.0, 2000.0),
                          acc_ranges_g=(2.0, 4.0, 8.0, 16.0)),
-    # Bosch BMI160 (datasheet: 0.007 deg/s/sqrt(Hz), 180 ug/sqrt(Hz)), for logs from another part
-    "bmi160": ImuSensor("bmi160", gyro_noise_dps_per_sqrt_hz=0.007, gyro_bias_std_dps=1.0,
+    # Bosch BMI160, for logs from another part
+    "bmi160": ImuSensor("bmi160", gyro_noise_dps_per_sqrt_hz=DATASHEETS["bmi160"].gyro_noise_dps_rthz,
+                        gyro_bias_std_dps=1.0,
                         gyro_bias_instability_dps=0.005, bias_instability_tau_s=100.0,
-                        gyro_bias_rw_dps_per_sqrt_s=2e-4, acc_noise_ug_per_sqrt_hz=180.0, acc_bias_std_mg=20.0,
+                        gyro_bias_rw_dps_per_sqrt_s=2e-4,
+                        acc_noise_ug_per_sqrt_hz=DATASHEETS["bmi160"].acc_noise_ug_rthz, acc_bias_std_mg=20.0,
                         gyro_range_dps=500.0, acc_range_g=4.0,
                         gyro_ranges_dps=(125.0, 250.0, 500.0, 1000.0, 2000.0), acc_ranges_g=(2.0, 4.0, 8.0, 16.0)),
 }
@@ -138,6 +143,9 @@ class ImuMotion:
     turn_axes:           the sensor axes the body turns about ("y": a balancing robot's pitch only)
     vibration_mps2, vibration_hz: a motor's vibration on the sensor's axes (amplitude per axis)
     rest_s:              (start, end) intervals [s] in which the body is still
+    gyro_scale:          the gyro's scale-factor error per axis (a fraction: reads (1 + s) times the rate)
+    latency_s:           the readings lag the motion by this [s] (a low-pass filter's group delay, a
+                         clock offset): row k reads the motion of t_k - latency_s (linear interpolation)
     sensor:              a real part's errors (ImuSensor), on top of the fields above; None: ideal
     """
 
@@ -157,9 +165,15 @@ class ImuMotion:
     vibration_mps2: float = 0.0
     vibration_hz: float = 23.0
     rest_s: tuple[tuple[float, float], ...] = ()
+    gyro_scale: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    latency_s: float = 0.0
     sensor: ImuSensor | None = None
 
     def __post_init__(self):
+        if not (len(self.gyro_scale) == 3 and all(math.isfinite(v) and abs(v) < 0.5 for v in self.gyro_scale)):
+            raise ParameterError(f"gyro_scale must be 3 fractions within +-0.5, got {self.gyro_scale!r}")
+        if not (math.isfinite(self.latency_s) and 0.0 <= self.latency_s <= 1.0):
+            raise ParameterError(f"latency_s must be in [0, 1] s, got {self.latency_s!r}")
         if not 0 <= self.jitter < 1:
             raise ParameterError(f"jitter must be in [0, 1), got {self.jitter!r}")
         if not self.turn_axes or any(a not in "xyz" for a in self.turn_axes):
@@ -316,12 +330,15 @@ def simulate_imu(duration_s: float = 20.0, rate_hz: float = 200.0, motion: ImuMo
                   np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
                   np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
     acc = np.einsum("nji,nj->ni", R, f_earth)
+    rate = omega_dps * (1.0 + np.asarray(m.gyro_scale, dtype=float))
+    if m.latency_s > 0:  # what the sensor reads at t_k is the motion of t_k - latency
+        rate, acc = (np.stack([np.interp(t - m.latency_s, t, x[:, k]) for k in range(3)], -1) for x in (rate, acc))
     bias = np.tile(np.asarray(m.gyro_bias_dps, dtype=float), (n, 1))
     if m.gyro_bias_rw_dps_per_sqrt_s > 0:
         walk = rng.standard_normal((n, 3)) * m.gyro_bias_rw_dps_per_sqrt_s * np.sqrt(dt)[:, None]
         bias += np.cumsum(walk, axis=0)
     per_sample = 1.0 / np.sqrt(np.where(dt > 0, dt, 1 / rate_hz))[:, None]
-    gyro = omega_dps + bias + rng.standard_normal((n, 3)) * m.gyro_noise_dps_per_sqrt_hz * per_sample
+    gyro = rate + bias + rng.standard_normal((n, 3)) * m.gyro_noise_dps_per_sqrt_hz * per_sample
     acc = acc + rng.standard_normal((n, 3)) * m.acc_noise_mps2_per_sqrt_hz * per_sample
     # what is new draws from its own streams, so the logs above stay those of earlier versions
     if m.vibration_mps2 > 0:
