@@ -41,6 +41,8 @@ UPWARD = {
 #: modules over MAX_LINES that hold one idea each (and why they stay whole)
 MAX_LINES = 520
 LONG_MODULES = {
+    "estimators.kalman": "the single-axis filter: parameters, its numba kernels and the pointer loop loaded without "
+                         "numba (native_kernel); the loops could move beside kalman_equations.py",
     "cli": "the command-line layer: one click command per CLI verb, each a thin call into the library",
     "io.stream": "the live serial stream: reader, reconnecting source, stop signals and the filter loop",
     "estimators.tilt3d": "the 3-D tilt filter: parameters, its generated step and the numba kernel",
