@@ -207,7 +207,8 @@ def axis_premise_warning(log: str, axis: str, *, acc_unit: str = "m/s2", gyro_un
     """:class:`AxisPremise` over a whole 6-axis log: None when it turns about ``axis``
     alone, else the warning (for `tune --axis`, which would fit noise to 3-D motion)."""
     premise = AxisPremise(axis)
-    for c in read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc="predict"):
+    for c in read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc="predict",
+                             axis=axis):
         premise.add(c.t, c.gyro, c.acc)
     return premise.verdict(log)
 
@@ -236,7 +237,7 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
         raise ParameterError(f"the output {out} must not be the input log")
     report = ImuReport(file=log)
     chunks = read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
-                             bad_acc=bad_acc, bad_gyro=bad_gyro, report=report, fmt=fmt,
+                             bad_acc=bad_acc, bad_gyro=bad_gyro, report=report, fmt=fmt, axis=axis if not tilt2d else None,
                              limits=ImuLimits() if gyro_range is None else ImuLimits(gyro_dps=gyro_range))
     if acc_offset is not None:
         chunks = _less_offset(chunks, np.asarray(acc_offset, dtype=float))

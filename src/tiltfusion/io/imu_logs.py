@@ -6,6 +6,10 @@ Log (CSV with a header line; extra columns ignored; time stamps may be irregular
     gx, gy, gz   gyro rates about the sensor's x, y, z axes [deg/s] (or rad/s: --gyro-unit)
     ax, ay, az   accelerometer [m/s^2] (or g: --acc-unit)
 
+With ``--axis`` the log may hold only the columns that filter reads: the gyro about the
+axis and the two accelerometer axes across it (``t,gy,ax,az`` for ``--axis y``); the
+others read as 0 (a note says so: the single-axis premise then goes unchecked).
+
 Axes are the sensor's own, right-handed, as printed on the board; a rate is positive
 for a counter-clockwise turn seen from the axis' tip. The accelerometer reads the
 specific force: at rest it points UP (+1 g on the axis that points up), the convention
@@ -51,7 +55,7 @@ from tiltfusion.errors import InputError, ParameterError, setting
 from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.io.logs import ACC_UNITS, GYRO_UNITS, STANDARD_GRAVITY, CsvLog, LogFormat, TimeCheck, first_bad
 
-__all__ = ["STANDARD_GRAVITY", "AXES", "ImuChunk", "ImuLimits", "ImuReport", "read_imu_chunks", "is_imu_header",
+__all__ = ["STANDARD_GRAVITY", "AXES", "axis_columns", "ImuChunk", "ImuLimits", "ImuReport", "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
 
 AXES = ("x", "y", "z")
@@ -59,15 +63,32 @@ GYRO_COLUMNS = ("gx", "gy", "gz")
 ACC_COLUMNS = ("ax", "ay", "az")
 
 
+def axis_columns(axis: str) -> tuple[str, str, str]:
+    """The columns the single-axis filter about ``axis`` reads: the gyro about it and the
+    two accelerometer axes across it (the plane the tilt turns gravity in)."""
+    if axis not in AXES:
+        raise ParameterError(f"axis must be x, y or z, got {axis!r}")
+    return (f"g{axis}",) + tuple(f"a{c}" for c in AXES if c != axis)
+
+
+def is_imu_columns(columns) -> bool:
+    """Whether columns are a 6-axis IMU's: all six, or (no single-axis ``gyro``/``incl``) a
+    gyro axis and two accelerometer axes, what one axis filter reads (:func:`axis_columns`)."""
+    if all(c in columns for c in GYRO_COLUMNS + ACC_COLUMNS):
+        return True
+    return not {"gyro", "gyro_v", "incl", "incl_v"} & set(columns) and \
+        any(all(c in columns for c in axis_columns(a)) for a in AXES)
+
+
 def is_imu_header(path: str | os.PathLike, fmt: LogFormat | None = None) -> bool:
-    """Whether a log's header (after ``fmt``'s mapping) names the 6-axis columns (a cheap
-    look at line 1)."""
+    """Whether a log's header (after ``fmt``'s mapping) names 6-axis columns (all six, or
+    one axis filter's subset; a cheap look at line 1)."""
     try:
         with CsvLog(path, fmt) as log:
             header = log.header
     except (OSError, InputError):
         return False
-    return all(c in header for c in GYRO_COLUMNS + ACC_COLUMNS)
+    return is_imu_columns(header)
 
 
 @dataclass(frozen=True)
@@ -137,8 +158,10 @@ class ImuReport:
 def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: str | None = None,
                     gyro_unit: str | None = None, bad_acc: str = "refuse",
                     report: ImuReport | None = None, check: bool = True, bad_gyro: str = "refuse",
-                    limits: ImuLimits | None = None, fmt: LogFormat | None = None) -> Iterator[ImuChunk]:
-    """Read and check a 6-axis log chunk by chunk (see the module doc); ``fmt`` gives its
+                    limits: ImuLimits | None = None, fmt: LogFormat | None = None,
+                    axis: str | None = None) -> Iterator[ImuChunk]:
+    """Read and check a 6-axis log chunk by chunk (see the module doc); ``axis``: only the
+    columns the filter about it reads are needed (the others read 0); ``fmt`` gives its
     layout and units (``acc_unit``/``gyro_unit``, if given, override the format's);
     ``check`` runs :func:`check_units` on the first chunk. ``bad_gyro``: ``refuse`` or
     ``skip`` a row whose gyro is beyond ``limits``; ``bad_acc``: ``refuse`` or ``predict``
@@ -159,25 +182,34 @@ def read_imu_chunks(path: str | os.PathLike, chunk_rows: int = 65536, acc_unit: 
     with CsvLog(path, fmt, "t, gx, gy, gz, ax, ay, az") as log:
         header = log.header
         tname = None if fmt.rate_hz is not None else "t"
-        names = ((tname,) if tname else ()) + GYRO_COLUMNS + ACC_COLUMNS
-        missing = [n for n in names if n not in header]
+        need = ((tname,) if tname else ()) + (GYRO_COLUMNS + ACC_COLUMNS if axis is None else axis_columns(axis))
+        missing = [n for n in need if n not in header]
         if missing:
-            raise InputError(file, f"missing column(s) {', '.join(repr(m) for m in missing)}: a 6-axis log needs "
-                             f"t [{fmt.time_unit}], gx, gy, gz [{fmt.gyro_unit}] and ax, ay, az [{fmt.acc_unit}]; the "
-                             f"header has {', '.join(repr(h) for h in header if h) or 'nothing'}", row=1)
+            what = (f"a 6-axis log needs t [{fmt.time_unit}], gx, gy, gz [{fmt.gyro_unit}] and ax, ay, az "
+                    f"[{fmt.acc_unit}]" if axis is None else f"the filter about {axis} needs "
+                    f"{', '.join(need)} (t [{fmt.time_unit}], {fmt.gyro_unit}, {fmt.acc_unit})")
+            raise InputError(file, f"missing column(s) {', '.join(repr(m) for m in missing)}: {what}; the header has "
+                             f"{', '.join(repr(h) for h in header if h) or 'nothing'}", row=1)
+        absent = [c for c in GYRO_COLUMNS + ACC_COLUMNS if c not in header]
+        if absent:
+            rep.notes.append(f"{file}: no column(s) {', '.join(absent)}: read as 0 (the filter about {axis} does not "
+                             f"use them; the single-axis premise goes unchecked)")
+        names = ((tname,) if tname else ()) + tuple(c for c in GYRO_COLUMNS + ACC_COLUMNS if c in header)
+        required = {n for n in names if n == tname or n in GYRO_COLUMNS}
         if fmt.rate_hz is not None and "t" in header:
             rep.notes.append(f"{file}: the time stamps in column 't' are not used: t = k / {fmt.rate_hz:g} Hz")
         g_scale, a_scale = GYRO_UNITS[fmt.gyro_unit], ACC_UNITS[fmt.acc_unit]
         checks = ImuChecks(file, fmt, lim, bad_acc, bad_gyro, rep)
         times = TimeCheck(file, fmt, tname, None)
         first_chunk = True
-        for raw in log.chunks(list(names), set(names[:4] if tname else names[:3]), chunk_rows):
+        for raw in log.chunks(list(names), required, chunk_rows):
             n = len(raw)
             if n:
                 v = raw.values
                 tr = v[tname] if tname else None
-                gyro = np.column_stack([v[c] for c in GYRO_COLUMNS])
-                acc = np.column_stack([v[c] for c in ACC_COLUMNS])
+                zero = np.zeros(n)
+                gyro = np.column_stack([v.get(c, zero) for c in GYRO_COLUMNS])
+                acc = np.column_stack([v.get(c, zero) for c in ACC_COLUMNS])
                 keep = check_imu_rows(file, raw.lines, tr, times, gyro, acc, checks)
                 t, lines = times.seconds(tr, n), raw.lines  # skipped rows keep their slot of k / rate
                 if keep is not None:  # rows skipped: the next step spans them
