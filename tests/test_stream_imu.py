@@ -246,3 +246,86 @@ def test_tilt3d_live_view_and_readout_show_pitch(imu_log, tmp_path):
     assert view_rows[-1][1] == e.pitch and view_rows[-1][2] == e.bias_y and view_rows[-1][3] == e.tilt_var
     text = ro.text(st.StreamStats(state="streaming"))
     assert f"pitch {e.pitch:+7.2f}" in text and "roll" in text and "bias" in text
+
+
+def write_subset(path, log, columns, fill=None):
+    """The log's columns ``columns`` (t and IMU names); ``fill``: also these, as 0."""
+    names = columns + tuple(fill or ())
+    cols = {c: (np.zeros_like(log.t) if c in (fill or ()) else getattr(log, "t") if c == "t" else
+                (log.gyro if c[0] == "g" else log.acc)[:, "xyz".index(c[1])]) for c in names}
+    write_csv(path, {c: cols[c] for c in ("t", "gx", "gy", "gz", "ax", "ay", "az") if c in cols})
+    return path
+
+
+def test_axis_subset_log_filters_as_the_full_one(imu_log, tmp_path):
+    """A robot's t,gy,ax,az log (no gx, gz, ay) through `filter --axis y` (and `stream
+    --replay`) gives the bytes of the same log with those columns as 0; a column the axis
+    needs is one error line naming it."""
+    _, log = imu_log
+    sub = write_subset(tmp_path / "sub.csv", log, ("t", "gy", "ax", "az"))
+    full = write_subset(tmp_path / "full.csv", log, ("t", "gy", "ax", "az"), fill=("gx", "gz", "ay"))
+    a, b, c = tmp_path / "a.csv", tmp_path / "b.csv", tmp_path / "c.csv"
+    res = run("filter", sub, "--axis", "y", "--out", a)
+    assert res.returncode == 0 and "no column(s) gx, gz, ay: read as 0" in res.stderr, res.stderr
+    assert main(["filter", str(full), "--axis", "y", "--out", str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes() and len(a.read_text().splitlines()) == len(log.t) + 1
+    res = run("stream", "--replay", sub, "--axis", "y", "--speed", 0, "--out", c, "--no-view", "--no-readout")
+    assert res.returncode == 0, res.stderr
+    assert main(["filter", str(sub), "--axis", "y", "--no-tune", "--out", str(b)]) == 0
+    assert c.read_bytes() == b.read_bytes()
+    one_error_line(run("filter", sub, "--axis", "x", "--out", tmp_path / "x.csv"),
+                   "sub.csv:1: missing column(s) 'gx', 'ay'", "the filter about x needs t, gx, ay, az")
+    assert not (tmp_path / "x.csv").exists()
+    one_error_line(run("filter", sub, "--tilt2d", "--out", tmp_path / "x.csv"), "missing column(s) 'gx', 'gz', 'ay'")
+
+
+def test_csv_header_of_an_axis_subset_decodes():
+    p = CsvParser()
+    frames = p.feed(b"t,gy,ax,az,pwm\n0.01,1.5,-0.2,9.8,12\n0.02,1.25,,9.7,13\n")
+    assert len(frames) == 2 and p.stats.garbled == 0
+    f = frames[1]
+    assert isinstance(f, ImuFrame) and f.columns == ("gy", "ax", "az") and f.gyro == (0.0, 1.25, 0.0)
+    assert np.isnan(f.acc[0]) and f.acc[1:] == (0.0, 9.7) and f.extra_columns == ("pwm",) and f.extra == (13.0,)
+
+
+@needs_pty
+@pytest.mark.parametrize("mode", ["axis", "tilt3d"])
+def test_pty_axis_subset_records_what_it_got(imu_log, tmp_path, mode):
+    """A device printing t,gy,ax,az: `stream --axis y` records those columns, and `filter
+    --axis y` on the recording gives the live estimates, to the byte; --tilt3d refuses it,
+    naming what is missing."""
+    _, log = imu_log
+    n = 200
+    lines = [b"t,gy,ax,az\n"] + [f"{log.t[k]:.6f},{log.gyro[k, 1]:.3f},{log.acc[k, 0]:.4f},{log.acc[k, 2]:.4f}\n"
+                                 .encode() for k in range(n)]
+    dev = FakeDevice(tmp_path / "ttySub")
+    try:
+        imu = st.ImuMode(tilt3d=True) if mode == "tilt3d" else st.ImuMode(axis="y")
+        filt = Tilt3D() if mode == "tilt3d" else AdaptiveTiltKalman(st_kalman_params())
+
+        def send():
+            assert dev.wait_for_reader(timeout_s=20)
+            if mode == "tilt3d":  # refused at its first sample
+                dev.write(b"".join(lines[:5]))
+                return
+            for k in range(0, len(lines), 20):
+                dev.write(b"".join(lines[k:k + 20]))
+                time.sleep(0.01)
+            interrupt_when_sent(dev)
+
+        threading.Thread(target=send, daemon=True).start()
+        est = tmp_path / "est.csv"
+        sinks = [st.RecordSink(tmp_path / "run.csv"), st.EstimateSink(est)]
+        source = st.PortSource(str(dev.path), 115200, PAPER, imu=imu)
+        if mode == "tilt3d":
+            with pytest.raises(st.ProtocolMismatch, match="without gx, gz, ay: `tilt3d` needs all of"):
+                st.run_stream(source, filt, [], duration_s=30, step=st.imu_step(imu, filt))
+            return
+        summary = st.run_stream(source, filt, sinks, duration_s=30, step=st.imu_step(imu, filt))
+    finally:
+        dev.close()
+    assert summary.stats.samples == n and summary.stats.garbled == 0, summary.stats
+    assert (tmp_path / "run.csv").read_text().splitlines()[0] == "t,gy,ax,az"
+    assert main(["filter", str(tmp_path / "run.csv"), "--out", str(tmp_path / "f.csv"), "--axis", "y",
+                 "--q-angle", "0.002"]) == 0
+    assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()

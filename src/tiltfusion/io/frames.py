@@ -60,8 +60,8 @@ class Frame(NamedTuple):
 
 class ImuFrame(NamedTuple):
     """One decoded 6-axis sample: t_s [s] or None, gyro (gx, gy, gz) [deg/s], acc (ax, ay,
-    az) [m/s^2] (nan: no reading), columns = IMU_COLUMNS, wrap_s and the extra columns as
-    :class:`Frame`'s."""
+    az) [m/s^2] (nan: no reading), columns the IMU_COLUMNS the device sent (one axis
+    filter's subset: the others read 0), wrap_s and the extra columns as :class:`Frame`'s."""
 
     t_s: float | None
     gyro: tuple[float, float, float]

@@ -34,7 +34,8 @@ Binary frame, 18 bytes, little-endian:
     16     2     CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF) of bytes 2..15
 
 6-axis IMUs (docs/stream.md): CSV lines whose header names ``gx, gy, gz, ax, ay, az``
-(deg/s, m/s^2; ``t`` optional), as the exported MPU-6050 sketches print them, and the
+(deg/s, m/s^2; ``t`` optional), or only what one axis filter reads (``t,gy,ax,az``: the
+others read 0, and ``ImuFrame.columns`` names those sent), as the exported MPU-6050 sketches print them, and the
 34-byte binary frame of kind 3:
 
     0      2     sync bytes 0xA5 0x5A
@@ -74,6 +75,7 @@ from __future__ import annotations
 import math
 
 from tiltfusion.errors import ParameterError, setting
+from tiltfusion.io.imu_logs import is_imu_columns
 from tiltfusion.io.robot_logs import ENCODER_COLUMNS, GYRO_COLUMNS
 from .frames import (_CRC, _BODY, _GYRO_NAMES, _IMU_BODY, _INCL_NAMES, _KIND_COLUMNS, _ROBOT_BODY, CHECKSUMS,  # noqa: F401
                      FRAME_SIZE, IMU_COLUMNS, IMU_FRAME_SIZE, KIND_IMU, KIND_ROBOT, KIND_UNITS, KIND_VOLTS,
@@ -123,9 +125,9 @@ class CsvParser(_Parser):
             self._need = [names.index(c) for c in (gyro, *tilt, enc)]  # numbers (or empty) in every sample
             used = tuple(names)
             need = (gyro, *tilt, enc)
-        elif all(c in columns for c in IMU_COLUMNS):  # a 6-axis device
-            imu = [columns.index(c) for c in IMU_COLUMNS]
-            used = need = IMU_COLUMNS
+        elif is_imu_columns(columns):  # a 6-axis device, or the subset one axis filter reads
+            imu = [columns.index(c) if c in columns else -1 for c in IMU_COLUMNS]
+            used = need = tuple(c for c in IMU_COLUMNS if c in columns)
         else:
             gyro = next((c for c in _GYRO_NAMES if c in columns), None)
             incl = next((c for c in _INCL_NAMES if c in columns), None)
@@ -139,6 +141,7 @@ class CsvParser(_Parser):
         self.columns = columns
         self._robot, self._imu, self._ti = robot, imu, ti
         self._robot_names = used if robot is not None else ()
+        self._imu_names = used if imu is not None else ()
         # the columns no layout uses, carried along (a recording keeps them)
         self._xi = [j for j, c in enumerate(columns) if j != ti and c not in used]
         self._extra_names = tuple(columns[j] for j in self._xi)
@@ -236,9 +239,9 @@ class CsvParser(_Parser):
                     return None
                 return RobotFrame(t, tuple(v), self._robot_names)
             if self._imu is not None:
-                v = [num(j) for j in self._imu]
+                v = [num(j) if j >= 0 else 0.0 for j in self._imu]  # a column not sent reads 0, as in a log
                 if all(math.isfinite(x) for x in v[:3]) and not any(math.isinf(x) for x in v[3:]):
-                    return ImuFrame(t, tuple(v[:3]), tuple(v[3:]), IMU_COLUMNS, None, self._extra_names,
+                    return ImuFrame(t, tuple(v[:3]), tuple(v[3:]), self._imu_names, None, self._extra_names,
                                     self._extras(fields))
                 return None
             g = float(fields[self._gi])

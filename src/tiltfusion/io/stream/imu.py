@@ -48,21 +48,35 @@ class ImuSampler:
         self._j = AXES.index(mode.axis) if mode.axis else 1
         self._unwrap = TiltUnwrapper()
 
-    def __call__(self, t: float, gyro, acc) -> Sample:
+    def refused(self, columns) -> str | None:
+        """Why a device sending ``columns`` cannot be filtered in this mode, or None."""
+        from tiltfusion.io.imu_logs import axis_columns
+
+        need = IMU_COLUMNS if self.mode.tilt3d else axis_columns(self.mode.axis)
+        missing = [c for c in need if c not in columns]
+        if not missing:
+            return None
+        return (f"the device sends {','.join(columns)}, without {', '.join(missing)}: "
+                + (f"{setting('tilt3d')} needs all of {', '.join(IMU_COLUMNS)}" if self.mode.tilt3d else
+                   f"the filter about {self.mode.axis} needs {', '.join(need)}"))
+
+    def __call__(self, t: float, gyro, acc, columns: tuple[str, ...] = IMU_COLUMNS) -> Sample:
+        """``columns``: those the device sent (the recording keeps just them)."""
         from tiltfusion.io.imu_logs import accel_tilt_deg
 
-        raw = tuple(float(v) for v in gyro) + tuple(float(v) for v in acc)
+        six = tuple(float(v) for v in gyro) + tuple(float(v) for v in acc)
+        raw = six if columns == IMU_COLUMNS else tuple(six[IMU_COLUMNS.index(c)] for c in columns)
         a = np.asarray(acc, dtype=float) - self._offset
         acc = a.tolist()
-        if not np.all(np.isfinite(a)) or not any(raw[3:]):  # nan, or a reading of exactly zero
+        if not np.all(np.isfinite(a)) or not any(six[3:]):  # nan, or a reading of exactly zero
             incl = math.nan
             acc = (math.nan,) * 3
         elif self.mode.tilt3d:
             incl = math.degrees(math.atan2(-a[0], math.hypot(a[1], a[2])))
         else:
             incl = float(self._unwrap(accel_tilt_deg(a[None, :], self.mode.axis, self.mode.up))[0])
-        imu = raw[:3] + tuple(float(v) for v in acc)
-        return Sample(t, imu[self._j], incl, raw, IMU_COLUMNS, imu)  # the recording keeps the raw reading
+        imu = six[:3] + tuple(float(v) for v in acc)
+        return Sample(t, imu[self._j], incl, raw, tuple(columns), imu)  # the recording keeps the raw reading
 
 
 def imu_step(mode: ImuMode, filt, fixed_r: bool = False) -> Callable[[Sample, float], object]:

@@ -195,7 +195,7 @@ class SampleChecker:
     def _kind_refused(self, f) -> str | None:
         want = ImuFrame if self.imu is not None else RobotFrame if self.robot is not None else Frame
         if isinstance(f, want):
-            return None
+            return self.imu.refused(f.columns) if isinstance(f, ImuFrame) else None
         if isinstance(f, ImuFrame):
             return (f"the device sends 6-axis samples (gx, gy, gz, ax, ay, az): give {setting('axis')} or "
                     f"{setting('tilt3d')}")
@@ -240,7 +240,7 @@ class SampleChecker:
         t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
         if t is None:
             return None
-        smp = self.imu(t, g, a)
+        smp = self.imu(t, g, a, f.columns)
         if smp.incl != smp.incl:
             self.stats.missing_incl += 1
         return smp._replace(raw=smp.raw + f.extra, columns=smp.columns + f.extra_columns) if f.extra_columns else smp

@@ -300,7 +300,7 @@ class ImuReplaySource(ReplaySource):
 
         def chunks():
             for c in read_imu_chunks(self.path, chunk_rows=self.chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit,
-                                     bad_acc=bad_acc, report=self.report):
+                                     bad_acc=bad_acc, report=self.report, axis=self.mode.axis):
                 t, g, a = c.t.tolist(), c.gyro.tolist(), c.acc.tolist()
                 yield t, lambda k, j: [sampler(t[m], g[m], a[m]) for m in range(k, j)]
 
