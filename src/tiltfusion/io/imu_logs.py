@@ -53,6 +53,7 @@ import numpy as np
 
 from tiltfusion.errors import InputError, ParameterError, setting
 from tiltfusion.geometry import GRAVITY_MPS2
+from tiltfusion.io.robot_logs import ENCODER_COLUMNS
 from tiltfusion.io.logs import ACC_UNITS, GYRO_UNITS, STANDARD_GRAVITY, CsvLog, LogFormat, TimeCheck, first_bad
 
 __all__ = ["STANDARD_GRAVITY", "AXES", "axis_columns", "ImuChunk", "ImuLimits", "ImuReport", "read_imu_chunks", "is_imu_header",
@@ -72,11 +73,12 @@ def axis_columns(axis: str) -> tuple[str, str, str]:
 
 
 def is_imu_columns(columns) -> bool:
-    """Whether columns are a 6-axis IMU's: all six, or (no single-axis ``gyro``/``incl``) a
-    gyro axis and two accelerometer axes, what one axis filter reads (:func:`axis_columns`)."""
+    """Whether columns are a 6-axis IMU's: all six, or (no single-axis ``gyro``/``incl``, no
+    robot's encoder) a gyro axis and two accelerometer axes, what one axis filter reads
+    (:func:`axis_columns`)."""
     if all(c in columns for c in GYRO_COLUMNS + ACC_COLUMNS):
         return True
-    return not {"gyro", "gyro_v", "incl", "incl_v"} & set(columns) and \
+    return not {"gyro", "gyro_v", "incl", "incl_v", *ENCODER_COLUMNS} & set(columns) and \
         any(all(c in columns for c in axis_columns(a)) for a in AXES)
 
 

@@ -29,58 +29,53 @@ static void put_f32(uint8_t *out, float x)
     put_u32(out, v.u);
 }
 
-unsigned tf_frame_encode(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us, float gyro, float incl)
+/* the bytes every frame starts with: sync, kind, seq, t_us */
+static void put_head(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us)
 {
-    uint16_t crc;
     out[0] = 0xA5;
     out[1] = 0x5A;
     out[2] = kind;
     out[3] = seq;
     put_u32(out + 4, t_us);
+}
+
+/* the CRC of a frame of `size` bytes (over bytes 2..size-3), in its last two; returns size */
+static unsigned put_crc(uint8_t *out, unsigned size)
+{
+    uint16_t crc = tf_frame_crc16(out + 2, size - 4);
+    out[size - 2] = (uint8_t)crc;
+    out[size - 1] = (uint8_t)(crc >> 8);
+    return size;
+}
+
+unsigned tf_frame_encode(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us, float gyro, float incl)
+{
+    put_head(out, kind, seq, t_us);
     put_f32(out + 8, gyro);
     put_f32(out + 12, incl);
-    crc = tf_frame_crc16(out + 2, 14);
-    out[16] = (uint8_t)crc;
-    out[17] = (uint8_t)(crc >> 8);
-    return TF_FRAME_SIZE;
+    return put_crc(out, TF_FRAME_SIZE);
 }
 
 unsigned tf_frame_encode_imu(uint8_t *out, uint8_t seq, uint32_t t_us, const float g[3], const float a[3])
 {
-    uint16_t crc;
     unsigned i;
-    out[0] = 0xA5;
-    out[1] = 0x5A;
-    out[2] = TF_FRAME_IMU;
-    out[3] = seq;
-    put_u32(out + 4, t_us);
+    put_head(out, TF_FRAME_IMU, seq, t_us);
     for (i = 0; i < 3; i++) {
         put_f32(out + 8 + 4 * i, g[i]);
         put_f32(out + 20 + 4 * i, a[i]);
     }
-    crc = tf_frame_crc16(out + 2, 30);
-    out[32] = (uint8_t)crc;
-    out[33] = (uint8_t)(crc >> 8);
-    return TF_FRAME_IMU_SIZE;
+    return put_crc(out, TF_FRAME_IMU_SIZE);
 }
 
 unsigned tf_frame_encode_robot(uint8_t *out, uint8_t kind, uint8_t seq, uint32_t t_us, float gyro, float ax,
                                float az, float encoder)
 {
-    uint16_t crc;
-    out[0] = 0xA5;
-    out[1] = 0x5A;
-    out[2] = kind;
-    out[3] = seq;
-    put_u32(out + 4, t_us);
+    put_head(out, kind, seq, t_us);
     put_f32(out + 8, gyro);
     put_f32(out + 12, ax);
     put_f32(out + 16, az);
     put_f32(out + 20, encoder);
-    crc = tf_frame_crc16(out + 2, 22);
-    out[24] = (uint8_t)crc;
-    out[25] = (uint8_t)(crc >> 8);
-    return TF_FRAME_ROBOT_SIZE;
+    return put_crc(out, TF_FRAME_ROBOT_SIZE);
 }
 
 uint8_t tf_csv_checksum(const char *line, unsigned n)
