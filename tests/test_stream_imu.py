@@ -3,6 +3,7 @@
 --tilt3d; live equals `filter` on the recording, to the byte."""
 
 import _thread
+import math
 import os
 import threading
 import time
@@ -329,3 +330,17 @@ def test_pty_axis_subset_records_what_it_got(imu_log, tmp_path, mode):
     assert main(["filter", str(tmp_path / "run.csv"), "--out", str(tmp_path / "f.csv"), "--axis", "y",
                  "--q-angle", "0.002"]) == 0
     assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()
+
+
+def test_checker_skips_6axis_samples_beyond_any_imu_and_counts_no_tilt():
+    stats, notes = st.StreamStats(), []
+    check = st.SampleChecker(PAPER, st.Clock(False, stats, notes.append), stats, notes.append,
+                             imu=st.ImuSampler(st.ImuMode(axis="y")))
+    cols = ("gy", "ax", "az")
+    s = check(ImuFrame(0.0, (0.0, 1.5, 0.0), (-0.5, 0.0, 9.7), cols), 0.0)
+    assert s.gyro == 1.5 and s.raw == (1.5, -0.5, 9.7) and s.columns == cols and stats.out_of_range == 0
+    assert check(ImuFrame(0.01, (0.0, 4500.0, 0.0), (0.0, 0.0, 9.7), cols), 0.01) is None
+    assert check(ImuFrame(0.02, (0.0, 1.0, 0.0), (0.0, 0.0, 400.0), cols), 0.02) is None
+    assert stats.out_of_range == 2 and len(notes) == 1 and "beyond any IMU's range" in notes[0]
+    s = check(ImuFrame(0.03, (0.0, 1.0, 0.0), (math.nan, 0.0, 9.7), cols), 0.03)
+    assert math.isnan(s.incl) and stats.missing_incl == 1 and stats.samples == 0

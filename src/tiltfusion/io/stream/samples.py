@@ -232,30 +232,32 @@ class SampleChecker:
 
     def _imu_sample(self, f: ImuFrame, host_s: float) -> Sample | None:
         g, a = f.gyro, f.acc
-        g_max, a_max = _imu_limits()
-        if max(abs(v) for v in g) > g_max or any(abs(v) > a_max for v in a if v == v):
-            self._out_of_range(f"a 6-axis sample beyond any IMU's range (gyro {g!r} deg/s, accelerometer {a!r} "
-                               f"m/s^2): skipped; the device must send deg/s and m/s^2")
-            return None
-        t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
-        if t is None:
-            return None
-        smp = self.imu(t, g, a, f.columns)
-        if smp.incl != smp.incl:
-            self.stats.missing_incl += 1
-        return smp._replace(raw=smp.raw + f.extra, columns=smp.columns + f.extra_columns) if f.extra_columns else smp
+        smp = self._stamped(f, host_s, g, a, lambda t: self.imu(t, g, a, f.columns),
+                            lambda: f"a 6-axis sample beyond any IMU's range (gyro {g!r} deg/s, accelerometer {a!r} m/s^2): "
+                            f"skipped; the device must send deg/s and m/s^2")
+        if smp is not None and f.extra_columns:
+            return smp._replace(raw=smp.raw + f.extra, columns=smp.columns + f.extra_columns)
+        return smp
 
     def _robot_sample(self, f: RobotFrame, host_s: float) -> Sample | None:
         values = self.robot.inputs(f)
+        return self._stamped(f, host_s, values[:1], values[1:3], lambda t: self.robot(t, f, values),
+                             lambda: f"a sample beyond any IMU's range (gyro {values[0]!r} deg/s, accelerometer "
+                             f"{values[1:3]!r} m/s^2): skipped; the device must send deg/s and m/s^2 (or deg)")
+
+    def _stamped(self, f, host_s: float, gyro, acc, make: Callable[[float], Sample],
+                 beyond: Callable[[], str]) -> Sample | None:
+        """What a MEMS sample goes through: refused (``beyond()`` said once) where ``gyro``
+        [deg/s] or ``acc`` [m/s^2] exceed any IMU's range, stamped by the clock, ``make``'s
+        sample counted where it has no tilt reading."""
         g_max, a_max = _imu_limits()
-        if abs(values[0]) > g_max or any(abs(v) > a_max for v in values[1:3] if v == v):
-            self._out_of_range(f"a sample beyond any IMU's range (gyro {values[0]!r} deg/s, accelerometer "
-                               f"{values[1:3]!r} m/s^2): skipped; the device must send deg/s and m/s^2 (or deg)")
+        if any(abs(v) > g_max for v in gyro) or any(abs(v) > a_max for v in acc if v == v):
+            self._out_of_range(beyond())
             return None
         t = self.clock.stamp(f.t_s, f.wrap_s, host_s)
         if t is None:
             return None
-        smp = self.robot(t, f, values)
+        smp = make(t)
         if smp.incl != smp.incl:
             self.stats.missing_incl += 1
         return smp
