@@ -16,7 +16,8 @@ from tiltfusion.errors import ParameterError
 import os
 
 from tiltfusion.tuning.geometry_fit import RobotDynamics, identify_geometry
-from tiltfusion.sim.robot import simulate_balance
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+from helpers import recorded_balance  # noqa: E402 (the tests' recorder: one place for it)
 from tiltfusion.sim.robot.imu import get_imu
 from tiltfusion.sim.robot.imu_loop import model_aided_for
 from tiltfusion.sim.robot.model import RobotParams
@@ -32,17 +33,6 @@ def robot_dynamics_of(rp):
     return RobotDynamics(m.m11, m.m22, m.mlr, m.two_nJ, m.mgl, m.r)
 
 
-class Recorder:
-    name = "recorder"
-
-    def reset(self):
-        self.rows = []
-
-    def step(self, s, dt, truth):
-        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad))
-        return truth
-
-
 def main(scenarios):
     print("| scenario | h [m] | rate [Hz] | seed | fit h [m] | std [m] | error | z | scale |\n|---|---|---|---|---|---|---|---|---|")
     summary = {}
@@ -50,12 +40,10 @@ def main(scenarios):
         for h in (0.08, 0.12, 0.2):
             for rate in (100.0, 200.0, 500.0):
                 for seed in (1, 2):
-                    rec = Recorder()
                     imu = get_imu("mpu6050", height_m=h, rate_hz=rate)
-                    run = simulate_balance(sc, rec, "lqr", "small", imu, seed=seed)
-                    d = np.array(rec.rows)
+                    run, d = recorded_balance(sc, imu, seed=seed)
                     try:
-                        f = identify_geometry(run.t, *d.T, model_aided_for(imu, RobotParams(), height_m=0.7 * h),
+                        f = identify_geometry(run.t, *d[:, :4].T, model_aided_for(imu, RobotParams(), height_m=0.7 * h),
                                               dynamics=robot_dynamics_of(RobotParams()) if FULL else None)
                     except ParameterError as e:
                         print(f"| {sc} | {h} | {rate:.0f} | {seed} | refused: {e} |||||")

@@ -5,7 +5,7 @@ about 5x too small: RMS z 7.4 over the benchmark's 18 push logs, 1.1 now)."""
 import numpy as np
 import pytest
 
-from tiltfusion.sim.robot import simulate_balance
+from helpers import recorded_balance
 from tiltfusion.sim.robot.imu import get_imu
 from tiltfusion.sim.robot.imu_loop import model_aided_for
 from tiltfusion.sim.robot.model import RobotParams
@@ -13,22 +13,9 @@ from tiltfusion.sim.robot.robot_log import robot_dynamics
 from tiltfusion.tuning.geometry_fit import identify_geometry
 
 
-class _Recorder:
-    name = "recorder"
-
-    def reset(self):
-        self.rows = []
-
-    def step(self, s, dt, truth):
-        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad))
-        return truth
-
-
 def _fit(scenario, h, rate, seed, scale=1.0, guess=0.7):
-    rec = _Recorder()
     imu = get_imu("mpu6050", height_m=h, rate_hz=rate)
-    run = simulate_balance(scenario, rec, "lqr", "small", imu, seed=seed)
-    d = np.array(rec.rows)
+    run, d = recorded_balance(scenario, imu, seed=seed)
     return identify_geometry(run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3] * scale,
                              model_aided_for(imu, RobotParams(), height_m=guess * h),
                              dynamics=robot_dynamics("small"))

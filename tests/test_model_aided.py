@@ -10,30 +10,15 @@ import pytest
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry
-from tiltfusion.sim.robot import simulate_balance
 from tiltfusion.sim.robot.imu import get_imu
 from tiltfusion.sim.robot.imu_loop import model_aided_for
 from tiltfusion.sim.robot.model import RobotParams
-
-
-class _Recorder:
-    """Balances on the true state and records what the IMU and encoders gave."""
-
-    name = "recorder"
-
-    def reset(self):
-        self.rows = []
-
-    def step(self, s, dt, truth):
-        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad, truth[0]))
-        return truth
+from helpers import recorded_balance
 
 
 @pytest.fixture(scope="module")
 def log():
-    rec = _Recorder()
-    run = simulate_balance("stop", rec, "lqr", "small", get_imu("mpu6050", height_m=0.15), seed=7)
-    d = np.array(rec.rows)
+    run, d = recorded_balance("stop", get_imu("mpu6050", height_m=0.15), seed=7)
     return run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3], d[:, 4]
 
 
@@ -82,9 +67,7 @@ def test_variance_is_honest_on_a_held_out_run(log):
 
 @pytest.fixture(scope="module")
 def held_out():
-    rec = _Recorder()
-    run = simulate_balance("drive", rec, "lqr", "small", get_imu("mpu6050", height_m=0.15), seed=9)
-    d = np.array(rec.rows)
+    run, d = recorded_balance("drive", get_imu("mpu6050", height_m=0.15), seed=9)
     return run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3], d[:, 4]
 
 
@@ -118,10 +101,8 @@ def test_bad_inputs_are_refused():
 
 
 def _logged(scenario, h, rate, seed):
-    rec = _Recorder()
     imu = get_imu("mpu6050", height_m=h, rate_hz=rate)
-    run = simulate_balance(scenario, rec, "lqr", "small", imu, seed=seed)
-    d = np.array(rec.rows)
+    run, d = recorded_balance(scenario, imu, seed=seed)
     return imu, run.t, d
 
 

@@ -46,17 +46,13 @@ def _stream(p, t, gy, ax, az, w):
 @pytest.fixture(scope="module")
 def closed_loop():
     """A held-out log: the simulated robot in closed loop (pushes), its MEMS IMU and encoders."""
-    from test_model_aided import _Recorder
-
-    from tiltfusion.sim.robot import simulate_balance
+    from helpers import recorded_balance
     from tiltfusion.sim.robot.imu import get_imu
     from tiltfusion.sim.robot.imu_loop import model_aided_for
     from tiltfusion.sim.robot.model import RobotParams
 
-    rec = _Recorder()
     imu = get_imu("mpu6050", height_m=0.15)
-    run = simulate_balance("push", rec, "lqr", "small", imu, seed=21)
-    d = np.array(rec.rows)
+    run, d = recorded_balance("push", imu, seed=21)
     return (run.t, d[:, 0], d[:, 1], d[:, 2], d[:, 3]), model_aided_for(imu, RobotParams())
 
 

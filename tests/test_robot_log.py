@@ -8,31 +8,18 @@ import pytest
 from test_cli import one_error_line, run
 from test_export_c import FLOAT32_ONLY, GCC, STRICT
 
+from helpers import recorded_balance
 from tiltfusion.estimators.model_aided import ModelAidedTilt
-from tiltfusion.sim.robot import simulate_balance
 from tiltfusion.sim.robot.imu import get_imu
 from tiltfusion.sim.robot.imu_loop import model_aided_for
 from tiltfusion.sim.robot.model import RobotParams
 from tiltfusion.sim.robot.robot_log import load_model_aided, read_robot_log
 
 
-class _Recorder:
-    name = "recorder"
-
-    def reset(self):
-        self.rows = []
-
-    def step(self, s, dt, truth):
-        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad, truth[0]))
-        return truth
-
-
 @pytest.fixture(scope="module")
 def robot_log(tmp_path_factory):
     """A `stream`-style robot log of the `stop` run (t, gyro, ax, az, wheel) and the truth."""
-    rec = _Recorder()
-    run_ = simulate_balance("stop", rec, "lqr", "small", get_imu("mpu6050", height_m=0.12), seed=11)
-    d = np.array(rec.rows)
+    run_, d = recorded_balance("stop", get_imu("mpu6050", height_m=0.12), seed=11)
     path = tmp_path_factory.mktemp("robot") / "robot.csv"
     with open(path, "w") as f:
         f.write("t,gyro,ax,az,wheel,temp\n")

@@ -13,13 +13,13 @@ import pytest
 
 from test_cli import one_error_line, run
 from test_stream_imu import interrupt_when_sent
+from helpers import recorded_balance
 from tiltfusion.cli import main
 from tiltfusion.io import stream as st
 from tiltfusion.io.protocol import (ROBOT_FRAME_SIZE, BinaryParser, CsvParser, Frame, ImuFrame, RobotFrame,
                                     encode_binary, encode_binary_robot)
 from tiltfusion.sensors.models import get_profile
 from tiltfusion.sim.fakedevice import FakeDevice
-from tiltfusion.sim.robot import simulate_balance
 from tiltfusion.sim.robot.imu import get_imu
 from tiltfusion.sim.robot.robot_log import model_aided_params
 
@@ -27,25 +27,12 @@ PAPER = get_profile("paper")
 needs_pty = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs POSIX pseudo-terminals")
 
 
-class _Recorder:
-    name = "recorder"
-
-    def reset(self):
-        self.rows = []
-
-    def step(self, s, dt, truth):
-        self.rows.append((s.gy, s.ax, s.az, s.wheel_rad))
-        return truth
-
-
 @pytest.fixture(scope="module")
 def robot_run():
     """4 s of the `push` run with an MPU-6050 at 200 Hz, 0.12 m above the axle (seed 5)."""
-    rec = _Recorder()
-    r = simulate_balance("push", rec, "lqr", "small", get_imu("mpu6050", height_m=0.12), seed=5)
-    d = np.array(rec.rows)
+    r, d = recorded_balance("push", get_imu("mpu6050", height_m=0.12), seed=5)
     n = 800
-    return r.t[:n], d[:n]
+    return r.t[:n], d[:n, :4]
 
 
 def firmware_lines(t, d, header="t,gy,ax,az,wheel,pwm"):
