@@ -27,3 +27,38 @@ def recorded_balance(scenario: str, imu, seed: int, robot: str = "small"):
     rec = SensorRecorder()
     run = simulate_balance(scenario, rec, "lqr", robot, imu, seed=seed)
     return run, np.array(rec.rows)
+
+
+def send_in_pieces(dev, items, every: int = 20, pause_s: float = 0.01) -> None:
+    """Write ``items`` (bytes) to a FakeDevice ``every`` at a time with a pause between, so
+    that frames and lines arrive split across reads."""
+    import time
+
+    for k in range(0, len(items), every):
+        dev.write(b"".join(items[k:k + every]))
+        time.sleep(pause_s)
+
+
+def interrupt_when_sent(dev, extra_s: float = 0.3) -> None:
+    """Ctrl-C the main thread once the device's bytes have been read (and ``extra_s`` more)."""
+    import _thread
+    import threading
+    import time
+
+    def go():
+        dev.drain(5)
+        time.sleep(extra_s)
+        _thread.interrupt_main()
+    threading.Thread(target=go, daemon=True).start()
+
+
+def send_then_interrupt(dev, items, every: int = 20, pause_s: float = 0.01, timeout_s: float = 20) -> None:
+    """In a thread: wait for a reader on ``dev``, send ``items`` in pieces, then Ctrl-C the
+    main thread once they are read (a live stream's run, ended as a user ends it)."""
+    import threading
+
+    def send():
+        assert dev.wait_for_reader(timeout_s=timeout_s)
+        send_in_pieces(dev, items, every, pause_s)
+        interrupt_when_sent(dev)
+    threading.Thread(target=send, daemon=True).start()

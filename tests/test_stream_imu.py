@@ -2,15 +2,14 @@
 34-byte 6-axis binary frame, live from a pseudo-terminal and replayed, with --axis and
 --tilt3d; live equals `filter` on the recording, to the byte."""
 
-import _thread
 import math
 import os
 import threading
-import time
 
 import numpy as np
 import pytest
 
+from helpers import send_then_interrupt
 from test_cli import one_error_line, run
 from tiltfusion.io import stream as st
 from tiltfusion.cli import main
@@ -102,14 +101,6 @@ def test_replay_of_a_6axis_log_needs_a_mode(imu_log, tmp_path):
     one_error_line(run("stream", "--replay", path, "--no-view", "--axis", "z"), "--up")
 
 
-def interrupt_when_sent(dev, extra_s=0.3):
-    def go():
-        dev.drain(5)
-        time.sleep(extra_s)
-        _thread.interrupt_main()
-    threading.Thread(target=go, daemon=True).start()
-
-
 @needs_pty
 @pytest.mark.parametrize("protocol", ["csv", "binary"])
 @pytest.mark.parametrize("mode", ["tilt3d", "axis"])
@@ -129,15 +120,7 @@ def test_pty_6axis_live_equals_filter_on_the_recording(imu_log, tmp_path, protoc
         else:
             items = [encode_binary_imu(round(log.t[k] * 1e6), log.gyro[k], log.acc[k], seq=k) for k in range(n)]
             items.insert(100, b"\xa5\x5a\x03garbage")
-
-        def send():
-            assert dev.wait_for_reader(timeout_s=20)
-            for k in range(0, len(items), 20):
-                dev.write(b"".join(items[k:k + 20]))
-                time.sleep(0.01)
-            interrupt_when_sent(dev)
-
-        threading.Thread(target=send, daemon=True).start()
+        send_then_interrupt(dev, items)
         est = tmp_path / "est.csv"
         sinks = [st.RecordSink(tmp_path / "run.csv"),
                  st.Tilt3DEstimateSink(est, filt) if mode == "tilt3d" else st.EstimateSink(est)]
@@ -202,14 +185,7 @@ def test_the_3d_sketch_streams_as_is(tmp_path):
     out = subprocess.run([str(tmp_path / "sketch")], capture_output=True, check=True).stdout
     dev = FakeDevice(tmp_path / "tty3D")
     try:
-        def send():
-            assert dev.wait_for_reader(timeout_s=20)
-            for k in range(0, len(out), 4096):
-                dev.write(out[k:k + 4096])
-                time.sleep(0.005)
-            interrupt_when_sent(dev)
-
-        threading.Thread(target=send, daemon=True).start()
+        send_then_interrupt(dev, [out[k:k + 4096] for k in range(0, len(out), 4096)], every=1, pause_s=0.005)
         imu = st.ImuMode(tilt3d=True)
         f = Tilt3D()
         est = []
@@ -303,25 +279,16 @@ def test_pty_axis_subset_records_what_it_got(imu_log, tmp_path, mode):
     try:
         imu = st.ImuMode(tilt3d=True) if mode == "tilt3d" else st.ImuMode(axis="y")
         filt = Tilt3D() if mode == "tilt3d" else AdaptiveTiltKalman(st_kalman_params())
-
-        def send():
-            assert dev.wait_for_reader(timeout_s=20)
-            if mode == "tilt3d":  # refused at its first sample
-                dev.write(b"".join(lines[:5]))
-                return
-            for k in range(0, len(lines), 20):
-                dev.write(b"".join(lines[k:k + 20]))
-                time.sleep(0.01)
-            interrupt_when_sent(dev)
-
-        threading.Thread(target=send, daemon=True).start()
         est = tmp_path / "est.csv"
         sinks = [st.RecordSink(tmp_path / "run.csv"), st.EstimateSink(est)]
         source = st.PortSource(str(dev.path), 115200, PAPER, imu=imu)
-        if mode == "tilt3d":
+        if mode == "tilt3d":  # refused at its first sample
+            threading.Thread(target=lambda: dev.wait_for_reader(timeout_s=20) and dev.write(b"".join(lines[:5])),
+                             daemon=True).start()
             with pytest.raises(st.ProtocolMismatch, match="without gx, gz, ay: `tilt3d` needs all of"):
                 st.run_stream(source, filt, [], duration_s=30, step=st.imu_step(imu, filt))
             return
+        send_then_interrupt(dev, lines)
         summary = st.run_stream(source, filt, sinks, duration_s=30, step=st.imu_step(imu, filt))
     finally:
         dev.close()

@@ -5,15 +5,13 @@ a robot log, and `filter` on the recording equals `filter` on the original, to t
 
 import math
 import os
-import threading
 import time
 
 import numpy as np
 import pytest
 
 from test_cli import one_error_line, run
-from test_stream_imu import interrupt_when_sent
-from helpers import recorded_balance
+from helpers import recorded_balance, send_in_pieces, send_then_interrupt
 from tiltfusion.cli import main
 from tiltfusion.io import stream as st
 from tiltfusion.io.protocol import (ROBOT_FRAME_SIZE, BinaryParser, CsvParser, Frame, ImuFrame, RobotFrame,
@@ -115,15 +113,7 @@ def test_pty_robot_live_recorded_and_filtered_equals_filter_on_the_original(robo
         else:
             items = [encode_binary_robot(round(t[k] * 1e6), *d[k], seq=k) for k in range(len(t))]
             items.insert(100, b"\xa5\x5a\x04garbage")
-
-        def send():
-            assert dev.wait_for_reader(timeout_s=20)
-            for k in range(0, len(items), 25):
-                dev.write(b"".join(items[k:k + 25]))
-                time.sleep(0.01)
-            interrupt_when_sent(dev)
-
-        threading.Thread(target=send, daemon=True).start()
+        send_then_interrupt(dev, items, every=25)
         est, rec = tmp_path / "est.csv", tmp_path / "run.csv"
         summary = st.run_stream(source, None, [st.RecordSink(rec), st.ModelAidedEstimateSink(est, step)],
                                 duration_s=60, step=step)
@@ -230,10 +220,7 @@ def test_cli_stream_of_a_robot_device_records_a_log_filter_reads(robot_run, robo
                              "--duration", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert dev.wait_for_reader(timeout_s=30)
-        items = firmware_lines(t[:n], d[:n])
-        for k in range(0, len(items), 25):
-            dev.write(b"".join(items[k:k + 25]))
-            time.sleep(0.01)
+        send_in_pieces(dev, firmware_lines(t[:n], d[:n]), every=25)
         dev.drain(5)
         time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)
