@@ -62,3 +62,12 @@ def send_then_interrupt(dev, items, every: int = 20, pause_s: float = 0.01, time
         send_in_pieces(dev, items, every, pause_s)
         interrupt_when_sent(dev)
     threading.Thread(target=send, daemon=True).start()
+
+
+def assert_close(a, b, what: str, tol: float = 1e-9) -> None:
+    """``a`` equals the reference ``b`` to ``tol`` relative (absolute below 1), nan where ``b`` is."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert np.array_equal(np.isnan(a), np.isnan(b)), what
+    ok = ~np.isnan(a)
+    err = np.max(np.abs(a[ok] - b[ok]) / np.maximum(1.0, np.abs(b[ok])))
+    assert err < tol, f"{what}: {err:.3g}"

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from c_double import GCC, build_double, csv_text, read_csv
 
+from helpers import assert_close
 from tiltfusion.estimators import matched, matched_step
 from tiltfusion.estimators.matched import MatchedFilter, MatchedParams, transition_matrices
 from tiltfusion.export.c import export_c
@@ -38,11 +39,7 @@ def _stream(p, t, gyro, incl) -> np.ndarray:
 
 
 def _close(a, b, what):
-    a, b = np.asarray(a), np.asarray(b)
-    assert np.array_equal(np.isnan(a), np.isnan(b)), what
-    ok = ~np.isnan(a)
-    err = np.max(np.abs(a[ok] - b[ok]) / np.maximum(1.0, np.abs(b[ok])))
-    assert err < TOL, f"{what}: {err:.3g}"
+    assert_close(a, b, what, TOL)
 
 
 @pytest.mark.parametrize("case", list(CASES))

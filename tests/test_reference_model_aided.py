@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from c_double import GCC, build_double, csv_text, read_csv
 
+from helpers import assert_close
 from tiltfusion.estimators import model_aided, model_aided_step
 from tiltfusion.estimators.kalman import KalmanParams
 from tiltfusion.estimators.model_aided import ModelAidedTilt
@@ -27,11 +28,7 @@ CASES = _params()
 
 
 def _close(a, b, what):
-    a, b = np.asarray(a), np.asarray(b)
-    assert np.array_equal(np.isnan(a), np.isnan(b)), what
-    ok = ~np.isnan(a)
-    err = np.max(np.abs(a[ok] - b[ok]) / np.maximum(1.0, np.abs(b[ok])))
-    assert err < TOL, f"{what}: {err:.3g}"
+    assert_close(a, b, what, TOL)
 
 
 def _stream(p, t, gy, ax, az, w):
