@@ -311,3 +311,17 @@ def test_checker_skips_6axis_samples_beyond_any_imu_and_counts_no_tilt():
     assert stats.out_of_range == 2 and len(notes) == 1 and "beyond any IMU's range" in notes[0]
     s = check(ImuFrame(0.03, (0.0, 1.0, 0.0), (math.nan, 0.0, 9.7), cols), 0.03)
     assert math.isnan(s.incl) and stats.missing_incl == 1 and stats.samples == 0
+
+
+def test_tune_axis_on_an_axis_subset_log(tmp_path):
+    """`tune --axis y` on a t,gy,ax,az log tunes the [filter] table of the same log with gx,
+    gz, ay as 0 (a log of 20 s: tuning needs 10)."""
+    import tomllib
+
+    log = simulate_imu(20, 100, cli_motion("axis", 20), seed=4)
+    sub = write_subset(tmp_path / "sub.csv", log, ("t", "gy", "ax", "az"))
+    full = write_subset(tmp_path / "full.csv", log, ("t", "gy", "ax", "az"), fill=("gx", "gz", "ay"))
+    for p in (sub, full):
+        assert main(["tune", str(p), "--axis", "y", "--out", str(p.with_suffix(".toml"))]) == 0
+    a, b = (tomllib.loads(p.with_suffix(".toml").read_text()) for p in (sub, full))
+    assert a["filter"] == b["filter"] and a["filter"]["q_angle"] > 0

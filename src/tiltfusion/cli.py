@@ -828,7 +828,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, prog
                 if warning:
                     show.write(_flags(f"warning: {warning}"))
             show.stage("tuning the 3-D filter" if axis is None else f"tuning the filter about {axis}")
-            lines = tune_imu_profile(log, out, sensors, axis=axis, up=up, read_kwargs={"fmt": fmt})
+            lines = tune_imu_profile(log, out, sensors, axis=axis, up=up, read_kwargs={"fmt": fmt, "axis": axis})
         for line in lines:
             (_echo_err if line.startswith("note:") else _echo)(line)
         return
