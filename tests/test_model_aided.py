@@ -9,11 +9,12 @@ from tiltfusion.geometry import GRAVITY_MPS2
 import pytest
 
 from tiltfusion.errors import ParameterError
-from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry
+from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt
 from tiltfusion.sim.robot import simulate_balance
 from tiltfusion.sim.robot.imu import get_imu
 from tiltfusion.sim.robot.imu_loop import model_aided_for
 from tiltfusion.sim.robot.model import RobotParams
+from tiltfusion.tuning.geometry_fit import identify_geometry
 
 
 class _Recorder:

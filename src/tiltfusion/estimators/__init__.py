@@ -21,12 +21,12 @@ from .baselines import Complementary, GyroIntegration, InclinometerOnly
 from .kalman import KalmanParams, TiltKalman, kalman_step
 from .adaptive import AdaptiveTiltKalman  # noqa: E402  (after kalman, whose step it uses)
 from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
-from .model_aided import ModelAidedParams, ModelAidedTilt, identify_geometry
+from .model_aided import ModelAidedParams, ModelAidedTilt
 
 __all__ = ["Estimate", "Estimates", "Estimator", "TiltKalman", "KalmanParams", "kalman_step",
            "InclinometerOnly", "GyroIntegration", "Complementary", "ESTIMATORS", "make_estimator",
            "AdaptiveTiltKalman", "Tilt3D", "Tilt3DParams", "TiltEstimates", "TiltSample",
-           "ModelAidedTilt", "ModelAidedParams", "identify_geometry"]
+           "ModelAidedTilt", "ModelAidedParams"]
 
 #: estimators by the name used on the command line and in tables
 ESTIMATORS = {

@@ -15,8 +15,8 @@ variant treat a, theta'' and theta'^2 as noise; but the robot measures most of t
   the acceleration is the correction's uncertainty;
 * the gyro gives theta' (less the estimated drift) and, through a constant-rate-change
   filter of its own (``ang_jerk_psd``), theta'';
-* the geometry gives h and d (:func:`identify_geometry` estimates h and the encoders'
-  scale from a log).
+* the geometry gives h and d (:func:`tiltfusion.tuning.geometry_fit.identify_geometry`
+  estimates h and the encoders' scale from a log).
 
 Per sample the filter subtracts the predicted ``(ax, az)`` apart from gravity, takes
 ``atan2(-ax', az')`` as the inclinometer reading and adds the correction's variance
@@ -51,7 +51,7 @@ from .base import ClosureFilter, Estimate, Estimates, _check_lengths
 from .kalman import KalmanParams, next_dt
 from .model_aided_step import CONSTS, OUTPUTS, STATE, model_aided_step
 
-__all__ = ["ModelAidedParams", "ModelAidedTilt", "ModelAidedEstimates", "identify_geometry", "GeometryFit"]
+__all__ = ["ModelAidedParams", "ModelAidedTilt", "ModelAidedEstimates"]
 
 _NAN = float("nan")
 _ENCODERS = ("wheel", "x")
@@ -292,170 +292,3 @@ class ModelAidedTilt(ClosureFilter):
             self._t_prev = float(t[-1])
             self._last[0] = tuple(float(v) for v in out[7:, -1])
         return ModelAidedEstimates(t, *out[:7], axle_acc_mps2=out[7], correction_deg=out[8], correction_var=out[9])
-
-
-# ------------------------------------------------------------------------------ identification
-
-@dataclass(frozen=True)
-class GeometryFit:
-    """What :func:`identify_geometry` found: the sensor height [m] and the encoders' scale,
-    their standard errors, the RMS of the height regression's residual as a tilt [deg] and
-    how many samples it used."""
-
-    height_m: float
-    height_std_m: float
-    encoder_scale: float
-    encoder_scale_std: float
-    residual_deg: float
-    samples: int
-    iterations: int
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-def _gauss_kernels(dt: float, sigma_s: float):
-    """One Gaussian low-pass K of std sigma_s [s] and its first two derivatives, as
-    convolution taps (times dt): K' * x is the smoothed x' and K'' * x the smoothed x''
-    exactly (the same filter on every side of an equation, with no derivative estimate
-    of its own)."""
-    m = int(math.ceil(5.0 * sigma_s / dt))
-    tau = np.arange(-m, m + 1) * dt
-    k = np.exp(-0.5 * (tau / sigma_s) ** 2) / (sigma_s * math.sqrt(2.0 * math.pi)) * dt
-    k = k / k.sum()
-    # the truncated tails would leave K'' a small sum, which times a travel of metres is
-    # an offset: make the moments exact (K'' kills constants and ramps, K' constants)
-    k1 = -tau / sigma_s ** 2 * k
-    k1 = k1 / -(k1 @ tau)
-    k2 = (tau ** 2 / sigma_s ** 4 - 1.0 / sigma_s ** 2) * k
-    k2 = k2 - k2.sum() * k
-    return k, k1, k2 / (0.5 * k2 @ tau ** 2)
-
-
-def _newey_west(A: np.ndarray, res: np.ndarray, lags: int) -> np.ndarray:
-    """Covariance of least-squares coefficients with autocorrelated residuals (Bartlett
-    weights up to ``lags`` rows): smoothing makes neighbouring rows carry one error."""
-    x = A * res[:, None]
-    s = x.T @ x
-    for j in range(1, min(lags, len(res) - 1) + 1):
-        g = x[j:].T @ x[:-j]
-        s += (1.0 - j / (lags + 1.0)) * (g + g.T)
-    inv = np.linalg.pinv(A.T @ A)
-    return inv @ s @ inv
-
-
-def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, lags: int, passes: int = 3, k: float = 3.0):
-    """Least squares that drops rows with residuals beyond k sigma (pushes, bumps: forces
-    no model has), a few passes; returns coefficients, their (Newey-West) standard errors,
-    the rows used and their residuals."""
-    m = np.all(np.isfinite(A), axis=1) & np.isfinite(y)
-    for _ in range(passes):
-        coef, *_ = np.linalg.lstsq(A[m], y[m], rcond=None)
-        res = y - A @ coef
-        sigma = float(np.sqrt(np.mean(res[m] ** 2)))
-        m = m & (np.abs(res) <= k * sigma)
-    coef, *_ = np.linalg.lstsq(A[m], y[m], rcond=None)
-    # the dropped rows are gaps: zero residuals there keep the lag structure of the rest
-    res = np.where(m, y - A @ coef, 0.0)
-    Am = np.where(m[:, None], A, 0.0)
-    cov = _newey_west(Am, res, lags) * m.sum() / max(1, int(m.sum()) - A.shape[1])
-    return coef, np.sqrt(np.maximum(np.diag(cov), 0.0)), m, res[m]
-
-
-def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
-                      window_s: float = 0.1) -> GeometryFit:
-    """Identify the accelerometer's height above the axle and the encoders' scale from a log.
-
-    Both come from linear regressions on the log low-passed by one Gaussian filter K (std
-    ``window_s`` / 4), applied to every side of each equation: a derivative is never
-    estimated on its own but taken as the filter's derivative (K' * x is the filtered x'),
-    so the filter's lag and its attenuation are the same on both sides and cancel, and
-    products like a cos(theta) are written as derivatives of what the log measures
-    (a cos(theta) = (v cos(theta))' + v theta' sin(theta), v the axle's speed). The tilt
-    and its rate come from the model-aided filter run with the current guess (``params``:
-    h and the scale to start from):
-
-    * scale s: the encoders' travel r enc, K'' filtered, against the robot's dynamics
-      (``dyn_gain``, ``dyn_k``: the axle's acceleration less r theta''), its speed
-      (rolling friction) and a constant: r enc'' = (1/s) (a - r theta'') + ...; with no
-      dynamics model the scale is left as given;
-    * h: ax + g sin(theta) - a cos(theta) + d theta'^2 = h theta'' + c rel'' + offset,
-      with a the encoders' acceleration at that scale, ax centred half a step back (it
-      reads the instant before the step's motor command) and rel'' the wheels'
-      acceleration against the body (the back-EMF's bend within a step; c is fitted).
-
-    Rows that do not fit (beyond 3 sigma: pushes, bumps) are dropped; the filter is run
-    again with the result, ``iterations`` times. Standard errors are the regressions'
-    with the residuals' autocorrelation (Newey-West over the filter's span and the
-    modelling errors' correlation time) and what the fit at twice ``window_s`` differs
-    by. A log without enough acceleration cannot tell h and says so.
-    """
-    p = params if params is not None else ModelAidedParams()
-    t = np.asarray(t, dtype=float)
-    gyro, ax, az, enc = (np.asarray(a, dtype=float) for a in (gyro, ax, az, enc))
-    if len(t) < 2:
-        raise ParameterError("the log is too short to identify the geometry")
-    dt = float(np.median(np.diff(t)))
-    # the fit at window_s, and at twice it: what the two disagree by is modelling error
-    # the regression cannot see in its residuals, added to the standard error
-    kernels = [_gauss_kernels(dt, window_s / 4.0), _gauss_kernels(dt, window_s / 2.0)]
-    n_k = len(kernels[1][0])
-    if len(t) <= 4 * n_k:
-        raise ParameterError(f"the log is too short to identify the geometry: {len(t)} samples, need > {4 * n_k}")
-    # a sample at t_k reads the instant before the step's new motor command: the motion of
-    # the step before, centred half a step earlier than the travel and the rate read at
-    # t_k; the mean of two neighbours is the accelerometer centred at t_k
-    ax_c = np.append(0.5 * (ax[:-1] + ax[1:]), ax[-1])
-    # rows whose filter reaches past the log's ends or over a missing reading are not used
-    skip = np.convolve((~np.isfinite(ax_c)).astype(float), np.ones(n_k), "same") > 0
-    skip[:n_k // 2] = skip[-(n_k // 2):] = True
-
-    unit = p.wheel_radius_m if p.encoder == "wheel" else 1.0
-    r_body = p.wheel_radius_m if p.encoder == "wheel" else 0.0
-    dyn = p.dyn_gain_mps2 != 0.0 or p.dyn_k_m != 0.0
-    trav = enc * unit
-    v_trav = np.gradient(trav, t)  # the travel is smooth (C1): central differences are exact enough
-
-    def regress(p, th, om, k0, k1, k2):
-        def K(x, k=k0):
-            return np.where(skip, np.nan, np.convolve(np.where(np.isfinite(x), x, 0.0), k, "same"))
-
-        # errors from the smoothing and the unmodelled (pushes, the motor's steps) last a few spans
-        lags = 3 * len(k0)
-        sn, cs = np.sin(th), np.cos(th)
-        al = K(om, k1)
-        scale, scale_std = p.encoder_scale, 0.0
-        if dyn:
-            u = p.dyn_gain_mps2 * K(sn) - (p.dyn_k_m + r_body) * al
-            coef, std, _, _ = _trimmed_lstsq(np.column_stack([u, K(trav, k1), np.ones_like(u)]), K(trav, k2), lags)
-            if not coef[0] > 0:
-                raise ParameterError("the encoders do not follow the robot's acceleration (a sign or a column mix-up?)")
-            scale, scale_std = 1.0 / coef[0], std[0] / coef[0] ** 2
-        v = scale * v_trav + r_body * om  # the axle's speed over the floor
-        acc_cos = K(v * cs, k1) + K(v * om * sn)  # K * (a cos(theta)), a = v'
-        y = K(ax_c) + p.gravity_mps2 * K(sn) - acc_cos + p.offset_m * K(om ** 2)
-        # within a step the motors' back-EMF bends a and theta'' in proportion to the
-        # wheels' acceleration against the body, away from what the accelerometer read at
-        # the step's start: that acceleration (K'' of the wheel travel against the body)
-        # is a regressor of its own, its coefficient (dt / 2 times the damping) fitted
-        rel = scale * trav - (p.wheel_radius_m * th if p.encoder == "x" else 0.0)
-        A = np.column_stack([al, K(rel, k2), np.ones_like(al)])
-        coef, std, m, res = _trimmed_lstsq(A, y, lags)
-        return coef[0], std[0], scale, scale_std, res, m
-
-    fit = None
-    for it in range(1, iterations + 1):
-        est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
-        th, om = np.radians(est.angle), np.radians(est.rate)
-        h, h_std, scale, scale_std, res, m = regress(p, th, om, *kernels[0])
-        if not h_std < 0.05:
-            raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
-                                 f"{h_std:.2g} m): record one with pushes or starts and stops")
-        if it == iterations:
-            h2, _, scale2, _, _, _ = regress(p, th, om, *kernels[1])
-            h_std = math.hypot(h_std, h - h2)
-            scale_std = math.hypot(scale_std, scale - scale2)
-        fit = GeometryFit(float(h), float(h_std), float(scale), float(scale_std),
-                          float(np.degrees(np.sqrt(np.mean(res ** 2)) / p.gravity_mps2)), int(m.sum()), it)
-        p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale)
-    return fit
