@@ -46,11 +46,9 @@ class AdaptiveTiltKalman(TiltKalman):
         self.chi2_gate = self._chi2_gate = float(chi2_gate)
         super().__init__(params, **kwargs)
 
-    def reset(self) -> None:
-        self._t_prev = None
+    def _bind(self) -> tuple:
         p = self.params
-        make = stream_factory(self._inv_T != 0.0, self._use_prev, adaptive=True)
-        self.update, self._get_state, self._set_state = make(
+        return stream_factory(self._inv_T != 0.0, self._use_prev, adaptive=True)(
             p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0,
             self._inv_T, self._target, p.q_angle, p.q_drift, p.r, self.chi2_gate)
 

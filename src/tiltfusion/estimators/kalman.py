@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, TiltfusionWarning
-from .base import MAX_TIME_S, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
+from .base import MAX_TIME_S, ClosureFilter, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
 from .kalman_equations import MAX_READING, kalman_step, make_adaptive_update, make_update
 from .native import NativeKernel
 from .specialize import specialize
@@ -338,7 +338,7 @@ class FilterRecord:
     dt: np.ndarray
 
 
-class TiltKalman(Estimator):
+class TiltKalman(ClosureFilter, Estimator):
     """The paper's Kalman filter (Gao et al. 2010, eq. (5)-(7)) for one tilt axis.
 
     >>> kf = TiltKalman(KalmanParams(q_angle=0.001, q_drift=0.003, r=0.03))
@@ -350,42 +350,22 @@ class TiltKalman(Estimator):
     """
 
     name = "kalman"
+    params_class = KalmanParams
     _chi2_gate = math.inf  # no gate (AdaptiveTiltKalman has one)
 
-    def __init__(self, params: KalmanParams | None = None, **kwargs):
-        super().__init__()
-        if params is None:
-            params = KalmanParams(**kwargs)
-        elif kwargs:
-            params = params.replace(**kwargs)
-        self.params = params
-        for msg in params.ignored_sensors():
-            warnings.warn(msg, TiltfusionWarning, stacklevel=2)
-        p = params
+    def _configure(self) -> None:
+        p = self.params
+        for msg in p.ignored_sensors():
+            warnings.warn(msg, TiltfusionWarning, stacklevel=3)  # at the caller of TiltKalman(...)
         self._inv_T = 0.0 if math.isinf(p.drift_T_s) else 1.0 / p.drift_T_s
         self._target = p.drift_c1_dps + p.drift_c2_dps
         self._use_prev = p.gyro_timing == "previous"
-        self.reset()
 
-    def reset(self) -> None:
-        """Back to the initial state and covariance."""
-        super().reset()
+    def _bind(self) -> tuple:
         p = self.params
-        make = stream_factory(self._inv_T != 0.0, self._use_prev)
-        # the streaming step is a closure over the state: no attribute look-ups per sample
-        self.update, self._get_state, self._set_state = make(
+        return stream_factory(self._inv_T != 0.0, self._use_prev)(
             p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0,
             self._inv_T, self._target, p.q_angle, p.q_drift, p.r)
-
-    @property
-    def angle(self) -> float:
-        """Current angle estimate [deg]."""
-        return self._get_state()[0]
-
-    @property
-    def drift(self) -> float:
-        """Current drift estimate [deg/s]."""
-        return self._get_state()[1]
 
     @property
     def P(self) -> np.ndarray:
@@ -393,7 +373,7 @@ class TiltKalman(Estimator):
         _, _, p00, p01, p11, _ = self._get_state()
         return np.array([[p00, p01], [p01, p11]])
 
-    def update(self, gyro: float, incl: float | None, dt: float) -> Estimate:  # replaced in reset()
+    def update(self, gyro: float, incl: float | None, dt: float) -> Estimate:  # bound by reset()
         """Advance by ``dt`` seconds with this gyro reading [deg/s] and inclinometer
         reading [deg] (``None`` or nan: no reading, predict only). ``dt = 0`` is a
         measurement update only.
