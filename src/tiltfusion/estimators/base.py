@@ -237,6 +237,33 @@ class ClosureFilter:
         return self._get_state()[1]
 
 
+def closure_state(update, *names: str) -> tuple:
+    """``(update, get_state, set_state)`` of a streaming closure whose state is its nonlocal
+    variables ``names``: the getter reads and the setter writes their cells, so ``update``
+    stays a plain closure (nothing to index per sample). One name: that variable holds the
+    state tuple; several: the state is their values in that order."""
+    cells = [update.__closure__[update.__code__.co_freevars.index(n)] for n in names]
+    if len(cells) == 1:
+        (cell,) = cells
+
+        def get_state():
+            return cell.cell_contents
+
+        def set_state(value):
+            cell.cell_contents = tuple(value)
+    else:
+        def get_state():
+            return tuple(c.cell_contents for c in cells)
+
+        def set_state(value):
+            value = tuple(value)
+            if len(value) != len(cells):
+                raise ValueError(f"the state has {len(cells)} entries ({', '.join(names)}), got {len(value)}")
+            for c, v in zip(cells, value):
+                c.cell_contents = v
+    return update, get_state, set_state
+
+
 def _check_lengths(t, gyro, incl) -> None:
     if not (t.ndim == gyro.ndim == incl.ndim == 1 and len(t) == len(gyro) == len(incl)):
         raise ParameterError(f"t, gyro and incl must be 1-D arrays of one length, got shapes "

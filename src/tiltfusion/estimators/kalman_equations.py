@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from ..errors import ParameterError
-from .base import MAX_TIME_S, Estimate
+from .base import MAX_TIME_S, Estimate, closure_state
 
 __all__ = ["kalman_step", "make_update", "make_adaptive_update", "MAX_READING", "as_floats", "refuse"]
 
@@ -136,6 +136,10 @@ def checked(gyro, incl, dt, extra_var=0.0):
 # state lives in the closure: no attribute look-ups, no numpy per sample. The arguments are
 # checked before the state is touched; floats in range take the one comparison chain.
 
+#: the streaming closures' state, as get_state() returns it
+_STATE = ("angle", "drift", "p00", "p01", "p11", "gyro_prev")
+
+
 def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_angle, q_drift, r,
                 first_order, use_prev):
     """TiltKalman's streaming step and its state's getter and setter."""
@@ -151,14 +155,7 @@ def make_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_a
             gyro_prev = gyro
         return new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
 
-    def get_state():
-        return angle, drift, p00, p01, p11, gyro_prev
-
-    def set_state(state):
-        nonlocal angle, drift, p00, p01, p11, gyro_prev
-        angle, drift, p00, p01, p11, gyro_prev = state
-
-    return update, get_state, set_state
+    return closure_state(update, *_STATE)
 
 
 def make_adaptive_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_target, q_angle, q_drift, r_base,
@@ -178,11 +175,4 @@ def make_adaptive_update(angle, drift, p00, p01, p11, gyro_prev, inv_T, drift_ta
         gyro_prev = gyro
         return new_estimate(Estimate, (angle, gyro - drift, drift, p00, p11, y, s))
 
-    def get_state():
-        return angle, drift, p00, p01, p11, gyro_prev
-
-    def set_state(state):
-        nonlocal angle, drift, p00, p01, p11, gyro_prev
-        angle, drift, p00, p01, p11, gyro_prev = state
-
-    return update, get_state, set_state
+    return closure_state(update, *_STATE)

@@ -42,7 +42,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..geometry import GRAVITY_MPS2
-from .base import ClosureFilter, Estimate, Estimates, Estimator, _check_lengths
+from .base import ClosureFilter, Estimate, Estimates, Estimator, _check_lengths, closure_state
 from .kalman import FilterRecord
 from .matched_step import ADAPT_MAX, ADAPT_MIN, HALF_NORMAL_MEAN  # noqa: F401  (the step's, re-exported)
 from .matched_step import CONSTS, F_ENTRIES, STATE, matched_predict, matched_update
@@ -179,14 +179,7 @@ def _make_update(state: tuple, consts: tuple):
         st, (y, s, _) = correct(*x, f[0], gyro, incl, *consts)
         return new(Estimate, (st[0], gyro - st[1], st[1], st[_I_P00], st[_I_P11], y, s))
 
-    def get_state():
-        return st
-
-    def set_state(value):
-        nonlocal st
-        st = tuple(value)
-
-    return update, get_state, set_state
+    return closure_state(update, "st")
 
 
 # the step functions compiled by numba, set by _kernel() before the loop is compiled (module

@@ -47,7 +47,7 @@ import numpy as np
 from ..errors import ParameterError
 from ..geometry import GRAVITY_MPS2
 from .adaptive import CHI2_1DOF_999
-from .base import ClosureFilter, Estimate, Estimates, _check_lengths
+from .base import ClosureFilter, Estimate, Estimates, _check_lengths, closure_state
 from .kalman import KalmanParams, next_dt
 from .model_aided_step import CONSTS, OUTPUTS, STATE, model_aided_step
 
@@ -176,14 +176,7 @@ def _make_update(state: tuple, consts: tuple, last: list):
         last[0] = o[7:]
         return Estimate(*o[:7])
 
-    def get_state():
-        return st
-
-    def set_state(value):
-        nonlocal st
-        st = tuple(value)
-
-    return update, get_state, set_state
+    return closure_state(update, "st")
 
 
 # the step compiled by numba, set by _kernel() before the loop is compiled (module globals,
