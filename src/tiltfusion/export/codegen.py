@@ -3,7 +3,8 @@
 A filter's step is written once in Python, compiled by numba for batch runs and run as a
 closure for streaming: a real function (the single-axis ``estimators.kalman_equations.kalman_step``,
 given as ``inspect.getsource``; its constant flags folded by ``constants``) or source text
-(the 3-D tilt filter's ``estimators.tilt3d._STEP``). :func:`to_c` translates it into the body of
+(the 3-D tilt filter's ``estimators.tilt3d_step.c_step``, flattened to straight-line code by
+:mod:`tiltfusion.estimators.flatten`: ``export.c.tilt3d_step_source``). :func:`to_c` translates it into the body of
 a C function, so the exported C filter is that core too, not a port written beside it. The text uses a small
 subset of Python, and anything outside it is refused (a :class:`ParameterError` naming the
 line) rather than guessed at:
