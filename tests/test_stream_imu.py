@@ -250,10 +250,17 @@ def test_axis_subset_log_filters_as_the_full_one(imu_log, tmp_path):
     assert res.returncode == 0, res.stderr
     assert main(["filter", str(sub), "--axis", "y", "--no-tune", "--out", str(b)]) == 0
     assert c.read_bytes() == b.read_bytes()
-    one_error_line(run("filter", sub, "--axis", "x", "--out", tmp_path / "x.csv"),
+    one_error_line(_no_compile_note(run("filter", sub, "--axis", "x", "--out", tmp_path / "x.csv")),
                    "sub.csv:1: missing column(s) 'gx', 'ay'", "the filter about x needs t, gx, ay, az")
     assert not (tmp_path / "x.csv").exists()
-    one_error_line(run("filter", sub, "--tilt2d", "--out", tmp_path / "x.csv"), "missing column(s) 'gx', 'gz', 'ay'")
+    one_error_line(_no_compile_note(run("filter", sub, "--tilt2d", "--out", tmp_path / "x.csv")),
+                   "missing column(s) 'gx', 'gz', 'ay'")
+
+
+def _no_compile_note(res):
+    """``res`` without the one-time "compiling the filters" note (a fresh cache prints it)."""
+    res.stderr = "\n".join(ln for ln in res.stderr.splitlines() if "compiling the filters" not in ln)
+    return res
 
 
 def test_csv_header_of_an_axis_subset_decodes():
