@@ -354,6 +354,7 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
         _fail("--up applies with --axis only")
     if imu["no_rest"] and not imu["tilt2d"]:
         _fail("--no-rest applies with --tilt2d only")
+    kernels = "tilt3d" if job.tilt2d else "axis" if job.axis else "filter"  # what this run compiles
     if out_dir is None:
         if len(logs) > 1:
             _fail(f"{len(logs)} logs: give --out-dir DIR for their estimates (--out is for one log)")
@@ -361,7 +362,7 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
             _fail("give --out FILE for the estimates (or --out-dir DIR)")
         if jobs != 1:
             _fail("--jobs applies with --out-dir only")
-        bars.compile_note(_echo_err)
+        bars.compile_note(_echo_err, kernels)
         size = Path(logs[0]).stat().st_size if Path(logs[0]).is_file() else None
         with bars.bar(size, Path(logs[0]).name, unit="B", scale=True) as show:
             try:
@@ -378,7 +379,7 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
         pairs = plan_outputs(logs, out_dir)
     except ParameterError as e:
         _fail(str(e))
-    bars.compile_note(_echo_err)
+    bars.compile_note(_echo_err, kernels)
     with bars.bar(len(pairs), "logs", unit="log") as show:
         finished = []
 

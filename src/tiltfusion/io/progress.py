@@ -79,7 +79,7 @@ def bar(total: float | None, desc: str, unit: str = "it", force: bool | None = N
 
 #: numba's cache files of the kernels a command compiles, by the module that holds them
 #: (``filter``'s single-axis loop is a NativeKernel instead: estimators/native.py)
-KERNELS = {"filter": ("estimators", "kalman"), "tune": ("tuning", "selftune"),
+KERNELS = {"filter": ("estimators", "kalman"), "axis": ("estimators", "kalman"), "tune": ("tuning", "selftune"),
            "tilt3d": ("estimators", "tilt3d"), "balance": ("estimators", "tilt3d")}
 
 
