@@ -21,7 +21,8 @@ import numpy as np
 
 from ..errors import ParameterError
 
-__all__ = ["Estimate", "Estimates", "DerivedEstimates", "Estimator", "ClosureFilter", "time_steps", "MAX_TIME_S"]
+__all__ = ["Estimate", "Estimates", "DerivedEstimates", "Estimator", "ClosureFilter", "given_params", "time_steps",
+           "MAX_TIME_S"]
 
 _NAN = float("nan")
 
@@ -136,6 +137,15 @@ for _name in _DERIVED:
                                               lambda self, value, _n=_name: self._v.__setitem__(_n, value)))
 
 
+def given_params(params_class: type, params, kwargs: dict):
+    """A filter's parameters from its constructor's arguments: ``params`` (a dataclass with a
+    ``replace`` method) with ``kwargs`` replaced, or ``params_class(**kwargs)`` when none is given
+    (every filter and reference takes ``(params=None, **kwargs)`` this way)."""
+    if params is None:
+        return params_class(**kwargs)
+    return params.replace(**kwargs) if kwargs else params
+
+
 def time_steps(t: np.ndarray, t_prev: float | None) -> np.ndarray:
     """Step lengths for samples at times ``t``; the first step is 0 with no previous time,
     so the first sample is a measurement update only."""
@@ -207,11 +217,7 @@ class ClosureFilter:
     params_class: type = type(None)
 
     def __init__(self, params=None, **kwargs):
-        if params is None:
-            params = self.params_class(**kwargs)
-        elif kwargs:
-            params = params.replace(**kwargs)
-        self.params = params
+        self.params = given_params(self.params_class, params, kwargs)
         self._configure()
         self.reset()
 

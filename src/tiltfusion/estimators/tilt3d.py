@@ -59,6 +59,7 @@ from ..geometry import GRAVITY_MPS2
 __all__ = ["Tilt3DParams", "Tilt3D", "TiltSample", "TiltEstimates", "N_ERR", "pitch_roll_deg"]
 
 from . import tilt3d_state as _s
+from .base import given_params
 from .tilt3d_compiled import compiled, compiled_update
 from .tilt3d_state import CONSTS as _CONSTS, N_ERR, P0_VEL, PAIRS as _PAIRS  # noqa: F401  (re-exported)
 
@@ -390,10 +391,7 @@ class Tilt3D:
     name = "tilt3d"
 
     def __init__(self, params: Tilt3DParams | None = None, **kwargs):
-        if params is None:
-            params = Tilt3DParams(**kwargs)
-        elif kwargs:
-            params = params.replace(**kwargs)
+        params = given_params(Tilt3DParams, params, kwargs)
         self.params = params
         self._consts = params.constants()
         self.reset()

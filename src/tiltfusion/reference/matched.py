@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from ..estimators.base import Estimates
+from ..estimators.base import Estimates, given_params
 from ..estimators.matched import G0, MatchedFilter, MatchedParams
 
 __all__ = ["ReferenceMatchedFilter", "compare_matched", "matched_log"]
@@ -52,10 +52,7 @@ class ReferenceMatchedFilter:
     """
 
     def __init__(self, params: MatchedParams | None = None, **kwargs):
-        if params is None:
-            params = MatchedParams(**kwargs)
-        elif kwargs:
-            params = params.replace(**kwargs)
+        params = given_params(MatchedParams, params, kwargs)
         self.params = params
         self.nll = math.nan
         #: how often each branch acted in the last run (the tests check that they all did)

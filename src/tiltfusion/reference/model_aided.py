@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from ..estimators.base import given_params
 from ..estimators.model_aided import ModelAidedEstimates, ModelAidedParams, ModelAidedTilt
 
 __all__ = ["ReferenceModelAided", "compare_model_aided", "robot_log"]
@@ -54,10 +55,7 @@ class ReferenceModelAided:
     """
 
     def __init__(self, params: ModelAidedParams | None = None, **kwargs):
-        if params is None:
-            params = ModelAidedParams(**kwargs)
-        elif kwargs:
-            params = params.replace(**kwargs)
+        params = given_params(ModelAidedParams, params, kwargs)
         self.params = params
         #: how often each branch acted in the last run (the tests check that they did)
         self.counts: dict[str, int] = {}

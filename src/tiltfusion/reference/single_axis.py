@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from ..estimators.adaptive import CHI2_1DOF_999
-from ..estimators.base import Estimates
+from ..estimators.base import Estimates, given_params
 from ..estimators.kalman import KalmanParams
 
 __all__ = ["ReferenceTiltKalman", "ReferenceAdaptiveTiltKalman", "noisy_log"]
@@ -30,10 +30,7 @@ class ReferenceTiltKalman:
     """
 
     def __init__(self, params: KalmanParams | None = None, **kwargs):
-        if params is None:
-            params = KalmanParams(**kwargs)
-        elif kwargs:
-            params = params.replace(**kwargs)
+        params = given_params(KalmanParams, params, kwargs)
         self.params = params
 
     def _r(self, y: float, s_prior: float, r: float) -> float:

@@ -32,6 +32,7 @@ import math
 import numpy as np
 
 from ..errors import ParameterError
+from ..estimators.base import given_params
 from ..estimators.tilt3d import Tilt3DParams, TiltEstimates
 from ..estimators.tilt3d_state import CONSTS, P0_VEL
 from ..geometry import GRAVITY_MPS2
@@ -70,10 +71,7 @@ class ReferenceTilt3D:
     ``run`` gives the same :class:`~tiltfusion.estimators.tilt3d.TiltEstimates`."""
 
     def __init__(self, params: Tilt3DParams | None = None, **kwargs):
-        if params is None:
-            params = Tilt3DParams(**kwargs)
-        elif kwargs:
-            params = params.replace(**kwargs)
+        params = given_params(Tilt3DParams, params, kwargs)
         self.params = params
 
     def run(self, t, gyro, acc, loglik: bool = False) -> TiltEstimates:
