@@ -5,7 +5,8 @@
 Seeded logs (LQR balancing on the true state, MPU-6050, robot `small`) of push, drive and
 stop at 100, 200 and 500 Hz with h = 0.08, 0.12, 0.2 m, fitted from a guess 30 % low.
 Prints h, its standard error, the error in % and z = (h - h_true) / std per log, and per
-scenario the largest |error| and the RMS of z (honest: about 1). Target: within 10 %.
+scenario the largest |error| and the RMS of z (honest: about 1), for h and for the encoder scale
+(true scale 1). Target: within 10 %.
 """
 
 import sys
@@ -34,7 +35,7 @@ def robot_dynamics_of(rp):
 
 
 def main(scenarios):
-    print("| scenario | h [m] | rate [Hz] | seed | fit h [m] | std [m] | error | z | scale |\n|---|---|---|---|---|---|---|---|---|")
+    print("| scenario | h [m] | rate [Hz] | seed | fit h [m] | std [m] | error | z | scale | scale std | scale z |\n|---|---|---|---|---|---|---|---|---|---|---|")
     summary = {}
     for sc in scenarios:
         for h in (0.08, 0.12, 0.2):
@@ -46,19 +47,20 @@ def main(scenarios):
                         f = identify_geometry(run.t, *d[:, :4].T, model_aided_for(imu, RobotParams(), height_m=0.7 * h),
                                               dynamics=robot_dynamics_of(RobotParams()) if FULL else None)
                     except ParameterError as e:
-                        print(f"| {sc} | {h} | {rate:.0f} | {seed} | refused: {e} |||||")
-                        summary.setdefault(sc, []).append((np.nan, np.nan))
+                        print(f"| {sc} | {h} | {rate:.0f} | {seed} | refused: {e} |||||||")
+                        summary.setdefault(sc, []).append((np.nan, np.nan, np.nan))
                         continue
                     err, z = (f.height_m - h) / h, (f.height_m - h) / f.height_std_m
-                    summary.setdefault(sc, []).append((err, z))
+                    z_scale = (f.encoder_scale - 1.0) / f.encoder_scale_std  # the logs' encoders are exact
+                    summary.setdefault(sc, []).append((err, z, z_scale))
                     print(f"| {sc} | {h} | {rate:.0f} | {seed} | {f.height_m:.4f} | {f.height_std_m:.4f} | "
-                          f"{100 * err:+.1f} % | {z:+.1f} | {f.encoder_scale:.3f} |")
-    print("\n| scenario | logs fitted | largest abs error | RMS z |\n|---|---|---|---|")
+                          f"{100 * err:+.1f} % | {z:+.1f} | {f.encoder_scale:.4f} | {f.encoder_scale_std:.4f} | {z_scale:+.1f} |")
+    print("\n| scenario | logs fitted | largest abs error | RMS z | RMS z of the encoder scale |\n|---|---|---|---|---|")
     for sc, v in summary.items():
         a = np.array(v)
         ok = np.isfinite(a[:, 0])
         print(f"| {sc} | {ok.sum()}/{len(a)} | {100 * np.max(np.abs(a[ok, 0])):.1f} % | "
-              f"{np.sqrt(np.mean(a[ok, 1] ** 2)):.2f} |")
+              f"{np.sqrt(np.mean(a[ok, 1] ** 2)):.2f} | {np.sqrt(np.mean(a[ok, 2] ** 2)):.2f} |")
 
 
 if __name__ == "__main__":
