@@ -140,6 +140,20 @@ class MatchedParams:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def features(self) -> list[str]:
+        """The model's optional parts that are on, in words (the `filter` summary and the
+        exported C's comment both list them)."""
+        out = []
+        if math.isfinite(self.gyro_range_dps):
+            out.append(f"gyro clips at {self.gyro_range_dps:.4g} deg/s")
+        if self.lever_arm_m > 0:
+            out.append(f"lever arm {self.lever_arm_m:.3g} m")
+        if math.isfinite(self.robust_k):
+            out.append(f"Huber k={self.robust_k:g}")
+        if self.held_readings:
+            out.append("held readings")
+        return out
+
     def constants(self) -> tuple:
         """The step's constants, in the order of ``matched_step.CONSTS``."""
         inv = lambda x: math.inf if x == 0 else 1.0 / x  # noqa: E731  (0 lag / correlation time: instant)

@@ -286,15 +286,7 @@ def _matched_values(p, profile: SensorProfile) -> dict[str, str]:
     step = _matched_step_c()
     init = p.initial_state()
     extras = [f"q_angle {p.q_angle:.4g} deg^2/s, q_drift {p.q_drift:.4g} (deg/s)^2/s, incl_var {p.incl_var:.4g} deg^2, "
-              f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"]
-    if math.isfinite(p.gyro_range_dps):
-        extras.append(f"gyro clips at {p.gyro_range_dps:g} deg/s")
-    if p.lever_arm_m > 0:
-        extras.append(f"lever arm {p.lever_arm_m:.3g} m")
-    if math.isfinite(p.robust_k):
-        extras.append(f"Huber k = {p.robust_k:g}")
-    if p.held_readings:
-        extras.append("held readings")
+              f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"] + p.features()
     return {
         "model": "Model: " + "; ".join(extras) + ".",
         "const_macros": "\n".join(f"#define TF_MATCHED_{n.upper():<8} {_c_value(v) if math.isfinite(v) else 'INFINITY'}"

@@ -91,15 +91,7 @@ def matched_filter(p):
 
 def matched_summary(p) -> str:
     parts = [f"model-matched filter: q_angle={p.q_angle:.4g}, q_drift={p.q_drift:.4g}, incl_var={p.incl_var:.4g}, "
-             f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"]
-    if math.isfinite(p.gyro_range_dps):
-        parts.append(f"gyro clips at {p.gyro_range_dps:.4g} deg/s")
-    if p.lever_arm_m > 0:
-        parts.append(f"lever arm {p.lever_arm_m:.3g} m")
-    if math.isfinite(p.robust_k):
-        parts.append(f"Huber k={p.robust_k:g}")
-    if p.held_readings:
-        parts.append("held readings")
+             f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"] + p.features()
     return ", ".join(parts)
 
 
