@@ -5,6 +5,7 @@ the clip bound, the Huber weight, held readings and the adaptive variance all ac
 from __future__ import annotations
 
 import inspect
+import linecache
 import subprocess
 import textwrap
 
@@ -16,7 +17,7 @@ from helpers import assert_close
 from tiltfusion.estimators import matched, matched_step
 from tiltfusion.estimators.matched import MatchedFilter, MatchedParams, transition_matrices
 from tiltfusion.export.c import export_c
-from tiltfusion.export.codegen import function_body
+from tiltfusion.estimators.rewrite import inline_body as function_body
 from tiltfusion.reference import ReferenceMatchedFilter
 from tiltfusion.reference.matched import EVERY_BRANCH, matched_log
 from tiltfusion.sensors.models import get_profile
@@ -138,7 +139,9 @@ def test_a_mutated_step_fails_the_comparison(monkeypatch, fn, text, mutant):
     src = textwrap.dedent(inspect.getsource(getattr(matched_step, fn)))
     assert text in src
     ns = dict(vars(matched_step))
-    exec(compile(src.replace(text, mutant), "<mutant>", "exec"), ns)
+    name, mutated = f"<mutant {fn}>", src.replace(text, mutant)
+    linecache.cache[name] = (len(mutated), None, mutated.splitlines(True), name)  # the rewriter reads the source
+    exec(compile(mutated, name, "exec"), ns)
     monkeypatch.setattr(matched, fn, ns[fn])
     t, gyro, incl = matched_log(3, n=1500)
     r = ReferenceMatchedFilter(EVERY_BRANCH).run(t, gyro, incl)

@@ -113,18 +113,24 @@ MUTATIONS = [  # plausible slips in the equations, each somewhere else in the st
     ("g11 = g11 - k1 * g01", "g11 = g11 - k1 * g00"),                       # the gyro filter's update
     ("e01 = r01 + dt * r02 + q_jerk * dt2 * dt2 / 8.0", "e01 = r01 + dt * r02 + q_jerk * dt2 * dt2 / 6.0"),
     ("cx = acc * cth + h * al - d * om * om", "cx = acc * cth - h * al - d * om * om"),  # the tangential sign
-    ("r = y * y / chi2_gate - p00", "r = y * y / chi2_gate"),              # the gate
-    ("p11 = a * a * p11 + q_drift * dt", "p11 = a * p11 + q_drift * dt"),   # the drift's variance
+    ("r = y * y / chi2_gate - p00", "r = y * y / chi2_gate"),              # the gate (in kalman_step)
+    ("p11 = a * a * p11 + q_drift * dt", "p11 = a * p11 + q_drift * dt"),   # the drift's variance (kalman_step)
 ]
 
 
 @pytest.mark.parametrize("text, mutant", MUTATIONS)
 def test_a_mutated_step_fails_the_comparison(monkeypatch, text, mutant):
-    src = textwrap.dedent(inspect.getsource(model_aided_step.model_aided_step))
-    assert text in src
-    ns = dict(vars(model_aided_step))
-    exec(compile(src.replace(text, mutant), "<mutant>", "exec"), ns)
-    monkeypatch.setattr(model_aided, "model_aided_step", ns["model_aided_step"])
+    from tiltfusion.estimators import kalman_equations
+
+    # the slip in the step or in the kalman_step it calls (its [angle, drift] part), run as written
+    step_src = textwrap.dedent(inspect.getsource(model_aided_step.model_aided_step))
+    kalman_src = textwrap.dedent(inspect.getsource(kalman_equations.kalman_step))
+    assert (text in step_src) != (text in kalman_src)
+    kns = dict(vars(kalman_equations))
+    exec(compile(kalman_src.replace(text, mutant), "<mutant>", "exec"), kns)
+    ns = dict(vars(model_aided_step), kalman_step=kns["kalman_step"])
+    exec(compile(step_src.replace(text, mutant), "<mutant>", "exec"), ns)
+    monkeypatch.setattr(model_aided, "_stream_step", ns["model_aided_step"])
     p = CASES["dynamics, previous timing"]
     log = robot_log(1, n=1500)
     s = _stream(p, *log)
@@ -136,7 +142,8 @@ def test_a_mutated_step_fails_the_comparison(monkeypatch, text, mutant):
 def test_the_tilt_step_is_the_adaptive_filters():
     """The [angle, drift] part of the model-aided step is AdaptiveTiltKalman's step: with
     nothing to subtract (no height, no offset, a still travel encoder) it gives the adaptive
-    filter's estimates on the accelerometer's tilt with the correction's variance as extra_var."""
+    filter's estimates on the accelerometer's tilt with the correction's variance as extra_var,
+    to the bit (it calls kalman_step: the equations are written once)."""
     from tiltfusion.estimators.adaptive import AdaptiveTiltKalman
 
     t, gy, ax, az, _ = robot_log(2)
@@ -149,4 +156,4 @@ def test_the_tilt_step_is_the_adaptive_filters():
         incl = np.degrees(np.arctan2(-ax, az))
         ad = AdaptiveTiltKalman(p.kalman, chi2_gate=p.chi2_gate).run(t, gy, incl, extra_var=ma.correction_var)
         for name in FIELDS:
-            np.testing.assert_allclose(getattr(ma, name), getattr(ad, name), rtol=1e-12, atol=1e-12, err_msg=name)
+            np.testing.assert_array_equal(getattr(ma, name), getattr(ad, name), err_msg=name)

@@ -9,7 +9,7 @@ import pytest
 
 from tiltfusion.estimators import kalman_equations as ke
 from tiltfusion.estimators.kalman import stream_factory
-from tiltfusion.estimators.specialize import SpecializeError, specialize
+from tiltfusion.estimators.rewrite import SpecializeError, specialize
 from tiltfusion.reference import noisy_log
 
 VARIANTS = [(fo, prev, ad) for fo in (False, True) for prev in (False, True) for ad in (False, True)]

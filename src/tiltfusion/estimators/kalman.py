@@ -41,7 +41,7 @@ from ..errors import ParameterError, TiltfusionWarning
 from .base import MAX_TIME_S, ClosureFilter, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
 from .kalman_equations import MAX_READING, kalman_step, make_adaptive_update, make_update
 from .native import NativeKernel
-from .specialize import specialize
+from .rewrite import specialize
 
 __all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step", "next_dt", "stream_factory", "MAX_READING"]
 

@@ -27,14 +27,16 @@ filter"):
 
 One core: the step is written once, as the two plain functions of :mod:`.matched_step`
 (the prediction and the update, with the structure of F); numba compiles them into the
-batch loop of ``run`` (and the recording loop of the smoother), ``update`` calls them as
-they are (the same bits), and ``export-c`` translates their bodies to C99
+batch loop of ``run`` (and the recording loop of the smoother), ``update`` runs them inlined
+into one closure by the rewriter (:mod:`.rewrite`; the same bits), and ``export-c`` translates
+their bodies to C99
 (:mod:`tiltfusion.export.codegen`). :class:`tiltfusion.reference.ReferenceMatchedFilter`
 is the same model as dense textbook matrices; the tests hold every path equal to it.
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import asdict, dataclass, replace
 
@@ -46,6 +48,7 @@ from .base import ClosureFilter, Estimate, Estimates, Estimator, _check_lengths,
 from .kalman import FilterRecord
 from .matched_step import ADAPT_MAX, ADAPT_MIN, HALF_NORMAL_MEAN  # noqa: F401  (the step's, re-exported)
 from .matched_step import CONSTS, F_ENTRIES, STATE, matched_predict, matched_update
+from .rewrite import specialize
 
 __all__ = ["MatchedParams", "MatchedFilter", "G0"]
 
@@ -178,22 +181,48 @@ _P = tuple(f"p{i}{j}" for i, j in _PAIRS)
 _I_P00, _I_P11 = _STATE.index("p00"), _STATE.index("p11")
 
 
-def _make_update(state: tuple, consts: tuple):
-    """The streaming step: ``update`` and the state's getter and setter, closures over it."""
-    st = state
-    predict, correct, new = matched_predict, matched_update, tuple.__new__
-
+def make_update(th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33,
+                qa, qd, var, inv_tc, inv_lag, inv_T, target, sine, quant, grange, clip_std, kl, mv, rk, hold, ad):
+    """The streaming step over the state (``matched_step.STATE``) with the constants
+    (``CONSTS``): ``update`` and the state's getter and setter, closures over the state. It runs
+    as written (calling the step functions); :func:`_stream_update` inlines them."""
     def update(gyro, incl, dt):
-        nonlocal st
+        nonlocal th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33
         if incl is None:
             incl = _NAN
         if not dt >= 0.0:
             raise ParameterError(f"dt must be >= 0 [s], got {dt!r}")
-        x, f = predict(*st, gyro, dt, *consts)
-        st, (y, s, _) = correct(*x, f[0], gyro, incl, *consts)
-        return new(Estimate, (st[0], gyro - st[1], st[1], st[_I_P00], st[_I_P11], y, s))
+        (th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33), \
+            (alpha, f01, f11, f20, f21, f22, f33) = matched_predict(
+                th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33, gyro, dt,
+                qa, qd, var, inv_tc, inv_lag, inv_T, target, sine, quant, grange, clip_std, kl, mv, rk, hold, ad)
+        (th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33), (y, s, s0) = matched_update(
+            th, b, li, n, gp, nc, zp, w, p00, p01, p02, p03, p11, p12, p13, p22, p23, p33, alpha, gyro, incl,
+            qa, qd, var, inv_tc, inv_lag, inv_T, target, sine, quant, grange, clip_std, kl, mv, rk, hold, ad)
+        return _new(Estimate, (th, gyro - b, b, p00, p11, y, s))
 
-    return closure_state(update, "st")
+    return closure_state(update, *STATE)
+
+
+_new = tuple.__new__  # an Estimate from one tuple: no NamedTuple.__new__ call per sample
+_STREAM: dict[tuple, object] = {}
+
+
+def _stream_update(state: tuple, consts: tuple) -> tuple:
+    """``make_update(*state, *consts)`` as it runs: specialised (estimators/rewrite.py), the two
+    step functions inlined (no calls of 36 arguments, no tuples per sample) and the flags of the
+    model's optional parts folded where they are off (the sine law and held readings either way,
+    the lever arm and the adaptive variance when 0): at most 16 variants, made once each."""
+    given = dict(zip(STATE + CONSTS, state + consts))
+    folded = {k: float(given[k]) for k in ("sine", "hold")}
+    folded.update({k: 0.0 for k in ("kl", "ad") if given[k] == 0.0})
+    inline = {"matched_predict": matched_predict, "matched_update": matched_update}
+    key = (tuple(sorted(folded.items())), *inline.values())
+    if key not in _STREAM:
+        if tuple(inspect.signature(make_update).parameters) != STATE + CONSTS:
+            raise AssertionError("make_update must take matched_step.STATE, then CONSTS")
+        _STREAM[key] = specialize(make_update, folded, inline=inline)
+    return _STREAM[key](**{k: v for k, v in given.items() if k not in folded})
 
 
 # the step functions compiled by numba, set by _kernel() before the loop is compiled (module
@@ -309,7 +338,7 @@ class MatchedFilter(ClosureFilter, Estimator):
         self.nll = math.nan
 
     def _bind(self) -> tuple:
-        return _make_update(self.params.initial_state(), self._consts)
+        return _stream_update(self.params.initial_state(), self._consts)
 
     def update(self, gyro: float, incl: float | None, dt: float) -> Estimate:  # replaced in reset()
         """Advance by ``dt`` [s] with a gyro [deg/s] and an inclinometer reading [deg]

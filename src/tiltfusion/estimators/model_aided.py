@@ -21,8 +21,9 @@ variant treat a, theta'' and theta'^2 as noise; but the robot measures most of t
 Per sample the filter subtracts the predicted ``(ax, az)`` apart from gravity, takes
 ``atan2(-ax', az')`` as the inclinometer reading and adds the correction's variance
 (mapped to deg^2) to r; then it is the adaptive [angle, drift] step (:mod:`.adaptive`:
-the paper's eq. (7) step with a chi-square gate), written out in the step function (the
-C translator inlines no calls) and held to ``AdaptiveTiltKalman``'s estimates by a test.
+the paper's eq. (7) step with a chi-square gate): the step function calls
+:func:`~.kalman_equations.kalman_step`, and the rewriter (:mod:`.rewrite`) inlines it for the
+streaming closure, numba and the C translation.
 
 Encoder input: ``encoder="wheel"``: the mean of the two wheels' encoder angles, wheel
 against body [rad] (what the encoders count: the axle then travels r (wheel + theta));
@@ -49,7 +50,9 @@ from ..geometry import GRAVITY_MPS2
 from .adaptive import CHI2_1DOF_999
 from .base import ClosureFilter, Estimate, Estimates, _check_lengths, closure_state
 from .kalman import KalmanParams, next_dt
+from .kalman_equations import kalman_step
 from .model_aided_step import CONSTS, OUTPUTS, STATE, model_aided_step
+from .rewrite import compile_for_numba, specialize
 
 __all__ = ["ModelAidedParams", "ModelAidedTilt", "ModelAidedEstimates"]
 
@@ -158,11 +161,20 @@ _N_STATE = len(STATE)
 _I_READY = STATE.index("ready")
 
 
+#: the step functions kalman_step is inlined into (the rewriter's rule 2)
+_INLINE = {"kalman_step": kalman_step}
+#: model_aided_step with kalman_step inlined, as the streaming closure runs it (made on first use)
+_stream_step = None
+
+
 def _make_update(state: tuple, consts: tuple, last: list):
     """The streaming step: ``update`` and the state's getter and setter, closures over the
     state; ``last[0]`` gets the sample's (axle acceleration, correction, its variance)."""
+    global _stream_step
+    if _stream_step is None:
+        _stream_step = specialize(model_aided_step, inline=_INLINE)
     st = state
-    step = model_aided_step
+    step = _stream_step
 
     def update(gyro, ax, az, enc, dt):
         """One sample: gyro [deg/s], ax, az [m/s^2] (nan: no reading), encoder [rad or m],
@@ -211,7 +223,7 @@ def _kernel():
     if _batch_kernel is None:
         import numba
 
-        _jit_step = numba.njit(cache=True)(model_aided_step)
+        _jit_step = numba.njit(cache=True)(compile_for_numba(model_aided_step, inline=_INLINE))
         _jit_next_dt = numba.njit(cache=True, inline="always")(next_dt)
         _batch_kernel = numba.njit(cache=True)(_loop)
     return _batch_kernel

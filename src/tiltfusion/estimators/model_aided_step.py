@@ -14,16 +14,20 @@ Per sample, three small Kalman filters run in turn:
    gravity; the correction's own variance (from the encoder filter's, the theta'' filter's
    and ``h_var``) is added to r.
 
-This function is the filter: numba compiles it for ``ModelAidedTilt.run``, the streaming
-``update`` calls it as it is (the same bits), and :func:`tiltfusion.export.codegen.to_c`
-translates its body to the C99 of ``export-c --filter model-aided``; so it keeps to the
-translator's subset of Python. The variants (wheel or travel encoder, the dynamics model,
+This function is the filter, and its [angle, drift] part is
+:func:`~.kalman_equations.kalman_step` itself (called with the first-order drift model and the
+gate on: the equations are written once). The rewriter (:mod:`.rewrite`) inlines that call: numba
+compiles the result for ``ModelAidedTilt.run``, the streaming ``update`` runs it (the same bits),
+and :func:`tiltfusion.export.codegen.to_c` translates its body to the C99 of
+``export-c --filter model-aided``; so it keeps to the translator's subset of Python. The variants (wheel or travel encoder, the dynamics model,
 the paper's gyro timing) are constants of the step (``ModelAidedParams.constants()``).
 """
 
 from __future__ import annotations
 
 from math import atan2, cos, sin
+
+from .kalman_equations import kalman_step
 
 __all__ = ["model_aided_step", "STATE", "CONSTS", "OUTPUTS"]
 
@@ -143,30 +147,9 @@ def model_aided_step(angle, drift, p00, p01, p11, gyro_prev, ep, ev, ea, e00, e0
     r = r_base + corr_var
     # the [angle, drift] step of the adaptive filter (Gao et al. 2010, eq. (6)-(7) with the
     # chi-square gate of estimators/adaptive.py) on the corrected reading incl and its variance r
-    g = gyro_prev if use_prev else gyro
-    a = 1.0 / (1.0 + dt * inv_T)
-    angle = angle + dt * (g - drift)
-    drift = a * (drift + dt * inv_T * drift_target)
-    # P <- F P F' + Qd,  F = [[1, -dt], [0, a]]
-    p01_dt = p01 - dt * p11
-    p00 = p00 + dt * (q_angle - p01 - p01_dt)
-    p01 = a * p01_dt
-    p11 = a * a * p11 + q_drift * dt
-    s = p00 + r
-    if incl == incl:
-        y = incl - angle
-        if y * y > chi2_gate * s:  # implausible: raise r until the NIS is at the gate
-            r = y * y / chi2_gate - p00
-            s = p00 + r
-        k0 = p00 / s
-        k1 = p01 / s
-        angle = angle + k0 * y
-        drift = drift + k1 * y
-        p11 = p11 - k1 * p01
-        p00 = k0 * r
-        p01 = k1 * r
-    else:
-        y = incl
+    angle, drift, p00, p01, p11, y, s = kalman_step(angle, drift, p00, p01, p11, gyro_prev, gyro, incl, dt,
+                                                    inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                                                    True, True, chi2_gate)
     gyro_prev = gyro  # the next step's, with the paper's timing (use_prev)
     return ((angle, drift, p00, p01, p11, gyro_prev, ep, ev, ea, e00, e01, e02, e11, e12, e22, w, wa, g00, g01, g11,
              ready),

@@ -269,10 +269,11 @@ _TILT3D_FIELD_DOCS = {
 def _matched_step_c():
     """The C of MatchedFilter's step: the bodies of ``matched_step.matched_predict`` and
     ``matched_update`` translated, one after the other (the names they share are one state)."""
-    from tiltfusion.export.codegen import function_body, to_c
     from tiltfusion.estimators import matched_step as m
+    from tiltfusion.estimators.rewrite import inline_body
+    from tiltfusion.export.codegen import to_c
 
-    src = function_body(m.matched_predict) + function_body(m.matched_update)
+    src = inline_body(m.matched_predict) + inline_body(m.matched_update)
     return to_c(src, names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D", "HNM": "TFM_HNM",
                             "ADAPT_MIN": c_float(m.ADAPT_MIN), "ADAPT_MAX": c_float(m.ADAPT_MAX)},
                 functions={"sqrt": "sqrtf", "sin": "sinf", "cos": "cosf", "exp": "expf", "atan2": "atan2f"},

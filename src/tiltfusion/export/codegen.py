@@ -3,8 +3,9 @@
 A filter's step is written once in Python, compiled by numba for batch runs and run as a
 closure for streaming: a real function (the single-axis ``estimators.kalman_equations.kalman_step``,
 given as ``inspect.getsource``; its constant flags folded by ``constants``) or source text
-(the 3-D tilt filter's ``estimators.tilt3d_step.c_step``, flattened to straight-line code by
-:mod:`tiltfusion.estimators.flatten`: ``export.c.tilt3d_step_source``). :func:`to_c` translates it into the body of
+(the matched and model-aided steps' bodies, with their calls inlined by
+:func:`tiltfusion.estimators.rewrite.inline_body`; the 3-D tilt filter's ``estimators.tilt3d_step.c_step``,
+flattened to straight-line code by :mod:`tiltfusion.estimators.flatten`: ``export.c.tilt3d_step_source``). :func:`to_c` translates it into the body of
 a C function, so the exported C filter is that core too, not a port written beside it. The text uses a small
 subset of Python, and anything outside it is refused (a :class:`ParameterError` naming the
 line) rather than guessed at:
@@ -38,7 +39,7 @@ from dataclasses import dataclass, field
 
 from tiltfusion.errors import ParameterError
 
-__all__ = ["CCode", "to_c", "c_float", "function_body"]
+__all__ = ["CCode", "to_c", "c_float"]
 
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
 _CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
@@ -404,27 +405,3 @@ def to_c(src: str, *, names: dict[str, str], functions: dict[str, str], keep: se
     local = [n for n in tr.assigned if n not in external]
     return CCode(body, [n for n in local if n not in tr.bools and n not in tr.wide],
                  [n for n in local if n in tr.bools], [n for n in local if n in tr.wide], wide_type, float_type)
-
-
-def function_body(fn) -> str:
-    """The statements of the plain Python function ``fn`` as source text for :func:`to_c`:
-    its body dedented, without its docstring and its final ``return`` (the caller maps the
-    returned names to C outputs), comments kept. Its parameters are the caller's externals."""
-    import inspect
-    import textwrap
-
-    lines = textwrap.dedent(inspect.getsource(fn)).splitlines()
-    tree = ast.parse("\n".join(lines))
-    body = tree.body[0].body
-    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
-            and isinstance(body[0].value.value, str):
-        body = body[1:]
-    if body and isinstance(body[-1], ast.Return):
-        body = body[:-1]
-    if not body:
-        raise ParameterError(f"{fn.__name__} has no statements to translate")
-    # from the first statement (or the comment lines just above it) to the end of the last
-    first = body[0].lineno - 1
-    while first > 0 and lines[first - 1].strip().startswith("#"):
-        first -= 1
-    return textwrap.dedent("\n".join(lines[first:body[-1].end_lineno])) + "\n"

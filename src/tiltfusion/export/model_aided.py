@@ -1,7 +1,8 @@
 """The C export of the model-aided filter (``tiltfusion export-c --filter model-aided``).
 
 The C step is translated (:func:`tiltfusion.export.codegen.to_c`) from the body of
-:func:`tiltfusion.estimators.model_aided_step.model_aided_step`, the function numba compiles
+:func:`tiltfusion.estimators.model_aided_step.model_aided_step` with ``kalman_step`` inlined
+(:func:`tiltfusion.estimators.rewrite.inline_body`), the function numba compiles
 for :class:`ModelAidedTilt` and its ``update`` calls; the
 constants are :meth:`ModelAidedParams.constants`, computed here in float64 and written as
 float32 literals. Plain float32 throughout (no two-float state): the test compares the C
@@ -40,9 +41,11 @@ def _lit(x: float) -> str:
 
 
 def model_aided_c_values(p: ModelAidedParams, profile=None) -> dict[str, str]:
-    from ..export.codegen import function_body, to_c
+    from ..estimators.kalman_equations import kalman_step
+    from ..estimators.rewrite import inline_body
+    from ..export.codegen import to_c
 
-    code = to_c(function_body(model_aided_step), names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D"},
+    code = to_c(inline_body(model_aided_step, inline={"kalman_step": kalman_step}), names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D"},
                 functions={"atan2": "atan2f", "cos": "cosf", "sin": "sinf"},
                 keep=set(_STATE) | set(_OUTPUTS),
                 external=set(_STATE) | set(_CONSTS) | {"gyro", "ax", "az", "enc", "dt"})

@@ -1,36 +1,49 @@
-"""Specialise a real Python function for speed: constant flags folded, small step functions inlined.
+"""The one rewriter: a step written as plain Python functions -> the straight-line code that runs fast.
 
-A filter's step is written once as a plain function (e.g. :func:`~tiltfusion.estimators.kalman_step.kalman_step`)
-with its variants as flag arguments, and its streaming wrapper as a plain factory that *calls* it. Both
-run as they are (tests and coverage see them). :func:`specialize` makes the fast copy of such a factory
-from their source, by rewriting the syntax tree, never by splicing text:
+A filter's step is written once as plain functions (``kalman_step``, ``matched_predict`` and
+``matched_update``, ``model_aided_step``, the functions of ``tilt3d_step.py``) with its variants
+as flag arguments, and its streaming wrapper as a plain factory that *calls* it. All of them run
+as they are (tests and coverage see them). This module makes the fast copies from their source,
+by rewriting the syntax tree, never by splicing text, with one set of rules:
 
 1. the names given in ``constants`` (flags, limits) become literals, and the factory's parameters of
    those names are dropped from its signature;
-2. each statement ``a, b, ... = step(x, y, ...)`` calling a function of ``inline`` is replaced by that
-   function's body, its parameters renamed to the arguments (or bound to a temporary when the body
-   assigns one whose argument is not also a result), its ``return`` turned into the assignment;
-3. ``if``/``x if c else y``/``and``/``or``/``not`` on literals are folded, a local assigned a literal
-   once (at the top of a function body) is replaced by it, and ``x * 1.0``, ``1.0 * x`` by ``x``: exact
-   in IEEE arithmetic for float ``x``, so every variant gives the bits of the general function.
+2. each statement ``a, b, ... = step(x, y, ...)`` (the targets may be nested tuples of names, as
+   the returned value is) calling a function of ``inline`` is replaced by that function's body,
+   its parameters renamed to the arguments (or bound to a temporary when the body assigns one
+   whose argument is not also a result), its ``return`` turned into the assignment;
+3. ``if``/``x if c else y``/``and``/``or``/``not``/comparisons on literals are folded, a local
+   assigned a literal once (at the top of a function body) is replaced by it, and ``x * 1.0``,
+   ``1.0 * x`` by ``x``: exact in IEEE arithmetic for float ``x``, so every variant gives the bits
+   of the general function.
 
-What numba compiles and what export-c translates is the original function; this only saves CPython
-the call, the argument tuple and the operations a flag makes pointless.
+The comments of the functions are kept in the source made (:func:`inline_body`'s text is what
+``export-c`` translates, comments and all). Its users: :func:`specialize` (the streaming closures
+of the single-axis, the matched and the model-aided filters), :func:`compile_for_numba` (the
+model-aided step with ``kalman_step`` inlined, for numba's disk cache), :func:`inline_body` (the C
+of the matched and model-aided filters, ``export/c.py``), and :mod:`.flatten` (the 3-D step's
+small arrays as scalars, on the same folding of literals, :class:`Fold`).
 """
 
 from __future__ import annotations
 
 import ast
+import copy
+import hashlib
 import inspect
+import io
 import itertools
 import linecache
 import operator
 import textwrap
+import tokenize
 from typing import Any, Callable
 
-__all__ = ["specialize", "SpecializeError"]
+__all__ = ["specialize", "inline_body", "compile_for_numba", "SpecializeError"]
 
 _FOLD_BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
+_FOLD_CMPOPS = {ast.Lt: operator.lt, ast.LtE: operator.le, ast.Gt: operator.gt, ast.GtE: operator.ge,
+                ast.Eq: operator.eq, ast.NotEq: operator.ne}
 _serial = itertools.count()
 
 
@@ -38,13 +51,53 @@ class SpecializeError(ValueError):
     """The source is outside what :func:`specialize` rewrites (a programming error, not bad input)."""
 
 
+def _comments(src: str) -> tuple[dict[int, str], set[int]]:
+    """The comments of ``src`` by line, and the lines that hold a comment only."""
+    out, whole = {}, set()
+    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+        if tok.type == tokenize.COMMENT:
+            out[tok.start[0]] = tok.string.lstrip("#").strip()
+            if tok.line.strip().startswith("#"):
+                whole.add(tok.start[0])
+    return out, whole
+
+
 def _function_def(fn: Callable) -> ast.FunctionDef:
-    tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
+    """``fn``'s definition, each statement carrying its comments (``notes``: the comment lines
+    just above it and the one at the end of its line; ``else_note`` on an ``if``: the ``else:``'s)."""
+    src = textwrap.dedent(inspect.getsource(fn))
+    tree = ast.parse(src)
     node = tree.body[0]
     if not isinstance(node, ast.FunctionDef):
         raise SpecializeError(f"{fn.__qualname__}: not a plain function")
     node.decorator_list = []
+    comments, whole = _comments(src)
+    lines = src.splitlines()
+    for s in ast.walk(node):
+        if isinstance(s, ast.stmt) and s is not node:
+            notes, k = [], s.lineno - 1
+            while k in whole:
+                notes.insert(0, comments[k])
+                k -= 1
+            if s.lineno in comments and s.lineno not in whole:
+                notes.append(comments[s.lineno])
+            s.notes = notes
+            if isinstance(s, ast.If) and s.orelse:
+                k = s.orelse[0].lineno - 1
+                if lines[k - 1].strip().startswith("else") and k in comments:
+                    s.else_note = comments[k]
     return node
+
+
+def _leaves(node: ast.expr) -> list[ast.expr]:
+    """The elements of a (nested) tuple, in order; anything else is one."""
+    if isinstance(node, ast.Tuple):
+        return [x for e in node.elts for x in _leaves(e)]
+    return [node]
+
+
+def _shape(node: ast.expr):
+    return [_shape(e) for e in node.elts] if isinstance(node, ast.Tuple) else None
 
 
 def _stores(node: ast.AST) -> list[str]:
@@ -69,7 +122,7 @@ class _Rename(ast.NodeTransformer):
 def _inline(call_stmt: ast.Assign, fn: Callable, caller: ast.FunctionDef) -> list[ast.stmt]:
     """The statements that replace ``targets = fn(args)`` inside ``caller``."""
     target = call_stmt.targets[0]
-    targets = [t.id for t in target.elts] if isinstance(target, ast.Tuple) else [target.id]
+    targets = [t.id for t in _leaves(target)]
     call = call_stmt.value
     fdef = _function_def(fn)
     body = list(fdef.body)
@@ -79,8 +132,8 @@ def _inline(call_stmt: ast.Assign, fn: Callable, caller: ast.FunctionDef) -> lis
             any(isinstance(n, ast.Return) for s in body[:-1] for n in ast.walk(s)):
         raise SpecializeError(f"{fn.__name__}: one return, as the last statement, can be inlined")
     ret = body[-1].value
-    results = list(ret.elts) if isinstance(ret, ast.Tuple) else [ret]
-    if len(results) != len(targets):
+    results = _leaves(ret)
+    if len(results) != len(targets) or (isinstance(target, ast.Tuple) and _shape(target) != _shape(ret)):
         raise SpecializeError(f"{fn.__name__} returns {len(results)} values, {len(targets)} assigned")
     params = [a.arg for a in fdef.args.args]
     if fdef.args.vararg or fdef.args.kwarg or fdef.args.kwonlyargs:
@@ -100,8 +153,7 @@ def _inline(call_stmt: ast.Assign, fn: Callable, caller: ast.FunctionDef) -> lis
     _Rename({p: a for p, a in consts.items() if p in never_assigned}).visit(holder)
     _fold(holder)
     body = holder.body
-    ret = body[-1].value
-    results = list(ret.elts) if isinstance(ret, ast.Tuple) else [ret]
+    results = _leaves(body[-1].value)
     assigned = set(_stores(ast.Module(body=body[:-1], type_ignores=[])))
     caller_names = {n.id for n in ast.walk(caller) if isinstance(n, ast.Name)}
     result_of = {t: r for t, r in zip(targets, results)}
@@ -154,10 +206,11 @@ class _Inliner(ast.NodeTransformer):
         call = node.value
         if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id in self.functions:
             t = node.targets
-            if len(t) != 1 or not (isinstance(t[0], ast.Name) or (
-                    isinstance(t[0], ast.Tuple) and all(isinstance(e, ast.Name) for e in t[0].elts))):
+            if len(t) != 1 or not all(isinstance(e, ast.Name) for e in _leaves(t[0])):
                 raise SpecializeError(f"line {node.lineno}: assign {call.func.id}(...) to names")
-            return _inline(node, self.functions[call.func.id], self.caller[-1])
+            out = _inline(node, self.functions[call.func.id], self.caller[-1])
+            out[0].notes = getattr(node, "notes", []) + getattr(out[0], "notes", [])  # the call's comments
+            return out
         return node
 
 
@@ -215,6 +268,16 @@ class _Fold(ast.NodeTransformer):
         if len(values) == 1:
             return values[0]
         node.values = values
+        return node
+
+    def visit_Compare(self, node):
+        node = self.generic_visit(node)
+        operands = [node.left] + node.comparators
+        if len(node.ops) == 1 and all(isinstance(e, ast.Constant) for e in operands) \
+                and type(node.ops[0]) in _FOLD_CMPOPS:
+            self.changed = True
+            return ast.copy_location(ast.Constant(_FOLD_CMPOPS[type(node.ops[0])](node.left.value,
+                                                                                  node.comparators[0].value)), node)
         return node
 
     def visit_BinOp(self, node):
@@ -290,15 +353,9 @@ def _fold(fdef: ast.FunctionDef) -> None:
             return
 
 
-def specialize(factory: Callable, constants: dict[str, Any] | None = None,
-               inline: dict[str, Callable] | None = None, namespace: dict[str, Any] | None = None) -> Callable:
-    """A copy of ``factory`` with ``constants`` (name -> literal) folded and the calls of ``inline``
-    (name -> function) replaced by their bodies (see the module doc). ``namespace``: extra globals of
-    the copy (the factory's and the inlined functions' globals are there). The copy's source is in its
-    ``source`` attribute and in tracebacks."""
-    constants = dict(constants or {})
-    inline = dict(inline or {})
-    fdef = _function_def(factory)
+def _rewrite(fn: Callable, constants: dict[str, Any], inline: dict[str, Callable]) -> ast.FunctionDef:
+    """``fn``'s definition with ``constants`` folded and the calls of ``inline`` inlined."""
+    fdef = _function_def(fn)
     fdef.args.args = [a for a in fdef.args.args if a.arg not in constants]
     fdef.args.defaults = fdef.args.defaults[max(0, len(fdef.args.defaults) - len(fdef.args.args)):]
     fdef = _Rename({k: ast.Constant(v) for k, v in constants.items()}).visit(fdef)
@@ -308,20 +365,109 @@ def specialize(factory: Callable, constants: dict[str, Any] | None = None,
     for node in ast.walk(fdef):  # a body that folded away
         if isinstance(getattr(node, "body", None), list) and not node.body:
             node.body = [ast.Pass()]
-    module = ast.fix_missing_locations(ast.Module(body=[fdef], type_ignores=[]))
-    src = ast.unparse(module) + "\n"
+    return ast.fix_missing_locations(fdef)
+
+
+def _emit(stmts: list[ast.stmt], depth: int, out: list[str]) -> None:
+    """``stmts`` as source lines, each after its comments (``notes``)."""
+    pad = "    " * depth
+    for s in stmts:
+        out.extend(f"{pad}# {n}" for n in getattr(s, "notes", ()))
+        if isinstance(s, ast.If):
+            _emit_if(s, depth, out)
+        elif isinstance(s, (ast.FunctionDef, ast.For, ast.While)) and not getattr(s, "orelse", None):
+            head = copy.copy(s)
+            head.body = [ast.Pass()]
+            head = ast.unparse(head)
+            out.extend(pad + line for line in head.splitlines()[:-1])
+            _emit(s.body, depth + 1, out)
+        else:
+            out.extend(pad + line for line in ast.unparse(s).splitlines())
+
+
+def _emit_if(s: ast.If, depth: int, out: list[str], keyword: str = "if") -> None:
+    pad = "    " * depth
+    note = "; ".join(getattr(s, "notes", ())) if keyword == "elif" else ""
+    out.append(f"{pad}{keyword} {ast.unparse(s.test)}:" + (f"  # {note}" if note else ""))
+    _emit(s.body, depth + 1, out)
+    if len(s.orelse) == 1 and isinstance(s.orelse[0], ast.If):
+        _emit_if(s.orelse[0], depth, out, "elif")
+    elif s.orelse:
+        note = getattr(s, "else_note", None)
+        out.append(f"{pad}else:" + (f"  # {note}" if note else ""))
+        _emit(s.orelse, depth + 1, out)
+
+
+def _source(fdef: ast.FunctionDef) -> str:
+    out: list[str] = []
+    _emit([fdef], 0, out)
+    return "\n".join(out) + "\n"
+
+
+def _globals(fn: Callable, inline: dict[str, Callable], namespace: dict[str, Any] | None) -> dict[str, Any]:
+    env: dict[str, Any] = {}
+    for f in inline.values():
+        env.update(f.__globals__)
+    env.update(fn.__globals__)
+    env.update(namespace or {})
+    return env
+
+
+def specialize(factory: Callable, constants: dict[str, Any] | None = None,
+               inline: dict[str, Callable] | None = None, namespace: dict[str, Any] | None = None) -> Callable:
+    """A copy of ``factory`` with ``constants`` (name -> literal) folded and the calls of ``inline``
+    (name -> function) replaced by their bodies (see the module doc). ``namespace``: extra globals of
+    the copy (the factory's and the inlined functions' globals are there). The copy's source is in its
+    ``source`` attribute and in tracebacks."""
+    constants = dict(constants or {})
+    inline = dict(inline or {})
+    src = _source(_rewrite(factory, constants, inline))
     flags = ", ".join(f"{k}={v!r}" for k, v in constants.items() if isinstance(v, bool))
     filename = f"<specialized {factory.__module__}.{factory.__qualname__}({flags}) #{next(_serial)}>"
     linecache.cache[filename] = (len(src), None, src.splitlines(True), filename)
-    env: dict[str, Any] = {}
-    for fn in inline.values():
-        env.update(fn.__globals__)
-    env.update(factory.__globals__)
-    env.update(namespace or {})
+    env = _globals(factory, inline, namespace)
     exec(compile(src, filename, "exec"), env)
-    out = env[fdef.name]
+    out = env[factory.__name__]
     out.__module__ = factory.__module__
     out.__qualname__ = factory.__qualname__
     out.source = src
     return out
 
+
+def compile_for_numba(fn: Callable, constants: dict[str, Any] | None = None,
+                      inline: dict[str, Callable] | None = None) -> Callable:
+    """:func:`specialize`'s copy of ``fn`` as numba's disk cache can keep it: compiled under
+    ``fn``'s file name (numba locates the cache by it, and drops it when that file changes) and
+    named with a hash of the rewritten code (so a change to an inlined function, in another
+    file, is compiled afresh instead of loading a stale entry)."""
+    constants = dict(constants or {})
+    inline = dict(inline or {})
+    src = _source(_rewrite(fn, constants, inline))
+    name = f"{fn.__name__}_{hashlib.sha1(src.encode()).hexdigest()[:10]}"
+    src = src.replace(f"def {fn.__name__}(", f"def {name}(", 1)
+    env = _globals(fn, inline, None)
+    exec(compile(src, inspect.getfile(fn), "exec"), env)
+    out = env[name]
+    out.__module__ = fn.__module__
+    out.source = src
+    return out
+
+
+def inline_body(fn: Callable, constants: dict[str, Any] | None = None,
+                inline: dict[str, Callable] | None = None) -> str:
+    """The statements of the plain function ``fn`` as source text, for the C translator
+    (:func:`tiltfusion.export.codegen.to_c`): ``constants`` folded, the calls of ``inline``
+    inlined, without its docstring and its final ``return`` (the caller maps the returned names
+    to C outputs), its comments kept. Its parameters are the caller's externals."""
+    fdef = _rewrite(fn, dict(constants or {}), dict(inline or {}))
+    body = fdef.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+            and isinstance(body[0].value.value, str):
+        body = body[1:]
+    if body and isinstance(body[-1], ast.Return):
+        body = body[:-1]
+    if all(isinstance(x, ast.Pass) for x in body):
+        raise SpecializeError(f"{fn.__name__} has no statements to translate")
+    out: list[str] = []
+    _emit(body, 0, out)
+    return "\n".join(out) + "\n"
