@@ -48,7 +48,7 @@ from .base import ClosureFilter, Estimate, Estimates, Estimator, _check_lengths,
 from .kalman import FilterRecord
 from .matched_step import ADAPT_MAX, ADAPT_MIN, HALF_NORMAL_MEAN  # noqa: F401  (the step's, re-exported)
 from .matched_step import CONSTS, F_ENTRIES, STATE, matched_predict, matched_update
-from .rewrite import specialize
+from .rewrite import compile_for_numba, specialize
 
 __all__ = ["MatchedParams", "MatchedFilter", "G0"]
 
@@ -298,7 +298,9 @@ def _kernel():
         _jit_predict = numba.njit(cache=True)(matched_predict)  # numba's own inliner takes no *args; LLVM inlines
         _jit_update = numba.njit(cache=True)(matched_update)
         _jit_next_dt = numba.njit(cache=True, inline="always")(next_dt)
-        _KERNEL = numba.njit(cache=True, error_model="numpy")(_loop)
+        # the loop's cache entry holds the step's code: named by its hash (rewrite.compile_for_numba)
+        loop = compile_for_numba(_loop, depends=(matched_predict, matched_update, next_dt))
+        _KERNEL = numba.njit(cache=True, error_model="numpy")(loop)
     return _KERNEL
 
 

@@ -223,9 +223,10 @@ def _kernel():
     if _batch_kernel is None:
         import numba
 
-        _jit_step = numba.njit(cache=True)(compile_for_numba(model_aided_step, inline=_INLINE))
+        step = compile_for_numba(model_aided_step, inline=_INLINE)
+        _jit_step = numba.njit(cache=True)(step)
         _jit_next_dt = numba.njit(cache=True, inline="always")(next_dt)
-        _batch_kernel = numba.njit(cache=True)(_loop)
+        _batch_kernel = numba.njit(cache=True)(compile_for_numba(_loop, depends=(step, next_dt)))
     return _batch_kernel
 
 

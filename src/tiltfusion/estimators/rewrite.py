@@ -435,15 +435,19 @@ def specialize(factory: Callable, constants: dict[str, Any] | None = None,
 
 
 def compile_for_numba(fn: Callable, constants: dict[str, Any] | None = None,
-                      inline: dict[str, Callable] | None = None) -> Callable:
+                      inline: dict[str, Callable] | None = None, depends: tuple[Callable, ...] = ()) -> Callable:
     """:func:`specialize`'s copy of ``fn`` as numba's disk cache can keep it: compiled under
     ``fn``'s file name (numba locates the cache by it, and drops it when that file changes) and
-    named with a hash of the rewritten code (so a change to an inlined function, in another
-    file, is compiled afresh instead of loading a stale entry)."""
+    named with a hash of the rewritten code and of the source of ``depends`` (the functions it
+    calls through globals, compiled by numba apart, e.g. a loop's step: numba's cache entry of a
+    caller holds its callees' code but is keyed by the caller's file alone), so a change in
+    another file is compiled afresh instead of loading a stale entry; the same code, the same
+    name, in every process: the cache hits."""
     constants = dict(constants or {})
     inline = dict(inline or {})
     src = _source(_rewrite(fn, constants, inline))
-    name = f"{fn.__name__}_{hashlib.sha1(src.encode()).hexdigest()[:10]}"
+    key = src + "".join(getattr(f, "source", None) or inspect.getsource(f) for f in depends)
+    name = f"{fn.__name__}_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
     src = src.replace(f"def {fn.__name__}(", f"def {name}(", 1)
     env = _globals(fn, inline, None)
     exec(compile(src, inspect.getfile(fn), "exec"), env)
