@@ -1,6 +1,8 @@
-"""The streaming closures are kalman_step, inlined: estimators/specialize.py folds the flags and
-inlines the step into the plain wrappers of kalman_equations.py, and the result gives the bits of
-those wrappers run as written (calling the function), for every variant."""
+"""The one rewriter (estimators/rewrite.py): the streaming closures are the step functions, inlined.
+It folds the flags and inlines kalman_step into the plain wrappers of kalman_equations.py (and
+the matched filter's two step functions into its wrapper, kalman_step into the model-aided step),
+and the result gives the bits of those wrappers run as written (calling the functions), for every
+variant; each rule is broken once below."""
 
 import math
 
@@ -9,7 +11,7 @@ import pytest
 
 from tiltfusion.estimators import kalman_equations as ke
 from tiltfusion.estimators.kalman import stream_factory
-from tiltfusion.estimators.rewrite import SpecializeError, specialize
+from tiltfusion.estimators.rewrite import SpecializeError, compile_for_numba, inline_body, specialize
 from tiltfusion.reference import noisy_log
 
 VARIANTS = [(fo, prev, ad) for fo in (False, True) for prev in (False, True) for ad in (False, True)]
@@ -149,3 +151,91 @@ def test_a_copy_is_replaced_only_while_its_source_stays():
     fast = specialize(f, {"flag": False})
     assert fast(1.0) == f(1.0, False) == (1.0, 2.0, 2.0)
     assert "x = y" in fast.source and "z = y" not in fast.source
+
+
+def test_nested_tuple_targets_take_a_nested_return():
+    def step(a, b, c):
+        a = a + c  # the state ...
+        b = b * c
+        return (a, b), (a - b, c)  # ... and the outputs, as the matched step returns them
+
+    def caller(a, b):
+        (a, b), (d, e) = step(a, b, 2.0)
+        return a, b, d, e
+
+    fast = specialize(caller, inline={"step": step})
+    assert fast(1.0, 3.0) == caller(1.0, 3.0) == (3.0, 6.0, -3.0, 2.0)
+    assert "step(" not in fast.source
+
+    def flat(a, b):
+        a, b, d, e = step(a, b, 2.0)  # the shape differs from the return's
+        return a, b, d, e
+
+    with pytest.raises(SpecializeError, match="returns"):
+        specialize(flat, inline={"step": step})
+
+
+def test_comparisons_on_literals_are_folded():
+    def f(x, sine, hold):
+        if sine != 0.0:
+            x = x * 2.0
+        if hold == 0.0:
+            x = x + 1.0
+        y = x if sine < hold else -x
+        return x, y
+
+    for sine, hold in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
+        fast = specialize(f, {"sine": sine, "hold": hold})
+        assert fast(3.0) == f(3.0, sine, hold)
+        assert "if" not in fast.source and "sine" not in fast.source and "hold" not in fast.source
+
+
+def test_the_c_source_keeps_the_comments_and_inlines_the_calls():
+    """export-c translates inline_body's text: the model-aided step with kalman_step inlined, the
+    comments of both kept (they become the C's comments)."""
+    from tiltfusion.estimators.model_aided_step import model_aided_step
+
+    body = inline_body(model_aided_step, inline={"kalman_step": ke.kalman_step})
+    assert "kalman_step(" not in body and "return" not in body and '"""' not in body
+    assert "# the gyro's rate filter (w, w'): theta'' is w'" in body  # the step's own comment
+    assert "# implausible (NIS above the gate): raise r until the NIS is at the gate" in body  # kalman_step's
+    assert "if first_order" not in body and "if gated" not in body  # the flags the call gives, folded
+    compile(body, "<body>", "exec")
+
+
+def test_numba_copies_are_named_by_their_code_and_their_callees():
+    """The disk cache keys a loop by its file; its name carries a hash of its own code and of its
+    callees', so the same code gets the same name in every process and a changed callee a new one."""
+    def callee(x):
+        return x + 1.0
+
+    def other(x):
+        return x + 2.0
+
+    def loop(x):
+        return x
+
+    a = compile_for_numba(loop, depends=(callee,))
+    assert a.__name__ == compile_for_numba(loop, depends=(callee,)).__name__ != loop.__name__
+    assert compile_for_numba(loop, depends=(other,)).__name__ != a.__name__
+    assert a(2.0) == 2.0
+
+
+def test_matched_closure_gives_the_bits_of_its_wrapper_run_as_written():
+    """MatchedFilter's streaming update: make_update calling the two step functions, and its
+    specialised copy (both inlined, the optional parts' flags folded where off), sample by sample."""
+    from tiltfusion.estimators import matched
+    from tiltfusion.estimators.matched import MatchedParams
+    from tiltfusion.reference.matched import EVERY_BRANCH, matched_log
+
+    t, gyro, incl = matched_log(3, n=1500)
+    dts = np.diff(t, prepend=t[0]).tolist()
+    plain = MatchedParams(q_angle=1e-3, q_drift=1e-4, incl_var=0.05, incl_corr_s=0.2, incl_lag_s=0.05)
+    for p in (EVERY_BRANCH, plain, EVERY_BRANCH.replace(sine_law=False, held_readings=False)):
+        u1, get1, _ = matched.make_update(*p.initial_state(), *p.constants())
+        u2, get2, _ = matched._stream_update(p.initial_state(), p.constants())
+        a = [u1(g, z, d) for g, z, d in zip(gyro.tolist(), incl.tolist(), dts)]
+        b = [u2(g, z, d) for g, z, d in zip(gyro.tolist(), incl.tolist(), dts)]
+        np.testing.assert_array_equal(np.array(a), np.array(b))
+        assert get1() == get2()
+    assert "matched_predict" not in u2.__code__.co_names and "matched_update" not in u2.__code__.co_names

@@ -2,15 +2,16 @@
 
 * :mod:`.kalman` -- the paper's [angle, drift] filter; :mod:`.adaptive` -- its adaptive variant;
   :mod:`.kalman_equations` -- their one step, ``kalman_step`` (eq. (5)-(7), a plain function), and
-  its streaming wrappers; :mod:`.specialize` -- the syntax-tree rewrite that inlines a step into
-  its wrapper with the flags folded;
+  its streaming wrappers; :mod:`.rewrite` -- the one syntax-tree rewriter: a step inlined into
+  its wrapper with the flags folded (the streaming closures), into another step (model-aided
+  calls ``kalman_step``), into the source numba caches and the C translator reads;
 * :mod:`.matched` -- the model-matched filter (its step: :mod:`.matched_step`);
   :mod:`.model_aided` -- the balancing robot's model-aided filter (its step:
   :mod:`.model_aided_step`); :mod:`.baselines` -- inclinometer only, gyro integration, complementary;
 * :mod:`.tilt3d` -- the 3-D tilt filter of a 6-axis IMU, :mod:`.tilt3d_step` its step as plain
   functions, :mod:`.tilt3d_compiled` that step compiled, :mod:`.tilt3d_smoother` its offline
-  pass, :mod:`.tilt3d_state` the layout of their shared buffer; :mod:`.flatten` -- step functions
-  to straight-line code (for numba and C); :mod:`.rts` -- the single-axis smoother.
+  pass, :mod:`.tilt3d_state` the layout of their shared buffer; :mod:`.flatten` -- the 3-D step
+  functions' small arrays as scalars, straight-line code (for numba and C); :mod:`.rts` -- the single-axis smoother.
 
 May import: the bottom layer (errors, files, geometry) and :mod:`tiltfusion.sensors`. Everything
 above (io, tuning, sim, export, ...) may import this.

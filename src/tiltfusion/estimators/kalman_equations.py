@@ -8,8 +8,10 @@ text: ``first_order`` (the drift model of eq. (7), else the random walk of eq. (
 * the numba batch kernels (``kalman.py``): it is compiled with the flags as constants of the
   kernel's closure, so the compiler folds them;
 * the streaming ``update`` closures: :func:`make_update` and :func:`make_adaptive_update` below call it;
-  :func:`~tiltfusion.estimators.specialize.specialize` inlines it into them with the flags folded
+  :func:`~tiltfusion.estimators.rewrite.specialize` inlines it into them with the flags folded
   (the same operations in the same order: the stream equals the batch to the bit);
+* the model-aided filter: :func:`~.model_aided_step.model_aided_step` calls it for its [angle,
+  drift] part (first order, gated), inlined there by the same rewriter;
 * the C export: ``export/c.py`` translates its source (``export/codegen.py``) into ``tf_tilt.c``.
 
 The reference it is held to is the dense-matrix filter of ``tiltfusion/reference/single_axis.py``.
@@ -132,7 +134,7 @@ def checked(gyro, incl, dt, extra_var=0.0):
 
 
 # The streaming wrappers. They run as written (calling kalman_step); kalman.py specialises them
-# (estimators/specialize.py) with the flags and limits as literals and kalman_step inlined. The
+# (estimators/rewrite.py) with the flags and limits as literals and kalman_step inlined. The
 # state lives in the closure: no attribute look-ups, no numpy per sample. The arguments are
 # checked before the state is touched; floats in range take the one comparison chain.
 
