@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 from tiltfusion.errors import ParameterError
 
+from .rewrite import SpecializeError, _Substitute, rewritten
+
 __all__ = ["flatten", "kernel_source"]
 
 
@@ -167,17 +169,12 @@ class _Flattener:
         if isinstance(s, ast.Expr):
             if isinstance(s.value, ast.Constant) and isinstance(s.value.value, str):
                 return []  # a docstring
-            if isinstance(s.value, ast.Call):
-                if isinstance(s.value.func, ast.Name) and s.value.func.id in _IGNORED:
-                    return []
-                return self.call(s.value, None, env)
+            if isinstance(s.value, ast.Call) and isinstance(s.value.func, ast.Name) and s.value.func.id in _IGNORED:
+                return []
             self.fail(s, "an expression statement")
         if isinstance(s, ast.Pass):
             return []
         if isinstance(s, ast.Assign):
-            if len(s.targets) == 1 and isinstance(s.value, ast.Call) and isinstance(s.value.func, ast.Name) \
-                    and s.value.func.id in self.functions:
-                return self.call(s.value, s.targets[0], env)
             if len(s.targets) == 1 and isinstance(s.targets[0], ast.Name):
                 v = self.view(self._fold(_Substitute(env).visit(copy.deepcopy(s.value))))
                 if v is not None:
@@ -223,57 +220,6 @@ class _Flattener:
                 return e
             return ast.Name(e.id, ast.Store())
         self.fail(t, f"the target {ast.unparse(t)!r}")
-
-    def call(self, c: ast.Call, target: ast.expr | None, env) -> list[ast.stmt]:
-        name = c.func.id if isinstance(c.func, ast.Name) else None
-        if name not in self.functions:
-            self.fail(c, f"a call of {ast.unparse(c.func)!r}, not one of the step's functions")
-        f = self.functions[name]
-        params = [a.arg for a in f.args.args]
-        if c.keywords or len(c.args) != len(params):
-            self.fail(c, f"{name}() takes its {len(params)} arguments by position")
-        stored = {n.value.id for n in ast.walk(f) if isinstance(n, ast.Subscript) and isinstance(n.ctx, ast.Store)
-                  and isinstance(n.value, ast.Name)}
-        inner = {}
-        for p, a in zip(params, c.args):
-            a = self.expr(a, env)
-            # an element of another array is read where the parameter is (so the callee must not write that array)
-            element = isinstance(a, ast.Subscript) and isinstance(a.value, ast.Name) and a.value.id not in {
-                q.id for p2, q in zip(params, c.args) if isinstance(q, ast.Name) and p2 in stored}
-            if not (isinstance(a, (ast.Name, ast.Constant)) or element):
-                self.fail(c, f"the argument {ast.unparse(a)!r} of {name}(): give a name, a constant or an element")
-            inner[p] = a
-        body = [s for s in f.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant))]
-        ret = None
-        if body and isinstance(body[-1], ast.Return):
-            ret = body.pop()
-        if any(isinstance(n, ast.Return) for s in body for n in ast.walk(s)):
-            self.fail(c, f"{name}() returns before its end")
-        passed = {a.id for a in inner.values() if isinstance(a, ast.Name)} - set(inner)
-        for s in body:
-            for n in ast.walk(s):
-                if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Store) and n.id in passed:
-                    self.fail(n, f"{name}() assigns {n.id!r}, a name its caller passes")
-        where, self.where = self.where, f"{name}()"
-        returns, self.returns = self.returns, False
-        out = self.stmts(body, inner)
-        self.returns = returns
-        if target is not None:
-            if ret is None or ret.value is None:
-                self.fail(c, f"{name}() returns nothing")
-            out += _assignments([self.target(target, env)], self.expr(ret.value, inner), c)
-        self.where = where
-        return out
-
-
-class _Substitute(ast.NodeTransformer):
-    def __init__(self, env: dict[str, ast.expr]):
-        self.env = env
-
-    def visit_Name(self, node):
-        if isinstance(node.ctx, ast.Load) and node.id in self.env:
-            return ast.copy_location(copy.deepcopy(self.env[node.id]), node)
-        return node
 
 
 _IGNORED = {"literally"}  # numba's: a call that only tells numba to compile per value
@@ -326,6 +272,17 @@ def _body(f: ast.FunctionDef) -> list[ast.stmt]:
     return [s for s in f.body if not (isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant))]
 
 
+def _inlined(module, entry: str, fixed: dict) -> ast.FunctionDef:
+    """``module.entry`` with ``fixed`` folded in and every call of the module's functions inlined
+    as a statement, by the rewriter's rules with C's locals (:func:`.rewrite.rewritten`)."""
+    functions = {n: f for n, f in vars(module).items()
+                 if inspect.isfunction(f) and f.__module__ == module.__name__ and n != entry}
+    try:
+        return rewritten(getattr(module, entry), fixed, functions, c_locals=True)
+    except SpecializeError as e:
+        raise ParameterError(f"cannot flatten {entry}(): {e}") from None
+
+
 def flatten(module, entry: str, roots: dict[str, tuple[str, ...]], fixed: dict | None = None) -> str:
     """The body of ``module.entry`` as flat scalar Python source (see the module doc), for C.
 
@@ -336,11 +293,10 @@ def flatten(module, entry: str, roots: dict[str, tuple[str, ...]], fixed: dict |
     functions, constants = _parse(module)
     fl = _Flattener(functions, constants, roots)
     fl.where = f"{entry}()"
-    body = _body(functions[entry])
+    body = _body(_inlined(module, entry, fixed or {}))
     if body and isinstance(body[-1], ast.Return):
         body = body[:-1]
-    env = {k: ast.Constant(v) for k, v in (fixed or {}).items()}
-    return ast.unparse(ast.Module(fl.stmts(body, env), type_ignores=[])) + "\n"
+    return ast.unparse(ast.Module(fl.stmts(body, {}), type_ignores=[])) + "\n"
 
 
 def kernel_source(module, entry: str, root: str | None = None, names: tuple[str, ...] = (),
@@ -354,12 +310,12 @@ def kernel_source(module, entry: str, root: str | None = None, names: tuple[str,
     functions, constants = _parse(module)
     fl = _Flattener(functions, constants, {root: names} if root else {})
     fl.where = f"{entry}()"
-    f = functions[entry]
     fixed = fixed or {}
+    f = _inlined(module, entry, fixed)
     body = _body(f)
     ret = body.pop() if body and isinstance(body[-1], ast.Return) else None
     fl.returns = True
-    stmts = fl.stmts(body, {k: ast.Constant(v) for k, v in fixed.items()})
+    stmts = fl.stmts(body, {})
     final = fl.expr(ret.value, {}) if ret is not None and ret.value is not None else None
     code = ast.Module(stmts + ([ast.Return(final)] if final is not None else []), type_ignores=[])
     used = {n.id for n in ast.walk(code) if isinstance(n, ast.Name)}
@@ -369,7 +325,7 @@ def kernel_source(module, entry: str, root: str | None = None, names: tuple[str,
         first.setdefault(n, i)
     loads = [f"{n} = {root}[{i}]" for n, i in first.items() if n in persistent and n in used]
     stores = [f"{root}[{i}] = {n}" for i, n in enumerate(names) if n in persistent and n in stored]
-    params = [a.arg for a in f.args.args if a.arg not in fixed]
+    params = [a.arg for a in f.args.args]
     lines = [f"def {name or entry}({', '.join(params)}):"] + ["    " + x for x in loads]
     lines += textwrap.indent(ast.unparse(ast.Module(stmts, type_ignores=[])), "    ").splitlines()
     lines += ["    " + x for x in stores]

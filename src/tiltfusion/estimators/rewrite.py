@@ -39,7 +39,7 @@ import textwrap
 import tokenize
 from typing import Any, Callable
 
-__all__ = ["specialize", "inline_body", "compile_for_numba", "SpecializeError"]
+__all__ = ["specialize", "inline_body", "compile_for_numba", "rewritten", "SpecializeError"]
 
 _FOLD_BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
 _FOLD_CMPOPS = {ast.Lt: operator.lt, ast.LtE: operator.le, ast.Gt: operator.gt, ast.GtE: operator.ge,
@@ -119,22 +119,17 @@ class _Rename(ast.NodeTransformer):
         return ast.copy_location(ast.Constant(new.value), node)
 
 
-def _inline(call_stmt: ast.Assign, fn: Callable, caller: ast.FunctionDef) -> list[ast.stmt]:
-    """The statements that replace ``targets = fn(args)`` inside ``caller``."""
-    target = call_stmt.targets[0]
-    targets = [t.id for t in _leaves(target)]
+def _callee(call_stmt: ast.stmt, fn: Callable, returns: bool) -> tuple[list[ast.stmt], ast.expr | None, dict]:
+    """``fn``'s body without its docstring and final ``return``, the value returned (None: none)
+    and its parameters bound to the call's arguments."""
     call = call_stmt.value
     fdef = _function_def(fn)
     body = list(fdef.body)
     if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
         body = body[1:]  # the docstring
-    if not body or not isinstance(body[-1], ast.Return) or \
-            any(isinstance(n, ast.Return) for s in body[:-1] for n in ast.walk(s)):
+    ret = body.pop().value if body and isinstance(body[-1], ast.Return) else None
+    if (returns and ret is None) or any(isinstance(n, ast.Return) for s in body for n in ast.walk(s)):
         raise SpecializeError(f"{fn.__name__}: one return, as the last statement, can be inlined")
-    ret = body[-1].value
-    results = _leaves(ret)
-    if len(results) != len(targets) or (isinstance(target, ast.Tuple) and _shape(target) != _shape(ret)):
-        raise SpecializeError(f"{fn.__name__} returns {len(results)} values, {len(targets)} assigned")
     params = [a.arg for a in fdef.args.args]
     if fdef.args.vararg or fdef.args.kwarg or fdef.args.kwonlyargs:
         raise SpecializeError(f"{fn.__name__}: positional parameters only")
@@ -143,19 +138,97 @@ def _inline(call_stmt: ast.Assign, fn: Callable, caller: ast.FunctionDef) -> lis
     for kw in call.keywords:
         args[kw.arg] = kw.value
     args = {p: args.get(p, defaults.get(p)) for p in params}
-    if any(v is None for v in args.values()) or len(call.args) > len(params):
+    if any(v is None for v in args.values()) or len(call.args) > len(params) or \
+            any(isinstance(a, ast.Starred) for a in call.args):
         raise SpecializeError(f"the call of {fn.__name__} does not match its parameters")
+    return body, ret, args
+
+
+def _assign_results(target: ast.expr | None, ret: ast.expr | None, fn: Callable) -> list[tuple[ast.expr, ast.expr]]:
+    """(target, value) pairs of ``target = ret``, leaf by leaf (none for a call as a statement)."""
+    if target is None:
+        return []
+    if ret is None:
+        raise SpecializeError(f"{fn.__name__}() returns nothing")
+    targets, results = _leaves(target), _leaves(ret)
+    if len(results) != len(targets) or (isinstance(target, ast.Tuple) and _shape(target) != _shape(ret)):
+        raise SpecializeError(f"{fn.__name__} returns {len(results)} values, {len(targets)} assigned")
+    return list(zip(targets, results))
+
+
+def _inline_shared(call_stmt: ast.stmt, fn: Callable) -> list[ast.stmt]:
+    """Rule 2 as C's function-level locals have it (:mod:`.flatten`): the callee's locals are the
+    caller's names, its parameters replaced by the arguments themselves (names, literals or
+    array elements, so nothing is evaluated twice); refused where that would differ from the call
+    (the callee assigns a parameter or an element passed); a local of the callee that an argument
+    reads is renamed."""
+    target = call_stmt.targets[0] if isinstance(call_stmt, ast.Assign) else None
+    body, ret, args = _callee(call_stmt, fn, target is not None)
+    where = f"{fn.__name__}() (line {call_stmt.lineno})"
+    pure = (ast.Name, ast.Constant, ast.Subscript, ast.BinOp, ast.UnaryOp, ast.Tuple, ast.Slice, ast.Load,
+            ast.operator, ast.unaryop, ast.Call)  # calls: of index functions (ip(0, j)) and math
+    stores = set(_stores(ast.Module(body=body, type_ignores=[])))
+    for p, a in args.items():
+        # a name, a literal, an element, or arithmetic on those (a loop's index, 2 + a, ip(0, j)): pure,
+        # so it gives the same value wherever the parameter is read
+        if not all(isinstance(n, pure) for n in ast.walk(a)):
+            raise SpecializeError(f"{where}: the argument {ast.unparse(a)!r}: give a name, a constant or an element")
+    for n in sorted(stores & set(args)):
+        raise SpecializeError(f"{where} assigns {n!r}, its parameter")
+    # a local of the callee that an argument reads (the caller's a in 2 + a) gets a name of its own
+    read = {n.id for a in args.values() for n in ast.walk(a) if isinstance(n, ast.Name)}
+    own = {n: ast.Name(f"{n}_{fn.__name__}", ast.Load()) for n in stores & read}
+    holder = _Rename(own).visit(ast.Module(body=body + [ast.Expr(ret if ret is not None else ast.Constant(None))],
+                                           type_ignores=[]))
+    holder = _Substitute(args).visit(holder)
+    # an element is read where the parameter is: the callee must not write it (the same text; the
+    # slots of one buffer passed under several names are told apart by their constant indices)
+    written = {ast.unparse(n) for n in ast.walk(holder) if isinstance(n, ast.Subscript) and isinstance(n.ctx, ast.Store)}
+    for a in args.values():
+        if isinstance(a, ast.Subscript) and ast.unparse(a) in written:
+            raise SpecializeError(f"{where}: the argument {ast.unparse(a)!r} is an element it writes")
+    out = holder.body[:-1]
+    pairs = [(t, v) for t, v in _assign_results(target, holder.body[-1].value, fn)
+             if not (isinstance(t, ast.Name) and isinstance(v, ast.Name) and t.id == v.id)]
+    if len(pairs) == 1:
+        out.append(ast.Assign([pairs[0][0]], pairs[0][1]))
+    elif pairs:  # at once, as the call assigns them
+        out.append(ast.Assign([ast.Tuple([t for t, _ in pairs], ast.Store())], ast.Tuple([v for _, v in pairs], ast.Load())))
+    return out or [ast.Pass()]
+
+
+class _Substitute(ast.NodeTransformer):
+    """Names read -> (copies of) expressions."""
+
+    def __init__(self, env: dict[str, ast.expr]):
+        self.env = env
+
+    def visit_Name(self, node):
+        if isinstance(node.ctx, ast.Load) and node.id in self.env:
+            return ast.copy_location(copy.deepcopy(self.env[node.id]), node)
+        return node
+
+
+def _inline(call_stmt: ast.Assign, fn: Callable, caller_names: set[str]) -> list[ast.stmt]:
+    """The statements that replace ``targets = fn(args)`` inside a function of ``caller_names``."""
+    target = call_stmt.targets[0]
+    targets = [t.id for t in _leaves(target)]
+    body, ret, args = _callee(call_stmt, fn, True)
+    _assign_results(target, ret, fn)  # checks the shape
+    params = list(args)
+    body = body + [ast.Return(ret)]
 
     # the literal arguments first (flags), and the branches they decide folded: what is left assigns
     consts = {p: a for p, a in args.items() if isinstance(a, ast.Constant)}
     never_assigned = set(params) - set(_stores(ast.Module(body=body[:-1], type_ignores=[])))
-    holder = ast.FunctionDef(name="_", args=fdef.args, body=body, decorator_list=[], returns=None, type_comment=None)
+    signature = ast.arguments(posonlyargs=[], args=[ast.arg(p) for p in params], kwonlyargs=[], kw_defaults=[],
+                              defaults=[])
+    holder = ast.FunctionDef(name="_", args=signature, body=body, decorator_list=[], returns=None, type_comment=None)
     _Rename({p: a for p, a in consts.items() if p in never_assigned}).visit(holder)
     _fold(holder)
     body = holder.body
     results = _leaves(body[-1].value)
     assigned = set(_stores(ast.Module(body=body[:-1], type_ignores=[])))
-    caller_names = {n.id for n in ast.walk(caller) if isinstance(n, ast.Name)}
     result_of = {t: r for t, r in zip(targets, results)}
     arg_names = [a.id for a in args.values() if isinstance(a, ast.Name)]
     rename: dict[str, ast.expr] = {}
@@ -192,25 +265,55 @@ def _inline(call_stmt: ast.Assign, fn: Callable, caller: ast.FunctionDef) -> lis
 
 
 class _Inliner(ast.NodeTransformer):
-    def __init__(self, functions: dict[str, Callable]):
+    """Rule 2 on every statement that calls one of ``functions``, and again on what it put in
+    their place (a step calling a step); ``shared``: with C's locals (:func:`_inline_shared`)."""
+
+    def __init__(self, functions: dict[str, Callable], shared: bool = False):
         self.functions = functions
-        self.caller: list[ast.FunctionDef] = []
+        self.shared = shared
+        self.names: list[set[str]] = []
 
     def visit_FunctionDef(self, node):
-        self.caller.append(node)
+        self.names.append({n.id for n in ast.walk(node) if isinstance(n, ast.Name)})
         self.generic_visit(node)
-        self.caller.pop()
+        self.names.pop()
         return node
 
-    def visit_Assign(self, node):
+    def _called(self, node) -> Callable | None:
         call = node.value
         if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id in self.functions:
+            return self.functions[call.func.id]
+        return None
+
+    def _replace(self, node, fn):
+        if isinstance(node, ast.Assign) and len(node.targets) != 1:
+            raise SpecializeError(f"line {node.lineno}: assign {fn.__name__}(...) once")
+        if self.shared:
+            out = _inline_shared(node, fn)
+        else:
             t = node.targets
             if len(t) != 1 or not all(isinstance(e, ast.Name) for e in _leaves(t[0])):
-                raise SpecializeError(f"line {node.lineno}: assign {call.func.id}(...) to names")
-            out = _inline(node, self.functions[call.func.id], self.caller[-1])
-            out[0].notes = getattr(node, "notes", []) + getattr(out[0], "notes", [])  # the call's comments
-            return out
+                raise SpecializeError(f"line {node.lineno}: assign {fn.__name__}(...) to names")
+            out = _inline(node, fn, self.names[-1])
+        out[0].notes = getattr(node, "notes", []) + getattr(out[0], "notes", [])  # the call's comments
+        # what the callee's body calls, inlined too (its names are the caller's now)
+        self.names[-1] |= {n.id for s in out for n in ast.walk(s) if isinstance(n, ast.Name)}
+        done = []
+        for s in out:
+            r = self.visit(s)
+            done.extend(r if isinstance(r, list) else [r])
+        return done
+
+    def visit_Assign(self, node):
+        fn = self._called(node)
+        if fn is not None:
+            return self._replace(node, fn)
+        return node
+
+    def visit_Expr(self, node):
+        fn = self._called(node)
+        if fn is not None and self.shared:
+            return self._replace(node, fn)
         return node
 
 
@@ -353,14 +456,17 @@ def _fold(fdef: ast.FunctionDef) -> None:
             return
 
 
-def _rewrite(fn: Callable, constants: dict[str, Any], inline: dict[str, Callable]) -> ast.FunctionDef:
-    """``fn``'s definition with ``constants`` folded and the calls of ``inline`` inlined."""
+def rewritten(fn: Callable, constants: dict[str, Any] | None = None, inline: dict[str, Callable] | None = None,
+              c_locals: bool = False) -> ast.FunctionDef:
+    """``fn``'s definition with ``constants`` folded and the calls of ``inline`` inlined (rules
+    1-3); ``c_locals``: the callees' locals are the caller's names, as in C (:mod:`.flatten`)."""
+    constants = dict(constants or {})
     fdef = _function_def(fn)
     fdef.args.args = [a for a in fdef.args.args if a.arg not in constants]
     fdef.args.defaults = fdef.args.defaults[max(0, len(fdef.args.defaults) - len(fdef.args.args)):]
     fdef = _Rename({k: ast.Constant(v) for k, v in constants.items()}).visit(fdef)
     _fold(fdef)
-    fdef = _Inliner(inline).visit(fdef)
+    fdef = _Inliner(dict(inline or {}), c_locals).visit(fdef)
     _fold(fdef)
     for node in ast.walk(fdef):  # a body that folded away
         if isinstance(getattr(node, "body", None), list) and not node.body:
@@ -421,7 +527,7 @@ def specialize(factory: Callable, constants: dict[str, Any] | None = None,
     ``source`` attribute and in tracebacks."""
     constants = dict(constants or {})
     inline = dict(inline or {})
-    src = _source(_rewrite(factory, constants, inline))
+    src = _source(rewritten(factory, constants, inline))
     flags = ", ".join(f"{k}={v!r}" for k, v in constants.items() if isinstance(v, bool))
     filename = f"<specialized {factory.__module__}.{factory.__qualname__}({flags}) #{next(_serial)}>"
     linecache.cache[filename] = (len(src), None, src.splitlines(True), filename)
@@ -445,7 +551,7 @@ def compile_for_numba(fn: Callable, constants: dict[str, Any] | None = None,
     name, in every process: the cache hits."""
     constants = dict(constants or {})
     inline = dict(inline or {})
-    src = _source(_rewrite(fn, constants, inline))
+    src = _source(rewritten(fn, constants, inline))
     key = src + "".join(getattr(f, "source", None) or inspect.getsource(f) for f in depends)
     name = f"{fn.__name__}_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
     src = src.replace(f"def {fn.__name__}(", f"def {name}(", 1)
@@ -463,7 +569,7 @@ def inline_body(fn: Callable, constants: dict[str, Any] | None = None,
     (:func:`tiltfusion.export.codegen.to_c`): ``constants`` folded, the calls of ``inline``
     inlined, without its docstring and its final ``return`` (the caller maps the returned names
     to C outputs), its comments kept. Its parameters are the caller's externals."""
-    fdef = _rewrite(fn, dict(constants or {}), dict(inline or {}))
+    fdef = rewritten(fn, dict(constants or {}), dict(inline or {}))
     body = fdef.body
     if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
             and isinstance(body[0].value.value, str):
