@@ -239,3 +239,62 @@ def test_matched_closure_gives_the_bits_of_its_wrapper_run_as_written():
         np.testing.assert_array_equal(np.array(a), np.array(b))
         assert get1() == get2()
     assert "matched_predict" not in u2.__code__.co_names and "matched_update" not in u2.__code__.co_names
+
+
+def _run_rewritten(fn, inline):
+    from tiltfusion.estimators.rewrite import _source, rewritten
+
+    ns = dict(fn.__globals__)
+    exec(_source(rewritten(fn, inline=inline, c_locals=True)), ns)
+    return ns[fn.__name__]
+
+
+def test_c_locals_inlining_renames_a_local_an_argument_reads():
+    """flatten's rule (C's function-level locals, for the 3-D step): parameters are replaced by the
+    arguments themselves; a callee's local that an argument reads (the caller's a in 2 + a) gets
+    a name of its own, so the argument keeps the caller's value."""
+    def scale(buf, j, v):
+        a = v * 2.0  # a local of the name the caller's argument reads
+        buf[j] = a + j
+        return a
+
+    def caller(buf):
+        out = 0.0
+        for a in range(3):
+            out = out + scale(buf, 2 + a, buf[a])
+        return out
+
+    def caller_stmt(buf):
+        total = 0.0
+        for a in range(3):
+            r = scale(buf, 2 + a, buf[a])
+            total = total + r
+        return total
+
+    fast = _run_rewritten(caller_stmt, {"scale": scale})
+    x1, x2 = [1.0, 2.0, 3.0, 0.0, 0.0], [1.0, 2.0, 3.0, 0.0, 0.0]
+    assert fast(x1) == caller_stmt(x2) and x1 == x2
+    assert caller(list(x2))  # the plain one runs too
+
+
+def test_c_locals_inlining_refuses_what_a_call_would_not_do():
+    def writes_param(u):
+        u = u + 1.0
+        return u
+
+    def writes_element(buf, v):
+        buf[0] = 2.0
+        return v
+
+    def caller(buf):
+        a = writes_param(buf[1])
+        return a
+
+    def caller2(buf):
+        b = writes_element(buf, buf[0])
+        return b
+
+    with pytest.raises(SpecializeError, match="its parameter"):
+        _run_rewritten(caller, {"writes_param": writes_param})
+    with pytest.raises(SpecializeError, match="an element it writes"):
+        _run_rewritten(caller2, {"writes_element": writes_element})
