@@ -48,6 +48,8 @@ LONG_MODULES = {
     "tuning.selftune": "the self-tuning: the innovation likelihood, its optimiser and the confidence intervals",
     "sim.robot.closedloop": "the closed-loop balance simulation: scenarios, the loop and its metrics",
     "tuning.calibrate": "calibration from a still log: offsets, noise, drift model, Allan fits (1- and 6-axis)",
+    "estimators.rewrite": "the one step rewriter: its rules (fold, inline with Python's or C's locals) and what "
+                          "they make (the streaming closures, numba's cacheable copies, the C translator's text)",
 }
 
 

@@ -5,10 +5,11 @@ are by the tests). This module turns one of them into straight-line scalar code,
 numba compiles (:func:`kernel_source`: the arrays' elements in locals, so in registers) and
 :func:`tiltfusion.export.codegen.to_c` translates (:func:`flatten`):
 
-* calls of the other functions are inlined: the parameters replaced by the arguments (names,
-  constants or subscripts, so nothing is evaluated twice), the callee's ``return`` (its last
-  statement) assigned to the call's targets; the callee's locals share the caller's names,
-  as C function-level locals do;
+* calls of the other functions are inlined first, by the one rewriter (:mod:`.rewrite`, its
+  rule 2 with C's locals): the parameters replaced by the arguments (names, constants, elements
+  or arithmetic on those), the callee's ``return`` (its last statement) assigned to the call's
+  targets; the callee's locals share the caller's names, as C function-level locals do (but one
+  an argument reads, which gets its own); the flags ``fixed`` are its rule 1;
 * ``for v in range(...)`` over constants is unrolled; integer arithmetic on constants, module
   constants (``QW``, ``N_ERR``, ...) and ``len`` of constant tuples are folded; ``if`` on a
   constant keeps the branch taken (the flags);

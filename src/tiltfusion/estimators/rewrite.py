@@ -11,7 +11,10 @@ by rewriting the syntax tree, never by splicing text, with one set of rules:
 2. each statement ``a, b, ... = step(x, y, ...)`` (the targets may be nested tuples of names, as
    the returned value is) calling a function of ``inline`` is replaced by that function's body,
    its parameters renamed to the arguments (or bound to a temporary when the body assigns one
-   whose argument is not also a result), its ``return`` turned into the assignment;
+   whose argument is not also a result), its ``return`` turned into the assignment, and what that
+   body calls inlined in turn. With ``c_locals`` (the 3-D step, for C) a call may also be a
+   statement of its own, the callee's locals are the caller's names (as C's function-level
+   locals) and its parameters are replaced by the arguments themselves;
 3. ``if``/``x if c else y``/``and``/``or``/``not``/comparisons on literals are folded, a local
    assigned a literal once (at the top of a function body) is replaced by it, and ``x * 1.0``,
    ``1.0 * x`` by ``x``: exact in IEEE arithmetic for float ``x``, so every variant gives the bits
@@ -21,8 +24,8 @@ The comments of the functions are kept in the source made (:func:`inline_body`'s
 ``export-c`` translates, comments and all). Its users: :func:`specialize` (the streaming closures
 of the single-axis, the matched and the model-aided filters), :func:`compile_for_numba` (the
 model-aided step with ``kalman_step`` inlined, for numba's disk cache), :func:`inline_body` (the C
-of the matched and model-aided filters, ``export/c.py``), and :mod:`.flatten` (the 3-D step's
-small arrays as scalars, on the same folding of literals, :class:`Fold`).
+of the matched and model-aided filters, ``export/c.py``), and :mod:`.flatten` (the 3-D step:
+inlined here, then its small arrays made scalars and its loops unrolled there).
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ import textwrap
 import tokenize
 from typing import Any, Callable
 
-__all__ = ["specialize", "inline_body", "compile_for_numba", "rewritten", "SpecializeError"]
+__all__ = ["specialize", "inline_body", "compile_for_numba", "rewritten", "source_comments", "SpecializeError"]
 
 _FOLD_BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
 _FOLD_CMPOPS = {ast.Lt: operator.lt, ast.LtE: operator.le, ast.Gt: operator.gt, ast.GtE: operator.ge,
@@ -51,7 +54,7 @@ class SpecializeError(ValueError):
     """The source is outside what :func:`specialize` rewrites (a programming error, not bad input)."""
 
 
-def _comments(src: str) -> tuple[dict[int, str], set[int]]:
+def source_comments(src: str) -> tuple[dict[int, str], set[int]]:
     """The comments of ``src`` by line, and the lines that hold a comment only."""
     out, whole = {}, set()
     for tok in tokenize.generate_tokens(io.StringIO(src).readline):
@@ -71,7 +74,7 @@ def _function_def(fn: Callable) -> ast.FunctionDef:
     if not isinstance(node, ast.FunctionDef):
         raise SpecializeError(f"{fn.__qualname__}: not a plain function")
     node.decorator_list = []
-    comments, whole = _comments(src)
+    comments, whole = source_comments(src)
     lines = src.splitlines()
     for s in ast.walk(node):
         if isinstance(s, ast.stmt) and s is not node:

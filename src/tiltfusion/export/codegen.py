@@ -32,12 +32,11 @@ of them with their rounding error kept (docs/export-c.md).
 from __future__ import annotations
 
 import ast
-import io
 import math
-import tokenize
 from dataclasses import dataclass, field
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.estimators.rewrite import source_comments
 
 __all__ = ["CCode", "to_c", "c_float"]
 
@@ -91,14 +90,9 @@ class CCode:
 
 
 def _comments(src: str) -> tuple[dict[int, str], set[int]]:
-    """The comments by line, and the lines that hold a comment only."""
-    out, whole = {}, set()
-    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
-        if tok.type == tokenize.COMMENT:
-            out[tok.start[0]] = tok.string.lstrip("#").strip().replace("*/", "* /")
-            if tok.line.strip().startswith("#"):
-                whole.add(tok.start[0])
-    return out, whole
+    """The comments by line (safe inside a C comment), and the lines that hold a comment only."""
+    out, whole = source_comments(src)
+    return {k: v.replace("*/", "* /") for k, v in out.items()}, whole
 
 
 class _Translator:
