@@ -17,7 +17,7 @@ PKG = SRC / "tiltfusion"
 #: layer of each top-level room (subpackage or module); an import may only point to the same
 #: layer or a lower one, and within a layer only between the rooms listed in SAME_LAYER
 LAYERS = {
-    "errors": 0, "files": 0, "geometry": 0, "registry": 0,
+    "errors": 0, "files": 0, "geometry": 0, "registry": 0, "lazy": 0,
     "sensors": 1,
     "estimators": 2,
     "io": 3, "tuning": 3, "sim": 3, "reference": 3, "filtering": 3,

@@ -5,6 +5,7 @@ The map (one room per idea; an import points down this list, never up; tests/tes
 holds it)::
 
     errors.py, files.py, geometry.py   errors; whole-or-nothing writes, the TOML reader; gravity, quaternions, tilt errors
+    lazy.py         a package's public names imported on first use (this one's, sim.robot's)
     registry.py     one registry per concept (presets, scenarios, estimators): one lookup, one error
     sensors/        the sensor models, the ADC, the presets (what the sensors report)
     estimators/     the filters: single-axis Kalman, adaptive, model-matched, model-aided,
@@ -28,6 +29,7 @@ The public API below is the package's top level (``tiltfusion.TiltKalman``, ...)
 from typing import TYPE_CHECKING
 
 from .errors import InputError, ParameterError, TiltfusionError
+from .lazy import lazy_names
 
 # The public names are imported on first use (PEP 562), so a command such as `tiltfusion filter`
 # imports only the rooms it runs (the 3-D filter, the simulations and scipy stay unloaded).
@@ -39,7 +41,7 @@ _LAZY = {
     ".sensors.models": ("ADC", "PRESETS", "GyroModel", "InclinometerModel", "SensorProfile", "get_profile",
                         "load_profile", "save_profile"),
 }
-_WHERE = {name: mod for mod, names in _LAZY.items() for name in names}
+__getattr__, __dir__ = lazy_names(__name__, _LAZY)
 
 if TYPE_CHECKING:  # the same names, for readers and type checkers
     from .estimators import (ESTIMATORS, AdaptiveTiltKalman, Complementary, Estimate, Estimates, Estimator,
@@ -48,21 +50,6 @@ if TYPE_CHECKING:  # the same names, for readers and type checkers
     from .sensors.models import (ADC, PRESETS, GyroModel, InclinometerModel, SensorProfile, get_profile,
                                  load_profile, save_profile)
     from .sim.scenarios import SCENARIOS, Scenario, SimLog, simulate
-
-
-def __getattr__(name: str):
-    mod = _WHERE.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'tiltfusion' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_WHERE))
 
 
 __version__ = "0.1.0"

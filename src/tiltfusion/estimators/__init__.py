@@ -16,6 +16,7 @@ May import: the bottom layer (errors, files, geometry) and :mod:`tiltfusion.sens
 above (io, tuning, sim, export, ...) may import this.
 """
 
+from ..registry import Registry
 from .base import Estimate, Estimates, Estimator
 from .baselines import Complementary, GyroIntegration, InclinometerOnly
 from .kalman import KalmanParams, TiltKalman, kalman_step
@@ -29,19 +30,15 @@ __all__ = ["Estimate", "Estimates", "Estimator", "TiltKalman", "KalmanParams", "
            "ModelAidedTilt", "ModelAidedParams"]
 
 #: estimators by the name used on the command line and in tables
-ESTIMATORS = {
+ESTIMATORS: Registry = Registry("estimator", {
     "kalman": TiltKalman,
     "inclinometer": InclinometerOnly,
     "gyro": GyroIntegration,
     "complementary": Complementary,
-}
+})
 
 
 def make_estimator(name: str, **kwargs) -> Estimator:
-    from ..errors import ParameterError
-
-    try:
-        cls = ESTIMATORS[name]
-    except KeyError:
-        raise ParameterError(f"unknown estimator '{name}' (known: {', '.join(ESTIMATORS)})") from None
-    return cls(**kwargs)
+    """The estimator registered as ``name``, built with ``kwargs`` (an unknown name: the
+    registry's one-line error)."""
+    return ESTIMATORS[name](**kwargs)

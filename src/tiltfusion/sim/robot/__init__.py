@@ -13,6 +13,8 @@ the ``tiltfusion balance`` report (:mod:`.figures`, :mod:`.animate`, :mod:`.repo
 
 from typing import TYPE_CHECKING
 
+from tiltfusion.lazy import lazy_names
+
 # imported on first use (PEP 562): `tiltfusion filter` reads a robot log's header without loading
 # the whole simulation
 _LAZY = {
@@ -27,7 +29,7 @@ _LAZY = {
     ".imu_loop": ("IMU_ESTIMATORS", "model_aided_for"),
     ".sensing": ("SensorStepper",),
 }
-_WHERE = {name: mod for mod, names in _LAZY.items() for name in names}
+__getattr__, __dir__ = lazy_names(__name__, _LAZY)
 
 if TYPE_CHECKING:
     from .closedloop import (BALANCE_ESTIMATORS, METRIC_DEFINITIONS, SCENARIOS, BalanceRun, BalanceScenario, Push,
@@ -40,17 +42,6 @@ if TYPE_CHECKING:
     from .imu import IMU_PRESETS, ImuSample, MemsImuParams, get_imu, specific_force
     from .imu_loop import IMU_ESTIMATORS, model_aided_for
     from .sensing import SensorStepper
-
-
-def __getattr__(name: str):
-    mod = _WHERE.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'tiltfusion.sim.robot' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
 
 
 __all__ = [
