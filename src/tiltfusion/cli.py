@@ -16,6 +16,7 @@ import click
 
 from . import __version__
 from .errors import ParameterError, TiltfusionError, as_flags
+from .export.firmware import FILTER_CHOICES
 
 EXIT_USAGE = 2
 
@@ -25,8 +26,10 @@ FLAGS = {name: "--" + name.replace("_", "-") for name in (
     "sensors", "q_angle", "q_drift", "r", "no_tune", "two_state", "drift", "axis", "up", "tilt2d", "tilt3d",
     "smooth", "bad_acc", "bad_gyro", "gyro_range", "acc_unit", "gyro_unit", "angle_unit", "time_unit",
     "all_samples", "view_port", "no_view", "timestamps", "protocol", "baud", "columns", "speed", "replay",
-    "fixed_r", "out", "chunk_rows", "port", "motion", "robot", "model_aided", "imu_height", "wheel_radius")} | {
-    "rate_hz": "--rate", "rest=False": "--no-rest", "view=False": "--no-view", "gyro_range_dps": "--gyro-range",
+    "fixed_r", "out", "chunk_rows", "port", "motion", "robot", "model_aided", "imu_height", "wheel_radius",
+    "record", "no_header", "delimiter", "filter")} | {
+    "rate_hz": "--rate", "drift_T_s": "--drift-T", "drift_c1_dps": "--drift-c1", "drift_c2_dps": "--drift-c2",
+    "gyro_timing": "--timing", "rest=False": "--no-rest", "view=False": "--no-view", "gyro_range_dps": "--gyro-range",
     "acc_range_g": "--acc-range", "duration_s": "--duration"}
 
 
@@ -52,16 +55,6 @@ def _check_paths(outputs: list, inputs: dict | None = None) -> None:
     from .io.outputs import check_outputs
 
     check_outputs(outputs, inputs or {})
-
-
-def _matched_params(sensors: str, options: dict, two_state: bool):
-    """The profile's [matched] filter (tuning.policy.matched_params), a bad table as a usage error."""
-    from .tuning.policy import matched_params
-
-    try:
-        return matched_params(sensors, options, two_state)
-    except ParameterError as e:
-        _fail(str(e))
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -126,16 +119,6 @@ def simulate(scenario, out, seed, sensors, duration, motion, rate_hz, gyro_range
 
 
 # ---------------------------------------------------------------------------- filter
-
-def _filter_params(profile_path: str | None, overrides: dict):
-    """Filter parameters: defaults, then the profile's [filter] section, then options."""
-    from .tuning.policy import kalman_params
-
-    try:
-        return kalman_params(profile_path, overrides)
-    except ParameterError as e:
-        _fail(str(e))
-
 
 def _positive(ctx, param, value):
     if value is not None and not (math.isfinite(value) and value >= 0):
@@ -456,7 +439,7 @@ def _with_filter_options(cmd: click.Command) -> click.Command:
 @_format_options(columns=False)
 @_robot_log_options
 def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, record, out, speed, duration,
-               reconnect_timeout, view, view_port, readout, sensors, axis, up, tilt3d, **options):
+               reconnect_timeout, view, view_port, readout, sensors, axis, up, tilt3d, two_state, **options):
     """Read the sensors live from a serial port (or replay a log), run the filter on each
     sample as it arrives, show it (live web page, terminal read-out), and record the raw
     log. Ctrl-C, SIGTERM or SIGHUP end it cleanly, with the files complete (exit code 0). A
@@ -464,137 +447,29 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
     --axis or --tilt3d. A robot with wheel encoders (a header such as t,gy,ax,az,wheel; a replayed
     robot log; --robot or --model-aided) gets model-aided tilt, as `filter` on its recording."""
     from .io import stream as st
-    from .estimators import TiltKalman
-    from .io.profile import sensors_of
-    from .io.robot_logs import ENCODER_COLUMNS, is_robot_log_header
-    from .tuning.policy import matched_filter, matched_summary, tuning_source
+    from .live import StreamOptions, open_stream
 
-    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
-    port_cols = tuple(c.strip() for c in columns.split(",")) if columns and port is not None else ()
-    robot = any(v is not None for v in robot_opts.values()) or any(c in ENCODER_COLUMNS for c in port_cols) \
-        or (replay is not None and is_robot_log_header(replay))
-    if robot and (axis is not None or tilt3d):
-        _fail("a robot's encoder column (wheel or x) gets model-aided tilt: drop --axis/--tilt3d")
-
-    imu = None
-    if axis is not None or tilt3d:
-        from .tuning.calibrate import imu_acc_offset
-
-        offset = imu_acc_offset(sensors)
-        imu = st.ImuMode(axis=axis, up=up, tilt3d=tilt3d,
-                         acc_offset=(0.0, 0.0, 0.0) if offset is None else tuple(offset.tolist()))
-    elif replay is not None:
-        from .io.imu_logs import is_imu_header
-
-        if is_imu_header(replay):
-            _fail(f"{replay} is a 6-axis log (gx, gy, gz, ax, ay, az): give --axis x|y|z or --tilt3d")
-
-    if (port is None) == (replay is None):
-        _fail("give either --port PORT or --replay LOG")
-    given = [k for k in _FORMAT_OPTIONS if options.get(k) not in (None, False)]
-    if port is not None and given:
-        _fail(f"--{given[0].replace('_', '-').replace('rate-hz', 'rate')} applies to --replay LOG only (a port's "
-              f"frames carry their own columns, in deg/s, deg and s)")
-    if robot and replay is not None and (given or columns):
-        _fail(f"{replay}: a robot log is read by its header (t, gyro or gy, ax, az or incl, wheel or x): "
-              f"--{(given[0] if given else 'columns').replace('_', '-')} does not apply")
+    robot = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    given = tuple(k for k in _FORMAT_OPTIONS if options.get(k) not in (None, False))
     fmt = _log_format(dict(options, columns=columns if replay is not None else None))
-    for k in _FORMAT_OPTIONS:
-        options.pop(k, None)
-    if replay is not None and record is not None:
-        _fail("--record records a port; a replayed log is already recorded (use --out for its estimates)")
-    from .io.outputs import Output
-
-    _check_paths([Output(record, "--record"), Output(record and f"{record}.part", "--record's .part file"),
-                  Output(out, "--out"), Output(out and f"{out}.part", "--out's .part file")],
-                 {"the replayed log": replay, "the profile": sensors, "the robot file": robot_opts.get("robot"),
-                  "the model-aided file": robot_opts.get("model_aided")})
-    # SIGTERM and SIGHUP end it as Ctrl-C does, exit code 0, from here on (one during the set-up
-    # stops the stream at its start); a burst of them cannot cut the completing of the files
-    # short, nor (in a process of its own) kill it afterwards
-    signals = st.StopSignals(restore=not _PROCESS["entry"]).__enter__()
+    opts = StreamOptions(
+        port=port, replay=replay, baud=baud, protocol=protocol, columns=columns, checksum=checksum,
+        timestamps=timestamps, record=record, out=out, speed=speed, duration_s=duration,
+        reconnect_timeout_s=reconnect_timeout, view=view, view_port=view_port, readout=readout, sensors=sensors,
+        axis=axis, up=up, tilt3d=tilt3d, fmt=fmt, format_given=given,
+        tuning={k: v for k, v in options.items() if k not in _FORMAT_OPTIONS}, two_state=two_state,
+        robot=robot["robot"], model_aided=robot["model_aided"], imu_height_m=robot["imu_height"],
+        wheel_radius_m=robot["wheel_radius"])
+    # SIGTERM and SIGHUP end it as Ctrl-C does, exit code 0, from when the options are checked
+    # (one during the set-up stops the stream at its start) until the summary is shown; a burst
+    # of them cannot cut the completing of the files short, nor (in a process of its own) kill it
+    signals = st.StopSignals(restore=not _PROCESS["entry"])
     click.get_current_context().call_on_close(lambda: signals.__exit__(None, None, None))
-    profile = sensors_of(sensors)
-    step = None
-    two_state = options.pop("two_state")
-    matched = None if robot else _matched_params(sensors, options, two_state)
-    if robot:  # model-aided tilt, with what `filter` takes for a robot log
-        params = _robot_log_params(robot_opts, replay or "")
-        kf = None
-        step = st.RobotStep(params)
-        untuned = False
-    elif imu is not None and imu.tilt3d:
-        from .estimators import Tilt3D
-
-        p3, what3 = _tilt3d_params(sensors)
-        kf = Tilt3D(p3)  # None: the defaults (a live stream cannot tune on a log it has not seen)
-        step = st.imu_step(imu, kf)
-        untuned = False
-    else:
-        kp = _filter_params(sensors, options)
-        if imu is not None:
-            from .estimators.adaptive import AdaptiveTiltKalman
-
-            kf = AdaptiveTiltKalman(kp)
-            step = st.imu_step(imu, kf)
-        else:
-            kf = TiltKalman(kp) if matched is None else matched_filter(matched)
-        untuned = matched is None and tuning_source(sensors, options) == "defaults"
-    if replay is not None and robot:
-        source = st.RobotReplaySource(replay, params.gravity_mps2, speed=speed)
-    elif replay is not None:
-        source = st.ReplaySource(replay, profile, speed=speed, fmt=fmt) if imu is None else \
-            st.ImuReplaySource(replay, imu, speed=speed, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
-    else:
-        cols = tuple(c.strip() for c in (columns or "t,gyro,incl").split(","))
-        if imu is not None and columns is None:
-            cols = ("t",) + st.IMU_COLUMNS  # a 6-axis device without a header line
-        if robot and columns is None:
-            cols = ("t", "gyro", "ax", "az", "wheel")  # a robot without a header line: the binary frame's order
-        source = st.PortSource(port, baud, profile, protocol=protocol, columns=cols, timestamps=timestamps,
-                               timeouts=st.PortTimeouts(reconnect_s=reconnect_timeout), checksum=checksum,
-                               imu=imu, robot=st.RobotSampler(params.gravity_mps2) if robot else None)
-    shown = st.Readout() if readout else None
-    sinks = [] if shown is None else [shown]
-
-    def notify(msg: str) -> None:
-        if shown is not None:
-            shown.clear()
-        _echo_err(f"tiltfusion stream: {msg}")
-
-    if view:
-        from .io.liveview import LiveView
-
-        view_sink = LiveView(view_port, source=source.describe())
-        sinks.append(st.PitchView(view_sink) if imu is not None and imu.tilt3d else view_sink)
-        notify(f"live view on {view_sink.url}" + (" (pitch)" if imu is not None and imu.tilt3d else ""))
-    if record is not None:
-        sinks.append(st.RecordSink(record))
-    if out is not None and robot:
-        sinks.append(st.ModelAidedEstimateSink(out, step))
-    elif out is not None:
-        sinks.append(st.Tilt3DEstimateSink(out, kf) if imu is not None and imu.tilt3d else st.EstimateSink(out))
-    if robot:
-        notify(f"model-aided tilt: h = {params.height_m:g} m, wheel radius {params.wheel_radius_m:g} m, encoder "
-               f"scale {params.encoder_scale:g}")
-    if imu is not None and imu.tilt3d:
-        notify(f"3-D tilt filter with {what3}")
-    if matched is not None and imu is None:
-        notify(f"filter: the profile's {matched_summary(matched)}")
-    premise = None
-    if imu is not None and not imu.tilt3d:
-        premise = st.AxisPremiseSink(imu.axis)
-        sinks.append(premise)
-    if untuned:
-        p = kf.params
-        notify(f"no filter tuning given: the defaults q_angle={p.q_angle:g}, q_drift={p.q_drift:g}, r={p.r:g} "
-               f"(as `filter --no-tune`); record a log, tune it, and pass --profile")
-    notify(f"reading {source.describe()} (Ctrl-C to stop)")
-    summary = st.run_stream(source, kf, sinks, notify=notify, duration_s=duration, signals=signals,
-                            step=step)
-    if premise is not None:
-        verdict = premise.premise.verdict(replay or port)
-        summary.warnings.extend([verdict] if verdict else [])
+    try:
+        live = open_stream(opts, echo=lambda msg: _echo_err(f"tiltfusion stream: {msg}"), signals=signals)
+    except ParameterError as e:
+        _fail(str(e))
+    summary = live.run()
     try:  # the files are complete: a terminal gone with SIGHUP must not turn that into an error
         for w in summary.warnings:
             _echo_err(f"warning: {w}")
@@ -609,7 +484,7 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
 @cli.command("export-c")
 @click.option("--out", "out_dir", default="tiltfusion-firmware", show_default=True,
               type=click.Path(file_okay=False), help="Folder for the C files and the Arduino example.")
-@click.option("--filter", "which", type=click.Choice(["all", "tilt", "tilt3d", "matched", "model-aided"]),
+@click.option("--filter", "which", type=click.Choice(FILTER_CHOICES),
               default="all", show_default=True,
               help="tilt: the single-axis filter (and its MPU-6050 sketch for an Uno); tilt3d: the 3-D tilt "
                    "filter of a 6-axis IMU (the profile's [tilt3d] table, else the Tilt3DParams defaults); "
@@ -624,61 +499,24 @@ def stream_cmd(port, replay, baud, protocol, columns, checksum, timestamps, reco
                    "profile's, from `tune --axis`, else y).")
 @click.option("--up", type=click.Choice(["x", "y", "z"]), default=None,
               help="The MPU-6050 single-axis sketch: the sensor axis up at zero tilt (default: the profile's, else z).")
-def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, **options):
+def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, two_state=False, **options):
     """Write the tuned filters as dependency-free C99 (float32, no malloc) with headers,
     a frame encoder for `tiltfusion stream`, host-side log filters and Arduino examples:
     the single-axis filter with the parameters of --profile's [filter] table and the
     options (its sketches: analog sensors, and an MPU-6050 over I2C that fits an Uno), the
     3-D tilt filter (6-axis IMU) with the profile's [tilt3d] table (docs/export-c.md)."""
-    from .export.c import export_c, planned_files
-    from .io.outputs import OutputFolder
-    from .io.profile import sensors_of
+    from .export.firmware import ExportRequest, export_firmware
 
-    matched = _matched_params(sensors, options, options.pop("two_state"))
-    filters = ("tilt", "tilt3d") if which == "all" else (which,)
-    given = [k for k, v in options.items() if v is not None]
-    if which in ("tilt3d", "model-aided") and given:
-        _fail(f"--{given[0].replace('_', '-')} sets the single-axis filter, which --filter {which} does not export "
-              f"(it takes its own parameters)")
-    if matched is not None and which in ("all", "matched"):
-        filters = filters + ("matched",) if which == "all" else filters
-    elif which == "matched":
-        _fail(f"--filter matched: '{sensors}' has no [matched] table (tune a log with `tiltfusion tune`, or "
-              f"drop --two-state)")
-    _check_paths([OutputFolder(out_dir, "--out", planned_files(filters))],
-                 {"the profile": sensors, "the model-aided file": model_aided})
-    ma = None
-    if which == "model-aided":
-        from .sim.robot.robot_log import model_aided_params
-
-        ma = model_aided_params(params_file=model_aided)
-    elif model_aided is not None:
-        _fail("--model-aided goes with --filter model-aided")
-    if axis is None or up is None:  # the axes `tune --axis` tuned for
-        from .io.profile import imu_axes
-
-        axis, up = (a or b for a, b in zip((axis, up), imu_axes(sensors)))
-    p3, what3 = _tilt3d_params(sensors) if "tilt3d" in filters else (None, "")
-    files = export_c(out_dir, _filter_params(sensors, options), sensors_of(sensors), filters=filters,
-                     tilt3d_params=p3, axis=axis, up=up,
-                     source_3d=f"the [tilt3d] table of '{sensors}'" if p3 is not None else None,
-                     matched_params=matched, model_aided_params=ma)
-    if "tilt3d" in filters:
-        _echo_err(f"3-D tilt filter: {what3}")
-    for f in files:
+    req = ExportRequest(out_dir=out_dir, sensors=sensors, filter=which, tuning=options, two_state=two_state,
+                        model_aided=model_aided, axis=axis, up=up)
+    try:
+        res = export_firmware(req)
+    except ParameterError as e:
+        _fail(str(e))
+    for note in res.notes:
+        _echo_err(note)
+    for f in res.files:
         click.echo(f"wrote {f}")
-
-
-def _tilt3d_params(sensors: str):
-    """The 3-D filter's parameters from a profile's [tilt3d] table (None without one) and
-    where they came from, in words."""
-    from .io.profile import tilt3d_params
-
-    p = tilt3d_params(sensors)
-    if p is None:
-        return None, (f"the Tilt3DParams defaults (no [tilt3d] table in '{sensors}': `tiltfusion tune LOG "
-                      f"--tilt3d --out P.toml` makes one)")
-    return p, f"the [tilt3d] table of '{sensors}'"
 
 
 # ---------------------------------------------------------------------------- calibrate, tune

@@ -33,7 +33,7 @@ from tiltfusion.files import read_toml, toml_table
 from tiltfusion.sensors.models import PRESETS, SensorProfile, get_profile, save_profile
 
 __all__ = ["Profile", "read_profile", "write_profile", "load_filter_section", "load_matched_section", "calibration_table",
-           "tuning_table", "filter_table", "tuning_inputs", "load_tilt3d_section", "tilt3d_params", "tilt3d_table",
+           "tuning_table", "filter_table", "tuning_inputs", "load_tilt3d_section", "tilt3d_params", "described_tilt3d_params", "tilt3d_table",
            "tilt3d_tuning_table", "imu_calibration_table", "imu_axes", "sensors_of"]
 
 
@@ -279,6 +279,16 @@ def tilt3d_params(name_or_path: str | Path | None, **changes):
     if not section:
         return None
     return Tilt3DParams(**{**section, **changes})
+
+
+def described_tilt3d_params(sensors: str):
+    """:func:`tilt3d_params` (None without a [tilt3d] table: the defaults) and where they came
+    from, in words (the stream's message, the C export's header)."""
+    p = tilt3d_params(sensors)
+    if p is None:
+        return None, (f"the Tilt3DParams defaults (no [tilt3d] table in '{sensors}': `tiltfusion tune LOG "
+                      f"--tilt3d --out P.toml` makes one)")
+    return p, f"the [tilt3d] table of '{sensors}'"
 
 
 def tilt3d_table(params) -> dict[str, Any]:
