@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import ParameterError
 
 __all__ = ["Estimate", "Estimates", "DerivedEstimates", "Estimator", "ClosureFilter", "given_params", "time_steps",
-           "MAX_TIME_S"]
+           "MAX_TIME_S", "check_fields"]
 
 _NAN = float("nan")
 
@@ -135,6 +135,23 @@ class DerivedEstimates(Estimates):
 for _name in _DERIVED:
     setattr(DerivedEstimates, _name, property(lambda self, _n=_name: self._get(_n),
                                               lambda self, value, _n=_name: self._v.__setitem__(_n, value)))
+
+
+def check_fields(params, flags: tuple[str, ...] = (), nonnegative: tuple[str, ...] = ()) -> None:
+    """The checks every parameter dataclass makes (a ParameterError naming the field): the
+    ``flags`` are true or false, every other field a number (not nan), and the ``nonnegative``
+    ones finite and >= 0. A class's own bounds follow in its ``__post_init__``."""
+    for name in params.__dataclass_fields__:
+        v = getattr(params, name)
+        if name in flags:
+            if not isinstance(v, bool):
+                raise ParameterError(f"{name} must be true or false, got {v!r}")
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
+            raise ParameterError(f"{name} must be a number, got {v!r}")
+    for name in nonnegative:
+        v = getattr(params, name)
+        if not (math.isfinite(v) and v >= 0):
+            raise ParameterError(f"{name} must be a finite number >= 0, got {v!r}")
 
 
 def given_params(params_class: type, params, kwargs: dict):

@@ -42,7 +42,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..geometry import GRAVITY_MPS2
-from .base import ClosureFilter, Estimate, Estimates, Estimator, _check_lengths, closure_state
+from .base import ClosureFilter, Estimate, Estimates, Estimator, _check_lengths, check_fields, closure_state
 from .kalman import FilterRecord
 from .matched_step import ADAPT_MAX, ADAPT_MIN, HALF_NORMAL_MEAN  # noqa: F401  (the step's, re-exported)
 from .matched_step import CONSTS, F_ENTRIES, STATE, matched_predict, matched_update
@@ -103,18 +103,9 @@ class MatchedParams:
     p0_drift: float = 25.0
 
     def __post_init__(self):
-        for name, v in asdict(self).items():
-            if name in ("sine_law", "held_readings"):
-                if not isinstance(v, bool):
-                    raise ParameterError(f"{name} must be true or false, got {v!r}")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
-                raise ParameterError(f"{name} must be a number, got {v!r}")
-        for name in ("q_angle", "q_drift", "incl_corr_s", "incl_lag_s", "quant_var", "clip_rate_std_dps",
-                     "lever_arm_m", "motion_var", "adapt_rate", "p0_angle", "p0_drift"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ParameterError(f"{name} must be a finite number >= 0, got {v!r}")
+        check_fields(self, flags=("sine_law", "held_readings"),
+                     nonnegative=("q_angle", "q_drift", "incl_corr_s", "incl_lag_s", "quant_var", "clip_rate_std_dps",
+                                  "lever_arm_m", "motion_var", "adapt_rate", "p0_angle", "p0_drift"))
         if not (math.isfinite(self.incl_var) and self.incl_var > 0):
             raise ParameterError(f"incl_var must be a finite number > 0 [deg^2], got {self.incl_var!r}")
         if not self.drift_T_s > 0:

@@ -59,7 +59,7 @@ from ..geometry import GRAVITY_MPS2
 __all__ = ["Tilt3DParams", "Tilt3D", "TiltSample", "TiltEstimates", "N_ERR", "pitch_roll_deg"]
 
 from . import tilt3d_state as _s
-from .base import given_params
+from .base import check_fields, given_params
 from .tilt3d_compiled import compiled, compiled_update
 from .tilt3d_state import CONSTS as _CONSTS, N_ERR, P0_VEL, PAIRS as _PAIRS  # noqa: F401  (re-exported)
 
@@ -136,14 +136,9 @@ class Tilt3DParams:
     rest_tilt_deg: float = 0.5
 
     def __post_init__(self):
-        for f in self.__dataclass_fields__:
-            v = getattr(self, f)
-            if f == "rest":
-                if not isinstance(v, bool):
-                    raise ParameterError(f"rest must be True or False, got {v!r}")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
-                raise ParameterError(f"{f} must be a number, got {v!r}")
+        check_fields(self, flags=("rest",),
+                     nonnegative=("acc_mag_weight", "rest_gyro_dps", "rest_acc_mps2", "rest_time_s", "rest_rate_dps",
+                                  "bias_max_dps", "rest_tilt_deg", "gyro_scale_std", "acc_bias_mps2"))
         positive = ("gyro_noise_dps_per_sqrt_hz", "bias_rw_dps_per_sqrt_s", "bias0_std_dps", "tilt0_std_deg",
                     "acc_noise_mps2_per_sqrt_hz", "acc_tilt_noise_deg_per_sqrt_hz", "vel_noise_mps_per_sqrt_hz",
                     "vel_tau_s", "gravity_mps2", "acc_gate", "vel_gate", "rest_tau_s")
@@ -155,11 +150,6 @@ class Tilt3DParams:
                   "rest_tau_s"):
             if math.isinf(getattr(self, f)):
                 raise ParameterError(f"{f} must be finite")
-        for f in ("acc_mag_weight", "rest_gyro_dps", "rest_acc_mps2", "rest_time_s", "rest_rate_dps", "bias_max_dps",
-                  "rest_tilt_deg", "gyro_scale_std", "acc_bias_mps2"):
-            v = getattr(self, f)
-            if not (math.isfinite(v) and v >= 0):
-                raise ParameterError(f"{f} must be a finite number >= 0, got {v!r}")
 
     @classmethod
     def fixed_r(cls, **changes) -> "Tilt3DParams":

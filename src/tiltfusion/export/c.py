@@ -303,7 +303,7 @@ def _matched_values(p, profile: SensorProfile) -> dict[str, str]:
 
 FILTERS: dict[str, CFilter] = {
     "tilt": CFilter("tilt", (("tf_tilt.h", "tf_tilt.h"), ("tf_tilt.c", "tf_tilt.c"),
-                             ("tf_log_filter.c", "extras/tf_log_filter.c"),
+                             ("tf_log_single.c", "extras/tf_log_filter.c"),
                              ("tiltfusion_tilt.ino", "examples/tiltfusion_tilt/tiltfusion_tilt.ino"),
                              ("tiltfusion_tilt_mpu6050.ino",
                               "examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino")),
@@ -313,7 +313,7 @@ FILTERS: dict[str, CFilter] = {
                                  ("tiltfusion_tilt3d.ino", "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino")),
                       _tilt3d_values, Tilt3DParams),
     "matched": CFilter("matched", (("tf_matched.h", "tf_matched.h"), ("tf_matched.c", "tf_matched.c"),
-                                   ("tf_log_matched.c", "extras/tf_log_matched.c")),
+                                   ("tf_log_single.c", "extras/tf_log_matched.c")),
                        _matched_values, MatchedParams),
 }
 
@@ -332,6 +332,14 @@ def _model_aided_entry() -> CFilter:
 
 
 FILTERS["model-aided"] = _model_aided_entry()  # the balancing robot's model-aided tilt (issue 14)
+#: the single-axis log program's template (tf_log_single.c) for each filter that has one
+_LOG_SINGLE = {
+    "tilt": {"log_program": "tf_log_filter", "log_what": "filter", "log_name": "tilt", "log_includes": "",
+             "log_init_args": ", 0", "log_angle_std": "tf_tilt_angle_std(&f)", "log_drift_std": "tf_tilt_drift_std(&f)"},
+    "matched": {"log_program": "tf_log_matched", "log_what": "model-matched filter", "log_name": "matched",
+                "log_includes": "#include <math.h>\n\n", "log_init_args": "", "log_angle_std": "sqrtf(f.angle_var)",
+                "log_drift_std": "sqrtf(f.drift_var)"},
+}
 COMMON_FILES = (("tf_frame.h", "tf_frame.h"), ("tf_frame.c", "tf_frame.c"),
                 ("tf_csv_io.h", "tf_csv_io.h"),  # the CSV reading and printing of the programs and sketches
                 ("library.properties", "library.properties"))
@@ -390,7 +398,7 @@ def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorPr
         p = given[name]
         if not isinstance(p, flt.params):
             raise ParameterError(f"the {name} filter takes {flt.params.__name__}, got {type(p).__name__}")
-        values = dict(common, **flt.values(p, profile))
+        values = dict(common, **flt.values(p, profile), **_LOG_SINGLE.get(name, {}))
         if name == "tilt":
             from tiltfusion.io.imu_logs import AXES, accel_tilt_deg
 

@@ -1,7 +1,9 @@
 /* tf_csv_io.h - the CSV input and output every exported program shares, written once.
  * Exported by tiltfusion; header only (static inline functions: unused ones cost nothing), no malloc.
  *
- * The sketches (define TF_CSV_SERIAL before including it; Arduino's Serial):
+ * The sketches (define TF_CSV_SERIAL before including it; Arduino's Serial and micros()):
+ *   tf_serial_begin(header)           setup(): the port at 115200 baud, the CSV header line (0: none)
+ *   tf_every(&period, PERIOD_US, step) loop(): step(now, dt) every PERIOD_US
  *   tf_csv_print_seconds(us)          t [s] with 6 decimals from integer microseconds
  *   tf_csv_print_values(v, n, digits) ",v[0],v[1],..." with that many decimals
  *
@@ -15,6 +17,35 @@
 #define TF_CSV_IO_H
 
 #ifdef TF_CSV_SERIAL
+
+static inline void tf_serial_begin(const char *header)
+{
+    Serial.begin(115200);
+    if (header)
+        Serial.println(header);
+}
+
+/* When the last good step was (micros()) and whether there was one. */
+typedef struct {
+    unsigned long last_us;
+    int started;
+} tf_period;
+
+/* loop()'s fixed rate: once period_us have passed since the last good step, step(now, dt) with
+ * dt [s] since it (0 at the first); micros() wraps at 2^32 us, so the difference is unsigned
+ * 32-bit. A step that returns 0 (a failed sensor read) is tried again at the next call, and
+ * the step after it spans the time since the last good one. */
+static inline void tf_every(tf_period *p, unsigned long period_us, int (*step)(unsigned long now, float dt))
+{
+    unsigned long now = micros();
+    uint32_t since = (uint32_t)(now - p->last_us);
+    if (p->started && since < period_us)
+        return;
+    if (!step(now, p->started ? (float)since * 1e-6f : 0.0f))
+        return;
+    p->last_us = now;
+    p->started = 1;
+}
 
 static inline void tf_csv_print_seconds(unsigned long us)
 {

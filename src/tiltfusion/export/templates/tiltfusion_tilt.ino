@@ -30,30 +30,13 @@ const unsigned long PERIOD_US = ${period_us}UL;
 #endif
 
 static tf_tilt kf;
-static unsigned long last_us;
-static int started = 0;
+static tf_period period;
 #if SEND_BINARY
 static uint8_t seq = 0;
 #endif
 
-void setup()
+static int step(unsigned long now, float dt)
 {
-    Serial.begin(115200);
-    tf_tilt_init(&kf, 0);  /* 0: the tuned values of tf_tilt.h */
-#if !SEND_BINARY
-    Serial.println("t,gyro,incl,angle,rate,drift");
-#endif
-}
-
-void loop()
-{
-    unsigned long now = micros();
-    if (started && now - last_us < PERIOD_US)
-        return;
-    float dt = started ? (now - last_us) * 1e-6f : 0.0f;  /* unsigned difference: micros() may wrap */
-    last_us = now;
-    started = 1;
-
     float gyro = (analogRead(GYRO_PIN) * ADC_V_PER_COUNT - GYRO_ZERO_V) / GYRO_V_PER_DPS;
     float incl = (analogRead(INCL_PIN) * ADC_V_PER_COUNT - INCL_ZERO_V) / INCL_V_PER_DEG;
     if (incl >= INCL_RANGE_DEG || incl <= -INCL_RANGE_DEG)
@@ -74,4 +57,16 @@ void loop()
     Serial.print(',');
     Serial.println(kf.drift, 3);
 #endif
+    return 1;
+}
+
+void setup()
+{
+    tf_tilt_init(&kf, 0);  /* 0: the tuned values of tf_tilt.h */
+    tf_serial_begin(SEND_BINARY ? 0 : "t,gyro,incl,angle,rate,drift");
+}
+
+void loop()
+{
+    tf_every(&period, PERIOD_US, step);
 }

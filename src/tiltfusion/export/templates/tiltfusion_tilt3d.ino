@@ -32,8 +32,7 @@ const float ACC_MPS2_PER_COUNT = 9.80665f / 8192.0f;   /* AFS_SEL = 1: +-4 g */
 const unsigned long PERIOD_US = 10000UL;               /* 100 Hz */
 
 static tf_tilt3d imu_filter;
-static unsigned long last_us;
-static int started = 0;
+static tf_period period;
 
 static void mpu_write(uint8_t reg, uint8_t value)
 {
@@ -78,26 +77,11 @@ static void mpu_setup(void)
 }
 /* ---- end of the sensor read ---- */
 
-void setup()
+static int step(unsigned long now, float dt)
 {
-    Serial.begin(115200);
-    mpu_setup();
-    tf_tilt3d_init(&imu_filter, 0);  /* 0: the tuned values of tf_tilt3d.h */
-    Serial.println("t,gx,gy,gz,ax,ay,az,pitch,roll");
-}
-
-void loop()
-{
-    unsigned long now = micros();
-    uint32_t since = (uint32_t)(now - last_us);  /* micros() wraps at 2^32 us: unsigned 32-bit difference */
-    if (started && since < PERIOD_US)
-        return;
     float g[3], a[3];
     if (!read_imu(g, a))
-        return;
-    float dt = started ? (float)since * 1e-6f : 0.0f;
-    last_us = now;
-    started = 1;
+        return 0;
     tf_tilt3d_update(&imu_filter, g[0], g[1], g[2], a[0], a[1], a[2], dt);
 
     /* your code here: imu_filter.pitch, imu_filter.roll [deg], imu_filter.up[3],
@@ -109,4 +93,17 @@ void loop()
     tf_csv_print_values(&imu_filter.pitch, 1, 3);
     Serial.print(',');
     Serial.println(imu_filter.roll, 3);
+    return 1;
+}
+
+void setup()
+{
+    mpu_setup();
+    tf_tilt3d_init(&imu_filter, 0);  /* 0: the tuned values of tf_tilt3d.h */
+    tf_serial_begin("t,gx,gy,gz,ax,ay,az,pitch,roll");
+}
+
+void loop()
+{
+    tf_every(&period, PERIOD_US, step);
 }

@@ -52,8 +52,7 @@ const float RAD_TO_DEG_F = 57.29577951f;
 #define SIDE_SIGN (((UP_AXIS - TILT_AXIS + 3) % 3) == 1 ? 1.0f : -1.0f)
 
 static tf_tilt kf;
-static unsigned long last_us;
-static int started = 0;
+static tf_period period;
 #if SEND_BINARY
 static uint8_t seq = 0;
 #endif
@@ -98,27 +97,11 @@ static int read_imu(float g[3], float a[3])
     return 1;
 }
 
-void setup()
+static int step(unsigned long now, float dt)
 {
-    Serial.begin(115200);
-    mpu_setup();
-    tf_tilt_init(&kf, 0);  /* 0: the tuned values of tf_tilt.h */
-#if !SEND_BINARY
-    Serial.println("t,gx,gy,gz,ax,ay,az,angle,rate,drift");
-#endif
-}
-
-void loop()
-{
-    unsigned long now = micros();
-    if (started && now - last_us < PERIOD_US)
-        return;
     float g[3], a[3];
     if (!read_imu(g, a))
-        return;  /* try again; the next step spans the time since the last good one */
-    float dt = started ? (now - last_us) * 1e-6f : 0.0f;  /* unsigned difference: micros() may wrap */
-    last_us = now;
-    started = 1;
+        return 0;  /* try again; the next step spans the time since the last good one */
 
     float incl = atan2f(-SIDE_SIGN * a[SIDE_AXIS], a[UP_AXIS]) * RAD_TO_DEG_F;
     float g2 = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]) * (1.0f / (9.80665f * 9.80665f));
@@ -143,4 +126,17 @@ void loop()
     Serial.print(',');
     Serial.println(kf.drift, 3);
 #endif
+    return 1;
+}
+
+void setup()
+{
+    mpu_setup();
+    tf_tilt_init(&kf, 0);  /* 0: the tuned values of tf_tilt.h */
+    tf_serial_begin(SEND_BINARY ? 0 : "t,gx,gy,gz,ax,ay,az,angle,rate,drift");
+}
+
+void loop()
+{
+    tf_every(&period, PERIOD_US, step);
 }
