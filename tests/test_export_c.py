@@ -144,7 +144,8 @@ def test_arduino_example_builds_and_streams(tmp_path, binary):
     data = subprocess.run([str(tmp_path / "sketch")], capture_output=True, check=True).stdout
     parser = BinaryParser() if binary else CsvParser()
     frames = parser.feed(data)
-    assert len(frames) == 151 and parser.stats.garbled == 0  # 3000 loops of 1 ms, a sample every 20 ms
+    assert len(frames) == 150 and parser.stats.garbled == 0  # 3000 loops of 1 ms, a sample every 20 ms
+    # (micros() wraps on the way: an unsigned 32-bit difference, as on the board, takes no extra sample there)
     steps = np.diff([f.t_s for f in frames])
     assert np.allclose(steps[steps > 0], 0.02)  # the one negative step is micros() wrapping
     expected_incl = (2200 * PAPER.adc.lsb_v - 2.5) / PAPER.inclinometer.sensitivity_v_per_deg

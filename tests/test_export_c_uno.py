@@ -71,7 +71,9 @@ def test_uno_build_fits_an_atmega328p(tmp_path, binary):
 @pytest.mark.skipif(GCC is None or GXX is None, reason="needs gcc and g++")
 @pytest.mark.parametrize("binary", [0, 1])
 def test_uno_sketch_finds_the_tilt_and_streams(tmp_path, binary):
-    """60,000 loops of 1 ms, a sample every 10 ms (the first at once): 6001 samples. The
+    """60,000 loops of 1 ms, a sample every 10 ms (the first at once): 6000 samples, micros()
+    wrapping on the way (an unsigned 32-bit difference, as on the board: a host whose unsigned
+    long is 64-bit once took an extra sample there, with a step of 1.8e13 s). The
     stub plays an MPU-6050 held at 10 deg about y with a gyro bias of 1.5 deg/s (in
     whole counts: 98/65.5): the sketch's angle converges to the tilt and its drift to the
     bias; its output decodes as 6-axis frames (CSV lines or binary)."""
@@ -84,7 +86,7 @@ def test_uno_sketch_finds_the_tilt_and_streams(tmp_path, binary):
     data = subprocess.run([str(tmp_path / "sketch")], capture_output=True, check=True).stdout
     parser = BinaryParser() if binary else CsvParser()
     frames = parser.feed(data)
-    assert len(frames) == 6001 and all(isinstance(f, ImuFrame) for f in frames) and parser.stats.garbled == 0
+    assert len(frames) == 6000 and all(isinstance(f, ImuFrame) for f in frames) and parser.stats.garbled == 0
     acc = np.array([f.acc for f in frames])
     incl = np.degrees(np.arctan2(-acc[:, 0], acc[:, 2]))
     assert np.allclose(incl, 10.0, atol=0.01)

@@ -21,7 +21,7 @@ LAYERS = {
     "sensors": 1,
     "estimators": 2,
     "io": 3, "tuning": 3, "sim": 3, "reference": 3, "filtering": 3,
-    "export": 4, "batch": 4, "experiments": 4, "plots": 4,
+    "export": 4, "batch": 4, "live": 4, "experiments": 4, "plots": 4,
     "cli": 5, "__main__": 6, "__init__": 6,
 }
 #: imports between rooms of one layer (importer, imported): the simulations write logs and wire

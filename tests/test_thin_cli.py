@@ -230,3 +230,93 @@ def test_progress_bar_on_bench_broad(tmp_path):
                tmp_path)
     assert res.returncode == 0, res.stderr
     assert "bench broad:" in res.stderr and "2/2" in res.stderr and "| tiltfusion |" in res.stdout
+
+
+# ------------------------------------------------------------------ stream and export-c: one library call each
+
+def _body_lines(func) -> int:
+    """The lines of a command's body, its docstring left out."""
+    import inspect
+
+    node = ast.parse(inspect.getsource(func).lstrip()).body[0]
+    body = node.body[1:] if isinstance(node.body[0], ast.Expr) else node.body
+    return body[-1].end_lineno - body[0].lineno + 1
+
+
+def test_stream_and_export_c_are_thin(tmp_path, monkeypatch):
+    import tiltfusion.export.firmware as firmware
+    import tiltfusion.live as live
+    from tiltfusion import cli
+
+    seen = {}
+
+    class Summary:
+        warnings, files = ["a warning"], ["x.csv"]
+
+        def line(self):
+            return "streamed 0 samples"
+
+    def fake_open(opts, echo, signals):
+        seen["stream"] = opts
+        return type("L", (), {"run": lambda self: Summary()})()
+
+    def fake_export(req):
+        seen["export"] = req
+        return firmware.ExportResult(["fw/tf_tilt.c"], ["a note"])
+
+    monkeypatch.setattr(live, "open_stream", fake_open)
+    monkeypatch.setattr(firmware, "export_firmware", fake_export)
+    assert main(["stream", "--replay", "log.csv", "--speed", "0", "--axis", "x", "--up", "y", "--r", "0.3",
+                 "--time-unit", "ms", "--no-view", "--duration", "2.5", "--imu-height", "0.2"]) == 0
+    o = seen["stream"]
+    assert (o.replay, o.speed, o.axis, o.up, o.view, o.duration_s, o.imu_height_m) == ("log.csv", 0.0, "x", "y",
+                                                                                       False, 2.5, 0.2)
+    assert o.tuning["r"] == 0.3 and o.format_given == ("time_unit",) and o.fmt.time_unit == "ms"
+    assert main(["export-c", "--filter", "tilt", "--q-drift", "0.01", "--axis", "z", "--out", "fw"]) == 0
+    r = seen["export"]
+    assert (r.out_dir, r.filter, r.tuning["q_drift"], r.axis, r.up, r.two_state) == ("fw", "tilt", 0.01, "z", None,
+                                                                                      False)
+    # the commands parse, call, print: the setting up lives in the library
+    assert _body_lines(cli.stream_cmd.callback) <= 40 and _body_lines(cli.export_c_cmd.callback) <= 15
+
+
+def test_stream_and_export_c_refuse_in_settings_shown_as_flags(tmp_path):
+    from tiltfusion.export.firmware import ExportRequest, export_firmware
+    from tiltfusion.io.stream import StopSignals
+    from tiltfusion.live import StreamOptions, open_stream
+
+    with pytest.raises(ParameterError, match=re.escape("`q_angle` sets the single-axis filter, which "
+                                                       "`filter='tilt3d'` does not export")):
+        export_firmware(ExportRequest(out_dir=tmp_path / "fw", filter="tilt3d", tuning={"q_angle": 0.1}))
+    with pytest.raises(ParameterError, match=re.escape("`model_aided` goes with `filter='model-aided'`")):
+        export_firmware(ExportRequest(out_dir=tmp_path / "fw", model_aided="m.toml"))
+    assert not (tmp_path / "fw").exists()
+    signals = StopSignals()
+    with pytest.raises(ParameterError, match=re.escape("give either `port` PORT or `replay` LOG")):
+        open_stream(StreamOptions(), echo=print, signals=signals)
+    with pytest.raises(ParameterError, match=re.escape("`time_unit` applies to `replay` LOG only")):
+        open_stream(StreamOptions(port="/dev/null", format_given=("time_unit",)), echo=print, signals=signals)
+    assert not signals._old  # refused before the signals are taken
+    res = _cli(["export-c", "--filter", "tilt3d", "--drift-T", "5", "--out", "fw"], tmp_path)
+    assert res.returncode == 2 and "--drift-T sets the single-axis filter, which --filter tilt3d" in res.stderr
+
+
+def test_the_estimators_are_a_registry():
+    from tiltfusion.estimators import ESTIMATORS, make_estimator
+
+    assert isinstance(ESTIMATORS, Registry) and ESTIMATORS["gyro"].__name__ == "GyroIntegration"
+    with pytest.raises(ParameterError, match=r"^unknown estimator 'kalmann' \(known: kalman, inclinometer, gyro"):
+        make_estimator("kalmann")
+
+
+def test_one_lazy_import_for_the_packages():
+    import tiltfusion
+    import tiltfusion.sim.robot as robot
+    from tiltfusion.lazy import lazy_names
+
+    assert tiltfusion.__getattr__.__module__ == robot.__getattr__.__module__ == "tiltfusion.lazy"
+    assert "Tilt3D" in dir(tiltfusion) and "simulate_balance" in dir(robot)
+    with pytest.raises(AttributeError, match="module 'tiltfusion.sim.robot' has no attribute 'nope'"):
+        robot.nope
+    get, _ = lazy_names("tiltfusion.sim.robot", {".model": ("RobotParams",)})
+    assert get("RobotParams") is robot.RobotParams

@@ -18,7 +18,8 @@ holds it)::
     sim/            simulated logs with truth, held-out logs, a fake device, the balancing robot
     filtering.py    the filtering loops of a single-axis and a 6-axis log (`tiltfusion filter`, the stream)
     batch.py        the per-file filter job of `tiltfusion filter` (tunes first where nothing is given), many logs
-    export/         the filters as C99 (translator, templates)
+    live.py         the live stream of `tiltfusion stream`: its options, filter, source and sinks
+    export/         the filters as C99 (translator, templates; what `tiltfusion export-c` exports)
     experiments/    the paper's reproduction, the BROAD benchmark
     plots/          figures
     cli.py          the command line: parses options, calls the library, prints

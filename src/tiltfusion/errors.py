@@ -49,7 +49,7 @@ def setting(name: str, value: object = None) -> str:
     return f"`{name}`" if value is None else f"`{name}={value!r}`"
 
 
-_SETTING = re.compile(r"`([a-z][a-z0-9_]*)(?:=('[^'`]*'|[^`']*))?`")
+_SETTING = re.compile(r"`([a-z][A-Za-z0-9_]*)(?:=('[^'`]*'|[^`']*))?`")
 
 
 def as_flags(text: str, flags: dict[str, str]) -> str:

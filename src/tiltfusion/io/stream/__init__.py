@@ -17,7 +17,9 @@ One module an idea: :mod:`.samples` (the sample, the counts, the clock and the c
 :mod:`.signals` (stop signals), :mod:`.imu` (6-axis samples), :mod:`.robot` (a robot with wheel
 encoders: model-aided tilt), :mod:`.sources` (port, replay),
 :mod:`.sinks` (files, read-out), :mod:`.loop` (:func:`run_stream`). Every name is importable from
-here.
+here. The set-up from ``tiltfusion stream``'s options (which filter, source and sinks) is
+:func:`tiltfusion.live.open_stream`: it takes the tuning policy and the robot's parameters,
+which sit above this layer.
 """
 
 from .imu import ImuMode, ImuSampler, imu_step
