@@ -17,8 +17,8 @@
  * exported again with the tuned values.
  *
  * Size on an ATmega328P (avr-gcc -Os, measured by tiltfusion's tests with buffers the size
- * of the Arduino core's Serial and Wire): 415 bytes of static RAM of the Uno's 2048 (the
- * filter's state is 40 of them), under 100 bytes of stack, 5.4 kB of code of its 32 kB
+ * of the Arduino core's Serial and Wire): 427 bytes of static RAM of the Uno's 2048 (the
+ * filter's state is 40 of them), under 100 bytes of stack, 5.7 kB of code of its 32 kB
  * (software floating point included) before the core's own ~2 kB. float32 throughout.
  *
  * Wiring (Uno): MPU-6050 VCC 5V (the GY-521 board has a regulator), GND, SDA A4, SCL A5,
