@@ -17,11 +17,11 @@ PKG = SRC / "tiltfusion"
 #: layer of each top-level room (subpackage or module); an import may only point to the same
 #: layer or a lower one, and within a layer only between the rooms listed in SAME_LAYER
 LAYERS = {
-    "errors": 0, "files": 0, "geometry": 0, "registry": 0,
+    "errors": 0, "files": 0, "geometry": 0, "registry": 0, "lazy": 0,
     "sensors": 1,
     "estimators": 2,
     "io": 3, "tuning": 3, "sim": 3, "reference": 3, "filtering": 3,
-    "export": 4, "batch": 4, "experiments": 4, "plots": 4,
+    "export": 4, "batch": 4, "live": 4, "experiments": 4, "plots": 4,
     "cli": 5, "__main__": 6, "__init__": 6,
 }
 #: imports between rooms of one layer (importer, imported): the simulations write logs and wire
