@@ -3,7 +3,10 @@
     python benchmarks/bench_update.py             # 20,000 calls each, best of 60 rounds
 
 Issue 12's target: ``TiltKalman.update`` called from a Python loop at or below vqf's
-``update`` (a C++ call with two 3-element float64 arrays made beforehand). The loops take
+``update`` (a C++ call with two 3-element float64 arrays made beforehand). Each variant is timed
+twice: with the compiled step (the optional extension ``tiltfusion.estimators._update``, what an
+install with a compiler runs) and with the Python closure it falls back to
+(``TILTFUSION_NO_EXTENSION=1``, or an install without a compiler). The loops take
 turns within each round, so a burst of load from elsewhere hits them alike; the figure is
 the best round in CPU time (process_time: on a shared machine wall time counts the others'
 work too), garbage collector off (as in timeit). ``benchmarks/run.py`` times the same
@@ -15,12 +18,14 @@ from __future__ import annotations
 import argparse
 import gc
 import math
+import os
 import sys
 import time
 
 import numpy as np
 
 from tiltfusion import AdaptiveTiltKalman, KalmanParams, TiltKalman
+from tiltfusion.estimators.kalman import NO_EXTENSION_ENV, compiled_update
 from tiltfusion.geometry import GRAVITY_MPS2
 
 DT = 0.02
@@ -36,23 +41,41 @@ def inputs(n: int, seed: int = 0):
     return gyro, incl
 
 
+def bound(kf_factory, compiled: bool):
+    """A fresh filter's update, compiled or the closure (the variable is read when it binds its step)."""
+    before = os.environ.get(NO_EXTENSION_ENV)
+    os.environ[NO_EXTENSION_ENV] = "0" if compiled else "1"
+    try:
+        return kf_factory().update
+    finally:
+        if before is None:
+            del os.environ[NO_EXTENSION_ENV]
+        else:
+            os.environ[NO_EXTENSION_ENV] = before
+
+
 def loops(n: int) -> dict:
     gyro, incl = inputs(n)
     G, I = gyro.tolist(), incl.tolist()
 
-    def make(kf_factory):
+    def make(kf_factory, compiled):
         def loop():
-            u = kf_factory().update
+            u = bound(kf_factory, compiled)
             for g, i in zip(G, I):
                 u(g, i, DT)
         return loop
 
-    out = {
-        "TiltKalman.update (random-walk drift, default)": make(lambda: TiltKalman(KalmanParams())),
-        "TiltKalman.update (eq. (7), KalmanParams.paper())": make(lambda: TiltKalman(KalmanParams.paper())),
-        "TiltKalman.update (gyro_timing='previous')": make(lambda: TiltKalman(gyro_timing="previous")),
-        "AdaptiveTiltKalman.update (gate on)": make(lambda: AdaptiveTiltKalman(KalmanParams())),
+    variants = {
+        "TiltKalman.update (random-walk drift, default)": lambda: TiltKalman(KalmanParams()),
+        "TiltKalman.update (eq. (7), KalmanParams.paper())": lambda: TiltKalman(KalmanParams.paper()),
+        "TiltKalman.update (gyro_timing='previous')": lambda: TiltKalman(gyro_timing="previous"),
+        "AdaptiveTiltKalman.update (gate on)": lambda: AdaptiveTiltKalman(KalmanParams()),
     }
+    out = {}
+    for key, factory in variants.items():
+        if compiled_update():
+            out[key + " [C]"] = make(factory, True)
+        out[key + " [closure]"] = make(factory, False)
     try:
         from vqf import VQF
     except ImportError:
@@ -76,6 +99,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=20_000, help="calls per loop (default 20,000)")
     ap.add_argument("--rounds", type=int, default=60, help="rounds; the best is reported (default 60)")
     args = ap.parse_args(argv)
+    have_c = compiled_update()
     fns = loops(args.n)
     best = dict.fromkeys(fns, math.inf)
     gc.disable()
@@ -88,11 +112,22 @@ def main(argv=None) -> int:
     finally:
         gc.enable()
     ref = best.get("vqf VQF.update (C++, arrays made beforehand)")
-    print(f"{'':52s} {'ns/call':>8s} {'/ vqf':>6s}")
-    for key, sec in best.items():
-        ns = sec / args.n * 1e9
-        ratio = f"{sec / ref:6.2f}" if ref else ""
-        print(f"{key:52s} {ns:8.0f} {ratio}")
+    if not have_c:
+        print("the compiled step is not built (or TILTFUSION_NO_EXTENSION is set): the closure only")
+    rows = [k for k in best if not k.endswith("]")]
+    for key in best:
+        if key.endswith("]"):
+            base = key.rsplit(" [", 1)[0]
+            if base not in rows:
+                rows.insert(len(rows) - (ref is not None), base)
+    print(f"{'':52s} {'C ns':>7s} {'/ vqf':>6s} {'closure':>8s} {'/ vqf':>6s}")
+    for row in rows:
+        cells = []
+        for kind in (" [C]", " [closure]") if not row.startswith("vqf") else ("",):
+            sec = best.get(row + kind)
+            cells.append(f"{sec / args.n * 1e9:7.0f} {sec / ref:6.2f}" if sec and ref else
+                         f"{sec / args.n * 1e9:7.0f} {'':6s}" if sec else f"{'-':>7s} {'':6s}")
+        print(f"{row:52s} " + "  ".join(cells))
     return 0
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from .base import Estimate, Estimates
-from .kalman import TiltKalman, stream_factory
+from .kalman import TiltKalman, bind_update
 
 __all__ = ["AdaptiveTiltKalman", "CHI2_1DOF_999"]
 
@@ -48,9 +48,9 @@ class AdaptiveTiltKalman(TiltKalman):
 
     def _bind(self) -> tuple:
         p = self.params
-        return stream_factory(self._inv_T != 0.0, self._use_prev, adaptive=True)(
-            p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0,
-            self._inv_T, self._target, p.q_angle, p.q_drift, p.r, self.chi2_gate)
+        return bind_update(self._inv_T != 0.0, self._use_prev, True,
+                           (p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0),
+                           (self._inv_T, self._target, p.q_angle, p.q_drift, p.r), self.chi2_gate)
 
     def update(self, gyro: float, incl: float | None, dt: float, extra_var: float = 0.0) -> Estimate:
         """As :meth:`TiltKalman.update`; ``extra_var`` [deg^2] is added to this reading's variance."""

@@ -1,0 +1,246 @@
+/* tiltfusion.estimators._update: TiltKalman's / AdaptiveTiltKalman's streaming update as a C type.
+ *
+ * The arithmetic is _update_step.h, generated from kalman_step (export/update_ext.py); this file only
+ * holds the state, checks the arguments as the Python closure does (kalman_equations.make_update) and
+ * packs the Estimate. Anything the fast check does not take (not a float, out of range) goes to the
+ * Python `checked`, which converts or raises the closure's ParameterError: one set of messages.
+ * Build without -ffast-math and with -ffp-contract=off (setup.py): the same IEEE double operations in
+ * the same order as the closure and numba's batch loop, so the results are equal to the bit. */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+
+typedef struct {
+    double inv_T, drift_target, q_angle, q_drift, chi2_gate;
+    int use_prev, first_order, gated;
+} tf_update_params;
+
+typedef struct {
+    double angle, drift, p00, p01, p11;
+} tf_update_state;
+
+#include "_update_step.h"
+
+typedef struct {
+    PyObject_HEAD
+    tf_update_params p;
+    tf_update_state x;
+    double gyro_prev, r, max_time, max_reading;
+    int adaptive;    /* takes extra_var, adds it to r; the gate is on */
+    int keep_prev;   /* stores gyro_prev after each step (the closures: use_prev, or adaptive) */
+    PyTypeObject *estimate;  /* the Estimate named tuple */
+    PyObject *checked;       /* kalman_equations.checked: the slow path of the argument check */
+} StepObject;
+
+static const char *const ARG_NAMES[4] = {"gyro", "incl", "dt", "extra_var"};
+
+static int
+parse_args(StepObject *self, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames, PyObject **a)
+{
+    Py_ssize_t nmax = self->adaptive ? 4 : 3;
+    if (nargs > nmax) {
+        PyErr_Format(PyExc_TypeError, "update() takes %zd positional arguments but %zd were given", nmax, nargs);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < nargs; i++)
+        a[i] = args[i];
+    Py_ssize_t nkw = kwnames ? PyTuple_GET_SIZE(kwnames) : 0;
+    for (Py_ssize_t k = 0; k < nkw; k++) {
+        PyObject *name = PyTuple_GET_ITEM(kwnames, k);
+        Py_ssize_t i = 0;
+        while (i < nmax && PyUnicode_CompareWithASCIIString(name, ARG_NAMES[i]) != 0)
+            i++;
+        if (i == nmax) {
+            PyErr_Format(PyExc_TypeError, "update() got an unexpected keyword argument '%U'", name);
+            return -1;
+        }
+        if (a[i]) {
+            PyErr_Format(PyExc_TypeError, "update() got multiple values for argument '%s'", ARG_NAMES[i]);
+            return -1;
+        }
+        a[i] = args[nargs + k];
+    }
+    for (int i = 0; i < 3; i++) {
+        if (!a[i]) {
+            PyErr_Format(PyExc_TypeError, "update() missing required argument '%s'", ARG_NAMES[i]);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+static PyObject *
+step_update(StepObject *self, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
+{
+    PyObject *a[4] = {NULL, NULL, NULL, NULL};
+    if (!self->estimate) {
+        PyErr_SetString(PyExc_TypeError, "Step.__init__ was not called");
+        return NULL;
+    }
+    if (!kwnames && (nargs == 3 || (nargs == 4 && self->adaptive))) {
+        a[0] = args[0], a[1] = args[1], a[2] = args[2], a[3] = nargs == 4 ? args[3] : NULL;
+    } else if (parse_args(self, args, nargs, kwnames, a) < 0) {
+        return NULL;
+    }
+    double gyro = 0.0, incl = 0.0, dt = 0.0, extra = 0.0;
+    int ok = PyFloat_CheckExact(a[0]) && PyFloat_CheckExact(a[1]) && PyFloat_CheckExact(a[2])
+             && (!a[3] || PyFloat_CheckExact(a[3]));
+    if (ok) {
+        gyro = PyFloat_AS_DOUBLE(a[0]), incl = PyFloat_AS_DOUBLE(a[1]), dt = PyFloat_AS_DOUBLE(a[2]);
+        extra = a[3] ? PyFloat_AS_DOUBLE(a[3]) : 0.0;
+        double mr = self->max_reading;
+        ok = 0.0 <= dt && dt <= self->max_time && -mr <= gyro && gyro <= mr
+             && ((-mr <= incl && incl <= mr) || incl != incl)
+             && (!self->adaptive || (0.0 <= extra && extra < INFINITY));
+    }
+    if (!ok) {  /* the closure's slow path: None -> nan, numbers -> floats, the rest refused */
+        PyObject *got = PyObject_Vectorcall(self->checked, a, a[3] ? 4 : 3, NULL);
+        if (!got)
+            return NULL;
+        PyObject *seq = PySequence_Fast(got, "checked() returns a sequence");
+        Py_DECREF(got);
+        if (!seq)
+            return NULL;
+        double v[4];
+        for (int i = 0; i < 4; i++) {
+            v[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        }
+        Py_DECREF(seq);
+        if (PyErr_Occurred())
+            return NULL;
+        gyro = v[0], incl = v[1], dt = v[2], extra = v[3];
+    }
+    double y, s;
+    tf_update_step(&self->p, &self->x, self->gyro_prev, gyro, incl, dt,
+                   self->adaptive ? self->r + extra : self->r, &y, &s);
+    if (self->keep_prev)
+        self->gyro_prev = gyro;
+    double out[7] = {self->x.angle, gyro - self->x.drift, self->x.drift, self->x.p00, self->x.p11, y, s};
+    PyObject *e = self->estimate->tp_alloc(self->estimate, 7);
+    if (!e)
+        return NULL;
+    for (int i = 0; i < 7; i++) {
+        PyObject *f = PyFloat_FromDouble(out[i]);
+        if (!f) {
+            Py_DECREF(e);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(e, i, f);
+    }
+    return e;
+}
+
+static PyObject *
+step_get_state(StepObject *self, PyObject *Py_UNUSED(ignored))
+{
+    return Py_BuildValue("(dddddd)", self->x.angle, self->x.drift, self->x.p00, self->x.p01, self->x.p11,
+                         self->gyro_prev);
+}
+
+static PyObject *
+step_set_state(StepObject *self, PyObject *value)
+{
+    PyObject *t = PySequence_Tuple(value);
+    if (!t)
+        return NULL;
+    if (PyTuple_GET_SIZE(t) != 6) {
+        PyErr_Format(PyExc_ValueError, "the state has 6 entries (angle, drift, p00, p01, p11, gyro_prev), got %zd",
+                     PyTuple_GET_SIZE(t));
+        Py_DECREF(t);
+        return NULL;
+    }
+    double v[6];
+    for (int i = 0; i < 6; i++)
+        v[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(t, i));
+    Py_DECREF(t);
+    if (PyErr_Occurred())
+        return NULL;
+    self->x.angle = v[0], self->x.drift = v[1], self->x.p00 = v[2], self->x.p01 = v[3], self->x.p11 = v[4];
+    self->gyro_prev = v[5];
+    Py_RETURN_NONE;
+}
+
+static int
+step_init(StepObject *self, PyObject *args, PyObject *kwds)
+{
+    static char *kwlist[] = {"estimate", "checked", "angle", "drift", "p00", "p01", "p11", "gyro_prev", "inv_T",
+                             "drift_target", "q_angle", "q_drift", "r", "chi2_gate", "first_order", "use_prev",
+                             "adaptive", "max_time", "max_reading", NULL};
+    PyObject *estimate, *checked;
+    int first_order, use_prev, adaptive;
+    tf_update_params *p = &self->p;
+    tf_update_state *x = &self->x;
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!Oddddddddddddpppdd", kwlist, &PyType_Type, &estimate,
+                                     &checked, &x->angle, &x->drift, &x->p00, &x->p01, &x->p11, &self->gyro_prev,
+                                     &p->inv_T, &p->drift_target, &p->q_angle, &p->q_drift, &self->r,
+                                     &p->chi2_gate, &first_order, &use_prev, &adaptive, &self->max_time,
+                                     &self->max_reading))
+        return -1;
+    if (!PyType_IsSubtype((PyTypeObject *)estimate, &PyTuple_Type)) {
+        PyErr_SetString(PyExc_TypeError, "estimate must be a tuple type (the Estimate named tuple)");
+        return -1;
+    }
+    if (!PyCallable_Check(checked)) {
+        PyErr_SetString(PyExc_TypeError, "checked must be callable");
+        return -1;
+    }
+    p->first_order = first_order, p->use_prev = use_prev, p->gated = adaptive;
+    self->adaptive = adaptive;
+    self->keep_prev = use_prev || adaptive;
+    Py_INCREF(estimate);
+    Py_XSETREF(self->estimate, (PyTypeObject *)estimate);
+    Py_INCREF(checked);
+    Py_XSETREF(self->checked, checked);
+    return 0;
+}
+
+static void
+step_dealloc(StepObject *self)
+{
+    Py_XDECREF(self->estimate);
+    Py_XDECREF(self->checked);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyMethodDef step_methods[] = {
+    {"update", (PyCFunction)(void (*)(void))step_update, METH_FASTCALL | METH_KEYWORDS,
+     "update(gyro, incl, dt[, extra_var]) -> Estimate: one step (see TiltKalman.update)"},
+    {"get_state", (PyCFunction)step_get_state, METH_NOARGS, "(angle, drift, p00, p01, p11, gyro_prev)"},
+    {"set_state", (PyCFunction)step_set_state, METH_O, "set the state from 6 numbers, as get_state returns them"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject StepType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "tiltfusion.estimators._update.Step",
+    .tp_basicsize = sizeof(StepObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The [angle, drift] filter's streaming step with its state in C (TiltKalman's compiled update).",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)step_init,
+    .tp_dealloc = (destructor)step_dealloc,
+    .tp_methods = step_methods,
+};
+
+static struct PyModuleDef update_module = {
+    PyModuleDef_HEAD_INIT, "_update", "TiltKalman's streaming step compiled (see estimators/_update.c).", -1,
+    NULL, NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC
+PyInit__update(void)
+{
+    if (PyType_Ready(&StepType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&update_module);
+    if (!m)
+        return NULL;
+    Py_INCREF(&StepType);
+    if (PyModule_AddObject(m, "Step", (PyObject *)&StepType) < 0
+        || PyModule_AddStringConstant(m, "STEP_DIGEST", TF_UPDATE_STEP_DIGEST) < 0) {
+        Py_DECREF(&StepType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}
