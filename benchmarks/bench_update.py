@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from tiltfusion import AdaptiveTiltKalman, KalmanParams, TiltKalman
-from tiltfusion.estimators.kalman import NO_EXTENSION_ENV, compiled_update
+from tiltfusion.estimators.extension import NO_EXTENSION_ENV, enabled
 from tiltfusion.geometry import GRAVITY_MPS2
 
 DT = 0.02
@@ -73,7 +73,7 @@ def loops(n: int) -> dict:
     }
     out = {}
     for key, factory in variants.items():
-        if compiled_update():
+        if enabled():
             out[key + " [C]"] = make(factory, True)
         out[key + " [closure]"] = make(factory, False)
     try:
@@ -99,7 +99,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=20_000, help="calls per loop (default 20,000)")
     ap.add_argument("--rounds", type=int, default=60, help="rounds; the best is reported (default 60)")
     args = ap.parse_args(argv)
-    have_c = compiled_update()
+    have_c = enabled()
     fns = loops(args.n)
     best = dict.fromkeys(fns, math.inf)
     gc.disable()

@@ -5,10 +5,12 @@
  * packs the Estimate. Anything the fast check does not take (not a float, out of range) goes to the
  * Python `checked`, which converts or raises the closure's ParameterError: one set of messages.
  * Build without -ffast-math and with -ffp-contract=off (setup.py): the same IEEE double operations in
- * the same order as the closure and numba's batch loop, so the results are equal to the bit. */
+ * the same order as the closure and numba's batch loop, so the results are equal to the bit.
+ * Step3D (Tilt3D.update) calls numba's own machine code for the 3-D step: only the call and the packing here. */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <stdint.h>
 
 typedef struct {
     double inv_T, drift_target, q_angle, q_drift, chi2_gate;
@@ -34,10 +36,11 @@ typedef struct {
 
 static const char *const ARG_NAMES[4] = {"gyro", "incl", "dt", "extra_var"};
 
+/* positional and keyword arguments into a[0..nmax), the first nreq required (a[] starts NULL) */
 static int
-parse_args(StepObject *self, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames, PyObject **a)
+parse_args(const char *const *names, Py_ssize_t nmax, Py_ssize_t nreq, PyObject *const *args, Py_ssize_t nargs,
+           PyObject *kwnames, PyObject **a)
 {
-    Py_ssize_t nmax = self->adaptive ? 4 : 3;
     if (nargs > nmax) {
         PyErr_Format(PyExc_TypeError, "update() takes %zd positional arguments but %zd were given", nmax, nargs);
         return -1;
@@ -48,25 +51,46 @@ parse_args(StepObject *self, PyObject *const *args, Py_ssize_t nargs, PyObject *
     for (Py_ssize_t k = 0; k < nkw; k++) {
         PyObject *name = PyTuple_GET_ITEM(kwnames, k);
         Py_ssize_t i = 0;
-        while (i < nmax && PyUnicode_CompareWithASCIIString(name, ARG_NAMES[i]) != 0)
+        while (i < nmax && PyUnicode_CompareWithASCIIString(name, names[i]) != 0)
             i++;
         if (i == nmax) {
             PyErr_Format(PyExc_TypeError, "update() got an unexpected keyword argument '%U'", name);
             return -1;
         }
         if (a[i]) {
-            PyErr_Format(PyExc_TypeError, "update() got multiple values for argument '%s'", ARG_NAMES[i]);
+            PyErr_Format(PyExc_TypeError, "update() got multiple values for argument '%s'", names[i]);
             return -1;
         }
         a[i] = args[nargs + k];
     }
-    for (int i = 0; i < 3; i++) {
+    for (Py_ssize_t i = 0; i < nreq; i++) {
         if (!a[i]) {
-            PyErr_Format(PyExc_TypeError, "update() missing required argument '%s'", ARG_NAMES[i]);
+            PyErr_Format(PyExc_TypeError, "update() missing required argument '%s'", names[i]);
             return -1;
         }
     }
     return 0;
+}
+
+/* a tuple subclass (a named tuple) of n new floats, the last one a bool if last_bool */
+static PyObject *
+pack(PyTypeObject *type, const double *v, int n, int last_bool)
+{
+    PyObject *e = type->tp_alloc(type, n);
+    if (!e)
+        return NULL;
+    for (int i = 0; i < n; i++) {
+        PyObject *f;
+        if (last_bool && i == n - 1) {
+            f = v[i] != 0.0 ? Py_True : Py_False;
+            Py_INCREF(f);
+        } else if (!(f = PyFloat_FromDouble(v[i]))) {
+            Py_DECREF(e);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(e, i, f);
+    }
+    return e;
 }
 
 static PyObject *
@@ -79,7 +103,7 @@ step_update(StepObject *self, PyObject *const *args, Py_ssize_t nargs, PyObject 
     }
     if (!kwnames && (nargs == 3 || (nargs == 4 && self->adaptive))) {
         a[0] = args[0], a[1] = args[1], a[2] = args[2], a[3] = nargs == 4 ? args[3] : NULL;
-    } else if (parse_args(self, args, nargs, kwnames, a) < 0) {
+    } else if (parse_args(ARG_NAMES, self->adaptive ? 4 : 3, 3, args, nargs, kwnames, a) < 0) {
         return NULL;
     }
     double gyro = 0.0, incl = 0.0, dt = 0.0, extra = 0.0;
@@ -116,18 +140,7 @@ step_update(StepObject *self, PyObject *const *args, Py_ssize_t nargs, PyObject 
     if (self->keep_prev)
         self->gyro_prev = gyro;
     double out[7] = {self->x.angle, gyro - self->x.drift, self->x.drift, self->x.p00, self->x.p11, y, s};
-    PyObject *e = self->estimate->tp_alloc(self->estimate, 7);
-    if (!e)
-        return NULL;
-    for (int i = 0; i < 7; i++) {
-        PyObject *f = PyFloat_FromDouble(out[i]);
-        if (!f) {
-            Py_DECREF(e);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(e, i, f);
-    }
-    return e;
+    return pack(self->estimate, out, 7, 0);
 }
 
 static PyObject *
@@ -222,6 +235,113 @@ static PyTypeObject StepType = {
     .tp_methods = step_methods,
 };
 
+/* ---- Tilt3D.update: the numba-compiled one-sample step (a C-callable function over the filter's buffer,
+ * tilt3d_compiled.native_update) called with the seven floats, its 15 outputs packed into a TiltSample. */
+
+typedef int64_t (*tf3_step_fn)(double *buf, double gx, double gy, double gz, double ax, double ay, double az,
+                               double dt, double *out);
+
+#define TF3_N_OUT 15
+
+typedef struct {
+    PyObject_HEAD
+    tf3_step_fn fn;
+    double *buf;             /* the data of `owner`, a float64 array the filter holds */
+    Py_ssize_t ready;        /* buf[ready] != 0 once the tilt is set: then dt must be > 0 */
+    PyObject *owner;
+    PyTypeObject *sample;    /* the TiltSample named tuple */
+    PyObject *refuse;        /* refuse(dt): raises the filter's ParameterError */
+} Step3Object;
+
+static const char *const ARG3_NAMES[7] = {"gx", "gy", "gz", "ax", "ay", "az", "dt"};
+
+static PyObject *
+step3_update(Step3Object *self, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
+{
+    PyObject *a[7] = {NULL, NULL, NULL, NULL, NULL, NULL, NULL};
+    PyObject *const *in = args;
+    if (!self->fn) {
+        PyErr_SetString(PyExc_TypeError, "Step3D.__init__ was not called");
+        return NULL;
+    }
+    if (kwnames || nargs != 7) {
+        if (parse_args(ARG3_NAMES, 7, 7, args, nargs, kwnames, a) < 0)
+            return NULL;
+        in = a;
+    }
+    double v[7];
+    for (int i = 0; i < 7; i++) {
+        v[i] = PyFloat_CheckExact(in[i]) ? PyFloat_AS_DOUBLE(in[i]) : PyFloat_AsDouble(in[i]);
+        if (v[i] == -1.0 && PyErr_Occurred())
+            return NULL;
+    }
+    if (!(v[6] > 0.0) && self->buf[self->ready] != 0.0) {
+        PyObject *r = PyObject_CallOneArg(self->refuse, in[6]);
+        Py_XDECREF(r);
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "dt must be > 0 after the first sample");
+        return NULL;
+    }
+    double out[TF3_N_OUT];
+    self->fn(self->buf, v[0], v[1], v[2], v[3], v[4], v[5], v[6], out);
+    return pack(self->sample, out, TF3_N_OUT, 1);
+}
+
+static int
+step3_init(Step3Object *self, PyObject *args, PyObject *kwds)
+{
+    static char *kwlist[] = {"sample", "refuse", "address", "owner", "buf_address", "ready", NULL};
+    PyObject *sample, *refuse, *owner;
+    unsigned long long address, buf_address;
+    Py_ssize_t ready;
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!OKOKn", kwlist, &PyType_Type, &sample, &refuse, &address,
+                                     &owner, &buf_address, &ready))
+        return -1;
+    if (!PyType_IsSubtype((PyTypeObject *)sample, &PyTuple_Type) || !PyCallable_Check(refuse) || !address
+        || !buf_address || ready < 0) {
+        PyErr_SetString(PyExc_TypeError, "Step3D(sample tuple type, refuse callable, function address, owner, "
+                                         "buffer address, ready index)");
+        return -1;
+    }
+    self->fn = (tf3_step_fn)(uintptr_t)address;
+    self->buf = (double *)(uintptr_t)buf_address;
+    self->ready = ready;
+    Py_INCREF(owner);
+    Py_XSETREF(self->owner, owner);
+    Py_INCREF(sample);
+    Py_XSETREF(self->sample, (PyTypeObject *)sample);
+    Py_INCREF(refuse);
+    Py_XSETREF(self->refuse, refuse);
+    return 0;
+}
+
+static void
+step3_dealloc(Step3Object *self)
+{
+    Py_XDECREF(self->owner);
+    Py_XDECREF(self->sample);
+    Py_XDECREF(self->refuse);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyMethodDef step3_methods[] = {
+    {"update", (PyCFunction)(void (*)(void))step3_update, METH_FASTCALL | METH_KEYWORDS,
+     "update(gx, gy, gz, ax, ay, az, dt) -> TiltSample: one sample (see Tilt3D.update)"},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject Step3Type = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "tiltfusion.estimators._update.Step3D",
+    .tp_basicsize = sizeof(Step3Object),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Tilt3D's compiled one-sample step called from C (Tilt3D.update).",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)step3_init,
+    .tp_dealloc = (destructor)step3_dealloc,
+    .tp_methods = step3_methods,
+};
+
 static struct PyModuleDef update_module = {
     PyModuleDef_HEAD_INIT, "_update", "TiltKalman's streaming step compiled (see estimators/_update.c).", -1,
     NULL, NULL, NULL, NULL, NULL,
@@ -230,13 +350,15 @@ static struct PyModuleDef update_module = {
 PyMODINIT_FUNC
 PyInit__update(void)
 {
-    if (PyType_Ready(&StepType) < 0)
+    if (PyType_Ready(&StepType) < 0 || PyType_Ready(&Step3Type) < 0)
         return NULL;
     PyObject *m = PyModule_Create(&update_module);
     if (!m)
         return NULL;
     Py_INCREF(&StepType);
+    Py_INCREF(&Step3Type);
     if (PyModule_AddObject(m, "Step", (PyObject *)&StepType) < 0
+        || PyModule_AddObject(m, "Step3D", (PyObject *)&Step3Type) < 0
         || PyModule_AddStringConstant(m, "STEP_DIGEST", TF_UPDATE_STEP_DIGEST) < 0) {
         Py_DECREF(&StepType);
         Py_DECREF(m);

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import warnings
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -40,12 +39,13 @@ import numpy as np
 
 from ..errors import ParameterError, TiltfusionWarning
 from .base import MAX_TIME_S, ClosureFilter, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
+from . import extension
 from .kalman_equations import MAX_READING, checked, kalman_step, make_adaptive_update, make_update
 from .native import NativeKernel
 from .specialize import specialize
 
 __all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step", "next_dt", "stream_factory", "bind_update",
-           "compiled_update", "MAX_READING"]
+           "MAX_READING"]
 
 _NAN = float("nan")
 
@@ -164,28 +164,13 @@ class KalmanParams:
 _LIMITS = dict(MAX_TIME_S=MAX_TIME_S, MAX_READING=MAX_READING, INF=math.inf)
 
 
-try:  # the compiled streaming step (setup.py builds it; optional): same bits, about 3x faster
-    from . import _update as _ext
-except ImportError:  # installed without a compiler: the specialised closures below
-    _ext = None
-
-#: set to anything but "" or "0" to run the Python closure even where the extension is built
-NO_EXTENSION_ENV = "TILTFUSION_NO_EXTENSION"
-
-
-def compiled_update() -> bool:
-    """Whether ``update`` runs the C extension (``tiltfusion.estimators._update``) rather than the
-    Python closure: it is built and ``$TILTFUSION_NO_EXTENSION`` is unset (read at each reset)."""
-    return _ext is not None and os.environ.get(NO_EXTENSION_ENV, "") in ("", "0")
-
-
 def bind_update(first_order: bool, use_prev: bool, adaptive: bool, state: tuple, params: tuple,
                 chi2_gate: float = math.inf) -> tuple:
     """``(update, get_state, set_state)`` of one variant from ``state`` (angle, drift, p00, p01, p11,
     gyro_prev) and ``params`` (inv_T, drift_target, q_angle, q_drift, r): the extension's step where
-    :func:`compiled_update`, else :func:`stream_factory`'s closure. The two give the same bits."""
-    if compiled_update():
-        step = _ext.Step(Estimate, checked, *state, *params, chi2_gate, first_order, use_prev, adaptive,
+    :func:`.extension.enabled`, else :func:`stream_factory`'s closure. The two give the same bits."""
+    if extension.enabled():
+        step = extension.ext.Step(Estimate, checked, *state, *params, chi2_gate, first_order, use_prev, adaptive,
                          MAX_TIME_S, MAX_READING)
         return step.update, step.get_state, step.set_state
     return stream_factory(first_order, use_prev, adaptive)(*state, *params, *((chi2_gate,) if adaptive else ()))
@@ -376,6 +361,12 @@ class TiltKalman(ClosureFilter, Estimator):
 
     ``params`` may also be given as keyword arguments: ``TiltKalman(r=0.05)``.
     The state is exposed (``angle``, ``drift``, ``P``) so a user can see what it did.
+
+    ``update`` is compiled where the install had a C compiler: the optional extension
+    ``tiltfusion.estimators._update`` (built by ``pip install``, setup.py; its step is
+    :func:`kalman_step` translated to C), about 0.3 of vqf's ``update`` per call. Without it, or with
+    ``TILTFUSION_NO_EXTENSION=1`` when the filter is made, ``update`` is the Python closure
+    (:func:`stream_factory`): the same results to the bit, several times slower (docs/model.md).
     """
 
     name = "kalman"

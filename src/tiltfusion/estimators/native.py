@@ -76,6 +76,11 @@ class NativeKernel:
         fn = self._fn or self._load_or_compile()
         return fn(*args)
 
+    def address(self) -> int:
+        """The machine code's address (loaded or compiled first), for a C caller (estimators/_update.c)."""
+        fn = self._fn or self._load_or_compile()
+        return ctypes.cast(fn, ctypes.c_void_p).value
+
     # ------------------------------------------------------------------ key and files
     def _host(self) -> tuple[str, str]:
         import llvmlite.binding as llvm

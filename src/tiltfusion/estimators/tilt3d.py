@@ -60,7 +60,8 @@ __all__ = ["Tilt3DParams", "Tilt3D", "TiltSample", "TiltEstimates", "N_ERR", "pi
 
 from . import tilt3d_state as _s
 from .base import given_params
-from .tilt3d_compiled import compiled, compiled_update
+from . import extension
+from .tilt3d_compiled import compiled, compiled_update, native_update
 from .tilt3d_state import CONSTS as _CONSTS, N_ERR, P0_VEL, PAIRS as _PAIRS  # noqa: F401  (re-exported)
 
 _NAN = float("nan")
@@ -404,14 +405,18 @@ class Tilt3D:
         buf[_s.QW] = 1.0
         buf[_s.K0:_s.K0 + _s.N_CONST] = self._consts
         self._state = buf[:_s.N_STATE]
+        ready = _s.READY
+        if extension.enabled():  # the compiled step called from C: the same machine code, no numba unboxing
+            self.update = extension.ext.Step3D(TiltSample, _refuse_dt, native_update().address(), buf,
+                                               buf.ctypes.data, ready).update
+            return
         step = compiled_update()
         new = tuple.__new__
-        ready = _s.READY
 
         # a closure over locals: the cheapest Python call around the compiled step
         def update(gx: float, gy: float, gz: float, ax: float, ay: float, az: float, dt: float) -> TiltSample:
             if not dt > 0.0 and buf[ready] != 0.0:
-                raise ParameterError(f"dt must be > 0 after the first sample, got {dt!r}")
+                _refuse_dt(dt)
             return new(TiltSample, step(buf, gx, gy, gz, ax, ay, az, dt))
 
         update.__doc__ = Tilt3D.update.__doc__
@@ -492,6 +497,10 @@ class Tilt3D:
 
         tilt3d_rts_backward(out, *rec)
         return out
+
+
+def _refuse_dt(dt) -> None:
+    raise ParameterError(f"dt must be > 0 after the first sample, got {dt!r}")
 
 
 def _records(n: int) -> tuple[np.ndarray, ...]:
