@@ -6,22 +6,28 @@ all in one process and one run (issue 12 item 5: <= 2 us a sample on this machin
     python benchmarks/bench_update3d.py --n 20000  # a smoke run
 
 Each figure is the best of the repeats of n calls on a realistic stream (a moving, noisy
-6-axis log at 200 Hz, so the updates act); the ratio to vqf is measured in the same run.
+6-axis log at 200 Hz, so the updates act), in CPU time; the ratio to vqf is measured in the same run.
+``Tilt3D.update`` is timed as an install with a compiler runs it (the C extension calling the
+compiled step, estimators/extension.py) and as the Python closure it falls back to.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import time
 import timeit
 
 import numpy as np
 
+from tiltfusion.estimators.extension import NO_EXTENSION_ENV, enabled
 from tiltfusion.estimators.tilt3d import Tilt3D
 from tiltfusion.sim.imu import ImuMotion, simulate_imu
 
 
 def best_us(fn, n: int, repeat: int) -> float:
-    return min(timeit.repeat(fn, number=1, repeat=repeat)) / n * 1e6
+    # CPU time: on a shared machine wall time counts the others' work too
+    return min(timeit.repeat(fn, number=1, repeat=repeat, timer=time.process_time)) / n * 1e6
 
 
 def main() -> None:
@@ -35,13 +41,19 @@ def main() -> None:
     n = len(log.t)
     dt = float(np.median(np.diff(log.t)))
     rows = [tuple(map(float, (*g, *acc))) for g, acc in zip(log.gyro, log.acc)]
-    f = Tilt3D()
+    have_c = enabled()
+    os.environ[NO_EXTENSION_ENV] = "1"
+    f = Tilt3D()  # the Python closure around the compiled step
+    del os.environ[NO_EXTENSION_ENV]
+    fc = Tilt3D() if have_c else None  # the extension calling it from C
     f.update(*rows[0], dt)  # compiles, or loads numba's cache
 
-    def tiltfusion_loop():
-        up = f.update
-        for gx, gy, gz, ax, ay, az in rows:
-            up(gx, gy, gz, ax, ay, az, dt)
+    def loop(filt):
+        def run():
+            up = filt.update
+            for gx, gy, gz, ax, ay, az in rows:
+                up(gx, gy, gz, ax, ay, az, dt)
+        return run
 
     from tiltfusion.estimators.tilt3d_compiled import compiled
 
@@ -52,8 +64,15 @@ def main() -> None:
         for gx, gy, gz, ax, ay, az in rows:
             step(buf, gx, gy, gz, ax, ay, az, dt)
 
-    out = {"Tilt3D.update": best_us(tiltfusion_loop, n, a.repeat),
-           "  (numba dispatcher call of the same step)": best_us(dispatcher_loop, n, a.repeat)}
+    out = {}
+    if fc is not None:
+        out["Tilt3D.update"] = best_us(loop(fc), n, a.repeat)
+    else:
+        print("the extension is not built (or TILTFUSION_NO_EXTENSION is set): the closure only")
+    out["  (the Python closure, without the extension)"] = best_us(loop(f), n, a.repeat)
+    if fc is None:
+        out["Tilt3D.update"] = out["  (the Python closure, without the extension)"]
+    out["  (numba dispatcher call of the same step)"] = best_us(dispatcher_loop, n, a.repeat)
     try:
         from vqf import VQF
 
@@ -73,6 +92,8 @@ def main() -> None:
         print(f"{name:45s} {us:6.3f} us/sample")
     if "vqf VQF.update (C++)" in out:
         print(f"{'Tilt3D.update / VQF.update':45s} {out['Tilt3D.update'] / out['vqf VQF.update (C++)']:6.2f}")
+        print(f"{'  closure / VQF.update':45s} "
+              f"{out['  (the Python closure, without the extension)'] / out['vqf VQF.update (C++)']:6.2f}")
     target = 2.0
     print(f"target Tilt3D.update <= {target} us: {'met' if out['Tilt3D.update'] <= target else 'MISSED'}")
 

@@ -145,3 +145,59 @@ def test_the_fallback_closure_runs_when_forced_or_not_built(monkeypatch):
         est = (AdaptiveTiltKalman() if adaptive else TiltKalman()).run(
             t, gyro, incl, **({"extra_var": extra} if adaptive else {}))
         np.testing.assert_array_equal(_stream(f, t, gyro, incl, extra, adaptive)[:, 0], est.angle)
+
+
+def _imu_log():
+    from tiltfusion.sim.imu import ImuMotion, simulate_imu
+
+    # moving, noisy, biased: the gate, the velocity and the rest updates act
+    return simulate_imu(15.0, 200, ImuMotion(rate_dps=60, sway_mps2=0.5, gyro_bias_dps=(0.5, -0.3, 0.2),
+                                             gyro_noise_dps_per_sqrt_hz=0.01, acc_noise_mps2_per_sqrt_hz=0.002),
+                        seed=2)
+
+
+def test_tilt3d_update_from_c_gives_the_bits_of_the_closure_and_the_batch(ext, monkeypatch):
+    from tiltfusion.estimators.tilt3d import Tilt3D, TiltSample
+
+    log = _imu_log()
+    dt = np.diff(log.t, prepend=log.t[0]).tolist()
+    rows = [(*map(float, g), *map(float, a)) for g, a in zip(log.gyro, log.acc)]
+    fast = Tilt3D()
+    monkeypatch.setenv(NO_EXT, "1")
+    slow = Tilt3D()
+    monkeypatch.delenv(NO_EXT)
+    assert type(fast.update).__name__ == "builtin_function_or_method"
+    assert type(slow.update).__name__ == "function"
+    a = [fast.update(*r, d) for r, d in zip(rows, dt)]
+    b = [slow.update(*r, d) for r, d in zip(rows, dt)]
+    assert type(a[0]) is TiltSample and type(a[0].at_rest) is bool
+    assert [s.at_rest for s in a] == [s.at_rest for s in b] and any(s.at_rest for s in a)
+    np.testing.assert_array_equal(np.array([s[:14] for s in a]), np.array([s[:14] for s in b]))
+    assert fast._get_state() == slow._get_state()
+    est = Tilt3D().run(log.t, log.gyro, log.acc)
+    np.testing.assert_array_equal(np.array([s[5:9] for s in a]), est.quat)
+    np.testing.assert_array_equal(np.array([s.nis for s in a]), est.nis)
+    # numpy numbers and ints are numbers; keywords as the closure's
+    s1 = fast.update(np.float64(1.0), 0, 0, 0.0, 0.0, 9.81, dt=0.005)
+    s2 = slow.update(np.float64(1.0), 0, 0, 0.0, 0.0, 9.81, dt=0.005)
+    np.testing.assert_array_equal(np.array(s1[:14]), np.array(s2[:14]))
+
+
+def test_tilt3d_update_from_c_refuses_as_the_closure(ext, monkeypatch):
+    from tiltfusion.estimators.tilt3d import Tilt3D
+
+    fast = Tilt3D()
+    monkeypatch.setenv(NO_EXT, "1")
+    slow = Tilt3D()
+    msgs = []
+    for f in (fast, slow):
+        f.update(0.0, 0.0, 0.0, 0.0, 0.0, 9.81, 0.0)  # the first sample's dt is ignored
+        with pytest.raises(ParameterError) as info:
+            f.update(0.0, 0.0, 0.0, 0.0, 0.0, 9.81, 0.0)
+        msgs.append(str(info.value))
+    assert msgs[0] == msgs[1] == "dt must be > 0 after the first sample, got 0.0"
+    assert fast._get_state() == slow._get_state()
+    with pytest.raises(TypeError):
+        fast.update(0.0, 0.0, 0.0, 0.0, 0.0, None, 0.01)
+    with pytest.raises(TypeError, match="missing required argument 'dt'"):
+        fast.update(0.0, 0.0, 0.0, 0.0, 0.0, 9.81)

@@ -200,18 +200,15 @@ step_init(StepObject *self, PyObject *args, PyObject *kwds)
     p->first_order = first_order, p->use_prev = use_prev, p->gated = adaptive;
     self->adaptive = adaptive;
     self->keep_prev = use_prev || adaptive;
-    Py_INCREF(estimate);
-    Py_XSETREF(self->estimate, (PyTypeObject *)estimate);
-    Py_INCREF(checked);
-    Py_XSETREF(self->checked, checked);
+    Py_XSETREF(self->estimate, (PyTypeObject *)Py_NewRef(estimate));
+    Py_XSETREF(self->checked, Py_NewRef(checked));
     return 0;
 }
 
 static void
 step_dealloc(StepObject *self)
 {
-    Py_XDECREF(self->estimate);
-    Py_XDECREF(self->checked);
+    Py_XDECREF(self->estimate); Py_XDECREF(self->checked);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -306,21 +303,16 @@ step3_init(Step3Object *self, PyObject *args, PyObject *kwds)
     self->fn = (tf3_step_fn)(uintptr_t)address;
     self->buf = (double *)(uintptr_t)buf_address;
     self->ready = ready;
-    Py_INCREF(owner);
-    Py_XSETREF(self->owner, owner);
-    Py_INCREF(sample);
-    Py_XSETREF(self->sample, (PyTypeObject *)sample);
-    Py_INCREF(refuse);
-    Py_XSETREF(self->refuse, refuse);
+    Py_XSETREF(self->owner, Py_NewRef(owner));
+    Py_XSETREF(self->sample, (PyTypeObject *)Py_NewRef(sample));
+    Py_XSETREF(self->refuse, Py_NewRef(refuse));
     return 0;
 }
 
 static void
 step3_dealloc(Step3Object *self)
 {
-    Py_XDECREF(self->owner);
-    Py_XDECREF(self->sample);
-    Py_XDECREF(self->refuse);
+    Py_XDECREF(self->owner); Py_XDECREF(self->sample); Py_XDECREF(self->refuse);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
