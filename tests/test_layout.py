@@ -57,6 +57,8 @@ def _modules() -> dict[str, Path]:
         rel = f.relative_to(PKG).with_suffix("")
         parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
         out[".".join(parts) if parts else "__init__"] = f
+    for f in PKG.rglob("_*.c"):  # a C extension module (setup.py): imports nothing of the package
+        out[".".join(f.relative_to(PKG).with_suffix("").parts)] = f
     return out
 
 
@@ -67,6 +69,8 @@ def _graph() -> dict[str, set[str]]:
         is_pkg = f.name == "__init__.py"
         here = [] if mod == "__init__" else mod.split(".")
         base = here if is_pkg else here[:-1]
+        if f.suffix != ".py":
+            continue
         tree = ast.parse(f.read_text(encoding="utf-8"))
         typing_only = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
                        and ast.unparse(node.test).endswith("TYPE_CHECKING") for n in ast.walk(node)}

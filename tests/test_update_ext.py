@@ -150,9 +150,10 @@ def test_the_fallback_closure_runs_when_forced_or_not_built(monkeypatch):
 def _imu_log():
     from tiltfusion.sim.imu import ImuMotion, simulate_imu
 
-    # moving, noisy, biased: the gate, the velocity and the rest updates act
-    return simulate_imu(15.0, 200, ImuMotion(rate_dps=60, sway_mps2=0.5, gyro_bias_dps=(0.5, -0.3, 0.2),
-                                             gyro_noise_dps_per_sqrt_hz=0.01, acc_noise_mps2_per_sqrt_hz=0.002),
+    # moving, bumped, noisy, biased, irregular steps, a still phase: the gate, velocity and rest updates act
+    return simulate_imu(15.0, 200, ImuMotion(rate_dps=60, sway_mps2=0.5, bumps_per_s=0.5,
+                                             gyro_bias_dps=(0.5, -0.3, 0.2), gyro_noise_dps_per_sqrt_hz=0.01,
+                                             acc_noise_mps2_per_sqrt_hz=0.002, jitter=0.2, rest_s=((6.0, 10.0),)),
                         seed=2)
 
 

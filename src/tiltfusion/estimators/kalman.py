@@ -24,7 +24,9 @@ One core: the arithmetic of a step is the plain function :func:`kalman_step` in
 ``kalman_equations.py`` (the paper's equations, with the variants as flags). numba compiles it
 into the batch ``run`` with the flags as constants, and :func:`stream_factory` inlines it into
 the streaming ``update`` closures with the flags folded (no numpy, no attribute look-ups per
-sample): the same operations in the same order, so stream and batch agree to the bit.
+sample): the same operations in the same order, so stream and batch agree to the bit. Where the
+optional C extension is built (estimators/extension.py), ``update`` is that step translated to C
+(:func:`bind_update`), to the same bits.
 """
 
 from __future__ import annotations
