@@ -23,6 +23,20 @@ typedef struct {
 
 #include "_update_step.h"
 
+/* a type of step objects (made from Python; no subclasses, no GC: they hold no cycles) */
+#define TF_STEP_TYPE(var, name, object, prefix, doc)           \
+    static PyTypeObject var = {                                 \
+        PyVarObject_HEAD_INIT(NULL, 0)                          \
+        .tp_name = "tiltfusion.estimators._update." name,       \
+        .tp_basicsize = sizeof(object),                         \
+        .tp_flags = Py_TPFLAGS_DEFAULT,                         \
+        .tp_doc = doc,                                          \
+        .tp_new = PyType_GenericNew,                            \
+        .tp_init = (initproc)prefix##_init,                     \
+        .tp_dealloc = (destructor)prefix##_dealloc,             \
+        .tp_methods = prefix##_methods,                         \
+    }
+
 typedef struct {
     PyObject_HEAD
     tf_update_params p;
@@ -220,17 +234,8 @@ static PyMethodDef step_methods[] = {
     {NULL, NULL, 0, NULL},
 };
 
-static PyTypeObject StepType = {
-    PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "tiltfusion.estimators._update.Step",
-    .tp_basicsize = sizeof(StepObject),
-    .tp_flags = Py_TPFLAGS_DEFAULT,
-    .tp_doc = "The [angle, drift] filter's streaming step with its state in C (TiltKalman's compiled update).",
-    .tp_new = PyType_GenericNew,
-    .tp_init = (initproc)step_init,
-    .tp_dealloc = (destructor)step_dealloc,
-    .tp_methods = step_methods,
-};
+TF_STEP_TYPE(StepType, "Step", StepObject, step,
+             "The [angle, drift] filter's streaming step with its state in C (TiltKalman's compiled update).");
 
 /* ---- Tilt3D.update: the numba-compiled one-sample step (a C-callable function over the filter's buffer,
  * tilt3d_compiled.native_update) called with the seven floats, its 15 outputs packed into a TiltSample. */
@@ -322,17 +327,8 @@ static PyMethodDef step3_methods[] = {
     {NULL, NULL, 0, NULL},
 };
 
-static PyTypeObject Step3Type = {
-    PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "tiltfusion.estimators._update.Step3D",
-    .tp_basicsize = sizeof(Step3Object),
-    .tp_flags = Py_TPFLAGS_DEFAULT,
-    .tp_doc = "Tilt3D's compiled one-sample step called from C (Tilt3D.update).",
-    .tp_new = PyType_GenericNew,
-    .tp_init = (initproc)step3_init,
-    .tp_dealloc = (destructor)step3_dealloc,
-    .tp_methods = step3_methods,
-};
+TF_STEP_TYPE(Step3Type, "Step3D", Step3Object, step3,
+             "Tilt3D's compiled one-sample step called from C (Tilt3D.update).");
 
 static struct PyModuleDef update_module = {
     PyModuleDef_HEAD_INIT, "_update", "TiltKalman's streaming step compiled (see estimators/_update.c).", -1,
