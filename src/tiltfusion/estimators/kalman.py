@@ -24,7 +24,9 @@ One core: the arithmetic of a step is the plain function :func:`kalman_step` in
 ``kalman_equations.py`` (the paper's equations, with the variants as flags). numba compiles it
 into the batch ``run`` with the flags as constants, and :func:`stream_factory` inlines it into
 the streaming ``update`` closures with the flags folded (no numpy, no attribute look-ups per
-sample): the same operations in the same order, so stream and batch agree to the bit.
+sample): the same operations in the same order, so stream and batch agree to the bit. Where the
+optional C extension is built (estimators/extension.py), ``update`` is that step translated to C
+(:func:`bind_update`), to the same bits.
 """
 
 from __future__ import annotations
@@ -39,11 +41,13 @@ import numpy as np
 
 from ..errors import ParameterError, TiltfusionWarning
 from .base import MAX_TIME_S, ClosureFilter, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
-from .kalman_equations import MAX_READING, kalman_step, make_adaptive_update, make_update
+from . import extension
+from .kalman_equations import MAX_READING, checked, kalman_step, make_adaptive_update, make_update
 from .native import NativeKernel
 from .rewrite import specialize
 
-__all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step", "next_dt", "stream_factory", "MAX_READING"]
+__all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step", "next_dt", "stream_factory", "bind_update",
+           "MAX_READING"]
 
 _NAN = float("nan")
 
@@ -160,6 +164,18 @@ class KalmanParams:
 
 #: the limits update() checks, as literals of the specialised closures
 _LIMITS = dict(MAX_TIME_S=MAX_TIME_S, MAX_READING=MAX_READING, INF=math.inf)
+
+
+def bind_update(first_order: bool, use_prev: bool, adaptive: bool, state: tuple, params: tuple,
+                chi2_gate: float = math.inf) -> tuple:
+    """``(update, get_state, set_state)`` of one variant from ``state`` (angle, drift, p00, p01, p11,
+    gyro_prev) and ``params`` (inv_T, drift_target, q_angle, q_drift, r): the extension's step where
+    :func:`.extension.enabled`, else :func:`stream_factory`'s closure. The two give the same bits."""
+    if extension.enabled():
+        step = extension.ext.Step(Estimate, checked, *state, *params, chi2_gate, first_order, use_prev, adaptive,
+                         MAX_TIME_S, MAX_READING)
+        return step.update, step.get_state, step.set_state
+    return stream_factory(first_order, use_prev, adaptive)(*state, *params, *((chi2_gate,) if adaptive else ()))
 
 
 @functools.cache
@@ -347,6 +363,12 @@ class TiltKalman(ClosureFilter, Estimator):
 
     ``params`` may also be given as keyword arguments: ``TiltKalman(r=0.05)``.
     The state is exposed (``angle``, ``drift``, ``P``) so a user can see what it did.
+
+    ``update`` is compiled where the install had a C compiler: the optional extension
+    ``tiltfusion.estimators._update`` (built by ``pip install``, setup.py; its step is
+    :func:`kalman_step` translated to C), about 0.3 of vqf's ``update`` per call. Without it, or with
+    ``TILTFUSION_NO_EXTENSION=1`` when the filter is made, ``update`` is the Python closure
+    (:func:`stream_factory`): the same results to the bit, several times slower (docs/model.md).
     """
 
     name = "kalman"
@@ -363,9 +385,9 @@ class TiltKalman(ClosureFilter, Estimator):
 
     def _bind(self) -> tuple:
         p = self.params
-        return stream_factory(self._inv_T != 0.0, self._use_prev)(
-            p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0,
-            self._inv_T, self._target, p.q_angle, p.q_drift, p.r)
+        return bind_update(self._inv_T != 0.0, self._use_prev, False,
+                           (p.angle0_deg, p.drift0_dps, p.p0_angle, 0.0, p.p0_drift, 0.0),
+                           (self._inv_T, self._target, p.q_angle, p.q_drift, p.r))
 
     @property
     def P(self) -> np.ndarray:
