@@ -120,19 +120,32 @@ def _block_bootstrap(A: np.ndarray, res: np.ndarray, block: int, draws: int = 20
     return inv @ (tot.T @ tot / (draws - 1)) @ inv
 
 
-def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, lags: int, passes: int = 6, k: float = 3.0):
+def _solve(A: np.ndarray, y: np.ndarray, m: np.ndarray, noise: np.ndarray | None):
+    """Least squares on the rows ``m``; with ``noise`` (n, p, p), each row's regressor-noise
+    covariance, the errors-in-variables one: (A'A - sum noise)^-1 A'y, as the noise in A
+    adds sum noise to A'A on average and pulls the coefficients toward 0 by as much."""
+    if noise is None:
+        return np.linalg.lstsq(A[m], y[m], rcond=None)[0]
+    return np.linalg.solve(A[m].T @ A[m] - noise[m].sum(axis=0), A[m].T @ y[m])
+
+
+def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, lags: int, passes: int = 6, k: float = 3.0,
+                   noise: np.ndarray | None = None):
     """Least squares that drops rows with residuals beyond k sigma (pushes, bumps: forces
-    no model has), a few passes; returns coefficients, their standard errors (the larger of
-    Newey-West and the block bootstrap), the rows used and their residuals."""
+    no model has), a few passes (corrected for ``noise`` in the regressors: :func:`_solve`);
+    returns coefficients, their standard errors (the larger of Newey-West and the block
+    bootstrap), the rows used and their residuals."""
     m = np.all(np.isfinite(A), axis=1) & np.isfinite(y)
     for _ in range(passes):
-        coef, *_ = np.linalg.lstsq(A[m], y[m], rcond=None)
+        # the rows are chosen on the plain fit: one that subtracts the noise leans on the
+        # rows it keeps, and trimming on its residuals ran away (scale 1.3 on exact encoders)
+        coef = _solve(A, y, m, None)
         res = y - A @ coef
         # sigma from the median: pushes fill a quarter of a push log, and an RMS sigma that
         # holds them kept the smaller ones in, which took the scale 2-5 % low
         sigma = 1.4826 * float(np.median(np.abs(res[m])))
         m = m & (np.abs(res) <= k * sigma)
-    coef, *_ = np.linalg.lstsq(A[m], y[m], rcond=None)
+    coef = _solve(A, y, m, noise)
     # the dropped rows are gaps: zero residuals there keep the lag structure of the rest
     res = np.where(m, y - A @ coef, 0.0)
     Am = np.where(m[:, None], A, 0.0)
@@ -141,13 +154,57 @@ def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, lags: int, passes: int = 6, k: 
     return coef, np.sqrt(np.maximum(var, 0.0)), m, res[m]
 
 
+def _encoder_noise(sigma_m: float, dt: float, k0: np.ndarray, k1: np.ndarray, a: np.ndarray,
+                   b: np.ndarray) -> np.ndarray:
+    """Per row, the covariance (n, 3, 3) that white travel noise of std ``sigma_m`` puts
+    into the regressors [K'(a v) + K(b v), K' travel, 1, t] with v the central difference of
+    the travel, a and b taken as constant over the filter's span."""
+    d = np.array([1.0, 0.0, -1.0]) / (2.0 * dt)
+    c1, c0 = np.convolve(k1, d), np.convolve(k0, d)  # the taps from the travel to K'(v), K(v)
+    pad = (len(c1) - len(k1)) // 2
+    k1p = np.pad(k1, pad)
+    s2 = sigma_m ** 2
+    out = np.zeros((len(a), 4, 4))
+    out[:, 0, 0] = s2 * (a * a * (c1 @ c1) + 2 * a * b * (c1 @ c0) + b * b * (c0 @ c0))
+    out[:, 0, 1] = out[:, 1, 0] = s2 * (a * (c1 @ k1p) + b * (c0 @ k1p))
+    out[:, 1, 1] = s2 * (k1 @ k1)
+    return np.where(np.isfinite(out), out, 0.0)
+
+
+def _gyro_tilt(t: np.ndarray, gyro_dps: np.ndarray, angle_deg: np.ndarray, anchor_s: float):
+    """The tilt and its rate [rad, rad/s] the regressions use: the gyro's integral, held to
+    the filter's tilt only by a Gaussian low-pass of ``anchor_s`` [s] std of their
+    difference (the start angle and the gyro's slowly walking bias). The filter's own tilt
+    errs during the accelerations by what the guessed h and scale leave in the
+    accelerometer, an error that follows the acceleration and took the scale 1-2 % off
+    (low for a tall sensor, high for a short one); the gyro's integral does not see it."""
+    if not np.all(np.isfinite(gyro_dps)):
+        return np.radians(angle_deg), np.radians(np.gradient(angle_deg, t))
+    g = np.radians(gyro_dps)
+    th_g = np.concatenate([[0.0], np.cumsum(0.5 * (g[1:] + g[:-1]) * np.diff(t))])
+    diff = np.radians(angle_deg) - th_g
+    ok = np.isfinite(diff)
+    if ok.sum() < 2:
+        return np.radians(angle_deg), np.radians(np.gradient(angle_deg, t))
+    # the constant bias as a line (a low-pass cut at the log's ends would bend a ramp by
+    # the bias times the span), the rest through the low-pass, normalised per row
+    line = np.polyval(np.polyfit(t[ok], diff[ok], 1), t)
+    rest = np.where(ok, diff - line, 0.0)
+    dt = float(np.median(np.diff(t)))
+    m = int(min((len(t) - 1) // 2, math.ceil(4.0 * anchor_s / dt)))
+    k = np.exp(-0.5 * (np.arange(-m, m + 1) * dt / anchor_s) ** 2)
+    low = line + np.convolve(rest, k, "same") / np.convolve(ok.astype(float), k, "same")
+    return th_g + low, g + np.gradient(low, t)
+
+
 def _half_back(x: np.ndarray) -> np.ndarray:
     """x half a sample earlier (the mean of each sample and the one before)."""
     return np.append(x[0], 0.5 * (x[1:] + x[:-1]))
 
 
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
-                      window_s: float = 0.1, dynamics: RobotDynamics | None = None) -> GeometryFit:
+                      window_s: float = 0.1, dynamics: RobotDynamics | None = None,
+                      anchor_s: float = 10.0) -> GeometryFit:
     """Identify the accelerometer's height above the axle and the encoders' scale from a
     robot log (module doc): gyro [deg/s], ax, az [m/s^2] (nan: no reading), enc the encoder
     column of ``params.encoder`` [rad or m]. ``params`` holds the rest of the geometry and
@@ -176,6 +233,10 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
     dyn = p.dyn_gain_mps2 != 0.0 or p.dyn_k_m != 0.0
     trav = enc * unit
     v_trav = np.gradient(trav, t)  # the travel is smooth (C1): central differences are exact enough
+    # the tilt's offset from the gyro's integral, a line over the log, is the constant and
+    # t columns' (:func:`_gyro_tilt`): to first order no filter's tilt is in the fits
+    tc = t - t.mean()
+    moving = np.convolve(np.append(0.0, np.diff(enc) != 0), np.ones(len(kernels[0][0])), "same") > 0
 
     def regress(p, th, om, k0, k1, k2, ax_c=ax_c):
         def K(x, k=k0):
@@ -197,7 +258,15 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
             f = g1 * r_body / q.r + m12 + q.m22
             rhs = (q.mgl * K(sn) + q.mlr * K(om * om * sn) - K(f * om, k1)
                    - q.mlr * (r_body / q.r + 1.0) * K(sn * om * om))
-            coef, std, _, _ = _trimmed_lstsq(np.column_stack([lhs, K(trav, k1), np.ones_like(lhs)]), rhs, lags)
+            # the encoder's counts: white travel noise (resolution / sqrt 12) that the
+            # smoothed second derivative in lhs carries, which attenuated the scale 0.2 %
+            # at 500 Hz to 1.4 % at 100 Hz (errors in variables; module doc)
+            # a wheel at rest reads one count throughout: no noise in rows whose span saw no
+            # count change (a moving wheel's error is uniform over a count at any speed)
+            noise = _encoder_noise(p.encoder_noise_m / abs(p.encoder_scale), dt, k0, k1,
+                                   g1 / q.r, q.mlr * sn * om / q.r) * moving[:, None, None]
+            coef, std, _, _ = _trimmed_lstsq(np.column_stack([lhs, K(trav, k1), np.ones_like(lhs), K(tc)]), rhs, lags,
+                                             noise=noise)
             if not coef[0] > 0:
                 raise ParameterError("the encoders do not follow the robot's acceleration (a sign or a column mix-up?)")
             scale, scale_std = coef[0], std[0]
@@ -215,14 +284,14 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
         # the step's start: that acceleration (K'' of the wheel travel against the body) is
         # a regressor of its own, its coefficient (dt / 2 times the damping) fitted
         rel = scale * trav - (p.wheel_radius_m * th if p.encoder == "x" else 0.0)
-        A = np.column_stack([al, K(rel, k2), np.ones_like(al)])
+        A = np.column_stack([al, K(rel, k2), np.ones_like(al), K(tc)])
         coef, std, m, res = _trimmed_lstsq(A, y, lags)
         return coef[0], std[0], scale, scale_std, res, m
 
     fit = None
     for it in range(1, iterations + 1):
         est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
-        th, om = np.radians(est.angle), np.radians(est.rate)
+        th, om = _gyro_tilt(t, gyro, est.angle, anchor_s)
         h, h_std, scale, scale_std, res, m = regress(p, th, om, *kernels[0])
         if not h_std < 0.05:
             raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
