@@ -190,3 +190,36 @@ def test_imu_calibrate_cli_end_to_end(tmp_path):
     write_csv(moving, simulate_imu(12, 100, cli_motion("free", 12, rest=False), seed=0).as_columns())
     one_error_line(run("calibrate", moving, "--out", tmp_path / "m.toml"), "not still", "moving.csv")
     assert not (tmp_path / "m.toml").exists()
+
+
+def test_imu_calibrate_on_a_partial_log(tmp_path):
+    """calibrate on what `filter --axis y` reads (t,gy,ax,az): the three columns there are
+    calibrated as on the full log (the same values), the others are not written, and one
+    line says what was skipped; the Allan plot draws the axes there are."""
+    import tomllib
+
+    from test_cli import run
+
+    from tiltfusion.io.logs import write_csv
+    from tiltfusion.sim.imu import cli_motion
+
+    cols = simulate_imu(30, 100, cli_motion("still", 30), seed=0).as_columns()
+    full, part = tmp_path / "full.csv", tmp_path / "part.csv"
+    write_csv(full, cols)
+    write_csv(part, {k: cols[k] for k in ("t", "gy", "ax", "az")})
+    res = run("calibrate", part, "--out", tmp_path / "part.toml", "--plot", tmp_path / "allan.png")
+    assert res.returncode == 0, res.stderr
+    skipped = [ln for ln in (res.stdout + res.stderr).splitlines() if "no gx, gz, ay" in ln]
+    assert len(skipped) == 1 and "calibrated gy, ax, az only" in skipped[0], res.stdout + res.stderr
+    assert "does not use them" not in res.stdout + res.stderr  # the filter's note is not calibrate's
+    assert run("calibrate", full, "--out", tmp_path / "full.toml").returncode == 0
+    c = tomllib.loads((tmp_path / "part.toml").read_text())["calibration"]
+    f = tomllib.loads((tmp_path / "full.toml").read_text())["calibration"]
+    assert set(c["gyro_bias_dps"]) & set("xyz") == {"y"} and c["gyro_bias_dps"]["y"] == f["gyro_bias_dps"]["y"]
+    assert set(c["acc_noise_mps2_per_sqrt_hz"]) & set("xyz") == {"x", "z"}
+    assert c["acc_noise_mps2_per_sqrt_hz"]["z"] == f["acc_noise_mps2_per_sqrt_hz"]["z"]
+    assert set(c["allan_gyro"]) == {"y", "unit"} and set(c["allan_acc"]) == {"x", "z", "unit"}
+    # z points up in the still log: its offset is still told (|a| over ax, az; ay was ~0)
+    assert c["acc_bias_mps2"]["z"] == pytest.approx(f["acc_bias_mps2"]["z"], abs=3 * f["acc_bias_mps2"]["z_std"])
+    assert c["tilt3d"]["gyro_noise_dps_per_sqrt_hz"] == pytest.approx(0.005, rel=0.05)
+    assert (tmp_path / "allan.png").stat().st_size > 10000

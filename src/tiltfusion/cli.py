@@ -754,7 +754,8 @@ def _print_imu_calibration(cal) -> None:
     for name, fits, unit in (("gyro", cal.allan_gyro, "deg/s"), ("accelerometer", cal.allan_acc, "m/s^2")):
         click.echo(f"Allan, {name} [{unit}]: " + "; ".join(
             f"{a}: N {f.white_density:.3g}/sqrt(Hz), B {f.bias_instability:.3g} at {f.tau_min_s:.3g} s, "
-            f"K {'' if f.resolved_random_walk else '<= '}{f.random_walk:.3g}/sqrt(s)" for a, f in zip("xyz", fits)))
+            f"K {'' if f.resolved_random_walk else '<= '}{f.random_walk:.3g}/sqrt(s)" for a, f in zip("xyz", fits)
+            if f.white_density == f.white_density))
 
 
 @cli.command()

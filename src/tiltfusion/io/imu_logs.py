@@ -56,7 +56,8 @@ from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.io.robot_logs import ENCODER_COLUMNS
 from tiltfusion.io.logs import ACC_UNITS, GYRO_UNITS, STANDARD_GRAVITY, CsvLog, LogFormat, TimeCheck, first_bad
 
-__all__ = ["STANDARD_GRAVITY", "AXES", "axis_columns", "ImuChunk", "ImuLimits", "ImuReport", "read_imu_chunks", "is_imu_header",
+__all__ = ["STANDARD_GRAVITY", "AXES", "axis_columns", "subset_axis", "ImuChunk", "ImuLimits", "ImuReport",
+           "read_imu_chunks", "is_imu_header",
            "accel_tilt_deg", "TiltUnwrapper", "disturbance_var_deg2", "check_units"]
 
 AXES = ("x", "y", "z")
@@ -80,6 +81,14 @@ def is_imu_columns(columns) -> bool:
         return True
     return not {"gyro", "gyro_v", "incl", "incl_v", *ENCODER_COLUMNS} & set(columns) and \
         any(all(c in columns for c in axis_columns(a)) for a in AXES)
+
+
+def subset_axis(columns) -> str | None:
+    """The axis whose filter's columns (:func:`axis_columns`) a 6-axis log without all six
+    holds (the first of x, y, z); None when all six are there or no axis' are."""
+    if all(c in columns for c in GYRO_COLUMNS + ACC_COLUMNS):
+        return None
+    return next((a for a in AXES if all(c in columns for c in axis_columns(a))), None)
 
 
 def is_imu_header(path: str | os.PathLike, fmt: LogFormat | None = None) -> bool:

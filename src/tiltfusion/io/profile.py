@@ -163,7 +163,8 @@ def imu_calibration_table(cal, log_file: str, date: str | None = None) -> dict[s
     def allan(fits, unit: str) -> dict[str, Any]:
         return {a: {"white_density": f.white_density, "bias_instability": f.bias_instability,
                     "bias_instability_tau_s": f.tau_min_s, "random_walk": f.random_walk,
-                    "random_walk_resolved": f.resolved_random_walk} for a, f in zip("xyz", fits)} | {"unit": unit}
+                    "random_walk_resolved": f.resolved_random_walk} for a, f in zip("xyz", fits)
+                if math.isfinite(f.white_density)} | {"unit": unit}  # an absent axis: left out
 
     return {
         "log": str(log_file), "date": date or _today(), "kind": "imu", "samples": cal.samples,

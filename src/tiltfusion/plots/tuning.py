@@ -59,12 +59,14 @@ def plot_calibration(path, cal, title: str | None = None) -> None:
 def plot_imu_calibration(path, cal, title: str | None = None) -> None:
     """Allan deviation of each gyro and accelerometer axis of a 6-axis calibration
     (:class:`~tiltfusion.tuning.calibrate.ImuCalibration`) with the fitted slopes."""
-    fig, axes = _figure(6, height=2.6, sharex=False)
-    for k, axis in enumerate("xyz"):
-        _allan_panel(axes[k], cal.allan_gyro[k], "deg/s", f"gyro {axis}",
-                     ("angle random walk", "bias instability", "rate random walk"))
-        _allan_panel(axes[3 + k], cal.allan_acc[k], "m/s^2", f"accelerometer {axis}",
-                     ("velocity random walk", "bias instability", "random walk"))
+    panels = [(f, "deg/s", f"gyro {a}", ("angle random walk", "bias instability", "rate random walk"))
+              for a, f in zip("xyz", cal.allan_gyro)]
+    panels += [(f, "m/s^2", f"accelerometer {a}", ("velocity random walk", "bias instability", "random walk"))
+               for a, f in zip("xyz", cal.allan_acc)]
+    panels = [q for q in panels if len(q[0].tau_s)]  # a partial log's absent axes have none
+    fig, axes = _figure(len(panels), height=2.6, sharex=False)
+    for ax, q in zip(axes, panels):
+        _allan_panel(ax, *q)
     if title:
         fig.suptitle(f"calibration: {title}", fontsize=11)
     _save(fig, path)

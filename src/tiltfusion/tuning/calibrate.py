@@ -366,6 +366,7 @@ class ImuCalibration:
     allan_gyro, allan_acc:      the Allan deviation of each axis (the longest pose) and its
                                 N, B, K (:class:`AllanFit`; units deg/s and m/s^2)
     poses:                      the still poses found
+    absent:                     columns a partial log lacked (``t,gy,ax,az``): not calibrated
     """
 
     still_s: float
@@ -381,11 +382,16 @@ class ImuCalibration:
     allan_acc: tuple[AllanFit, AllanFit, AllanFit]
     poses: tuple[ImuPose, ...]
     notes: list[str] = field(default_factory=list)
+    absent: tuple[str, ...] = ()  # the log's missing columns (gx .. az): their values are nan
 
     @property
     def gyro_bias_rw_dps_per_sqrt_s(self) -> float:
         """The largest resolved rate random walk of the three gyro axes (0 if none resolved)."""
         return max([a.random_walk for a in self.allan_gyro if a.resolved_random_walk], default=0.0)
+
+
+#: an axis a partial log does not have
+_NO_ALLAN = AllanFit(np.zeros(0), np.zeros(0), np.zeros(0), math.nan, math.nan, math.nan, math.nan, False)
 
 
 def _imu_still_windows(t, gyro, acc):
@@ -444,11 +450,13 @@ def _sphere_bias(poses: list[ImuPose], g0: float) -> tuple[np.ndarray, np.ndarra
     return x[:3], cov, float(x[3])
 
 
-def calibrate_imu(t, gyro, acc, gravity_mps2: float = 9.80665) -> ImuCalibration:
+def calibrate_imu(t, gyro, acc, gravity_mps2: float = 9.80665, absent: tuple[str, ...] = ()) -> ImuCalibration:
     """Calibrate a 6-axis IMU from a still log: ``t`` [s], ``gyro`` (n, 3) [deg/s], ``acc``
     (n, 3) [m/s^2] (nan rows are dropped). The sensor is still in one or more poses (the
     classic calibration turns it onto each of its six faces); the moving parts between
-    are skipped. ``gravity_mps2``: the local gravity (the sphere fit's radius)."""
+    are skipped. ``gravity_mps2``: the local gravity (the sphere fit's radius).
+    ``absent``: the columns (gx .. az) a partial log lacks, read as 0: what needs them is
+    not determined (nan), the sphere fit is not tried, and a note says what was skipped."""
     t = np.asarray(t, dtype=float)
     gyro = np.asarray(gyro, dtype=float)
     acc = np.asarray(acc, dtype=float)
@@ -499,18 +507,25 @@ def calibrate_imu(t, gyro, acc, gravity_mps2: float = 9.80665) -> ImuCalibration
         v = float(np.std(d) / math.sqrt(2) * math.sqrt(ts))
         return Measured(v, v / math.sqrt(2 * max(1, len(d) - 1)), unit)
 
-    gyro_bias = tuple(_mean_with_error(gyro[allidx, k], "deg/s") for k in range(3))
-    gyro_noise = tuple(density(gyro[:, k], "deg/s/sqrt(Hz)") for k in range(3))
-    acc_noise = tuple(density(acc[:, k], "m/s^2/sqrt(Hz)") for k in range(3))
-    allan_g = tuple(allan_fit(gyro[longest, k], ts) for k in range(3))
-    allan_a = tuple(allan_fit(acc[longest, k], ts) for k in range(3))
+    has = [[f"{s}{a}" not in absent for a in "xyz"] for s in "ga"]
+
+    def per_axis(f, sensor: int, unit: str):
+        return tuple(f(k) if has[sensor][k] else Measured(math.nan, math.nan, unit) for k in range(3))
+
+    def allan_axes(x: np.ndarray, sensor: int):
+        return tuple(allan_fit(x[longest, k], ts) if has[sensor][k] else _NO_ALLAN for k in range(3))
+
+    gyro_bias = per_axis(lambda k: _mean_with_error(gyro[allidx, k], "deg/s"), 0, "deg/s")
+    gyro_noise = per_axis(lambda k: density(gyro[:, k], "deg/s/sqrt(Hz)"), 0, "deg/s/sqrt(Hz)")
+    acc_noise = per_axis(lambda k: density(acc[:, k], "m/s^2/sqrt(Hz)"), 1, "m/s^2/sqrt(Hz)")
+    allan_g, allan_a = allan_axes(gyro, 0), allan_axes(acc, 1)
     mean_l = acc[longest].mean(0)
     mag = float(np.linalg.norm(mean_l))
     gravity = Measured(mag, float(np.linalg.norm(mean_l / mag * np.array(
         [_mean_with_error(acc[longest, k], "").std for k in range(3)]))), "m/s^2")
     bias = [Measured(math.nan, math.nan, "m/s^2")] * 3
     determined = [False] * 3
-    spread = len(poses) >= 4 and np.linalg.svd(np.array([p.acc_mean_mps2 for p in poses]) / gravity_mps2,
+    spread = all(has[1]) and len(poses) >= 4 and np.linalg.svd(np.array([p.acc_mean_mps2 for p in poses]) / gravity_mps2,
                                                compute_uv=False)[-1] > 0.5
     if spread:
         b, cov, radius = _sphere_bias(poses, gravity_mps2)
@@ -524,21 +539,27 @@ def calibrate_imu(t, gyro, acc, gravity_mps2: float = 9.80665) -> ImuCalibration
         # one pose: only the axis that points up tells its offset, as |a| - g (the others
         # are indistinguishable from a tilt)
         k = int(np.argmax(np.abs(mean_l)))
-        if abs(mean_l[k]) / mag > math.cos(math.radians(10)):
+        if has[1][k] and abs(mean_l[k]) / mag > math.cos(math.radians(10)):
             sd = math.hypot(gravity.std, GRAVITY_SPREAD_MPS2)
             bias[k] = Measured((mag - gravity_mps2) * math.copysign(1.0, mean_l[k]), sd, "m/s^2")
             determined[k] = bool(sd < ACC_BIAS_DETERMINED_MPS2)
         notes.append(f"accelerometer offset: {len(poses)} still pose(s) tell only the axis along gravity "
                      f"({'xyz'[k]}); lay the IMU on each of its six faces for all three")
+    if absent:
+        kept = [c for c in ("gx", "gy", "gz", "ax", "ay", "az") if c not in absent]
+        notes.append(f"calibrated {', '.join(kept)} only: the log has no {', '.join(absent)}, so their offset, "
+                     f"noise and Allan deviation are not determined (|a| is taken as if "
+                     f"{', '.join(c for c in absent if c[0] == 'a') or 'nothing'} read 0)")
     for k in range(3):
-        if not allan_g[k].resolved_random_walk:
+        if has[0][k] and not allan_g[k].resolved_random_walk:
             notes.append(f"the gyro's rate random walk ({'xyz'[k]}) is not resolved by {len(longest) * ts:.3g} s "
                          f"still (K <= {allan_g[k].random_walk:.3g} deg/s/sqrt(s))")
             break
     return ImuCalibration(still_s=still_s, samples=len(allidx), ts_s=ts, gyro_bias_dps=gyro_bias,
                           gyro_noise_dps_per_sqrt_hz=gyro_noise, acc_noise_mps2_per_sqrt_hz=acc_noise,
                           acc_bias_mps2=tuple(bias), acc_bias_determined=tuple(determined), gravity_mps2=gravity,
-                          allan_gyro=allan_g, allan_acc=allan_a, poses=tuple(poses), notes=notes)
+                          allan_gyro=allan_g, allan_acc=allan_a, poses=tuple(poses), notes=notes,
+                          absent=tuple(absent))
 
 
 def imu_acc_offset(profile: str | None) -> np.ndarray | None:

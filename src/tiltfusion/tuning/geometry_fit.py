@@ -132,7 +132,7 @@ def _solve(A: np.ndarray, y: np.ndarray, m: np.ndarray, noise: np.ndarray | None
 def _trimmed_lstsq(A: np.ndarray, y: np.ndarray, lags: int, passes: int = 6, k: float = 3.0,
                    noise: np.ndarray | None = None):
     """Least squares that drops rows with residuals beyond k sigma (pushes, bumps: forces
-    no model has), a few passes (corrected for ``noise`` in the regressors: :func:`_solve`);
+    no model has), a few passes, then corrected for ``noise`` in the regressors (:func:`_solve`);
     returns coefficients, their standard errors (the larger of Newey-West and the block
     bootstrap), the rows used and their residuals."""
     m = np.all(np.isfinite(A), axis=1) & np.isfinite(y)
@@ -195,11 +195,6 @@ def _gyro_tilt(t: np.ndarray, gyro_dps: np.ndarray, angle_deg: np.ndarray, ancho
     k = np.exp(-0.5 * (np.arange(-m, m + 1) * dt / anchor_s) ** 2)
     low = line + np.convolve(rest, k, "same") / np.convolve(ok.astype(float), k, "same")
     return th_g + low, g + np.gradient(low, t)
-
-
-def _half_back(x: np.ndarray) -> np.ndarray:
-    """x half a sample earlier (the mean of each sample and the one before)."""
-    return np.append(x[0], 0.5 * (x[1:] + x[:-1]))
 
 
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
@@ -309,9 +304,10 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
             # error too. On pushes it is the largest term, about the error itself
             h3 = regress(p, th, om, *kernels[0], ax_c=ax)[0]
             h_std = math.sqrt(h_std ** 2 + (h - h2) ** 2 + (h - h3) ** 2)
-            # the scale's likewise: the tilt and rate read half a step earlier than the travel
-            scale3 = regress(p, _half_back(th), _half_back(om), *kernels[0])[2]
-            scale_std = math.sqrt(scale_std ** 2 + (scale - scale2) ** 2 + (scale - scale3) ** 2)
+            # the scale's sum of the equations of motion has no motor torque in it, so no
+            # step timing either (a half-step term there was 3-5x the error at 100 Hz):
+            # only the window's term
+            scale_std = math.sqrt(scale_std ** 2 + (scale - scale2) ** 2)
         fit = GeometryFit(float(h), float(h_std), float(scale), float(scale_std),
                           float(np.degrees(np.sqrt(np.mean(res ** 2)) / p.gravity_mps2)), int(m.sum()), it)
         p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale)

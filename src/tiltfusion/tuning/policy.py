@@ -259,16 +259,27 @@ def _calibrate_imu(log, out, base, fmt, gravity_mps2) -> CalibrationOutcome:
 
     if Path(out).resolve() == Path(log).resolve():
         raise ParameterError(f"the profile to write ({out}) must not be the log ({log})")
-    t, gyro, acc, report = read_imu_log(log, fmt=fmt, bad_acc="predict")
+    from tiltfusion.io.imu_logs import ACC_COLUMNS, GYRO_COLUMNS, subset_axis
+    from tiltfusion.io.logs import CsvLog
+
+    with CsvLog(log, fmt) as f:
+        header = f.header
+    # a partial log (what `filter --axis` reads, e.g. t,gy,ax,az): the columns it has are
+    # calibrated, the others are said to be skipped and not written
+    axis = subset_axis(header)
+    absent = tuple(c for c in GYRO_COLUMNS + ACC_COLUMNS if c not in header)
+    t, gyro, acc, report = read_imu_log(log, fmt=fmt, bad_acc="predict", axis=axis)
+    if absent:  # the reader's note speaks of the filter; calibrate says its own
+        report.notes = [n for n in report.notes if not n.startswith(f"{log}: no column(s)")]
     try:
-        cal = calibrate_imu(t, gyro, acc, gravity_mps2=gravity_mps2)
+        cal = calibrate_imu(t, gyro, acc, gravity_mps2=gravity_mps2, absent=absent)
     except CalibrationError as e:
         raise CalibrationError(f"{log}: {e}") from None
     base.calibration = imu_calibration_table(cal, log)
     # the measured noise densities (the largest axis), and the rate random walk where
     # resolved, as the profile's 3-D filter values to tune from
-    start = {"gyro_noise_dps_per_sqrt_hz": max(m.value for m in cal.gyro_noise_dps_per_sqrt_hz),
-             "acc_noise_mps2_per_sqrt_hz": max(m.value for m in cal.acc_noise_mps2_per_sqrt_hz)}
+    start = {"gyro_noise_dps_per_sqrt_hz": max(m.value for m in cal.gyro_noise_dps_per_sqrt_hz if m.value == m.value),
+             "acc_noise_mps2_per_sqrt_hz": max(m.value for m in cal.acc_noise_mps2_per_sqrt_hz if m.value == m.value)}
     if cal.gyro_bias_rw_dps_per_sqrt_s > 0:
         start["bias_rw_dps_per_sqrt_s"] = cal.gyro_bias_rw_dps_per_sqrt_s
     base.calibration["tilt3d"] = start
