@@ -1,6 +1,7 @@
 """The robot's geometry from its log (tuning/geometry_fit.py): h and the encoders' scale, and
 a standard error for h that holds over held-out seeds, heights and rates on pushes (it was
-about 5x too small: RMS z 7.4 over the benchmark's 18 push logs, 1.1 now)."""
+about 5x too small: RMS z 7.4 over the benchmark's 18 push logs, 1.1 now), and an unbiased
+scale whose standard error holds (it came out 0.5-1.6 % low, z -2 to -5)."""
 
 import numpy as np
 import pytest
@@ -41,3 +42,15 @@ def test_encoder_scale_from_the_equations_of_motion():
     f = _fit("push", 0.12, 200.0, 37, scale=1.1)
     assert f.encoder_scale == pytest.approx(1 / 1.1, rel=0.015)
     assert f.encoder_scale_std > 0
+
+
+@pytest.mark.parametrize("scenario, h, rate, seed", [("stop", 0.2, 100.0, 43), ("stop", 0.2, 500.0, 44),
+                                                     ("push", 0.15, 500.0, 45)])
+def test_encoder_scale_unbiased_within_its_standard_error(scenario, h, rate, seed):
+    # held-out seeds; the encoders are exact (scale 1). Before: 0.985, 0.989 and 0.992 with
+    # sigmas 0.002-0.005 (z -3 to -5): the counts' noise in the smoothed acceleration
+    # (errors in variables) and the filter's tilt erring with the acceleration
+    f = _fit(scenario, h, rate, seed)
+    assert abs(f.encoder_scale - 1.0) < 0.006, f
+    assert abs(f.encoder_scale - 1.0) < 3.0 * f.encoder_scale_std, f
+    assert f.encoder_scale_std < 0.01, f

@@ -228,12 +228,12 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
     dyn = p.dyn_gain_mps2 != 0.0 or p.dyn_k_m != 0.0
     trav = enc * unit
     v_trav = np.gradient(trav, t)  # the travel is smooth (C1): central differences are exact enough
-    # the tilt's offset from the gyro's integral, a line over the log, is the constant and
-    # t columns' (:func:`_gyro_tilt`): to first order no filter's tilt is in the fits
+    # the scale's tilt is off the gyro's integral by a line over the log: the constant and
+    # t columns' (:func:`_gyro_tilt`), so to first order no filter's tilt is in that fit
     tc = t - t.mean()
     moving = np.convolve(np.append(0.0, np.diff(enc) != 0), np.ones(len(kernels[0][0])), "same") > 0
 
-    def regress(p, th, om, k0, k1, k2, ax_c=ax_c):
+    def regress(p, th, om, k0, k1, k2, ax_c=ax_c, tilt_g=None):
         def K(x, k=k0):
             return np.where(skip, np.nan, np.convolve(np.where(np.isfinite(x), x, 0.0), k, "same"))
 
@@ -247,19 +247,22 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
             # scale 2-5 % low on pushes, and h with it. Products with a derivative are
             # written as derivatives of products (f theta'' = (f theta')' - f' theta'^2)
             q = dynamics
-            m12 = q.mlr * cs - q.two_nJ
+            # the gyro's tilt (:func:`_gyro_tilt`): the filter's errs with the acceleration
+            thg, wg = tilt_g
+            sg, cg = np.sin(thg), np.cos(thg)
+            m12 = q.mlr * cg - q.two_nJ
             g1 = q.m11 + m12
-            lhs = (K(g1 * v_trav, k1) + K(q.mlr * sn * om * v_trav)) / q.r  # K * ((m11 + m12) s trav'' / r)
+            lhs = (K(g1 * v_trav, k1) + K(q.mlr * sg * wg * v_trav)) / q.r  # K * ((m11 + m12) s trav'' / r)
             f = g1 * r_body / q.r + m12 + q.m22
-            rhs = (q.mgl * K(sn) + q.mlr * K(om * om * sn) - K(f * om, k1)
-                   - q.mlr * (r_body / q.r + 1.0) * K(sn * om * om))
+            rhs = (q.mgl * K(sg) + q.mlr * K(wg * wg * sg) - K(f * wg, k1)
+                   - q.mlr * (r_body / q.r + 1.0) * K(sg * wg * wg))
             # the encoder's counts: white travel noise (resolution / sqrt 12) that the
             # smoothed second derivative in lhs carries, which attenuated the scale 0.2 %
             # at 500 Hz to 1.4 % at 100 Hz (errors in variables; module doc)
             # a wheel at rest reads one count throughout: no noise in rows whose span saw no
             # count change (a moving wheel's error is uniform over a count at any speed)
             noise = _encoder_noise(p.encoder_noise_m / abs(p.encoder_scale), dt, k0, k1,
-                                   g1 / q.r, q.mlr * sn * om / q.r) * moving[:, None, None]
+                                   g1 / q.r, q.mlr * sg * wg / q.r) * moving[:, None, None]
             coef, std, _, _ = _trimmed_lstsq(np.column_stack([lhs, K(trav, k1), np.ones_like(lhs), K(tc)]), rhs, lags,
                                              noise=noise)
             if not coef[0] > 0:
@@ -279,15 +282,16 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
         # the step's start: that acceleration (K'' of the wheel travel against the body) is
         # a regressor of its own, its coefficient (dt / 2 times the damping) fitted
         rel = scale * trav - (p.wheel_radius_m * th if p.encoder == "x" else 0.0)
-        A = np.column_stack([al, K(rel, k2), np.ones_like(al), K(tc)])
+        A = np.column_stack([al, K(rel, k2), np.ones_like(al)])
         coef, std, m, res = _trimmed_lstsq(A, y, lags)
         return coef[0], std[0], scale, scale_std, res, m
 
     fit = None
     for it in range(1, iterations + 1):
         est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
-        th, om = _gyro_tilt(t, gyro, est.angle, anchor_s)
-        h, h_std, scale, scale_std, res, m = regress(p, th, om, *kernels[0])
+        th, om = np.radians(est.angle), np.radians(est.rate)
+        tilt_g = _gyro_tilt(t, gyro, est.angle, anchor_s)
+        h, h_std, scale, scale_std, res, m = regress(p, th, om, *kernels[0], tilt_g=tilt_g)
         if not h_std < 0.05:
             raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
                                  f"{h_std:.2g} m): record one with pushes or starts and stops")
@@ -297,12 +301,12 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
         if it == iterations:
             # what the fit at twice the window differs by is modelling error the regression
             # cannot see in its residuals
-            h2, _, scale2, _, _, _ = regress(p, th, om, *kernels[1])
+            h2, _, scale2, _, _, _ = regress(p, th, om, *kernels[1], tilt_g=tilt_g)
             # the instant a reading stands for within a control step is known to half a
             # step (the motor's command changes at the step, the accelerometer reads before
             # it): what h moves by when the reading is moved by half a step is modelling
             # error too. On pushes it is the largest term, about the error itself
-            h3 = regress(p, th, om, *kernels[0], ax_c=ax)[0]
+            h3 = regress(p, th, om, *kernels[0], ax_c=ax, tilt_g=tilt_g)[0]
             h_std = math.sqrt(h_std ** 2 + (h - h2) ** 2 + (h - h3) ** 2)
             # the scale's sum of the equations of motion has no motor torque in it, so no
             # step timing either (a half-step term there was 3-5x the error at 100 Hz):
