@@ -54,3 +54,25 @@ def test_encoder_scale_unbiased_within_its_standard_error(scenario, h, rate, see
     assert abs(f.encoder_scale - 1.0) < 0.006, f
     assert abs(f.encoder_scale - 1.0) < 3.0 * f.encoder_scale_std, f
     assert f.encoder_scale_std < 0.01, f
+
+
+def test_encoder_counts_noise_is_taken_out_of_the_fit():
+    # a travel read through 1920 counts a turn of 0.04 m wheels, regressed on itself through
+    # the scale fit's smoothed derivative: the counts' noise in the regressor pulls the plain
+    # coefficient 1.7 % low (errors in variables); with its covariance subtracted it is 1
+    import math
+
+    from tiltfusion.tuning.geometry_fit import _encoder_noise, _gauss_kernels, _trimmed_lstsq
+
+    dt, q = 0.01, 2 * math.pi / 1920 * 0.04
+    t = np.arange(0, 120, dt)
+    trav = 0.003 * np.sin(2 * np.pi * 0.8 * t) + 0.001 * np.sin(2 * np.pi * 2.1 * t + 1) + 0.05 * t
+    k0, k1, _ = _gauss_kernels(dt, 0.025)
+    counted = np.floor(trav / q) * q
+    inner = slice(len(k0), -len(k0))
+    A = np.column_stack([np.convolve(np.gradient(counted, t), k1, "same"), np.convolve(counted, k1, "same"),
+                         np.ones_like(t), t - t.mean()])[inner]
+    y = np.convolve(np.gradient(trav, t), k1, "same")[inner]
+    noise = _encoder_noise(q / math.sqrt(12), dt, k0, k1, np.ones(len(y)), np.zeros(len(y)))
+    assert _trimmed_lstsq(A, y, 30)[0][0] < 0.99
+    assert _trimmed_lstsq(A, y, 30, noise=noise)[0][0] == pytest.approx(1.0, abs=0.004)

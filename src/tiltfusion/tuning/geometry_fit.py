@@ -20,7 +20,10 @@ Honest standard errors: the residuals of a smoothed regression are correlated ov
 filter's span and over the modelling errors' (pushes, the motor's steps): the coefficients'
 covariance is a Newey-West (HAC) one over those lags, and a moving-block bootstrap of the
 rows' score contributions checks it; the larger is kept. What the fit at twice the window
-differs by is modelling error the residuals cannot show: it is added. Coverage over seeds,
+differs by is modelling error the residuals cannot show: it is added. The scale's fit
+subtracts the encoder counts' known noise from its normal equations (errors in variables,
+:func:`_solve`) and takes its tilt from the gyro's integral (:func:`_gyro_tilt`): each had
+taken the scale 0.2-1.6 % low. Coverage over seeds,
 heights and rates is tested (tests/test_geometry_fit.py; ``python
 benchmarks/bench_identify_height.py``).
 """
