@@ -1,6 +1,7 @@
 """The robot's geometry from its log (tuning/geometry_fit.py): h and the encoders' scale, and
 a standard error for h that holds over held-out seeds, heights and rates on pushes (it was
-about 5x too small: RMS z 7.4 over the benchmark's 18 push logs, 1.1 now)."""
+about 5x too small: RMS z 7.4 over the benchmark's 18 push logs, 1.1 now), and an unbiased
+scale whose standard error holds (it came out 0.5-1.6 % low, z -2 to -5)."""
 
 import numpy as np
 import pytest
@@ -41,3 +42,37 @@ def test_encoder_scale_from_the_equations_of_motion():
     f = _fit("push", 0.12, 200.0, 37, scale=1.1)
     assert f.encoder_scale == pytest.approx(1 / 1.1, rel=0.015)
     assert f.encoder_scale_std > 0
+
+
+@pytest.mark.parametrize("scenario, h, rate, seed", [("stop", 0.2, 100.0, 43), ("stop", 0.2, 500.0, 44),
+                                                     ("push", 0.15, 500.0, 45)])
+def test_encoder_scale_unbiased_within_its_standard_error(scenario, h, rate, seed):
+    # held-out seeds; the encoders are exact (scale 1). Before: 0.985, 0.989 and 0.992 with
+    # sigmas 0.002-0.005 (z -3 to -5): the counts' noise in the smoothed acceleration
+    # (errors in variables) and the filter's tilt erring with the acceleration
+    f = _fit(scenario, h, rate, seed)
+    assert abs(f.encoder_scale - 1.0) < 0.006, f
+    assert abs(f.encoder_scale - 1.0) < 3.0 * f.encoder_scale_std, f
+    assert f.encoder_scale_std < 0.01, f
+
+
+def test_encoder_counts_noise_is_taken_out_of_the_fit():
+    # a travel read through 1920 counts a turn of 0.04 m wheels, regressed on itself through
+    # the scale fit's smoothed derivative: the counts' noise in the regressor pulls the plain
+    # coefficient 1.7 % low (errors in variables); with its covariance subtracted it is 1
+    import math
+
+    from tiltfusion.tuning.geometry_fit import _encoder_noise, _gauss_kernels, _trimmed_lstsq
+
+    dt, q = 0.01, 2 * math.pi / 1920 * 0.04
+    t = np.arange(0, 120, dt)
+    trav = 0.003 * np.sin(2 * np.pi * 0.8 * t) + 0.001 * np.sin(2 * np.pi * 2.1 * t + 1) + 0.05 * t
+    k0, k1, _ = _gauss_kernels(dt, 0.025)
+    counted = np.floor(trav / q) * q
+    inner = slice(len(k0), -len(k0))
+    A = np.column_stack([np.convolve(np.gradient(counted, t), k1, "same"), np.convolve(counted, k1, "same"),
+                         np.ones_like(t), t - t.mean()])[inner]
+    y = np.convolve(np.gradient(trav, t), k1, "same")[inner]
+    noise = _encoder_noise(q / math.sqrt(12), dt, k0, k1, np.ones(len(y)), np.zeros(len(y)))
+    assert _trimmed_lstsq(A, y, 30)[0][0] < 0.99
+    assert _trimmed_lstsq(A, y, 30, noise=noise)[0][0] == pytest.approx(1.0, abs=0.004)
