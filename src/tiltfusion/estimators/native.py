@@ -31,11 +31,11 @@ import threading
 from pathlib import Path
 from typing import Callable, Iterable
 
-__all__ = ["NativeKernel", "cache_dirs"]
+__all__ = ["NativeKernel", "cache_dirs", "text_key"]
 
 #: argument type codes: numba's type name, ctypes' type
 _TYPES = {"i8": ("int64", ctypes.c_int64), "f8": ("float64", ctypes.c_double), "b1": ("boolean", ctypes.c_bool),
-          "p": (None, ctypes.c_void_p)}  # p: a pointer to float64 (an array's data)
+          "p": ("float64", ctypes.c_void_p), "pb": ("uint8", ctypes.c_void_p)}  # p, pb: pointers (arrays' data; a bool is a byte)
 _FORMAT = b"tiltfusion-native 1\n"
 
 
@@ -49,15 +49,26 @@ def cache_dirs(module_file: str) -> list[Path]:
     return dirs
 
 
+def text_key(files: Iterable[str], *extra) -> str:
+    """A key of the text of ``files`` and ``extra`` (its repr): an edit of any changes it."""
+    h = hashlib.sha256()
+    for f in files:
+        h.update(Path(f).read_bytes())
+    h.update(repr(extra).encode())
+    return h.hexdigest()[:24]
+
+
 class NativeKernel:
     """A kernel ``py_func`` over pointers, loaded from disk or compiled on first call.
 
-    ``args``: its argument types, codes of ``i8`` (int64), ``f8`` (float64), ``b1`` (bool)
-    and ``p`` (pointer to float64); it returns an int64. ``prepare()`` runs before numba
-    compiles it (it binds the jitted functions the kernel calls, as module globals).
-    ``sources``: the files whose text the compiled code depends on (the key)."""
+    ``args``: its argument types, codes of ``i8`` (int64), ``f8`` (float64), ``b1`` (bool),
+    ``p`` (pointer to float64) and ``pb`` (pointer to bool, stored as bytes: a kernel writes
+    ``uint8(flag)``); it returns an int64. ``prepare()``
+    runs before numba compiles it (it binds the jitted functions the kernel calls, as module
+    globals); where it returns a function, that is the kernel (``py_func`` None: made only
+    when it is compiled). ``sources``: the files whose text the compiled code depends on (the key)."""
 
-    def __init__(self, name: str, py_func: Callable, args: str, sources: Iterable[str],
+    def __init__(self, name: str, py_func: Callable | None, args: str, sources: Iterable[str],
                  prepare: Callable[[], None] | None = None):
         self.name = name
         self.py_func = py_func
@@ -83,12 +94,9 @@ class NativeKernel:
         return llvm.get_host_cpu_name(), llvm.get_host_cpu_features().flatten()
 
     def key(self) -> str:
-        h = hashlib.sha256()
-        for f in self.sources + (__file__,):
-            h.update(Path(f).read_bytes())
         cpu, features = self._host()
-        h.update(repr((self.name, self.args, sys.platform, platform.machine(), cpu, features)).encode())
-        return h.hexdigest()[:24]
+        return text_key(self.sources + (__file__,), self.name, self.args, sys.platform, platform.machine(), cpu,
+                        features)
 
     def files(self) -> list[Path]:
         """The candidate files of this kernel on this machine (the first that exists is used)."""
@@ -160,11 +168,11 @@ class NativeKernel:
         import numba
         from numba import types
 
-        if self.prepare is not None:
-            self.prepare()
-        ptr = types.CPointer(types.float64)
-        sig = types.int64(*(ptr if a == "p" else getattr(types, _TYPES[a][0]) for a in self.args))
-        cf = numba.cfunc(sig, error_model="numpy")(self.py_func)
+        made = self.prepare() if self.prepare is not None else None
+        py_func = made or self.py_func
+        sig = types.int64(*(types.CPointer(getattr(types, _TYPES[a][0])) if a.startswith("p") else
+                            getattr(types, _TYPES[a][0]) for a in self.args))
+        cf = numba.cfunc(sig, error_model="numpy")(py_func)
         lib = cf._library
         module = lib._final_module
         undefined = sorted(f.name for f in module.functions if f.is_declaration and not f.name.startswith("llvm."))

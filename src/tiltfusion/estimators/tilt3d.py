@@ -60,7 +60,7 @@ __all__ = ["Tilt3DParams", "Tilt3D", "TiltSample", "TiltEstimates", "N_ERR", "pi
 
 from . import tilt3d_state as _s
 from .base import given_params
-from .tilt3d_compiled import compiled, compiled_update
+from .tilt3d_compiled import RECORD_WIDTHS, batch_kernel, compiled_update, pitch_roll_kernel, pointers
 from .tilt3d_state import CONSTS as _CONSTS, N_ERR, P0_VEL, PAIRS as _PAIRS  # noqa: F401  (re-exported)
 
 _NAN = float("nan")
@@ -237,7 +237,8 @@ def pitch_roll_deg(up: np.ndarray) -> np.ndarray:
     frame: pitch = atan2(-up_x, hypot(up_y, up_z)) in [-90, 90], roll = atan2(up_y, up_z)."""
     up = np.ascontiguousarray(up, dtype=float).reshape(-1, 3)
     out = np.empty((len(up), 2))
-    compiled("pitch_roll_rows")(up, out)
+    n = len(up)
+    pitch_roll_kernel()(n, *pointers((up, (n, 3)), (out, (n, 2))))
     return out
 
 
@@ -404,9 +405,19 @@ class Tilt3D:
         buf[_s.QW] = 1.0
         buf[_s.K0:_s.K0 + _s.N_CONST] = self._consts
         self._state = buf[:_s.N_STATE]
+
+        def first_update(*args) -> TiltSample:  # binds the compiled step (numba) on first use only
+            self.update = self._bound_update()
+            return self.update(*args)
+
+        first_update.__doc__ = Tilt3D.update.__doc__
+        self.update = first_update
+
+    def _bound_update(self):
         step = compiled_update()
         new = tuple.__new__
         ready = _s.READY
+        buf = self._buf
 
         # a closure over locals: the cheapest Python call around the compiled step
         def update(gx: float, gy: float, gz: float, ax: float, ay: float, az: float, dt: float) -> TiltSample:
@@ -415,7 +426,7 @@ class Tilt3D:
             return new(TiltSample, step(buf, gx, gy, gz, ax, ay, az, dt))
 
         update.__doc__ = Tilt3D.update.__doc__
-        self.update = update
+        return update
 
     def update(self, gx: float, gy: float, gz: float, ax: float, ay: float, az: float,
                dt: float) -> TiltSample:  # replaced in reset()
@@ -462,14 +473,19 @@ class Tilt3D:
         return out
 
     def _run(self, t, gyro, acc, out, record, loglik=False):
-        run_batch = compiled("run_batch", loglik=bool(loglik), record=record is not None)
         out._pitch_roll = None
-        if out.tilt_extra_rad2 is None or len(out.tilt_extra_rad2) != len(t):
-            out.tilt_extra_rad2 = np.empty(len(t))
-        rec = [r.reshape(-1) for r in (record if record is not None else _records(0))]
-        bad = run_batch(t, gyro, acc, self._buf, _NAN if self._t_prev is None else self._t_prev, out.quat, out.up, out.bias,
-                        out.tilt_cov_rad2, out.tilt_extra_rad2, out.bias_var_rad2, out.nis, out.at_rest,
-                        out.loglik if loglik else out.nis, *rec)
+        n = len(t)
+        if out.tilt_extra_rad2 is None or len(out.tilt_extra_rad2) != n:
+            out.tilt_extra_rad2 = np.empty(n)
+        m = n if record is not None else 0
+        rec = record if record is not None else _records(0)
+        # the batch loop as machine code loaded without numba (estimators/native.py)
+        ptrs = pointers((t, (n,)), (gyro, (n, 3)), (acc, (n, 3)), (self._buf, (_s.N_BUF,)), (out.quat, (n, 4)),
+                        (out.up, (n, 3)), (out.bias, (n, 3)), (out.tilt_cov_rad2, (n, 3)), (out.tilt_extra_rad2, (n,)),
+                        (out.bias_var_rad2, (n, 3)), (out.nis, (n,)), (out.at_rest, (n,), np.bool_),
+                        (out.loglik if loglik else out.nis, (n,)), *((r, (m, w)) for r, w in zip(rec, RECORD_WIDTHS)))
+        bad = batch_kernel(bool(loglik), record is not None)(
+            n, *ptrs[:4], _NAN if self._t_prev is None else self._t_prev, *ptrs[4:])
         if bad >= 0:
             before = t[bad - 1] if bad else self._t_prev
             raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {before!r}")
@@ -496,5 +512,4 @@ class Tilt3D:
 
 def _records(n: int) -> tuple[np.ndarray, ...]:
     """Buffers of the recording kernel: prior q, prior v, prior P, transition, posterior v, posterior P."""
-    return (np.empty((n, 4)), np.empty((n, 2)), np.empty((n, len(_PAIRS))), np.empty((n, _s.N_F)),
-            np.empty((n, 2)), np.empty((n, len(_PAIRS))))
+    return tuple(np.empty((n, w)) for w in RECORD_WIDTHS)
