@@ -75,3 +75,70 @@ def test_a_kernel_that_needs_numbas_runtime_is_refused(tmp_path):
         k.compile()
     with pytest.raises(ValueError, match="unknown argument type"):
         NativeKernel("bad", raises, "i8 f4", [__file__])
+
+
+LOG3D = """
+import numpy as np
+rng = np.random.default_rng(5)
+n = 4000
+t = np.cumsum(rng.uniform(0.004, 0.012, n))
+g = rng.normal(0, 20, (n, 3)); g[:1500] = rng.normal(0, 0.3, (1500, 3))  # a rest first: at_rest set
+a = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.5, (n, 3)); a[:1500] = [0.0, 0.0, 9.81] + rng.normal(0, 0.05, (1500, 3))
+a[2000::50] = np.nan  # rows without a reading (after the rest)
+"""
+RUN3D = LOG3D + """
+import sys
+from tiltfusion.estimators.tilt3d import Tilt3D
+from tiltfusion.estimators.tilt3d_compiled import batch_kernel
+e = Tilt3D().run(t, g, a, loglik=True)
+np.save(sys.argv[1], np.column_stack([e.quat, e.up, e.bias, e.tilt_cov_rad2, e.tilt_extra_rad2, e.bias_var_rad2,
+                                      e.nis, e.at_rest, e.loglik, e.pitch_roll]))
+print(batch_kernel(True, False).origin, "numba" in sys.modules)
+"""
+
+
+def test_the_3d_loop_loads_without_numba_and_equals_the_dispatcher_to_the_bit(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    outs = []
+    for k in range(2):
+        res = subprocess.run([sys.executable, "-c", RUN3D, str(tmp_path / f"{k}.npy")], capture_output=True,
+                             text=True, env=env, timeout=900)
+        assert res.returncode == 0, res.stderr
+        outs.append(res.stdout.split())
+    assert outs == [["compiled", "True"], ["loaded", "False"]]  # the second process never imports numba
+    native = np.load(tmp_path / "1.npy")
+    assert native[:, 18].sum() > 100  # the rest was detected: the bool output is written
+
+    # the same log through numba's dispatcher of the same flattened step, in this process
+    from tiltfusion.estimators import tilt3d_state as _s
+    from tiltfusion.estimators.tilt3d import Tilt3D, TiltEstimates, _records
+    from tiltfusion.estimators.tilt3d_compiled import compiled
+
+    log: dict = {}
+    exec(LOG3D, log)
+    n, t, g, a = log["n"], log["t"], log["g"], log["a"]
+    f, e = Tilt3D(), TiltEstimates.empty(n)
+    e.loglik = np.empty(n)
+    bad = compiled("run_batch", loglik=True, record=False)(
+        t, g, a, f._buf, np.nan, e.quat, e.up, e.bias, e.tilt_cov_rad2, e.tilt_extra_rad2, e.bias_var_rad2, e.nis,
+        e.at_rest, e.loglik, *(r.reshape(-1) for r in _records(0)))
+    assert bad == -1 and f._buf.shape == (_s.N_BUF,)
+    pr = np.empty((n, 2))
+    compiled("pitch_roll_rows")(e.up, pr)
+    ref = np.column_stack([e.quat, e.up, e.bias, e.tilt_cov_rad2, e.tilt_extra_rad2, e.bias_var_rad2, e.nis,
+                           e.at_rest, e.loglik, pr])
+    assert np.array_equal(native, ref, equal_nan=True)
+
+
+def test_the_3d_loop_is_the_streaming_step_with_records_to_the_bit():
+    from tiltfusion.estimators.tilt3d import Tilt3D
+
+    rng = np.random.default_rng(6)
+    n = 600
+    t = np.cumsum(rng.uniform(0.005, 0.015, n))
+    g, a = rng.normal(0, 15, (n, 3)), np.array([1.0, -2.0, 9.5]) + rng.normal(0, 0.4, (n, 3))
+    est = Tilt3D().run(t, g, a, full_cov=True)
+    f = Tilt3D()
+    rows = [f.update(*g[0], *a[0], 0.0)] + [f.update(*g[k], *a[k], t[k] - t[k - 1]) for k in range(1, n)]
+    assert np.array_equal(est.up, [[r.up_x, r.up_y, r.up_z] for r in rows])
+    assert np.array_equal(est.at_rest, [r.at_rest for r in rows]) and np.array_equal(est.P[-1], f.P)

@@ -127,7 +127,9 @@ _BYTES = {"out_rest"}  # bool outputs: a byte pointer, stored as uint8 (numba st
 def pointer_source(src: str, name: str) -> str:
     """A flattened kernel ``def f(...)`` over pointers instead of arrays: ``n`` (the rows) first,
     ``a[i, j]`` read as ``a[W * i + j]`` (W: the columns, :data:`_WIDTHS`), ``a.shape[0]`` as n,
-    a store to a bool output (:data:`_BYTES`) as ``uint8(value)``.
+    a store to a bool output (:data:`_BYTES`) as ``uint8(value)``, ``min(a, b)``/``max(a, b)`` as
+    Python's (and numba's) ``b if b < a else a`` / ``b if b > a else a`` (numba's builtin keeps a
+    path that may raise, which would tie the kernel to numba's runtime).
     No array is made, so nothing in it can raise or allocate (a NativeKernel's rule)."""
     import ast
 
@@ -143,6 +145,15 @@ def pointer_source(src: str, name: str) -> str:
             if isinstance(node.slice, ast.Tuple) and isinstance(v, ast.Name):
                 i, j = node.slice.elts
                 node.slice = ast.BinOp(ast.BinOp(ast.Constant(_WIDTHS[v.id]), ast.Mult(), i), ast.Add(), j)
+            return node
+
+        def visit_Call(self, node):
+            self.generic_visit(node)
+            f = node.func
+            if isinstance(f, ast.Name) and f.id in ("min", "max") and len(node.args) == 2 and not node.keywords:
+                a, b = node.args
+                op = ast.Lt() if f.id == "min" else ast.Gt()
+                return ast.IfExp(ast.Compare(b, [op], [a]), b, a)
             return node
 
         def visit_Assign(self, node):
