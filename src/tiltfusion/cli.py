@@ -354,7 +354,8 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
         _fail("--up applies with --axis only")
     if imu["no_rest"] and not imu["tilt2d"]:
         _fail("--no-rest applies with --tilt2d only")
-    kernels = "tilt3d" if job.tilt2d else "axis" if job.axis else "filter"  # what this run compiles
+    # what this run compiles (filter3d: the 3-D batch loop; its smoother is numba's)
+    kernels = ("tilt3d" if job.smooth else "filter3d") if job.tilt2d else "axis" if job.axis else "filter"
     if out_dir is None:
         if len(logs) > 1:
             _fail(f"{len(logs)} logs: give --out-dir DIR for their estimates (--out is for one log)")

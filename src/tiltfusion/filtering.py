@@ -18,6 +18,7 @@ from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
 from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
 from .estimators.latency import compensate_latency
 from tiltfusion.io.imu_logs import AXES, ImuLimits, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks
+from tiltfusion.io.log_writers import WriteBehind
 from tiltfusion.io.logs import (ESTIMATE_UNITS, CsvWriter, LogFormat, LogReport, atomic_write, in_output_unit,
                                 precision_format, read_log_chunks, read_window, write_csv, write_units)
 
@@ -45,7 +46,6 @@ def filter_single_log(log: str, out: str, profile, params, *, matched=None, fmt:
     import os
 
     from tiltfusion.estimators import Estimates, TiltKalman
-    from tiltfusion.io.log_writers import WriteBehind
     from tiltfusion.tuning.policy import matched_filter, matched_summary, ranges_seen
 
     fmt = fmt or LogFormat()
@@ -250,8 +250,8 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
         if fixed_r:
             params = params.replace(acc_mag_weight=0.0, acc_gate=math.inf, vel_gate=math.inf)
         f = Tilt3D(params)
-        with atomic_write(out) as fh:
-            writer = CsvWriter(fh, TILT2D_COLUMNS, wfmt)
+        # chunk k-1 is written while chunk k is read and filtered (each chunk's estimates are fresh arrays)
+        with atomic_write(out) as fh, WriteBehind(CsvWriter(fh, TILT2D_COLUMNS, wfmt)) as writer:
             if smooth:  # the offline mode needs the whole log
                 parts = list(chunks)
                 t = np.concatenate([c.t for c in parts])
@@ -286,8 +286,7 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
         j = AXES.index(axis)
         accel_tilt_deg(np.zeros((0, 3)), axis, up)  # refuse axis == up before writing anything
         premise = AxisPremise(axis)
-        with atomic_write(out) as fh:
-            writer = CsvWriter(fh, AXIS_COLUMNS, wfmt)
+        with atomic_write(out) as fh, WriteBehind(CsvWriter(fh, AXIS_COLUMNS, wfmt)) as writer:
             for c in chunks:
                 premise.add(c.t, c.gyro, c.acc)
                 incl = unwrap(accel_tilt_deg(c.acc, axis, up))

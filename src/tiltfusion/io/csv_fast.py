@@ -8,8 +8,9 @@ lines, quoted numbers, spaces, extra fields). Blocks are re-cut into chunks of `
 rows, so memory stays bounded however long the log is.
 
 The fast path takes a block only if every line has exactly the header's number of fields.
-polars refuses a line with more fields than its schema when every column is read, so there
-the block's total of delimiters (one count) settles it: no line has more, so none has fewer.
+polars refuses a line with more fields than its schema when every column is read, and reads a
+short (or blank) line's missing fields as nulls: a block without nulls is whole as it is;
+with some (also empty fields), the block's total of delimiters (one count) settles it.
 When some columns are not read, polars ignores the fields beyond the last one it reads, so a
 short line and a long one would add up to the right total: the delimiters are then counted
 per line (numpy, ~10 ms per 4-MB block, paid only by such logs).
@@ -222,7 +223,9 @@ class CsvLog:
         """The rows of a block of whole lines, and its number of lines."""
         vals = self._parse_fast(block, wanted, idx)
         if vals is not None:
-            ok = all(not np.isnan(vals[n]).any() for n in wanted if n in required) and \
+            # a finite sum: every value finite (one pass); else the exact checks (nan allowed where not required)
+            ok = all(np.isfinite(v.sum()) for v in vals.values()) or \
+                all(not np.isnan(vals[n]).any() for n in wanted if n in required) and \
                 all(not np.isinf(v).any() for v in vals.values())
             if ok:  # one row per line (a blank line would be a row of nulls, refused above)
                 n = len(vals[wanted[0]])
@@ -244,7 +247,8 @@ class CsvLog:
         except Exception:  # anything polars cannot take as it is: the line-by-line path tells what
             return None
         every = len(set(idx)) == self.ncols  # polars refused any long line: the total settles it (module doc)
-        if every and block.count(sep.encode()) != df.height * (self.ncols - 1) or \
+        # a short or blank line reads as nulls: without any, every line had all its fields (no count needed)
+        if every and df.null_count().sum_horizontal()[0] and block.count(sep.encode()) != df.height * (self.ncols - 1) or \
                 not every and not fields_per_line_ok(block, sep.encode(), self.ncols):  # a short, long or blank line
             return None
         return {n: df.get_column(f"c{j}").to_numpy().astype(np.float64, copy=False) for n, j in zip(wanted, idx)}
