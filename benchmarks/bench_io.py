@@ -89,14 +89,27 @@ def polars_roundtrip_code(log: Path, out: Path, ncols: int) -> str:
             f"pl.DataFrame({{f'c{{k}}': d[c[k % len(c)]] for k in range({ncols})}}).write_csv({str(out)!r})")
 
 
-def best_of(fns: dict, repeats: int) -> dict:
-    best = dict.fromkeys(fns, math.inf)
+def best_of(fns: dict, repeats: int, clock=None) -> tuple[dict, dict]:
+    """The best wall time [s] of each, and the CPU time of that same run (``clock``: user + sys
+    of the subprocesses it ran by default): CPU time depends little on what else the machine runs."""
+    clock = clock or _children_cpu
+    best, cpu = dict.fromkeys(fns, math.inf), dict.fromkeys(fns, math.inf)
     for _ in range(repeats):
         for k, fn in fns.items():
+            c0 = clock()
             t0 = time.perf_counter()
             fn()
-            best[k] = min(best[k], time.perf_counter() - t0)
-    return best
+            wall = time.perf_counter() - t0
+            if wall < best[k]:
+                best[k], cpu[k] = wall, clock() - c0
+    return best, cpu
+
+
+def _children_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def run(cmd: list[str]) -> None:
@@ -144,6 +157,10 @@ def main(argv: list[str]) -> int:
     size = f"{n // 1000}k" if n < 1_000_000 else f"{n // 1_000_000}M"
     py = sys.executable
     rows = []  # (what, figure, target, ok)
+    # an installed package has its bytecode (pip compiles it); a checkout under PYTHONDONTWRITEBYTECODE
+    # would compile every module on every run, a cost polars (installed) does not pay
+    subprocess.run([py, "-m", "compileall", "-q", str(SRC / "tiltfusion")], check=True, capture_output=True)
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench_io.") as tmp:
         d = Path(tmp)
         single, imu = d / "single.csv", d / "imu.csv"
@@ -169,12 +186,16 @@ def main(argv: list[str]) -> int:
             "tilt2d": lambda: run([*tilt2d, "--out", str(d / "e2.csv")]),
             "polars18": lambda: run([py, "-c", polars_roundtrip_code(imu, d / "p2.csv", 18)]),
         }
-        b = best_of(fns, a.repeats)
+        b, c = best_of(fns, a.repeats)
         r1, r2 = b["filter"] / b["polars"], b["tilt2d"] / b["polars18"]
-        print(f"filter single-axis {b['filter']:.3f} s; polars read + write (6 columns) {b['polars']:.3f} s", flush=True)
-        print(f"filter --tilt2d     {b['tilt2d']:.3f} s; polars read + write (18 columns) {b['polars18']:.3f} s", flush=True)
+        print(f"filter single-axis {b['filter']:.3f} s (cpu {c['filter']:.3f} s); polars read + write (6 columns) "
+              f"{b['polars']:.3f} s (cpu {c['polars']:.3f} s)", flush=True)
+        print(f"filter --tilt2d     {b['tilt2d']:.3f} s (cpu {c['tilt2d']:.3f} s); polars read + write (18 columns) "
+              f"{b['polars18']:.3f} s (cpu {c['polars18']:.3f} s)", flush=True)
         rows.append((f"filter {size} single-axis / polars read+write (subprocesses)", f"{r1:.2f}", "<= 1.5", r1 <= 1.5))
+        rows.append(("  the same in CPU time (user + sys)", f"{c['filter'] / c['polars']:.2f}", "(info)", True))
         rows.append((f"filter --tilt2d {size} ([tilt3d] given) / polars read+write", f"{r2:.2f}", "<= 2.0", r2 <= 2.0))
+        rows.append(("  the same in CPU time (user + sys)", f"{c['tilt2d'] / c['polars18']:.2f}", "(info)", True))
         t0 = time.perf_counter()
         run([py, "-m", "tiltfusion", "filter", str(imu), "--tilt2d", "--out", str(d / "e2t.csv")])
         r2t = (time.perf_counter() - t0) / b["polars18"]
@@ -195,7 +216,8 @@ def main(argv: list[str]) -> int:
             c = df.columns
             pl.DataFrame({f"c{k}": df[c[k % 3]] for k in range(6)}).write_csv(d / "p3.csv")
 
-        b2 = best_of({"lib": lambda: filter_log(str(single), str(d / "e3.csv"), job), "polars": pl_inproc}, a.repeats)
+        b2, _ = best_of({"lib": lambda: filter_log(str(single), str(d / "e3.csv"), job), "polars": pl_inproc},
+                        a.repeats, clock=time.process_time)
         r1b = b2["lib"] / b2["polars"]
         print(f"in process: filter_log {b2['lib']:.3f} s; polars {b2['polars']:.3f} s", flush=True)
         rows.append((f"filter_log {size} single-axis / polars read+write (in process)", f"{r1b:.2f}", "(<= 1.5)",
@@ -219,11 +241,14 @@ def main(argv: list[str]) -> int:
             logs.append(str(p))
         many = lambda j: run([py, "-m", "tiltfusion", "filter", *logs, "--out-dir", str(d / f"est{j}"),  # noqa: E731
                               "--jobs", str(j), *PARAMS])
-        b3 = best_of({"1": lambda: many(1), "2": lambda: many(2)}, a.repeats)
+        b3, c3 = best_of({"1": lambda: many(1), "2": lambda: many(2)}, a.repeats)
         r3 = b3["2"] / b3["1"]
-        print(f"8 logs of {n // 4} rows: one at a time {b3['1']:.2f} s, --jobs 2 {b3['2']:.2f} s "
-              f"({os.cpu_count()} cores, shared)", flush=True)
+        print(f"8 logs of {n // 4} rows: one at a time {b3['1']:.2f} s (cpu {c3['1']:.2f} s, {c3['1'] / b3['1']:.2f} "
+              f"cores busy), --jobs 2 {b3['2']:.2f} s (cpu {c3['2']:.2f} s, {c3['2'] / b3['2']:.2f} cores busy); "
+              f"{os.cpu_count()} cores, shared", flush=True)
         rows.append(("--jobs 2 on 8 logs / one at a time", f"{r3:.2f}", "<= 0.6", r3 <= 0.6))
+        rows.append(("  the same in CPU time (user + sys): the threads' own cost", f"{c3['2'] / c3['1']:.2f}", "(info)",
+                     True))
 
         # 4. TiltKalman.run with fresh outputs against a C loop into preallocated arrays
         from tiltfusion import TiltKalman
@@ -240,7 +265,7 @@ def main(argv: list[str]) -> int:
             ang, dr = np.empty(m), np.empty(m)
             fns = {"run": lambda: TiltKalman().run(t, g, inc),
                    "c": lambda: c(m, t, g, inc, 0.001, 0.003, 0.03, ang, dr)}
-            b4 = best_of(fns, 11)
+            b4, _ = best_of(fns, 11)
             est = TiltKalman().run(t, g, inc)
             assert np.allclose(est.angle, ang, rtol=0, atol=1e-9) and np.allclose(est.drift, dr, rtol=0, atol=1e-9)
             r4 = b4["run"] / b4["c"]
@@ -248,6 +273,8 @@ def main(argv: list[str]) -> int:
             rows.append(("TiltKalman.run 1M (fresh outputs) / C loop -O3 (preallocated)", f"{r4:.2f}", "<= 1.5",
                          r4 <= 1.5))
 
+    print(f"\nload average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end, "
+          f"{os.cpu_count()} cores: the wall-time ratios need a quiet machine; the CPU ones less so")
     w = max(len(r[0]) for r in rows)
     print(f"\n{'what'.ljust(w)}  figure     target    met")
     for what, fig, target, ok in rows:

@@ -38,6 +38,11 @@ def test_a_second_process_loads_the_loop_without_numba_and_gets_the_same_bits(tm
     files = list((tmp_path / "cache" / "tiltfusion").glob("kalman_run_10-*.native"))
     assert len(files) == 1
     assert _run(tmp_path, "b.npy") == ["loaded", "False"]  # numba is never imported
+    shared = files[0].with_suffix(".so")
+    if shared.exists():  # linked by the C compiler: loaded by ctypes; without it, the object by llvmlite
+        shared.unlink()
+        assert _run(tmp_path, "b2.npy") == ["loaded", "False"]
+        assert np.array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b2.npy"), equal_nan=True)
     assert np.array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"), equal_nan=True)
     # a damaged file (a flipped byte) fails its checksum: compiled afresh and rewritten
     data = bytearray(files[0].read_bytes())

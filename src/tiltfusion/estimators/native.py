@@ -22,6 +22,7 @@ which :meth:`NativeKernel.compile` checks.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import json
 import os
@@ -88,15 +89,8 @@ class NativeKernel:
         return fn(*args)
 
     # ------------------------------------------------------------------ key and files
-    def _host(self) -> tuple[str, str]:
-        import llvmlite.binding as llvm
-
-        return llvm.get_host_cpu_name(), llvm.get_host_cpu_features().flatten()
-
     def key(self) -> str:
-        cpu, features = self._host()
-        return text_key(self.sources + (__file__,), self.name, self.args, sys.platform, platform.machine(), cpu,
-                        features)
+        return text_key(self.sources + (__file__,), self.name, self.args, sys.platform, platform.machine(), _host_id())
 
     def files(self) -> list[Path]:
         """The candidate files of this kernel on this machine (the first that exists is used)."""
@@ -119,10 +113,10 @@ class NativeKernel:
                         self.origin = "loaded"
                         break
                 else:
-                    obj, symbol = self.compile()
+                    obj, symbol, so = self.compile()
                     self.origin = "compiled"
                     for p in paths:
-                        if _save(p, obj, symbol):
+                        if _save(p, obj, symbol, so):
                             break
         return self._fn
 
@@ -143,12 +137,14 @@ class NativeKernel:
             return False
         if hashlib.sha256(obj).hexdigest() != meta.get("sha256"):
             return False  # damaged: compiled afresh (and rewritten)
+        if meta.get("so") and self._load_shared(path.with_suffix(".so"), meta):
+            return True
         try:
             import llvmlite.binding as llvm
 
             llvm.initialize_native_target()
             llvm.initialize_native_asmprinter()
-            cpu, features = self._host()
+            cpu, features = _llvm_host()
             tm = llvm.Target.from_default_triple().create_target_machine(cpu=cpu, features=features, jit=True)
             engine = llvm.create_mcjit_compiler(llvm.parse_assembly(""), tm)
             engine.add_object_file(llvm.ObjectFileRef.from_data(obj))
@@ -162,9 +158,22 @@ class NativeKernel:
         self._fn = self._prototype()(addr)
         return True
 
-    def compile(self) -> tuple[bytes, str]:
+    def _load_shared(self, path: Path, meta: dict) -> bool:
+        """The kernel as a shared library beside the object (ctypes alone: no llvmlite to import)."""
+        try:
+            if hashlib.sha256(path.read_bytes()).hexdigest() != meta["so"]:
+                return False
+            lib = ctypes.CDLL(str(path))
+            fn = self._prototype()(ctypes.cast(lib[meta["symbol"]], ctypes.c_void_p).value)
+        except (OSError, AttributeError, KeyError):
+            return False
+        self._keep, self._fn = lib, fn
+        return True
+
+    def compile(self) -> tuple[bytes, str, bytes | None]:
         """Compile with numba (this process then calls numba's function); returns the object
-        code and its symbol, for the disk."""
+        code, its symbol and the same as a shared library (None without a C compiler to link
+        it), for the disk."""
         import numba
         from numba import types
 
@@ -182,18 +191,70 @@ class NativeKernel:
         obj = lib._codegen._tm.emit_object(module)
         self._keep = cf
         self._fn = self._prototype()(cf.address)
-        return obj, cf.native_name
+        return obj, cf.native_name, _shared_library(module)
 
 
-def _save(path: Path, obj: bytes, symbol: str) -> bool:
-    """Write a compiled kernel (whole or not at all); False where the folder is not writable."""
+def _save(path: Path, obj: bytes, symbol: str, so: bytes | None = None) -> bool:
+    """Write a compiled kernel (whole or not at all), its shared library first (``so``, beside
+    it as ``.so``: the object names its checksum); False where the folder is not writable."""
     from tiltfusion.files import atomic_write
 
-    head = json.dumps({"symbol": symbol, "sha256": hashlib.sha256(obj).hexdigest()}).encode()
+    meta = {"symbol": symbol, "sha256": hashlib.sha256(obj).hexdigest()}
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        if so is not None:
+            with atomic_write(path.with_suffix(".so"), "wb") as f:
+                f.write(so)
+            meta["so"] = hashlib.sha256(so).hexdigest()
         with atomic_write(path, "wb") as f:
-            f.write(_FORMAT + head + b"\n" + obj)
+            f.write(_FORMAT + json.dumps(meta).encode() + b"\n" + obj)
         return True
     except Exception:  # a read-only install, a full disk: try the next folder, else compile next time
         return False
+
+
+@functools.cache
+def _host_id() -> str:
+    """This CPU as the key sees it: the model and feature flags the kernel may use. Read from
+    /proc/cpuinfo where there is one (importing llvmlite to ask costs ~0.3 s), else llvmlite's."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            info = f.read(1 << 16).split("\n\n")[0]
+        keep = [ln for ln in info.splitlines() if ln.split(":")[0].strip() in ("vendor_id", "model name", "flags",
+                                                                             "Features", "CPU part")]
+        if keep:
+            return "\n".join(keep)
+    except OSError:
+        pass
+    return repr(_llvm_host())
+
+
+def _llvm_host() -> tuple[str, str]:
+    import llvmlite.binding as llvm
+
+    return llvm.get_host_cpu_name(), llvm.get_host_cpu_features().flatten()
+
+
+def _shared_library(module) -> bytes | None:
+    """The compiled module as a shared library: position-independent code linked by the C
+    compiler (``cc``); None where there is none or it fails (the object is then loaded by llvmlite)."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if cc is None:
+        return None
+    try:
+        import llvmlite.binding as llvm
+
+        cpu, features = _llvm_host()
+        tm = llvm.Target.from_default_triple().create_target_machine(cpu=cpu, features=features, reloc="pic",
+                                                                     codemodel="default")
+        with tempfile.TemporaryDirectory(prefix="tiltfusion-native.") as d:
+            o, so = Path(d) / "k.o", Path(d) / "k.so"
+            o.write_bytes(tm.emit_object(module))
+            subprocess.run([cc, "-shared", "-o", str(so), str(o), "-lm"], check=True, capture_output=True, timeout=120)
+            return so.read_bytes()
+    except Exception:  # no linker, an odd platform: the object alone
+        return None

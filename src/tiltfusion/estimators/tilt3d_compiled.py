@@ -50,7 +50,7 @@ def _flat_source(entry: str, fixed: dict) -> str:
     else flattened and kept (whole or not at all; a read-only folder: the next one)."""
     from . import tilt3d_step
 
-    name = f"tilt3d_{entry}-{text_key(kernel_files(), entry, sorted(fixed.items()))}.flat.py"
+    name = f"tilt3d_{entry}-{text_key(kernel_files(), entry, sorted(fixed.items()))}.flat"
     paths = [d / name for d in cache_dirs(tilt3d_step.__file__)]
     for p in paths:
         try:
