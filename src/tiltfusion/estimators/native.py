@@ -39,6 +39,10 @@ _TYPES = {"i8": ("int64", ctypes.c_int64), "f8": ("float64", ctypes.c_double), "
           "p": ("float64", ctypes.c_void_p), "pb": ("uint8", ctypes.c_void_p)}  # p, pb: pointers (arrays' data; a bool is a byte)
 _FORMAT = b"tiltfusion-native 1\n"
 
+#: called once, just before the first kernel this process compiles (the command line's "first
+#: run only" note: said only when a compilation happens, not on a run that fails before one)
+compile_hook: Callable[[], None] | None = None
+
 
 def cache_dirs(module_file: str) -> list[Path]:
     """Where compiled kernels are looked for and written, in order (module doc)."""
@@ -113,6 +117,10 @@ class NativeKernel:
                         self.origin = "loaded"
                         break
                 else:
+                    global compile_hook
+                    hook, compile_hook = compile_hook, None
+                    if hook is not None:
+                        hook()
                     obj, symbol, so = self.compile()
                     self.origin = "compiled"
                     for p in paths:

@@ -79,25 +79,18 @@ def bar(total: float | None, desc: str, unit: str = "it", force: bool | None = N
 
 #: numba's cache files of the kernels a command compiles, by the module that holds them
 #: (``filter``'s single-axis and 3-D loops are NativeKernels instead: estimators/native.py)
-KERNELS = {"filter": ("estimators", "kalman"), "axis": ("estimators", "kalman"), "tune": ("tuning", "selftune"),
+KERNELS = {"axis": ("estimators", "kalman"), "tune": ("tuning", "selftune"),
            "tilt3d": ("estimators", "tilt3d"), "balance": ("estimators", "tilt3d")}
 
 
 def compile_note(echo: Callable[[str], None], kernels: str = "filter") -> None:
-    """Say so before the filters of ``kernels`` (a key of :data:`KERNELS`, or ``filter3d``: the
-    3-D batch loop of `filter --tilt3d`) are compiled for
+    """Say so before the filters of ``kernels`` (a key of :data:`KERNELS`; ``filter`` and
+    ``filter3d``, the batch loops of `filter` and `filter --tilt3d`: just before one is) are compiled for
     the first time (they are kept on disk: later runs load them in a fraction of a second)."""
-    if kernels in ("filter", "filter3d"):  # NativeKernels (estimators/native.py)
-        if kernels == "filter":
-            from tiltfusion.estimators.kalman import BATCH_KERNEL
+    if kernels in ("filter", "filter3d"):  # NativeKernels: said when one is compiled (estimators/native.py)
+        from tiltfusion.estimators import native
 
-            natives = [BATCH_KERNEL]
-        else:
-            from tiltfusion.estimators.tilt3d_compiled import batch_kernel, pitch_roll_kernel
-
-            natives = [batch_kernel(False, False), pitch_roll_kernel()]
-        if not all(k.cached() for k in natives):
-            echo("compiling the filters, first run only")
+        native.compile_hook = lambda: echo("compiling the filters, first run only")
         return
     room, module = KERNELS[kernels]
     here = Path(__file__).resolve().parent.parent / room / "__pycache__"  # tiltfusion/<room>, beside io/
