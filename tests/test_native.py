@@ -147,3 +147,19 @@ def test_the_3d_loop_is_the_streaming_step_with_records_to_the_bit():
     rows = [f.update(*g[0], *a[0], 0.0)] + [f.update(*g[k], *a[k], t[k] - t[k - 1]) for k in range(1, n)]
     assert np.array_equal(est.up, [[r.up_x, r.up_y, r.up_z] for r in rows])
     assert np.array_equal(est.at_rest, [r.at_rest for r in rows]) and np.array_equal(est.P[-1], f.P)
+
+
+def test_the_first_run_note_is_said_only_when_a_kernel_is_compiled(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))  # nothing compiled yet
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,gx,gy,gz,ax,ay,az\n0,0,0,0,0,0,9.8\n0.01,0,0,0,0,0,9.8\n0.01,0,0,0,0,0,9.8\n")
+    res = subprocess.run([sys.executable, "-m", "tiltfusion", "filter", str(bad), "--tilt3d", "--out",
+                          str(tmp_path / "x.csv")], capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 2 and res.stderr.strip().count("\n") == 0, res.stderr  # the error alone
+    assert "repeats the previous time stamp" in res.stderr and not (tmp_path / "x.csv").exists()
+    log = tmp_path / "log.csv"
+    log.write_text("t,gyro,incl\n" + "".join(f"{k / 100},0.5,{k / 1000}\n" for k in range(200)))
+    res = subprocess.run([sys.executable, "-m", "tiltfusion", "filter", str(log), "--out", str(tmp_path / "e.csv"),
+                          "--q-angle", "0.001", "--q-drift", "0.003", "--r", "0.03"], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert res.returncode == 0 and res.stderr.startswith("compiling the filters, first run only\n"), res.stderr
