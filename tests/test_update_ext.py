@@ -167,10 +167,11 @@ def test_tilt3d_update_from_c_gives_the_bits_of_the_closure_and_the_batch(ext, m
     monkeypatch.setenv(NO_EXT, "1")
     slow = Tilt3D()
     monkeypatch.delenv(NO_EXT)
-    assert type(fast.update).__name__ == "builtin_function_or_method"
-    assert type(slow.update).__name__ == "function"
     a = [fast.update(*r, d) for r, d in zip(rows, dt)]
     b = [slow.update(*r, d) for r, d in zip(rows, dt)]
+    # bound on the first call (a batch-only Tilt3D loads no step): C's, and the closure where switched off
+    assert type(fast.update).__name__ == "builtin_function_or_method"
+    assert type(slow.update).__name__ == "function" and slow.update.__name__ == "update"
     assert type(a[0]) is TiltSample and type(a[0].at_rest) is bool
     assert [s.at_rest for s in a] == [s.at_rest for s in b] and any(s.at_rest for s in a)
     np.testing.assert_array_equal(np.array([s[:14] for s in a]), np.array([s[:14] for s in b]))
