@@ -21,7 +21,8 @@ from tiltfusion.reference import ReferenceTilt3D, compare, noisy_imu_log
 
 CASES = {"defaults": Tilt3DParams(),
          "direction only, fixed r": Tilt3DParams.fixed_r(vel_noise_mps_per_sqrt_hz=math.inf, rest_time_s=1.0),
-         "velocity gated": Tilt3DParams(vel_gate=4.0, vel_noise_mps_per_sqrt_hz=0.003, acc_gate=6.0)}
+         "velocity gated, shocks": Tilt3DParams(vel_gate=4.0, vel_noise_mps_per_sqrt_hz=0.003, acc_gate=6.0,
+                                                shock_mps2=5.0)}
 
 
 def assert_equal(fast, ref, tol=1e-9):
@@ -48,6 +49,8 @@ def test_batch_and_stream_equal_the_reference_where_every_update_acts(case, log)
     # the log exercises what it should: rest (bias readings), the gate, missing readings
     assert ref.at_rest.sum() > 100 and np.isnan(acc[:, 0]).sum() >= 10
     assert np.sum(ref.nis > p.acc_gate) >= 5 or math.isinf(p.acc_gate)
+    jumps = np.linalg.norm(np.diff(acc[np.isfinite(acc[:, 0])], axis=0), axis=1)
+    assert np.sum(jumps > p.shock_mps2) >= 10 or p.shock_mps2 > 6  # ... and the shock model (one case)
     fast = Tilt3D(p).run(t, gyro, acc, loglik=True)
     assert_equal(fast, ref)
     np.testing.assert_allclose(fast.loglik, ref.loglik, rtol=0, atol=1e-9 * np.max(np.abs(ref.loglik)))

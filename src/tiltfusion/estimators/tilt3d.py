@@ -92,10 +92,14 @@ class Tilt3DParams:
                                   at constant speed: only velocity changes over ~this matter).
     vel_gate:                     chi-square (1 dof) gate on each velocity component; inf: off.
     gravity_mps2:                 nominal magnitude of gravity.
-    gyro_scale_std:               the gyro's scale-factor (and cross-axis) error, a fraction: a
-                                  reported tilt variance that grows by (this x the rate that tilts)^2
-                                  x 1 s per s and is corrected as the filter's own error is (not in
+    gyro_scale_std:               the gyro's scale-factor error per axis (1 sigma), a fraction: a
+                                  reported tilt variance, this^2 x the squared angle each axis turned
+                                  (earth x, y), shrunk as the filter corrects its own error (not in
                                   the gain: as a noise it made the filter far worse on BROAD).
+    shock_mps2:                   the shock model: a change of the accelerometer reading from one
+                                  sample to the next (earth x or y) beyond this is an impact the
+                                  sampling cannot integrate; its excess x dt is added to that
+                                  velocity component's std for the sample; inf turns it off.
     acc_bias_mps2:                the accelerometer's residual bias per axis (1 sigma): a tilt
                                   offset no filter can see, added to the reported tilt variance
                                   ((this / g)^2 per axis) but not to the gain.
@@ -125,6 +129,7 @@ class Tilt3DParams:
     vel_gate: float = math.inf
     gravity_mps2: float = GRAVITY_MPS2
     gyro_scale_std: float = 0.002
+    shock_mps2: float = 30.0
     acc_bias_mps2: float = 0.03
     rest: bool = True
     rest_gyro_dps: float = 2.0
@@ -146,7 +151,7 @@ class Tilt3DParams:
                 raise ParameterError(f"{f} must be a number, got {v!r}")
         positive = ("gyro_noise_dps_per_sqrt_hz", "bias_rw_dps_per_sqrt_s", "bias0_std_dps", "tilt0_std_deg",
                     "acc_noise_mps2_per_sqrt_hz", "acc_tilt_noise_deg_per_sqrt_hz", "vel_noise_mps_per_sqrt_hz",
-                    "vel_tau_s", "gravity_mps2", "acc_gate", "vel_gate", "rest_tau_s")
+                    "vel_tau_s", "gravity_mps2", "acc_gate", "vel_gate", "rest_tau_s", "shock_mps2")
         for f in positive:
             if not getattr(self, f) > 0:
                 raise ParameterError(f"{f} must be > 0, got {getattr(self, f)!r}")
@@ -185,7 +190,7 @@ class Tilt3DParams:
                 float(self.rest_tau_s), (self.tilt0_std_deg * _D2R) ** 2, (self.bias0_std_dps * _D2R) ** 2,
                 self.rest_rate_dps * _D2R, self.bias_max_dps * _D2R,
                 (self.gravity_mps2 * 2.0 * math.sin(0.5 * self.rest_tilt_deg * _D2R)) ** 2,
-                self.gyro_scale_std ** 2, (self.acc_bias_mps2 / self.gravity_mps2) ** 2)
+                self.gyro_scale_std ** 2, (self.acc_bias_mps2 / self.gravity_mps2) ** 2, float(self.shock_mps2))
 
 
 class TiltSample(NamedTuple):

@@ -7,7 +7,10 @@ load time (and none needs numba for it).
   the high-passed horizontal velocity ``v`` [m/s], the error covariance ``P`` (7 x 7, both
   halves kept equal), the rest detector's low-passes ``lg`` (gyro, rad/s), ``la``
   (accelerometer) and ``ra`` (the accelerometer's low-pass when the rest window began), the
-  rest time, the scale-factor variance ``vs`` and the ready flag.
+  rest time, the variance of the errors not estimated ``vs`` (the gyro scale's and ``vk``, the shocks'), the ready flag, the last accelerometer
+  reading ``ap`` and the gyro's then ``gp`` (the shock model's) and ``hs`` (for each sensor axis, the earth x, y
+  components of the angle it turned, as the filter has not yet corrected it: the gyro-scale
+  term's).
 * ``k``, the constants of :meth:`~tiltfusion.estimators.tilt3d.Tilt3DParams.constants`.
 * ``w``, scratch: ``A`` (F P), the gains, the error-state estimate ``d``, the transition's
   terms ``f`` (what a record keeps for the smoother) and the gyro reading in rad/s.
@@ -30,21 +33,26 @@ LG = P0 + N_ERR * N_ERR         # the gyro's low-pass (3)
 LA = LG + 3                     # the accelerometer's low-pass (3)
 RA = LA + 3                     # the accelerometer's low-pass when the rest window began (3)
 REST_S, VS, READY = RA + 3, RA + 4, RA + 5
-N_STATE = READY + 1
+AP = READY + 1                  # the last valid accelerometer reading (3)
+HS = AP + 3                     # x[HS + 2 a + c]: sensor axis a's turned angle, earth component c (6)
+GP = HS + 6                     # the gyro reading of that sample [rad/s] (3)
+VK = GP + 3                     # the shocks' tilt variance (reported, not in the gain) [rad^2]
+N_STATE = VK + 1
 #: the names of the state's slots (the C export's struct fields; P's lower half names the upper one)
 STATE_NAMES = (("qw", "qx", "qy", "qz", "bx", "by", "bz", "vx", "vy")
                + tuple(f"p{min(i, j)}{max(i, j)}" for i in range(N_ERR) for j in range(N_ERR))
-               + ("lgx", "lgy", "lgz", "lax", "lay", "laz", "rax", "ray", "raz", "rest_s", "vs", "ready"))
+               + ("lgx", "lgy", "lgz", "lax", "lay", "laz", "rax", "ray", "raz", "rest_s", "vs", "ready",
+                  "apx", "apy", "apz", "hsxx", "hsxy", "hsyx", "hsyy", "hszx", "hszy", "gpx", "gpy", "gpz", "vk"))
 
 # -- the constants k, in the order of Tilt3DParams.constants() (densities in rad, s, m)
 CONSTS = ("q_gyro", "q_bias", "q_vel", "r_acc", "k_mag", "gate_acc", "r_vel", "use_vel", "inv_tau_v",
           "gate_vel", "g0", "use_rest", "rest_g2", "rest_a2", "rest_time", "rest_tau", "p0_tilt", "p0_bias",
-          "rest_rate", "bias_max", "rest_tilt2", "q_scale", "tilt_floor")
+          "rest_rate", "bias_max", "rest_tilt2", "q_scale", "tilt_floor", "shock")
 N_CONST = len(CONSTS)
 K0 = N_STATE                    # the constants follow the state in one buffer: k[Q_GYRO] = buf[K0]
 (Q_GYRO, Q_BIAS, Q_VEL, R_ACC, K_MAG, GATE_ACC, R_VEL, USE_VEL, INV_TAU_V, GATE_VEL, G0, USE_REST, REST_G2,
  REST_A2, REST_TIME, REST_TAU, P0_TILT, P0_BIAS, REST_RATE, BIAS_MAX, REST_TILT2, Q_SCALE,
- TILT_FLOOR) = range(K0, K0 + N_CONST)
+ TILT_FLOOR, SHOCK) = range(K0, K0 + N_CONST)
 
 # -- the scratch w, after the constants
 WA = K0 + N_CONST               # A = F P (7 x 7)

@@ -24,11 +24,12 @@ from __future__ import annotations
 from math import atan2, cos, exp, log, sin, sqrt
 
 
-from .tilt3d_state import (BIAS_MAX, BX, D2R, G0, GATE_ACC, GATE_VEL, INF, INV_TAU_V, K_MAG, LA, LG, LOG_2PI, NAN, N_ERR,
+from .tilt3d_state import (AP, BIAS_MAX, BX, D2R, GP, G0, GATE_ACC, GATE_VEL, HS, INF, INV_TAU_V, K_MAG, LA, LG,
+                           LOG_2PI, NAN, N_ERR,
                            N_F, N_STATE, P0, P0_BIAS, P0_TILT, P0_VEL, PAIRS, QW, QX, QY, QZ, Q_BIAS, Q_GYRO,
                            Q_SCALE, Q_VEL, R2D, RA, READY, REST_A2, REST_G2, REST_RATE, REST_S, REST_TAU,
-                           REST_TILT2, REST_TIME, R_ACC, R_VEL, TILT_FLOOR, USE_REST, USE_VEL, VS, VX, VY, WA,
-                           WD, WF, WG, WK, WKV, WM, WSAVE, WY)
+                           REST_TILT2, REST_TIME, R_ACC, R_VEL, SHOCK, TILT_FLOOR, USE_REST, USE_VEL, VS, VX, VY, WA,
+                           VK, WD, WF, WG, WK, WKV, WM, WSAVE, WY)
 
 def ip(i, j):
     """x[ip(i, j)] is P[i, j], the error covariance (both halves kept)."""
@@ -211,12 +212,21 @@ def initialise(x, k, w, ax, ay, az, an2):
     x[RA + 2] = az
     x[REST_S] = 0.0
     x[READY] = 1.0
+    x[AP] = ax
+    x[AP + 1] = ay
+    x[AP + 2] = az
+    for a in range(3):
+        x[GP + a] = w[WG + a]
+    for a in range(6):
+        x[HS + a] = 0.0
+    x[VS] = 0.0
+    x[VK] = 0.0
 
 
 def predict(x, k, w, ax, ay, az, acc_ok, dt):
     """The prediction over dt: the exact rotation for a constant rate, the high-passed
-    velocity, the transition, P <- F P F' + Q, the scale-factor variance. Returns the first
-    two rows of the rotation (sensor to earth)."""
+    velocity, the transition, P <- F P F' + Q, the gyro-scale term's turned angles, the
+    shock model. Returns the first two rows of the rotation (sensor to earth)."""
     qw = x[QW]
     qx = x[QX]
     qy = x[QY]
@@ -257,17 +267,80 @@ def predict(x, k, w, ax, ay, az, acc_ok, dt):
         x[VX] = phi * x[VX]
         x[VY] = phi * x[VY]
     transition(w, WF, dt, phi, k[G0], r00, r01, r02, r10, r11, r12)
-    # the scale-factor error's tilt variance (reported, not in the gain): driven by the rate
-    # that tilts (earth x, y; correlated over ~1 s), corrected as the filter's own error is
-    h = r00 * wx + r01 * wy + r02 * wz
-    u = r10 * wx + r11 * wy + r12 * wz
-    x[VS] = x[VS] + k[Q_SCALE] * (h * h + u * u) / dt
+    # the gyro-scale error's tilt (reported, not in the gain): a scale error s_a of axis a
+    # tilts the estimate by s_a times the angle turned about a, its earth x, y components
+    # summed here (and shrunk as the filter corrects its own error, scale_variance)
+    x[HS] = x[HS] + r00 * wx
+    x[HS + 1] = x[HS + 1] + r10 * wx
+    x[HS + 2] = x[HS + 2] + r01 * wy
+    x[HS + 3] = x[HS + 3] + r11 * wy
+    x[HS + 4] = x[HS + 4] + r02 * wz
+    x[HS + 5] = x[HS + 5] + r12 * wz
     predict_covariance(x, w, k[Q_GYRO], k[Q_BIAS], k[Q_VEL], dt)
+    if acc_ok:
+        shock(x, k, w, ax, ay, az, r00, r01, r02, r10, r11, r12, dt)
     x[QW] = qw
     x[QX] = qx
     x[QY] = qy
     x[QZ] = qz
     return r00, r01, r02, r10, r11, r12
+
+
+def shock(x, k, w, ax, ay, az, r00, r01, r02, r10, r11, r12, dt):
+    """The shock model. The filter integrates the sampled specific force (into v) and rate
+    (into q), which is the body's motion only if both change slowly against the sampling.
+    An impact (a tap, a knock: up to 15 g for a sample or two, the sensor ringing) does not:
+    the samples' integrals are not the velocity change nor the turn. So a sample whose
+    accelerometer reading jumps from the last valid one by more than k[SHOCK] m/s^2 (a
+    smooth motion changes far less per sample) is a shock, and the error of what it
+    integrates is taken to be as large as the jump beyond smooth: each velocity component's
+    standard deviation grows by dt (|jump, earth x or y| - k[SHOCK]), so the kick is not
+    learnt as velocity (nor, through it, as tilt), and the tilt's by dt |the gyro's jump,
+    earth x or y|, in the reported variance only (x[VK]): in the gain it would hand the
+    tilt to the accelerometer while the sensor still rings (BROAD trial 25: 0.4 -> 2.1 deg).
+    inf: off."""
+    d0 = ax - x[AP]
+    d1 = ay - x[AP + 1]
+    d2 = az - x[AP + 2]
+    if d0 * d0 + d1 * d1 + d2 * d2 > k[SHOCK] * k[SHOCK]:
+        h = r00 * d0 + r01 * d1 + r02 * d2
+        if h < 0.0:
+            h = -h
+        h = (h - k[SHOCK]) * dt
+        if h > 0.0:
+            x[ip(5, 5)] = x[ip(5, 5)] + h * h
+        h = r10 * d0 + r11 * d1 + r12 * d2
+        if h < 0.0:
+            h = -h
+        h = (h - k[SHOCK]) * dt
+        if h > 0.0:
+            x[ip(6, 6)] = x[ip(6, 6)] + h * h
+        d0 = w[WG] - x[GP]
+        d1 = w[WG + 1] - x[GP + 1]
+        d2 = w[WG + 2] - x[GP + 2]
+        h = (r00 * d0 + r01 * d1 + r02 * d2) * dt
+        u = (r10 * d0 + r11 * d1 + r12 * d2) * dt
+        x[VK] = x[VK] + h * h + u * u
+    x[AP] = ax
+    x[AP + 1] = ay
+    x[AP + 2] = az
+    x[GP] = w[WG]
+    x[GP + 1] = w[WG + 1]
+    x[GP + 2] = w[WG + 2]
+
+
+def scale_variance(x, k, shrink):
+    """The variance of the errors not estimated, after the measurements: a fixed error e
+    shrinks as e <- (1 - K) e, and 1 - K = P+ / P- for one component, so by ``shrink``, the
+    filter's own tilt variance after over before them. The gyro scale's: the turned angles
+    (x[HS:HS + 6]) shrunk, their variance for scale errors drawn per axis with std
+    gyro_scale_std q_scale times the sum of their squares; the shocks' (x[VK]) by shrink^2."""
+    u = 0.0
+    for a in range(6):
+        x[HS + a] = x[HS + a] * shrink
+        u = u + x[HS + a] * x[HS + a]
+    x[VK] = x[VK] * shrink * shrink
+    x[VS] = k[Q_SCALE] * u + x[VK]
 
 
 def rest_detect(x, k, w, ax, ay, az, acc_ok, dt):
@@ -440,11 +513,13 @@ def step(x, k, w, gx, gy, gz, ax, ay, az, dt, loglik, record, rec_q, rec_v, rec_
             record_prior(rec_q, rec_v, rec_p, rec_f, i, x, w)
         if k[USE_REST]:
             rest_now = rest_detect(x, k, w, ax, ay, az, acc_ok, dt)
+        h = 1.0
         if acc_ok or rest_now:
             nis, ll = correct(x, k, w, ax, ay, az, an2, acc_ok, rest_now, r00, r01, r02, r10, r11, r12, dt,
                               loglik)
-            if tp > 0.0:  # the scale-factor variance is corrected as the filter's own error is
-                x[VS] = x[VS] * (x[ip(0, 0)] + x[ip(1, 1)]) / tp
+            if tp > 0.0:
+                h = (x[ip(0, 0)] + x[ip(1, 1)]) / tp
+        scale_variance(x, k, h)
     return nis, rest_now, predicted, ll
 
 

@@ -153,6 +153,7 @@ _TILT3D_CONSTS = {
                   "(p->gravity_mps2 * 2.0f * tf3_sinf(0.5f * p->rest_tilt_deg * TF3_D2R))",
     "q_scale": "p->gyro_scale_std * p->gyro_scale_std",
     "tilt_floor": "(p->acc_bias_mps2 / p->gravity_mps2) * (p->acc_bias_mps2 / p->gravity_mps2)",
+    "shock": "p->shock_mps2",
 }
 _TILT3D_INT_CONSTS = ("use_vel", "use_rest")
 _TILT3D_INPUTS = ("gx", "gy", "gz", "ax", "ay", "az", "dt")
@@ -253,7 +254,8 @@ _TILT3D_FIELD_DOCS = {
     "vel_tau_s": "the velocity's high-pass time constant [s]",
     "vel_gate": "chi-square gate (1 dof) on the velocity; INFINITY: off",
     "gravity_mps2": "magnitude of gravity [m/s^2]",
-    "gyro_scale_std": "gyro scale-factor error (fraction): tilt noise grows with the rate",
+    "gyro_scale_std": "gyro scale-factor error (fraction): tilt variance grows with the angle turned",
+    "shock_mps2": "shock model: a per-sample change beyond this [m/s^2] widens the velocity",
     "acc_bias_mps2": "accelerometer residual bias [m/s^2]: reported tilt variance only",
     "rest": "1: learn the bias from the gyro at rest",
     "rest_gyro_dps": "at rest the gyro stays this close to its low-pass [deg/s]",

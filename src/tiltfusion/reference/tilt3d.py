@@ -10,6 +10,10 @@ y), the bias error (3), the velocity error (2); covariance P (7 x 7). Per step o
               F = I, F[0:2, 2:5] = -dt R[0:2, :], F[5, 5] = F[6, 6] = phi,
                      F[5, 1] = phi dt g, F[6, 0] = -phi dt g
               P <- F P F' + Q dt,  Q = diag(q_gyro, q_gyro, q_bias x 3, q_vel x 2)
+              shock, when |f - f_last| > shock (f_last, w_last: the last sample with a reading):
+                  per earth axis c = x, y, e = |(R (f - f_last))[c]| - shock,
+                  P[5 + c, 5 + c] += (e dt)^2 where e > 0; vk += |(R (w - w_last))[0:2] dt|^2
+              gyro scale: H[a] += R[0:2, a] (w - b)[a] dt for each sensor axis a
     measure   one at a time, on the error estimate dx (from 0):
               the accelerometer's direction: z = the rotation vector (earth x, y) taking
                   u = R f / |f| onto e_z, H = [I2 0], R_acc = (r_acc / dt + k_mag ((|f| - g)/g)^2) I2;
@@ -19,8 +23,10 @@ y), the bias error (3), the velocity error (2); covariance P (7 x 7). Per step o
               K = P H' S^-1, dx <- dx + K (y - H dx), P <- (I - K H) P (I - K H)' + K R K'
               (R the gated S less H P H')
     reset     q <- exp(dtheta / 2) (x) q, b <- b + dx[2:5], v <- v + dx[5:7]
+    extra     c = tr(P+[0:2, 0:2]) / tr(P-[0:2, 0:2]),  H <- c H,  vk <- c^2 vk,
+              vs = q_scale sum(H^2) + vk  (reported in tilt_std, not in the gain)
 
-with the rest detector, the scale-factor variance and the finite-state guard of the module
+with the rest detector and the finite-state guard of the module
 doc of :mod:`tiltfusion.estimators.tilt3d`. Written to be read and to check the fast paths
 (numba batch, the compiled streaming step, the exported C) against, not to be fast.
 """
@@ -82,7 +88,8 @@ class ReferenceTilt3D:
         out.t = t.copy()
         out.loglik = np.zeros(n) if loglik else None
         s = {"q": np.array([1.0, 0.0, 0.0, 0.0]), "b": np.zeros(3), "v": np.zeros(2), "P": np.zeros((7, 7)),
-             "lg": np.zeros(3), "la": np.zeros(3), "ra": np.zeros(3), "rest_s": 0.0, "vs": 0.0, "ready": False}
+             "lg": np.zeros(3), "la": np.zeros(3), "ra": np.zeros(3), "rest_s": 0.0, "vs": 0.0, "ready": False,
+             "ap": np.zeros(3), "gp": np.zeros(3), "hs": np.zeros((3, 2)), "vk": 0.0}
         for i in range(n):
             if i and not t[i] > t[i - 1]:
                 raise ParameterError(f"time stamps must increase: t[{i}] = {t[i]!r} after {t[i - 1]!r}")
@@ -122,6 +129,7 @@ class ReferenceTilt3D:
                 s["P"] = np.diag([k["p0_tilt"]] * 2 + [k["p0_bias"]] * 3 + [P0_VEL] * 2)
                 s["lg"], s["la"], s["ra"] = g.copy(), f.copy(), f.copy()
                 s["rest_s"], s["ready"] = 0.0, True
+                s["ap"], s["gp"], s["hs"], s["vs"], s["vk"] = f.copy(), g.copy(), np.zeros((3, 2)), 0.0, 0.0
             return nis, rest, ll
         # predict
         rotvec = (g - s["b"]) * dt
@@ -136,9 +144,18 @@ class ReferenceTilt3D:
         F[5, 1], F[6, 0] = phi * dt * k["g0"], -phi * dt * k["g0"]
         Q = np.diag([k["q_gyro"]] * 2 + [k["q_bias"]] * 3 + [k["q_vel"]] * 2) * dt
         P = F @ s["P"] @ F.T + Q
-        tilting = (R @ rotvec)[:2]  # the rate that tilts drives the scale-factor variance
-        s["vs"] += k["q_scale"] * float(tilting @ tilting) / dt
+        if acc_ok:  # the shock model: an accelerometer jump beyond `shock` is not integrated as motion
+            if np.sum((f - s["ap"]) ** 2) > k["shock"] ** 2:
+                e = np.abs(R[0:2] @ (f - s["ap"])) - k["shock"]
+                for c in range(2):
+                    if e[c] > 0:
+                        P[5 + c, 5 + c] += (e[c] * dt) ** 2
+                turn = R[0:2] @ (g - s["gp"]) * dt  # the turn's error: reported, not in the gain
+                s["vk"] += float(turn @ turn)
+            s["ap"], s["gp"] = f.copy(), g.copy()
+        s["hs"] = s["hs"] + R[0:2].T * rotvec[:, None]  # each axis' turned angle, earth x, y
         tp = P[0, 0] + P[1, 1]
+        shrink = 1.0
         if k["use_rest"]:
             rest = ReferenceTilt3D._rest(s, k, P, g, f, acc_ok, dt)
         if acc_ok or rest:
@@ -171,7 +188,10 @@ class ReferenceTilt3D:
             s["b"] = s["b"] + dx[2:5]
             s["v"] = s["v"] + dx[5:7]
             if tp > 0:
-                s["vs"] *= (P[0, 0] + P[1, 1]) / tp
+                shrink = (P[0, 0] + P[1, 1]) / tp
+        s["hs"] = s["hs"] * shrink  # a fixed error shrinks as the filter's own variance does
+        s["vk"] = s["vk"] * shrink ** 2
+        s["vs"] = k["q_scale"] * float(np.sum(s["hs"] ** 2)) + s["vk"]
         s["q"], s["P"] = q, P
         return nis, rest, ll
 
