@@ -75,6 +75,21 @@ def condition_log(name: str, seed: int, scale_std: float = 0.002, latency_s: flo
     return log
 
 
+def bias_share(seeds) -> float:
+    """The still logs' NEES if the tilt error were the residual accelerometer bias alone:
+    |b across up|^2 / g^2 over the 2 (b/g)^2 tilt_std counts, per seed's signs, averaged (a
+    bias of +-b per axis across a fixed up varies 0.45-1.42 with the signs)."""
+    out = []
+    for seed in seeds:
+        rng = np.random.default_rng([seed, 12])
+        rng.standard_normal(3)  # the scale draw condition_log makes first
+        b = rng.choice([-1.0, 1.0], 3)
+        u = quat_up(np.asarray(CONDITIONS["still"]["q0"], dtype=float)[None] / np.linalg.norm(
+            CONDITIONS["still"]["q0"]))[0]
+        out.append((b @ b - (b @ u) ** 2) / 2)
+    return float(np.mean(out))
+
+
 def honesty_tables(seeds) -> None:
     def nees(est, log):
         k = log.t > 5
@@ -94,13 +109,9 @@ def honesty_tables(seeds) -> None:
                     vals.append(nees(Tilt3D(p).run(log.t, log.gyro, log.acc), log))
                 cells.append(f"{np.mean(vals):.2f}")
             print(f"| {name}, {'tuned on the log' if tuned else 'defaults'} | " + " | ".join(cells) + " |")
-        if name == "fast turns":  # the value the rule supports (docs/imu.md, gyro_scale_std)
-            cells = []
-            for sc in SCALES:
-                logs = [condition_log(name, seed, sc) for seed in seeds]
-                vals = [nees(Tilt3D(gyro_scale_std=0.0005).run(g.t, g.gyro, g.acc), g) for g in logs]
-                cells.append(f"{np.mean(vals):.2f}")
-            print(f"| {name}, gyro_scale_std 0.05 % | " + " | ".join(cells) + " |")
+        if name == "still":  # what the accelerometer bias's draws alone give (the filter's error ~0)
+            print(f"| still, the residual bias's own share for these draws | {bias_share(seeds):.2f} "
+                  f"(seeds 100-119: {bias_share(range(100, 120)):.2f}) | | | |")
     lat = 0.010
     print(f"\n| inclination RMSE after 5 s [deg], readings {1000 * lat:g} ms late | filter | filter, compensated | "
           "smoother | smoother, compensated |\n|---|---|---|---|---|")

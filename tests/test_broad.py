@@ -142,13 +142,16 @@ def test_real_trials_offline_target_with_the_latency():
 @needs_real
 def test_real_trials_tuned_and_honest():
     """Tuned on each trial's own log (no truth): no worse than the defaults by more than 5 %
-    on any trial; the online filter's tilt_std not overconfident beyond the still samples'
-    error (the reference's own) by more than a factor 2 in NEES (the tapping trial: 1.8)."""
-    res = run_benchmark(REAL, ["tiltfusion", "tiltfusion-tuned"], timing=False)
+    on any trial; the online filter's tilt_std, with the truth's error accounted for as the
+    benchmark does (the reference's 2.4 ms lag compensated, fitted leave-one-out, and less
+    the still samples' error, the reference's own), not overconfident: NEES <= 1.4 (the
+    tapping trial was 1.67 before the shock model)."""
+    res = run_benchmark(REAL, ["tiltfusion", "tiltfusion-tuned", "tiltfusion+latency"], timing=False)
     for name in res.trials:
         assert res.rmse["tiltfusion-tuned"][name] < 1.05 * res.rmse["tiltfusion"][name], format_table(res)
         h = res.honesty[name]
-        assert 0.3 < h["nees"] < 2.5 and h["nees_less_reference"] < 2.0, (name, h)
+        assert h["latency_s"] > 1e-3, (name, h)
+        assert 0.3 < h["nees"] < 3.0 and h["nees_less_reference"] < 1.4, (name, h)
     assert "Honest sigma" in format_table(res)
 
 

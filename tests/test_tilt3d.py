@@ -294,3 +294,52 @@ def test_tilt_std_is_honest_with_the_defaults_and_tuned(name):
     # (without the errors it does not estimate in tilt_std, NEES is 23-58 here)
     assert 0.7 < d < 1.4, d
     assert 0.7 < t < 1.4, t
+
+
+def with_impacts(log, seed, per_s=1.0, peak_g=12.0, peak_dps=200.0):
+    """Taps on a log: a sample whose accelerometer and gyro jump (the sampled peak of a short
+    impact, up to peak_g and peak_dps in random directions) and a rebound on the next one
+    (the sensor ringing). Neither is motion, so the log's truth stays the truth."""
+    rng = np.random.default_rng([seed, 25])
+    n = len(log.t)
+    idx = np.flatnonzero(rng.random(n) < per_s * np.median(np.diff(log.t)))
+    for i in idx[(log.t[idx] > 6) & (idx < n - 2)]:
+        u, v = rng.standard_normal(3), rng.standard_normal(3)
+        u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+        log.acc[i] += peak_g * 9.81 * u * rng.uniform(0.5, 1)
+        log.acc[i + 1] -= 0.5 * peak_g * 9.81 * u * rng.uniform(0, 1)
+        log.gyro[i] += peak_dps * v * rng.uniform(0.5, 1)
+        log.gyro[i + 1] -= peak_dps * v * rng.uniform(0.3, 1)
+    return log
+
+
+def test_a_shock_is_not_learnt_as_velocity_or_tilt_with_a_tiny_sigma():
+    # (BROAD trial 25's taps: without the shock model its NEES was 1.97, the velocity 0.33 m/s
+    # against a sigma of 0.008)
+    logs = [with_impacts(real_sensor_log("moving", s), s) for s in range(3)]
+    k = logs[0].t > 5
+
+    def nees_rmse(**kw):
+        ests = [Tilt3D(**kw).run(g.t, g.gyro, g.acc) for g in logs]
+        rmse = np.mean([np.sqrt(np.mean(tilt_error_deg(e.up, g.up)[k] ** 2)) for e, g in zip(ests, logs)])
+        return np.mean([tilt_nees(e, g) for e, g in zip(ests, logs)]), rmse
+
+    nees_on, rmse_on = nees_rmse()
+    nees_off, rmse_off = nees_rmse(shock_mps2=math.inf)
+    assert nees_on <= 1.4 < nees_off, (nees_on, nees_off)
+    assert rmse_on < 0.7 * rmse_off, (rmse_on, rmse_off)
+
+
+def test_the_gyro_scale_term_is_honest_for_a_scale_error_of_its_size():
+    # fast turns (200 deg/s), each axis' scale off by N(0, gyro_scale_std^2): the term grows with
+    # the angle each axis turned (a turn back and forth cancels its own error); the old form,
+    # growing with the rate, gave NEES 0.41 here (its sigma 1.6x too large)
+    p = Tilt3DParams()
+    vals = []
+    for seed in range(5):
+        rng = np.random.default_rng([seed, 12])
+        scale = tuple(float(v) for v in p.gyro_scale_std * rng.standard_normal(3))
+        log = simulate_imu(40, 200, ImuMotion(rate_dps=200, sway_mps2=0.5, gyro_scale=scale, **SENSOR), seed=seed)
+        log.acc += p.acc_bias_mps2 * rng.choice([-1.0, 1.0], 3)
+        vals.append(tilt_nees(Tilt3D(p).run(log.t, log.gyro, log.acc), log))
+    assert 0.7 < np.mean(vals) < 1.4, vals

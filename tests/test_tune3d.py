@@ -164,3 +164,19 @@ def test_tune_subtracts_the_calibrated_accelerometer_offset(tmp_path, capsys):
                  "--out", str(tmp_path / "est.csv")]) == 0
     err = capsys.readouterr().err
     assert f"acc_mag_weight = {want.acc_mag_weight:.4g}" in err, err
+
+
+def test_a_short_calm_log_s_nis_below_one_is_explained_as_the_direction_floor():
+    # `filter --tilt3d` on a 20-s `simulate imu` log printed "NIS per dof 0.22" with no word:
+    # the direction's variance (acc_tilt_noise, not tuned) is a floor for the body's
+    # accelerations, ~20x the accelerometer's white noise, so a calm log's NIS sits below 1
+    from tiltfusion.sim.imu import cli_motion
+    from tiltfusion.tuning.tune3d import summary
+
+    log = simulate_imu(20, 100, cli_motion("free", 20), seed=0)
+    res = tune_tilt3d(log.t, log.gyro, log.acc)
+    assert res.nis_mean < 0.5
+    white = math.degrees(res.params.acc_noise_mps2_per_sqrt_hz / GRAVITY_MPS2)
+    assert res.params.acc_tilt_noise_deg_per_sqrt_hz / white > 10
+    line = summary(res)[0]
+    assert "below 1: acc_tilt_noise" in line and "x the accelerometer's noise" in line

@@ -26,6 +26,10 @@ Per step of length dt (from the time stamps, so irregular sampling is fine):
   own accelerations integrate to a bounded velocity: this is the accelerometer seen
   through a second-order low-pass, which is what rejects the accelerations of a
   moving body (the single most effective part on the BROAD benchmark, docs/imu.md).
+* shocks: a sample whose accelerometer reading jumps from the last by more than
+  ``shock_mps2`` (an impact the sampling cannot integrate) widens the velocity's variance
+  by the jump's excess x dt and the reported tilt variance by the gyro's jump x dt
+  (:func:`~.tilt3d_step.shock`).
 * at rest (optional, a VQF-like detector: gyro and accelerometer within thresholds of
   their low-passed values for ``rest_time_s``) the gyro reading is a measurement of the
   bias, which learns it in seconds, including the axis that points up.

@@ -286,6 +286,17 @@ def predict(x, k, w, ax, ay, az, acc_ok, dt):
     return r00, r01, r02, r10, r11, r12
 
 
+def jump_excess(jump, limit, dt):
+    """dt (|jump| - limit) where |jump| > limit, else 0: a jump's part beyond smooth, as a velocity."""
+    u = jump
+    if u < 0.0:
+        u = -u
+    u = (u - limit) * dt
+    if u < 0.0:
+        u = 0.0
+    return u
+
+
 def shock(x, k, w, ax, ay, az, r00, r01, r02, r10, r11, r12, dt):
     """The shock model. The filter integrates the sampled specific force (into v) and rate
     (into q), which is the body's motion only if both change slowly against the sampling.
@@ -304,17 +315,11 @@ def shock(x, k, w, ax, ay, az, r00, r01, r02, r10, r11, r12, dt):
     d2 = az - x[AP + 2]
     if d0 * d0 + d1 * d1 + d2 * d2 > k[SHOCK] * k[SHOCK]:
         h = r00 * d0 + r01 * d1 + r02 * d2
-        if h < 0.0:
-            h = -h
-        h = (h - k[SHOCK]) * dt
-        if h > 0.0:
-            x[ip(5, 5)] = x[ip(5, 5)] + h * h
+        h = jump_excess(h, k[SHOCK], dt)
+        x[ip(5, 5)] = x[ip(5, 5)] + h * h
         h = r10 * d0 + r11 * d1 + r12 * d2
-        if h < 0.0:
-            h = -h
-        h = (h - k[SHOCK]) * dt
-        if h > 0.0:
-            x[ip(6, 6)] = x[ip(6, 6)] + h * h
+        h = jump_excess(h, k[SHOCK], dt)
+        x[ip(6, 6)] = x[ip(6, 6)] + h * h
         d0 = w[WG] - x[GP]
         d1 = w[WG + 1] - x[GP + 1]
         d2 = w[WG + 2] - x[GP + 2]

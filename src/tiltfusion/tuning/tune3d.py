@@ -260,9 +260,17 @@ def read_imu_log(log: str, *, acc_unit: str | None = None, gyro_unit: str | None
 
 def summary(res: Tilt3DTuning) -> list[str]:
     """Lines saying what :func:`tune_tilt3d` found, for the CLI."""
+    p = res.params
+    # the direction's variance is a floor for the body's own accelerations, far above the
+    # accelerometer's white noise: on a calm log the NIS sits well below 1 (0.002 at rest on a
+    # simulated MPU-6050, 0.2-0.4 over a 20-120 s run); that is the floor, not a misfit
+    white = math.degrees(p.acc_noise_mps2_per_sqrt_hz / p.gravity_mps2)
+    floor = f" (below 1: acc_tilt_noise {p.acc_tilt_noise_deg_per_sqrt_hz:.3g} deg/sqrt(Hz), the floor for " \
+        f"the body's accelerations, is {p.acc_tilt_noise_deg_per_sqrt_hz / white:.0f}x the accelerometer's noise)" \
+        if res.nis_mean < 0.8 and white > 0 else ""
     lines = [f"3-D filter tuned on {res.window[1] - res.window[0]:.4g} s ({res.n} rows) by the innovation "
              f"likelihood (no truth): log L {res.loglik:.6g} (defaults {res.loglik_defaults:.6g}); "
-             f"NIS per dof {res.nis_mean:.3g}; {res.seconds:.2f} s"]
+             f"NIS per dof {res.nis_mean:.3g}{floor}; {res.seconds:.2f} s"]
     for k, e in res.estimates.items():
         how = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else (
             "measured on the quietest second" if k in ("gyro_noise_dps_per_sqrt_hz", "acc_noise_mps2_per_sqrt_hz")
