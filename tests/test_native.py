@@ -1,13 +1,17 @@
 """The compiled single-axis loop kept on disk (estimators/native.py): a later process runs it
-without importing numba, with the same bits; a damaged or foreign file is compiled afresh."""
+without importing numba, with the same bits; a damaged or foreign file is compiled afresh. And
+numba's disk cache of the other single-axis kernels (the adaptive run, the smoother's forward
+pass): hit by a later process, never stale when only kalman_equations.py changes."""
 
 import os
+import shutil
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
+import tiltfusion
 from tiltfusion import TiltKalman
 from tiltfusion.estimators.kalman import native_kernel
 from tiltfusion.estimators.native import NativeKernel
@@ -75,3 +79,45 @@ def test_a_kernel_that_needs_numbas_runtime_is_refused(tmp_path):
         k.compile()
     with pytest.raises(ValueError, match="unknown argument type"):
         NativeKernel("bad", raises, "i8 f4", [__file__])
+
+
+STEP_EDITED = """
+import sys, numpy as np, tiltfusion
+from tiltfusion import AdaptiveTiltKalman, TiltKalman
+from tiltfusion.estimators import kalman
+assert tiltfusion.__file__.startswith(sys.argv[1]), tiltfusion.__file__
+rng = np.random.default_rng(5)
+t = np.cumsum(rng.uniform(0.005, 0.015, 400)); g = rng.normal(0, 2, 400); i = rng.normal(0, 1, 400)
+i[::5] = np.nan
+batch = AdaptiveTiltKalman().run(t, g, i).angle
+f = AdaptiveTiltKalman()
+stream = [f.update(g[0], i[0], 0.0).angle] + [f.update(g[k], i[k], t[k] - t[k - 1]).angle for k in range(1, 400)]
+post = TiltKalman().run_record(t, g, i).posterior[:, 0]
+f = TiltKalman()
+plain = [f.update(g[0], i[0], 0.0).angle] + [f.update(g[k], i[k], t[k] - t[k - 1]).angle for k in range(1, 400)]
+hits = [sum(k.stats.cache_hits.values()) for k in (kalman._kernel(False, False, True), kalman._record_kernel(False, False))]
+print(np.array_equal(batch, stream), np.array_equal(post, plain), *hits)
+"""
+
+
+def test_numba_kernels_follow_an_edited_step_and_hit_the_cache_otherwise(tmp_path):
+    # a copy of the package, as a user's edit of kalman_equations.py meets numba's disk cache
+    src = tmp_path / "src"
+    shutil.copytree(os.path.dirname(tiltfusion.__file__), src / "tiltfusion",
+                    ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.nbi", "*.nbc"))
+    env = dict(os.environ, PYTHONPATH=str(src), NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+
+    def run() -> list[str]:
+        res = subprocess.run([sys.executable, "-c", STEP_EDITED, str(src)], capture_output=True, text=True,
+                             env=env, timeout=600)
+        assert res.returncode == 0, res.stderr
+        return res.stdout.split()
+
+    assert run() == ["True", "True", "0", "0"]  # compiled: the batch kernels are the streaming step
+    assert run() == ["True", "True", "1", "1"]  # a second process loads both from the disk cache
+    # the step alone changes (the drift's process noise doubled): kalman.py, numba's cache key, is untouched
+    equations = src / "tiltfusion" / "estimators" / "kalman_equations.py"
+    text = equations.read_text()
+    assert text.count("p11 = a * a * p11 + q_drift * dt") == 1
+    equations.write_text(text.replace("p11 = a * a * p11 + q_drift * dt", "p11 = a * a * p11 + 2.0 * q_drift * dt"))
+    assert run() == ["True", "True", "0", "0"]  # compiled afresh with the new step, not a stale kernel

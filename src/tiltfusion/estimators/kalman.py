@@ -22,7 +22,8 @@ lag dominating instead, the two are within 10 % (``benchmarks/run.py`` measures 
 
 One core: the arithmetic of a step is the plain function :func:`kalman_step` in
 ``kalman_equations.py`` (the paper's equations, with the variants as flags). numba compiles it
-into the batch ``run`` with the flags as constants, and :func:`stream_factory` inlines it into
+into the batch loops with the flags folded and the step inlined by the one rewriter (so a
+changed step is a kernel of another name, never a stale disk-cache entry), and :func:`stream_factory` inlines it into
 the streaming ``update`` closures with the flags folded (no numpy, no attribute look-ups per
 sample): the same operations in the same order, so stream and batch agree to the bit. Where the
 optional C extension is built (estimators/extension.py), ``update`` is that step translated to C
@@ -44,7 +45,7 @@ from .base import MAX_TIME_S, ClosureFilter, DerivedEstimates, Estimate, Estimat
 from . import extension
 from .kalman_equations import MAX_READING, checked, kalman_step, make_adaptive_update, make_update
 from .native import NativeKernel
-from .rewrite import specialize
+from .rewrite import compile_for_numba, specialize
 
 __all__ = ["FilterRecord", "KalmanParams", "TiltKalman", "kalman_step", "next_dt", "stream_factory", "bind_update",
            "MAX_READING"]
@@ -160,7 +161,7 @@ class KalmanParams:
 
 
 # The step is estimators/kalman_equations.py's kalman_step; here it becomes the streaming closures
-# (specialised, flags folded) and the numba kernels (flags as closure constants, folded by the compiler).
+# (specialised, flags folded) and the numba kernels (the same rewriter: flags folded, the step inlined).
 
 #: the limits update() checks, as literals of the specialised closures
 _LIMITS = dict(MAX_TIME_S=MAX_TIME_S, MAX_READING=MAX_READING, INF=math.inf)
@@ -191,21 +192,24 @@ def stream_factory(first_order: bool, use_prev: bool, adaptive: bool = False):
 def next_dt(t_i, t_prev, steps_given):
     """The step to sample ``t_i`` in a batch loop: ``(dt, t_prev, ok)``. ``t_i`` is a step
     length if ``steps_given`` (ok if >= 0), else a time stamp (ok if after ``t_prev``);
-    the first time stamp of a fresh filter (``t_prev`` nan) gives dt = 0, an update only."""
+    the first time stamp of a fresh filter (``t_prev`` nan) gives dt = 0, an update only.
+    One return, at the end: the kernels inline it (estimators/rewrite.py)."""
     if steps_given:
-        return t_i, t_prev, t_i >= 0.0
-    if t_prev == t_prev:
+        dt, t_next, ok = t_i, t_prev, t_i >= 0.0
+    elif t_prev == t_prev:
         dt = t_i - t_prev
-        return dt, t_i, dt > 0.0
-    return 0.0, t_i, t_i == t_i
+        t_next, ok = t_i, dt > 0.0
+    else:
+        dt, t_next, ok = 0.0, t_i, t_i == t_i
+    return dt, t_next, ok
 
 
 _jit_step = _jit_next_dt = None  # kalman_step and next_dt as numba functions, made on first use
 
 
 def _jitted() -> None:
-    """Compile kalman_step and next_dt with numba, to be inlined into the kernels. The kernels
-    read them as globals, not closure variables: numba's on-disk cache keys a closure by its
+    """Compile kalman_step and next_dt with numba, to be inlined into the pointer loop
+    (:func:`native_kernel`, keyed by both files' text). The loop reads them as globals, not closure variables: numba's on-disk cache keys a closure by its
     variables' pickles, and a dispatcher's pickle holds a fresh id in every process."""
     global _jit_step, _jit_next_dt
     if _jit_step is None:
@@ -215,45 +219,54 @@ def _jitted() -> None:
         _jit_next_dt = numba.njit(cache=True, inline="always")(next_dt)
 
 
+def _run_loop(first_order, use_prev, adaptive, t, steps_given, gyro, incl, extra, state, inv_T, drift_target,
+              q_angle, q_drift, r, chi2_gate, angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out):
+    """Filter every sample; ``t`` holds time stamps, or step lengths if ``steps_given``.
+    Returns -1, or the index of the first time stamp that does not increase (the
+    state is then left as it was). ``adaptive``: each reading's variance is r + extra[i] and
+    the chi-square gate acts (AdaptiveTiltKalman); otherwise ``extra`` is not read."""
+    angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
+    gyro_prev, t_prev = state[5], state[6]
+    for i in range(t.shape[0]):
+        dt, t_prev, ok = next_dt(t[i], t_prev, steps_given)
+        if not ok:
+            return i
+        g = gyro[i]
+        angle, drift, p00, p01, p11, y, s = kalman_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
+                                                        inv_T, drift_target, q_angle, q_drift,
+                                                        r + extra[i] if adaptive else r, use_prev,
+                                                        first_order, adaptive, chi2_gate)
+        gyro_prev = g
+        angle_out[i] = angle
+        rate_out[i] = g - drift
+        drift_out[i] = drift
+        p00_out[i] = p00
+        p11_out[i] = p11
+        innov_out[i] = y
+        s_out[i] = s
+    state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
+    state[5], state[6] = gyro_prev, t_prev
+    return -1
+
+
+#: what the numba kernels inline: the step's code is then in the kernel's own text, so its name
+#: (rewrite.compile_for_numba: a hash of that text) changes with kalman_equations.py and numba's
+#: disk cache, keyed by this file alone, never loads a kernel with an old step
+_INLINE = {"kalman_step": kalman_step, "next_dt": next_dt}
+
+
+def _loop_copy(loop, first_order: bool, use_prev: bool, adaptive: bool | None = None):
+    """``loop`` with the flags folded and the step inlined, named by the hash of its code."""
+    flags = dict(first_order=first_order, use_prev=use_prev) | ({} if adaptive is None else {"adaptive": adaptive})
+    return compile_for_numba(loop, flags, _INLINE)
+
+
 @functools.cache
 def _kernel(first_order: bool = True, use_prev: bool = False, adaptive: bool = False):
-    """The batch loop around :func:`kalman_step` for one variant; the flags are constants of the
-    closure, so numba folds them. ``adaptive``: each reading's variance is r + extra[i] and the
-    chi-square gate acts (AdaptiveTiltKalman); otherwise ``extra`` is not read."""
+    """:func:`_run_loop` of one variant, compiled by numba (cached on disk)."""
     import numba
 
-    _jitted()
-
-    @numba.njit(cache=True)
-    def run_kernel(t, steps_given, gyro, incl, extra, state, inv_T, drift_target, q_angle, q_drift, r, chi2_gate,
-                   angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out):
-        """Filter every sample; ``t`` holds time stamps, or step lengths if ``steps_given``.
-        Returns -1, or the index of the first time stamp that does not increase (the
-        state is then left as it was)."""
-        angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
-        gyro_prev, t_prev = state[5], state[6]
-        for i in range(t.shape[0]):
-            dt, t_prev, ok = _jit_next_dt(t[i], t_prev, steps_given)
-            if not ok:
-                return i
-            g = gyro[i]
-            angle, drift, p00, p01, p11, y, s = _jit_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
-                                                          inv_T, drift_target, q_angle, q_drift,
-                                                          r + extra[i] if adaptive else r, use_prev,
-                                                          first_order, adaptive, chi2_gate)
-            gyro_prev = g
-            angle_out[i] = angle
-            rate_out[i] = g - drift
-            drift_out[i] = drift
-            p00_out[i] = p00
-            p11_out[i] = p11
-            innov_out[i] = y
-            s_out[i] = s
-        state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
-        state[5], state[6] = gyro_prev, t_prev
-        return -1
-
-    return run_kernel
+    return numba.njit(cache=True)(_loop_copy(_run_loop, first_order, use_prev, adaptive))
 
 
 @functools.cache
@@ -301,41 +314,41 @@ _OUT_FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation",
 _NO_EXTRA = np.zeros(1)  # the kernels' extra-variance argument where it is not read
 
 
-@functools.cache
-def _record_kernel(first_order: bool, use_prev: bool):
+def _record_loop(first_order, use_prev, t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, post,
+                 prior):
     """A batch loop that also records each step's prior (predicted) state and covariance
     and the posterior P01, for the Rauch-Tung-Striebel smoother. It calls the same
     :func:`kalman_step` twice per sample: once with no reading (the prediction), then
     with dt = 0 (an exact identity prediction in IEEE arithmetic) and the reading, so
     its posterior is the batch ``run``'s to the bit."""
+    angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
+    gyro_prev, t_prev = state[5], state[6]
+    for i in range(t.shape[0]):
+        dt, t_prev, ok = next_dt(t[i], t_prev, False)
+        if not ok:
+            return i
+        g = gyro[i]
+        angle, drift, p00, p01, p11, y, s = kalman_step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
+                                                        dt, inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                                                        first_order)
+        prior[i, 0], prior[i, 1], prior[i, 2], prior[i, 3], prior[i, 4] = angle, drift, p00, p01, p11
+        angle, drift, p00, p01, p11, y, s = kalman_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
+                                                        0.0, inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                                                        first_order)
+        gyro_prev = g
+        post[i, 0], post[i, 1], post[i, 2], post[i, 3], post[i, 4] = angle, drift, p00, p01, p11
+        post[i, 5], post[i, 6] = y, s
+    state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
+    state[5], state[6] = gyro_prev, t_prev
+    return -1
+
+
+@functools.cache
+def _record_kernel(first_order: bool, use_prev: bool):
+    """:func:`_record_loop` of one variant, compiled by numba (cached on disk)."""
     import numba
 
-    _jitted()
-
-    @numba.njit(cache=True)
-    def record_kernel(t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, post, prior):
-        angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
-        gyro_prev, t_prev = state[5], state[6]
-        for i in range(t.shape[0]):
-            dt, t_prev, ok = _jit_next_dt(t[i], t_prev, False)
-            if not ok:
-                return i
-            g = gyro[i]
-            angle, drift, p00, p01, p11, y, s = _jit_step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
-                                                          dt, inv_T, drift_target, q_angle, q_drift, r, use_prev,
-                                                          first_order)
-            prior[i, 0], prior[i, 1], prior[i, 2], prior[i, 3], prior[i, 4] = angle, drift, p00, p01, p11
-            angle, drift, p00, p01, p11, y, s = _jit_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
-                                                          0.0, inv_T, drift_target, q_angle, q_drift, r, use_prev,
-                                                          first_order)
-            gyro_prev = g
-            post[i, 0], post[i, 1], post[i, 2], post[i, 3], post[i, 4] = angle, drift, p00, p01, p11
-            post[i, 5], post[i, 6] = y, s
-        state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
-        state[5], state[6] = gyro_prev, t_prev
-        return -1
-
-    return record_kernel
+    return numba.njit(cache=True)(_loop_copy(_record_loop, first_order, use_prev))
 
 
 @dataclass

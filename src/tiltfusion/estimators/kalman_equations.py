@@ -5,8 +5,8 @@ and :class:`~tiltfusion.estimators.adaptive.AdaptiveTiltKalman`. Its variants ar
 text: ``first_order`` (the drift model of eq. (7), else the random walk of eq. (5)), ``use_prev``
 (the gyro timing) and ``gated`` (the adaptive filter's chi-square gate). From this one function come
 
-* the numba batch kernels (``kalman.py``): it is compiled with the flags as constants of the
-  kernel's closure, so the compiler folds them;
+* the numba batch kernels (``kalman.py``): the rewriter inlines it into their loops with the flags
+  folded (:func:`~tiltfusion.estimators.rewrite.compile_for_numba`, named by a hash of the code);
 * the streaming ``update`` closures: :func:`make_update` and :func:`make_adaptive_update` below call it;
   :func:`~tiltfusion.estimators.rewrite.specialize` inlines it into them with the flags folded
   (the same operations in the same order: the stream equals the batch to the bit);
