@@ -42,6 +42,11 @@ def test_a_second_process_loads_the_loop_without_numba_and_gets_the_same_bits(tm
     files = list((tmp_path / "cache" / "tiltfusion").glob("kalman_run_10-*.native"))
     assert len(files) == 1
     assert _run(tmp_path, "b.npy") == ["loaded", "False"]  # numba is never imported
+    shared = files[0].with_suffix(".so")
+    if shared.exists():  # linked by the C compiler: loaded by ctypes; without it, the object by llvmlite
+        shared.unlink()
+        assert _run(tmp_path, "b2.npy") == ["loaded", "False"]
+        assert np.array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b2.npy"), equal_nan=True)
     assert np.array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"), equal_nan=True)
     # a damaged file (a flipped byte) fails its checksum: compiled afresh and rewritten
     data = bytearray(files[0].read_bytes())
@@ -121,3 +126,86 @@ def test_numba_kernels_follow_an_edited_step_and_hit_the_cache_otherwise(tmp_pat
     assert text.count("p11 = a * a * p11 + q_drift * dt") == 1
     equations.write_text(text.replace("p11 = a * a * p11 + q_drift * dt", "p11 = a * a * p11 + 2.0 * q_drift * dt"))
     assert run() == ["True", "True", "0", "0"]  # compiled afresh with the new step, not a stale kernel
+
+
+LOG3D = """
+import numpy as np
+rng = np.random.default_rng(5)
+n = 4000
+t = np.cumsum(rng.uniform(0.004, 0.012, n))
+g = rng.normal(0, 20, (n, 3)); g[:1500] = rng.normal(0, 0.3, (1500, 3))  # a rest first: at_rest set
+a = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.5, (n, 3)); a[:1500] = [0.0, 0.0, 9.81] + rng.normal(0, 0.05, (1500, 3))
+a[2000::50] = np.nan  # rows without a reading (after the rest)
+"""
+RUN3D = LOG3D + """
+import sys
+from tiltfusion.estimators.tilt3d import Tilt3D
+from tiltfusion.estimators.tilt3d_compiled import batch_kernel
+e = Tilt3D().run(t, g, a, loglik=True)
+np.save(sys.argv[1], np.column_stack([e.quat, e.up, e.bias, e.tilt_cov_rad2, e.tilt_extra_rad2, e.bias_var_rad2,
+                                      e.nis, e.at_rest, e.loglik, e.pitch_roll]))
+print(batch_kernel(True, False).origin, "numba" in sys.modules)
+"""
+
+
+def test_the_3d_loop_loads_without_numba_and_equals_the_dispatcher_to_the_bit(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    outs = []
+    for k in range(2):
+        res = subprocess.run([sys.executable, "-c", RUN3D, str(tmp_path / f"{k}.npy")], capture_output=True,
+                             text=True, env=env, timeout=900)
+        assert res.returncode == 0, res.stderr
+        outs.append(res.stdout.split())
+    assert outs == [["compiled", "True"], ["loaded", "False"]]  # the second process never imports numba
+    native = np.load(tmp_path / "1.npy")
+    assert native[:, 18].sum() > 100  # the rest was detected: the bool output is written
+
+    # the same log through numba's dispatcher of the same flattened step, in this process
+    from tiltfusion.estimators import tilt3d_state as _s
+    from tiltfusion.estimators.tilt3d import Tilt3D, TiltEstimates, _records
+    from tiltfusion.estimators.tilt3d_compiled import compiled
+
+    log: dict = {}
+    exec(LOG3D, log)
+    n, t, g, a = log["n"], log["t"], log["g"], log["a"]
+    f, e = Tilt3D(), TiltEstimates.empty(n)
+    e.loglik = np.empty(n)
+    bad = compiled("run_batch", loglik=True, record=False)(
+        t, g, a, f._buf, np.nan, e.quat, e.up, e.bias, e.tilt_cov_rad2, e.tilt_extra_rad2, e.bias_var_rad2, e.nis,
+        e.at_rest, e.loglik, *(r.reshape(-1) for r in _records(0)))
+    assert bad == -1 and f._buf.shape == (_s.N_BUF,)
+    pr = np.empty((n, 2))
+    compiled("pitch_roll_rows")(e.up, pr)
+    ref = np.column_stack([e.quat, e.up, e.bias, e.tilt_cov_rad2, e.tilt_extra_rad2, e.bias_var_rad2, e.nis,
+                           e.at_rest, e.loglik, pr])
+    assert np.array_equal(native, ref, equal_nan=True)
+
+
+def test_the_3d_loop_is_the_streaming_step_with_records_to_the_bit():
+    from tiltfusion.estimators.tilt3d import Tilt3D
+
+    rng = np.random.default_rng(6)
+    n = 600
+    t = np.cumsum(rng.uniform(0.005, 0.015, n))
+    g, a = rng.normal(0, 15, (n, 3)), np.array([1.0, -2.0, 9.5]) + rng.normal(0, 0.4, (n, 3))
+    est = Tilt3D().run(t, g, a, full_cov=True)
+    f = Tilt3D()
+    rows = [f.update(*g[0], *a[0], 0.0)] + [f.update(*g[k], *a[k], t[k] - t[k - 1]) for k in range(1, n)]
+    assert np.array_equal(est.up, [[r.up_x, r.up_y, r.up_z] for r in rows])
+    assert np.array_equal(est.at_rest, [r.at_rest for r in rows]) and np.array_equal(est.P[-1], f.P)
+
+
+def test_the_first_run_note_is_said_only_when_a_kernel_is_compiled(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))  # nothing compiled yet
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,gx,gy,gz,ax,ay,az\n0,0,0,0,0,0,9.8\n0.01,0,0,0,0,0,9.8\n0.01,0,0,0,0,0,9.8\n")
+    res = subprocess.run([sys.executable, "-m", "tiltfusion", "filter", str(bad), "--tilt3d", "--out",
+                          str(tmp_path / "x.csv")], capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 2 and res.stderr.strip().count("\n") == 0, res.stderr  # the error alone
+    assert "repeats the previous time stamp" in res.stderr and not (tmp_path / "x.csv").exists()
+    log = tmp_path / "log.csv"
+    log.write_text("t,gyro,incl\n" + "".join(f"{k / 100},0.5,{k / 1000}\n" for k in range(200)))
+    res = subprocess.run([sys.executable, "-m", "tiltfusion", "filter", str(log), "--out", str(tmp_path / "e.csv"),
+                          "--q-angle", "0.001", "--q-drift", "0.003", "--r", "0.03"], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert res.returncode == 0 and res.stderr.startswith("compiling the filters, first run only\n"), res.stderr

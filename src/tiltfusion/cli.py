@@ -337,7 +337,8 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
         _fail("--up applies with --axis only")
     if imu["no_rest"] and not imu["tilt2d"]:
         _fail("--no-rest applies with --tilt2d only")
-    kernels = "tilt3d" if job.tilt2d else "axis" if job.axis else "filter"  # what this run compiles
+    # what this run compiles (filter3d: the 3-D batch loop; its smoother is numba's)
+    kernels = ("tilt3d" if job.smooth else "filter3d") if job.tilt2d else "axis" if job.axis else "filter"
     if out_dir is None:
         if len(logs) > 1:
             _fail(f"{len(logs)} logs: give --out-dir DIR for their estimates (--out is for one log)")
@@ -592,7 +593,8 @@ def _print_imu_calibration(cal) -> None:
     for name, fits, unit in (("gyro", cal.allan_gyro, "deg/s"), ("accelerometer", cal.allan_acc, "m/s^2")):
         click.echo(f"Allan, {name} [{unit}]: " + "; ".join(
             f"{a}: N {f.white_density:.3g}/sqrt(Hz), B {f.bias_instability:.3g} at {f.tau_min_s:.3g} s, "
-            f"K {'' if f.resolved_random_walk else '<= '}{f.random_walk:.3g}/sqrt(s)" for a, f in zip("xyz", fits)))
+            f"K {'' if f.resolved_random_walk else '<= '}{f.random_walk:.3g}/sqrt(s)" for a, f in zip("xyz", fits)
+            if f.white_density == f.white_density))
 
 
 @cli.command()
