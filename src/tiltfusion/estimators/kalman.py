@@ -21,10 +21,10 @@ delay: about 4 times the angle error wherever the gyro's error dominates; with t
 lag dominating instead, the two are within 10 % (``benchmarks/run.py`` measures both).
 
 One core: the arithmetic of a step is the plain function :func:`kalman_step` in
-``kalman_equations.py`` (the paper's equations, with the variants as flags). numba compiles it
-into the batch loops with the flags folded and the step inlined by the one rewriter (so a
-changed step is a kernel of another name, never a stale disk-cache entry), and :func:`stream_factory` inlines it into
-the streaming ``update`` closures with the flags folded (no numpy, no attribute look-ups per
+``kalman_equations.py`` (the paper's equations, with the variants as flags). numba compiles the
+batch loops with the step inlined and the flags folded by the one rewriter (a changed step is
+a kernel of another name, never a stale disk-cache entry), and :func:`stream_factory` inlines
+it into the streaming ``update`` closures the same way (no numpy, no attribute look-ups per
 sample): the same operations in the same order, so stream and batch agree to the bit. Where the
 optional C extension is built (estimators/extension.py), ``update`` is that step translated to C
 (:func:`bind_update`), to the same bits.

@@ -23,8 +23,9 @@ by rewriting the syntax tree, never by splicing text, with one set of rules:
 The comments of the functions are kept in the source made (:func:`inline_body`'s text is what
 ``export-c`` translates, comments and all). Its users: :func:`specialize` (the streaming closures
 of the single-axis, the matched and the model-aided filters), :func:`compile_for_numba` (the
-model-aided step with ``kalman_step`` inlined, for numba's disk cache), :func:`inline_body` (the C
-of the matched and model-aided filters, ``export/c.py``), and :mod:`.flatten` (the 3-D step:
+single-axis loops and the model-aided step, ``kalman_step`` inlined, for numba's disk cache, and
+the matched loop), :func:`inline_body` (the C of the matched and model-aided filters,
+``export/c.py``), and :mod:`.flatten` (the 3-D step:
 inlined here, then its small arrays made scalars and its loops unrolled there).
 """
 
