@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from helpers import recorded_balance
+from tiltfusion.errors import ParameterError
 from tiltfusion.sim.robot.imu import get_imu
 from tiltfusion.sim.robot.imu_loop import model_aided_for
 from tiltfusion.sim.robot.model import RobotParams
@@ -76,3 +77,17 @@ def test_encoder_counts_noise_is_taken_out_of_the_fit():
     noise = _encoder_noise(q / math.sqrt(12), dt, k0, k1, np.ones(len(y)), np.zeros(len(y)))
     assert _trimmed_lstsq(A, y, 30)[0][0] < 0.99
     assert _trimmed_lstsq(A, y, 30, noise=noise)[0][0] == pytest.approx(1.0, abs=0.004)
+
+
+def test_gyro_scale_error_is_in_the_scale_standard_error():
+    # a gyro reading 2 % high (an MPU-6050 uncalibrated is within 3 %): the balancing sways'
+    # tilt is the gyro's, and the scale came out 1.7-2 % high with σ 0.1-0.4 % (z +4 to
+    # +22); stated as known to 2 %, the σ carries it
+    imu = get_imu("mpu6050", height_m=0.15, rate_hz=200.0, gyro_scale_error=0.02)
+    run, d = recorded_balance("stop", imu, seed=46)
+    args = (run.t, *d[:, :4].T, model_aided_for(imu, RobotParams(), height_m=0.105))
+    f = identify_geometry(*args, dynamics=robot_dynamics("small"), gyro_scale_std=0.02)
+    assert f.encoder_scale > 1.01, f  # the bias is there: the σ, not the fit, takes it
+    assert abs(f.encoder_scale - 1.0) < 2.0 * f.encoder_scale_std < 0.05, f
+    with pytest.raises(ParameterError, match="gyro_scale_std"):
+        identify_geometry(*args, dynamics=robot_dynamics("small"), gyro_scale_std=-0.01)

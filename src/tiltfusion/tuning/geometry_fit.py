@@ -202,12 +202,18 @@ def _gyro_tilt(t: np.ndarray, gyro_dps: np.ndarray, angle_deg: np.ndarray, ancho
 
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
                       window_s: float = 0.1, dynamics: RobotDynamics | None = None,
-                      anchor_s: float = 10.0) -> GeometryFit:
+                      anchor_s: float = 10.0, gyro_scale_std: float = 0.005) -> GeometryFit:
     """Identify the accelerometer's height above the axle and the encoders' scale from a
     robot log (module doc): gyro [deg/s], ax, az [m/s^2] (nan: no reading), enc the encoder
     column of ``params.encoder`` [rad or m]. ``params`` holds the rest of the geometry and
-    the guess to start from. A log without enough acceleration cannot tell h and says so.
+    the guess to start from. ``gyro_scale_std`` is how well the gyro's sensitivity is known,
+    a fraction (0.005: a calibrated MPU-6050; its datasheet's tolerance is 0.03): the tilt
+    of the balancing sways is the gyro's, so its scale error passes about 1:1 into the
+    encoders' scale, and both σ carry what the fit moves by when the gyro reads that much
+    higher. A log without enough acceleration cannot tell h and says so.
     """
+    if not 0.0 <= gyro_scale_std < 0.5:
+        raise ParameterError(f"gyro_scale_std must be a fraction in [0, 0.5), got {gyro_scale_std!r}")
     p = params if params is not None else ModelAidedParams()
     t = np.asarray(t, dtype=float)
     gyro, ax, az, enc = (np.asarray(a, dtype=float) for a in (gyro, ax, az, enc))
@@ -310,11 +316,20 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
             # it): what h moves by when the reading is moved by half a step is modelling
             # error too. On pushes it is the largest term, about the error itself
             h3 = regress(p, th, om, *kernels[0], ax_c=ax, tilt_g=tilt_g)[0]
-            h_std = math.sqrt(h_std ** 2 + (h - h2) ** 2 + (h - h3) ** 2)
+            # the gyro's scale is known to gyro_scale_std only: the fit on a gyro reading
+            # that much higher, filter and all (a gyro 0.5 % / 2 % high took the scale
+            # 0.5 % / 1.7-2 % high, z up to +7 / +22 with no such term)
+            h4, scale4 = h, scale
+            if gyro_scale_std > 0:
+                g4 = gyro * (1.0 + gyro_scale_std)
+                est4 = ModelAidedTilt(p).run(t, g4, ax, az, enc)
+                h4, _, scale4, _, _, _ = regress(p, np.radians(est4.angle), np.radians(est4.rate), *kernels[0],
+                                                 tilt_g=_gyro_tilt(t, g4, est4.angle, anchor_s))
+            h_std = math.sqrt(h_std ** 2 + (h - h2) ** 2 + (h - h3) ** 2 + (h - h4) ** 2)
             # the scale's sum of the equations of motion has no motor torque in it, so no
             # step timing either (a half-step term there was 3-5x the error at 100 Hz):
-            # only the window's term
-            scale_std = math.sqrt(scale_std ** 2 + (scale - scale2) ** 2)
+            # the window's term and the gyro scale's
+            scale_std = math.sqrt(scale_std ** 2 + (scale - scale2) ** 2 + (scale - scale4) ** 2)
         fit = GeometryFit(float(h), float(h_std), float(scale), float(scale_std),
                           float(np.degrees(np.sqrt(np.mean(res ** 2)) / p.gravity_mps2)), int(m.sum()), it)
         p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale)

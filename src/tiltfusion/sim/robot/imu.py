@@ -28,7 +28,8 @@ sympy differentiation of the point's position.
 Errors (:class:`MemsImuParams`, preset ``mpu6050``): white noise from the datasheet's
 noise density over the digital low-pass filter's bandwidth (half the output rate), a
 fixed zero-rate offset per axis (what is left after a power-up calibration), a random
-walk of the gyro bias (bias instability), 16-bit resolution and the full-scale range.
+walk of the gyro bias (bias instability), a gyro sensitivity error (``gyro_scale_error``,
+default 0), 16-bit resolution and the full-scale range.
 Each sample draws nine normals (six without a bias random walk), whatever the robot does.
 """
 
@@ -73,6 +74,9 @@ class MemsImuParams:
     gyro_bias_rw_dps_per_sqrt_s: float = 0.002      # bias instability as a random walk
     gyro_range_dps: float = 250.0
     gyro_lsb_dps: float = 1.0 / 131.0
+    # sensitivity error as a fraction (0.005: reads 0.5 % high); the datasheet's +-3 %
+    # tolerance is before calibration, ~0.2-0.5 % after; 0 keeps the seeded logs as they were
+    gyro_scale_error: float = 0.0
     acc_noise_mps2_per_sqrt_hz: float = _MPU6050.acc_noise_ug_rthz / 1e6 * _G0
     acc_bias_mps2: tuple[float, float, float] = (0.017, -0.017, 0.03)
     acc_range_mps2: float = 2.0 * _G0
@@ -103,6 +107,8 @@ class MemsImuParams:
                   "acc_noise_mps2_per_sqrt_hz", "acc_lsb_mps2"):
             if getattr(self, n) < 0:
                 raise ParameterError(f"imu.{n} must be >= 0, got {getattr(self, n)!r}")
+        if not abs(self.gyro_scale_error) < 0.5:
+            raise ParameterError(f"imu.gyro_scale_error must be a fraction within 0.5, got {self.gyro_scale_error!r}")
         if not 0.0 <= self.height_m <= 2.0:
             raise ParameterError(f"imu.height_m must be in [0, 2] m above the axle, got {self.height_m!r}")
         if abs(self.offset_m) > 1.0:
@@ -229,7 +235,8 @@ class ImuStepper:
         gq, aq = self._lsb
         gr, ar = self._range
         # noise, then the converter's resolution and its full-scale clip
-        g = [wx * _R2D + b[0] + gn * n[0], wy * _R2D + b[1] + gn * n[1], wz * _R2D + b[2] + gn * n[2]]
+        k = _R2D * (1.0 + imu.gyro_scale_error)
+        g = [wx * k + b[0] + gn * n[0], wy * k + b[1] + gn * n[1], wz * k + b[2] + gn * n[2]]
         if gq > 0:
             g = [round(x / gq) * gq for x in g]
         g = [gr if x > gr else (-gr if x < -gr else x) for x in g]
