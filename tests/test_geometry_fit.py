@@ -91,3 +91,13 @@ def test_gyro_scale_error_is_in_the_scale_standard_error():
     assert abs(f.encoder_scale - 1.0) < 2.0 * f.encoder_scale_std < 0.05, f
     with pytest.raises(ParameterError, match="gyro_scale_std"):
         identify_geometry(*args, dynamics=robot_dynamics("small"), gyro_scale_std=-0.01)
+
+
+def test_height_and_scale_at_1000_hz_after_a_stop():
+    # at 1000 Hz the model-aided filter's tilt drifts 2-3 deg after a stop; taken as h's tilt
+    # (and as the anchor of the gyro's integral) it had h refused (σ 0.1 m) and the scale
+    # 0.2 % high (z +2.5). Now both fits' tilt is the gyro's integral held to the accelerometer
+    f = _fit("stop", 0.2, 1000.0, 47)
+    assert f.height_m == pytest.approx(0.2, rel=0.05), f
+    assert abs(f.height_m - 0.2) < 3.0 * f.height_std_m < 0.03, f
+    assert abs(f.encoder_scale - 1.0) < 0.006, f

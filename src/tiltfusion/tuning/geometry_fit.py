@@ -200,6 +200,19 @@ def _gyro_tilt(t: np.ndarray, gyro_dps: np.ndarray, angle_deg: np.ndarray, ancho
     return th_g + low, g + np.gradient(low, t)
 
 
+def _acc_tilt(t: np.ndarray, ax: np.ndarray, v: np.ndarray, angle_deg: np.ndarray, gravity: float) -> np.ndarray:
+    """The accelerometer's tilt [deg] per sample, linearised about the filter's: sin(theta)
+    = (a cos(theta) + h theta'' - ax) / g with a = v' from the encoders. h theta'' is left
+    in: it is the sways' chatter (+-6 m/s^2 at 1000 Hz) and averages out over the anchor's
+    seconds, as does the noise of a = v'. The filter's own tilt erred there by a slow 2-3
+    deg at 1000 Hz after a stop (its h theta'' model does not keep up), which the anchor
+    had passed on to both fits."""
+    th = np.radians(angle_deg)
+    w = np.gradient(th, t)
+    acc_cos = np.gradient(v * np.cos(th), t) + v * w * np.sin(th)  # a cos(theta) = (v cos(theta))' + v theta' sin(theta)
+    return angle_deg + np.degrees(((acc_cos - ax) / gravity - np.sin(th)) / np.cos(th))
+
+
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
                       window_s: float = 0.1, dynamics: RobotDynamics | None = None,
                       anchor_s: float = 10.0, gyro_scale_std: float = 0.005) -> GeometryFit:
@@ -295,11 +308,18 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
         coef, std, m, res = _trimmed_lstsq(A, y, lags)
         return coef[0], std[0], scale, scale_std, res, m
 
+    def tilts(p, g):
+        """The tilt and rate [rad, rad/s] both fits use: gyro g's integral held to the
+        accelerometer's tilt (:func:`_acc_tilt`, about the filter's run on g)."""
+        est = ModelAidedTilt(p).run(t, g, ax, az, enc)
+        acc = _acc_tilt(t, ax, p.encoder_scale * v_trav + r_body * np.radians(est.rate), est.angle, p.gravity_mps2)
+        return _gyro_tilt(t, g, acc, anchor_s)
+
     fit = None
     for it in range(1, iterations + 1):
-        est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
-        th, om = np.radians(est.angle), np.radians(est.rate)
-        tilt_g = _gyro_tilt(t, gyro, est.angle, anchor_s)
+        # h's tilt too is the gyro's integral held to the accelerometer: the filter's tilt
+        # (as h's tilt, or as the anchor) drifted 2-3 deg at 1000 Hz and had h refused there
+        th, om = tilt_g = tilts(p, gyro)
         h, h_std, scale, scale_std, res, m = regress(p, th, om, *kernels[0], tilt_g=tilt_g)
         if not h_std < 0.05:
             raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
@@ -321,10 +341,8 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
             # 0.5 % / 1.7-2 % high, z up to +7 / +22 with no such term)
             h4, scale4 = h, scale
             if gyro_scale_std > 0:
-                g4 = gyro * (1.0 + gyro_scale_std)
-                est4 = ModelAidedTilt(p).run(t, g4, ax, az, enc)
-                h4, _, scale4, _, _, _ = regress(p, np.radians(est4.angle), np.radians(est4.rate), *kernels[0],
-                                                 tilt_g=_gyro_tilt(t, g4, est4.angle, anchor_s))
+                tilt4 = tilts(p, gyro * (1.0 + gyro_scale_std))
+                h4, _, scale4, _, _, _ = regress(p, *tilt4, *kernels[0], tilt_g=tilt4)
             h_std = math.sqrt(h_std ** 2 + (h - h2) ** 2 + (h - h3) ** 2 + (h - h4) ** 2)
             # the scale's sum of the equations of motion has no motor torque in it, so no
             # step timing either (a half-step term there was 3-5x the error at 100 Hz):
