@@ -22,8 +22,10 @@ covariance is a Newey-West (HAC) one over those lags, and a moving-block bootstr
 rows' score contributions checks it; the larger is kept. What the fit at twice the window
 differs by is modelling error the residuals cannot show: it is added. The scale's fit
 subtracts the encoder counts' known noise from its normal equations (errors in variables,
-:func:`_solve`) and takes its tilt from the gyro's integral (:func:`_gyro_tilt`): each had
-taken the scale 0.2-1.6 % low. Coverage over seeds,
+:func:`_solve`) and both fits take their tilt from the gyro's integral held to the
+accelerometer's tilt (:func:`_gyro_tilt`, :func:`_acc_tilt`): each had taken the scale
+0.2-1.6 % off, and the filter's tilt had h refused at 1000 Hz. A gyro's scale error passes
+into both: their σ carry what a stated one moves them by. Coverage over seeds,
 heights and rates is tested (tests/test_geometry_fit.py; ``python
 benchmarks/bench_identify_height.py``).
 """
@@ -176,8 +178,9 @@ def _encoder_noise(sigma_m: float, dt: float, k0: np.ndarray, k1: np.ndarray, a:
 
 def _gyro_tilt(t: np.ndarray, gyro_dps: np.ndarray, angle_deg: np.ndarray, anchor_s: float):
     """The tilt and its rate [rad, rad/s] the regressions use: the gyro's integral, held to
-    the filter's tilt only by a Gaussian low-pass of ``anchor_s`` [s] std of their
-    difference (the start angle and the gyro's slowly walking bias). The filter's own tilt
+    ``angle_deg`` (the accelerometer's tilt, :func:`_acc_tilt`) only by a line and a Gaussian
+    low-pass of ``anchor_s`` [s] std of their difference (the start angle and the gyro's
+    slowly walking bias). The filter's own tilt
     errs during the accelerations by what the guessed h and scale leave in the
     accelerometer, an error that follows the acceleration and took the scale 1-2 % off
     (low for a tall sensor, high for a short one); the gyro's integral does not see it."""
