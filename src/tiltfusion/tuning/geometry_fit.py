@@ -22,8 +22,10 @@ covariance is a Newey-West (HAC) one over those lags, and a moving-block bootstr
 rows' score contributions checks it; the larger is kept. What the fit at twice the window
 differs by is modelling error the residuals cannot show: it is added. The scale's fit
 subtracts the encoder counts' known noise from its normal equations (errors in variables,
-:func:`_solve`) and takes its tilt from the gyro's integral (:func:`_gyro_tilt`): each had
-taken the scale 0.2-1.6 % low. Coverage over seeds,
+:func:`_solve`) and both fits take their tilt from the gyro's integral held to the
+accelerometer's tilt (:func:`_gyro_tilt`, :func:`_acc_tilt`): each had taken the scale
+0.2-1.6 % off, and the filter's tilt had h refused at 1000 Hz. A gyro's scale error passes
+into both: their σ carry what a stated one moves them by. Coverage over seeds,
 heights and rates is tested (tests/test_geometry_fit.py; ``python
 benchmarks/bench_identify_height.py``).
 """
@@ -176,8 +178,9 @@ def _encoder_noise(sigma_m: float, dt: float, k0: np.ndarray, k1: np.ndarray, a:
 
 def _gyro_tilt(t: np.ndarray, gyro_dps: np.ndarray, angle_deg: np.ndarray, anchor_s: float):
     """The tilt and its rate [rad, rad/s] the regressions use: the gyro's integral, held to
-    the filter's tilt only by a Gaussian low-pass of ``anchor_s`` [s] std of their
-    difference (the start angle and the gyro's slowly walking bias). The filter's own tilt
+    ``angle_deg`` (the accelerometer's tilt, :func:`_acc_tilt`) only by a line and a Gaussian
+    low-pass of ``anchor_s`` [s] std of their difference (the start angle and the gyro's
+    slowly walking bias). The filter's own tilt
     errs during the accelerations by what the guessed h and scale leave in the
     accelerometer, an error that follows the acceleration and took the scale 1-2 % off
     (low for a tall sensor, high for a short one); the gyro's integral does not see it."""
@@ -200,14 +203,33 @@ def _gyro_tilt(t: np.ndarray, gyro_dps: np.ndarray, angle_deg: np.ndarray, ancho
     return th_g + low, g + np.gradient(low, t)
 
 
+def _acc_tilt(t: np.ndarray, ax: np.ndarray, v: np.ndarray, angle_deg: np.ndarray, gravity: float) -> np.ndarray:
+    """The accelerometer's tilt [deg] per sample, linearised about the filter's: sin(theta)
+    = (a cos(theta) + h theta'' - ax) / g with a = v' from the encoders. h theta'' is left
+    in: it is the sways' chatter (+-6 m/s^2 at 1000 Hz) and averages out over the anchor's
+    seconds, as does the noise of a = v'. The filter's own tilt erred there by a slow 2-3
+    deg at 1000 Hz after a stop (its h theta'' model does not keep up), which the anchor
+    had passed on to both fits."""
+    th = np.radians(angle_deg)
+    w = np.gradient(th, t)
+    acc_cos = np.gradient(v * np.cos(th), t) + v * w * np.sin(th)  # a cos(theta) = (v cos(theta))' + v theta' sin(theta)
+    return angle_deg + np.degrees(((acc_cos - ax) / gravity - np.sin(th)) / np.cos(th))
+
+
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
                       window_s: float = 0.1, dynamics: RobotDynamics | None = None,
-                      anchor_s: float = 10.0) -> GeometryFit:
+                      anchor_s: float = 10.0, gyro_scale_std: float = 0.005) -> GeometryFit:
     """Identify the accelerometer's height above the axle and the encoders' scale from a
     robot log (module doc): gyro [deg/s], ax, az [m/s^2] (nan: no reading), enc the encoder
     column of ``params.encoder`` [rad or m]. ``params`` holds the rest of the geometry and
-    the guess to start from. A log without enough acceleration cannot tell h and says so.
+    the guess to start from. ``gyro_scale_std`` is how well the gyro's sensitivity is known,
+    a fraction (0.005: a calibrated MPU-6050; its datasheet's tolerance is 0.03): the tilt
+    of the balancing sways is the gyro's, so its scale error passes about 1:1 into the
+    encoders' scale, and both σ carry what the fit moves by when the gyro reads that much
+    higher. A log without enough acceleration cannot tell h and says so.
     """
+    if not 0.0 <= gyro_scale_std < 0.5:
+        raise ParameterError(f"gyro_scale_std must be a fraction in [0, 0.5), got {gyro_scale_std!r}")
     p = params if params is not None else ModelAidedParams()
     t = np.asarray(t, dtype=float)
     gyro, ax, az, enc = (np.asarray(a, dtype=float) for a in (gyro, ax, az, enc))
@@ -289,11 +311,18 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
         coef, std, m, res = _trimmed_lstsq(A, y, lags)
         return coef[0], std[0], scale, scale_std, res, m
 
+    def tilts(p, g):
+        """The tilt and rate [rad, rad/s] both fits use: gyro g's integral held to the
+        accelerometer's tilt (:func:`_acc_tilt`, about the filter's run on g)."""
+        est = ModelAidedTilt(p).run(t, g, ax, az, enc)
+        acc = _acc_tilt(t, ax, p.encoder_scale * v_trav + r_body * np.radians(est.rate), est.angle, p.gravity_mps2)
+        return _gyro_tilt(t, g, acc, anchor_s)
+
     fit = None
     for it in range(1, iterations + 1):
-        est = ModelAidedTilt(p).run(t, gyro, ax, az, enc)
-        th, om = np.radians(est.angle), np.radians(est.rate)
-        tilt_g = _gyro_tilt(t, gyro, est.angle, anchor_s)
+        # h's tilt too is the gyro's integral held to the accelerometer: the filter's tilt
+        # (as h's tilt, or as the anchor) drifted 2-3 deg at 1000 Hz and had h refused there
+        th, om = tilt_g = tilts(p, gyro)
         h, h_std, scale, scale_std, res, m = regress(p, th, om, *kernels[0], tilt_g=tilt_g)
         if not h_std < 0.05:
             raise ParameterError("the log has too little acceleration to tell the sensor's height (standard error "
@@ -310,11 +339,18 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
             # it): what h moves by when the reading is moved by half a step is modelling
             # error too. On pushes it is the largest term, about the error itself
             h3 = regress(p, th, om, *kernels[0], ax_c=ax, tilt_g=tilt_g)[0]
-            h_std = math.sqrt(h_std ** 2 + (h - h2) ** 2 + (h - h3) ** 2)
+            # the gyro's scale is known to gyro_scale_std only: the fit on a gyro reading
+            # that much higher, filter and all (a gyro 0.5 % / 2 % high took the scale
+            # 0.5 % / 1.7-2 % high, z up to +7 / +22 with no such term)
+            h4, scale4 = h, scale
+            if gyro_scale_std > 0:
+                tilt4 = tilts(p, gyro * (1.0 + gyro_scale_std))
+                h4, _, scale4, _, _, _ = regress(p, *tilt4, *kernels[0], tilt_g=tilt4)
+            h_std = math.sqrt(h_std ** 2 + (h - h2) ** 2 + (h - h3) ** 2 + (h - h4) ** 2)
             # the scale's sum of the equations of motion has no motor torque in it, so no
             # step timing either (a half-step term there was 3-5x the error at 100 Hz):
-            # only the window's term
-            scale_std = math.sqrt(scale_std ** 2 + (scale - scale2) ** 2)
+            # the window's term and the gyro scale's
+            scale_std = math.sqrt(scale_std ** 2 + (scale - scale2) ** 2 + (scale - scale4) ** 2)
         fit = GeometryFit(float(h), float(h_std), float(scale), float(scale_std),
                           float(np.degrees(np.sqrt(np.mean(res ** 2)) / p.gravity_mps2)), int(m.sum()), it)
         p = p.replace(height_m=float(np.clip(fit.height_m, -2.0, 2.0)), encoder_scale=fit.encoder_scale)
