@@ -21,7 +21,7 @@ LAYERS = {
     "sensors": 1,
     "estimators": 2,
     "io": 3, "tuning": 3, "sim": 3, "reference": 3, "filtering": 3,
-    "export": 4, "batch": 4, "live": 4, "experiments": 4, "plots": 4,
+    "export": 4, "batch": 4, "tune_log": 4, "live": 4, "experiments": 4, "plots": 4,
     "cli": 5, "__main__": 6, "__init__": 6,
 }
 #: imports between rooms of one layer (importer, imported): the simulations write logs and wire
@@ -30,7 +30,8 @@ LAYERS = {
 #: tuning policy's filter choice (tuning), the live stream runs their columns and premise check
 #: (filtering); the experiments and the per-file filter job draw (plots)
 SAME_LAYER = {("sim", "io"), ("sim", "tuning"), ("tuning", "io"), ("filtering", "io"), ("io", "filtering"),
-              ("filtering", "tuning"), ("experiments", "plots"), ("batch", "plots"), ("batch", "filtering")}
+              ("filtering", "tuning"), ("experiments", "plots"), ("batch", "plots"), ("batch", "filtering"),
+              ("tune_log", "plots")}
 #: the imports against the layers still there, each with why (lazy, inside one function)
 UPWARD = {
     ("sensors.models", "sensors.presets"): "get_profile falls back to the datasheet presets, which build "

@@ -320,3 +320,63 @@ def test_one_lazy_import_for_the_packages():
         robot.nope
     get, _ = lazy_names("tiltfusion.sim.robot", {".model": ("RobotParams",)})
     assert get("RobotParams") is robot.RobotParams
+
+
+# ------------------------------------------------------------------ filter and tune: one library call each
+
+def test_filter_and_tune_are_thin(monkeypatch):
+    import tiltfusion.batch as batch
+    import tiltfusion.tune_log as tune_log
+    from tiltfusion import cli
+
+    seen = {}
+
+    def fake_filter(req, echo, error=None):
+        seen["filter"] = req
+        return batch.FilterOutcome(files=["e.csv"])
+
+    def fake_tune(req, say, echo):
+        seen["tune"] = req
+
+    monkeypatch.setattr(batch, "run_filter", fake_filter)
+    monkeypatch.setattr(tune_log, "run_tune", fake_tune)
+    assert main(["filter", "a.csv", "b.csv", "--out-dir", "est", "--jobs", "2", "--tilt3d", "--latency-ms", "12",
+                 "--q-angle", "0.01", "--no-rest", "--time-unit", "ms", "--imu-height", "0.2"]) == 0
+    f = seen["filter"]
+    assert (f.logs, f.out_dir, f.jobs, f.tilt3d, f.latency_ms, f.rest, f.imu_height_m) == (
+        ("a.csv", "b.csv"), "est", 2, True, 12.0, False, 0.2)
+    assert f.tuning["q_angle"] == 0.01 and f.fmt.time_unit == "ms" and f.up is None and f.axis is None
+    assert main(["tune", "run.csv", "--out", "p.toml", "--axis", "x", "--up", "y", "--window", "5",
+                 "--drift", "fit", "--wheel-radius", "0.04"]) == 0
+    t = seen["tune"]
+    assert (t.log, t.out, t.axis, t.up, t.window_s, t.drift, t.wheel_radius_m, t.tilt3d) == (
+        "run.csv", "p.toml", "x", "y", 5.0, "fit", 0.04, False)
+    # the commands parse, call, print: the setting up lives in the library
+    assert _body_lines(cli.filter_cmd.callback) <= 40 and _body_lines(cli.tune.callback) <= 20
+
+
+def test_filter_and_tune_refuse_in_settings_shown_as_flags(tmp_path):
+    from tiltfusion.batch import FilterRequest, run_filter
+    from tiltfusion.errors import OptionError
+    from tiltfusion.tune_log import TuneRequest, run_tune
+
+    write_csv(tmp_path / "imu.csv", {"t": np.arange(50) * 0.01, "gx": np.zeros(50), "gy": np.zeros(50),
+                                     "gz": np.zeros(50), "ax": np.zeros(50), "ay": np.zeros(50),
+                                     "az": np.full(50, 9.8)})
+    log = str(tmp_path / "imu.csv")
+    for kw, words in (({"latency_ms": 5.0}, "`latency_ms` applies with `tilt3d` only"),
+                      ({"up": "y"}, "`up` applies with `axis` only"),
+                      ({"rest": False}, "`rest=False` applies with `tilt2d` only"),
+                      ({"jobs": 2, "axis": "x"}, "`jobs` applies with `out_dir` only"),
+                      ({"out": None, "axis": "x"}, "give `out` FILE for the estimates (or `out_dir` DIR)"),
+                      ({"robot": "small"}, "`model_aided`, `robot`, `imu_height_m` and `wheel_radius_m` need a "
+                                           "robot log")):
+        with pytest.raises(OptionError, match=re.escape(words)):
+            run_filter(FilterRequest(logs=(log,), **{"out": str(tmp_path / "e.csv"), **kw}), echo=print)
+    assert not (tmp_path / "e.csv").exists()
+    with pytest.raises(OptionError, match=re.escape("a 6-axis log: give `tilt3d` (the 3-D filter) or `axis` x|y|z")):
+        run_tune(TuneRequest(log=log, out=str(tmp_path / "p.toml")), say=print, echo=print)
+    assert not (tmp_path / "p.toml").exists()
+    res = _cli(["filter", "imu.csv", "--axis", "x", "--jobs", "2", "--out", "e.csv"], tmp_path)
+    assert res.returncode == 2 and "error: --jobs applies with --out-dir only (see 'tiltfusion filter --help')" \
+        in res.stderr

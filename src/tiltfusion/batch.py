@@ -23,11 +23,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from tiltfusion.errors import InputError, ParameterError, TiltfusionError, setting
+from tiltfusion.errors import InputError, OptionError, ParameterError, TiltfusionError, setting
 from tiltfusion.io.logs import ESTIMATE_UNITS, LogFormat, read_window
 from tiltfusion.tuning.policy import AUTO_TUNE_WINDOW_S, kalman_params, matched_params, tune_before_filter, tuning_source
 
-__all__ = ["FilterJob", "FileResult", "filter_log", "run_file", "plan_outputs", "run_many", "run_dask",
+__all__ = ["FilterRequest", "FilterOutcome", "run_filter", "filter_job",
+           "FilterJob", "FileResult", "filter_log", "run_file", "plan_outputs", "run_many", "run_dask",
            "format_summary", "kalman_params", "read_window", "AUTO_TUNE_WINDOW_S"]
 
 Echo = Callable[[str], None]
@@ -287,3 +288,162 @@ def job_from(**kw) -> FilterJob:
     """A :class:`FilterJob` from keyword arguments, ignoring None (the command line's unset options)."""
     names = {f.name for f in dataclasses.fields(FilterJob)}
     return FilterJob(**{k: v for k, v in kw.items() if k in names and v is not None})
+
+
+# ---------------------------------------------------------------------------- `filter`, one call
+
+
+@dataclass(frozen=True)
+class FilterRequest:
+    """What `tiltfusion filter` was asked: the logs and where their estimates go, and the
+    settings of :class:`FilterJob` as given (None: not given).
+
+    logs:        the logs to filter; one with ``out``, any number with ``out_dir``
+    out, plot:   one log's estimates (CSV) and figure (PNG)
+    out_dir:     many logs: each one's estimates to ``out_dir/<log name>``, ``jobs`` at a time
+    tuning:      KalmanParams fields given (q_angle, q_drift, r, drift_T_s, ...; None: not given)
+    tilt3d, axis, up, bad_acc, bad_gyro, gyro_range, fixed_r, rest, latency_ms [ms]: a 6-axis log's
+    robot, model_aided, imu_height_m [m], wheel_radius_m [m]: a robot log's (docs/robot.md)
+    the others: as in :class:`FilterJob`
+    """
+
+    logs: tuple[str, ...]
+    out: str | None = None
+    out_dir: str | None = None
+    jobs: int = 1
+    plot: str | None = None
+    sensors: str = "generic"
+    tuning: dict = field(default_factory=dict)
+    fmt: LogFormat = field(default_factory=LogFormat)
+    tilt3d: bool = False
+    axis: str | None = None
+    up: str | None = None
+    bad_acc: str | None = None
+    bad_gyro: str | None = None
+    gyro_range: float | None = None
+    fixed_r: bool = False
+    rest: bool = True
+    latency_ms: float | None = None
+    smooth: bool = False
+    no_tune: bool = False
+    chunk_rows: int = 65536
+    output_unit: str = "deg"
+    precision: int | None = None
+    two_state: bool = False
+    robot: str | None = None
+    model_aided: str | None = None
+    imu_height_m: float | None = None
+    wheel_radius_m: float | None = None
+
+
+@dataclass
+class FilterOutcome:
+    """What :func:`run_filter` did: the files written (one log), or the summary table and
+    each file's result (many logs; ``failed``: some log could not be filtered)."""
+
+    files: list[str] = field(default_factory=list)
+    results: list[FileResult] = field(default_factory=list)
+    summary: str | None = None
+
+    @property
+    def failed(self) -> bool:
+        return any(r.error is not None for r in self.results)
+
+    @property
+    def warnings(self) -> list[str]:
+        return [w for r in self.results for w in r.warnings]
+
+
+def _robot_log(req: FilterRequest, echo: Echo) -> FilterOutcome:
+    from tiltfusion.sim.robot.robot_log import filter_robot_log, params_for_log
+
+    log = req.logs[0]
+    params = params_for_log(log, req.robot, req.imu_height_m, req.wheel_radius_m, req.model_aided)
+    data, _ = filter_robot_log(log, req.out, params)
+    echo(f"filtered {len(data.t)} rows model-aided ({data.accel_from}, encoder '{data.encoder}'; "
+         f"h = {params.height_m:g} m, wheel radius {params.wheel_radius_m:g} m, encoder scale "
+         f"{params.encoder_scale:g})")
+    return FilterOutcome(files=[str(req.out)])
+
+
+def filter_job(req: FilterRequest) -> FilterJob:
+    """The per-file job of ``req``, refusing (:class:`OptionError`) 6-axis settings given
+    without the one they go with."""
+    if req.latency_ms is not None and not req.tilt3d:
+        raise OptionError(f"{setting('latency_ms')} applies with {setting('tilt3d')} only")
+    if req.up is not None and req.axis is None:
+        raise OptionError(f"{setting('up')} applies with {setting('axis')} only")
+    if not req.rest and not req.tilt3d:
+        raise OptionError(f"{setting('rest', False)} applies with {setting('tilt2d')} only")
+    return FilterJob(sensors=req.sensors, overrides=tuple((k, v) for k, v in req.tuning.items() if v is not None),
+                     fmt=req.fmt, axis=req.axis, up=req.up or "z", tilt2d=req.tilt3d,
+                     bad_acc=req.bad_acc or "refuse", bad_gyro=req.bad_gyro or "refuse", gyro_range=req.gyro_range,
+                     fixed_r=req.fixed_r, rest=req.rest, smooth=req.smooth, no_tune=req.no_tune,
+                     chunk_rows=req.chunk_rows, output_unit=req.output_unit, precision=req.precision,
+                     two_state=req.two_state, latency_s=(req.latency_ms or 0.0) / 1000.0)
+
+
+def run_filter(req: FilterRequest, echo: Echo, error: Echo | None = None) -> FilterOutcome:
+    """`tiltfusion filter`: a robot log model-aided, one log into ``req.out``, or many into
+    ``req.out_dir`` (a bar of logs; ``error`` hears each file that fails, as it fails).
+    ``echo`` hears the notes and warnings. Settings that do not go together raise
+    :class:`OptionError` before any work; a bad file raises (one log) or is reported in its
+    :class:`FileResult` (many)."""
+    from tiltfusion.io import progress as bars
+    from tiltfusion.io.outputs import Output, check_outputs
+    from tiltfusion.io.profile import sensors_of
+    from tiltfusion.sim.robot.robot_log import is_robot_log_header
+
+    logs, one = req.logs, req.out_dir is None and len(req.logs) == 1
+    inputs = {"the profile": req.sensors, "the robot file": req.robot, "the model-aided file": req.model_aided}
+    if one:
+        check_outputs([Output(req.out, setting("out")), Output(req.plot, setting("plot"))],
+                      dict(inputs, **{"the input log": logs[0]}))
+        if req.out is not None and is_robot_log_header(logs[0]):
+            return _robot_log(req, echo)
+    robot = ("model_aided", "robot", "imu_height_m", "wheel_radius_m")
+    if any(getattr(req, k) is not None for k in robot):
+        raise OptionError(f"{logs[0]}: {', '.join(setting(k) for k in robot[:3])} and {setting(robot[3])} need "
+                          f"a robot log with an encoder column (wheel [rad] or x [m])")
+    sensors_of(req.sensors)  # a broken profile is refused on every path, the 6-axis one too
+    job = filter_job(req)
+    # what this run compiles (filter3d: the 3-D batch loop; its smoother is numba's)
+    kernels = ("tilt3d" if job.smooth else "filter3d") if job.tilt2d else "axis" if job.axis else "filter"
+    if req.out_dir is None:
+        if len(logs) > 1:
+            raise OptionError(f"{len(logs)} logs: give {setting('out_dir')} DIR for their estimates "
+                              f"({setting('out')} is for one log)")
+        if req.out is None:
+            raise OptionError(f"give {setting('out')} FILE for the estimates (or {setting('out_dir')} DIR)")
+        if req.jobs != 1:
+            raise OptionError(f"{setting('jobs')} applies with {setting('out_dir')} only")
+        bars.compile_note(echo, kernels)
+        size = Path(logs[0]).stat().st_size if Path(logs[0]).is_file() else None
+        with bars.bar(size, Path(logs[0]).name, unit="B", scale=True) as show:
+            try:
+                res = filter_log(logs[0], req.out, job, plot=req.plot, echo=echo,
+                                 progress=lambda done, total: show(done))
+            except OptionError:
+                raise
+            except ParameterError as e:  # a setting the log refuses: shown as the options' mistake
+                raise OptionError(str(e)) from None
+        return FilterOutcome(files=res.files)
+    if req.out is not None or req.plot is not None:
+        raise OptionError(f"with {setting('out_dir')} each log's estimates go to OUT_DIR/<log name>: drop "
+                          f"{setting('out')} and {setting('plot')}")
+    try:
+        pairs = plan_outputs(logs, req.out_dir)
+    except ParameterError as e:
+        raise OptionError(str(e)) from None
+    bars.compile_note(echo, kernels)
+    with bars.bar(len(pairs), "logs", unit="log") as show:
+        finished = []
+
+        def done(r):
+            finished.append(r)
+            show(len(finished))
+            if r.error is not None and error is not None:
+                error(r.error)
+
+        results = run_many(pairs, job, jobs=req.jobs, done=done)
+    return FilterOutcome(results=results, summary=format_summary(results))

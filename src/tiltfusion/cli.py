@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import ParameterError, TiltfusionError, as_flags
+from .errors import OptionError, ParameterError, TiltfusionError, as_flags
 from .export.firmware import FILTER_CHOICES
 
 EXIT_USAGE = 2
@@ -30,7 +30,8 @@ FLAGS = {name: "--" + name.replace("_", "-") for name in (
     "record", "no_header", "delimiter", "filter")} | {
     "rate_hz": "--rate", "drift_T_s": "--drift-T", "drift_c1_dps": "--drift-c1", "drift_c2_dps": "--drift-c2",
     "gyro_timing": "--timing", "rest=False": "--no-rest", "view=False": "--no-view", "gyro_range_dps": "--gyro-range",
-    "acc_range_g": "--acc-range", "duration_s": "--duration"}
+    "acc_range_g": "--acc-range", "duration_s": "--duration", "out_dir": "--out-dir", "jobs": "--jobs", "plot": "--plot",
+    "latency_ms": "--latency-ms", "imu_height_m": "--imu-height", "wheel_radius_m": "--wheel-radius"}
 
 
 def _flags(msg: str) -> str:
@@ -238,13 +239,6 @@ def _robot_log_options(f):
 _ROBOT_LOG_OPTIONS = ("model_aided", "robot", "imu_height", "wheel_radius")
 
 
-def _robot_log_params(opts: dict, log: str):
-    from .sim.robot.robot_log import params_for_log
-
-    return params_for_log(log, opts.get("robot"), opts.get("imu_height"), opts.get("wheel_radius"),
-                          opts.get("model_aided"))
-
-
 @cli.command("filter")
 @click.argument("logs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--out", "out", default=None, type=click.Path(dir_okay=False),
@@ -293,92 +287,31 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
     log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
     A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md).
     Many logs: `tiltfusion filter logs/*.csv --out-dir est/ --jobs 2`."""
+    from .batch import FilterRequest, run_filter
     from .io import progress as bars
-    from .batch import FilterJob, filter_log, format_summary, plan_outputs, run_many
-    from .sim.robot.robot_log import is_robot_log_header
 
-    from .io.outputs import Output
-
-    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
-    inputs = {"the profile": sensors, "the robot file": robot_opts.get("robot"),
-              "the model-aided file": robot_opts.get("model_aided")}
-    if out_dir is None and len(logs) == 1:
-        _check_paths([Output(out, "--out"), Output(plot, "--plot")], dict(inputs, **{"the input log": logs[0]}))
-    if len(logs) == 1 and out_dir is None and out is not None and is_robot_log_header(logs[0]):
-        from .sim.robot.robot_log import filter_robot_log
-
-        log = logs[0]
-        params = _robot_log_params(robot_opts, log)
-        data, _ = filter_robot_log(log, out, params)
-        _echo_err(f"filtered {len(data.t)} rows model-aided ({data.accel_from}, encoder '{data.encoder}'; "
-                  f"h = {params.height_m:g} m, wheel radius {params.wheel_radius_m:g} m, encoder scale "
-                  f"{params.encoder_scale:g})")
-        click.echo(f"wrote {out}")
-        return
-    if any(v is not None for v in robot_opts.values()):
-        _fail(f"{logs[0]}: --model-aided, --robot, --imu-height and --wheel-radius need a robot log with an encoder "
-              f"column (wheel [rad] or x [m])")
-    from .io.profile import sensors_of
-
-    sensors_of(sensors)  # a broken profile is refused on every path, the 6-axis one too
     bars.FORCE = progress
+    robot = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
     fmt = _log_format(options)
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
-    overrides = tuple((k, v) for k, v in options.items() if v is not None)
-    job = FilterJob(sensors=sensors, overrides=overrides, fmt=fmt, axis=imu["axis"], up=imu["up"] or "z",
-                    tilt2d=imu["tilt2d"], bad_acc=imu["bad_acc"] or "refuse", bad_gyro=imu["bad_gyro"] or "refuse",
-                    gyro_range=imu["gyro_range"], fixed_r=imu["fixed_r"],
-                    rest=not imu["no_rest"], smooth=smooth, no_tune=no_tune, chunk_rows=chunk_rows,
-                    output_unit=output_unit, precision=precision, two_state=two_state,
-                    latency_s=(imu["latency_ms"] or 0.0) / 1000.0)
-    if imu["latency_ms"] is not None and not imu["tilt2d"]:
-        _fail("--latency-ms applies with --tilt3d only")
-    if imu["up"] is not None and imu["axis"] is None:
-        _fail("--up applies with --axis only")
-    if imu["no_rest"] and not imu["tilt2d"]:
-        _fail("--no-rest applies with --tilt2d only")
-    # what this run compiles (filter3d: the 3-D batch loop; its smoother is numba's)
-    kernels = ("tilt3d" if job.smooth else "filter3d") if job.tilt2d else "axis" if job.axis else "filter"
-    if out_dir is None:
-        if len(logs) > 1:
-            _fail(f"{len(logs)} logs: give --out-dir DIR for their estimates (--out is for one log)")
-        if out is None:
-            _fail("give --out FILE for the estimates (or --out-dir DIR)")
-        if jobs != 1:
-            _fail("--jobs applies with --out-dir only")
-        bars.compile_note(_echo_err, kernels)
-        size = Path(logs[0]).stat().st_size if Path(logs[0]).is_file() else None
-        with bars.bar(size, Path(logs[0]).name, unit="B", scale=True) as show:
-            try:
-                res = filter_log(logs[0], out, job, plot=plot, echo=_echo_err,
-                                 progress=lambda done, total: show(done))
-            except ParameterError as e:
-                _fail(str(e))
-        for f in res.files:
-            click.echo(f"wrote {f}")
-        return
-    if out is not None or plot is not None:
-        _fail("with --out-dir each log's estimates go to OUT_DIR/<log name>: drop --out and --plot")
+    req = FilterRequest(
+        logs=tuple(logs), out=out, out_dir=out_dir, jobs=jobs, plot=plot, sensors=sensors, tuning=options, fmt=fmt,
+        tilt3d=imu["tilt2d"], axis=imu["axis"], up=imu["up"], bad_acc=imu["bad_acc"], bad_gyro=imu["bad_gyro"],
+        gyro_range=imu["gyro_range"], fixed_r=imu["fixed_r"], rest=not imu["no_rest"], latency_ms=imu["latency_ms"],
+        smooth=smooth, no_tune=no_tune, chunk_rows=chunk_rows, output_unit=output_unit, precision=precision,
+        two_state=two_state, robot=robot["robot"], model_aided=robot["model_aided"],
+        imu_height_m=robot["imu_height"], wheel_radius_m=robot["wheel_radius"])
     try:
-        pairs = plan_outputs(logs, out_dir)
-    except ParameterError as e:
+        done = run_filter(req, echo=_echo_err, error=lambda e: _echo_err(f"tiltfusion filter: error: {e}"))
+    except OptionError as e:
         _fail(str(e))
-    bars.compile_note(_echo_err, kernels)
-    with bars.bar(len(pairs), "logs", unit="log") as show:
-        finished = []
-
-        def done(r):
-            finished.append(r)
-            show(len(finished))
-            if r.error is not None:
-                _echo_err(f"tiltfusion filter: error: {r.error}")
-
-        results = run_many(pairs, job, jobs=jobs, done=done)
-    click.echo(format_summary(results))
-    for r in results:
-        for w in r.warnings:
-            _echo_err(f"warning: {w}")
-    if any(r.error is not None for r in results):
+    for f in done.files:
+        click.echo(f"wrote {f}")
+    if done.summary is not None:
+        click.echo(done.summary)
+    for w in done.warnings:
+        _echo_err(f"warning: {w}")
+    if done.failed:
         raise click.exceptions.Exit(EXIT_USAGE)
 
 
@@ -628,85 +561,18 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, prog
     takes --tilt3d (the 3-D filter) or --axis (the single-axis filter). On a robot log
     with an encoder column: the accelerometer's height and the encoders' scale for model-aided tilt."""
     from .io import progress as bars
-    from .io.outputs import Output
-    from .sim.robot.robot_log import is_robot_log_header
+    from .tune_log import TuneRequest, run_tune
 
     bars.FORCE = progress
-    robot_opts = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
-    _check_paths([Output(out, "--out", may_update="the profile"), Output(plot, "--plot")],
-                 {"the input log": log, "the profile": sensors, "the robot file": robot_opts.get("robot"),
-                  "the model-aided file": robot_opts.get("model_aided")})
-    if is_robot_log_header(log):
-        from .sim.robot.robot_log import save_model_aided, tune_robot_log
-
-        robot = robot_opts.get("robot") or (None if robot_opts.get("model_aided") else "small")
-        fit, params = tune_robot_log(log, _robot_log_params(robot_opts, log), robot=robot)
-        save_model_aided(params, out, fit, source=Path(log).name)
-        click.echo(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
-                   f"{fit.encoder_scale:.4g} (+- {fit.encoder_scale_std:.2g}) on {fit.samples} rows; "
-                   f"residual {fit.residual_deg:.3g} deg")
-        click.echo(f"wrote {out}")
-        return
-    from .tuning.policy import matched_summary, tune_profile, tune_summary
-
-    fmt = _log_format(options)
-    if truth is None and any(n == "truth" for n, _ in fmt.columns):
-        truth = "truth"
-    from .io.imu_logs import is_imu_header
-
-    if tilt3d or axis or is_imu_header(log, fmt):
-        from .tuning.tune3d import tune_imu_profile
-
-        if tilt3d == (axis is not None):
-            _fail("a 6-axis log: give --tilt3d (the 3-D filter) or --axis x|y|z (the single-axis filter)")
-        bars.compile_note(_echo_err, "tilt3d")
-        with bars.bar(2, Path(log).name, unit="step", echo=_echo_err) as show:
-            if axis is not None:
-                from .filtering import axis_premise_warning
-
-                show.stage("checking the single-axis premise")
-                warning = axis_premise_warning(log, axis, acc_unit=fmt.acc_unit, gyro_unit=fmt.gyro_unit)
-                if warning:
-                    show.write(_flags(f"warning: {warning}"))
-            show.stage("tuning the 3-D filter" if axis is None else f"tuning the filter about {axis}")
-            lines = tune_imu_profile(log, out, sensors, axis=axis, up=up, read_kwargs={"fmt": fmt, "axis": axis})
-        for line in lines:
-            (_echo_err if line.startswith("note:") else _echo)(line)
-        return
-    from .tuning.policy import TUNE_STAGES
-
-    bars.compile_note(_echo_err, "tune")
-    with bars.bar(len(TUNE_STAGES), Path(log).name, unit="step", echo=_echo_err) as show:
-        done = tune_profile(log, out, sensors, truth=truth, drift=drift, window_s=window_s, fmt=fmt,
-                            echo=lambda m: show.write(_flags(m)), stage=show.stage)
-    res = done.res
-    for w in done.report.warnings() + res.notes:
-        _echo_err(f"note: {w}")
-    for w in res.warnings:
-        _echo_err(f"warning: {w}")
-    rows = len(done.data.t)
-    _echo(f"tuned on {done.data.t[-1] - done.data.t[0]:.4g} s ({rows} rows"
-          f"{', the first ' + format(window_s, 'g') + ' s' if done.cut else ''}) by "
-          f"{'minimum RMSE against ' + repr(truth) if truth else 'the identified model: likelihood, then expected error'}")
-    _echo(f"filter: {tune_summary(res)}")
-    for n in done.notes:
-        _echo(f"  {n}")
-    if done.matched is not None:
-        _echo(f"model-matched filter ([matched], used by filter, stream and export-c; --two-state: the above): "
-              f"{matched_summary(done.matched)}; {done.why}")
-    if res.identified is not None:
-        for k, e in res.identified.estimates.items():
-            ci = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else \
-                ("held fixed" if e.fixed else "not determined by this log")
-            _echo(f"  identified {k} = {e.value:.4g} {e.unit} ({ci})")
-        c = res.identified.consistency
-        _echo(f"  sensor-error model NIS: mean {c.mean:.3g}, {100 * c.inside_95:.1f} % inside the 95 % bounds")
-    _echo(f"wrote {out}")
-    if plot:
-        from .plots.tuning import plot_nis
-
-        plot_nis(plot, res, title=Path(log).name)
-        _echo(f"wrote {plot}")
+    robot = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
+    req = TuneRequest(log=log, out=out, sensors=sensors, truth=truth, drift=drift, window_s=window_s, plot=plot,
+                      fmt=_log_format(options), tilt3d=tilt3d, axis=axis, up=up, robot=robot["robot"],
+                      model_aided=robot["model_aided"], imu_height_m=robot["imu_height"],
+                      wheel_radius_m=robot["wheel_radius"])
+    try:
+        run_tune(req, say=_echo, echo=_echo_err)
+    except OptionError as e:
+        _fail(str(e))
 
 
 # ---------------------------------------------------------------------------- bench

@@ -37,6 +37,11 @@ class ParameterError(TiltfusionError, ValueError):
     """A parameter (of a sensor, a filter, a scenario) that cannot be right."""
 
 
+class OptionError(ParameterError):
+    """Settings of a command that do not go together (`up` without `axis`): the command line
+    shows it as a usage error, with its --help hint."""
+
+
 class TiltfusionWarning(UserWarning):
     """A setting or input that works but gives a result a user should know about (a
     filter that ignores a sensor); the command line prints it as one line."""

@@ -57,7 +57,10 @@ class Bar:
             self._t.set_postfix_str(what)
 
     def write(self, line: str) -> None:
-        if self._t is not None:
+        if self._t is not None and self._echo is not None:  # through echo (it may reword), the bar kept whole
+            with self._t.external_write_mode(file=sys.stderr):
+                self._echo(line)
+        elif self._t is not None:
             self._t.write(line, file=sys.stderr)
         elif self._echo is not None:
             self._echo(line)
