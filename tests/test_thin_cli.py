@@ -343,9 +343,10 @@ def test_filter_and_tune_are_thin(monkeypatch):
     assert main(["filter", "a.csv", "b.csv", "--out-dir", "est", "--jobs", "2", "--tilt3d", "--latency-ms", "12",
                  "--q-angle", "0.01", "--no-rest", "--time-unit", "ms", "--imu-height", "0.2"]) == 0
     f = seen["filter"]
-    assert (f.logs, f.out_dir, f.jobs, f.tilt3d, f.latency_ms, f.rest, f.imu_height_m) == (
+    assert (f.logs, f.out_dir, f.jobs, f.job.tilt2d, f.latency_ms, f.job.rest, f.imu_height_m) == (
         ("a.csv", "b.csv"), "est", 2, True, 12.0, False, 0.2)
-    assert f.tuning["q_angle"] == 0.01 and f.fmt.time_unit == "ms" and f.up is None and f.axis is None
+    assert dict(f.job.overrides) == {"q_angle": 0.01} and f.job.fmt.time_unit == "ms" and f.up is None
+    assert f.job.axis is None and f.job.bad_acc == "refuse"
     assert main(["tune", "run.csv", "--out", "p.toml", "--axis", "x", "--up", "y", "--window", "5",
                  "--drift", "fit", "--wheel-radius", "0.04"]) == 0
     t = seen["tune"]
@@ -356,7 +357,7 @@ def test_filter_and_tune_are_thin(monkeypatch):
 
 
 def test_filter_and_tune_refuse_in_settings_shown_as_flags(tmp_path):
-    from tiltfusion.batch import FilterRequest, run_filter
+    from tiltfusion.batch import FilterJob, FilterRequest, run_filter
     from tiltfusion.errors import OptionError
     from tiltfusion.tune_log import TuneRequest, run_tune
 
@@ -366,9 +367,9 @@ def test_filter_and_tune_refuse_in_settings_shown_as_flags(tmp_path):
     log = str(tmp_path / "imu.csv")
     for kw, words in (({"latency_ms": 5.0}, "`latency_ms` applies with `tilt3d` only"),
                       ({"up": "y"}, "`up` applies with `axis` only"),
-                      ({"rest": False}, "`rest=False` applies with `tilt2d` only"),
-                      ({"jobs": 2, "axis": "x"}, "`jobs` applies with `out_dir` only"),
-                      ({"out": None, "axis": "x"}, "give `out` FILE for the estimates (or `out_dir` DIR)"),
+                      ({"job": FilterJob(rest=False)}, "`rest=False` applies with `tilt2d` only"),
+                      ({"jobs": 2, "job": FilterJob(axis="x")}, "`jobs` applies with `out_dir` only"),
+                      ({"out": None, "job": FilterJob(axis="x")}, "give `out` FILE for the estimates (or `out_dir` DIR)"),
                       ({"robot": "small"}, "`model_aided`, `robot`, `imu_height_m` and `wheel_radius_m` need a "
                                            "robot log")):
         with pytest.raises(OptionError, match=re.escape(words)):

@@ -295,16 +295,16 @@ def job_from(**kw) -> FilterJob:
 
 @dataclass(frozen=True)
 class FilterRequest:
-    """What `tiltfusion filter` was asked: the logs and where their estimates go, and the
-    settings of :class:`FilterJob` as given (None: not given).
+    """What `tiltfusion filter` was asked: the logs and where their estimates go, the per-file
+    :class:`FilterJob`, and the settings whose absence matters (None: not given).
 
     logs:        the logs to filter; one with ``out``, any number with ``out_dir``
     out, plot:   one log's estimates (CSV) and figure (PNG)
     out_dir:     many logs: each one's estimates to ``out_dir/<log name>``, ``jobs`` at a time
-    tuning:      KalmanParams fields given (q_angle, q_drift, r, drift_T_s, ...; None: not given)
-    tilt3d, axis, up, bad_acc, bad_gyro, gyro_range, fixed_r, rest, latency_ms [ms]: a 6-axis log's
+    job:         the filter settings (its ``up`` and ``latency_s`` come from the two below)
+    up:          a 6-axis log with ``job.axis``: the sensor axis up at zero tilt [default: z]
+    latency_ms:  a 6-axis log with ``job.tilt2d``: the readings lag the motion by this [ms]
     robot, model_aided, imu_height_m [m], wheel_radius_m [m]: a robot log's (docs/robot.md)
-    the others: as in :class:`FilterJob`
     """
 
     logs: tuple[str, ...]
@@ -312,24 +312,9 @@ class FilterRequest:
     out_dir: str | None = None
     jobs: int = 1
     plot: str | None = None
-    sensors: str = "generic"
-    tuning: dict = field(default_factory=dict)
-    fmt: LogFormat = field(default_factory=LogFormat)
-    tilt3d: bool = False
-    axis: str | None = None
+    job: FilterJob = field(default_factory=FilterJob)
     up: str | None = None
-    bad_acc: str | None = None
-    bad_gyro: str | None = None
-    gyro_range: float | None = None
-    fixed_r: bool = False
-    rest: bool = True
     latency_ms: float | None = None
-    smooth: bool = False
-    no_tune: bool = False
-    chunk_rows: int = 65536
-    output_unit: str = "deg"
-    precision: int | None = None
-    two_state: bool = False
     robot: str | None = None
     model_aided: str | None = None
     imu_height_m: float | None = None
@@ -369,18 +354,14 @@ def _robot_log(req: FilterRequest, echo: Echo) -> FilterOutcome:
 def filter_job(req: FilterRequest) -> FilterJob:
     """The per-file job of ``req``, refusing (:class:`OptionError`) 6-axis settings given
     without the one they go with."""
-    if req.latency_ms is not None and not req.tilt3d:
+    job = req.job
+    if req.latency_ms is not None and not job.tilt2d:
         raise OptionError(f"{setting('latency_ms')} applies with {setting('tilt3d')} only")
-    if req.up is not None and req.axis is None:
+    if req.up is not None and job.axis is None:
         raise OptionError(f"{setting('up')} applies with {setting('axis')} only")
-    if not req.rest and not req.tilt3d:
+    if not job.rest and not job.tilt2d:
         raise OptionError(f"{setting('rest', False)} applies with {setting('tilt2d')} only")
-    return FilterJob(sensors=req.sensors, overrides=tuple((k, v) for k, v in req.tuning.items() if v is not None),
-                     fmt=req.fmt, axis=req.axis, up=req.up or "z", tilt2d=req.tilt3d,
-                     bad_acc=req.bad_acc or "refuse", bad_gyro=req.bad_gyro or "refuse", gyro_range=req.gyro_range,
-                     fixed_r=req.fixed_r, rest=req.rest, smooth=req.smooth, no_tune=req.no_tune,
-                     chunk_rows=req.chunk_rows, output_unit=req.output_unit, precision=req.precision,
-                     two_state=req.two_state, latency_s=(req.latency_ms or 0.0) / 1000.0)
+    return dataclasses.replace(job, up=req.up or "z", latency_s=(req.latency_ms or 0.0) / 1000.0)
 
 
 def run_filter(req: FilterRequest, echo: Echo, error: Echo | None = None) -> FilterOutcome:
@@ -395,7 +376,7 @@ def run_filter(req: FilterRequest, echo: Echo, error: Echo | None = None) -> Fil
     from tiltfusion.sim.robot.robot_log import is_robot_log_header
 
     logs, one = req.logs, req.out_dir is None and len(req.logs) == 1
-    inputs = {"the profile": req.sensors, "the robot file": req.robot, "the model-aided file": req.model_aided}
+    inputs = {"the profile": req.job.sensors, "the robot file": req.robot, "the model-aided file": req.model_aided}
     if one:
         check_outputs([Output(req.out, setting("out")), Output(req.plot, setting("plot"))],
                       dict(inputs, **{"the input log": logs[0]}))
@@ -405,7 +386,7 @@ def run_filter(req: FilterRequest, echo: Echo, error: Echo | None = None) -> Fil
     if any(getattr(req, k) is not None for k in robot):
         raise OptionError(f"{logs[0]}: {', '.join(setting(k) for k in robot[:3])} and {setting(robot[3])} need "
                           f"a robot log with an encoder column (wheel [rad] or x [m])")
-    sensors_of(req.sensors)  # a broken profile is refused on every path, the 6-axis one too
+    sensors_of(req.job.sensors)  # a broken profile is refused on every path, the 6-axis one too
     job = filter_job(req)
     # what this run compiles (filter3d: the 3-D batch loop; its smoother is numba's)
     kernels = ("tilt3d" if job.smooth else "filter3d") if job.tilt2d else "axis" if job.axis else "filter"

@@ -287,20 +287,21 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
     log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
     A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md).
     Many logs: `tiltfusion filter logs/*.csv --out-dir est/ --jobs 2`."""
-    from .batch import FilterRequest, run_filter
+    from .batch import FilterRequest, job_from, run_filter
     from .io import progress as bars
 
     bars.FORCE = progress
     robot = {k: options.pop(k) for k in _ROBOT_LOG_OPTIONS}
     fmt = _log_format(options)
     imu = {k: options.pop(k) for k in _IMU_OPTIONS}
-    req = FilterRequest(
-        logs=tuple(logs), out=out, out_dir=out_dir, jobs=jobs, plot=plot, sensors=sensors, tuning=options, fmt=fmt,
-        tilt3d=imu["tilt2d"], axis=imu["axis"], up=imu["up"], bad_acc=imu["bad_acc"], bad_gyro=imu["bad_gyro"],
-        gyro_range=imu["gyro_range"], fixed_r=imu["fixed_r"], rest=not imu["no_rest"], latency_ms=imu["latency_ms"],
-        smooth=smooth, no_tune=no_tune, chunk_rows=chunk_rows, output_unit=output_unit, precision=precision,
-        two_state=two_state, robot=robot["robot"], model_aided=robot["model_aided"],
-        imu_height_m=robot["imu_height"], wheel_radius_m=robot["wheel_radius"])
+    job = job_from(sensors=sensors, overrides=tuple((k, v) for k, v in options.items() if v is not None), fmt=fmt,
+                   axis=imu["axis"], tilt2d=imu["tilt2d"], bad_acc=imu["bad_acc"], bad_gyro=imu["bad_gyro"],
+                   gyro_range=imu["gyro_range"], fixed_r=imu["fixed_r"], rest=not imu["no_rest"], smooth=smooth,
+                   no_tune=no_tune, chunk_rows=chunk_rows, output_unit=output_unit, precision=precision,
+                   two_state=two_state)
+    req = FilterRequest(logs=tuple(logs), out=out, out_dir=out_dir, jobs=jobs, plot=plot, job=job, up=imu["up"],
+                        latency_ms=imu["latency_ms"], robot=robot["robot"], model_aided=robot["model_aided"],
+                        imu_height_m=robot["imu_height"], wheel_radius_m=robot["wheel_radius"])
     try:
         done = run_filter(req, echo=_echo_err, error=lambda e: _echo_err(f"tiltfusion filter: error: {e}"))
     except OptionError as e:
