@@ -4,6 +4,8 @@
 Every way runs the same per-file job, :func:`filter_log`, described by one
 :class:`FilterJob` (the sensors, the filter options, the log's format, the output
 unit). A bad file is reported in its :class:`FileResult` without stopping the others.
+The command itself is one call, :func:`run_filter` on a :class:`FilterRequest`: which
+settings go together, a robot log's model-aided filter, one log or many.
 
 On a cluster (``pip install 'tiltfusion[cluster]'``)::
 
