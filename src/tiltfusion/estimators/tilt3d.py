@@ -411,20 +411,17 @@ class Tilt3D:
             self.update = self._bound_update(use_ext)
             return self.update(*args, **kwargs)
 
-        first_update.__doc__ = Tilt3D.update.__doc__
-        self.update = first_update
+        first_update.__doc__, self.update = Tilt3D.update.__doc__, first_update
 
     def _bound_update(self, use_ext: bool):
-        buf = self._buf
-        ready = _s.READY
+        buf, ready = self._buf, _s.READY
         if use_ext:  # the compiled step called from C: the same machine code, no numba unboxing
             return extension.ext.Step3D(TiltSample, _refuse_dt, native_update().address(), buf,
                                         buf.ctypes.data, ready).update
-        step = compiled_update()
-        new = tuple.__new__
+        step, new = compiled_update(), tuple.__new__
 
-        # a closure over locals: the cheapest Python call around the compiled step
         def update(gx: float, gy: float, gz: float, ax: float, ay: float, az: float, dt: float) -> TiltSample:
+            # a closure over locals: the cheapest Python call around the compiled step
             if not dt > 0.0 and buf[ready] != 0.0:
                 _refuse_dt(dt)
             return new(TiltSample, step(buf, gx, gy, gz, ax, ay, az, dt))
