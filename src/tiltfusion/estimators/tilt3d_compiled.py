@@ -99,13 +99,20 @@ def _flattened(entry: str, fixed: dict):
     src = _flat_source(entry, fixed)
     name = f"{entry}_{hashlib.sha1(src.encode()).hexdigest()[:10]}"
     src = src.replace("def f(", f"def {name}(", 1)
-    ns = dict(vars(tilt3d_step))
-    # compiled under the step's file name, so that numba's disk cache can locate it (and
-    # drops it when that file changes)
-    exec(compile(src, tilt3d_step.__file__, "exec"), ns)
-    fn = ns[name]
+    fn = _in_step_module(src, name)
     fn.__module__ = tilt3d_step.__name__
     return fn, src
+
+
+def _in_step_module(src: str, name: str, **extra):
+    """The function ``name`` defined by ``src``, run among :mod:`.tilt3d_step`'s globals (and
+    ``extra``) and compiled under that file's name, so that numba's disk cache can locate it
+    (and drops it when that file changes)."""
+    from . import tilt3d_step
+
+    ns = dict(vars(tilt3d_step), **extra)
+    exec(compile(src, tilt3d_step.__file__, "exec"), ns)
+    return ns[name]
 
 
 _update_entry = None
@@ -220,16 +227,12 @@ def pointer_source(src: str, name: str) -> str:
 
 def _pointer_kernel(entry: str, label: str, args: str, **fixed) -> NativeKernel:
     """The flattened ``entry`` over pointers as a NativeKernel (kept on disk, loaded without numba)."""
-    from . import tilt3d_step
-
     name = f"{entry}_pointers"
 
     def build():  # its source only when it is compiled: a loaded kernel needs none
         from numba import uint8
 
-        ns = dict(vars(tilt3d_step), uint8=uint8)
-        exec(compile(pointer_source(_flat_source(entry, fixed), name), tilt3d_step.__file__, "exec"), ns)
-        return ns[name]
+        return _in_step_module(pointer_source(_flat_source(entry, fixed), name), name, uint8=uint8)
 
     return NativeKernel(label, None, args, kernel_files(), prepare=build)
 
