@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -789,6 +790,11 @@ def _signals_and_warnings(cmd: str):
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code instead of raising."""
     _PROCESS["entry"] = argv is None
+    if argv is None:
+        # this process's linear algebra is on small or tall-thin matrices (a few columns),
+        # where OpenBLAS's thread pool does not pay; starting it costs ~60 ms of CPU on every command (measured:
+        # benchmarks/bench_io.py). A user who wants it sets the variable.
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = sys.argv[1:] if argv is None else list(argv)
     prog = "tiltfusion"
     cmd = f"{prog} {args[0]}" if args and args[0] in cli.commands else prog

@@ -13,7 +13,7 @@ short (or blank) line's missing fields as nulls: a block without nulls is whole 
 with some (also empty fields), the block's total of delimiters (one count) settles it.
 When some columns are not read, polars ignores the fields beyond the last one it reads, so a
 short line and a long one would add up to the right total: the delimiters are then counted
-per line (numpy, ~10 ms per 4-MB block, paid only by such logs).
+per line (numpy, ~40 ms per 16-MB block, paid only by such logs).
 """
 
 from __future__ import annotations
@@ -192,8 +192,9 @@ class CsvLog:
         ``wanted`` (names in :attr:`header`) as float64; ``required`` columns may not be
         empty or nan (the others read nan there)."""
         idx = [self.index(n) for n in wanted]
-        # blocks of about chunk_rows lines, 4 MB at most: memory stays bounded (peak RSS measured)
-        block_bytes = int(min(4 << 20, max(1 << 16, 64 * chunk_rows)))
+        # blocks of a few chunks, 16 MB at most: memory stays bounded (peak RSS measured), and
+        # each polars call parses enough (4 MB blocks cost ~10 % more time per row)
+        block_bytes = int(min(16 << 20, max(1 << 16, 256 * chunk_rows)))
         pending: list[RawChunk] = []
         count = 0
         line = self.first_line
