@@ -52,7 +52,7 @@ def test_sources_are_strict_c99_float32_and_need_only_sqrtf(tmp_path):
     assert {p.replace(str(tmp_path) + "/", "") for p in files} == {
         "tf_tilt.h", "tf_tilt.c", "tf_frame.h", "tf_frame.c", "tf_csv_io.h", "library.properties",
         "extras/tf_log_filter.c", "examples/tiltfusion_tilt/tiltfusion_tilt.ino",
-        "examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino"}
+        "examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino", "tf_mpu6050.h"}
     for src in ("tf_tilt.c", "tf_frame.c"):
         obj = tmp_path / (src[:-2] + ".o")
         subprocess.run([GCC, *STRICT, *FLOAT32_ONLY, "-c", str(tmp_path / src), "-o", str(obj)], check=True,

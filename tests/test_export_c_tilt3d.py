@@ -25,7 +25,7 @@ from tiltfusion.io.logs import write_csv
 pytestmark = pytest.mark.skipif(GCC is None, reason="needs gcc")
 PAPER = get_profile("paper")
 FILES_3D = {"tf_tilt3d.h", "tf_tilt3d.c", "extras/tf_log_filter3d.c",
-            "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino"}
+            "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino", "tf_mpu6050.h"}
 COMMON = {"tf_frame.h", "tf_frame.c", "tf_csv_io.h", "library.properties"}
 COLUMNS = ("t,pitch,roll,up_x,up_y,up_z,qw,qx,qy,qz,bias_x,bias_y,bias_z,tilt_std,bias_std_x,bias_std_y,"
            "bias_std_z,at_rest")
@@ -244,6 +244,7 @@ static const int16_t MPU_RAW[7] = { -2048, 819, 7864, 0, 33, 0, 0 };
 struct WireStub {
     int reg = 0, pos = 0;
     void begin() {}
+    void setClock(unsigned long) {}
     void beginTransmission(uint8_t) {}
     void write(uint8_t v) { reg = v; pos = 0; }
     uint8_t endTransmission(bool = true) { return 0; }

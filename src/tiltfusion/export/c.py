@@ -9,6 +9,7 @@ tuned values and the sensor profile are filled in with :class:`string.Template`
     OUT/tf_tilt3d.h, tf_tilt3d.c    the 3-D tilt filter (6-axis IMU), its values in tf_tilt3d.h
     OUT/tf_frame.h, tf_frame.c      the binary frame encoder of `tiltfusion stream`
     OUT/tf_csv_io.h                 the CSV reading (log filters) and printing (sketches) they share
+    OUT/tf_mpu6050.h                the MPU-6050 read (I2C) of the two MPU-6050 sketches
     OUT/library.properties          makes OUT an Arduino library
     OUT/examples/tiltfusion_tilt/tiltfusion_tilt.ino       the Arduino example (analog sensors)
     OUT/examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino   the Arduino example (MPU-6050)
@@ -304,16 +305,19 @@ def _matched_values(p, profile: SensorProfile) -> dict[str, str]:
     }
 
 
+# the MPU-6050 over I2C, for the sketches of the filters that have one on it (written once when both do)
+_MPU6050 = ("tf_mpu6050.h", "tf_mpu6050.h")
 FILTERS: dict[str, CFilter] = {
     "tilt": CFilter("tilt", (("tf_tilt.h", "tf_tilt.h"), ("tf_tilt.c", "tf_tilt.c"),
                              ("tf_log_single.c", "extras/tf_log_filter.c"),
-                             ("tiltfusion_tilt.ino", "examples/tiltfusion_tilt/tiltfusion_tilt.ino"),
+                             ("tiltfusion_tilt.ino", "examples/tiltfusion_tilt/tiltfusion_tilt.ino"), _MPU6050,
                              ("tiltfusion_tilt_mpu6050.ino",
                               "examples/tiltfusion_tilt_mpu6050/tiltfusion_tilt_mpu6050.ino")),
                     _tilt_values, KalmanParams),
     "tilt3d": CFilter("tilt3d", (("tf_tilt3d.h", "tf_tilt3d.h"), ("tf_tilt3d.c", "tf_tilt3d.c"),
                                  ("tf_log_filter3d.c", "extras/tf_log_filter3d.c"),
-                                 ("tiltfusion_tilt3d.ino", "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino")),
+                                 ("tiltfusion_tilt3d.ino", "examples/tiltfusion_tilt3d/tiltfusion_tilt3d.ino"),
+                                 _MPU6050),
                       _tilt3d_values, Tilt3DParams),
     "matched": CFilter("matched", (("tf_matched.h", "tf_matched.h"), ("tf_matched.c", "tf_matched.c"),
                                    ("tf_log_single.c", "extras/tf_log_matched.c")),
@@ -355,7 +359,7 @@ def planned_files(filters: tuple[str, ...]) -> tuple[str, ...]:
     for name in dict.fromkeys(filters):
         if name in FILTERS:
             rels += [rel for _, rel in FILTERS[name].files]
-    return tuple(rels)
+    return tuple(dict.fromkeys(rels))
 
 
 def _template(name: str) -> Template:
@@ -408,7 +412,8 @@ def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorPr
             accel_tilt_deg([[0.0, 0.0, 1.0]], axis, up)  # refuses axis == up, or not x, y, z
             values.update(tilt_axis=str(AXES.index(axis)), up_axis=str(AXES.index(up)))
         jobs += [(tpl, rel, values) for tpl, rel in flt.files]
-    texts = [(_template(tpl).substitute(vals), out / rel) for tpl, rel, vals in jobs]  # all, before writing any
+    jobs = {rel: (tpl, vals) for tpl, rel, vals in jobs}  # a file two filters share: once
+    texts = [(_template(tpl).substitute(vals), out / rel) for rel, (tpl, vals) in jobs.items()]  # all, before any is written
     written = []
     for text, path in texts:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -6,6 +6,8 @@
  *   tf_every(&period, PERIOD_US, step) loop(): step(now, dt) every PERIOD_US
  *   tf_csv_print_seconds(us)          t [s] with 6 decimals from integer microseconds
  *   tf_csv_print_values(v, n, digits) ",v[0],v[1],..." with that many decimals
+ *   tf_csv_println_values(v, n, digits) the same, ending the line (n >= 1)
+ *   tf_csv_println_imu(us, g, a, est, n) a line of the 6-axis log: t,gx,gy,gz,ax,ay,az, then est[0..n-1]
  *
  * The log filters on the PC (extras/tf_log_*.c; C99 stdio):
  *   tf_csv c; tf_csv_open(&c, argc, argv, "LOG.csv > EST.csv")   the file and its header line
@@ -64,6 +66,24 @@ static inline void tf_csv_print_values(const float *v, int n, int digits)
         Serial.print(',');
         Serial.print(v[i], digits);
     }
+}
+
+static inline void tf_csv_println_values(const float *v, int n, int digits)
+{
+    tf_csv_print_values(v, n - 1, digits);
+    Serial.print(',');
+    Serial.println(v[n - 1], digits);
+}
+
+/* The 6-axis log the MPU-6050 sketches print (`tiltfusion stream` reads it): t [s], the gyro
+ * [deg/s] with 3 decimals, the accelerometer [m/s^2] with 4 (its counts are ~1e-3 m/s^2), then
+ * the sketch's n estimates with 3. */
+static inline void tf_csv_println_imu(unsigned long us, const float g[3], const float a[3], const float *est, int n)
+{
+    tf_csv_print_seconds(us);
+    tf_csv_print_values(g, 3, 3);
+    tf_csv_print_values(a, 3, 4);
+    tf_csv_println_values(est, n, 3);
 }
 
 #else

@@ -7,8 +7,8 @@
  * balance controller where it says so.
  *
  * Install: copy the export folder into your Arduino libraries folder (it is a library:
- * File > Examples > tiltfusion > tiltfusion_tilt), or copy tf_tilt.{h,c} and
- * tf_frame.{h,c} next to your own sketch.
+ * File > Examples > tiltfusion > tiltfusion_tilt), or copy tf_tilt.{h,c},
+ * tf_frame.{h,c} and tf_csv_io.h next to your own sketch.
  */
 #include "tf_tilt.h"
 #include "tf_frame.h"
@@ -51,11 +51,9 @@ static int step(unsigned long now, float dt)
     tf_frame_encode(frame, TF_FRAME_UNITS, seq++, (uint32_t)now, gyro, incl);
     Serial.write(frame, TF_FRAME_SIZE);
 #else
-    const float v[4] = {gyro, incl, kf.angle, kf.rate};
+    const float v[5] = {gyro, incl, kf.angle, kf.rate, kf.drift};
     tf_csv_print_seconds(now);
-    tf_csv_print_values(v, 4, 3);
-    Serial.print(',');
-    Serial.println(kf.drift, 3);
+    tf_csv_println_values(v, 5, 3);
 #endif
     return 1;
 }

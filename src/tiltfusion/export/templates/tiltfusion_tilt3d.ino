@@ -8,97 +8,46 @@
  * `tiltfusion stream --port PORT --tilt3d --record run.csv`. Put your own code
  * where it says so.
  *
- * THE SENSOR READ IS A STUB FOR AN MPU-6050 ON I2C (address 0x68, +-500 deg/s, +-4 g):
- * read_imu() below. For another IMU replace read_imu() with its driver; the filter needs
- * the gyro in deg/s and the accelerometer in m/s^2 (+1 g on the axis pointing up at
- * rest), both on the sensor's own right-handed axes.
+ * THE SENSOR READ IS AN MPU-6050 ON I2C (address 0x68, +-500 deg/s, +-4 g): tf_mpu6050.h's
+ * tf_mpu6050_begin() and tf_mpu6050_read() below. For another IMU replace them with its
+ * driver; the filter needs the gyro in deg/s and the accelerometer in m/s^2 (+1 g on the
+ * axis pointing up at rest), both on the sensor's own right-handed axes.
  *
  * Install: copy the export folder into your Arduino libraries folder (it is a library:
- * File > Examples > tiltfusion > tiltfusion_tilt3d), or copy tf_tilt3d.{h,c} next to
- * your own sketch. It needs a 32-bit board (any Cortex-M, ESP32, RP2040, Teensy): about
- * 12 kB of code and 1.5 kB of RAM on a Cortex-M4F. It does not fit an 8-bit Uno or Nano
- * (about 80 kB of code with software floating point): for an Uno, the single-axis
- * examples/tiltfusion_tilt_mpu6050 sketch on the same MPU-6050.
+ * File > Examples > tiltfusion > tiltfusion_tilt3d), or copy tf_tilt3d.{h,c}, tf_mpu6050.h
+ * and tf_csv_io.h next to your own sketch. It needs a 32-bit board (any Cortex-M, ESP32,
+ * RP2040, Teensy): about 12 kB of code and 1.5 kB of RAM on a Cortex-M4F. It does not fit
+ * an 8-bit Uno or Nano (about 80 kB of code with software floating point): for an Uno,
+ * the single-axis examples/tiltfusion_tilt_mpu6050 sketch on the same MPU-6050.
  */
-#include <Wire.h>
-
 #include "tf_tilt3d.h"
+#include "tf_mpu6050.h"  /* tf_mpu6050_begin, tf_mpu6050_read: the sensor read (replace for your IMU) */
 #define TF_CSV_SERIAL 1  /* tf_csv_io.h: the CSV lines' printing */
 #include "tf_csv_io.h"
 
-const uint8_t MPU_ADDR = 0x68;                         /* AD0 low; 0x69 with AD0 high */
-const float GYRO_DPS_PER_COUNT = 1.0f / 65.5f;         /* FS_SEL = 1: +-500 deg/s */
-const float ACC_MPS2_PER_COUNT = 9.80665f / 8192.0f;   /* AFS_SEL = 1: +-4 g */
 const unsigned long PERIOD_US = 10000UL;               /* 100 Hz */
 
 static tf_tilt3d imu_filter;
 static tf_period period;
 
-static void mpu_write(uint8_t reg, uint8_t value)
-{
-    Wire.beginTransmission(MPU_ADDR);
-    Wire.write(reg);
-    Wire.write(value);
-    Wire.endTransmission();
-}
-
-/* ---- the sensor read: an MPU-6050 stub; replace it for your IMU ----
- * Gyro [deg/s] into g[0..2], accelerometer [m/s^2] into a[0..2]; returns 0 when the read
- * failed (loop() then tries again; the next step spans the time since the last good one). */
-static int read_imu(float g[3], float a[3])
-{
-    int16_t raw[7];  /* ax, ay, az, temperature, gx, gy, gz */
-    int i;
-    Wire.beginTransmission(MPU_ADDR);
-    Wire.write((uint8_t)0x3B);  /* ACCEL_XOUT_H: 14 bytes, big-endian */
-    if (Wire.endTransmission(false) != 0)
-        return 0;
-    if (Wire.requestFrom(MPU_ADDR, (uint8_t)14) != 14)
-        return 0;
-    for (i = 0; i < 7; i++) {
-        int hi = Wire.read();   /* two statements: the order of the reads matters */
-        int lo = Wire.read();
-        raw[i] = (int16_t)((hi << 8) | lo);
-    }
-    for (i = 0; i < 3; i++) {
-        a[i] = raw[i] * ACC_MPS2_PER_COUNT;
-        g[i] = raw[4 + i] * GYRO_DPS_PER_COUNT;
-    }
-    return 1;
-}
-
-static void mpu_setup(void)
-{
-    Wire.begin();
-    mpu_write(0x6B, 0x00);  /* PWR_MGMT_1: wake up */
-    mpu_write(0x1A, 0x03);  /* CONFIG: digital low-pass at 44 Hz */
-    mpu_write(0x1B, 0x08);  /* GYRO_CONFIG: +-500 deg/s */
-    mpu_write(0x1C, 0x08);  /* ACCEL_CONFIG: +-4 g */
-}
-/* ---- end of the sensor read ---- */
-
 static int step(unsigned long now, float dt)
 {
     float g[3], a[3];
-    if (!read_imu(g, a))
-        return 0;
+    if (!tf_mpu6050_read(g, a))
+        return 0;  /* try again; the next step spans the time since the last good one */
     tf_tilt3d_update(&imu_filter, g[0], g[1], g[2], a[0], a[1], a[2], dt);
 
     /* your code here: imu_filter.pitch, imu_filter.roll [deg], imu_filter.up[3],
        imu_filter.bias[3] [deg/s], tf_tilt3d_tilt_std(&imu_filter) [deg] */
 
-    tf_csv_print_seconds(now);
-    tf_csv_print_values(g, 3, 3);
-    tf_csv_print_values(a, 3, 4);
-    tf_csv_print_values(&imu_filter.pitch, 1, 3);
-    Serial.print(',');
-    Serial.println(imu_filter.roll, 3);
+    const float est[2] = {imu_filter.pitch, imu_filter.roll};
+    tf_csv_println_imu(now, g, a, est, 2);
     return 1;
 }
 
 void setup()
 {
-    mpu_setup();
+    tf_mpu6050_begin();
     tf_tilt3d_init(&imu_filter, 0);  /* 0: the tuned values of tf_tilt3d.h */
     tf_serial_begin("t,gx,gy,gz,ax,ay,az,pitch,roll");
 }

@@ -24,11 +24,11 @@
  * Wiring (Uno): MPU-6050 VCC 5V (the GY-521 board has a regulator), GND, SDA A4, SCL A5,
  * AD0 low (address 0x68).
  */
-#include <Wire.h>
 #include <math.h>
 
 #include "tf_tilt.h"
 #include "tf_frame.h"
+#include "tf_mpu6050.h"  /* tf_mpu6050_begin, tf_mpu6050_read: the sensor over I2C (address 0x68) */
 #define TF_CSV_SERIAL 1  /* tf_csv_io.h: the CSV lines' printing */
 #include "tf_csv_io.h"
 
@@ -39,9 +39,6 @@
 #define SEND_BINARY 0  /* 1: 6-axis binary frames (tf_frame.h); 0: CSV lines */
 #endif
 
-const uint8_t MPU_ADDR = 0x68;                         /* AD0 low; 0x69 with AD0 high */
-const float GYRO_DPS_PER_COUNT = 1.0f / 65.5f;         /* FS_SEL = 1: +-500 deg/s */
-const float ACC_MPS2_PER_COUNT = 9.80665f / 8192.0f;   /* AFS_SEL = 1: +-4 g */
 const float ACC_GATE_G = 0.15f;                        /* | |a| - 1 g | beyond this: predict only */
 const unsigned long PERIOD_US = 10000UL;               /* 100 Hz (the MPU-6050 gives up to 1 kHz) */
 const float RAD_TO_DEG_F = 57.29577951f;
@@ -57,50 +54,10 @@ static tf_period period;
 static uint8_t seq = 0;
 #endif
 
-static void mpu_write(uint8_t reg, uint8_t value)
-{
-    Wire.beginTransmission(MPU_ADDR);
-    Wire.write(reg);
-    Wire.write(value);
-    Wire.endTransmission();
-}
-
-static void mpu_setup(void)
-{
-    Wire.begin();
-    Wire.setClock(400000UL);  /* fast mode: the 14-byte read takes ~0.4 ms */
-    mpu_write(0x6B, 0x01);    /* PWR_MGMT_1: wake up, clock from the x gyro */
-    mpu_write(0x1A, 0x03);    /* CONFIG: digital low-pass at 44 Hz */
-    mpu_write(0x1B, 0x08);    /* GYRO_CONFIG: +-500 deg/s */
-    mpu_write(0x1C, 0x08);    /* ACCEL_CONFIG: +-4 g */
-}
-
-/* Gyro [deg/s] into g[0..2], accelerometer [m/s^2] into a[0..2]; 0 when the read failed. */
-static int read_imu(float g[3], float a[3])
-{
-    uint8_t i;
-    Wire.beginTransmission(MPU_ADDR);
-    Wire.write((uint8_t)0x3B);  /* ACCEL_XOUT_H: ax, ay, az, temperature, gx, gy, gz, big-endian */
-    if (Wire.endTransmission(false) != 0)
-        return 0;
-    if (Wire.requestFrom(MPU_ADDR, (uint8_t)14) != 14)
-        return 0;
-    for (i = 0; i < 7; i++) {
-        int hi = Wire.read();   /* two statements: the order of the reads matters */
-        int lo = Wire.read();
-        int16_t raw = (int16_t)((hi << 8) | lo);
-        if (i < 3)
-            a[i] = raw * ACC_MPS2_PER_COUNT;
-        else if (i > 3)
-            g[i - 4] = raw * GYRO_DPS_PER_COUNT;
-    }
-    return 1;
-}
-
 static int step(unsigned long now, float dt)
 {
     float g[3], a[3];
-    if (!read_imu(g, a))
+    if (!tf_mpu6050_read(g, a))
         return 0;  /* try again; the next step spans the time since the last good one */
 
     float incl = atan2f(-SIDE_SIGN * a[SIDE_AXIS], a[UP_AXIS]) * RAD_TO_DEG_F;
@@ -118,20 +75,15 @@ static int step(unsigned long now, float dt)
     tf_frame_encode_imu(frame, seq++, (uint32_t)now, g, a);
     Serial.write(frame, TF_FRAME_IMU_SIZE);
 #else
-    const float est[2] = {kf.angle, kf.rate};
-    tf_csv_print_seconds(now);
-    tf_csv_print_values(g, 3, 3);
-    tf_csv_print_values(a, 3, 4);
-    tf_csv_print_values(est, 2, 3);
-    Serial.print(',');
-    Serial.println(kf.drift, 3);
+    const float est[3] = {kf.angle, kf.rate, kf.drift};
+    tf_csv_println_imu(now, g, a, est, 3);
 #endif
     return 1;
 }
 
 void setup()
 {
-    mpu_setup();
+    tf_mpu6050_begin();
     tf_tilt_init(&kf, 0);  /* 0: the tuned values of tf_tilt.h */
     tf_serial_begin(SEND_BINARY ? 0 : "t,gx,gy,gz,ax,ay,az,angle,rate,drift");
 }
