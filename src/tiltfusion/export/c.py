@@ -235,8 +235,7 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
         "p22": "f->x." + hi["p22"], "p33": "f->x." + hi["p33"], "p44": "f->x." + hi["p44"],
         "init_consts": "\n".join(f"    f->k.{n} = {e};" for n, e in _TILT3D_CONSTS.items()),
         "init_state": "\n".join(init_state),
-        "load": "\n".join(load), "store": "\n".join(store),
-        "locals": step.declarations(), "step": step.body,
+        "update": step.update_body("\n".join(load), "\n".join(store), "estimators/tilt3d_step.py", dt_check=True),
         "d2r": c_float(math.pi / 180.0), "r2d": c_float(180.0 / math.pi), "p0_vel": c_float(ts.P0_VEL),
     }
 
@@ -297,10 +296,10 @@ def _matched_values(p, profile: SensorProfile) -> dict[str, str]:
                                    for n, v in zip(m._CONSTS, consts)),
         "state_fields": "\n".join(f"    float {n};" for n in m._STATE),
         "init_state": "\n".join(f"    f->{n} = {'NAN' if v != v else _c_value(float(v))};" for n, v in zip(m._STATE, init)),
-        "load": "\n".join([f"    float {n} = f->{n};" for n in m._STATE]
-                          + [f"    const float {n} = TF_MATCHED_{n.upper()};" for n in m._CONSTS]),
-        "store": "\n".join(f"    f->{n} = {n};" for n in m._STATE),
-        "locals": step.declarations(), "step": step.body,
+        "update": step.update_body("\n".join([f"    float {n} = f->{n};" for n in m._STATE]
+                                             + [f"    const float {n} = TF_MATCHED_{n.upper()};" for n in m._CONSTS]),
+                                   "\n".join(f"    f->{n} = {n};" for n in m._STATE), "estimators/matched_step.py",
+                                   dt_check=False),
         "d2r": c_float(math.pi / 180.0), "r2d": c_float(180.0 / math.pi), "hnm": c_float(m.HALF_NORMAL_MEAN),
     }
 

@@ -88,6 +88,17 @@ class CCode:
                 out.append(indent + kind + " " + ", ".join(f"{n} = {zero}" for n in names[k:k + per]) + ";")
         return "\n".join(out)
 
+    def update_body(self, load: str, store: str, origin: str, dt_check: bool) -> str:
+        """The body of the exported update function around this step, the same for each filter:
+        ``load`` (the state and constants into locals, as the step names them), the step's own
+        locals, the step (generated from ``origin``) and ``store`` (the state back). ``dt_check``:
+        the update returns -1, the state untouched, when dt is not > 0 after the first sample
+        (the step's ``ready`` set), as the Python filter refuses it."""
+        check = "    if (ready != 0.0f && !(dt > 0.0f))\n        return -1;\n" if dt_check else ""
+        return (f"{load}\n{self.declarations()}\n{check}\n"
+                f"    /* ---- the step (generated from {origin}) ---- */\n{self.body}\n"
+                f"    /* ---- end of the step ---- */\n\n{store}")
+
 
 def _comments(src: str) -> tuple[dict[int, str], set[int]]:
     """The comments by line (safe inside a C comment), and the lines that hold a comment only."""

@@ -61,9 +61,9 @@ def model_aided_c_values(p: ModelAidedParams, profile=None) -> dict[str, str]:
         "state_fields": "\n".join(f"        float {', '.join(_STATE[i:i + 8])};" for i in range(0, len(_STATE), 8)),
         "init_consts": "\n".join(f"    f->k.{n} = {_lit(v)};" for n, v in zip(_CONSTS, p.constants())),
         "init_state": "\n".join(f"    f->x.{n} = {_lit(v)};" for n, v in init.items()),
-        "load": "\n".join([f"    float {n} = f->x.{n};" for n in _STATE]
-                          + [f"    const float {n} = f->k.{n};" for n in _CONSTS]),
-        "store": "\n".join(f"    f->x.{n} = {n};" for n in _STATE),
-        "locals": code.declarations(), "step": code.body,
+        "update": code.update_body("\n".join([f"    float {n} = f->x.{n};" for n in _STATE]
+                                             + [f"    const float {n} = f->k.{n};" for n in _CONSTS]),
+                                   "\n".join(f"    f->x.{n} = {n};" for n in _STATE),
+                                   "estimators/model_aided_step.py", dt_check=True),
         "d2r": _lit(math.pi / 180.0), "r2d": _lit(180.0 / math.pi),
     }

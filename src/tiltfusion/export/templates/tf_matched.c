@@ -21,10 +21,7 @@ void tf_matched_update(tf_matched *f, float gyro_dps, float incl_deg, float dt_s
 {
     const float gyro = gyro_dps, dt = dt_s;
     float incl = incl_deg;
-${load}
-${locals}
-${step}
-${store}
+${update}
     f->angle = th;
     f->rate = gyro - b;
     f->drift = b;

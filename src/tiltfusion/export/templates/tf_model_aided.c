@@ -15,12 +15,7 @@ ${init_state}
 int tf_model_aided_update(tf_model_aided *f, float gyro_dps, float ax, float az, float enc, float dt_s)
 {
     float gyro = gyro_dps, dt = dt_s;
-${load}
-${locals}
-    if (ready != 0.0f && !(dt > 0.0f))
-        return -1;
-${step}
-${store}
+${update}
     f->angle = angle;
     f->rate = gyro - drift;
     f->drift = drift;

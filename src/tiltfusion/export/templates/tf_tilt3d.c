@@ -205,16 +205,7 @@ ${init_state}
 
 int tf_tilt3d_update(tf_tilt3d *f, float gx, float gy, float gz, float ax, float ay, float az, float dt)
 {
-${load}
-${locals}
-    if (ready != 0.0f && !(dt > 0.0f))
-        return -1;
-
-    /* ---- the step (generated from estimators/tilt3d_step.py) ---- */
-${step}
-    /* ---- end of the step ---- */
-
-${store}
+${update}
 ${outputs}
     return 0;
 }
