@@ -236,6 +236,31 @@ int main(void) {{
     np.testing.assert_allclose([float(v) for v in lines[3:]], [float(v) for v in p.constants()], rtol=1e-6)
 
 
+def test_model_aided_c_refuses_bad_steps_too(tmp_path):
+    """The generated update's dt check (CCode.update_body) in the model-aided filter: the first
+    sample needs no dt, a later one with dt <= 0 returns -1 and leaves the state alone."""
+    export_c(tmp_path, KalmanParams(), PAPER, filters=("model-aided",))
+    (tmp_path / "m.c").write_text("""
+#include <stdio.h>
+#include "tf_model_aided.h"
+int main(void) {
+    tf_model_aided f;
+    float before;
+    tf_model_aided_init(&f);
+    printf("%d\\n", tf_model_aided_update(&f, 1.0f, 0.5f, 9.8f, 0.0f, 0.0f));
+    before = f.angle_var;
+    printf("%d\\n", tf_model_aided_update(&f, 1.0f, 0.5f, 9.8f, 0.0f, 0.0f));
+    printf("%d\\n", tf_model_aided_update(&f, 1.0f, 0.5f, 9.8f, 0.0f, -0.01f));
+    printf("%d\\n", f.angle_var == before);
+    printf("%d\\n", tf_model_aided_update(&f, 1.0f, 0.5f, 9.8f, 0.0f, 0.01f));
+    return 0;
+}
+""")
+    exe = build(tmp_path, tmp_path / "m.c", tmp_path / "tf_model_aided.c", exe=tmp_path / "m")
+    assert subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split() == ["0", "-1", "-1", "1",
+                                                                                                     "0"]
+
+
 WIRE_STUB = r"""
 #include <stdint.h>
 /* an MPU-6050 lying still, tilted: ax = -0.25 g, ay = 0.1 g, az = 0.96 g (+-4 g: 8192 per g),
@@ -294,6 +319,19 @@ def test_cli_export_writes_both_filters_or_the_one_asked_for(tmp_path):
     assert main(["export-c", "--filter", "tilt", "--out", str(tmp_path / "1d")]) == 0
     assert not (tmp_path / "1d" / "tf_tilt3d.h").exists() and (tmp_path / "1d" / "tf_tilt.h").exists()
     assert "the Tilt3DParams defaults" in (tmp_path / "3d" / "tf_tilt3d.h").read_text()
+
+
+def test_both_mpu6050_sketches_read_through_one_header(tmp_path):
+    """tf_mpu6050.h is the one MPU-6050 read: written once for the two sketches that use it,
+    not at all without them; neither sketch talks to the sensor itself."""
+    from tiltfusion.export.c import planned_files
+
+    files = rel(export_c(tmp_path, KalmanParams(), PAPER, filters=("tilt", "tilt3d")), tmp_path)
+    assert planned_files(("tilt", "tilt3d")).count("tf_mpu6050.h") == 1 and "tf_mpu6050.h" in files
+    for sketch in ("tiltfusion_tilt3d", "tiltfusion_tilt_mpu6050"):
+        text = (tmp_path / "examples" / sketch / f"{sketch}.ino").read_text()
+        assert '#include "tf_mpu6050.h"' in text and "Wire." not in text and "65.5" not in text, sketch
+    assert "tf_mpu6050.h" not in planned_files(("matched", "model-aided"))
 
 
 def test_translator_refuses_what_it_cannot_translate_and_types_truth_values():
