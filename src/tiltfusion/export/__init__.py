@@ -7,7 +7,8 @@
   exports, with the values of the profile's tables and the settings given;
 * ``templates/`` -- the C sources, headers and Arduino examples (package data; ``tf_csv_io.h``
   holds what the programs share: the CSV reading and printing, the sketches' serial set-up and
-  fixed-rate loop; ``tf_log_single.c`` is both single-axis log programs).
+  fixed-rate loop; ``tf_mpu6050.h`` the MPU-6050 read of both MPU-6050 sketches;
+  ``tf_log_single.c`` is both single-axis log programs).
 
 May import: everything below it (bottom layer, sensors, estimators, io, tuning, sim). Nothing
 imports it but the CLI.
