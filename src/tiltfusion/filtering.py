@@ -9,15 +9,15 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from .errors import InputError, ParameterError, setting
 from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
-from .estimators.tilt3d import Tilt3D, Tilt3DParams, TiltEstimates
-from .estimators.latency import compensate_latency
-from tiltfusion.io.imu_logs import AXES, ImuLimits, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2, read_imu_chunks
+
+if TYPE_CHECKING:
+    from .estimators.tilt3d import TiltEstimates
 from tiltfusion.io.log_writers import WriteBehind
 from tiltfusion.io.logs import (ESTIMATE_UNITS, CsvWriter, LogFormat, LogReport, atomic_write, in_output_unit,
                                 precision_format, read_log_chunks, read_window, write_csv, write_units)
@@ -150,6 +150,8 @@ class AxisPremise:
     OUT_OF_PLANE_SHARE = 0.05
 
     def __init__(self, axis: str):
+        from tiltfusion.io.imu_logs import AXES
+
         self.e_a = np.eye(3)[AXES.index(axis)]
         self.axis = axis
         self.off2 = self.on2 = 0.0
@@ -206,6 +208,8 @@ def axis_premise_warning(log: str, axis: str, *, acc_unit: str = "m/s2", gyro_un
                          chunk_rows: int = 65536) -> str | None:
     """:class:`AxisPremise` over a whole 6-axis log: None when it turns about ``axis``
     alone, else the warning (for `tune --axis`, which would fit noise to 3-D motion)."""
+    from tiltfusion.io.imu_logs import read_imu_chunks
+
     premise = AxisPremise(axis)
     for c in read_imu_chunks(log, chunk_rows=chunk_rows, acc_unit=acc_unit, gyro_unit=gyro_unit, bad_acc="predict",
                              axis=axis):
@@ -229,6 +233,12 @@ def filter_imu_log(log: str, out: str, *, axis: str | None, up: str, tilt2d: boo
     is an error naming its row, and nothing is written. ``acc_offset`` (3,) [m/s^2], a
     calibrated accelerometer offset, is subtracted from every reading; ``latency_s`` [s], the
     sensor's lag behind the motion, is compensated (estimators/latency.py; the 3-D filter only)."""
+    # the 6-axis rooms load here, not with the module: a single-axis filter needs none of them
+    from tiltfusion.estimators.latency import compensate_latency
+    from tiltfusion.estimators.tilt3d import Tilt3D, Tilt3DParams
+    from tiltfusion.io.imu_logs import (AXES, ImuLimits, ImuReport, TiltUnwrapper, accel_tilt_deg, disturbance_var_deg2,
+                                        read_imu_chunks)
+
     if (axis is None) == (not tilt2d):
         raise ParameterError(f"a 6-axis log (gx, gy, gz, ax, ay, az): give {setting('axis')} x|y|z for the tilt "
                              f"about one axis, or {setting('tilt2d')} for pitch and roll in any motion" if axis is None
@@ -349,6 +359,8 @@ def _finite(columns: dict[str, np.ndarray], lines: np.ndarray, file: str) -> dic
 
 
 def _concat(parts: list[TiltEstimates]) -> TiltEstimates:
+    from tiltfusion.estimators.tilt3d import TiltEstimates
+
     if len(parts) == 1:
         return parts[0]
     return TiltEstimates(*(np.concatenate([getattr(p, f) for p in parts])

@@ -17,13 +17,21 @@ May import: the bottom layer (errors, files, geometry) and :mod:`tiltfusion.sens
 above (io, tuning, sim, export, ...) may import this.
 """
 
+from typing import TYPE_CHECKING
+
+from ..lazy import lazy_names
 from ..registry import Registry
 from .base import Estimate, Estimates, Estimator
 from .baselines import Complementary, GyroIntegration, InclinometerOnly
 from .kalman import KalmanParams, TiltKalman, kalman_step
 from .adaptive import AdaptiveTiltKalman  # noqa: E402  (after kalman, whose step it uses)
-from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
-from .model_aided import ModelAidedParams, ModelAidedTilt
+
+# the 3-D and model-aided filters on first use: a single-axis `filter` does not load them
+__getattr__, __dir__ = lazy_names(__name__, {".tilt3d": ("Tilt3D", "Tilt3DParams", "TiltEstimates", "TiltSample"),
+                                             ".model_aided": ("ModelAidedParams", "ModelAidedTilt")})
+if TYPE_CHECKING:
+    from .model_aided import ModelAidedParams, ModelAidedTilt
+    from .tilt3d import Tilt3D, Tilt3DParams, TiltEstimates, TiltSample
 
 __all__ = ["Estimate", "Estimates", "Estimator", "TiltKalman", "KalmanParams", "kalman_step",
            "InclinometerOnly", "GyroIntegration", "Complementary", "ESTIMATORS", "make_estimator",
