@@ -66,6 +66,26 @@ def test_tune_then_filter_then_export(robot_log, tmp_path):
     assert (fw / "tf_model_aided.h").exists() and (fw / "extras" / "tf_log_model_aided.c").exists()
 
 
+def test_tune_gyro_scale_std_widens_the_sigmas(robot_log, tmp_path):
+    """--gyro-scale-std reaches identify_geometry: a less well known gyro, wider σ of h and of the
+    encoder scale in the profile written; a value outside [0, 0.5) is one line naming the flag."""
+    import tomllib
+
+    path = robot_log[0]
+    fits = {}
+    for frac in ("0", "0.03"):
+        prof = tmp_path / f"ma{frac}.toml"
+        res = run("tune", path, "--out", prof, "--gyro-scale-std", frac)
+        assert res.returncode == 0, res.stderr
+        fits[frac] = tomllib.loads(prof.read_text())["geometry_fit"]
+    assert fits["0.03"]["encoder_scale"] == fits["0"]["encoder_scale"]  # the estimate is the same, its σ not:
+    assert fits["0.03"]["encoder_scale_std"] > 0.9 * 0.03 > 10 * fits["0"]["encoder_scale_std"]  # ~1:1 (docs)
+    assert fits["0.03"]["height_std_m"] > fits["0"]["height_std_m"]
+    one_error_line(run("tune", path, "--out", tmp_path / "bad.toml", "--gyro-scale-std", "0.7"),
+                   "--gyro-scale-std", "[0, 0.5)")
+    assert not (tmp_path / "bad.toml").exists()
+
+
 @pytest.mark.skipif(GCC is None, reason="needs gcc")
 def test_exported_c_matches_python(robot_log, tmp_path):
     from tiltfusion import KalmanParams, get_profile

@@ -31,7 +31,8 @@ FLAGS = {name: "--" + name.replace("_", "-") for name in (
     "rate_hz": "--rate", "drift_T_s": "--drift-T", "drift_c1_dps": "--drift-c1", "drift_c2_dps": "--drift-c2",
     "gyro_timing": "--timing", "rest=False": "--no-rest", "view=False": "--no-view", "gyro_range_dps": "--gyro-range",
     "acc_range_g": "--acc-range", "duration_s": "--duration", "out_dir": "--out-dir", "jobs": "--jobs", "plot": "--plot",
-    "latency_ms": "--latency-ms", "imu_height_m": "--imu-height", "wheel_radius_m": "--wheel-radius"}
+    "latency_ms": "--latency-ms", "imu_height_m": "--imu-height", "wheel_radius_m": "--wheel-radius",
+    "gyro_scale_std": "--gyro-scale-std"}
 
 
 def _flags(msg: str) -> str:
@@ -553,10 +554,13 @@ def _print_imu_calibration(cal) -> None:
               help="6-axis log: tune the single-axis filter on the tilt about this axis ([filter] table).")
 @click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
               help="With --axis: the sensor axis that points up at zero tilt.")
+@click.option("--gyro-scale-std", "gyro_scale_std", type=float, default=None, metavar="FRACTION",
+              help="Robot log: how well the gyro's sensitivity is known, a fraction; it widens the σ of h and "
+                   "the encoder scale (default 0.005: a calibrated MPU-6050; 0.03: uncalibrated).")
 @_format_options()
 @_robot_log_options
 @_progress_option
-def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, progress, **options):
+def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, gyro_scale_std, progress, **options):
     """Tune the filter on LOG (a normal run): q_angle, q_drift, r and the drift model by the
     likelihood of the innovations, without ground truth (or with --truth). A 6-axis log
     takes --tilt3d (the 3-D filter) or --axis (the single-axis filter). On a robot log
@@ -569,7 +573,7 @@ def tune(log, out, sensors, truth, drift, window_s, plot, tilt3d, axis, up, prog
     req = TuneRequest(log=log, out=out, sensors=sensors, truth=truth, drift=drift, window_s=window_s, plot=plot,
                       fmt=_log_format(options), tilt3d=tilt3d, axis=axis, up=up, robot=robot["robot"],
                       model_aided=robot["model_aided"], imu_height_m=robot["imu_height"],
-                      wheel_radius_m=robot["wheel_radius"])
+                      wheel_radius_m=robot["wheel_radius"], gyro_scale_std=gyro_scale_std)
     try:
         run_tune(req, say=_echo, echo=_echo_err)
     except OptionError as e:

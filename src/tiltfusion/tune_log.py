@@ -31,6 +31,8 @@ class TuneRequest:
     window_s:       tune on the first window_s [s] only
     tilt3d, axis, up: a 6-axis log: the 3-D filter, or the single-axis one about ``axis``
     robot, model_aided, imu_height_m [m], wheel_radius_m [m]: a robot log's (docs/robot.md)
+    gyro_scale_std: a robot log's: how well the gyro's sensitivity is known, a fraction
+                    (identify_geometry's; default 0.005, a calibrated MPU-6050; 0.03 uncalibrated)
     """
 
     log: str
@@ -48,6 +50,7 @@ class TuneRequest:
     model_aided: str | None = None
     imu_height_m: float | None = None
     wheel_radius_m: float | None = None
+    gyro_scale_std: float | None = None
 
 
 def run_tune(req: TuneRequest, say: Echo, echo: Echo) -> None:
@@ -63,6 +66,8 @@ def run_tune(req: TuneRequest, say: Echo, echo: Echo) -> None:
                    "the model-aided file": req.model_aided})
     if is_robot_log_header(req.log):
         return _tune_robot(req, say)
+    if req.gyro_scale_std is not None:
+        raise OptionError(f"{setting('gyro_scale_std')} is for a robot log (an encoder column); {req.log} has none")
     if req.tilt3d or req.axis or is_imu_header(req.log, req.fmt):
         return _tune_imu(req, say, echo)
     return _tune_single_axis(req, say, echo)
@@ -73,7 +78,7 @@ def _tune_robot(req: TuneRequest, say: Echo) -> None:
 
     robot = req.robot or (None if req.model_aided else "small")
     params = params_for_log(req.log, req.robot, req.imu_height_m, req.wheel_radius_m, req.model_aided)
-    fit, params = tune_robot_log(req.log, params, robot=robot)
+    fit, params = tune_robot_log(req.log, params, robot=robot, gyro_scale_std=req.gyro_scale_std)
     save_model_aided(params, req.out, fit, source=Path(req.log).name)
     say(f"identified h = {fit.height_m:.4g} m (+- {fit.height_std_m:.2g}), encoder scale "
         f"{fit.encoder_scale:.4g} (+- {fit.encoder_scale_std:.2g}) on {fit.samples} rows; "

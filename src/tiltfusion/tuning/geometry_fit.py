@@ -37,10 +37,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from tiltfusion.errors import ParameterError
+from tiltfusion.errors import ParameterError, setting
 from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt
 
-__all__ = ["GeometryFit", "RobotDynamics", "identify_geometry"]
+__all__ = ["GeometryFit", "RobotDynamics", "identify_geometry", "check_gyro_scale_std"]
 
 
 @dataclass(frozen=True)
@@ -216,6 +216,14 @@ def _acc_tilt(t: np.ndarray, ax: np.ndarray, v: np.ndarray, angle_deg: np.ndarra
     return angle_deg + np.degrees(((acc_cos - ax) / gravity - np.sin(th)) / np.cos(th))
 
 
+def check_gyro_scale_std(value: float) -> float:
+    """``value`` if it is a gyro sensitivity uncertainty :func:`identify_geometry` takes (a
+    fraction in [0, 0.5)), else :class:`ParameterError` naming the setting."""
+    if not 0.0 <= value < 0.5:
+        raise ParameterError(f"{setting('gyro_scale_std')} must be a fraction in [0, 0.5), got {value!r}")
+    return value
+
+
 def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = None, iterations: int = 3,
                       window_s: float = 0.1, dynamics: RobotDynamics | None = None,
                       anchor_s: float = 10.0, gyro_scale_std: float = 0.005) -> GeometryFit:
@@ -228,8 +236,7 @@ def identify_geometry(t, gyro, ax, az, enc, params: ModelAidedParams | None = No
     encoders' scale, and both σ carry what the fit moves by when the gyro reads that much
     higher. A log without enough acceleration cannot tell h and says so.
     """
-    if not 0.0 <= gyro_scale_std < 0.5:
-        raise ParameterError(f"gyro_scale_std must be a fraction in [0, 0.5), got {gyro_scale_std!r}")
+    check_gyro_scale_std(gyro_scale_std)
     p = params if params is not None else ModelAidedParams()
     t = np.asarray(t, dtype=float)
     gyro, ax, az, enc = (np.asarray(a, dtype=float) for a in (gyro, ax, az, enc))

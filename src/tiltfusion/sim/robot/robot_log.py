@@ -13,7 +13,7 @@ from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt
 from tiltfusion.io.logs import atomic_write
 from tiltfusion.io.robot_logs import (ENCODER_COLUMNS, OUT_COLUMNS, RobotLog, encoder_column, is_robot_log_header,
                                       read_robot_log)
-from tiltfusion.tuning.geometry_fit import GeometryFit, RobotDynamics, identify_geometry
+from tiltfusion.tuning.geometry_fit import GeometryFit, RobotDynamics, check_gyro_scale_std, identify_geometry
 
 __all__ = ["RobotLog", "is_robot_log_header", "read_robot_log", "filter_robot_log", "tune_robot_log",
            "model_aided_params", "params_for_log", "encoder_column", "load_model_aided", "save_model_aided",
@@ -73,15 +73,20 @@ def robot_dynamics(robot) -> RobotDynamics:
     return RobotDynamics(m.m11, m.m22, m.mlr, m.two_nJ, m.mgl, m.r)
 
 
-def tune_robot_log(log: str, params: ModelAidedParams, robot=None) -> tuple[GeometryFit, ModelAidedParams]:
+def tune_robot_log(log: str, params: ModelAidedParams, robot=None,
+                   gyro_scale_std: float | None = None) -> tuple[GeometryFit, ModelAidedParams]:
     """Identify the sensor height and the encoder scale from a robot log
     (:func:`~tiltfusion.tuning.geometry_fit.identify_geometry`), with the robot's equations
-    of motion when ``robot`` (preset, TOML or RobotParams) is given, else the filter's."""
+    of motion when ``robot`` (preset, TOML or RobotParams) is given, else the filter's;
+    ``gyro_scale_std``: how well the gyro's sensitivity is known (a fraction; None: identify_geometry's
+    default)."""
+    scale = {} if gyro_scale_std is None else {"gyro_scale_std": check_gyro_scale_std(gyro_scale_std)}
     data = read_robot_log(log, params.gravity_mps2)
     p = params.replace(encoder=data.encoder)
     try:
         fit = identify_geometry(data.t, data.gyro, data.ax, data.az, data.enc, p,
-                                dynamics=None if robot is None else robot_dynamics(robot))
+                                dynamics=None if robot is None else robot_dynamics(robot),
+                                **scale)
     except ParameterError as e:
         raise InputError(log, str(e)) from None
     return fit, p.replace(height_m=fit.height_m, height_std_m=fit.height_std_m, encoder_scale=fit.encoder_scale)
