@@ -20,7 +20,7 @@ LAYERS = {
     "errors": 0, "files": 0, "geometry": 0, "registry": 0, "lazy": 0,
     "sensors": 1,
     "estimators": 2,
-    "io": 3, "tuning": 3, "sim": 3, "reference": 3, "filtering": 3,
+    "io": 3, "kernel_cache": 3, "tuning": 3, "sim": 3, "reference": 3, "filtering": 3,
     "export": 4, "batch": 4, "tune_log": 4, "live": 4, "experiments": 4, "plots": 4,
     "cli": 5, "__main__": 6, "__init__": 6,
 }

@@ -671,6 +671,27 @@ def sensors(preset, out, list_):
         click.echo(tomli_w.dumps(profile.to_dict()), nl=False)
 
 
+# ---------------------------------------------------------------------------- cache
+
+@cli.command("cache")
+@click.option("--clean", is_flag=True, help="Delete them all (each command compiles what it uses again, once).")
+def cache_cmd(clean):
+    """List the compiled-kernel files (.native, .so, .flat, numba's .nbi/.nbc): each folder,
+    how many, how many MB; old ones pile up as the package changes. --clean deletes them."""
+    from .kernel_cache import clean as clean_all
+    from .kernel_cache import kernel_cache
+
+    folders = kernel_cache()
+    for f in folders:
+        kinds = ", ".join(f"{n} {s}" for s, n in f.counts().items())
+        click.echo(f"{f.folder}: {len(f.files)} files, {f.size_bytes / 1e6:.1f} MB ({kinds})")
+    click.echo(f"{sum(len(f.files) for f in folders)} kernel files, "
+               f"{sum(f.size_bytes for f in folders) / 1e6:.1f} MB")
+    if clean:
+        n, size = clean_all()
+        click.echo(f"deleted {n} files, {size / 1e6:.1f} MB")
+
+
 # ---------------------------------------------------------------------------- balance
 
 def _total(show, total: int):
