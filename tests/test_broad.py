@@ -165,3 +165,23 @@ def test_bench_cli_on_a_real_trial(tmp_path):
     d = json.loads((tmp_path / "b.json").read_text())
     assert "Laidig" in d["data"] and d["timing"]["tiltfusion_run_ns"] > 0
     assert (tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"
+
+
+
+def test_best_of_timing_takes_turns_and_keeps_the_best_round(monkeypatch):
+    """_best_ns (both timings of the benchmark): each function runs once a round, in turns (a
+    burst of load hits all), and the least of its rounds is kept, per unit of work."""
+    from tiltfusion.experiments import broad
+
+    ticks = iter(range(1000))  # a fake clock: each reading 1 s after the last
+    monkeypatch.setattr(broad.time, "perf_counter", lambda: float(next(ticks)))
+    calls, extra = [], iter([2, 0, 1])  # b's rounds take 3, 1 and 2 s
+
+    def b():
+        calls.append("b")
+        for _ in range(next(extra)):
+            next(ticks)
+
+    res = broad._best_ns({"a": lambda: calls.append("a"), "b": b}, 3, 4)
+    assert calls == ["a", "b"] * 3
+    assert res == {"a": 1e9 / 4, "b": 1e9 / 4}

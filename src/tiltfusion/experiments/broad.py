@@ -262,6 +262,18 @@ class BenchResult:
         return d
 
 
+def _best_ns(fns: dict, repeats: int, per: int) -> dict[str, float]:
+    """The best of ``repeats`` rounds of each of ``fns``, in ns per one of ``per`` (samples,
+    calls): the functions take turns within a round, so a burst of load hits them all."""
+    best = dict.fromkeys(fns, math.inf)
+    for _ in range(repeats):
+        for key, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[key] = min(best[key], time.perf_counter() - t0)
+    return {key: v / per * 1e9 for key, v in best.items()}
+
+
 def _time_batch(trial: BroadTrial, repeats: int = 7) -> dict[str, float]:
     """Best ns per sample of tiltfusion's batch run and vqf's C++ updateBatch on one trial,
     the two taking turns in each round (a burst of load hits both)."""
@@ -275,13 +287,7 @@ def _time_batch(trial: BroadTrial, repeats: int = 7) -> dict[str, float]:
 
         gyr = trial.gyro_rad
         fns["vqf_updateBatch_ns"] = lambda: VQF(1.0 / trial.rate_hz).updateBatch(gyr, trial.acc)
-    best = dict.fromkeys(fns, math.inf)
-    for _ in range(repeats):
-        for key, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            best[key] = min(best[key], time.perf_counter() - t0)
-    res = {k: v / len(trial) * 1e9 for k, v in best.items()}
+    res = _best_ns(fns, repeats, len(trial))
     if "vqf_updateBatch_ns" in res:
         res["ratio"] = res["tiltfusion_run_ns"] / res["vqf_updateBatch_ns"]
     res.update(_time_update(trial))
@@ -332,13 +338,7 @@ def _time_update(trial: BroadTrial, n: int = 20000, repeats: int = 5) -> dict[st
             gi, ai = g[i], a[i]
 
     fns["loop_ns"] = empty
-    best = dict.fromkeys(fns, math.inf)
-    for _ in range(repeats):
-        for key, fn in fns.items():
-            t0 = time.perf_counter()
-            fn()
-            best[key] = min(best[key], time.perf_counter() - t0)
-    return {key: v / n * 1e9 for key, v in best.items()}
+    return _best_ns(fns, repeats, n)
 
 
 def honesty(tr: BroadTrial, latency_s: float = 0.0) -> dict[str, float]:
