@@ -49,6 +49,10 @@ def test_unstable_gains_are_refused(make):
 @pytest.mark.parametrize("make, words", [
     (lambda: LQRWeights(tilt_deg=0.0), "tilt_deg must be a positive number"),
     (lambda: PIDGains(tilt_kp_v_per_deg=-1.0), "must be a number >= 0"),
+    (lambda: LQRWeights(yaw_deg=math.inf), "LQR weight yaw_deg must be a positive number"),
+    (lambda: LQRWeights(yaw_deg=math.nan), "yaw_deg must be a number"),
+    (lambda: PIDGains(yaw_kp_v_per_rad=True), "yaw_kp_v_per_rad must be a number"),
+    (lambda: PIDGains(speed_ki_deg_per_m="8"), "speed_ki_deg_per_m must be a number"),
     (lambda: LQR(K=np.zeros((6, 2))), "2 x 6"),
     (lambda: LQR(Q=np.eye(6)), "give both Q and R"),
     (lambda: LQR(Q=-np.eye(6), R=np.eye(2)), "positive semi-definite"),

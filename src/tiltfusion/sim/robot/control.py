@@ -28,6 +28,7 @@ from typing import NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 from tiltfusion.errors import ParameterError
+from tiltfusion.estimators.base import check_fields
 from .model import LinearModel, RobotModel, RobotParams
 
 __all__ = ["Reference", "Observation", "Controller", "LQR", "LQRWeights", "CascadedPID", "PIDGains",
@@ -108,6 +109,17 @@ def check_stable(poles: np.ndarray, what: str) -> None:
                              f"of magnitude {rho:.3f} (all must be inside the unit circle)")
 
 
+def _check_all(params, what: str, positive: bool) -> None:
+    """Every field of a gains dataclass a finite number (check_fields: not a flag, not nan),
+    > 0 if ``positive`` else >= 0; the ParameterError names ``what`` and the field."""
+    check_fields(params)
+    for f in fields(params):
+        v = getattr(params, f.name)
+        if not (math.isfinite(v) and (v > 0 if positive else v >= 0)):
+            rule = "a positive number" if positive else "a number >= 0"
+            raise ParameterError(f"{what} {f.name} must be {rule}, got {v!r}")
+
+
 # ---------------------------------------------------------------------------------------- LQR
 
 @dataclass(frozen=True)
@@ -129,10 +141,7 @@ class LQRWeights:
     voltage_v: float = 4.0
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ParameterError(f"LQR weight {f.name} must be a positive number, got {v!r}")
+        _check_all(self, "LQR weight", positive=True)
 
     def matrices(self, robot: RobotParams) -> tuple[np.ndarray, np.ndarray]:
         r = robot.wheel_radius_m
@@ -231,10 +240,7 @@ class PIDGains:
     max_target_tilt_deg: float = 15.0
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-                raise ParameterError(f"PID gain {f.name} must be a number >= 0, got {v!r}")
+        _check_all(self, "PID gain", positive=False)
         if self.max_target_tilt_deg <= 0:
             raise ParameterError("PID max_target_tilt_deg must be > 0")
 
