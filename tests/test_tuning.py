@@ -222,3 +222,47 @@ def test_undetermined_gyro_noise_is_not_a_bound():
     res = tune(log.t, log.gyro, log.incl, **INPUTS)
     assert any("does not determine the gyro's noise" in w for w in res.warnings)
     assert res.params.q_angle > 1e-8 and "upper bound" in res.warnings[0]
+
+
+def test_the_kernels_helpers_and_their_plain_python():
+    """The step's coefficients and S <- A S A', written once and inlined into both numba kernels
+    (expected_error, the model's filter): the helpers against their closed forms, and each
+    compiled kernel against its own loop run as plain Python on a log with a gap and a new step."""
+    from tiltfusion.tuning import expected_error as ee
+    from tiltfusion.tuning import selftune as st
+
+    a, al, cl, rho = ee.step_coefficients(0.01, 1 / 20.0, 0.05, 0.2)
+    assert (a, al, rho) == (1 / (1 + 0.01 / 20.0), math.exp(-0.2), math.exp(-0.05))
+    assert cl == pytest.approx(5 * (1 - math.exp(-0.2)), rel=1e-15)
+    assert ee.step_coefficients(0.01, 0.0, 0.0, 0.0) == (1.0, 0.0, 0.0, 0.0)  # no lag, white noise
+    rng = np.random.default_rng(0)
+    A, S = rng.normal(size=(4, 4)), rng.normal(size=(4, 4))
+    want = A @ S @ A.T
+    np.testing.assert_allclose(ee.congruence4(A, S, np.zeros((4, 4))), want, rtol=1e-12)
+
+    log = simulate("dynamic", PRESETS["paper"], seed=2, duration_s=4.0)
+    t = log.t.astype(float).copy()
+    t[200:] += 0.004  # the step changes once
+    z = log.incl.astype(float).copy()
+    z[::9] = np.nan
+    m = st.NoiseModel(1e-4, 1e-6, 0.05, 0.2, 0.05, drift_T_s=30.0, sine_law=True)
+    n = len(t)
+
+    def record():  # xp, Pp, xf, Pf, F, y, s: every step recorded
+        return [np.zeros((n, 4)), np.zeros((n, 4, 4)), np.zeros((n, 4)), np.zeros((n, 4, 4)), np.zeros((n, 4, 4)),
+                np.zeros(n), np.zeros(n)]
+
+    args = (t, log.gyro.astype(float), z, m.q_angle, m.q_drift, m.incl_var, m.incl_corr_s, m.incl_lag_s, 1 / 30.0,
+            0.0, True, m.quant_var, 100.0, 25.0, 0.0, 3, True)
+    rec_c, rec_py = record(), record()
+    assert st._kernel()(*args, *rec_c) == pytest.approx(st._model_loop(*args, *rec_py), rel=1e-12)
+    for c, py in zip(rec_c, rec_py):
+        np.testing.assert_allclose(c, py, rtol=1e-12, atol=1e-300)
+    inp = model_inputs(m, t, z, log.true_angle)
+    p = KalmanParams(q_angle=1e-4, q_drift=1e-6, r=0.05)
+    out_c, out_py = np.empty(5), np.empty(5)
+    common = (inp.t, inp.has, inp.dth, inp.sig, m.q_angle, m.q_drift, m.incl_var, m.incl_corr_s, m.incl_lag_s, 1 / 30.0,
+              m.quant_var, p.q_angle, p.q_drift, p.r, p.p0_angle, p.p0_drift, p.p0_angle, p.p0_drift, 1.0)
+    ee._kernel()(*common, out_c)
+    ee._error_loop(*common, out_py)
+    np.testing.assert_allclose(out_c, out_py, rtol=1e-12)

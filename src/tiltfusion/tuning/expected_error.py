@@ -32,136 +32,159 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ExpectedError", "expected_error", "steady_state_mse", "model_inputs"]
+__all__ = ["ExpectedError", "expected_error", "steady_state_mse", "model_inputs", "step_coefficients"]
+
+
+def step_coefficients(dt, inv_T, lag, tc):
+    """The model's coefficients over a step of ``dt`` [s] (module doc): the drift's
+    a = 1/(1 + dt/T) (``inv_T`` = 1/T), the lag's al = exp(-dt/lag) and cl = (lag/dt)(1 - al)
+    (both 0 without a lag), the correlated noise's rho = exp(-dt/tau_c) (``tc``; 0: white).
+    Plain Python, inlined into the numba kernels here and in selftune (compile_for_numba)."""
+    a = 1.0 / (1.0 + dt * inv_T)
+    # the lag, exact for an indicated angle that moves linearly over the step:
+    # lagged(k) = al lagged(k-1) + (1 - cl) S(angle(k)) + (cl - al) S(angle(k-1))
+    if lag > 0:
+        al = math.exp(-dt / lag)
+        cl = lag / dt * (1.0 - al)
+    else:
+        al = 0.0
+        cl = 0.0
+    rho = math.exp(-dt / tc) if tc > 0 else 0.0
+    return a, al, cl, rho
+
+
+def congruence4(A, S, W):
+    """S <- A S A' for 4 x 4 arrays, in place (``W``: scratch); returns S (to be inlined)."""
+    for r_ in range(4):
+        for c_ in range(4):
+            acc = 0.0
+            for k_ in range(4):
+                acc += A[r_, k_] * S[k_, c_]
+            W[r_, c_] = acc
+    for r_ in range(4):
+        for c_ in range(4):
+            acc = 0.0
+            for k_ in range(4):
+                acc += W[r_, k_] * A[c_, k_]
+            S[r_, c_] = acc
+    return S
+
 
 _kernel_cache = None
+
+
+def _error_loop(t, has, dth, sig, qa, qd, var, tc, lag, inv_T, quant, fqa, fqd, fr, p0a, p0d, s0a, s0d, t_from, out):
+    # filter's own covariance [[p00, p01], [p01, p11]]
+    p00, p01, p11 = p0a, 0.0, p0d
+    m = np.zeros(4)
+    S = np.zeros((4, 4))
+    S[0, 0] = s0a  # the true initial errors' variances (the filter believes p0a, p0d)
+    S[1, 1] = s0d
+    S[3, 3] = var
+    A = np.zeros((4, 4))
+    W = np.zeros((4, 4))
+    h = np.array([-1.0, 0.0, 1.0, 1.0])
+    Sh = np.zeros(4)
+    sum_mse = 0.0
+    sum_p = 0.0
+    sum_nis = 0.0
+    sum_bias = 0.0
+    sum_y = 0.0
+    cnt = 0
+    cnt_y = 0
+    for i in range(t.shape[0]):
+        if i > 0:
+            dt = t[i] - t[i - 1]
+            a, al, cl, rho = step_coefficients(dt, inv_T, lag, tc)
+            # filter prediction, as kalman_step does it
+            p01_dt = p01 - dt * p11
+            p00 = p00 + dt * (fqa - p01 - p01_dt)
+            p01 = a * p01_dt
+            p11 = a * a * p11 + fqd * dt
+            # joint prediction: s <- A s + c + G w
+            for r_ in range(4):
+                for c_ in range(4):
+                    A[r_, c_] = 0.0
+            A[0, 0] = 1.0
+            A[0, 1] = -dt
+            A[1, 1] = a
+            A[2, 2] = al
+            A[3, 3] = rho
+            m0 = m[0] - dt * m[1]
+            m1 = a * m[1]
+            m2 = al * m[2] - cl * dth[i] + (1.0 - cl) * sig[i] + (cl - al) * sig[i - 1]
+            m3 = rho * m[3]
+            m[0], m[1], m[2], m[3] = m0, m1, m2, m3
+            S = congruence4(A, S, W)
+            qw = qa * dt
+            g2 = -cl
+            S[0, 0] += qw
+            S[0, 2] += -g2 * qw  # the same w enters e_a (as -w) and d (as g2 w)
+            S[2, 0] = S[0, 2]
+            S[2, 2] += g2 * g2 * qw
+            S[1, 1] += qd * dt
+            S[3, 3] += var * (1.0 - rho * rho)
+        if has[i]:
+            s_f = p00 + fr
+            k0 = p00 / s_f
+            k1 = p01 / s_f
+            # expected innovation square, before the update
+            hm = 0.0
+            for c_ in range(4):
+                hm += h[c_] * m[c_]
+            hsh = quant
+            for r_ in range(4):
+                for c_ in range(4):
+                    hsh += h[r_] * S[r_, c_] * h[c_]
+            ey2 = hm * hm + hsh
+            # s <- M s + K v, M = I + K h'
+            for r_ in range(4):
+                acc = 0.0
+                for c_ in range(4):
+                    acc += S[r_, c_] * h[c_]
+                Sh[r_] = acc
+            # M S M' = S + K Sh' + Sh K' + K (h'Sh) K'
+            hs = hsh - quant
+            S[0, 0] += 2.0 * k0 * Sh[0] + k0 * k0 * hs + k0 * k0 * quant
+            S[1, 1] += 2.0 * k1 * Sh[1] + k1 * k1 * hs + k1 * k1 * quant
+            v01 = S[0, 1] + k0 * Sh[1] + k1 * Sh[0] + k0 * k1 * (hs + quant)
+            S[0, 1] = v01
+            S[1, 0] = v01
+            for c_ in range(2, 4):
+                S[0, c_] += k0 * Sh[c_]
+                S[c_, 0] = S[0, c_]
+                S[1, c_] += k1 * Sh[c_]
+                S[c_, 1] = S[1, c_]
+            m[0] += k0 * hm
+            m[1] += k1 * hm
+            p11 = p11 - k1 * p01
+            p00 = k0 * fr
+            p01 = k1 * fr
+            if t[i] >= t_from:
+                sum_nis += ey2 / s_f
+                sum_y += ey2
+                cnt_y += 1
+        if t[i] >= t_from:
+            sum_mse += m[0] * m[0] + S[0, 0]
+            sum_bias += m[0] * m[0]
+            sum_p += p00
+            cnt += 1
+    out[0] = sum_mse / max(cnt, 1)
+    out[1] = sum_p / max(cnt, 1)
+    out[2] = sum_nis / max(cnt_y, 1)
+    out[3] = sum_bias / max(cnt, 1)
+    out[4] = sum_y / max(cnt_y, 1)
 
 
 def _build():
     import numba
 
-    @numba.njit(cache=True)
-    def kernel(t, has, dth, sig, qa, qd, var, tc, lag, inv_T, quant, fqa, fqd, fr, p0a, p0d, s0a, s0d, t_from, out):
-        # filter's own covariance [[p00, p01], [p01, p11]]
-        p00, p01, p11 = p0a, 0.0, p0d
-        m = np.zeros(4)
-        S = np.zeros((4, 4))
-        S[0, 0] = s0a  # the true initial errors' variances (the filter believes p0a, p0d)
-        S[1, 1] = s0d
-        S[3, 3] = var
-        A = np.zeros((4, 4))
-        W = np.zeros((4, 4))
-        h = np.array([-1.0, 0.0, 1.0, 1.0])
-        Sh = np.zeros(4)
-        sum_mse = 0.0
-        sum_p = 0.0
-        sum_nis = 0.0
-        sum_bias = 0.0
-        sum_y = 0.0
-        cnt = 0
-        cnt_y = 0
-        for i in range(t.shape[0]):
-            if i > 0:
-                dt = t[i] - t[i - 1]
-                a = 1.0 / (1.0 + dt * inv_T)
-                if lag > 0:
-                    al = math.exp(-dt / lag)
-                    cl = lag / dt * (1.0 - al)
-                else:
-                    al = 0.0
-                    cl = 0.0
-                rho = math.exp(-dt / tc) if tc > 0 else 0.0
-                # filter prediction, as kalman_step does it
-                p01_dt = p01 - dt * p11
-                p00 = p00 + dt * (fqa - p01 - p01_dt)
-                p01 = a * p01_dt
-                p11 = a * a * p11 + fqd * dt
-                # joint prediction: s <- A s + c + G w
-                for r_ in range(4):
-                    for c_ in range(4):
-                        A[r_, c_] = 0.0
-                A[0, 0] = 1.0
-                A[0, 1] = -dt
-                A[1, 1] = a
-                A[2, 2] = al
-                A[3, 3] = rho
-                m0 = m[0] - dt * m[1]
-                m1 = a * m[1]
-                m2 = al * m[2] - cl * dth[i] + (1.0 - cl) * sig[i] + (cl - al) * sig[i - 1]
-                m3 = rho * m[3]
-                m[0], m[1], m[2], m[3] = m0, m1, m2, m3
-                for r_ in range(4):
-                    for c_ in range(4):
-                        acc = 0.0
-                        for k_ in range(4):
-                            acc += A[r_, k_] * S[k_, c_]
-                        W[r_, c_] = acc
-                for r_ in range(4):
-                    for c_ in range(4):
-                        acc = 0.0
-                        for k_ in range(4):
-                            acc += W[r_, k_] * A[c_, k_]
-                        S[r_, c_] = acc
-                qw = qa * dt
-                g2 = -cl
-                S[0, 0] += qw
-                S[0, 2] += -g2 * qw  # the same w enters e_a (as -w) and d (as g2 w)
-                S[2, 0] = S[0, 2]
-                S[2, 2] += g2 * g2 * qw
-                S[1, 1] += qd * dt
-                S[3, 3] += var * (1.0 - rho * rho)
-            if has[i]:
-                s_f = p00 + fr
-                k0 = p00 / s_f
-                k1 = p01 / s_f
-                # expected innovation square, before the update
-                hm = 0.0
-                for c_ in range(4):
-                    hm += h[c_] * m[c_]
-                hsh = quant
-                for r_ in range(4):
-                    for c_ in range(4):
-                        hsh += h[r_] * S[r_, c_] * h[c_]
-                ey2 = hm * hm + hsh
-                # s <- M s + K v, M = I + K h'
-                for r_ in range(4):
-                    acc = 0.0
-                    for c_ in range(4):
-                        acc += S[r_, c_] * h[c_]
-                    Sh[r_] = acc
-                # M S M' = S + K Sh' + Sh K' + K (h'Sh) K'
-                hs = hsh - quant
-                S[0, 0] += 2.0 * k0 * Sh[0] + k0 * k0 * hs + k0 * k0 * quant
-                S[1, 1] += 2.0 * k1 * Sh[1] + k1 * k1 * hs + k1 * k1 * quant
-                v01 = S[0, 1] + k0 * Sh[1] + k1 * Sh[0] + k0 * k1 * (hs + quant)
-                S[0, 1] = v01
-                S[1, 0] = v01
-                for c_ in range(2, 4):
-                    S[0, c_] += k0 * Sh[c_]
-                    S[c_, 0] = S[0, c_]
-                    S[1, c_] += k1 * Sh[c_]
-                    S[c_, 1] = S[1, c_]
-                m[0] += k0 * hm
-                m[1] += k1 * hm
-                p11 = p11 - k1 * p01
-                p00 = k0 * fr
-                p01 = k1 * fr
-                if t[i] >= t_from:
-                    sum_nis += ey2 / s_f
-                    sum_y += ey2
-                    cnt_y += 1
-            if t[i] >= t_from:
-                sum_mse += m[0] * m[0] + S[0, 0]
-                sum_bias += m[0] * m[0]
-                sum_p += p00
-                cnt += 1
-        out[0] = sum_mse / max(cnt, 1)
-        out[1] = sum_p / max(cnt, 1)
-        out[2] = sum_nis / max(cnt_y, 1)
-        out[3] = sum_bias / max(cnt, 1)
-        out[4] = sum_y / max(cnt_y, 1)
+    from tiltfusion.estimators.rewrite import compile_for_numba
 
-    return kernel
+    # the helpers inlined: their code is then in the kernel's own name (compile_for_numba), so an
+    # edit of either compiles afresh instead of loading numba's cached kernel
+    inline = {"step_coefficients": step_coefficients, "congruence4": congruence4}
+    return numba.njit(cache=True)(compile_for_numba(_error_loop, inline=inline))
 
 
 def _kernel():

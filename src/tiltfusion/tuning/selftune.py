@@ -53,6 +53,8 @@ from typing import TYPE_CHECKING
 from tiltfusion.errors import ParameterError, TiltfusionError
 from tiltfusion.estimators.kalman import KalmanParams, TiltKalman
 
+from .expected_error import step_coefficients
+
 if TYPE_CHECKING:
     from .expected_error import ExpectedError
 
@@ -118,129 +120,123 @@ class NoiseModel:
 _model_kernel = None
 
 
+def _model_loop(t, gyro, incl, qa, qd, var, tc, lag, inv_T, target, sine, quant, p0_angle, p0_drift, drift0,
+                burn, record, xp_out, Pp_out, xf_out, Pf_out, F_out, y_out, s_out):
+    """Extended Kalman filter of the sensor-error model; returns (-log-likelihood, n)."""
+    n = t.shape[0]
+    x = np.zeros(4)
+    P = np.zeros((4, 4))
+    P[0, 0] = p0_angle
+    P[2, 2] = p0_angle
+    P[0, 2] = p0_angle
+    P[2, 0] = p0_angle
+    P[0, 0] += 1e-6
+    P[1, 1] = p0_drift
+    P[3, 3] = var
+    x[1] = drift0
+    F = np.zeros((4, 4))
+    Q = np.zeros((4, 4))
+    W = np.zeros((4, 4))
+    ph = np.zeros(4)
+    d2r = math.pi / 180.0
+    nll = 0.0
+    used = 0
+    y = math.nan
+    s = math.nan
+    seen = 0
+    dt_prev = -1.0
+    a = al = cl = rho = 0.0
+    for i in range(n):
+        for a_ in range(4):
+            for b_ in range(4):
+                F[a_, b_] = 0.0
+                Q[a_, b_] = 0.0
+        if i > 0:
+            dt = t[i] - t[i - 1]
+            if dt != dt_prev:  # the step's constants, recomputed only when the step changes
+                dt_prev = dt
+                a, al, cl, rho = step_coefficients(dt, inv_T, lag, tc)
+            th = x[0] + dt * (gyro[i] - x[1])
+            b = a * (x[1] + dt * inv_T * target)
+            if sine:
+                ind = math.sin(th * d2r) / d2r
+                c = math.cos(th * d2r)
+                ind0 = math.sin(x[0] * d2r) / d2r
+                c0 = math.cos(x[0] * d2r)
+            else:
+                ind = th
+                c = 1.0
+                ind0 = x[0]
+                c0 = 1.0
+            F[0, 0] = 1.0
+            F[0, 1] = -dt
+            F[1, 1] = a
+            F[2, 0] = (1.0 - cl) * c + (cl - al) * c0
+            F[2, 1] = -(1.0 - cl) * c * dt
+            F[2, 2] = al
+            F[3, 3] = rho
+            x[2] = al * x[2] + (1.0 - cl) * ind + (cl - al) * ind0
+            x[0] = th
+            x[1] = b
+            x[3] = rho * x[3]
+            g = (1.0 - cl) * c
+            Q[0, 0] = qa * dt
+            Q[0, 2] = g * qa * dt
+            Q[2, 0] = g * qa * dt
+            Q[2, 2] = g * g * qa * dt + 1e-9 * dt  # keeps Pp invertible for the smoother at lag 0
+            Q[1, 1] = qd * dt
+            Q[3, 3] = var * (1.0 - rho * rho)
+            # P <- F P F' + Q, in place, written out for F's seven nonzeros (the hot loop)
+            f20, f21, f22 = F[2, 0], F[2, 1], F[2, 2]
+            for c_ in range(4):
+                W[0, c_] = P[0, c_] - dt * P[1, c_]
+                W[1, c_] = a * P[1, c_]
+                W[2, c_] = f20 * P[0, c_] + f21 * P[1, c_] + f22 * P[2, c_]
+                W[3, c_] = rho * P[3, c_]
+            for r_ in range(4):
+                P[r_, 0] = W[r_, 0] - dt * W[r_, 1] + Q[r_, 0]
+                P[r_, 1] = a * W[r_, 1] + Q[r_, 1]
+                P[r_, 2] = f20 * W[r_, 0] + f21 * W[r_, 1] + f22 * W[r_, 2] + Q[r_, 2]
+                P[r_, 3] = rho * W[r_, 3] + Q[r_, 3]
+        if record:
+            xp_out[i] = x
+            Pp_out[i] = P
+            F_out[i] = F
+        z = incl[i]
+        if z == z:
+            y = z - x[2] - x[3]
+            s = P[2, 2] + 2.0 * P[2, 3] + P[3, 3] + quant
+            for r_ in range(4):
+                ph[r_] = P[r_, 2] + P[r_, 3]
+            for r_ in range(4):
+                x[r_] += ph[r_] / s * y
+            for r_ in range(4):
+                for c_ in range(r_ + 1):
+                    v_ = P[r_, c_] - ph[r_] * ph[c_] / s
+                    P[r_, c_] = v_
+                    P[c_, r_] = v_
+            seen += 1
+            if seen > burn:
+                nll += 0.5 * (math.log(2.0 * math.pi * s) + y * y / s)
+                used += 1
+        else:
+            y = math.nan
+            s = math.nan
+        if record:
+            xf_out[i] = x
+            Pf_out[i] = P
+            y_out[i] = y
+            s_out[i] = s
+    return nll, used
+
+
 def _build_model_kernel():
     import numba
 
-    @numba.njit(cache=True)
-    def kernel(t, gyro, incl, qa, qd, var, tc, lag, inv_T, target, sine, quant, p0_angle, p0_drift, drift0,
-               burn, record, xp_out, Pp_out, xf_out, Pf_out, F_out, y_out, s_out):
-        """Extended Kalman filter of the sensor-error model; returns (-log-likelihood, n)."""
-        n = t.shape[0]
-        x = np.zeros(4)
-        P = np.zeros((4, 4))
-        P[0, 0] = p0_angle
-        P[2, 2] = p0_angle
-        P[0, 2] = p0_angle
-        P[2, 0] = p0_angle
-        P[0, 0] += 1e-6
-        P[1, 1] = p0_drift
-        P[3, 3] = var
-        x[1] = drift0
-        F = np.zeros((4, 4))
-        Q = np.zeros((4, 4))
-        W = np.zeros((4, 4))
-        ph = np.zeros(4)
-        d2r = math.pi / 180.0
-        nll = 0.0
-        used = 0
-        y = math.nan
-        s = math.nan
-        seen = 0
-        dt_prev = -1.0
-        a = al = cl = rho = 0.0
-        for i in range(n):
-            for a_ in range(4):
-                for b_ in range(4):
-                    F[a_, b_] = 0.0
-                    Q[a_, b_] = 0.0
-            if i > 0:
-                dt = t[i] - t[i - 1]
-                if dt != dt_prev:  # the step's constants, recomputed only when the step changes
-                    dt_prev = dt
-                    a = 1.0 / (1.0 + dt * inv_T)
-                    # the lag, exact for an indicated angle that moves linearly over the step:
-                    # lagged(k) = al lagged(k-1) + (1 - cl) S(angle(k)) + (cl - al) S(angle(k-1))
-                    if lag > 0:
-                        al = math.exp(-dt / lag)
-                        cl = lag / dt * (1.0 - al)
-                    else:
-                        al = 0.0
-                        cl = 0.0
-                    rho = math.exp(-dt / tc) if tc > 0 else 0.0
-                th = x[0] + dt * (gyro[i] - x[1])
-                b = a * (x[1] + dt * inv_T * target)
-                if sine:
-                    ind = math.sin(th * d2r) / d2r
-                    c = math.cos(th * d2r)
-                    ind0 = math.sin(x[0] * d2r) / d2r
-                    c0 = math.cos(x[0] * d2r)
-                else:
-                    ind = th
-                    c = 1.0
-                    ind0 = x[0]
-                    c0 = 1.0
-                F[0, 0] = 1.0
-                F[0, 1] = -dt
-                F[1, 1] = a
-                F[2, 0] = (1.0 - cl) * c + (cl - al) * c0
-                F[2, 1] = -(1.0 - cl) * c * dt
-                F[2, 2] = al
-                F[3, 3] = rho
-                x[2] = al * x[2] + (1.0 - cl) * ind + (cl - al) * ind0
-                x[0] = th
-                x[1] = b
-                x[3] = rho * x[3]
-                g = (1.0 - cl) * c
-                Q[0, 0] = qa * dt
-                Q[0, 2] = g * qa * dt
-                Q[2, 0] = g * qa * dt
-                Q[2, 2] = g * g * qa * dt + 1e-9 * dt  # keeps Pp invertible for the smoother at lag 0
-                Q[1, 1] = qd * dt
-                Q[3, 3] = var * (1.0 - rho * rho)
-                # P <- F P F' + Q, in place, written out for F's seven nonzeros (the hot loop)
-                f20, f21, f22 = F[2, 0], F[2, 1], F[2, 2]
-                for c_ in range(4):
-                    W[0, c_] = P[0, c_] - dt * P[1, c_]
-                    W[1, c_] = a * P[1, c_]
-                    W[2, c_] = f20 * P[0, c_] + f21 * P[1, c_] + f22 * P[2, c_]
-                    W[3, c_] = rho * P[3, c_]
-                for r_ in range(4):
-                    P[r_, 0] = W[r_, 0] - dt * W[r_, 1] + Q[r_, 0]
-                    P[r_, 1] = a * W[r_, 1] + Q[r_, 1]
-                    P[r_, 2] = f20 * W[r_, 0] + f21 * W[r_, 1] + f22 * W[r_, 2] + Q[r_, 2]
-                    P[r_, 3] = rho * W[r_, 3] + Q[r_, 3]
-            if record:
-                xp_out[i] = x
-                Pp_out[i] = P
-                F_out[i] = F
-            z = incl[i]
-            if z == z:
-                y = z - x[2] - x[3]
-                s = P[2, 2] + 2.0 * P[2, 3] + P[3, 3] + quant
-                for r_ in range(4):
-                    ph[r_] = P[r_, 2] + P[r_, 3]
-                for r_ in range(4):
-                    x[r_] += ph[r_] / s * y
-                for r_ in range(4):
-                    for c_ in range(r_ + 1):
-                        v_ = P[r_, c_] - ph[r_] * ph[c_] / s
-                        P[r_, c_] = v_
-                        P[c_, r_] = v_
-                seen += 1
-                if seen > burn:
-                    nll += 0.5 * (math.log(2.0 * math.pi * s) + y * y / s)
-                    used += 1
-            else:
-                y = math.nan
-                s = math.nan
-            if record:
-                xf_out[i] = x
-                Pf_out[i] = P
-                y_out[i] = y
-                s_out[i] = s
-        return nll, used
+    from tiltfusion.estimators.rewrite import compile_for_numba
 
-    return kernel
+    # step_coefficients inlined: an edit of it renames the kernel, so numba compiles it afresh
+    return numba.njit(cache=True)(compile_for_numba(_model_loop, inline={"step_coefficients": step_coefficients}))
 
 
 def _kernel():
