@@ -33,6 +33,7 @@ from tiltfusion.sensors.models import SensorProfile, get_profile
 from .control import Controller, Observation, Reference, make_controller
 from .model import RobotModel, RobotParams, get_robot
 from .imu import get_imu, is_imu_name
+from .loop_parts import COLUMNS, Encoders, command
 from .sensing import SensorStepper
 
 __all__ = ["Push", "SpeedChange", "Turn", "BalanceScenario", "SCENARIOS", "DEFAULT_SCENARIOS", "DEFAULT_IMU_SCENARIOS", "get_balance_scenario", "SimConfig",
@@ -320,14 +321,7 @@ def _simulate_on_imu(sc: BalanceScenario, estimator, controller, rp: RobotParams
     ctrl, ctrl_name = _resolve_controller(controller, rp, imu.ts_s)
     a = simulate_imu_loop(sc, est_name, est, ctrl, ctrl_name, rp, imu, seed, cfg,
                           RobotModel(rp, slope_deg=sc.slope_deg))
-    run = BalanceRun(scenario=sc, estimator=est_name, controller=ctrl_name, robot=rp, ts_s=a["ts"], t=a["t"],
-                     tilt_deg=a["tilt"], tilt_rate_dps=a["rate"], est_angle_deg=a["est"],
-                     est_rate_dps=a["est_rate"], gyro_dps=a["gyro"], incl_deg=a["incl"], v_left=a["vl"],
-                     v_right=a["vr"], travel_m=a["travel"], travel_ref_m=a["travel_ref"], wheel_rad=a["wheel"],
-                     yaw_deg=a["yaw"], x_m=a["x"], y_m=a["y"], push_n=a["push"], fell_at_s=a["fell_at"],
-                     wall_s=a["wall"])
-    run.metrics = measure_run(run)
-    return run
+    return _measured_run(sc, est_name, ctrl_name, rp, a["ts"], a, a["fell_at"], a["wall"])
 
 
 def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str | Estimator | Callable = "kalman",
@@ -368,10 +362,9 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
     sens = SensorStepper(prof, h, rng, gyro_on_s=sc.gyro_on_s, angle0_deg=sc.tilt0_deg, rate0_dps=0.0,
                          gravity_mps2=rp.gravity_mps2)
     n_steps = int(round(sc.duration_s / ts))
-    q_enc = 2 * math.pi / rp.encoder_counts_per_rev
+    encoders = Encoders(rp.encoder_counts_per_rev, model.k, ts)
     vmax = rp.battery_voltage_v
     fall = cfg.fall_tilt_deg * _DEG
-    k_yaw = model.k
     r = rp.wheel_radius_m
     hs = rp.sensor_height_m
     accel_on = cfg.incl_senses_acceleration
@@ -379,16 +372,13 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
     with_encoder = getattr(est, "update_with_encoder", None)  # model-aided: the encoders too
     rk4 = model.rk4_step
     advance = sens.advance
-    floor = math.floor
     rad2deg = 180.0 / math.pi
 
-    cols = {k: [] for k in ("t", "tilt", "rate", "est", "est_rate", "gyro", "incl", "vl", "vr", "travel",
-                            "travel_ref", "wheel", "yaw", "x", "y", "push")}
+    cols = {k: [] for k in COLUMNS}
     c_t, c_tilt, c_rate, c_est, c_estr = cols["t"], cols["tilt"], cols["rate"], cols["est"], cols["est_rate"]
     c_gyro, c_incl, c_vl, c_vr = cols["gyro"], cols["incl"], cols["vl"], cols["vr"]
     c_trav, c_tref, c_wheel, c_yaw, c_x, c_y, c_push = (cols["travel"], cols["travel_ref"], cols["wheel"],
                                                         cols["yaw"], cols["x"], cols["y"], cols["push"])
-    enc_prev = None
     fell_at = None
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):
@@ -399,26 +389,15 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
         # --- sense
         avail = sc.incl_available(t)
         gyro, incl = sens.sample(avail)
-        enc_l = floor((phi - k_yaw * psi - th) / q_enc) * q_enc
-        enc_r = floor((phi + k_yaw * psi - th) / q_enc) * q_enc
-        if enc_prev is None:
-            rate_l = rate_r = 0.0
-        else:
-            rate_l = (enc_l - enc_prev[0]) / ts
-            rate_r = (enc_r - enc_prev[1]) / ts
-        enc_prev = (enc_l, enc_r)
+        enc_l, enc_r, rate_l, rate_r = encoders.read(phi, psi, th)
         # --- estimate and control
         if with_encoder is None:
             e = update(gyro, incl, 0.0 if k == 0 else ts)
         else:
             e = with_encoder(gyro, incl, 0.5 * (enc_l + enc_r), 0.0 if k == 0 else ts)
         ref = sc.reference(t)
-        vl, vr = ctrl(Observation(t, 0.0 if k == 0 else ts, float(e[0]), float(e[1]), enc_l, enc_r,
-                                  rate_l, rate_r, ref))
-        if not (vl == vl and vr == vr):
-            raise ParameterError(f"controller '{ctrl_name}' returned a voltage that is not a number at t = {t:g} s")
-        vl = min(max(vl, -vmax), vmax)
-        vr = min(max(vr, -vmax), vmax)
+        vl, vr = command(ctrl, Observation(t, 0.0 if k == 0 else ts, float(e[0]), float(e[1]), enc_l, enc_r,
+                                           rate_l, rate_r, ref), ctrl_name, vmax)
         push = sc.push_force(t + 0.5 * h)
         c_t.append(t)
         c_tilt.append(th * rad2deg)
@@ -453,7 +432,13 @@ def simulate_balance(scenario: str | BalanceScenario = "stand", estimator: str |
             advance(tj + h, s[1] * rad2deg, s[4] * rad2deg, acc)
     wall = time.perf_counter() - wall0
 
-    a = {k: np.asarray(v, dtype=float) for k, v in cols.items()}
+    return _measured_run(sc, est_name, ctrl_name, rp, ts, {k: np.asarray(v, dtype=float) for k, v in cols.items()},
+                         fell_at, wall)
+
+
+def _measured_run(sc: BalanceScenario, est_name: str, ctrl_name: str, rp: RobotParams, ts: float,
+                  a: dict[str, np.ndarray], fell_at: float | None, wall: float) -> BalanceRun:
+    """The run of either loop from its :data:`~.loop_parts.COLUMNS`, with its metrics."""
     run = BalanceRun(scenario=sc, estimator=est_name, controller=ctrl_name, robot=rp, ts_s=ts, t=a["t"],
                      tilt_deg=a["tilt"], tilt_rate_dps=a["rate"], est_angle_deg=a["est"],
                      est_rate_dps=a["est_rate"], gyro_dps=a["gyro"], incl_deg=a["incl"], v_left=a["vl"],

@@ -33,6 +33,7 @@ from tiltfusion.estimators import AdaptiveTiltKalman, Complementary, KalmanParam
 from tiltfusion.estimators.model_aided import ModelAidedParams, ModelAidedTilt
 from tiltfusion.io.imu_logs import disturbance_var_deg2
 from .imu import ImuSample, ImuStepper, MemsImuParams
+from .loop_parts import COLUMNS, Encoders, command
 
 __all__ = ["IMU_ESTIMATORS", "imu_estimator", "mems_kalman", "model_aided_for", "simulate_imu_loop"]
 
@@ -189,18 +190,13 @@ def simulate_imu_loop(sc, est_name: str, est: _OnImu, ctrl, ctrl_name: str, rp, 
     th0 = sc.tilt0_deg * math.pi / 180.0
     s = (0.0, th0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     n_steps = int(round(sc.duration_s / ts))
-    q_enc = 2 * math.pi / rp.encoder_counts_per_rev
+    encoders = Encoders(rp.encoder_counts_per_rev, model.k, ts)
     vmax = rp.battery_voltage_v
     fall = cfg.fall_tilt_deg * math.pi / 180.0
-    k_yaw = model.k
     r = rp.wheel_radius_m
     rk4, deriv, sample, step = model.rk4_step, model.derivative, sens.sample, est.step
-    floor = math.floor
-    names = ("t", "tilt", "rate", "est", "est_rate", "gyro", "incl", "vl", "vr", "travel", "travel_ref", "wheel",
-             "yaw", "x", "y", "push")
     rows = []
     keep = rows.append
-    enc_prev = None
     fell_at = None
     vl = vr = push = 0.0
     wall0 = time.perf_counter()
@@ -210,23 +206,13 @@ def simulate_imu_loop(sc, est_name: str, est: _OnImu, ctrl, ctrl_name: str, rp, 
         if abs(th) >= fall:
             fell_at = t
         d = deriv(s, vl, vr, push)
-        enc_l = floor((phi - k_yaw * psi - th) / q_enc) * q_enc
-        enc_r = floor((phi + k_yaw * psi - th) / q_enc) * q_enc
+        enc_l, enc_r, rate_l, rate_r = encoders.read(phi, psi, th)
         smp = sample(th, dth, d[4], r * dphi, r * d[3], dpsi, d[5], 0.5 * (enc_l + enc_r), sc.incl_available(t))
-        if enc_prev is None:
-            rate_l = rate_r = 0.0
-        else:
-            rate_l = (enc_l - enc_prev[0]) / ts
-            rate_r = (enc_r - enc_prev[1]) / ts
-        enc_prev = (enc_l, enc_r)
         dt = 0.0 if k == 0 else ts
         angle, rate = step(smp, dt, (th * _R2D, dth * _R2D))
         ref = sc.reference(t)
-        vl, vr = ctrl(Observation(t, dt, float(angle), float(rate), enc_l, enc_r, rate_l, rate_r, ref))
-        if not (vl == vl and vr == vr):
-            raise ParameterError(f"controller '{ctrl_name}' returned a voltage that is not a number at t = {t:g} s")
-        vl = min(max(vl, -vmax), vmax)
-        vr = min(max(vr, -vmax), vmax)
+        vl, vr = command(ctrl, Observation(t, dt, float(angle), float(rate), enc_l, enc_r, rate_l, rate_r, ref),
+                         ctrl_name, vmax)
         push = sc.push_force(t + 0.5 * h)
         incl = math.atan2(-smp.ax, smp.az) * _R2D if smp.ax == smp.ax else math.nan
         keep((t, th * _R2D, dth * _R2D, angle, rate, smp.gy, incl, vl, vr, r * phi, ref.travel_m, phi, psi * _R2D,
@@ -238,8 +224,8 @@ def simulate_imu_loop(sc, est_name: str, est: _OnImu, ctrl, ctrl_name: str, rp, 
                 push = sc.push_force(t + j * h + 0.5 * h)
             s = rk4(s, h, vl, vr, push)
     wall = time.perf_counter() - wall0
-    table = np.array(rows, dtype=float).reshape(len(rows), len(names))
-    out = {k: table[:, i].copy() for i, k in enumerate(names)}
+    table = np.array(rows, dtype=float).reshape(len(rows), len(COLUMNS))
+    out = {k: table[:, i].copy() for i, k in enumerate(COLUMNS)}
     out["fell_at"] = fell_at
     out["wall"] = wall
     out["ts"] = ts
