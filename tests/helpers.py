@@ -64,6 +64,24 @@ def send_then_interrupt(dev, items, every: int = 20, pause_s: float = 0.01, time
     threading.Thread(target=send, daemon=True).start()
 
 
+def signal_when_read(proc, dev, *signals, first=None, settle_s: float = 0.3, timeout_s: float = 20):
+    """``first()`` (the device's sending), then once ``dev``'s bytes have been read (and
+    ``settle_s`` more) send the process ``proc`` the ``signals`` in turn: its (stdout, stderr).
+    It is killed whatever happens (a test that fails leaves no stream running)."""
+    import time
+
+    try:
+        if first is not None:
+            first()
+        dev.drain(5)
+        time.sleep(settle_s)
+        for sig in signals:
+            proc.send_signal(sig)
+        return proc.communicate(timeout=timeout_s)
+    finally:
+        proc.kill()
+
+
 def assert_close(a, b, what: str, tol: float = 1e-9) -> None:
     """``a`` equals the reference ``b`` to ``tol`` relative (absolute below 1), nan where ``b`` is."""
     a, b = np.asarray(a), np.asarray(b)

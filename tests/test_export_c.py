@@ -83,27 +83,34 @@ def test_c_matches_python_over_ten_minutes(tmp_path, ten_minutes, params):
     np.testing.assert_allclose(c[:, 5], py.drift_std, rtol=1e-5)
 
 
-def test_c_frame_encoder_speaks_the_stream_protocol(tmp_path):
-    export_c(tmp_path, KalmanParams(), PAPER)
-    (tmp_path / "enc.c").write_text("""
+def frames_from_c(out, n: int, encode: str, size: str = "TF_FRAME_SIZE") -> list:
+    """The frames a C program writes with the exported tf_frame.h: ``encode`` (C) fills
+    ``uint8_t buf[size]`` for i = 0 .. n-1, each written out; read back by the stream's parser,
+    every one intact (none garbled, none dropped)."""
+    export_c(out, KalmanParams(), PAPER)
+    (out / "enc.c").write_text(f"""
 #include <stdio.h>
 #include "tf_frame.h"
-int main(void) {
-    uint8_t buf[TF_FRAME_SIZE];
+int main(void) {{
+    uint8_t buf[{size}];
     unsigned i;
-    for (i = 0; i < 300; i++) {
-        tf_frame_encode(buf, i % 2 ? TF_FRAME_VOLTS : TF_FRAME_UNITS, (uint8_t)i, 4294000000u + 20000u * i,
-                        0.25f * (float)i, -1.5f + (float)i);
-        fwrite(buf, 1, TF_FRAME_SIZE, stdout);
-    }
+    for (i = 0; i < {n}u; i++) {{
+        {encode}
+        fwrite(buf, 1, {size}, stdout);
+    }}
     return 0;
-}
+}}
 """)
-    exe = build(tmp_path, tmp_path / "enc.c", tmp_path / "tf_frame.c", exe=tmp_path / "enc")
-    data = subprocess.run([str(exe)], capture_output=True, check=True).stdout
+    exe = build(out, out / "enc.c", out / "tf_frame.c", exe=out / "enc")
     p = BinaryParser()
-    frames = p.feed(data)
-    assert len(frames) == 300 and p.stats.garbled == 0 and p.stats.dropped == 0
+    frames = p.feed(subprocess.run([str(exe)], capture_output=True, check=True).stdout)
+    assert len(frames) == n and p.stats.garbled == 0 and p.stats.dropped == 0
+    return frames
+
+
+def test_c_frame_encoder_speaks_the_stream_protocol(tmp_path):
+    frames = frames_from_c(tmp_path, 300, "tf_frame_encode(buf, i % 2 ? TF_FRAME_VOLTS : TF_FRAME_UNITS, (uint8_t)i, "
+                                          "4294000000u + 20000u * i, 0.25f * (float)i, -1.5f + (float)i);")
     assert [f.gyro for f in frames[:3]] == [0.0, 0.25, 0.5] and frames[1].columns == ("gyro_v", "incl_v")
     assert frames[0].t_s == 4294000000 / 1e6 and frames[-1].t_s == ((4294000000 + 20000 * 299) % 2**32) / 1e6
 

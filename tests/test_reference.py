@@ -134,24 +134,20 @@ def run_exported_c(tmp_path, kp, t, gyro, incl, compensated=True, chi2_gate=0.0)
 
 
 @pytest.mark.skipif(GCC is None, reason="needs gcc")
+@pytest.mark.parametrize("gate", [0.0, 10.83], ids=["plain", "gated"])
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c['gyro_timing']}-T{c['drift_T_s']}")
-def test_exported_c_in_double_equals_the_reference(tmp_path, case):
-    t, gyro, incl, _ = _noisy_log(seed=5)
+def test_exported_c_in_double_equals_the_reference(tmp_path, case, gate):
+    """The exported C in double: the reference filter's numbers, and with the chi-square gate
+    the adaptive reference's."""
+    t, gyro, incl, _ = _noisy_log(seed=6 if gate else 5)
     kp = _params(**case)
-    ref = ReferenceTiltKalman(kp).run(t, gyro, incl)
-    _assert_equal(run_exported_c(tmp_path, kp, t, gyro, incl), ref)
+    ref = (ReferenceAdaptiveTiltKalman(kp) if gate else ReferenceTiltKalman(kp)).run(t, gyro, incl)
+    _assert_equal(run_exported_c(tmp_path, kp, t, gyro, incl, chi2_gate=gate), ref)
+    if gate:
+        assert np.max(np.abs(ReferenceTiltKalman(kp).run(t, gyro, incl).angle - ref.angle)) > 0.05  # the gate acts
+        return
     # with plain sums it is the Python step's operations one for one: the batch's bits
     plain = run_exported_c(tmp_path, kp, t, gyro, incl, compensated=False)
     fast = TiltKalman(kp).run(t, gyro, incl)
     for name in C_FIELDS:
         np.testing.assert_array_equal(getattr(plain, name), getattr(fast, name), err_msg=name)
-
-
-@pytest.mark.skipif(GCC is None, reason="needs gcc")
-@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c['gyro_timing']}-T{c['drift_T_s']}")
-def test_exported_c_with_the_gate_equals_the_adaptive_reference(tmp_path, case):
-    t, gyro, incl, _ = _noisy_log(seed=6)
-    kp = _params(**case)
-    ref = ReferenceAdaptiveTiltKalman(kp).run(t, gyro, incl)
-    _assert_equal(run_exported_c(tmp_path, kp, t, gyro, incl, chi2_gate=10.83), ref)
-    assert np.max(np.abs(ReferenceTiltKalman(kp).run(t, gyro, incl).angle - ref.angle)) > 0.05  # the gate acts

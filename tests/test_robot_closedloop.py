@@ -135,8 +135,9 @@ def test_bad_inputs_are_refused_with_a_message():
         def __call__(self, obs):
             return float("nan"), 0.0
 
-    with pytest.raises(ParameterError, match="not a number"):
-        simulate_balance(BalanceScenario("x", "", 1.0), "kalman", Broken())
+    for sensors in ("paper", "mpu6050"):  # both loops (loop_parts.command)
+        with pytest.raises(ParameterError, match="controller 'broken' returned a voltage that is not a number at t = 0 s"):
+            simulate_balance(BalanceScenario("x", "", 1.0), "kalman", Broken(), sensors=sensors)
 
 
 def test_a_push_of_the_documented_size_tips_the_robot_as_physics_says():

@@ -16,6 +16,13 @@ from tiltfusion.sim.robot.model import RobotParams
 from tiltfusion.sim.robot.robot_log import load_model_aided, read_robot_log
 
 
+def ok(*args):
+    """`tiltfusion ARGS` run as a user runs it, that must succeed (its stderr shown if not)."""
+    res = run(*args)
+    assert res.returncode == 0, res.stderr
+    return res
+
+
 @pytest.fixture(scope="module")
 def robot_log(tmp_path_factory):
     """A `stream`-style robot log of the `stop` run (t, gyro, ax, az, wheel) and the truth."""
@@ -31,8 +38,7 @@ def robot_log(tmp_path_factory):
 def test_filter_a_robot_log_from_the_cli(robot_log, tmp_path):
     path, t, d = robot_log
     out = tmp_path / "est.csv"
-    res = run("filter", path, "--out", out, "--imu-height", "0.12")
-    assert res.returncode == 0, res.stderr
+    res = ok("filter", path, "--out", out, "--imu-height", "0.12")
     assert "model-aided" in res.stderr
     est = np.genfromtxt(out, delimiter=",", names=True)
     assert list(est.dtype.names) == ["t", "angle", "rate", "drift", "angle_std", "drift_std", "axle_acc",
@@ -49,20 +55,18 @@ def test_filter_a_robot_log_from_the_cli(robot_log, tmp_path):
 def test_tune_then_filter_then_export(robot_log, tmp_path):
     path, t, d = robot_log
     prof = tmp_path / "ma.toml"
-    res = run("tune", path, "--out", prof, "--imu-height", "0.084")
-    assert res.returncode == 0, res.stderr
+    res = ok("tune", path, "--out", prof, "--imu-height", "0.084")
     assert "identified h =" in res.stdout
     p = load_model_aided(str(prof))
     assert p.encoder_scale == pytest.approx(1.0, abs=0.03)
     assert p.height_m == pytest.approx(0.12, rel=0.1)  # the log's true height, from 30 % low
     assert 0 < p.height_std_m < 0.03
     out = tmp_path / "est.csv"
-    assert run("filter", path, "--out", out, "--model-aided", prof).returncode == 0
+    ok("filter", path, "--out", out, "--model-aided", prof)
     err = np.genfromtxt(out, delimiter=",", names=True)["angle"] - d[:, 4]
     assert np.sqrt(np.mean(err ** 2)) < 0.2
     fw = tmp_path / "fw"
-    res = run("export-c", "--filter", "model-aided", "--model-aided", prof, "--out", fw)
-    assert res.returncode == 0, res.stderr
+    ok("export-c", "--filter", "model-aided", "--model-aided", prof, "--out", fw)
     assert (fw / "tf_model_aided.h").exists() and (fw / "extras" / "tf_log_model_aided.c").exists()
 
 
@@ -75,8 +79,7 @@ def test_tune_gyro_scale_std_widens_the_sigmas(robot_log, tmp_path):
     fits = {}
     for frac in ("0", "0.03"):
         prof = tmp_path / f"ma{frac}.toml"
-        res = run("tune", path, "--out", prof, "--gyro-scale-std", frac)
-        assert res.returncode == 0, res.stderr
+        ok("tune", path, "--out", prof, "--gyro-scale-std", frac)
         fits[frac] = tomllib.loads(prof.read_text())["geometry_fit"]
     assert fits["0.03"]["encoder_scale"] == fits["0"]["encoder_scale"]  # the estimate is the same, its σ not:
     assert fits["0.03"]["encoder_scale_std"] > 0.9 * 0.03 > 10 * fits["0"]["encoder_scale_std"]  # ~1:1 (docs)
@@ -138,8 +141,7 @@ def test_incl_and_travel_columns(robot_log, tmp_path):
         for row in zip(x, incl, d[:, 0], t):
             f.write(",".join(f"{v:.9g}" for v in row) + "\n")
     out = tmp_path / "est.csv"
-    res = run("filter", alt, "--out", out, "--imu-height", "0.12")
-    assert res.returncode == 0, res.stderr
+    res = ok("filter", alt, "--out", out, "--imu-height", "0.12")
     assert "encoder 'x'" in res.stderr and "incl" in res.stderr
     err = np.genfromtxt(out, delimiter=",", names=True)["angle"] - d[:, 4]
     assert np.sqrt(np.mean(err ** 2)) < 0.25

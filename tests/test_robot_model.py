@@ -137,23 +137,23 @@ def test_robot_toml_round_trip_with_tunings(tmp_path):
     assert tunings_from_dict(read_robot_file(path), str(path)) == tunings
 
 
-def test_robot_toml_errors_name_file_and_key(tmp_path):
+@pytest.mark.parametrize("text, words", [
+    ("[robot]\nbody_mass_kg = -2.0\n", r"bad\.toml: robot\.body_mass_kg must be > 0"),
+    ("[robot]\nbody_mass = 2.0\n", "unknown key 'body_mass'"),
+    ("[robot]\nbody_mass_kg = 'heavy'\n", "is not a float"),
+    ("[robot\n", "not valid TOML"),
+    ("[pid]\ntilt_kp = 1\n", "needs a \\[robot\\] table"),
+])
+def test_robot_toml_errors_name_file_and_key(tmp_path, text, words):
     bad = tmp_path / "bad.toml"
-    bad.write_text("[robot]\nbody_mass_kg = -2.0\n")
-    with pytest.raises(InputError, match=r"bad\.toml: robot\.body_mass_kg must be > 0"):
+    bad.write_text(text)
+    with pytest.raises(InputError, match=words):
         load_robot(bad)
-    bad.write_text("[robot]\nbody_mass = 2.0\n")
-    with pytest.raises(InputError, match="unknown key 'body_mass'"):
-        load_robot(bad)
-    bad.write_text("[robot]\nbody_mass_kg = 'heavy'\n")
-    with pytest.raises(InputError, match="is not a float"):
-        load_robot(bad)
-    bad.write_text("[robot\n")
-    with pytest.raises(InputError, match="not valid TOML"):
-        load_robot(bad)
+
+
+def test_robot_toml_tunings_and_a_missing_file(tmp_path):
+    bad = tmp_path / "bad.toml"
     bad.write_text("[pid]\ntilt_kp = 1\n")
-    with pytest.raises(InputError, match="needs a \\[robot\\] table"):
-        load_robot(bad)
     with pytest.raises(InputError, match="unknown key 'tilt_kp' in \\[pid\\]"):
         tunings_from_dict(read_robot_file(bad), str(bad))
     with pytest.raises(InputError, match="no such robot file"):

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import serial
 
+from helpers import signal_when_read
 from tiltfusion import KalmanParams, TiltKalman, get_profile, simulate
 from tiltfusion.io import stream as st
 from tiltfusion.cli import main
@@ -115,28 +116,17 @@ def test_pty_csv_checksums_catch_lines_cut_short(device, samples, tmp_path, chec
 def test_cli_stream_ctrl_c_completes_the_recording(device, samples, tmp_path):
     t, gyro, incl = samples
     pb = play(device, t[:400], gyro[:400], incl[:400], protocol="csv", start=False)
-    rec, est = tmp_path / "run.csv", tmp_path / "est.csv"
-    proc = subprocess.Popen([sys.executable, "-m", "tiltfusion", "stream", "--port", str(device.path),
-                             "--record", str(rec), "--out", str(est), "--no-view", "--q-angle", "0.002",
-                             "--duration", "30"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert device.wait_for_reader(timeout_s=20)
-        pb.thread.start()
-        pb.join(20)
-        device.drain(5)
-        time.sleep(0.3)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        proc.kill()
-    assert proc.returncode == 0, err
-    assert "interrupted (Ctrl-C)" in err and f"wrote {rec}" in out and f"wrote {est}" in out
-    assert not (tmp_path / "run.csv.part").exists()
-    log = read_log(rec, PAPER)
+    proc, rec, est = start_cli_stream(device, tmp_path)
+    out, err = signal_when_read(proc, device, signal.SIGINT, first=lambda: played(pb))
+    log = check_complete(proc, rec, est, tmp_path, out, err)
+    assert "interrupted (Ctrl-C)" in err
     np.testing.assert_array_equal(log.t, t[:400])
-    assert main(["filter", str(rec), "--out", str(tmp_path / "f.csv"), "--q-angle", "0.002"]) == 0
-    assert est.read_bytes() == (tmp_path / "f.csv").read_bytes()
+
+
+def played(pb):
+    """Start the playback ``pb`` (made with start=False) and wait until it has sent everything."""
+    pb.thread.start()
+    pb.join(20)
 
 
 def start_cli_stream(device, tmp_path, *extra):
@@ -167,15 +157,7 @@ def test_cli_stream_sigterm_and_sighup_complete_the_files(device, samples, tmp_p
     t, gyro, incl = samples
     pb = play(device, t[:300], gyro[:300], incl[:300], protocol="binary", start=False)
     proc, rec, est = start_cli_stream(device, tmp_path)
-    try:
-        pb.thread.start()
-        pb.join(20)
-        device.drain(5)
-        time.sleep(0.3)
-        proc.send_signal(sig)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        proc.kill()
+    out, err = signal_when_read(proc, device, sig, first=lambda: played(pb))
     log = check_complete(proc, rec, est, tmp_path, out, err)
     assert f"interrupted ({signal.Signals(sig).name})" in err
     np.testing.assert_array_equal(log.t, np.round(t[:300] * 1e6) / 1e6)  # all that arrived
@@ -235,16 +217,7 @@ def test_cli_stream_burst_of_ctrl_c(device, samples, tmp_path):
     t, gyro, incl = samples
     pb = play(device, t[:200], gyro[:200], incl[:200], protocol="csv", start=False)
     proc, rec, est = start_cli_stream(device, tmp_path)
-    try:
-        pb.thread.start()
-        pb.join(20)
-        device.drain(5)
-        time.sleep(0.3)
-        for _ in range(10):
-            proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=20)
-    finally:
-        proc.kill()
+    out, err = signal_when_read(proc, device, *[signal.SIGINT] * 10, first=lambda: played(pb))
     log = check_complete(proc, rec, est, tmp_path, out, err)
     assert "interrupted (Ctrl-C)" in err
     np.testing.assert_array_equal(log.t, t[:200])

@@ -5,13 +5,12 @@ a robot log, and `filter` on the recording equals `filter` on the original, to t
 
 import math
 import os
-import time
 
 import numpy as np
 import pytest
 
 from test_cli import one_error_line, run
-from helpers import recorded_balance, send_in_pieces, send_then_interrupt
+from helpers import recorded_balance, send_in_pieces, send_then_interrupt, signal_when_read
 from tiltfusion.cli import main
 from tiltfusion.io import stream as st
 from tiltfusion.io.protocol import (ROBOT_FRAME_SIZE, BinaryParser, CsvParser, Frame, ImuFrame, RobotFrame,
@@ -171,33 +170,13 @@ def test_robot_stream_options_refused(robot_log, tmp_path):
 
 
 def test_c_robot_frame_encoder_speaks_the_stream_protocol(tmp_path):
-    import subprocess
-
-    from test_export_c import GCC, build
-    from tiltfusion.estimators import KalmanParams
-    from tiltfusion.export.c import export_c
+    from test_export_c import GCC, frames_from_c
 
     if GCC is None:
         pytest.skip("needs gcc")
-    export_c(tmp_path, KalmanParams(), PAPER)
-    (tmp_path / "enc.c").write_text("""
-#include <stdio.h>
-#include "tf_frame.h"
-int main(void) {
-    uint8_t buf[TF_FRAME_ROBOT_SIZE];
-    unsigned i;
-    for (i = 0; i < 200; i++) {
-        tf_frame_encode_robot(buf, i < 100 ? TF_FRAME_ROBOT_WHEEL : TF_FRAME_ROBOT_X, (uint8_t)i, 5000u * i,
-                              0.25f * (float)i, 0.5f, 9.75f, 0.003f * (float)i);
-        fwrite(buf, 1, TF_FRAME_ROBOT_SIZE, stdout);
-    }
-    return 0;
-}
-""")
-    exe = build(tmp_path, tmp_path / "enc.c", tmp_path / "tf_frame.c", exe=tmp_path / "enc")
-    p = BinaryParser()
-    frames = p.feed(subprocess.run([str(exe)], capture_output=True, check=True).stdout)
-    assert len(frames) == 200 and p.stats.garbled == 0 and p.stats.dropped == 0
+    frames = frames_from_c(tmp_path, 200, "tf_frame_encode_robot(buf, i < 100 ? TF_FRAME_ROBOT_WHEEL : "
+                                          "TF_FRAME_ROBOT_X, (uint8_t)i, 5000u * i, 0.25f * (float)i, 0.5f, 9.75f, "
+                                          "0.003f * (float)i);", size="TF_FRAME_ROBOT_SIZE")
     assert all(isinstance(f, RobotFrame) for f in frames)
     assert frames[3].values == (0.75, 0.5, 9.75, float(np.float32(0.003) * np.float32(3)))
     assert frames[0].columns[3] == "wheel" and frames[150].columns[3] == "x" and frames[150].t_s == 0.75
@@ -218,15 +197,13 @@ def test_cli_stream_of_a_robot_device_records_a_log_filter_reads(robot_run, robo
     proc = subprocess.Popen([sys.executable, "-m", "tiltfusion", "stream", "--port", str(dev.path), "--imu-height",
                              "0.12", "--record", str(rec), "--out", str(est), "--no-view", "--no-readout",
                              "--duration", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    def send():
         assert dev.wait_for_reader(timeout_s=30)
         send_in_pieces(dev, firmware_lines(t[:n], d[:n]), every=25)
-        dev.drain(5)
-        time.sleep(0.5)
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=30)
+
+    try:
+        out, err = signal_when_read(proc, dev, signal.SIGTERM, first=send, settle_s=0.5, timeout_s=30)
     finally:
-        proc.kill()
         dev.close()
     assert proc.returncode == 0, err
     assert "model-aided tilt: h = 0.12 m" in err and f"{n} samples" in err

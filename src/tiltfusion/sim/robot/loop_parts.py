@@ -46,5 +46,5 @@ def command(ctrl, obs, name: str, vmax: float) -> tuple[float, float]:
     +-``vmax`` [V]; a voltage that is not a number is the controller's fault, said so."""
     vl, vr = ctrl(obs)
     if not (vl == vl and vr == vr):
-        raise ParameterError(f"controller '{name}' returned a voltage that is not a number at t = {obs.t:g} s")
+        raise ParameterError(f"controller '{name}' returned a voltage that is not a number at t = {obs.t_s:g} s")
     return min(max(vl, -vmax), vmax), min(max(vr, -vmax), vmax)
