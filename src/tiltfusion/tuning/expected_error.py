@@ -53,20 +53,22 @@ def step_coefficients(dt, inv_T, lag, tc):
     return a, al, cl, rho
 
 
+def mul4(X, Y, out, y_transposed):
+    """out <- X Y (X Y' if ``y_transposed``) for 4 x 4 arrays; returns out (to be inlined: the
+    flag a literal, folded away)."""
+    for r_ in range(4):
+        for c_ in range(4):
+            acc = 0.0
+            for k_ in range(4):
+                acc += X[r_, k_] * (Y[c_, k_] if y_transposed else Y[k_, c_])
+            out[r_, c_] = acc
+    return out
+
+
 def congruence4(A, S, W):
     """S <- A S A' for 4 x 4 arrays, in place (``W``: scratch); returns S (to be inlined)."""
-    for r_ in range(4):
-        for c_ in range(4):
-            acc = 0.0
-            for k_ in range(4):
-                acc += A[r_, k_] * S[k_, c_]
-            W[r_, c_] = acc
-    for r_ in range(4):
-        for c_ in range(4):
-            acc = 0.0
-            for k_ in range(4):
-                acc += W[r_, k_] * A[c_, k_]
-            S[r_, c_] = acc
+    W = mul4(A, S, W, False)
+    S = mul4(W, A, S, True)
     return S
 
 
@@ -183,7 +185,7 @@ def _build():
 
     # the helpers inlined: their code is then in the kernel's own name (compile_for_numba), so an
     # edit of either compiles afresh instead of loading numba's cached kernel
-    inline = {"step_coefficients": step_coefficients, "congruence4": congruence4}
+    inline = {"step_coefficients": step_coefficients, "congruence4": congruence4, "mul4": mul4}
     return numba.njit(cache=True)(compile_for_numba(_error_loop, inline=inline))
 
 
