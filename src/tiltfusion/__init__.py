@@ -16,6 +16,7 @@ holds it)::
     tuning/         calibration, self-tuning, expected error, the matched filter's fit, the policy
                     of filter/tune/calibrate (which tuning applies; the profiles they write)
     sim/            simulated logs with truth, held-out logs, a fake device, the balancing robot
+    kernel_cache.py the compiled-kernel files on disk (`tiltfusion cache [--clean]`)
     filtering.py    the filtering loops of a single-axis and a 6-axis log (`tiltfusion filter`, the stream)
     batch.py        the per-file filter job of `tiltfusion filter` (tunes first where nothing is given), many logs
     live.py         the live stream of `tiltfusion stream`: its options, filter, source and sinks
