@@ -87,6 +87,10 @@ def test_tune_gyro_scale_std_widens_the_sigmas(robot_log, tmp_path):
     one_error_line(run("tune", path, "--out", tmp_path / "bad.toml", "--gyro-scale-std", "0.7"),
                    "--gyro-scale-std", "[0, 0.5)")
     assert not (tmp_path / "bad.toml").exists()
+    plain = tmp_path / "plain.csv"  # no encoder column: the option has nothing to act on
+    plain.write_text("t,gyro,incl\n" + "".join(f"{0.02 * i:.2f},0.1,0.5\n" for i in range(50)))
+    one_error_line(run("tune", plain, "--out", tmp_path / "p.toml", "--gyro-scale-std", "0.01"),
+                   "--gyro-scale-std", "robot log")
 
 
 @pytest.mark.skipif(GCC is None, reason="needs gcc")
