@@ -153,6 +153,25 @@ def test_a_copy_is_replaced_only_while_its_source_stays():
     assert "x = y" in fast.source and "z = y" not in fast.source
 
 
+def test_dropping_a_defaulted_flag_keeps_the_other_defaults_in_place():
+    def f(x, scale=2.0, flag=False, offset=0.5, *, gated=True, shift=0.0):
+        y = x * scale + offset + shift
+        if flag:
+            y = -y
+        if gated:
+            y = y + 10.0
+        return y
+
+    fast = specialize(f, {"flag": True, "gated": False})
+    # the old rewriter kept all three defaults for (x, scale, offset): scale took flag's False
+    assert fast(3.0) == f(3.0, flag=True, gated=False) == -6.5
+    assert fast(3.0, 1.0, shift=1.0) == f(3.0, 1.0, True, shift=1.0, gated=False) == -4.5
+    with pytest.raises(TypeError):
+        fast()  # x has no default
+    with pytest.raises(TypeError):
+        fast(3.0, gated=True)  # a folded keyword-only flag is gone from the signature
+
+
 def test_nested_tuple_targets_take_a_nested_return():
     def step(a, b, c):
         a = a + c  # the state ...

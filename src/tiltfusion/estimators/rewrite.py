@@ -460,14 +460,26 @@ def _fold(fdef: ast.FunctionDef) -> None:
             return
 
 
+def _drop_parameters(args: ast.arguments, names: set[str]) -> None:
+    """Remove the parameters ``names`` from ``args``, each kept one with its own default (Python
+    lines the defaults up with the last positional parameters, so a dropped one shifts them)."""
+    positional = args.posonlyargs + args.args
+    default_of = dict(zip([a.arg for a in positional[len(positional) - len(args.defaults):]], args.defaults))
+    args.posonlyargs = [a for a in args.posonlyargs if a.arg not in names]
+    args.args = [a for a in args.args if a.arg not in names]
+    # a parameter after a defaulted one has a default too, so the kept defaults stay at the end
+    args.defaults = [default_of[a.arg] for a in args.posonlyargs + args.args if a.arg in default_of]
+    kept = [(a, d) for a, d in zip(args.kwonlyargs, args.kw_defaults) if a.arg not in names]
+    args.kwonlyargs, args.kw_defaults = [a for a, _ in kept], [d for _, d in kept]
+
+
 def rewritten(fn: Callable, constants: dict[str, Any] | None = None, inline: dict[str, Callable] | None = None,
               c_locals: bool = False) -> ast.FunctionDef:
     """``fn``'s definition with ``constants`` folded and the calls of ``inline`` inlined (rules
     1-3); ``c_locals``: the callees' locals are the caller's names, as in C (:mod:`.flatten`)."""
     constants = dict(constants or {})
     fdef = _function_def(fn)
-    fdef.args.args = [a for a in fdef.args.args if a.arg not in constants]
-    fdef.args.defaults = fdef.args.defaults[max(0, len(fdef.args.defaults) - len(fdef.args.args)):]
+    _drop_parameters(fdef.args, set(constants))
     fdef = _Rename({k: ast.Constant(v) for k, v in constants.items()}).visit(fdef)
     _fold(fdef)
     fdef = _Inliner(dict(inline or {}), c_locals).visit(fdef)
