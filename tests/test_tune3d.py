@@ -58,6 +58,8 @@ def test_tune_tilt3d_from_the_log_alone():
         tune_tilt3d(log.t, log.gyro, log.acc, fields=("gravity_mps2",))
     with pytest.raises(ParameterError, match="at least 5 s"):
         tune_tilt3d(log.t[:100], log.gyro[:100], log.acc[:100])
+    with pytest.raises(ParameterError, match=r"gyro and acc \(n, 3\)"):  # Tilt3D's own check
+        tune_tilt3d(log.t, log.gyro[:, :2], log.acc)
 
 
 def test_the_tilt3d_table_round_trips_and_is_checked(tmp_path):

@@ -367,10 +367,9 @@ class TiltEstimates:
         return cols
 
 
-def _check_inputs(t, gyro, acc):
-    t = np.ascontiguousarray(t, dtype=float)
-    gyro = np.ascontiguousarray(gyro, dtype=float)
-    acc = np.ascontiguousarray(acc, dtype=float)
+def check_inputs(t, gyro, acc):
+    """``t`` (n,), ``gyro`` and ``acc`` (n, 3) as contiguous float arrays, or ParameterError."""
+    t, gyro, acc = (np.ascontiguousarray(x, dtype=float) for x in (t, gyro, acc))
     if not (t.ndim == 1 and gyro.shape == (len(t), 3) and acc.shape == (len(t), 3)):
         raise ParameterError(f"t must be (n,), gyro and acc (n, 3); got {t.shape}, {gyro.shape}, {acc.shape}")
     return t, gyro, acc
@@ -458,7 +457,7 @@ class Tilt3D:
         call). ``out`` reuses the buffers of an earlier result of the same length;
         ``full_cov`` also keeps the whole 7x7 covariance (``cov_full``), ``loglik`` each
         sample's innovation log-likelihood (for tuning, tiltfusion.tuning.tune3d)."""
-        t, gyro, acc = _check_inputs(t, gyro, acc)
+        t, gyro, acc = check_inputs(t, gyro, acc)
         n = len(t)
         if out is None:
             out = TiltEstimates.empty(n)
@@ -497,7 +496,7 @@ class Tilt3D:
         """Offline mode: the filter forwards from a fresh state, then a Rauch-Tung-Striebel
         pass backwards over the error state, so every estimate uses the whole log. Holds
         about 0.7 kB per sample."""
-        t, gyro, acc = _check_inputs(t, gyro, acc)
+        t, gyro, acc = check_inputs(t, gyro, acc)
         n = len(t)
         self.reset()
         out = TiltEstimates.empty(n)

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tiltfusion.errors import ParameterError, setting
-from tiltfusion.estimators.tilt3d import Tilt3D, Tilt3DParams
+from tiltfusion.estimators.tilt3d import Tilt3D, Tilt3DParams, check_inputs
 from tiltfusion.tuning.selftune import Estimate1
 
 __all__ = ["TUNED_FIELDS", "Tilt3DTuning", "tune_tilt3d", "tilt3d_loglik", "quiet_noise", "rest_thresholds",
@@ -81,11 +81,7 @@ class Tilt3DTuning:
 
 
 def _check(t, gyro, acc):
-    t = np.ascontiguousarray(t, dtype=float)
-    gyro = np.ascontiguousarray(gyro, dtype=float)
-    acc = np.ascontiguousarray(acc, dtype=float)
-    if not (t.ndim == 1 and gyro.shape == (len(t), 3) and acc.shape == (len(t), 3)):
-        raise ParameterError(f"t must be (n,), gyro and acc (n, 3); got {t.shape}, {gyro.shape}, {acc.shape}")
+    t, gyro, acc = check_inputs(t, gyro, acc)
     if len(t) < 200 or not t[-1] - t[0] >= 5.0:
         raise ParameterError(f"tuning the 3-D filter needs at least 5 s and 200 samples of log, got "
                              f"{len(t)} samples over {t[-1] - t[0] if len(t) else 0:.3g} s")
