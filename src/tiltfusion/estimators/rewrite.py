@@ -43,7 +43,7 @@ import textwrap
 import tokenize
 from typing import Any, Callable
 
-__all__ = ["specialize", "inline_body", "compile_for_numba", "rewritten", "source_comments", "SpecializeError"]
+__all__ = ["specialize", "inline_body", "compile_for_numba", "exec_named", "rewritten", "source_comments", "SpecializeError"]
 
 _FOLD_BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
 _FOLD_CMPOPS = {ast.Lt: operator.lt, ast.LtE: operator.le, ast.Gt: operator.gt, ast.GtE: operator.ge,
@@ -558,23 +558,27 @@ def specialize(factory: Callable, constants: dict[str, Any] | None = None,
 
 def compile_for_numba(fn: Callable, constants: dict[str, Any] | None = None,
                       inline: dict[str, Callable] | None = None, depends: tuple[Callable, ...] = ()) -> Callable:
-    """:func:`specialize`'s copy of ``fn`` as numba's disk cache can keep it: compiled under
-    ``fn``'s file name (numba locates the cache by it, and drops it when that file changes) and
-    named with a hash of the rewritten code and of the source of ``depends`` (the functions it
-    calls through globals, compiled by numba apart, e.g. a loop's step: numba's cache entry of a
-    caller holds its callees' code but is keyed by the caller's file alone), so a change in
-    another file is compiled afresh instead of loading a stale entry; the same code, the same
-    name, in every process: the cache hits."""
-    constants = dict(constants or {})
+    """:func:`specialize`'s copy of ``fn`` as numba's disk cache can keep it (:func:`exec_named`,
+    under ``fn``'s file name), the hash taken of the rewritten code and of the source of
+    ``depends`` (the functions it calls through globals, compiled by numba apart, e.g. a loop's
+    step: numba's cache entry of a caller holds its callees' code but is keyed by the caller's file
+    alone), so a change in another file is compiled afresh instead of loading a stale entry."""
     inline = dict(inline or {})
-    src = _source(rewritten(fn, constants, inline))
-    key = src + "".join(getattr(f, "source", None) or inspect.getsource(f) for f in depends)
-    name = f"{fn.__name__}_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
-    src = src.replace(f"def {fn.__name__}(", f"def {name}(", 1)
-    env = _globals(fn, inline, None)
-    exec(compile(src, inspect.getfile(fn), "exec"), env)
-    out = env[name]
-    out.__module__ = fn.__module__
+    src = _source(rewritten(fn, dict(constants or {}), inline))
+    key = "".join(getattr(f, "source", None) or inspect.getsource(f) for f in depends)
+    return exec_named(src, fn.__name__, inspect.getfile(fn), _globals(fn, inline, None), key)
+
+
+def exec_named(src: str, name: str, filename: str, env: dict[str, Any], key: str = "") -> Callable:
+    """The function ``name`` that ``src`` defines, renamed ``name_<hash of src and key>`` and run
+    among the globals ``env`` compiled under ``filename``: numba's disk cache locates an entry by
+    the file (and drops it when that file changes) and the function's name, so new code is a new
+    name, never a stale kernel, and the same code the same name in every process: the cache hits.
+    The source made is in its ``source`` attribute."""
+    new = f"{name}_{hashlib.sha1((src + key).encode()).hexdigest()[:10]}"
+    src = src.replace(f"def {name}(", f"def {new}(", 1)
+    exec(compile(src, filename, "exec"), env)
+    out = env[new]
     out.source = src
     return out
 

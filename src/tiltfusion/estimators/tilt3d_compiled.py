@@ -18,6 +18,7 @@ import numpy as np
 
 from . import tilt3d_state as _s
 from .native import NativeKernel, cache_dirs, text_key
+from .rewrite import exec_named
 
 _COMPILED: dict[tuple, object] = {}
 _FLAT_HEAD = "# tiltfusion flattened kernel, sha256 "
@@ -64,7 +65,7 @@ def _flat_source(entry: str, fixed: dict) -> str:
     from .flatten import kernel_source
 
     src = kernel_source(tilt3d_step, entry, "buf", _s.BUF_NAMES, set(_s.STATE_NAMES) | set(_s.CONSTS), fixed,
-                        name="f")
+                        name=entry)
     for p in paths:
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
@@ -85,34 +86,24 @@ def compiled(entry: str, **fixed):
     if key not in _COMPILED:
         import numba
 
-        fn, src = _flattened(entry, fixed)
+        fn = _flattened(entry, fixed)
         # IEEE division semantics: no zero-division checks (no step divides by zero)
         _COMPILED[key] = numba.njit(cache=True, error_model="numpy")(fn)
-        _COMPILED[key].source = src
+        _COMPILED[key].source = fn.source
     return _COMPILED[key]
 
 
-def _flattened(entry: str, fixed: dict):
-    """The flattened Python function of ``entry`` (named by a hash of its code) and its source."""
+def _flattened(entry: str, fixed: dict, pointers: bool = False):
+    """The flattened Python function of ``entry`` (over pointers: :func:`pointer_source`) among
+    :mod:`.tilt3d_step`'s globals, as numba's disk cache can keep it (:func:`.rewrite.exec_named`)."""
     from . import tilt3d_step
 
-    src = _flat_source(entry, fixed)
-    name = f"{entry}_{hashlib.sha1(src.encode()).hexdigest()[:10]}"
-    src = src.replace("def f(", f"def {name}(", 1)
-    fn = _in_step_module(src, name)
-    fn.__module__ = tilt3d_step.__name__
-    return fn, src
+    src, env = _flat_source(entry, fixed), dict(vars(tilt3d_step))
+    if pointers:
+        from numba import uint8
 
-
-def _in_step_module(src: str, name: str, **extra):
-    """The function ``name`` defined by ``src``, run among :mod:`.tilt3d_step`'s globals (and
-    ``extra``) and compiled under that file's name, so that numba's disk cache can locate it
-    (and drops it when that file changes)."""
-    from . import tilt3d_step
-
-    ns = dict(vars(tilt3d_step), **extra)
-    exec(compile(src, tilt3d_step.__file__, "exec"), ns)
-    return ns[name]
+        src, env["uint8"] = pointer_source(src, entry), uint8
+    return exec_named(src, entry, tilt3d_step.__file__, env)
 
 
 _update_entry = None
@@ -142,7 +133,7 @@ def _prepare_native_update() -> None:
     import numba
 
     # inlined into the kernel (numba's IR), which indexes the pointers as the step indexes its buffer
-    _jit_update_one = numba.njit(error_model="numpy", inline="always")(_flattened("update_one", {})[0])
+    _jit_update_one = numba.njit(error_model="numpy", inline="always")(_flattened("update_one", {}))
 
 
 def _update_pointers(buf, gx, gy, gz, ax, ay, az, dt, out):
@@ -174,7 +165,7 @@ _BYTES = {"out_rest"}  # bool outputs: a byte pointer, stored as uint8 (numba st
 
 
 def pointer_source(src: str, name: str) -> str:
-    """A flattened kernel ``def f(...)`` over pointers instead of arrays: ``n`` (the rows) first,
+    """A flattened kernel ``def entry(...)`` over pointers instead of arrays: ``n`` (the rows) first,
     ``a[i, j]`` read as ``a[W * i + j]`` (W: the columns, :data:`_WIDTHS`), ``a.shape[0]`` as n,
     a store to a bool output (:data:`_BYTES`) as ``uint8(value)``, ``min(a, b)``/``max(a, b)`` as
     Python's (and numba's) ``b if b < a else a`` / ``b if b > a else a`` (numba's builtin keeps a
@@ -227,12 +218,9 @@ def pointer_source(src: str, name: str) -> str:
 
 def _pointer_kernel(entry: str, label: str, args: str, **fixed) -> NativeKernel:
     """The flattened ``entry`` over pointers as a NativeKernel (kept on disk, loaded without numba)."""
-    name = f"{entry}_pointers"
 
     def build():  # its source only when it is compiled: a loaded kernel needs none
-        from numba import uint8
-
-        return _in_step_module(pointer_source(_flat_source(entry, fixed), name), name, uint8=uint8)
+        return _flattened(entry, fixed, pointers=True)
 
     return NativeKernel(label, None, args, kernel_files(), prepare=build)
 
