@@ -200,7 +200,7 @@ def speed(n: int, quick: bool) -> dict:
     if _kernel is not None:
         outs, kern = [np.empty(n) for _ in OUTPUTS], _kernel(False, False, False)  # random walk, current timing
         state, *consts, _ = kernel_args(params)
-        fast["kernel"] = lambda: kern(t, False, gyro, incl, _NO_EXTRA, state.copy(), *consts, math.inf, *outs)
+        fast["kernel"] = lambda: kern(n, t, False, gyro, incl, _NO_EXTRA, state.copy(), *consts, math.inf, *outs)
 
     # --- run == per-sample update, compared in chunks to keep memory small
     kf, diff, step = TiltKalman(params), 0.0, 100_000

@@ -58,6 +58,26 @@ def test_flags_are_folded_and_the_step_is_inlined():
     assert "chi2_gate" in gated and "chi2_gate" not in rw
 
 
+def test_the_batch_loops_are_one_loop_with_their_flags_folded():
+    from tiltfusion.estimators import kalman
+
+    def code(**flags):  # the copy's source without its docstring
+        src = kalman._loop_copy(**flags).source
+        return src[src.index('"\n') + 2:]
+
+    plain = code(first_order=False, use_prev=False, **kalman._PLAIN, **kalman._NOT_RECORDED)
+    record = code(first_order=True, use_prev=False, record=True, steps_given=False, full=True, **kalman._PLAIN)
+    adaptive = code(first_order=True, use_prev=True, adaptive=True, full=True, **kalman._NOT_RECORDED)
+    for src in (plain, record, adaptive):
+        assert "kalman_step(" not in src and "next_dt(" not in src and "if record" not in src
+        assert "if adaptive" not in src and " if adaptive else " not in src
+    # the pointer loop reads no record, adaptive or smoother argument: its signature is the native one
+    assert "prior" not in plain and "p01_out" not in plain and "extra" not in plain and "chi2_gate" not in plain
+    assert "if full:" in plain and "if full:" not in record and "if steps_given" not in record
+    assert "prior[i, 0]" in record and record.count("k0_kalman_step = p00 / s") == 1  # two steps a sample
+    assert "r + extra[i]" in adaptive and "chi2_gate" in adaptive and "prior" not in adaptive
+
+
 def test_folding_keeps_python_semantics():
     def f(x, flag, other):
         u = flag and x  # True and x is x

@@ -204,106 +204,86 @@ def next_dt(t_i, t_prev, steps_given):
     return dt, t_next, ok
 
 
-_jit_step = _jit_next_dt = None  # kalman_step and next_dt as numba functions, made on first use
-
-
-def _jitted() -> None:
-    """Compile kalman_step and next_dt with numba, to be inlined into the pointer loop
-    (:func:`native_kernel`, keyed by both files' text). The loop reads them as globals, not closure variables: numba's on-disk cache keys a closure by its
-    variables' pickles, and a dispatcher's pickle holds a fresh id in every process."""
-    global _jit_step, _jit_next_dt
-    if _jit_step is None:
-        import numba
-
-        _jit_step = numba.njit(cache=True, inline="always")(kalman_step)
-        _jit_next_dt = numba.njit(cache=True, inline="always")(next_dt)
-
-
-def _run_loop(first_order, use_prev, adaptive, t, steps_given, gyro, incl, extra, state, inv_T, drift_target,
-              q_angle, q_drift, r, chi2_gate, angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out):
-    """Filter every sample; ``t`` holds time stamps, or step lengths if ``steps_given``.
-    Returns -1, or the index of the first time stamp that does not increase (the
-    state is then left as it was). ``adaptive``: each reading's variance is r + extra[i] and
-    the chi-square gate acts (AdaptiveTiltKalman); otherwise ``extra`` is not read."""
+def _loop(first_order, use_prev, adaptive, record, n, t, steps_given, gyro, incl, extra, state, inv_T,
+          drift_target, q_angle, q_drift, r, chi2_gate, full, angle_out, rate_out, drift_out, p00_out, p11_out,
+          innov_out, s_out, p01_out, prior):
+    """Filter ``n`` samples; ``t`` holds time stamps, or step lengths if ``steps_given``. Returns -1,
+    or the index of the first time stamp that does not increase (the state is then left as it was).
+    The flags are folded by the rewriter into each kernel (no branch on them runs per sample):
+    ``adaptive``: each reading's variance is r + extra[i] and the chi-square gate acts
+    (AdaptiveTiltKalman; otherwise ``extra`` and ``chi2_gate`` are not read); ``full``: the rate,
+    variances and innovations are written too (else angle and drift only); ``record``: for the
+    Rauch-Tung-Striebel smoother, the prior (predicted) state and covariance in ``prior`` and the
+    posterior P01 in ``p01_out`` (otherwise neither is read)."""
     angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
     gyro_prev, t_prev = state[5], state[6]
-    for i in range(t.shape[0]):
+    for i in range(n):
         dt, t_prev, ok = next_dt(t[i], t_prev, steps_given)
         if not ok:
             return i
         g = gyro[i]
+        if record:
+            # the prediction alone (no reading), then the reading with dt = 0: an exact identity
+            # prediction in IEEE arithmetic, so the posterior is the plain run's to the bit
+            angle, drift, p00, p01, p11, y, s = kalman_step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN, dt,
+                                                            inv_T, drift_target, q_angle, q_drift, r, use_prev,
+                                                            first_order)
+            prior[i, 0], prior[i, 1], prior[i, 2], prior[i, 3], prior[i, 4] = angle, drift, p00, p01, p11
+            dt = 0.0
         angle, drift, p00, p01, p11, y, s = kalman_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
                                                         inv_T, drift_target, q_angle, q_drift,
                                                         r + extra[i] if adaptive else r, use_prev,
                                                         first_order, adaptive, chi2_gate)
         gyro_prev = g
         angle_out[i] = angle
-        rate_out[i] = g - drift
         drift_out[i] = drift
-        p00_out[i] = p00
-        p11_out[i] = p11
-        innov_out[i] = y
-        s_out[i] = s
+        if full:
+            rate_out[i] = g - drift
+            p00_out[i] = p00
+            p11_out[i] = p11
+            innov_out[i] = y
+            s_out[i] = s
+        if record:
+            p01_out[i] = p01
     state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
     state[5], state[6] = gyro_prev, t_prev
     return -1
 
 
-#: what the numba kernels inline: the step's code is then in the kernel's own text, so its name
+#: what the kernels inline: the step's code is then in the kernel's own text, so its name
 #: (rewrite.compile_for_numba: a hash of that text) changes with kalman_equations.py and numba's
 #: disk cache, keyed by this file alone, never loads a kernel with an old step
 _INLINE = {"kalman_step": kalman_step, "next_dt": next_dt}
+#: the loop's arguments a variant does not read, as literals (their parameters dropped)
+_PLAIN = dict(adaptive=False, extra=None, chi2_gate=0.0)
+_NOT_RECORDED = dict(record=False, p01_out=None, prior=None)
 
 
-def _loop_copy(loop, first_order: bool, use_prev: bool, adaptive: bool | None = None):
-    """``loop`` with the flags folded and the step inlined, named by the hash of its code."""
-    flags = dict(first_order=first_order, use_prev=use_prev) | ({} if adaptive is None else {"adaptive": adaptive})
-    return compile_for_numba(loop, flags, _INLINE)
+def _loop_copy(first_order: bool, use_prev: bool, **constants):
+    """:func:`_loop` with the flags and ``constants`` folded and the step inlined."""
+    return compile_for_numba(_loop, dict(first_order=first_order, use_prev=use_prev, **constants), _INLINE)
 
 
 @functools.cache
 def _kernel(first_order: bool = True, use_prev: bool = False, adaptive: bool = False):
-    """:func:`_run_loop` of one variant, compiled by numba (cached on disk)."""
+    """:func:`_loop` of one variant writing every output, compiled by numba (cached on disk):
+    ``(n, t, steps_given, gyro, incl, extra, state, inv_T, drift_target, q_angle, q_drift, r,
+    chi2_gate, angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out)``."""
     import numba
 
-    return numba.njit(cache=True)(_loop_copy(_run_loop, first_order, use_prev, adaptive))
+    return numba.njit(cache=True)(_loop_copy(first_order, use_prev, adaptive=adaptive, full=True, **_NOT_RECORDED))
 
 
 @functools.cache
 def native_kernel(first_order: bool = True, use_prev: bool = False) -> NativeKernel:
     """The plain (not adaptive) batch loop of one variant over pointers, as machine code a
-    `filter` run loads without importing numba (estimators/native.py): the same step as
-    :func:`_kernel`'s, the rate, variances and innovations written only if ``full``."""
-
-    def run_pointers(n, t, steps_given, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, full,
-                     angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out):
-        angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
-        gyro_prev, t_prev = state[5], state[6]
-        for i in range(n):
-            dt, t_prev, ok = _jit_next_dt(t[i], t_prev, steps_given)
-            if not ok:
-                return i
-            g = gyro[i]
-            angle, drift, p00, p01, p11, y, s = _jit_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i], dt,
-                                                          inv_T, drift_target, q_angle, q_drift, r, use_prev,
-                                                          first_order, False, 0.0)
-            gyro_prev = g
-            angle_out[i] = angle
-            drift_out[i] = drift
-            if full:
-                rate_out[i] = g - drift
-                p00_out[i] = p00
-                p11_out[i] = p11
-                innov_out[i] = y
-                s_out[i] = s
-        state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
-        state[5], state[6] = gyro_prev, t_prev
-        return -1
-
+    `filter` run loads without importing numba (estimators/native.py): :func:`_loop` as
+    :func:`_kernel` has it, the rate, variances and innovations written only if ``full``."""
     here = Path(__file__).resolve().parent
-    return NativeKernel(f"kalman_run_{int(first_order)}{int(use_prev)}", run_pointers,
+    return NativeKernel(f"kalman_run_{int(first_order)}{int(use_prev)}", None,
                         "i8 p b1 p p p f8 f8 f8 f8 f8 b1 p p p p p p p",
-                        [__file__, str(here / "kalman_equations.py")], prepare=_jitted)
+                        [__file__, str(here / "kalman_equations.py"), str(here / "rewrite.py")],
+                        prepare=lambda: _loop_copy(first_order, use_prev, **_PLAIN, **_NOT_RECORDED))
 
 
 #: the default variant's loop (random-walk drift, current timing): what `filter` loads first
@@ -314,41 +294,15 @@ _OUT_FIELDS = ("angle", "rate", "drift", "angle_var", "drift_var", "innovation",
 _NO_EXTRA = np.zeros(1)  # the kernels' extra-variance argument where it is not read
 
 
-def _record_loop(first_order, use_prev, t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r, post,
-                 prior):
-    """A batch loop that also records each step's prior (predicted) state and covariance
-    and the posterior P01, for the Rauch-Tung-Striebel smoother. It calls the same
-    :func:`kalman_step` twice per sample: once with no reading (the prediction), then
-    with dt = 0 (an exact identity prediction in IEEE arithmetic) and the reading, so
-    its posterior is the batch ``run``'s to the bit."""
-    angle, drift, p00, p01, p11 = state[0], state[1], state[2], state[3], state[4]
-    gyro_prev, t_prev = state[5], state[6]
-    for i in range(t.shape[0]):
-        dt, t_prev, ok = next_dt(t[i], t_prev, False)
-        if not ok:
-            return i
-        g = gyro[i]
-        angle, drift, p00, p01, p11, y, s = kalman_step(angle, drift, p00, p01, p11, gyro_prev, g, _NAN,
-                                                        dt, inv_T, drift_target, q_angle, q_drift, r, use_prev,
-                                                        first_order)
-        prior[i, 0], prior[i, 1], prior[i, 2], prior[i, 3], prior[i, 4] = angle, drift, p00, p01, p11
-        angle, drift, p00, p01, p11, y, s = kalman_step(angle, drift, p00, p01, p11, gyro_prev, g, incl[i],
-                                                        0.0, inv_T, drift_target, q_angle, q_drift, r, use_prev,
-                                                        first_order)
-        gyro_prev = g
-        post[i, 0], post[i, 1], post[i, 2], post[i, 3], post[i, 4] = angle, drift, p00, p01, p11
-        post[i, 5], post[i, 6] = y, s
-    state[0], state[1], state[2], state[3], state[4] = angle, drift, p00, p01, p11
-    state[5], state[6] = gyro_prev, t_prev
-    return -1
-
-
 @functools.cache
 def _record_kernel(first_order: bool, use_prev: bool):
-    """:func:`_record_loop` of one variant, compiled by numba (cached on disk)."""
+    """:func:`_loop` recording for the smoother (time stamps, every output), compiled by numba
+    (cached on disk): ``(n, t, gyro, incl, state, inv_T, drift_target, q_angle, q_drift, r,
+    angle_out, rate_out, drift_out, p00_out, p11_out, innov_out, s_out, p01_out, prior)``."""
     import numba
 
-    return numba.njit(cache=True)(_loop_copy(_record_loop, first_order, use_prev))
+    return numba.njit(cache=True)(_loop_copy(first_order, use_prev, record=True, steps_given=False, full=True,
+                                             **_PLAIN))
 
 
 @dataclass
@@ -496,7 +450,7 @@ class TiltKalman(ClosureFilter, Estimator):
         if extra is None:  # the compiled loop loaded without numba
             return self._native(t, steps_given, gyro, incl, state, out)
         kernel = _kernel(self._inv_T != 0.0, self._use_prev, extra is not None)
-        return kernel(t, steps_given, gyro, incl, _NO_EXTRA if extra is None else extra, state, self._inv_T,
+        return kernel(len(t), t, steps_given, gyro, incl, extra, state, self._inv_T,
                       self._target, p.q_angle, p.q_drift, p.r, self._chi2_gate, out.angle, out.rate, out.drift,
                       out.angle_var, out.drift_var, out.innovation, out.innovation_var)
 
@@ -527,8 +481,10 @@ class TiltKalman(ClosureFilter, Estimator):
         post, prior = np.empty((n, 7)), np.empty((n, 5))
         state = np.array(self._get_state() + (_NAN,), dtype=float)
         p = self.params
-        bad = _record_kernel(self._inv_T != 0.0, self._use_prev)(t, gyro, incl, state, self._inv_T, self._target,
-                                                                   p.q_angle, p.q_drift, p.r, post, prior)
+        # the posterior's columns: angle, drift, P00, P01, P11, innovation, its variance (the rate: not kept)
+        outs = (post[:, 0], np.empty(n), post[:, 1], post[:, 2], post[:, 4], post[:, 5], post[:, 6], post[:, 3])
+        bad = _record_kernel(self._inv_T != 0.0, self._use_prev)(n, t, gyro, incl, state, self._inv_T, self._target,
+                                                                   p.q_angle, p.q_drift, p.r, *outs, prior)
         if bad >= 0:
             raise ParameterError(f"time stamps must increase: t[{bad}] = {t[bad]!r} after {t[bad - 1]!r}")
         self._set_state(tuple(float(v) for v in state[:6]))

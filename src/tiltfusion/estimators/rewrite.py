@@ -7,7 +7,7 @@ as they are (tests and coverage see them). This module makes the fast copies fro
 by rewriting the syntax tree, never by splicing text, with one set of rules:
 
 1. the names given in ``constants`` (flags, limits) become literals, and the factory's parameters of
-   those names are dropped from its signature;
+   those names are dropped from its signature (the others keep their own defaults);
 2. each statement ``a, b, ... = step(x, y, ...)`` (the targets may be nested tuples of names, as
    the returned value is) calling a function of ``inline`` is replaced by that function's body,
    its parameters renamed to the arguments (or bound to a temporary when the body assigns one
@@ -24,9 +24,11 @@ The comments of the functions are kept in the source made (:func:`inline_body`'s
 ``export-c`` translates, comments and all). Its users: :func:`specialize` (the streaming closures
 of the single-axis, the matched and the model-aided filters), :func:`compile_for_numba` (the
 single-axis loops and the model-aided step, ``kalman_step`` inlined, for numba's disk cache, and
-the matched loop), :func:`inline_body` (the C of the matched and model-aided filters,
-``export/c.py``), and :mod:`.flatten` (the 3-D step:
-inlined here, then its small arrays made scalars and its loops unrolled there).
+the matched loop; the single-axis loop's copies run batch, adaptive, recording and over
+pointers), :func:`inline_body` (the C of the matched and model-aided filters, ``export/c.py``),
+and :mod:`.flatten` (the 3-D step: inlined here, then its small arrays made scalars and its loops
+unrolled there). :func:`exec_named` is how generated code meets numba's disk cache, here and for
+the flattened 3-D kernels (``tilt3d_compiled.py``).
 """
 
 from __future__ import annotations
