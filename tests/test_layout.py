@@ -42,8 +42,6 @@ UPWARD = {
 #: modules over MAX_LINES that hold one idea each (and why they stay whole)
 MAX_LINES = 520
 LONG_MODULES = {
-    "estimators.kalman": "the single-axis filter: parameters, its numba kernels and the pointer loop loaded without "
-                         "numba (native_kernel); the loops could move beside kalman_equations.py",
     "cli": "the command-line layer: one click command per CLI verb, each a thin call into the library",
     "estimators.tilt3d_step": "the 3-D tilt filter's step, as plain functions, and its two compiled entry points",
     "tuning.selftune": "the self-tuning: the innovation likelihood, its optimiser and the confidence intervals",
