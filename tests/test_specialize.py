@@ -58,6 +58,26 @@ def test_flags_are_folded_and_the_step_is_inlined():
     assert "chi2_gate" in gated and "chi2_gate" not in rw
 
 
+def test_the_batch_loops_are_one_loop_with_their_flags_folded():
+    from tiltfusion.estimators import kalman
+
+    def code(**flags):  # the copy's source without its docstring
+        src = kalman._loop_copy(**flags).source
+        return src[src.index('"\n') + 2:]
+
+    plain = code(first_order=False, use_prev=False, **kalman._PLAIN, **kalman._NOT_RECORDED)
+    record = code(first_order=True, use_prev=False, record=True, steps_given=False, full=True, **kalman._PLAIN)
+    adaptive = code(first_order=True, use_prev=True, adaptive=True, full=True, **kalman._NOT_RECORDED)
+    for src in (plain, record, adaptive):
+        assert "kalman_step(" not in src and "next_dt(" not in src and "if record" not in src
+        assert "if adaptive" not in src and " if adaptive else " not in src
+    # the pointer loop reads no record, adaptive or smoother argument: its signature is the native one
+    assert "prior" not in plain and "p01_out" not in plain and "extra" not in plain and "chi2_gate" not in plain
+    assert "if full:" in plain and "if full:" not in record and "if steps_given" not in record
+    assert "prior[i, 0]" in record and record.count("k0_kalman_step = p00 / s") == 1  # two steps a sample
+    assert "r + extra[i]" in adaptive and "chi2_gate" in adaptive and "prior" not in adaptive
+
+
 def test_folding_keeps_python_semantics():
     def f(x, flag, other):
         u = flag and x  # True and x is x
@@ -151,6 +171,25 @@ def test_a_copy_is_replaced_only_while_its_source_stays():
     fast = specialize(f, {"flag": False})
     assert fast(1.0) == f(1.0, False) == (1.0, 2.0, 2.0)
     assert "x = y" in fast.source and "z = y" not in fast.source
+
+
+def test_dropping_a_defaulted_flag_keeps_the_other_defaults_in_place():
+    def f(x, scale=2.0, flag=False, offset=0.5, *, gated=True, shift=0.0):
+        y = x * scale + offset + shift
+        if flag:
+            y = -y
+        if gated:
+            y = y + 10.0
+        return y
+
+    fast = specialize(f, {"flag": True, "gated": False})
+    # the old rewriter kept all three defaults for (x, scale, offset): scale took flag's False
+    assert fast(3.0) == f(3.0, flag=True, gated=False) == -6.5
+    assert fast(3.0, 1.0, shift=1.0) == f(3.0, 1.0, True, shift=1.0, gated=False) == -4.5
+    with pytest.raises(TypeError):
+        fast()  # x has no default
+    with pytest.raises(TypeError):
+        fast(3.0, gated=True)  # a folded keyword-only flag is gone from the signature
 
 
 def test_nested_tuple_targets_take_a_nested_return():

@@ -7,7 +7,7 @@ as they are (tests and coverage see them). This module makes the fast copies fro
 by rewriting the syntax tree, never by splicing text, with one set of rules:
 
 1. the names given in ``constants`` (flags, limits) become literals, and the factory's parameters of
-   those names are dropped from its signature;
+   those names are dropped from its signature (the others keep their own defaults);
 2. each statement ``a, b, ... = step(x, y, ...)`` (the targets may be nested tuples of names, as
    the returned value is) calling a function of ``inline`` is replaced by that function's body,
    its parameters renamed to the arguments (or bound to a temporary when the body assigns one
@@ -24,9 +24,11 @@ The comments of the functions are kept in the source made (:func:`inline_body`'s
 ``export-c`` translates, comments and all). Its users: :func:`specialize` (the streaming closures
 of the single-axis, the matched and the model-aided filters), :func:`compile_for_numba` (the
 single-axis loops and the model-aided step, ``kalman_step`` inlined, for numba's disk cache, and
-the matched loop), :func:`inline_body` (the C of the matched and model-aided filters,
-``export/c.py``), and :mod:`.flatten` (the 3-D step:
-inlined here, then its small arrays made scalars and its loops unrolled there).
+the matched loop; the single-axis loop's copies run batch, adaptive, recording and over
+pointers), :func:`inline_body` (the C of the matched and model-aided filters, ``export/c.py``),
+and :mod:`.flatten` (the 3-D step: inlined here, then its small arrays made scalars and its loops
+unrolled there). :func:`exec_named` is how generated code meets numba's disk cache, here and for
+the flattened 3-D kernels (``tilt3d_compiled.py``).
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import textwrap
 import tokenize
 from typing import Any, Callable
 
-__all__ = ["specialize", "inline_body", "compile_for_numba", "rewritten", "source_comments", "SpecializeError"]
+__all__ = ["specialize", "inline_body", "compile_for_numba", "exec_named", "rewritten", "source_comments", "SpecializeError"]
 
 _FOLD_BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul, ast.Div: operator.truediv}
 _FOLD_CMPOPS = {ast.Lt: operator.lt, ast.LtE: operator.le, ast.Gt: operator.gt, ast.GtE: operator.ge,
@@ -460,14 +462,26 @@ def _fold(fdef: ast.FunctionDef) -> None:
             return
 
 
+def _drop_parameters(args: ast.arguments, names: set[str]) -> None:
+    """Remove the parameters ``names`` from ``args``, each kept one with its own default (Python
+    lines the defaults up with the last positional parameters, so a dropped one shifts them)."""
+    positional = args.posonlyargs + args.args
+    default_of = dict(zip([a.arg for a in positional[len(positional) - len(args.defaults):]], args.defaults))
+    args.posonlyargs = [a for a in args.posonlyargs if a.arg not in names]
+    args.args = [a for a in args.args if a.arg not in names]
+    # a parameter after a defaulted one has a default too, so the kept defaults stay at the end
+    args.defaults = [default_of[a.arg] for a in args.posonlyargs + args.args if a.arg in default_of]
+    kept = [(a, d) for a, d in zip(args.kwonlyargs, args.kw_defaults) if a.arg not in names]
+    args.kwonlyargs, args.kw_defaults = [a for a, _ in kept], [d for _, d in kept]
+
+
 def rewritten(fn: Callable, constants: dict[str, Any] | None = None, inline: dict[str, Callable] | None = None,
               c_locals: bool = False) -> ast.FunctionDef:
     """``fn``'s definition with ``constants`` folded and the calls of ``inline`` inlined (rules
     1-3); ``c_locals``: the callees' locals are the caller's names, as in C (:mod:`.flatten`)."""
     constants = dict(constants or {})
     fdef = _function_def(fn)
-    fdef.args.args = [a for a in fdef.args.args if a.arg not in constants]
-    fdef.args.defaults = fdef.args.defaults[max(0, len(fdef.args.defaults) - len(fdef.args.args)):]
+    _drop_parameters(fdef.args, set(constants))
     fdef = _Rename({k: ast.Constant(v) for k, v in constants.items()}).visit(fdef)
     _fold(fdef)
     fdef = _Inliner(dict(inline or {}), c_locals).visit(fdef)
@@ -546,23 +560,27 @@ def specialize(factory: Callable, constants: dict[str, Any] | None = None,
 
 def compile_for_numba(fn: Callable, constants: dict[str, Any] | None = None,
                       inline: dict[str, Callable] | None = None, depends: tuple[Callable, ...] = ()) -> Callable:
-    """:func:`specialize`'s copy of ``fn`` as numba's disk cache can keep it: compiled under
-    ``fn``'s file name (numba locates the cache by it, and drops it when that file changes) and
-    named with a hash of the rewritten code and of the source of ``depends`` (the functions it
-    calls through globals, compiled by numba apart, e.g. a loop's step: numba's cache entry of a
-    caller holds its callees' code but is keyed by the caller's file alone), so a change in
-    another file is compiled afresh instead of loading a stale entry; the same code, the same
-    name, in every process: the cache hits."""
-    constants = dict(constants or {})
+    """:func:`specialize`'s copy of ``fn`` as numba's disk cache can keep it (:func:`exec_named`,
+    under ``fn``'s file name), the hash taken of the rewritten code and of the source of
+    ``depends`` (the functions it calls through globals, compiled by numba apart, e.g. a loop's
+    step: numba's cache entry of a caller holds its callees' code but is keyed by the caller's file
+    alone), so a change in another file is compiled afresh instead of loading a stale entry."""
     inline = dict(inline or {})
-    src = _source(rewritten(fn, constants, inline))
-    key = src + "".join(getattr(f, "source", None) or inspect.getsource(f) for f in depends)
-    name = f"{fn.__name__}_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
-    src = src.replace(f"def {fn.__name__}(", f"def {name}(", 1)
-    env = _globals(fn, inline, None)
-    exec(compile(src, inspect.getfile(fn), "exec"), env)
-    out = env[name]
-    out.__module__ = fn.__module__
+    src = _source(rewritten(fn, dict(constants or {}), inline))
+    key = "".join(getattr(f, "source", None) or inspect.getsource(f) for f in depends)
+    return exec_named(src, fn.__name__, inspect.getfile(fn), _globals(fn, inline, None), key)
+
+
+def exec_named(src: str, name: str, filename: str, env: dict[str, Any], key: str = "") -> Callable:
+    """The function ``name`` that ``src`` defines, renamed ``name_<hash of src and key>`` and run
+    among the globals ``env`` compiled under ``filename``: numba's disk cache locates an entry by
+    the file (and drops it when that file changes) and the function's name, so new code is a new
+    name, never a stale kernel, and the same code the same name in every process: the cache hits.
+    The source made is in its ``source`` attribute."""
+    new = f"{name}_{hashlib.sha1((src + key).encode()).hexdigest()[:10]}"
+    src = src.replace(f"def {name}(", f"def {new}(", 1)
+    exec(compile(src, filename, "exec"), env)
+    out = env[new]
     out.source = src
     return out
 
