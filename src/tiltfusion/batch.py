@@ -66,7 +66,7 @@ class FilterJob:
     rest: bool = True
     smooth: bool = False
     no_tune: bool = False
-    chunk_rows: int = 65536
+    chunk_rows: int = 131072  # polars pays ~7 ms a write call: 65536 cost 6 % more end to end (bench_io)
     output_unit: str = "deg"
     precision: int | None = None
     two_state: bool = False

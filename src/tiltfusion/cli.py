@@ -266,7 +266,7 @@ _ROBOT_LOG_OPTIONS = ("model_aided", "robot", "imu_height", "wheel_radius")
                    "(the paper's eq. (6) literally).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw angle (with 2-sigma band), rate and drift to this PNG.")
-@click.option("--chunk-rows", type=click.IntRange(min=1), default=65536, show_default=True,
+@click.option("--chunk-rows", type=click.IntRange(min=1), default=131072, show_default=True,
               help="Rows read and filtered at a time (memory stays constant).")
 @click.option("--no-tune", is_flag=True, help="Without a profile [filter] table or --q-angle/--q-drift/--r, "
               "use the plain defaults instead of tuning on the log first.")
