@@ -74,10 +74,12 @@ def write_single(path: Path, n: int, seed: int = 0) -> None:
 def write_imu(path: Path, n: int, seed: int = 0) -> None:
     import polars as pl
 
+    sys.path.insert(0, str(SRC))  # this checkout's tiltfusion, for its one gravity
+    from tiltfusion.geometry import GRAVITY_MPS2 as g
+
     rng = np.random.default_rng(seed)
     t = np.arange(n) * 0.01
     pitch = np.radians(20 * np.sin(0.5 * t))
-    g = 9.80665
     pl.DataFrame({"t": t, "gx": rng.normal(0, 0.2, n), "gy": 10 * np.cos(0.5 * t) + rng.normal(0, 0.2, n),
                   "gz": rng.normal(0, 0.2, n), "ax": -g * np.sin(pitch) + rng.normal(0, 0.05, n),
                   "ay": rng.normal(0, 0.05, n), "az": g * np.cos(pitch) + rng.normal(0, 0.05, n)}).write_csv(path)

@@ -4,13 +4,14 @@ compiles cleanly with gcc (no libm but sqrtf and atan2f), matches the Python fil
 disturbances, handles the edge cases the same way, the Arduino example builds and runs on
 a stub of the Arduino API and an MPU-6050, and the command line writes both filters."""
 
+import dataclasses
 import math
 import re
 import subprocess
 
 import numpy as np
 
-from tiltfusion.geometry import GRAVITY_MPS2
+from tiltfusion.geometry import GRAVITY_MPS2, quat_matrix, quat_mul
 import pytest
 from test_export_c import ARDUINO_STUB, FLOAT32_ONLY, GCC, GXX, STRICT
 
@@ -56,9 +57,8 @@ def imu_log(duration_s=600.0, rate_hz=200.0, seed=0, rate_dps=60.0):
     q = np.empty((n, 4))
     w, x, y, z = quat_exp(np.radians([15.0, -25.0, 40.0]))  # a tilted start
     for k in range(n):
-        bw, bx, by, bz = steps[k] if k else (1.0, 0.0, 0.0, 0.0)
-        w, x, y, z = (w * bw - x * bx - y * by - z * bz, w * bx + x * bw + y * bz - z * by,
-                      w * by - x * bz + y * bw + z * bx, w * bz + x * by - y * bx + z * bw)
+        if k:
+            w, x, y, z = quat_mul((w, x, y, z), steps[k])
         s = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
         w, x, y, z = w * s, x * s, y * s, z * s
         q[k] = w, x, y, z
@@ -72,11 +72,7 @@ def imu_log(duration_s=600.0, rate_hz=200.0, seed=0, rate_dps=60.0):
         u = (t - t0) / 0.05
         near = np.abs(u) < 6
         lin[near] += (0.3 * -2 * u[near] / 0.05 * np.exp(-u[near] ** 2) * moving[near])[:, None] * d / np.linalg.norm(d)
-    w, x, y, z = q.T
-    rot = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                    np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                    np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
-    acc = np.einsum("nji,nj->ni", rot, lin + [0.0, 0.0, GRAVITY_MPS2])
+    acc = np.einsum("nji,nj->ni", quat_matrix(q), lin + [0.0, 0.0, GRAVITY_MPS2])
     per_sample = np.sqrt(rate_hz)
     bias = np.array([0.5, -0.3, 0.2]) + np.cumsum(rng.standard_normal((n, 3)) * 0.002 / per_sample, axis=0)
     gyro = omega + bias + rng.standard_normal((n, 3)) * 0.007 * per_sample
@@ -145,7 +141,7 @@ def test_tilt3d_sources_are_strict_c99_float32_and_need_only_sqrtf_atan2f(tmp_pa
     header = (tmp_path / "tf_tilt3d.h").read_text()
     for name, value in Tilt3DParams().to_dict().items():  # the defaults, by Tilt3DParams' names
         c = "1" if value is True else "INFINITY" if value == math.inf else repr(float(value)) + "f"
-        assert re.search(rf"#define TF_TILT3D_{name.upper()} +{re.escape(c)} ", header), name
+        assert re.search(rf"^#define TF_TILT3D_{name.upper()} +{re.escape(c)}$", header, re.M), name
 
 
 def test_tilt3d_c_matches_python_over_ten_minutes(tmp_path, ten_minutes):
@@ -174,8 +170,8 @@ def test_tilt3d_c_matches_without_velocity_model_rest_or_adaptation(tmp_path, te
     d = differences(c, Tilt3D(params).run(t, gyro, acc))
     assert d["tilt"] < 1e-4 and d["pitch"] < 1e-4 and d["roll"] < 1e-4 and d["rest"] == 0, d
     header = (tmp_path / "tf_tilt3d.h").read_text()
-    assert re.search(r"#define TF_TILT3D_VEL_NOISE_MPS_PER_SQRT_HZ +INFINITY ", header)
-    assert re.search(r"#define TF_TILT3D_REST +0 ", header)
+    assert re.search(r"^#define TF_TILT3D_VEL_NOISE_MPS_PER_SQRT_HZ +INFINITY$", header, re.M)
+    assert re.search(r"^#define TF_TILT3D_REST +0$", header, re.M)
 
 
 def test_tilt3d_c_edge_cases_as_python(tmp_path):
@@ -332,6 +328,28 @@ def test_both_mpu6050_sketches_read_through_one_header(tmp_path):
         text = (tmp_path / "examples" / sketch / f"{sketch}.ino").read_text()
         assert '#include "tf_mpu6050.h"' in text and "Wire." not in text and "65.5" not in text, sketch
     assert "tf_mpu6050.h" not in planned_files(("matched", "model-aided"))
+
+
+def test_header_documents_the_parameters_from_tilt3dparams_and_gravity_from_geometry(tmp_path, monkeypatch):
+    """The header's description of each macro is Tilt3DParams' own docstring (a changed
+    docstring changes the header: no second copy to drift), and the sketches' g is
+    geometry's GRAVITY_MPS2 (a changed constant changes the C)."""
+    import tiltfusion.export.c as export_module
+
+    doc = Tilt3DParams.__doc__.replace("nominal magnitude of gravity.", "a marker */ the header must carry.")
+    monkeypatch.setattr(Tilt3DParams, "__doc__", doc)
+    monkeypatch.setattr(export_module, "GRAVITY_MPS2", 9.8125)
+    export_c(tmp_path, KalmanParams(), PAPER, filters=("tilt", "tilt3d"))
+    header = (tmp_path / "tf_tilt3d.h").read_text()
+    comment = header[header.index("/* The tuned values"):header.index("#define TF_TILT3D_GYRO_NOISE")]
+    assert "gravity_mps2:                 a marker * / the header must carry." in comment
+    assert comment.count("*/") == 1  # the docstring cannot close the comment early
+    for name in (f.name for f in dataclasses.fields(Tilt3DParams)):
+        assert name in comment, name
+    mpu = (tmp_path / "tf_mpu6050.h").read_text()
+    assert "#define TF_GRAVITY_MPS2 9.8125f" in mpu and "9.80665" not in mpu
+    sketch = (tmp_path / "examples" / "tiltfusion_tilt_mpu6050" / "tiltfusion_tilt_mpu6050.ino").read_text()
+    assert "TF_GRAVITY_MPS2 * TF_GRAVITY_MPS2" in sketch and "9.8" not in sketch
 
 
 def test_translator_refuses_what_it_cannot_translate_and_types_truth_values():

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["GRAVITY_MPS2", "quat_mul", "quat_exp", "quat_up", "tilt_error_deg", "inclination_error_deg"]
+__all__ = ["GRAVITY_MPS2", "quat_mul", "quat_exp", "quat_matrix", "quat_up", "tilt_error_deg", "inclination_error_deg"]
 
 #: standard gravity [m/s^2] (CGPM 1901): the sensors' g unit and every model's default gravity
 GRAVITY_MPS2 = 9.80665
@@ -31,10 +31,19 @@ def quat_exp(rotvec: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cos(0.5 * th)[..., None], r * s[..., None]], -1)
 
 
-def quat_up(q: np.ndarray) -> np.ndarray:
-    """The earth's up (z) seen in the sensor frame, R' e_z, of sensor-to-earth quaternions."""
+def quat_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices R (..., 3, 3) of unit sensor-to-earth quaternions: R v is the
+    sensor-frame vector v in the earth frame."""
     w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def quat_up(q: np.ndarray) -> np.ndarray:
+    """The earth's up (z) seen in the sensor frame, R' e_z (R's last row), of sensor-to-earth
+    quaternions."""
+    return quat_matrix(q)[..., 2, :]
 
 
 def tilt_error_deg(up_est: np.ndarray, up_true: np.ndarray) -> np.ndarray:

@@ -43,6 +43,7 @@ from tiltfusion.errors import ParameterError
 from tiltfusion.export.codegen import FLT_MAX, FLT_MIN, c_float  # noqa: F401  (re-exported)
 from tiltfusion.estimators import KalmanParams, Tilt3DParams
 from tiltfusion.estimators.matched import MatchedParams
+from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.io.logs import atomic_write
 from tiltfusion.sensors.models import SensorProfile
 
@@ -200,7 +201,6 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
 
     fields = [f.name for f in dataclasses.fields(p)]
     width = max(len(n) for n in fields)
-    docs = _TILT3D_FIELD_DOCS
     step = _tilt3d_step_c()
     state = tuple(dict.fromkeys(ts.STATE_NAMES))
     consts = ts.CONSTS
@@ -226,8 +226,8 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
     state_lines = ["        tf_tilt3d_f2 " + ", ".join(wide[k:k + 10]) + ";" for k in range(0, len(wide), 10)]
     state_lines += ["        float " + ", ".join(flat[k:k + 10]) + ";" for k in range(0, len(flat), 10)]
     return {
-        "param_macros": "\n".join(f"#define TF_TILT3D_{n.upper():<{width}} {_c_value(getattr(p, n))}  /* {docs[n]} */"
-                                   for n in fields),
+        "param_macros": "\n".join(f"#define TF_TILT3D_{n.upper():<{width}} {_c_value(getattr(p, n))}" for n in fields),
+        "param_docs": _field_docs_comment(type(p)),
         "param_fields": "\n".join(f"    {'int' if n == 'rest' else 'float'} {n};" for n in fields),
         "param_list": ", ".join(f"TF_TILT3D_{n.upper()}" for n in fields),
         "const_fields": "\n".join(f"        {'int' if n in _TILT3D_INT_CONSTS else 'float'} {n};" for n in consts),
@@ -240,32 +240,14 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
     }
 
 
-# the header's comment of each Tilt3DParams field
-_TILT3D_FIELD_DOCS = {
-    "gyro_noise_dps_per_sqrt_hz": "gyro white noise [deg/s/sqrt(Hz)]",
-    "bias_rw_dps_per_sqrt_s": "gyro bias random walk [deg/s/sqrt(s)]",
-    "bias0_std_dps": "initial bias uncertainty [deg/s]",
-    "tilt0_std_deg": "uncertainty of the first tilt [deg]",
-    "acc_noise_mps2_per_sqrt_hz": "accelerometer white noise [m/s^2/sqrt(Hz)]",
-    "acc_tilt_noise_deg_per_sqrt_hz": "accelerometer direction as a tilt reading [deg/sqrt(Hz)]",
-    "acc_mag_weight": "extra variance per ((|f| - g)/g)^2 [rad^2]; 0: off",
-    "acc_gate": "chi-square gate (2 dof) on the direction; INFINITY: off",
-    "vel_noise_mps_per_sqrt_hz": "high-passed horizontal velocity [m/s/sqrt(Hz)]; INFINITY: no velocity model",
-    "vel_tau_s": "the velocity's high-pass time constant [s]",
-    "vel_gate": "chi-square gate (1 dof) on the velocity; INFINITY: off",
-    "gravity_mps2": "magnitude of gravity [m/s^2]",
-    "gyro_scale_std": "gyro scale-factor error (fraction): tilt variance grows with the angle turned",
-    "shock_mps2": "shock model: a per-sample change beyond this [m/s^2] widens the velocity",
-    "acc_bias_mps2": "accelerometer residual bias [m/s^2]: reported tilt variance only",
-    "rest": "1: learn the bias from the gyro at rest",
-    "rest_gyro_dps": "at rest the gyro stays this close to its low-pass [deg/s]",
-    "rest_acc_mps2": "... and the accelerometer this close [m/s^2]",
-    "rest_time_s": "... for this long [s]",
-    "rest_tau_s": "time constant of those low-passes [s]",
-    "rest_rate_dps": "... the low-passed rate less the bias under this + 3 bias sigma [deg/s]",
-    "bias_max_dps": "... and under this, the plausible bias range [deg/s]",
-    "rest_tilt_deg": "... and the accelerometer turned less than this [deg]",
-}
+def _field_docs_comment(cls) -> str:
+    """The field descriptions of the parameter dataclass ``cls``'s docstring (all but its
+    first paragraph) as the lines of a C block comment: the header documents each macro
+    from the one description there is."""
+    import inspect
+
+    fields = inspect.cleandoc(cls.__doc__).split("\n\n", 1)[1]
+    return "\n".join(f" * {line}".rstrip() for line in fields.replace("*/", "* /").splitlines())
 
 
 def _matched_step_c():
@@ -388,7 +370,7 @@ def export_c(out_dir: str | os.PathLike, params: KalmanParams, profile: SensorPr
         raise ParameterError(f"unknown filter {unknown[0] if unknown else '(none)'!r} to export "
                              f"(known: {', '.join(FILTERS)})")
     common = {"version": __version__, "date": date or _dt.date.today().isoformat(),
-              "source": source or f"profile '{profile.name}'"}
+              "source": source or f"profile '{profile.name}'", "gravity": c_float(GRAVITY_MPS2)}
     common["source_3d"] = source_3d or ("the Tilt3DParams defaults" if tilt3d_params is None else
                                         source or "Tilt3DParams given to export_c")
     common["source_ma"] = source or "ModelAidedParams given to export_c"

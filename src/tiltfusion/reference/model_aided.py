@@ -9,6 +9,7 @@ import numpy as np
 
 from ..estimators.base import given_params
 from ..estimators.model_aided import ModelAidedEstimates, ModelAidedParams, ModelAidedTilt
+from ..geometry import GRAVITY_MPS2
 
 __all__ = ["ReferenceModelAided", "compare_model_aided", "robot_log"]
 
@@ -154,7 +155,7 @@ def robot_log(seed: int = 0, n: int = 3000, dt: float = 0.005, height_m: float =
     al = np.gradient(om, t)
     x = 0.3 * np.sin(0.8 * t) + 0.05 * np.sin(3.0 * t)
     a = -0.3 * 0.8 ** 2 * np.sin(0.8 * t) - 0.05 * 9.0 * np.sin(3.0 * t)
-    g = 9.80665
+    g = GRAVITY_MPS2
     ax = a * np.cos(th) + height_m * al - g * np.sin(th) + rng.normal(0, 0.05, n)
     az = a * np.sin(th) - height_m * om ** 2 + g * np.cos(th) + rng.normal(0, 0.05, n)
     bump = rng.random(n) < 0.02

@@ -41,35 +41,11 @@ from ..errors import ParameterError
 from ..estimators.base import given_params
 from ..estimators.tilt3d import Tilt3DParams, TiltEstimates
 from ..estimators.tilt3d_state import CONSTS, P0_VEL
-from ..geometry import GRAVITY_MPS2
+from ..geometry import GRAVITY_MPS2, quat_exp, quat_matrix, quat_mul
 
 __all__ = ["ReferenceTilt3D", "noisy_imu_log", "compare_tilt3d"]
 
 D2R = math.pi / 180.0
-
-
-def quat_mul(a, b):
-    """The Hamilton product a (x) b of quaternions w, x, y, z."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
-
-
-def quat_exp(rotvec):
-    """The unit quaternion of a rotation by the vector rotvec [rad]."""
-    th = np.linalg.norm(rotvec)
-    if th == 0.0:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    return np.concatenate([[math.cos(th / 2)], math.sin(th / 2) / th * np.asarray(rotvec)])
-
-
-def rotation(q):
-    """The rotation matrix (sensor to earth) of the unit quaternion q."""
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 class ReferenceTilt3D:
@@ -102,7 +78,7 @@ class ReferenceTilt3D:
                 nis, rest, ll = math.nan, False, 0.0
             q, P = s["q"], s["P"]
             out.quat[i] = q
-            out.up[i] = rotation(q)[2] if s["ready"] and finite else math.nan  # R' e_z
+            out.up[i] = quat_matrix(q)[2] if s["ready"] and finite else math.nan  # R' e_z
             out.bias[i] = s["b"] / D2R
             out.tilt_cov_rad2[i] = P[0, 0], P[0, 1], P[1, 1]
             out.bias_var_rad2[i] = np.diag(P)[2:5]
@@ -135,7 +111,7 @@ class ReferenceTilt3D:
         rotvec = (g - s["b"]) * dt
         q = quat_mul(s["q"], quat_exp(rotvec))
         q = q / np.linalg.norm(q)
-        R = rotation(q)
+        R = quat_matrix(q)
         phi = math.exp(-dt * k["inv_tau_v"])
         s["v"] = phi * (s["v"] + dt * (R @ f)[:2]) if acc_ok else phi * s["v"]
         F = np.eye(7)
@@ -255,7 +231,7 @@ def noisy_imu_log(seed: int = 0, n: int = 3000, rate_hz: float = 100.0):
     for i in range(n):
         if i:
             q = quat_mul(q, quat_exp(np.radians(omega[i]) * (t[i] - t[i - 1])))
-        acc[i] = rotation(q).T @ np.array([0.0, 0.0, GRAVITY_MPS2])
+        acc[i] = quat_matrix(q).T @ np.array([0.0, 0.0, GRAVITY_MPS2])
     gyro = omega + np.array([0.4, -0.3, 0.2]) + rng.normal(0, 0.05, (n, 3))
     acc += rng.normal(0, 0.03, (n, 3))
     bumps = moving & (rng.random(n) < 0.02)

@@ -1,9 +1,9 @@
 """Sensor models: what the robot's gyro, inclinometer and ADC make of a true tilt.
 
-Each model goes both ways. Forward (``simulate_*``) turns a true trajectory into the
-voltages the sensor puts out; backward (``to_units``) turns a voltage into the physical
-unit the way a user's firmware does, with the datasheet's linear scale and the
-profile's zero voltage. Whatever the forward model adds that the linear scale does not
+Each model goes both ways. Forward (``to_volts``; :func:`measure` for a whole trajectory
+on a fine grid) turns a true trajectory into the voltages the sensor puts out; backward
+(``to_units``) turns a voltage into the physical unit the way a user's firmware does,
+with the datasheet's linear scale and the profile's zero voltage. Whatever the forward model adds that the linear scale does not
 undo (drift, noise, lag, the sensitivity loss at large tilt, quantisation) is the error
 the estimators have to deal with.
 
@@ -228,7 +228,7 @@ class SensorProfile:
 
 PRESETS: Registry = Registry("sensor preset", {
     # WQ90 inclinometer + CRS03 gyro + 12-bit ADC at Ts = 0.02 s, noise and drift set so
-    # that the raw sensors behave as the paper reports (see docs/sensors.md).
+    # that the raw sensors behave as the paper reports (see docs/model.md).
     "paper": SensorProfile(name="paper"),
     # the same parts with no noise, drift, lag or quantisation: for checking estimators
     "ideal": SensorProfile(

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from tiltfusion.errors import TiltfusionError
+from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.sensors.models import SensorProfile
 
 __all__ = ["Measured", "AllanFit", "DriftFit", "Calibration", "CalibrationError", "calibrate", "ImuCalibration",
@@ -333,7 +334,7 @@ POSE_SEPARATION_DEG = 10.0
 MIN_POSE_S = 2.0
 #: an offset is "determined" when its 1-sigma is below this [m/s^2] (about 2 mg)
 ACC_BIAS_DETERMINED_MPS2 = 0.02
-#: local gravity varies over the earth by this (1 sigma) about 9.80665 [m/s^2]
+#: local gravity varies over the earth by this (1 sigma) about standard gravity (GRAVITY_MPS2) [m/s^2]
 GRAVITY_SPREAD_MPS2 = 0.015
 
 
@@ -450,7 +451,7 @@ def _sphere_bias(poses: list[ImuPose], g0: float) -> tuple[np.ndarray, np.ndarra
     return x[:3], cov, float(x[3])
 
 
-def calibrate_imu(t, gyro, acc, gravity_mps2: float = 9.80665, absent: tuple[str, ...] = ()) -> ImuCalibration:
+def calibrate_imu(t, gyro, acc, gravity_mps2: float = GRAVITY_MPS2, absent: tuple[str, ...] = ()) -> ImuCalibration:
     """Calibrate a 6-axis IMU from a still log: ``t`` [s], ``gyro`` (n, 3) [deg/s], ``acc``
     (n, 3) [m/s^2] (nan rows are dropped). The sensor is still in one or more poses (the
     classic calibration turns it onto each of its six faces); the moving parts between

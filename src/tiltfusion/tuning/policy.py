@@ -24,6 +24,7 @@ from typing import Any, Callable
 import numpy as np
 
 from tiltfusion.errors import ParameterError, setting
+from tiltfusion.geometry import GRAVITY_MPS2
 from tiltfusion.io.logs import LogChunk, LogFormat, LogReport, read_window
 
 __all__ = ["AUTO_TUNE_WINDOW_S", "TUNE_STAGES", "TWO_STATE_SETTINGS", "kalman_params", "tuning_source", "matched_params",
@@ -230,7 +231,7 @@ class CalibrationOutcome:
 
 
 def calibrate_profile(log: str, out: str, sensors: str, *, fmt: LogFormat | None = None,
-                      gravity_mps2: float = 9.80665, echo: Echo | None = None) -> CalibrationOutcome:
+                      gravity_mps2: float = GRAVITY_MPS2, echo: Echo | None = None) -> CalibrationOutcome:
     """`calibrate` on a still log into the profile ``out``: a single-axis log's offsets, noise
     and drift model into the sensors and [calibration] (a [filter] of ``sensors`` is not
     carried over: it was tuned for other values); a 6-axis log's values into [calibration]

@@ -17,8 +17,10 @@
 #define TF_MPU6050_ADDR 0x68
 #endif
 
+#define TF_GRAVITY_MPS2 ${gravity}  /* standard gravity [m/s^2]: the sensor's g (tiltfusion.geometry) */
+
 static const float TF_MPU6050_DPS_PER_COUNT = 1.0f / 65.5f;         /* FS_SEL = 1: +-500 deg/s */
-static const float TF_MPU6050_MPS2_PER_COUNT = 9.80665f / 8192.0f;  /* AFS_SEL = 1: +-4 g */
+static const float TF_MPU6050_MPS2_PER_COUNT = TF_GRAVITY_MPS2 / 8192.0f;  /* AFS_SEL = 1: +-4 g */
 
 static inline void tf_mpu6050_write(uint8_t reg, uint8_t value)
 {

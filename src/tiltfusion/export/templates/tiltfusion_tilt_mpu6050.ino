@@ -61,7 +61,7 @@ static int step(unsigned long now, float dt)
         return 0;  /* try again; the next step spans the time since the last good one */
 
     float incl = atan2f(-SIDE_SIGN * a[SIDE_AXIS], a[UP_AXIS]) * RAD_TO_DEG_F;
-    float g2 = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]) * (1.0f / (9.80665f * 9.80665f));
+    float g2 = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]) * (1.0f / (TF_GRAVITY_MPS2 * TF_GRAVITY_MPS2));
     /* |a| within 1 +- ACC_GATE_G g, compared squared (no sqrt) */
     if (g2 > (1.0f - ACC_GATE_G) * (1.0f - ACC_GATE_G) && g2 < (1.0f + ACC_GATE_G) * (1.0f + ACC_GATE_G))
         tf_tilt_update(&kf, g[TILT_AXIS], incl, dt);
