@@ -67,9 +67,31 @@ def test_filter_smooth_matches_api(logs, tmp_path):
 
 
 def test_tune_with_truth(logs, tmp_path):
+    """`tune --truth` writes the filter with the least angle error against the truth: the
+    error, computed here, is below the self-tuned filter's (which never saw the truth) and
+    no single parameter halved or doubled lowers it (a local minimum of the RMSE)."""
+    from tiltfusion import TiltKalman
+
     res = run("tune", logs / "run.csv", "--truth", "true_angle", "--out", tmp_path / "t.toml")
     assert res.returncode == 0, res.stderr
-    assert tomllib.loads((tmp_path / "t.toml").read_text())["tuning"]["method"] == "truth"
+    data = tomllib.loads((tmp_path / "t.toml").read_text())
+    assert data["tuning"]["method"] == "truth"
+    assert run("tune", logs / "run.csv", "--out", tmp_path / "self.toml").returncode == 0
+    header, sim = read_csv(logs / "run.csv")
+    t, gyro, incl, truth = (sim[:, header.index(c)] for c in ("t", "gyro", "incl", "true_angle"))
+    after = t >= t[0] + 1.0  # past the lock-on
+
+    def rmse(p: KalmanParams) -> float:
+        return float(np.sqrt(np.mean((TiltKalman(p).run(t, gyro, incl).angle - truth)[after] ** 2)))
+
+    tuned = KalmanParams(**data["filter"])
+    best = rmse(tuned)
+    self_tuned = rmse(KalmanParams(**tomllib.loads((tmp_path / "self.toml").read_text())["filter"]))
+    assert best <= self_tuned * 1.001, (best, self_tuned)
+    for name in ("q_angle", "q_drift", "r"):
+        for f in (0.5, 2.0):
+            other = rmse(tuned.replace(**{name: getattr(tuned, name) * f}))
+            assert other >= best * 0.999, (name, f, other, best)
 
 
 def _bad(tmp_path, name, text=None):
