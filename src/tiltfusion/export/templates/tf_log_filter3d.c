@@ -1,5 +1,5 @@
 /* tf_log_filter3d.c - run the exported 3-D tilt filter on a 6-axis log on the PC, as
- * `tiltfusion filter LOG --tilt2d` does, to check an export before flashing it. Exported
+ * `tiltfusion filter LOG --tilt3d` does, to check an export before flashing it. Exported
  * by tiltfusion.
  *
  *   cc -std=c99 -O2 -I.. tf_log_filter3d.c ../tf_tilt3d.c -lm -o tf_log_filter3d
@@ -7,7 +7,7 @@
  *
  * Reads a log with a header line and the columns t [s], gx, gy, gz [deg/s], ax, ay, az
  * [m/s^2] (in any order, others ignored; an empty or nan accelerometer value is no
- * reading, the row a gyro-only step) and writes `filter --tilt2d`'s columns
+ * reading, the row a gyro-only step) and writes `filter --tilt3d`'s columns
  * t,pitch,roll,up_x,up_y,up_z,qw,qx,qy,qz,bias_x,bias_y,bias_z,tilt_std,bias_std_x,
  * bias_std_y,bias_std_z,at_rest, one row per input row. Time steps are taken in double
  * from the time stamps, as firmware takes them from an integer timer.
