@@ -16,6 +16,7 @@ from tiltfusion import KalmanParams, Tilt3D, Tilt3DParams, get_profile
 from tiltfusion.estimators import tilt3d_state as ts
 from tiltfusion.estimators import tilt3d_step as st
 from tiltfusion.export.c import export_c
+from tiltfusion.geometry import GRAVITY_MPS2, quat_matrix
 from tiltfusion.io.logs import write_csv
 from tiltfusion.reference import ReferenceTilt3D, compare, noisy_imu_log
 
@@ -103,10 +104,8 @@ def test_the_predicted_covariance_is_the_dense_f_p_ft_plus_q():
         P = L @ L.T * 1e-3
         buf[ts.P0:ts.P0 + 49] = P.ravel()
         q = rng.normal(size=4)
-        w, x, y, z = q / np.linalg.norm(q)
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]])
-        dt, phi, g0 = 0.01, 0.999, 9.80665
+        R = quat_matrix(q / np.linalg.norm(q))[:2]
+        dt, phi, g0 = 0.01, 0.999, GRAVITY_MPS2
         st.transition(buf, ts.WF, dt, phi, g0, *R.ravel())
         F = np.eye(7)  # the transition of the module doc of estimators/tilt3d.py, written out here
         F[0:2, 2:5] = -dt * R

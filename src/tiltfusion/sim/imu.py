@@ -29,7 +29,7 @@ import numpy as np
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.sensors.presets import DATASHEETS
-from tiltfusion.geometry import GRAVITY_MPS2, quat_exp, quat_mul, quat_up, tilt_error_deg  # noqa: F401  (re-exported)
+from tiltfusion.geometry import GRAVITY_MPS2, quat_exp, quat_matrix, quat_mul, quat_up, tilt_error_deg  # noqa: F401  (re-exported)
 
 __all__ = ["ImuSensor", "IMU_PRESETS", "get_imu_sensor", "ImuMotion", "ImuLog", "simulate_imu", "cli_motion", "quat_mul", "quat_exp", "quat_up", "tilt_error_deg"]
 
@@ -325,11 +325,7 @@ def simulate_imu(duration_s: float = 20.0, rate_hz: float = 200.0, motion: ImuMo
     up = quat_up(q)
     # specific force in the sensor frame: R' (g e_z + a)
     f_earth = lin + np.array([0.0, 0.0, m.gravity_mps2])
-    w, x, y, z = q.T
-    R = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                  np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                  np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
-    acc = np.einsum("nji,nj->ni", R, f_earth)
+    acc = np.einsum("nji,nj->ni", quat_matrix(q), f_earth)
     rate = omega_dps * (1.0 + np.asarray(m.gyro_scale, dtype=float))
     if m.latency_s > 0:  # what the sensor reads at t_k is the motion of t_k - latency
         rate, acc = (np.stack([np.interp(t - m.latency_s, t, x[:, k]) for k in range(3)], -1) for x in (rate, acc))
