@@ -330,10 +330,10 @@ def test_both_mpu6050_sketches_read_through_one_header(tmp_path):
     assert "tf_mpu6050.h" not in planned_files(("matched", "model-aided"))
 
 
-def test_header_documents_the_parameters_from_tilt3dparams_and_gravity_from_geometry(tmp_path, monkeypatch):
-    """The header's description of each macro is Tilt3DParams' own docstring (a changed
-    docstring changes the header: no second copy to drift), and the sketches' g is
-    geometry's GRAVITY_MPS2 (a changed constant changes the C)."""
+def test_headers_document_the_parameters_from_their_docstrings_and_gravity_from_geometry(tmp_path, monkeypatch):
+    """The headers' description of each macro is the parameter class's own docstring
+    (Tilt3DParams, ModelAidedParams: a changed docstring changes the header, no second copy
+    to drift), and the sketches' g is geometry's GRAVITY_MPS2 (a changed constant changes the C)."""
     import tiltfusion.export.c as export_module
 
     doc = Tilt3DParams.__doc__.replace("nominal magnitude of gravity.", "a marker */ the header must carry.")
@@ -350,6 +350,13 @@ def test_header_documents_the_parameters_from_tilt3dparams_and_gravity_from_geom
     assert "#define TF_GRAVITY_MPS2 9.8125f" in mpu and "9.80665" not in mpu
     sketch = (tmp_path / "examples" / "tiltfusion_tilt_mpu6050" / "tiltfusion_tilt_mpu6050.ino").read_text()
     assert "TF_GRAVITY_MPS2 * TF_GRAVITY_MPS2" in sketch and "9.8" not in sketch
+    from tiltfusion.estimators.model_aided import ModelAidedParams
+
+    monkeypatch.setattr(ModelAidedParams, "__doc__", ModelAidedParams.__doc__.replace("gravity_mps2:         g.",
+                                                                                      "gravity_mps2:         marker."))
+    export_c(tmp_path / "ma", KalmanParams(), PAPER, filters=("model-aided",))
+    header = (tmp_path / "ma" / "tf_model_aided.h").read_text()
+    assert " * gravity_mps2:         marker." in header and "#define TF_MA_HEIGHT_M       0.12f\n" in header
 
 
 def test_translator_refuses_what_it_cannot_translate_and_types_truth_values():

@@ -40,7 +40,7 @@ from string import Template
 from typing import Any, Callable
 
 from tiltfusion.errors import ParameterError
-from tiltfusion.export.codegen import FLT_MAX, FLT_MIN, c_float  # noqa: F401  (re-exported)
+from tiltfusion.export.codegen import FLT_MAX, FLT_MIN, c_doc_comment, c_float, c_value  # noqa: F401  (re-exported)
 from tiltfusion.estimators import KalmanParams, Tilt3DParams
 from tiltfusion.estimators.matched import MatchedParams
 from tiltfusion.geometry import GRAVITY_MPS2
@@ -116,15 +116,6 @@ def _tilt_values(p: KalmanParams, profile: SensorProfile) -> dict[str, str]:
         "period_ms": f"{adc.ts_s * 1e3:g}",
         "locals": step.declarations(), "step": step.body, "innovation": "y.hi" if "y" in _TILT_WIDE else "y",
     }
-
-
-def _c_value(x) -> str:
-    """A parameter as C: a float32 literal, INFINITY, or 0/1 for a flag."""
-    if isinstance(x, bool):
-        return "1" if x else "0"
-    if x == math.inf:
-        return "INFINITY"
-    return c_float(x)
 
 
 # Tilt3DParams.constants() in C: the step's constants (tilt3d_state.CONSTS) from the parameters
@@ -226,8 +217,8 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
     state_lines = ["        tf_tilt3d_f2 " + ", ".join(wide[k:k + 10]) + ";" for k in range(0, len(wide), 10)]
     state_lines += ["        float " + ", ".join(flat[k:k + 10]) + ";" for k in range(0, len(flat), 10)]
     return {
-        "param_macros": "\n".join(f"#define TF_TILT3D_{n.upper():<{width}} {_c_value(getattr(p, n))}" for n in fields),
-        "param_docs": _field_docs_comment(type(p)),
+        "param_macros": "\n".join(f"#define TF_TILT3D_{n.upper():<{width}} {c_value(getattr(p, n))}" for n in fields),
+        "param_docs": c_doc_comment(type(p)),
         "param_fields": "\n".join(f"    {'int' if n == 'rest' else 'float'} {n};" for n in fields),
         "param_list": ", ".join(f"TF_TILT3D_{n.upper()}" for n in fields),
         "const_fields": "\n".join(f"        {'int' if n in _TILT3D_INT_CONSTS else 'float'} {n};" for n in consts),
@@ -238,16 +229,6 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
         "update": step.update_body("\n".join(load), "\n".join(store), "estimators/tilt3d_step.py", dt_check=True),
         "d2r": c_float(math.pi / 180.0), "r2d": c_float(180.0 / math.pi), "p0_vel": c_float(ts.P0_VEL),
     }
-
-
-def _field_docs_comment(cls) -> str:
-    """The field descriptions of the parameter dataclass ``cls``'s docstring (all but its
-    first paragraph) as the lines of a C block comment: the header documents each macro
-    from the one description there is."""
-    import inspect
-
-    fields = inspect.cleandoc(cls.__doc__).split("\n\n", 1)[1]
-    return "\n".join(f" * {line}".rstrip() for line in fields.replace("*/", "* /").splitlines())
 
 
 def _matched_step_c():
@@ -274,10 +255,10 @@ def _matched_values(p, profile: SensorProfile) -> dict[str, str]:
               f"corr {p.incl_corr_s:.3g} s, lag {p.incl_lag_s:.3g} s"] + p.features()
     return {
         "model": "Model: " + "; ".join(extras) + ".",
-        "const_macros": "\n".join(f"#define TF_MATCHED_{n.upper():<8} {_c_value(v) if math.isfinite(v) else 'INFINITY'}"
+        "const_macros": "\n".join(f"#define TF_MATCHED_{n.upper():<8} {c_value(v) if math.isfinite(v) else 'INFINITY'}"
                                    for n, v in zip(m._CONSTS, consts)),
         "state_fields": "\n".join(f"    float {n};" for n in m._STATE),
-        "init_state": "\n".join(f"    f->{n} = {'NAN' if v != v else _c_value(float(v))};" for n, v in zip(m._STATE, init)),
+        "init_state": "\n".join(f"    f->{n} = {'NAN' if v != v else c_value(float(v))};" for n, v in zip(m._STATE, init)),
         "update": step.update_body("\n".join([f"    float {n} = f->{n};" for n in m._STATE]
                                              + [f"    const float {n} = TF_MATCHED_{n.upper()};" for n in m._CONSTS]),
                                    "\n".join(f"    f->{n} = {n};" for n in m._STATE), "estimators/matched_step.py",

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators.rewrite import source_comments
 
-__all__ = ["CCode", "to_c", "c_float"]
+__all__ = ["CCode", "to_c", "c_float", "c_value", "c_doc_comment"]
 
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
 _CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
@@ -64,6 +64,27 @@ def c_float(x: float) -> str:
     if "e" not in text and "." not in text:
         text += ".0"
     return text + "f"
+
+
+def c_value(x) -> str:
+    """A parameter as C: 0/1 for a flag, (-)INFINITY for an infinite value (a part turned
+    off), else :func:`c_float`."""
+    if isinstance(x, bool):
+        return "1" if x else "0"
+    x = float(x)
+    if math.isinf(x):
+        return "INFINITY" if x > 0 else "-INFINITY"
+    return c_float(x)
+
+
+def c_doc_comment(cls) -> str:
+    """The field descriptions of the parameter dataclass ``cls``'s docstring (all but its
+    first paragraph) as the lines of a C block comment: an exported header documents its
+    macros from the one description there is."""
+    import inspect
+
+    fields = inspect.cleandoc(cls.__doc__).split("\n\n", 1)[1]
+    return "\n".join(f" * {line}".rstrip() for line in fields.replace("*/", "* /").splitlines())
 
 
 @dataclass

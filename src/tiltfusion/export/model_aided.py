@@ -24,26 +24,15 @@ __all__ = ["model_aided_c_values", "MODEL_AIDED_C_FILES"]
 MODEL_AIDED_C_FILES = (("tf_model_aided.h", "tf_model_aided.h"), ("tf_model_aided.c", "tf_model_aided.c"),
                        ("tf_log_model_aided.c", "extras/tf_log_model_aided.c"))
 _OUTPUTS = ("angle", "drift", "p00", "p11", "y", "s", "acc", "corr", "corr_var")
-_DOCS = {"height_m": "accelerometer above the axle [m]", "offset_m": "... and ahead of the body's axis [m]",
-         "wheel_radius_m": "wheel radius [m]", "encoder_scale": "encoder scale (tune)",
-         "dyn_gain_mps2": "robot dynamics: a = gain sin(theta) - k theta'' + b [m/s^2]",
-         "dyn_k_m": "... k [m]", "jerk_psd": "white jerk of b [(m/s^3)^2/s]",
-         "ang_jerk_psd": "white theta''' [(deg/s^3)^2/s]", "chi2_gate": "chi-square gate (1 dof)"}
-
-
-def _lit(x: float) -> str:
-    from tiltfusion.export.codegen import c_float
-
-    x = float(x)
-    if math.isinf(x):
-        return "INFINITY" if x > 0 else "-INFINITY"
-    return c_float(x)
+#: the ModelAidedParams fields the header shows as TF_MA_* macros (the others enter through the constants)
+_MACROS = ("height_m", "offset_m", "wheel_radius_m", "encoder_scale", "dyn_gain_mps2", "dyn_k_m", "jerk_psd",
+           "ang_jerk_psd", "chi2_gate")
 
 
 def model_aided_c_values(p: ModelAidedParams, profile=None) -> dict[str, str]:
     from ..estimators.kalman_equations import kalman_step
     from ..estimators.rewrite import inline_body
-    from ..export.codegen import to_c
+    from ..export.codegen import c_doc_comment, c_value, to_c
 
     code = to_c(inline_body(model_aided_step, inline={"kalman_step": kalman_step}), names={"NAN": "NAN", "D2R": "TFM_D2R", "R2D": "TFM_R2D"},
                 functions={"atan2": "atan2f", "cos": "cosf", "sin": "sinf"},
@@ -52,18 +41,18 @@ def model_aided_c_values(p: ModelAidedParams, profile=None) -> dict[str, str]:
     k = p.kalman
     init = dict.fromkeys(_STATE, 0.0)
     init.update(angle=k.angle0_deg, drift=k.drift0_dps, p00=k.p0_angle, p11=k.p0_drift)
-    width = max(len(n) for n in _DOCS)
+    width = max(len(n) for n in _MACROS)
     return {
-        "param_macros": "\n".join(f"#define TF_MA_{n.upper():<{width}} {_lit(getattr(p, n))}  /* {d} */"
-                                  for n, d in _DOCS.items()),
+        "param_macros": "\n".join(f"#define TF_MA_{n.upper():<{width}} {c_value(float(getattr(p, n)))}" for n in _MACROS),
+        "param_docs": c_doc_comment(ModelAidedParams),
         "encoder": "wheel angle [rad]" if p.encoder == "wheel" else "axle travel [m]",
         "const_fields": "\n".join(f"        float {', '.join(_CONSTS[i:i + 8])};" for i in range(0, len(_CONSTS), 8)),
         "state_fields": "\n".join(f"        float {', '.join(_STATE[i:i + 8])};" for i in range(0, len(_STATE), 8)),
-        "init_consts": "\n".join(f"    f->k.{n} = {_lit(v)};" for n, v in zip(_CONSTS, p.constants())),
-        "init_state": "\n".join(f"    f->x.{n} = {_lit(v)};" for n, v in init.items()),
+        "init_consts": "\n".join(f"    f->k.{n} = {c_value(v)};" for n, v in zip(_CONSTS, p.constants())),
+        "init_state": "\n".join(f"    f->x.{n} = {c_value(v)};" for n, v in init.items()),
         "update": code.update_body("\n".join([f"    float {n} = f->x.{n};" for n in _STATE]
                                              + [f"    const float {n} = f->k.{n};" for n in _CONSTS]),
                                    "\n".join(f"    f->x.{n} = {n};" for n in _STATE),
                                    "estimators/model_aided_step.py", dt_check=True),
-        "d2r": _lit(math.pi / 180.0), "r2d": _lit(180.0 / math.pi),
+        "d2r": c_value(math.pi / 180.0), "r2d": c_value(180.0 / math.pi),
     }
