@@ -141,7 +141,7 @@ def test_tilt3d_sources_are_strict_c99_float32_and_need_only_sqrtf_atan2f(tmp_pa
     header = (tmp_path / "tf_tilt3d.h").read_text()
     for name, value in Tilt3DParams().to_dict().items():  # the defaults, by Tilt3DParams' names
         c = "1" if value is True else "INFINITY" if value == math.inf else repr(float(value)) + "f"
-        assert re.search(rf"^#define TF_TILT3D_{name.upper()} +{re.escape(c)}$", header, re.M), name
+        assert re.search(rf"^#define TF_TILT3D_{name.upper()} +{re.escape(c)}$", header, re.MULTILINE), name
 
 
 def test_tilt3d_c_matches_python_over_ten_minutes(tmp_path, ten_minutes):
@@ -170,8 +170,8 @@ def test_tilt3d_c_matches_without_velocity_model_rest_or_adaptation(tmp_path, te
     d = differences(c, Tilt3D(params).run(t, gyro, acc))
     assert d["tilt"] < 1e-4 and d["pitch"] < 1e-4 and d["roll"] < 1e-4 and d["rest"] == 0, d
     header = (tmp_path / "tf_tilt3d.h").read_text()
-    assert re.search(r"^#define TF_TILT3D_VEL_NOISE_MPS_PER_SQRT_HZ +INFINITY$", header, re.M)
-    assert re.search(r"^#define TF_TILT3D_REST +0$", header, re.M)
+    assert re.search(r"^#define TF_TILT3D_VEL_NOISE_MPS_PER_SQRT_HZ +INFINITY$", header, re.MULTILINE)
+    assert re.search(r"^#define TF_TILT3D_REST +0$", header, re.MULTILINE)
 
 
 def test_tilt3d_c_edge_cases_as_python(tmp_path):
