@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import ast
 import math
+import textwrap
 from dataclasses import dataclass, field
 
 from tiltfusion.errors import ParameterError
@@ -77,14 +78,19 @@ def c_value(x) -> str:
     return c_float(x)
 
 
-def c_doc_comment(cls) -> str:
-    """The field descriptions of the parameter dataclass ``cls``'s docstring (all but its
-    first paragraph) as the lines of a C block comment: an exported header documents its
-    macros from the one description there is."""
+def c_doc_comment(cls, note: str = "") -> str:
+    """The C block comment above an exported header's parameter macros: what they are
+    (``note`` added), then the field descriptions of the parameter dataclass ``cls``'s
+    docstring (all but its first paragraph): the header documents its macros from the one
+    description there is."""
     import inspect
 
     fields = inspect.cleandoc(cls.__doc__).split("\n\n", 1)[1]
-    return "\n".join(f" * {line}".rstrip() for line in fields.replace("*/", "* /").splitlines())
+    name = cls.__name__
+    head = (f"The tuned values: fields of tiltfusion's {name}, same names upper-cased, same units (inf is "
+            f"INFINITY here).{' ' + note if note else ''} What each means ({name}' own documentation):")
+    lines = textwrap.wrap(head, 92) + [""] + fields.splitlines()
+    return "/* " + "\n".join(f" * {line}".rstrip() for line in lines).replace("*/", "* /")[3:] + "\n */"
 
 
 @dataclass

@@ -22,11 +22,7 @@
 extern "C" {
 #endif
 
-/* The tuned values: fields of tiltfusion's ModelAidedParams, same names, same units (inf is
- * INFINITY here). What each means (ModelAidedParams' own documentation):
- *
 ${param_docs}
- */
 ${param_macros}
 
 typedef struct {

@@ -27,12 +27,7 @@
 extern "C" {
 #endif
 
-/* The tuned values: the fields of tiltfusion's Tilt3DParams, same names, same units (inf is
- * INFINITY here). Change them here, or start the filter with a tf_tilt3d_params of your own.
- * What each means (Tilt3DParams' own documentation):
- *
 ${param_docs}
- */
 ${param_macros}
 
 /* A value kept as two floats, hi + lo (the state that must not collect rounding errors). */
