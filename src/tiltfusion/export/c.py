@@ -217,8 +217,9 @@ def _tilt3d_values(p, profile: SensorProfile) -> dict[str, str]:
     state_lines = ["        tf_tilt3d_f2 " + ", ".join(wide[k:k + 10]) + ";" for k in range(0, len(wide), 10)]
     state_lines += ["        float " + ", ".join(flat[k:k + 10]) + ";" for k in range(0, len(flat), 10)]
     return {
-        "param_macros": "\n".join(f"#define TF_TILT3D_{n.upper():<{width}} {c_value(getattr(p, n))}" for n in fields),
-        "param_docs": c_doc_comment(type(p), "Change them here, or start the filter with a tf_tilt3d_params of your own."),
+        "param_macros": "\n".join([c_doc_comment(type(p), "Change them here, or start the filter with a "
+                                                            "tf_tilt3d_params of your own.")]
+                                   + [f"#define TF_TILT3D_{n.upper():<{width}} {c_value(getattr(p, n))}" for n in fields]),
         "param_fields": "\n".join(f"    {'int' if n == 'rest' else 'float'} {n};" for n in fields),
         "param_list": ", ".join(f"TF_TILT3D_{n.upper()}" for n in fields),
         "const_fields": "\n".join(f"        {'int' if n in _TILT3D_INT_CONSTS else 'float'} {n};" for n in consts),

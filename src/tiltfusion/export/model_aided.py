@@ -43,8 +43,8 @@ def model_aided_c_values(p: ModelAidedParams, profile=None) -> dict[str, str]:
     init.update(angle=k.angle0_deg, drift=k.drift0_dps, p00=k.p0_angle, p11=k.p0_drift)
     width = max(len(n) for n in _MACROS)
     return {
-        "param_macros": "\n".join(f"#define TF_MA_{n.upper():<{width}} {c_value(float(getattr(p, n)))}" for n in _MACROS),
-        "param_docs": c_doc_comment(ModelAidedParams),
+        "param_macros": "\n".join([c_doc_comment(ModelAidedParams)]
+                                   + [f"#define TF_MA_{n.upper():<{width}} {c_value(float(getattr(p, n)))}" for n in _MACROS]),
         "encoder": "wheel angle [rad]" if p.encoder == "wheel" else "axle travel [m]",
         "const_fields": "\n".join(f"        float {', '.join(_CONSTS[i:i + 8])};" for i in range(0, len(_CONSTS), 8)),
         "state_fields": "\n".join(f"        float {', '.join(_STATE[i:i + 8])};" for i in range(0, len(_STATE), 8)),

@@ -22,7 +22,6 @@
 extern "C" {
 #endif
 
-${param_docs}
 ${param_macros}
 
 typedef struct {

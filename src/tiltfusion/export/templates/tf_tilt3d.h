@@ -27,7 +27,6 @@
 extern "C" {
 #endif
 
-${param_docs}
 ${param_macros}
 
 /* A value kept as two floats, hi + lo (the state that must not collect rounding errors). */
