@@ -33,12 +33,13 @@ from __future__ import annotations
 
 import ast
 import math
+import textwrap
 from dataclasses import dataclass, field
 
 from tiltfusion.errors import ParameterError
 from tiltfusion.estimators.rewrite import source_comments
 
-__all__ = ["CCode", "to_c", "c_float"]
+__all__ = ["CCode", "to_c", "c_float", "c_value", "c_doc_comment"]
 
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
 _CMPOPS = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">=", ast.Eq: "==", ast.NotEq: "!="}
@@ -64,6 +65,32 @@ def c_float(x: float) -> str:
     if "e" not in text and "." not in text:
         text += ".0"
     return text + "f"
+
+
+def c_value(x) -> str:
+    """A parameter as C: 0/1 for a flag, (-)INFINITY for an infinite value (a part turned
+    off), else :func:`c_float`."""
+    if isinstance(x, bool):
+        return "1" if x else "0"
+    x = float(x)
+    if math.isinf(x):
+        return "INFINITY" if x > 0 else "-INFINITY"
+    return c_float(x)
+
+
+def c_doc_comment(cls, note: str = "") -> str:
+    """The C block comment above an exported header's parameter macros: what they are
+    (``note`` added), then the field descriptions of the parameter dataclass ``cls``'s
+    docstring (all but its first paragraph): the header documents its macros from the one
+    description there is."""
+    import inspect
+
+    fields = inspect.cleandoc(cls.__doc__).split("\n\n", 1)[1]
+    name = cls.__name__
+    head = (f"The tuned values: fields of tiltfusion's {name}, same names upper-cased, same units (inf is "
+            f"INFINITY here).{' ' + note if note else ''} What each means ({name}' own documentation):")
+    lines = textwrap.wrap(head, 92) + [""] + fields.splitlines()
+    return "/* " + "\n".join(f" * {line}".rstrip() for line in lines).replace("*/", "* /")[3:] + "\n */"
 
 
 @dataclass

@@ -22,7 +22,6 @@
 extern "C" {
 #endif
 
-/* The tuned values (ModelAidedParams, SI units and degrees): */
 ${param_macros}
 
 typedef struct {

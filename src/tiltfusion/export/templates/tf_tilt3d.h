@@ -27,8 +27,6 @@
 extern "C" {
 #endif
 
-/* The tuned values: the fields of tiltfusion's Tilt3DParams, same names, same units.
- * Change them here, or start the filter with a tf_tilt3d_params of your own. */
 ${param_macros}
 
 /* A value kept as two floats, hi + lo (the state that must not collect rounding errors). */
