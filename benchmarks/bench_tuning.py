@@ -32,7 +32,7 @@ import numpy as np
 
 from tiltfusion import PRESETS, KalmanParams, TiltKalman, simulate
 from tiltfusion.tuning.calibrate import apply_calibration, calibrate
-from tiltfusion.io.profile import Profile, calibration_table, read_profile, tuning_inputs
+from tiltfusion.io.robot_profile import Profile, calibration_table, read_profile, tuning_inputs
 from tiltfusion.estimators.rts import smooth
 from tiltfusion.tuning.selftune import angle_rmse, naive_innovation_mle, true_noise_reference, tune
 

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from inproc import assert_clean_exit, cli, snapshot
 from tiltfusion.errors import TiltfusionError
-from tiltfusion.io.profile import read_profile
+from tiltfusion.io.robot_profile import read_profile
 from tiltfusion.sensors.models import PRESETS, save_profile
 
 EARLIER = b"an earlier output\n"

@@ -5,7 +5,7 @@ import math
 import pytest
 
 from tiltfusion import PRESETS, InputError, KalmanParams
-from tiltfusion.io.profile import Profile, filter_table, load_filter_section, read_profile, tuning_inputs, write_profile
+from tiltfusion.io.robot_profile import Profile, filter_table, load_filter_section, read_profile, tuning_inputs, write_profile
 
 
 def test_roundtrip_with_tables(tmp_path):

@@ -14,7 +14,7 @@ from test_imu import read, write_imu
 from tiltfusion.errors import InputError, ParameterError
 from tiltfusion.estimators.tilt3d import Tilt3D, Tilt3DParams
 from tiltfusion.sim.imu import ImuMotion, simulate_imu
-from tiltfusion.io.profile import Profile, read_profile, tilt3d_params, tilt3d_table, tilt3d_tuning_table, write_profile
+from tiltfusion.io.robot_profile import Profile, read_profile, tilt3d_params, tilt3d_table, tilt3d_tuning_table, write_profile
 from tiltfusion.sensors.models import get_profile
 from tiltfusion.tuning.tune3d import quiet_noise, read_imu_log, rest_thresholds, tune_axis, tune_tilt3d
 

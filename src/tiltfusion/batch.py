@@ -66,7 +66,7 @@ class FilterJob:
     rest: bool = True
     smooth: bool = False
     no_tune: bool = False
-    chunk_rows: int = 131072  # polars pays ~7 ms a write call: 65536 cost 6 % more end to end (bench_io)
+    chunk_rows: int = 131072  # polars pays per write call: 65536 is measurably slower (docs/logs.md)
     output_unit: str = "deg"
     precision: int | None = None
     two_state: bool = False
@@ -374,7 +374,7 @@ def run_filter(req: FilterRequest, echo: Echo, error: Echo | None = None) -> Fil
     :class:`FileResult` (many)."""
     from tiltfusion.io import progress as bars
     from tiltfusion.io.outputs import Output, check_outputs
-    from tiltfusion.io.profile import sensors_of
+    from tiltfusion.io.robot_profile import sensors_of
     from tiltfusion.sim.robot.robot_log import is_robot_log_header
 
     logs, one = req.logs, req.out_dir is None and len(req.logs) == 1

@@ -24,7 +24,7 @@ EXIT_USAGE = 2
 #: the library's settings (tiltfusion.errors.setting) as this command line's flags: the
 #: library's messages name `bad_acc='predict'`, the user reads --bad-acc predict
 FLAGS = {name: "--" + name.replace("_", "-") for name in (
-    "sensors", "q_angle", "q_drift", "r", "no_tune", "two_state", "drift", "axis", "up", "tilt2d", "tilt3d",
+    "sensors", "q_angle", "q_drift", "r", "no_tune", "two_state", "drift", "axis", "up", "tilt3d",
     "smooth", "bad_acc", "bad_gyro", "gyro_range", "acc_unit", "gyro_unit", "angle_unit", "time_unit",
     "all_samples", "view_port", "no_view", "timestamps", "protocol", "baud", "columns", "speed", "replay",
     "fixed_r", "out", "chunk_rows", "port", "motion", "robot", "model_aided", "imu_height", "wheel_radius",
@@ -33,7 +33,7 @@ FLAGS = {name: "--" + name.replace("_", "-") for name in (
     "gyro_timing": "--timing", "rest=False": "--no-rest", "view=False": "--no-view", "gyro_range_dps": "--gyro-range",
     "acc_range_g": "--acc-range", "duration_s": "--duration", "out_dir": "--out-dir", "jobs": "--jobs", "plot": "--plot",
     "latency_ms": "--latency-ms", "imu_height_m": "--imu-height", "wheel_radius_m": "--wheel-radius",
-    "gyro_scale_std": "--gyro-scale-std"}
+    "gyro_scale_std": "--gyro-scale-std", "tilt2d": "--tilt3d"}
 
 
 def _flags(msg: str) -> str:
@@ -207,7 +207,7 @@ def _imu_options(f):
                           "[default: 4000, no MEMS gyro reads more; give your part's, e.g. 2000]."),
         click.option("--fixed-r", is_flag=True, help="6-axis log: no adaptive accelerometer weight (no "
                      "magnitude test, no chi-square gate)."),
-        click.option("--no-rest", is_flag=True, help="With --tilt2d: no rest detection."),
+        click.option("--no-rest", is_flag=True, help="With --tilt3d: no rest detection."),
         click.option("--latency-ms", type=click.FloatRange(-1000.0, 1000.0), default=None,
                      help="With --tilt3d: the sensor's readings lag the motion by this [ms] (its low-pass "
                           "filter, a clock offset): each row's estimate is of the motion at its own time "
@@ -286,7 +286,7 @@ def filter_cmd(logs, out, out_dir, jobs, sensors, plot, chunk_rows, no_tune, smo
                progress, two_state, **options):
     """Run the paper's Kalman filter on LOG (CSV with t [s], gyro [deg/s] or gyro_v [V],
     incl [deg] or incl_v [V]) and write one estimate per row, in input order. A 6-axis
-    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt2d (docs/imu.md).
+    log (t, gx, gy, gz [deg/s], ax, ay, az [m/s^2]) takes --axis or --tilt3d (docs/imu.md).
     A robot log with an encoder column (wheel [rad] or x [m]) gets model-aided tilt (docs/robot.md).
     Many logs: `tiltfusion filter logs/*.csv --out-dir est/ --jobs 2`."""
     from .batch import FilterRequest, job_from, run_filter
@@ -466,7 +466,8 @@ def export_c_cmd(out_dir, sensors, which, axis=None, up=None, model_aided=None, 
               metavar="PRESET|PROFILE.toml", help="Profile to start from (its scales convert gyro_v/incl_v).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), default=None,
               help="Also draw the Allan deviations with their fitted slopes and the drift fit to this PNG.")
-@click.option("--gravity", "gravity_mps2", type=click.FloatRange(9.7, 9.9), default=9.80665, show_default=True,
+@click.option("--gravity", "gravity_mps2", type=click.FloatRange(9.7, 9.9), default=None,
+              show_default="standard gravity",
               help="6-axis log: local gravity [m/s^2], the radius of the accelerometer's offset fit.")
 @_format_options()
 def calibrate(log, out, sensors, plot, gravity_mps2, **options):
@@ -638,10 +639,9 @@ def bench_broad(paths, json_out, plot, estimators, all_samples, no_timing, progr
 def sensors(preset, out, list_):
     """Show a sensor preset (or profile) as TOML, or save it to edit: `tiltfusion sensors
     paper --out robot.toml`; `tiltfusion sensors --list` lists the presets."""
-    import tomli_w
-
+    from .files import toml_text
     from .io.outputs import Output
-    from .io.profile import sensors_of
+    from .io.robot_profile import sensors_of
     from .sensors.models import PRESETS, save_profile
 
     if list_:
@@ -669,7 +669,7 @@ def sensors(preset, out, list_):
         save_profile(profile, out)
         click.echo(f"wrote {out}")
     else:
-        click.echo(tomli_w.dumps(profile.to_dict()), nl=False)
+        click.echo(toml_text(profile.to_dict()), nl=False)
 
 
 # ---------------------------------------------------------------------------- cache
@@ -816,9 +816,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code instead of raising."""
     _PROCESS["entry"] = argv is None
     if argv is None:
-        # this process's linear algebra is on small or tall-thin matrices (a few columns),
-        # where OpenBLAS's thread pool does not pay; starting it costs ~60 ms of CPU on every command (measured:
-        # benchmarks/bench_io.py). A user who wants it sets the variable.
+        # this process's linear algebra is on small or tall-thin matrices (a few columns), where
+        # OpenBLAS's thread pool does not pay, and starting it is a measurable part of every
+        # command's start (benchmarks/bench_io.py). A user who wants it sets the variable.
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = sys.argv[1:] if argv is None else list(argv)
     prog = "tiltfusion"

@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["atomic_write", "remove_stale_temps", "jsonable", "read_toml", "write_toml", "toml_table"]
+__all__ = ["atomic_write", "remove_stale_temps", "jsonable", "read_toml", "toml_text", "write_toml", "toml_table"]
 
 
 def _umask() -> int:
@@ -141,12 +141,17 @@ def read_toml(path: str | os.PathLike, kind: str = "profile") -> dict:
         raise InputError(str(path), f"not valid TOML: {e}") from None
 
 
-def write_toml(path: str | os.PathLike, data: dict, header: str = "") -> None:
-    """Write ``data`` as TOML after the comment lines ``header``, whole or not at all."""
+def toml_text(data: dict, header: str = "") -> str:
+    """``data`` as TOML text after the comment lines ``header`` (what :func:`write_toml` writes)."""
     import tomli_w
 
+    return header + tomli_w.dumps(data)
+
+
+def write_toml(path: str | os.PathLike, data: dict, header: str = "") -> None:
+    """Write ``data`` as TOML after the comment lines ``header``, whole or not at all."""
     with atomic_write(path, "w") as f:
-        f.write(header + tomli_w.dumps(data))
+        f.write(toml_text(data, header))
 
 
 _KINDS = {bool: "true or false", str: "a string", int: "a whole number", float: "a number"}

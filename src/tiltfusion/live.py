@@ -147,7 +147,7 @@ def _filter(o: StreamOptions, robot: bool, imu: st.ImuMode | None):
     matched = matched_params(o.sensors, o.tuning, o.two_state)
     if imu is not None and imu.tilt3d:
         from .estimators import Tilt3D
-        from .io.profile import described_tilt3d_params
+        from .io.robot_profile import described_tilt3d_params
 
         p3, what3 = described_tilt3d_params(o.sensors)
         kf = Tilt3D(p3)  # None: the defaults (a live stream cannot tune on a log it has not seen)
@@ -190,7 +190,7 @@ def open_stream(o: StreamOptions, echo: Callable[[str], None], signals: st.StopS
     it has shown the summary), then build the filter, source and sinks. ``echo`` shows a
     message (the read-out is cleared first)."""
     from .io.outputs import Output, check_outputs
-    from .io.profile import sensors_of
+    from .io.robot_profile import sensors_of
 
     robot = o.is_robot
     _check(o, robot)

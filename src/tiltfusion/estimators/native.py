@@ -1,11 +1,11 @@
 """Compiled kernels that start without numba.
 
-A numba kernel loaded from numba's own cache still costs ``import numba`` (~0.3 s) and the
-start of its CPU target (~0.4 s, scipy's BLAS included): most of a `tiltfusion filter` run
-on a million rows. A :class:`NativeKernel` is a loop over raw pointers that numba compiles
-once into a C-callable function (``numba.cfunc``); its machine code is kept on disk, and
-later processes load it with llvmlite (~50 ms) and call it through ctypes, never importing
-numba. The code that runs is numba's either way, so the results are the same to the bit.
+A numba kernel loaded from numba's own cache still costs ``import numba`` and the start of
+its CPU target (scipy's BLAS included): together more than a `tiltfusion filter` run on a
+million rows takes without them (benchmarks/bench_io.py). A :class:`NativeKernel` is a loop
+over raw pointers that numba compiles once into a C-callable function (``numba.cfunc``); its
+machine code is kept on disk, and later processes load it with llvmlite (a fraction of
+numba's start) and call it through ctypes, never importing numba. The code that runs is numba's either way, so the results are the same to the bit.
 
 The file is keyed by the text of the source files the kernel is built from, its argument
 types, the platform and the host CPU (name and features: the code uses what this CPU has),
@@ -229,7 +229,7 @@ def _save(path: Path, obj: bytes, symbol: str, so: bytes | None = None) -> bool:
 @functools.cache
 def _host_id() -> str:
     """This CPU as the key sees it: the model and feature flags the kernel may use. Read from
-    /proc/cpuinfo where there is one (importing llvmlite to ask costs ~0.3 s), else llvmlite's."""
+    /proc/cpuinfo where there is one (importing llvmlite to ask costs more than the rest of a run), else llvmlite's."""
     try:
         with open("/proc/cpuinfo") as f:
             info = f.read(1 << 16).split("\n\n")[0]

@@ -74,7 +74,7 @@ def export_firmware(req: ExportRequest) -> ExportResult:
     """Write the C export ``req`` asks for (each file whole or not at all; nothing when a
     setting does not apply or an output path is refused)."""
     from tiltfusion.io.outputs import OutputFolder, check_outputs
-    from tiltfusion.io.profile import described_tilt3d_params, imu_axes, sensors_of
+    from tiltfusion.io.robot_profile import described_tilt3d_params, imu_axes, sensors_of
     from tiltfusion.tuning.policy import kalman_params, matched_params
 
     from .c import export_c, planned_files

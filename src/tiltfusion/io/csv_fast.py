@@ -13,7 +13,7 @@ short (or blank) line's missing fields as nulls: a block without nulls is whole 
 with some (also empty fields), the block's total of delimiters (one count) settles it.
 When some columns are not read, polars ignores the fields beyond the last one it reads, so a
 short line and a long one would add up to the right total: the delimiters are then counted
-per line (numpy, ~40 ms per 16-MB block, paid only by such logs).
+per line (numpy, one more pass over the block, paid only by such logs).
 """
 
 from __future__ import annotations

@@ -284,7 +284,7 @@ def profile_from_dict(data: dict[str, Any], file: str | None = None) -> SensorPr
     """Build a profile from parsed TOML, naming the file and key of anything wrong.
 
     Sections other than [profile], [gyro], [inclinometer] and [adc] are left for other
-    parts of tiltfusion: tiltfusion.io.profile reads and checks the whole file ([filter],
+    parts of tiltfusion: tiltfusion.io.robot_profile reads and checks the whole file ([filter],
     [calibration], [tuning], ...).
     """
     meta = data.get("profile", {})

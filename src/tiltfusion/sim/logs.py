@@ -32,7 +32,7 @@ class ImuOptions:
 
 def _paper(name: str, out: str, seed: int, sensors: str, duration_s: float | None, imu: ImuOptions) -> str:
     from tiltfusion.io.logs import write_csv
-    from tiltfusion.io.profile import sensors_of
+    from tiltfusion.io.robot_profile import sensors_of
     from tiltfusion.sim.scenarios import simulate
 
     log = simulate(name, sensors_of(sensors), seed=seed, duration_s=duration_s)

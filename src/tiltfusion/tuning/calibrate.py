@@ -568,7 +568,7 @@ def imu_acc_offset(profile: str | None) -> np.ndarray | None:
     [calibration] (``kind = "imu"``), the axes it could not determine 0; None for a preset,
     no profile, or a profile without a 6-axis calibration. The filters subtract it from
     every accelerometer reading."""
-    from tiltfusion.io.profile import read_profile
+    from tiltfusion.io.robot_profile import read_profile
     from tiltfusion.sensors.models import PRESETS
 
     if profile is None or str(profile) in PRESETS:

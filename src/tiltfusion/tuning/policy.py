@@ -48,7 +48,7 @@ def _is_file_profile(sensors: str | None) -> bool:
 def kalman_params(sensors: str | None, overrides: dict):
     """Filter parameters: defaults, then the profile's [filter] section, then ``overrides``."""
     from tiltfusion.estimators import KalmanParams
-    from tiltfusion.io.profile import load_filter_section
+    from tiltfusion.io.robot_profile import load_filter_section
 
     values = load_filter_section(sensors) if _is_file_profile(sensors) else {}
     values.update({k: v for k, v in overrides.items() if v is not None})
@@ -58,7 +58,7 @@ def kalman_params(sensors: str | None, overrides: dict):
 def tuning_source(sensors: str | None, overrides: dict) -> str:
     """Where the 2-state tuning comes from: "profile [filter]", "options" (a setting of
     :data:`TWO_STATE_SETTINGS` given) or "defaults" (nothing says how to filter)."""
-    from tiltfusion.io.profile import load_filter_section
+    from tiltfusion.io.robot_profile import load_filter_section
 
     if _is_file_profile(sensors) and load_filter_section(sensors):
         return "profile [filter]"
@@ -71,7 +71,7 @@ def matched_params(sensors: str, options: dict, two_state: bool):
     """The profile's model-matched filter ([matched] table), unless ``two_state`` or a 2-state
     tuning (q_angle, q_drift, r in ``options``) is given."""
     from tiltfusion.estimators.matched import MatchedParams
-    from tiltfusion.io.profile import load_matched_section
+    from tiltfusion.io.robot_profile import load_matched_section
 
     if two_state or any(options.get(k) is not None for k in TWO_STATE_SETTINGS) or not _is_file_profile(sensors):
         return None
@@ -134,7 +134,7 @@ def tune_before_filter(log: str, sensors: str, overrides: dict, fmt: LogFormat |
     """`filter` with nothing to say how to filter: tune on (the start of) the log first;
     returns the 2-state parameters, the model-matched filter's (None: not used) and a word
     on the tuning."""
-    from tiltfusion.io.profile import read_profile, tuning_inputs
+    from tiltfusion.io.robot_profile import read_profile, tuning_inputs
     from tiltfusion.tuning.selftune import TuningError, tune
 
     prof = read_profile(sensors)
@@ -191,7 +191,7 @@ def tune_profile(log: str, out: str, sensors: str, *, truth: str | None = None, 
     "random-walk", or "profile" (the calibrated drift model of ``sensors``, which must have one);
     None: the profile's if calibrated. ``echo`` hears the notes on the ranges seen, ``stage``
     the name of each of the :data:`TUNE_STAGES` as it starts (a progress bar)."""
-    from tiltfusion.io.profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
+    from tiltfusion.io.robot_profile import filter_table, matched_table, read_profile, tuning_inputs, tuning_table, write_profile
     from tiltfusion.tuning.selftune import tune
 
     stage = stage or (lambda what: None)
@@ -231,14 +231,17 @@ class CalibrationOutcome:
 
 
 def calibrate_profile(log: str, out: str, sensors: str, *, fmt: LogFormat | None = None,
-                      gravity_mps2: float = GRAVITY_MPS2, echo: Echo | None = None) -> CalibrationOutcome:
+                      gravity_mps2: float | None = None, echo: Echo | None = None) -> CalibrationOutcome:
     """`calibrate` on a still log into the profile ``out``: a single-axis log's offsets, noise
     and drift model into the sensors and [calibration] (a [filter] of ``sensors`` is not
     carried over: it was tuned for other values); a 6-axis log's values into [calibration]
-    and its noise into a [tilt3d] starting point, keeping ``sensors``' other tables."""
+    and its noise into a [tilt3d] starting point, keeping ``sensors``' other tables.
+    ``gravity_mps2``: local gravity [m/s^2] (None: standard gravity, geometry.GRAVITY_MPS2)."""
     from tiltfusion.io.imu_logs import is_imu_header
-    from tiltfusion.io.profile import Profile, calibration_table, read_profile, write_profile
+    from tiltfusion.io.robot_profile import Profile, calibration_table, read_profile, write_profile
     from tiltfusion.tuning.calibrate import apply_calibration, calibrate
+
+    gravity_mps2 = GRAVITY_MPS2 if gravity_mps2 is None else gravity_mps2
 
     base = read_profile(sensors)
     if is_imu_header(log, fmt):
@@ -254,7 +257,7 @@ def calibrate_profile(log: str, out: str, sensors: str, *, fmt: LogFormat | None
 
 
 def _calibrate_imu(log, out, base, fmt, gravity_mps2) -> CalibrationOutcome:
-    from tiltfusion.io.profile import imu_calibration_table, write_profile
+    from tiltfusion.io.robot_profile import imu_calibration_table, write_profile
     from tiltfusion.tuning.calibrate import CalibrationError, calibrate_imu
     from tiltfusion.tuning.tune3d import read_imu_log
 

@@ -59,7 +59,7 @@ MAX_TUNE_S = 180.0  # the longest stretch of log the likelihood runs over [s] (t
 class Tilt3DTuning:
     """What :func:`tune_tilt3d` found.
 
-    params:      the tuned filter (a profile's [tilt3d] table: tiltfusion.io.profile.tilt3d_table)
+    params:      the tuned filter (a profile's [tilt3d] table: tiltfusion.io.robot_profile.tilt3d_table)
     estimates:   the tuned fields (TUNED_FIELDS) and the rest thresholds, each an
                  :class:`~tiltfusion.tuning.selftune.Estimate1` (value, 95 % interval, unit)
     loglik:      the maximised innovation log-likelihood; loglik_defaults the defaults'
@@ -280,7 +280,7 @@ def filter_params(log: str, profile: str | None, *, tune: bool, read_kwargs: dic
     """The 3-D filter ``filter --tilt3d`` runs: the profile's [tilt3d] table; without one,
     tuned on the log (and said so through ``echo``), or the defaults when ``tune`` is False.
     ``changes`` (e.g. rest=False) apply on top."""
-    from tiltfusion.io.profile import tilt3d_params
+    from tiltfusion.io.robot_profile import tilt3d_params
 
     from tiltfusion.tuning.calibrate import imu_acc_offset
 
@@ -314,7 +314,7 @@ def tune_imu_profile(log: str, out: str, profile: str, *, axis: str | None = Non
 
     from pathlib import Path
 
-    from tiltfusion.io.profile import filter_table, read_profile, tilt3d_table, tilt3d_tuning_table, tuning_table, write_profile
+    from tiltfusion.io.robot_profile import filter_table, read_profile, tilt3d_table, tilt3d_tuning_table, tuning_table, write_profile
 
     if Path(out).resolve() == Path(log).resolve():
         raise ParameterError(f"the profile to write ({out}) must not be the log ({log})")

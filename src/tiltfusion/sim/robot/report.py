@@ -27,7 +27,7 @@ from tiltfusion.estimators import KalmanParams, TiltKalman
 from tiltfusion.files import jsonable as _jsonable
 from tiltfusion.io.logs import atomic_write
 from ..scenarios import check_seed
-from tiltfusion.io.profile import sensors_of
+from tiltfusion.io.robot_profile import sensors_of
 from tiltfusion.sensors.models import SensorProfile
 from .closedloop import (BALANCE_ESTIMATORS, DEFAULT_IMU_SCENARIOS, DEFAULT_SCENARIOS, METRIC_DEFINITIONS, BalanceRun,
                          SimConfig, describe,
@@ -240,8 +240,8 @@ def _tuning_of(ctrl) -> dict[str, Any] | None:
 
 def _with_filter_table(params: KalmanParams, path: Path) -> KalmanParams:
     """The Kalman tuning with a sensor profile's [filter] table applied, read as every
-    filtering command reads it (:func:`tiltfusion.io.profile.load_filter_section`)."""
-    from tiltfusion.io.profile import load_filter_section
+    filtering command reads it (:func:`tiltfusion.io.robot_profile.load_filter_section`)."""
+    from tiltfusion.io.robot_profile import load_filter_section
 
     table = load_filter_section(str(path))
     try:
