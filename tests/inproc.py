@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tiltfusion.cli import main
+from tiltfusion.io.progress import COMPILE_NOTE
 
 
 @dataclass
@@ -25,8 +26,11 @@ class Result:
 
     @property
     def error_lines(self) -> list[str]:
-        """stderr less `stream`'s progress notices (it says what it reads before the rows come)."""
-        return [ln for ln in self.lines if not ln.startswith("tiltfusion stream: ") or ": error: " in ln]
+        """stderr less `stream`'s progress notices (it says what it reads before the rows come)
+        and the note a kernel's first compilation prints (once per machine: which test meets it
+        depends on the order the tests run in)."""
+        return [ln for ln in self.lines if (not ln.startswith("tiltfusion stream: ") or ": error: " in ln)
+                and ln != COMPILE_NOTE]
 
 
 def cli(*args, cwd: str | os.PathLike | None = None) -> Result:

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Iterator
 
-__all__ = ["Bar", "bar", "wanted", "compile_note"]
+__all__ = ["Bar", "bar", "wanted", "compile_note", "COMPILE_NOTE"]
 
 #: set by --progress: draw bars even when stderr is not a terminal
 FORCE = False
@@ -82,6 +82,8 @@ def bar(total: float | None, desc: str, unit: str = "it", force: bool | None = N
 
 #: numba's cache files of the kernels a command compiles, by the module that holds them
 #: (``filter``'s single-axis and 3-D loops are NativeKernels instead: estimators/native.py)
+#: what a command says before it compiles a kernel (once per machine and source)
+COMPILE_NOTE = "compiling the filters, first run only"
 KERNELS = {"axis": ("estimators", "kalman"), "tune": ("tuning", "selftune"),
            "tilt3d": ("estimators", "tilt3d"), "balance": ("estimators", "tilt3d")}
 
@@ -93,7 +95,7 @@ def compile_note(echo: Callable[[str], None], kernels: str = "filter") -> None:
     if kernels in ("filter", "filter3d"):  # NativeKernels: said when one is compiled (estimators/native.py)
         from tiltfusion.estimators import native
 
-        native.compile_hook = lambda: echo("compiling the filters, first run only")
+        native.compile_hook = lambda: echo(COMPILE_NOTE)
         return
     room, module = KERNELS[kernels]
     here = Path(__file__).resolve().parent.parent / room / "__pycache__"  # tiltfusion/<room>, beside io/
@@ -102,4 +104,4 @@ def compile_note(echo: Callable[[str], None], kernels: str = "filter") -> None:
         with contextlib.suppress(OSError):
             if any(d.rglob(f"{module}*.nbi")):
                 return
-    echo("compiling the filters, first run only")
+    echo(COMPILE_NOTE)
