@@ -9,6 +9,15 @@ the estimators have to deal with.
 
 Units are in the field names: ``_v`` volts, ``_dps`` degrees per second, ``_deg``
 degrees, ``_s`` seconds, ``_hz`` hertz.
+
+The physics is written once here for :func:`measure` (a whole trajectory, numpy) and for
+the closed loop's :class:`tiltfusion.sim.robot.sensing.SensorStepper` (one sample at a
+time): the laws (``GyroModel.drift``, ``InclinometerModel.indicated``), the sensors' own
+output (``reading``: resolution and range), the ADC (``ADC.sample``) and the volts
+conversions take a float or an array; on a float they use :mod:`math`, ~20x faster than
+a numpy ufunc on one number. The filter coefficients (:func:`lowpass_pole`,
+``InclinometerModel.noise_ar1``) are shared; the one-line recurrences they drive are
+``scipy.signal.lfilter`` here and a multiply-add in the stepper.
 """
 
 from __future__ import annotations
@@ -37,13 +46,40 @@ def _check(cond: bool, what: str) -> None:
         raise ParameterError(what)
 
 
+def _one(x) -> bool:
+    """One sample (the streaming path): math, not numpy, on it."""
+    return isinstance(x, float)
+
+
+def _arr(x):
+    return x if isinstance(x, float) else np.asarray(x, dtype=float)
+
+
+def lowpass_pole(dt_s: float, tau_s: float) -> float:
+    """Pole ``a`` of ``tau*y' + y = x`` discretised exactly over ``dt_s`` (``x`` held):
+    ``y <- a*y + (1-a)*x``; 0 (no lag) when ``tau_s <= 0``."""
+    return math.exp(-dt_s / tau_s) if tau_s > 0 else 0.0
+
+
+def quantise_clip(x, resolution: float, limit: float):
+    """A sensor's own output: rounded to its ``resolution`` (0 = none; half to even, as
+    ``np.rint``) and clipped to ``+-limit``."""
+    if _one(x):
+        if resolution > 0:
+            x = round(x / resolution) * resolution
+        return min(max(x, -limit), limit)
+    if resolution > 0:
+        x = np.rint(x / resolution) * resolution
+    return np.clip(x, -limit, limit)
+
+
 def first_order_lowpass(x: np.ndarray, dt: float, tau: float, x0: float | None = None) -> np.ndarray:
     """Exact discretisation of ``tau*y' + y = x`` for ``x`` held over each step."""
     if tau <= 0:
         return np.asarray(x, dtype=float).copy()
     from scipy.signal import lfilter
 
-    a = math.exp(-dt / tau)
+    a = lowpass_pole(dt, tau)
     x = np.asarray(x, dtype=float)
     zi = [a * (x[0] if x0 is None else x0)]
     y, _ = lfilter([1.0 - a], [1.0, -a], x, zi=zi)
@@ -75,9 +111,13 @@ class ADC:
         return self.vref_v / (2 ** self.bits - 1)
 
     def volts_to_counts(self, v):
+        if _one(v):
+            return min(max(round(v / self.lsb_v), 0), 2 ** self.bits - 1)
         return np.clip(np.rint(np.asarray(v, dtype=float) / self.lsb_v), 0, 2 ** self.bits - 1).astype(np.int64)
 
     def counts_to_volts(self, counts):
+        if isinstance(counts, int):
+            return counts * self.lsb_v
         return np.asarray(counts, dtype=float) * self.lsb_v
 
     def sample(self, v):
@@ -127,16 +167,29 @@ class GyroModel:
         _check(self.drift_T_s > 0, "gyro.drift_T_s must be positive (use a large value for a constant drift)")
         _check(self.drift_rw_dps_per_sqrt_s >= 0, "gyro.drift_rw_dps_per_sqrt_s must be >= 0")
 
-    def drift(self, t_s) -> np.ndarray:
+    @property
+    def tau_s(self) -> float:
+        """Time constant of the bandwidth's first-order low-pass."""
+        return 1.0 / (2 * math.pi * self.bandwidth_hz)
+
+    def drift(self, t_s):
         """Deterministic part of the drift at time ``t_s`` after power-on, eq. (2) solved."""
-        t = np.asarray(t_s, dtype=float)
-        return self.drift_c1_dps + self.drift_c2_dps - self.drift_c1_dps * np.exp(-t / self.drift_T_s)
+        e = math.exp(-t_s / self.drift_T_s) if _one(t_s) else np.exp(-np.asarray(t_s, dtype=float) / self.drift_T_s)
+        return self.drift_c1_dps + self.drift_c2_dps - self.drift_c1_dps * e
+
+    def drift_steps(self, white, dt_s: float):
+        """Increments of the random-walk drift over steps of ``dt_s`` from standard normals ``white``."""
+        return white * self.drift_rw_dps_per_sqrt_s * math.sqrt(dt_s)
+
+    def reading(self, rate_dps):
+        """The gyro's own output of an analog rate: its resolution and its range."""
+        return quantise_clip(rate_dps, self.resolution_dps, self.range_dps)
 
     def to_volts(self, rate_dps):
-        return self.zero_v + self.sensitivity_v_per_dps * np.asarray(rate_dps, dtype=float)
+        return self.zero_v + self.sensitivity_v_per_dps * _arr(rate_dps)
 
     def to_units(self, volts):
-        return (np.asarray(volts, dtype=float) - self.zero_v) / self.sensitivity_v_per_dps
+        return (_arr(volts) - self.zero_v) / self.sensitivity_v_per_dps
 
     def output_range_v(self) -> tuple[float, float]:
         return (float(self.to_volts(-self.range_dps)), float(self.to_volts(self.range_dps)))
@@ -187,18 +240,38 @@ class InclinometerModel:
     def sensitivity_v_per_deg(self) -> float:
         return (self.v_max_v - self.v_min_v) / (2.0 * self.range_deg)
 
-    def indicated(self, angle_deg):
-        """The angle the element senses, before lag and noise."""
+    def indicated(self, angle_deg, accel_g: float = 0.0):
+        """The angle the element senses, before lag and noise.
+
+        accel_g: acceleration along the sensitive axis in g (the closed loop's moving
+        body); it reads as a tilt the other way, ``asin``'s argument less ``accel_g``.
+        """
+        if _one(angle_deg):
+            if self.sensitivity_law == "sine":
+                return math.degrees(math.sin(math.radians(angle_deg)) - accel_g)
+            return angle_deg - math.degrees(accel_g)
         a = np.asarray(angle_deg, dtype=float)
         if self.sensitivity_law == "sine":
-            return np.degrees(np.sin(np.radians(a)))
-        return a
+            return np.degrees(np.sin(np.radians(a)) - accel_g)
+        return a - np.degrees(accel_g)
+
+    def noise_ar1(self, ts_s: float) -> tuple[float, float]:
+        """``(a, s)`` of the correlated noise sampled every ``ts_s``: ``n <- a*n + s*w`` with
+        standard normals ``w`` keeps unit variance; ``(0, 1)`` is white."""
+        if self.noise_corr_s <= 0:
+            return 0.0, 1.0
+        a = math.exp(-ts_s / self.noise_corr_s)
+        return a, math.sqrt(1 - a * a)
+
+    def reading(self, angle_deg):
+        """The inclinometer's own output of an analog angle: its resolution and its range."""
+        return quantise_clip(angle_deg, self.resolution_deg, self.range_deg)
 
     def to_volts(self, angle_deg):
-        return self.zero_v + self.sensitivity_v_per_deg * np.asarray(angle_deg, dtype=float)
+        return self.zero_v + self.sensitivity_v_per_deg * _arr(angle_deg)
 
     def to_units(self, volts):
-        return (np.asarray(volts, dtype=float) - self.zero_v) / self.sensitivity_v_per_deg
+        return (_arr(volts) - self.zero_v) / self.sensitivity_v_per_deg
 
 
 @dataclass(frozen=True)
@@ -339,31 +412,24 @@ def measure(profile: SensorProfile, t_fine_s: np.ndarray, angle_deg: np.ndarray,
 
     drift = g.drift(t_fine_s)
     if g.drift_rw_dps_per_sqrt_s > 0:
-        steps = rng.standard_normal(len(t_fine_s)) * g.drift_rw_dps_per_sqrt_s * math.sqrt(dt_fine)
+        steps = g.drift_steps(rng.standard_normal(len(t_fine_s)), dt_fine)
         steps[0] = 0.0
         drift = drift + np.cumsum(steps)
-    analog = first_order_lowpass(rate_dps + drift, dt_fine, 1.0 / (2 * math.pi * g.bandwidth_hz))
-    gyro = analog[idx] + rng.standard_normal(n) * g.noise_std_dps
-    if g.resolution_dps > 0:
-        gyro = np.rint(gyro / g.resolution_dps) * g.resolution_dps
-    gyro = np.clip(gyro, -g.range_dps, g.range_dps)
+    analog = first_order_lowpass(rate_dps + drift, dt_fine, g.tau_s)
+    gyro = g.reading(analog[idx] + rng.standard_normal(n) * g.noise_std_dps)
 
     lagged = first_order_lowpass(inc.indicated(angle_deg), dt_fine, inc.lag_s)
     ts = dt_fine * every
     white = rng.standard_normal(n)
     if inc.noise_corr_s > 0:
-        a = math.exp(-ts / inc.noise_corr_s)
+        a, s = inc.noise_ar1(ts)
         from scipy.signal import lfilter
 
-        s = math.sqrt(1 - a * a)
         # stationary start: noise[0] = white[0]
         noise = lfilter([s], [1.0, -a], white, zi=[(1 - s) * white[0]])[0]
     else:
         noise = white
-    incl = lagged[idx] + noise * inc.noise_std_deg
-    if inc.resolution_deg > 0:
-        incl = np.rint(incl / inc.resolution_deg) * inc.resolution_deg
-    incl = np.clip(incl, -inc.range_deg, inc.range_deg)
+    incl = inc.reading(lagged[idx] + noise * inc.noise_std_deg)
 
     return {
         "t": t_fine_s[idx],

@@ -7,7 +7,10 @@ same conversions: the analog parts (gyro bandwidth low-pass, drift, inclinometer
 advance on every integration sub-step (:meth:`advance`), and every control period the ADC
 samples them (:meth:`sample`) with the white and correlated noise, the sensors' own
 resolution and clipping, the ADC's clipping and quantisation, and the firmware's linear
-conversion back to deg/s and deg. With the noise off it gives ``measure``'s numbers
+conversion back to deg/s and deg. The physics is ``measure``'s own: the laws, the
+sensors' resolution and range, the ADC and the conversions are the model classes'
+methods on one float, the low-pass and noise coefficients theirs; only the one-line
+recurrences are written out here. With the noise off it gives ``measure``'s numbers
 (``tests/test_robot_sensing.py`` checks it).
 
 One addition that ``measure`` does not have, because its trajectories have no forces: a
@@ -26,7 +29,7 @@ import numpy as np
 
 from tiltfusion.geometry import GRAVITY_MPS2
 
-from tiltfusion.sensors.models import SensorProfile
+from tiltfusion.sensors.models import SensorProfile, lowpass_pole
 
 __all__ = ["SensorStepper"]
 
@@ -51,30 +54,19 @@ class SensorStepper:
         self.gyro_on_s = float(gyro_on_s)
         self._g = gravity_mps2
         self._h = float(h_s)
-        self._a_gyro = math.exp(-h_s * 2 * math.pi * g.bandwidth_hz)
-        self._a_lag = math.exp(-h_s / inc.lag_s) if inc.lag_s > 0 else 0.0
-        ts = profile.adc.ts_s
-        self._a_noise = math.exp(-ts / inc.noise_corr_s) if inc.noise_corr_s > 0 else 0.0
-        self._s_noise = math.sqrt(1.0 - self._a_noise ** 2)
-        self._rw_step = g.drift_rw_dps_per_sqrt_s * math.sqrt(h_s)
-        self._sine = inc.sensitivity_law == "sine"
+        self._a_gyro = lowpass_pole(h_s, g.tau_s)
+        self._a_lag = lowpass_pole(h_s, inc.lag_s)
+        self._a_noise, self._s_noise = inc.noise_ar1(profile.adc.ts_s)
+        self._walk = g.drift_rw_dps_per_sqrt_s > 0
         self._drift_rw = 0.0
         self._t = 0.0
         self.drift_dps = self._drift(0.0)
         self._gyro_analog = rate0_dps + self.drift_dps
-        self._incl_analog = self._indicated(angle0_deg, 0.0)
+        self._incl_analog = self.profile.inclinometer.indicated(float(angle0_deg))
         self._noise = None  # correlated inclinometer noise; the first sample starts it stationary
 
     def _drift(self, t: float) -> float:
-        g = self.profile.gyro
-        return (g.drift_c1_dps + g.drift_c2_dps - g.drift_c1_dps * math.exp(-(t + self.gyro_on_s) / g.drift_T_s)
-                + self._drift_rw)
-
-    def _indicated(self, angle_deg: float, accel_mps2: float) -> float:
-        """What the inclinometer element senses [deg]: the sine law, less the acceleration along its axis."""
-        th = math.radians(angle_deg)
-        s = math.sin(th) if self._sine else th
-        return math.degrees(s - accel_mps2 / self._g)
+        return self.profile.gyro.drift(float(t) + self.gyro_on_s) + self._drift_rw
 
     def advance(self, t_s: float, angle_deg: float, rate_dps: float, accel_mps2: float = 0.0) -> None:
         """Move the analog parts to time ``t_s`` (one fine step on) with the truth there.
@@ -83,38 +75,24 @@ class SensorStepper:
         forward axis), ``a_axle cos(theta) + sensor_height theta''``; 0 ignores it.
         """
         self._t = t_s
-        if self._rw_step > 0:
-            self._drift_rw += self._rw_step * float(self.rng.standard_normal())
+        if self._walk:
+            self._drift_rw += self.profile.gyro.drift_steps(float(self.rng.standard_normal()), self._h)
         self.drift_dps = d = self._drift(t_s)
         a = self._a_gyro
         self._gyro_analog = a * self._gyro_analog + (1.0 - a) * (rate_dps + d)
         a = self._a_lag
-        self._incl_analog = a * self._incl_analog + (1.0 - a) * self._indicated(angle_deg, accel_mps2)
+        sensed = self.profile.inclinometer.indicated(float(angle_deg), accel_mps2 / self._g)
+        self._incl_analog = a * self._incl_analog + (1.0 - a) * sensed
 
     def sample(self, incl_available: bool = True) -> tuple[float, float | None]:
         """The ADC samples both sensors now: (gyro [deg/s], inclinometer [deg] or None if
         it gives no reading), converted as firmware does. The noise is drawn either way."""
         g, inc, adc = self.profile.gyro, self.profile.inclinometer, self.profile.adc
-        n_gyro, white = self.rng.standard_normal(2)
-        gyro = self._gyro_analog + n_gyro * g.noise_std_dps
-        if g.resolution_dps > 0:
-            gyro = round(gyro / g.resolution_dps) * g.resolution_dps
-        gyro = min(max(gyro, -g.range_dps), g.range_dps)
+        n_gyro, white = (float(x) for x in self.rng.standard_normal(2))
+        gyro = g.reading(self._gyro_analog + n_gyro * g.noise_std_dps)
         self._noise = white if self._noise is None else self._a_noise * self._noise + self._s_noise * white
-        incl = self._incl_analog + self._noise * inc.noise_std_deg
-        if inc.resolution_deg > 0:
-            incl = round(incl / inc.resolution_deg) * inc.resolution_deg
-        incl = min(max(incl, -inc.range_deg), inc.range_deg)
-        gyro_dps = _adc_units(adc, g.zero_v + g.sensitivity_v_per_dps * gyro, g.zero_v, g.sensitivity_v_per_dps)
+        incl = inc.reading(self._incl_analog + self._noise * inc.noise_std_deg)
+        gyro_dps = g.to_units(adc.sample(g.to_volts(gyro)))
         if not incl_available:
             return gyro_dps, None
-        return gyro_dps, _adc_units(adc, inc.zero_v + inc.sensitivity_v_per_deg * incl, inc.zero_v,
-                                    inc.sensitivity_v_per_deg)
-
-
-def _adc_units(adc, volts: float, zero_v: float, sens: float) -> float:
-    """The ADC's reading of ``volts`` (clipped to [0, vref], quantised), in the sensor's unit.
-    Same arithmetic as ``ADC.sample`` and ``to_units``, on one float."""
-    lsb = adc.lsb_v
-    counts = min(max(round(volts / lsb), 0), 2 ** adc.bits - 1)
-    return (counts * lsb - zero_v) / sens
+        return gyro_dps, inc.to_units(adc.sample(inc.to_volts(incl)))
