@@ -69,8 +69,26 @@ def test_drift_follows_the_gyros_power_on_time():
     assert cold.drift_dps == pytest.approx(g.drift_c2_dps)
     assert warm.drift_dps == pytest.approx(g.drift_c1_dps + g.drift_c2_dps, abs=1e-9)
     for st in (cold, warm):
-        st.advance(12.0, 0.0, 0.0)
-    assert cold.drift_dps == pytest.approx(float(g.drift(12.0)))
+        st.advance(g.drift_T_s, 0.0, 0.0)
+    # eq. (2) solved, written out: at t = T one e-fold of C1 is gone
+    assert cold.drift_dps == pytest.approx(g.drift_c1_dps + g.drift_c2_dps - g.drift_c1_dps / math.e)
+
+
+def test_random_walk_drift_grows_like_sqrt_t():
+    """The stepper's walk has measure's law: std rw sqrt(t) about the deterministic drift."""
+    rw, h = 0.5, 0.01
+    prof = dataclasses.replace(PRESETS["paper"], gyro=dataclasses.replace(PRESETS["paper"].gyro,
+                                                                          drift_rw_dps_per_sqrt_s=rw))
+    at = {100: 1.0, 400: 4.0}  # step -> t [s]
+    dev = {k: [] for k in at}
+    for seed in range(200):
+        st = SensorStepper(prof, h, np.random.default_rng(seed))
+        for j in range(1, 401):
+            st.advance(j * h, 0.0, 0.0)
+            if j in at:
+                dev[j].append(st.drift_dps - prof.gyro.drift(at[j]))
+    for j, t in at.items():
+        assert np.std(dev[j]) == pytest.approx(rw * math.sqrt(t), rel=0.2)
 
 
 def test_inclinometer_feels_acceleration_as_a_lean():

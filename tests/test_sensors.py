@@ -84,14 +84,14 @@ def test_adc_quantisation(bits, vref):
     np.testing.assert_allclose(s / lsb, np.rint(s / lsb), atol=1e-6)  # on the grid
     assert adc.sample(vref) == pytest.approx(vref)
     assert adc.counts_to_volts(2 ** bits - 1) == pytest.approx(vref)
-    assert adc.volts_to_counts(vref).item() == 2 ** bits - 1
+    assert adc.volts_to_counts(vref) == 2 ** bits - 1  # an int for a float: the streaming path
 
 
 def test_adc_clips_to_range():
     adc = ADC(bits=12, vref_v=5.0)
     np.testing.assert_allclose(adc.sample([-1.0, -1e-3, 5.0 + 1e-3, 7.0]), [0.0, 0.0, 5.0, 5.0])
-    assert adc.volts_to_counts(-3.0).item() == 0
-    assert adc.volts_to_counts(9.0).item() == 4095
+    assert adc.volts_to_counts(-3.0) == 0 and adc.volts_to_counts(np.array([-3.0]))[0] == 0
+    assert adc.volts_to_counts(9.0) == 4095
     assert ADC().lsb_v == pytest.approx(5.0 / 4095)
     assert ADC().ts_s == 0.02
 
@@ -215,6 +215,49 @@ def test_random_walk_drift_grows_like_sqrt_t():
     # with no random walk the drift is the deterministic model
     base = measure(SensorProfile(), t, z, z, 20, np.random.default_rng(0))["true_drift"]
     np.testing.assert_allclose(base, det, rtol=1e-12)
+
+
+# --------------------------------------------------------------------------- one law, two paths
+
+def _law_pairs():
+    """Each shared piece of sensor physics (measure's arrays, the closed loop's floats)."""
+    g = GyroModel(drift_rw_dps_per_sqrt_s=0.3)
+    sine, lin = InclinometerModel(), InclinometerModel(sensitivity_law="linear")
+    adc = ADC()
+    return {
+        "drift": (g.drift, np.linspace(0, 60, 41)),
+        "drift_steps": (lambda w: g.drift_steps(w, 0.002), np.linspace(-3, 3, 41)),
+        "indicated sine": (lambda a: sine.indicated(a, 0.05), np.linspace(-80, 80, 41)),
+        "indicated linear": (lambda a: lin.indicated(a, 0.05), np.linspace(-80, 80, 41)),
+        "gyro reading": (g.reading, np.linspace(-130, 130, 41) + 0.013),
+        "incl reading": (sine.reading, np.linspace(-60, 60, 41) + 0.0037),
+        "adc": (adc.sample, np.linspace(-0.5, 5.5, 41) + 1e-4),
+        "gyro volts": (lambda r: g.to_units(g.to_volts(r)), np.linspace(-100, 100, 41)),
+        "incl volts": (lambda a: sine.to_units(sine.to_volts(a)), np.linspace(-45, 45, 41)),
+    }
+
+
+@pytest.mark.parametrize("name", list(_law_pairs()))
+def test_float_path_is_the_array_law(name):
+    """The stepper's math path and measure's numpy path of one function give the same numbers."""
+    fn, xs = _law_pairs()[name]
+    arr = fn(xs)
+    one = [fn(float(x)) for x in xs]
+    assert all(type(v) is float for v in one)  # math, not 0-d arrays, on a float
+    np.testing.assert_allclose(one, arr, rtol=1e-14, atol=1e-14)
+
+
+def test_indicated_takes_the_acceleration_off_the_sine():
+    inc = InclinometerModel()
+    assert inc.indicated(30.0, 0.1) == pytest.approx(math.degrees(0.5 - 0.1))
+    assert inc.indicated(30.0) == pytest.approx(math.degrees(0.5))
+    assert InclinometerModel(sensitivity_law="linear").indicated(30.0, 0.1) == pytest.approx(30 - math.degrees(0.1))
+
+
+def test_noise_ar1_keeps_unit_variance():
+    a, s = InclinometerModel(noise_corr_s=0.05).noise_ar1(0.02)
+    assert a == pytest.approx(math.exp(-0.4)) and a * a + s * s == pytest.approx(1.0, abs=1e-15)
+    assert InclinometerModel(noise_corr_s=0.0).noise_ar1(0.02) == (0.0, 1.0)
 
 
 # --------------------------------------------------------------------------- validation

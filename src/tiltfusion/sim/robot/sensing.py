@@ -58,15 +58,16 @@ class SensorStepper:
         self._a_lag = lowpass_pole(h_s, inc.lag_s)
         self._a_noise, self._s_noise = inc.noise_ar1(profile.adc.ts_s)
         self._walk = g.drift_rw_dps_per_sqrt_s > 0
+        self._law, self._sensed = g.drift, inc.indicated  # bound once: advance runs every fine step
         self._drift_rw = 0.0
         self._t = 0.0
         self.drift_dps = self._drift(0.0)
         self._gyro_analog = rate0_dps + self.drift_dps
-        self._incl_analog = self.profile.inclinometer.indicated(float(angle0_deg))
+        self._incl_analog = inc.indicated(float(angle0_deg))
         self._noise = None  # correlated inclinometer noise; the first sample starts it stationary
 
     def _drift(self, t: float) -> float:
-        return self.profile.gyro.drift(float(t) + self.gyro_on_s) + self._drift_rw
+        return self._law(float(t) + self.gyro_on_s) + self._drift_rw
 
     def advance(self, t_s: float, angle_deg: float, rate_dps: float, accel_mps2: float = 0.0) -> None:
         """Move the analog parts to time ``t_s`` (one fine step on) with the truth there.
@@ -81,7 +82,7 @@ class SensorStepper:
         a = self._a_gyro
         self._gyro_analog = a * self._gyro_analog + (1.0 - a) * (rate_dps + d)
         a = self._a_lag
-        sensed = self.profile.inclinometer.indicated(float(angle_deg), accel_mps2 / self._g)
+        sensed = self._sensed(float(angle_deg), accel_mps2 / self._g)
         self._incl_analog = a * self._incl_analog + (1.0 - a) * sensed
 
     def sample(self, incl_available: bool = True) -> tuple[float, float | None]:
