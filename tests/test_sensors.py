@@ -224,14 +224,15 @@ def _law_pairs():
     g = GyroModel(drift_rw_dps_per_sqrt_s=0.3)
     sine, lin = InclinometerModel(), InclinometerModel(sensitivity_law="linear")
     adc = ADC()
+    rng = np.random.default_rng(0)  # off the rounding grid
     return {
         "drift": (g.drift, np.linspace(0, 60, 41)),
         "drift_steps": (lambda w: g.drift_steps(w, 0.002), np.linspace(-3, 3, 41)),
         "indicated sine": (lambda a: sine.indicated(a, 0.05), np.linspace(-80, 80, 41)),
         "indicated linear": (lambda a: lin.indicated(a, 0.05), np.linspace(-80, 80, 41)),
-        "gyro reading": (g.reading, np.linspace(-130, 130, 41) + 0.013),
-        "incl reading": (sine.reading, np.linspace(-60, 60, 41) + 0.0037),
-        "adc": (adc.sample, np.linspace(-0.5, 5.5, 41) + 1e-4),
+        "gyro reading": (g.reading, rng.uniform(-130, 130, 101)),
+        "incl reading": (sine.reading, rng.uniform(-60, 60, 101)),
+        "adc": (adc.sample, rng.uniform(-0.5, 5.5, 101)),
         "gyro volts": (lambda r: g.to_units(g.to_volts(r)), np.linspace(-100, 100, 41)),
         "incl volts": (lambda a: sine.to_units(sine.to_volts(a)), np.linspace(-45, 45, 41)),
     }
