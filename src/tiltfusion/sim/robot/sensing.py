@@ -23,7 +23,6 @@ pure-angle model.
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
