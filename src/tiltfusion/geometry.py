@@ -8,18 +8,24 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["GRAVITY_MPS2", "quat_mul", "quat_exp", "quat_matrix", "quat_up", "tilt_error_deg", "inclination_error_deg"]
+__all__ = ["GRAVITY_MPS2", "quat_mul", "quat_mul_terms", "quat_exp", "quat_matrix", "quat_up", "tilt_error_deg", "inclination_error_deg"]
 
 #: standard gravity [m/s^2] (CGPM 1901): the sensors' g unit and every model's default gravity
 GRAVITY_MPS2 = 9.80665
 
 
+def quat_mul_terms(aw, ax, ay, az, bw, bx, by, bz):
+    """The Hamilton product a b, component by component: w, x, y, z. Plain arithmetic, so
+    it takes floats or arrays, and numba or the flattener (estimators/flatten.py) inline it
+    into compiled loops (the 3-D step, its smoother)."""
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of (..., 4) quaternions w x y z."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+    return np.stack(quat_mul_terms(*np.moveaxis(np.asarray(a, dtype=float), -1, 0),
+                                   *np.moveaxis(np.asarray(b, dtype=float), -1, 0)), -1)
 
 
 def quat_exp(rotvec: np.ndarray) -> np.ndarray:

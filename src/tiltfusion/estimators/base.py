@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import ParameterError
 
 __all__ = ["Estimate", "Estimates", "DerivedEstimates", "Estimator", "ClosureFilter", "given_params", "time_steps",
-           "MAX_TIME_S", "check_fields"]
+           "MAX_TIME_S", "check_fields", "next_dt"]
 
 _NAN = float("nan")
 
@@ -30,6 +30,22 @@ _NAN = float("nan")
 #: time in seconds fits, a time in ms or ns does not, and far beyond it (1e154 s) a
 #: step's covariance overflows to nan
 MAX_TIME_S = 1e10
+
+
+def next_dt(t_i, t_prev, steps_given):
+    """The step to sample ``t_i`` in a batch loop: ``(dt, t_prev, ok)``. ``t_i`` is a step
+    length if ``steps_given`` (ok if >= 0), else a time stamp (ok if after ``t_prev``);
+    the first time stamp of a fresh filter (``t_prev`` nan) gives dt = 0, an update only.
+    Every batch loop's rule (the 1-D, model-aided, matched and 3-D kernels); one return, at the
+    end: the kernels inline it (estimators/rewrite.py, estimators/flatten.py)."""
+    if steps_given:
+        dt, t_next, ok = t_i, t_prev, t_i >= 0.0
+    elif t_prev == t_prev:
+        dt = t_i - t_prev
+        t_next, ok = t_i, dt > 0.0
+    else:
+        dt, t_next, ok = 0.0, t_i, t_i == t_i
+    return dt, t_next, ok
 
 
 class Estimate(NamedTuple):

@@ -274,10 +274,11 @@ def _body(f: ast.FunctionDef) -> list[ast.stmt]:
 
 
 def _inlined(module, entry: str, fixed: dict) -> ast.FunctionDef:
-    """``module.entry`` with ``fixed`` folded in and every call of the module's functions inlined
-    as a statement, by the rewriter's rules with C's locals (:func:`.rewrite.rewritten`)."""
-    functions = {n: f for n, f in vars(module).items()
-                 if inspect.isfunction(f) and f.__module__ == module.__name__ and n != entry}
+    """``module.entry`` with ``fixed`` folded in and every call of the module's functions (and of
+    tiltfusion's it imports, e.g. ``next_dt``) inlined as a statement, by the rewriter's rules
+    with C's locals (:func:`.rewrite.rewritten`)."""
+    functions = {n: f for n, f in vars(module).items()  # its own and those it takes from tiltfusion
+                 if inspect.isfunction(f) and f.__module__.split(".")[0] == "tiltfusion" and n != entry}
     try:
         return rewritten(getattr(module, entry), fixed, functions, c_locals=True)
     except SpecializeError as e:

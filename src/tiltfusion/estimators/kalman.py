@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, TiltfusionWarning
-from .base import MAX_TIME_S, ClosureFilter, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
+from .base import (MAX_TIME_S, ClosureFilter, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths,
+                   next_dt)
 from . import extension
 from .kalman_equations import MAX_READING, checked, kalman_step, make_adaptive_update, make_update
 from .native import NativeKernel
@@ -187,21 +188,6 @@ def stream_factory(first_order: bool, use_prev: bool, adaptive: bool = False):
     factory = make_adaptive_update if adaptive else make_update
     return specialize(factory, dict(_LIMITS, first_order=first_order, use_prev=use_prev),
                       inline={"kalman_step": kalman_step})
-
-
-def next_dt(t_i, t_prev, steps_given):
-    """The step to sample ``t_i`` in a batch loop: ``(dt, t_prev, ok)``. ``t_i`` is a step
-    length if ``steps_given`` (ok if >= 0), else a time stamp (ok if after ``t_prev``);
-    the first time stamp of a fresh filter (``t_prev`` nan) gives dt = 0, an update only.
-    One return, at the end: the kernels inline it (estimators/rewrite.py)."""
-    if steps_given:
-        dt, t_next, ok = t_i, t_prev, t_i >= 0.0
-    elif t_prev == t_prev:
-        dt = t_i - t_prev
-        t_next, ok = t_i, dt > 0.0
-    else:
-        dt, t_next, ok = 0.0, t_i, t_i == t_i
-    return dt, t_next, ok
 
 
 def _loop(first_order, use_prev, adaptive, record, n, t, steps_given, gyro, incl, extra, state, inv_T,

@@ -23,10 +23,12 @@ import numpy as np
 
 from typing import TYPE_CHECKING
 
+from ..geometry import quat_mul_terms, quat_up
 from .tilt3d_state import _PAIRS, N_ERR
 from .tilt3d_compiled import compiled
 
 transition_matrix = compiled("transition_matrix")  # the step's F (tilt3d_step.f_times)
+_quat_mul = numba.njit(cache=True, inline="always")(quat_mul_terms)  # geometry's product, in the loop
 
 if TYPE_CHECKING:
     from .tilt3d import TiltEstimates
@@ -69,12 +71,8 @@ def _backward(quat, bias_dps, cov, rec_qp, rec_vp, rec_pp, rec_f, rec_v):
         Ct = np.linalg.solve(Pp, F @ Pk)
         C = Ct.T.copy()
         # the tilt part of xs_{k+1} [-] x-_{k+1}: e = qs (x) conj(qp), its rotation vector
-        sw, sx, sy, sz = quat[k + 1, 0], quat[k + 1, 1], quat[k + 1, 2], quat[k + 1, 3]
-        pw, px, py, pz = rec_qp[k + 1, 0], -rec_qp[k + 1, 1], -rec_qp[k + 1, 2], -rec_qp[k + 1, 3]
-        ew = sw * pw - sx * px - sy * py - sz * pz
-        ex = sw * px + sx * pw + sy * pz - sz * py
-        ey = sw * py - sx * pz + sy * pw + sz * px
-        ez = sw * pz + sx * py - sy * px + sz * pw
+        ew, ex, ey, ez = _quat_mul(quat[k + 1, 0], quat[k + 1, 1], quat[k + 1, 2], quat[k + 1, 3],
+                                   rec_qp[k + 1, 0], -rec_qp[k + 1, 1], -rec_qp[k + 1, 2], -rec_qp[k + 1, 3])
         if ew < 0.0:
             ew, ex, ey, ez = -ew, -ex, -ey, -ez
         sn = math.sqrt(ex * ex + ey * ey + ez * ez)
@@ -89,12 +87,7 @@ def _backward(quat, bias_dps, cov, rec_qp, rec_vp, rec_pp, rec_f, rec_v):
         th = math.sqrt(th2)
         c = math.cos(0.5 * th)
         s = math.sin(0.5 * th) / th if th > 1e-12 else 0.5 - th2 / 48.0
-        ax, ay = s * d[0], s * d[1]
-        qw, qx, qy, qz = quat[k, 0], quat[k, 1], quat[k, 2], quat[k, 3]
-        nw = c * qw - ax * qx - ay * qy
-        nx = c * qx + ax * qw + ay * qz
-        ny = c * qy - ax * qz + ay * qw
-        nz = c * qz + ax * qy - ay * qx
+        nw, nx, ny, nz = _quat_mul(c, s * d[0], s * d[1], 0.0, quat[k, 0], quat[k, 1], quat[k, 2], quat[k, 3])
         s = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
         quat[k, 0], quat[k, 1], quat[k, 2], quat[k, 3] = nw * s, nx * s, ny * s, nz * s
         for j in range(3):
@@ -116,8 +109,7 @@ def tilt3d_rts_backward(est: TiltEstimates, rec_qp, rec_vp, rec_pp, rec_f, rec_v
     est.cov_full = rec_po
     est.tilt_cov_rad2[:] = rec_po[:, [_PAIRS.index(p) for p in ((0, 0), (0, 1), (1, 1))]]
     est.bias_var_rad2[:] = rec_po[:, [_PAIRS.index((k, k)) for k in (2, 3, 4)]]
-    qw, qx, qy, qz = est.quat.T
-    up = np.stack([2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)], -1)
+    up = quat_up(est.quat)
     up[~np.isfinite(est.up[:, 0])] = np.nan
     est.up[:] = up
     est._pitch_roll = None

@@ -23,7 +23,8 @@ from __future__ import annotations
 
 from math import atan2, cos, exp, log, sin, sqrt
 
-
+from ..geometry import quat_mul_terms
+from .base import next_dt
 from .tilt3d_state import (AP, BIAS_MAX, BX, D2R, GP, G0, GATE_ACC, GATE_VEL, HS, INF, INV_TAU_V, K_MAG, LA, LG,
                            LOG_2PI, NAN, N_ERR,
                            N_F, N_STATE, P0, P0_BIAS, P0_TILT, P0_VEL, PAIRS, QW, QX, QY, QZ, Q_BIAS, Q_GYRO,
@@ -239,10 +240,7 @@ def predict(x, k, w, ax, ay, az, acc_ok, dt):
     ex = s * wx
     ey = s * wy
     ez = s * wz
-    nw = qw * c - qx * ex - qy * ey - qz * ez
-    nx = qw * ex + qx * c + qy * ez - qz * ey
-    ny = qw * ey - qx * ez + qy * c + qz * ex
-    nz = qw * ez + qx * ey - qy * ex + qz * c
+    nw, nx, ny, nz = quat_mul_terms(qw, qx, qy, qz, c, ex, ey, ez)
     # renormalise by one Newton step for 1/sqrt from 1: |q| stays within rounding of 1
     s = 1.5 - 0.5 * (nw * nw + nx * nx + ny * ny + nz * nz)
     qw = nw * s
@@ -464,6 +462,7 @@ def correct(x, k, w, ax, ay, az, an2, acc_ok, rest_now, r00, r01, r02, r10, r11,
     c, s = half_angle(th2)
     ex = s * w[WD]
     ey = s * w[WD + 1]
+    # (c, ex, ey, 0) q written out: quat_mul_terms' zero terms would change the signs of zeros
     nw = c * qw - ex * qx - ey * qy
     nx = c * qx + ex * qw + ey * qz
     ny = c * qy - ex * qz + ey * qw
@@ -603,15 +602,9 @@ def run_batch(t, gyro, acc, buf, t_prev, out_q, out_up, out_b, out_tc, out_tx, o
     ``record``. Returns -1, or the index of the first time stamp that does not increase.
     ``loglik`` and ``record`` are fixed when it is compiled (their branches folded)."""
     for i in range(t.shape[0]):
-        if t_prev == t_prev:
-            dt = t[i] - t_prev
-            if not dt > 0.0:
-                return i
-        elif t[i] == t[i]:
-            dt = 0.0
-        else:
+        dt, t_prev, ok = next_dt(t[i], t_prev, False)
+        if not ok:
             return i
-        t_prev = t[i]
         gx = gyro[i, 0]
         gy = gyro[i, 1]
         gz = gyro[i, 2]
