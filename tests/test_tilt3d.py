@@ -155,9 +155,17 @@ def test_bad_parameters(kwargs):
         Tilt3DParams(**kwargs)
 
 
-def test_time_stamps_must_increase():
-    with pytest.raises(ParameterError, match="increase"):
-        Tilt3D().run([0, 1, 1], np.zeros((3, 3)), np.tile([0, 0, GRAVITY_MPS2], (3, 1)))
+@pytest.mark.parametrize("t, bad", [([0, 1, 1], 2), ([0, 1, 0.5], 2), ([math.nan, 1, 2], 0), ([0, math.nan, 2], 1)])
+def test_time_stamps_must_increase(t, bad):
+    # the batch loop's rule is the kernels' shared next_dt (estimators/base.py): a repeat, a step
+    # back, a nan first or later stamp are each refused at their row, the state left as it was
+    f = Tilt3D()
+    with pytest.raises(ParameterError, match=rf"increase: t\[{bad}\]"):
+        f.run(t, np.zeros((3, 3)), np.tile([0, 0, GRAVITY_MPS2], (3, 1)))
+    assert np.array_equal(f.P, Tilt3D().P, equal_nan=True)
+
+
+def test_update_refuses_a_zero_step():
     f = Tilt3D()
     f.update(0, 0, 0, 0, 0, GRAVITY_MPS2, 0.0)
     with pytest.raises(ParameterError, match="dt"):

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["GRAVITY_MPS2", "quat_mul", "quat_mul_terms", "quat_exp", "quat_matrix", "quat_up", "tilt_error_deg", "inclination_error_deg"]
+__all__ = ["GRAVITY_MPS2", "quat_mul", "quat_mul_terms", "quat_exp", "quat_matrix", "quat_up", "tilt_error_deg",
+           "inclination_error_deg"]
 
 #: standard gravity [m/s^2] (CGPM 1901): the sensors' g unit and every model's default gravity
 GRAVITY_MPS2 = 9.80665

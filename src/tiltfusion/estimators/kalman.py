@@ -237,7 +237,7 @@ def _loop(first_order, use_prev, adaptive, record, n, t, steps_given, gyro, incl
 
 
 #: what the kernels inline: the step's code is then in the kernel's own text, so its name
-#: (rewrite.compile_for_numba: a hash of that text) changes with kalman_equations.py and numba's
+#: (rewrite.compile_for_numba: a hash of that text) changes with kalman_equations.py (and base.py) and numba's
 #: disk cache, keyed by this file alone, never loads a kernel with an old step
 _INLINE = {"kalman_step": kalman_step, "next_dt": next_dt}
 #: the loop's arguments a variant does not read, as literals (their parameters dropped)
