@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ParameterError, TiltfusionWarning
-from .base import MAX_TIME_S, ClosureFilter, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths
+from .base import (MAX_TIME_S, ClosureFilter, DerivedEstimates, Estimate, Estimates, Estimator, _check_lengths,
+                   next_dt)
 from . import extension
 from .kalman_equations import MAX_READING, checked, kalman_step, make_adaptive_update, make_update
 from .native import NativeKernel
@@ -189,21 +190,6 @@ def stream_factory(first_order: bool, use_prev: bool, adaptive: bool = False):
                       inline={"kalman_step": kalman_step})
 
 
-def next_dt(t_i, t_prev, steps_given):
-    """The step to sample ``t_i`` in a batch loop: ``(dt, t_prev, ok)``. ``t_i`` is a step
-    length if ``steps_given`` (ok if >= 0), else a time stamp (ok if after ``t_prev``);
-    the first time stamp of a fresh filter (``t_prev`` nan) gives dt = 0, an update only.
-    One return, at the end: the kernels inline it (estimators/rewrite.py)."""
-    if steps_given:
-        dt, t_next, ok = t_i, t_prev, t_i >= 0.0
-    elif t_prev == t_prev:
-        dt = t_i - t_prev
-        t_next, ok = t_i, dt > 0.0
-    else:
-        dt, t_next, ok = 0.0, t_i, t_i == t_i
-    return dt, t_next, ok
-
-
 def _loop(first_order, use_prev, adaptive, record, n, t, steps_given, gyro, incl, extra, state, inv_T,
           drift_target, q_angle, q_drift, r, chi2_gate, full, angle_out, rate_out, drift_out, p00_out, p11_out,
           innov_out, s_out, p01_out, prior):
@@ -251,7 +237,7 @@ def _loop(first_order, use_prev, adaptive, record, n, t, steps_given, gyro, incl
 
 
 #: what the kernels inline: the step's code is then in the kernel's own text, so its name
-#: (rewrite.compile_for_numba: a hash of that text) changes with kalman_equations.py and numba's
+#: (rewrite.compile_for_numba: a hash of that text) changes with kalman_equations.py (and base.py) and numba's
 #: disk cache, keyed by this file alone, never loads a kernel with an old step
 _INLINE = {"kalman_step": kalman_step, "next_dt": next_dt}
 #: the loop's arguments a variant does not read, as literals (their parameters dropped)
