@@ -137,9 +137,7 @@ def _tune_single_axis(req: TuneRequest, say: Echo, echo: Echo) -> None:
             f"above): {matched_summary(done.matched)}; {done.why}")
     if res.identified is not None:
         for k, e in res.identified.estimates.items():
-            ci = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else \
-                ("held fixed" if e.fixed else "not determined by this log")
-            say(f"  identified {k} = {e.value:.4g} {e.unit} ({ci})")
+            say(f"  identified {k} = {e.value:.4g} {e.unit} ({e.interval_text()})")
         c = res.identified.consistency
         say(f"  sensor-error model NIS: mean {c.mean:.3g}, {100 * c.inside_95:.1f} % inside the 95 % bounds")
     say(f"wrote {req.out}")

@@ -218,10 +218,8 @@ def tuning_table(res, log_file: str, date: str | None = None) -> dict[str, Any]:
         out["loglik"] = ident.loglik
         model = {}
         for k, e in ident.estimates.items():
-            d = {"value": float(e.value), "unit": e.unit, "source": "tuned (maximum likelihood)"}
-            d["ci95"] = [float(e.low), float(e.high)] if e.identified else \
-                ("held fixed" if e.fixed else "not determined by this log")
-            model[k] = d
+            model[k] = {"value": float(e.value), "unit": e.unit, "source": "tuned (maximum likelihood)",
+                        "ci95": e.ci95()}
         out["identified"] = model
     return out
 
@@ -306,12 +304,6 @@ def tilt3d_tuning_table(res, log_file: str, date: str | None = None) -> dict[str
         "notes": list(res.notes),
     }
     for k, e in res.estimates.items():
-        d: dict[str, Any] = {"value": float(e.value), "unit": e.unit}
-        if e.identified:
-            d["ci95"] = [float(e.low), float(e.high)]
-            d["source"] = "tuned (maximum likelihood)"
-        else:
-            d["ci95"] = "not determined by this log"
-            d["source"] = "tuned" if k.startswith("rest_") else "tuned (maximum likelihood)"
-        out[k] = d
+        out[k] = {"value": float(e.value), "unit": e.unit, "ci95": e.ci95(),
+                  "source": "tuned" if k.startswith("rest_") and not e.identified else "tuned (maximum likelihood)"}
     return out

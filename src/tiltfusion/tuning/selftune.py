@@ -336,6 +336,17 @@ class Estimate1:
     identified: bool = True
     fixed: bool = False  # held at a given value (a calibration's, or 0 for a lag a still log cannot show)
 
+    def ci95(self) -> list[float] | str:
+        """The interval as a profile stores it: [low, high], else why there is none."""
+        if self.identified:
+            return [float(self.low), float(self.high)]
+        return "held fixed" if self.fixed else "not determined by this log"
+
+    def interval_text(self) -> str:
+        """The interval as a summary line says it."""
+        ci = self.ci95()
+        return f"95 % CI {ci[0]:.4g} .. {ci[1]:.4g}" if isinstance(ci, list) else ci
+
 
 @dataclass(frozen=True)
 class Consistency:

@@ -268,9 +268,9 @@ def summary(res: Tilt3DTuning) -> list[str]:
              f"likelihood (no truth): log L {res.loglik:.6g} (defaults {res.loglik_defaults:.6g}); "
              f"NIS per dof {res.nis_mean:.3g}{floor}; {res.seconds:.2f} s"]
     for k, e in res.estimates.items():
-        how = f"95 % CI {e.low:.4g} .. {e.high:.4g}" if e.identified else (
+        how = e.interval_text() if e.identified else (
             "measured on the quietest second" if k in ("gyro_noise_dps_per_sqrt_hz", "acc_noise_mps2_per_sqrt_hz")
-            else "set from the measured noise" if k.startswith("rest_") else "not determined by this log")
+            else "set from the measured noise" if k.startswith("rest_") else e.interval_text())
         lines.append(f"  {k} = {e.value:.4g} {e.unit} ({how})")
     return lines
 
