@@ -15,12 +15,12 @@ import numpy as np
 
 from .errors import InputError, ParameterError, setting
 from .estimators.adaptive import CHI2_1DOF_999, AdaptiveTiltKalman
-
-if TYPE_CHECKING:
-    from .estimators.tilt3d import TiltEstimates
 from tiltfusion.io.log_writers import WriteBehind
 from tiltfusion.io.logs import (ESTIMATE_UNITS, CsvWriter, LogFormat, LogReport, atomic_write, in_output_unit,
                                 precision_format, read_log_chunks, read_window, write_csv, write_units)
+
+if TYPE_CHECKING:  # the 3-D filter's module loads with filter_imu_log (a single-axis filter needs none of it)
+    from .estimators.tilt3d import TiltEstimates
 
 __all__ = ["filter_single_log", "smooth_single_log", "filter_imu_log", "TILT2D_COLUMNS", "AXIS_COLUMNS",
            "AxisPremise", "axis_premise_warning"]
