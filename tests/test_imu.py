@@ -207,13 +207,13 @@ def _bad_cases(tmp_path):
     rad = np.zeros((len(t), 3))
     rad[:, 0] = math.radians(90)
     cases["rad_s"] = ((t, rad, turn), ["--tilt2d"], ["looks like rad/s", "--gyro-unit rad/s"])
-    cases["no_mode"] = ((t, g, a), [], ["--axis", "--tilt2d"])
+    cases["no_mode"] = ((t, g, a), [], ["--axis", "--tilt3d"])
     cases["axis_up"] = ((t, g, a), ["--axis", "z"], ["--up"])
     cases["both"] = ((t, g, a), ["--axis", "x", "--tilt2d"], ["exclude"])
     tb = t.copy()
     tb[20] = tb[19]
     cases["time"] = ((tb, g, a), ["--tilt2d"], ["bad.csv:22", "'t'", "repeats"])
-    cases["smooth_axis"] = ((t, g, a), ["--axis", "y", "--smooth"], ["--tilt2d --smooth"])
+    cases["smooth_axis"] = ((t, g, a), ["--axis", "y", "--smooth"], ["--tilt3d --smooth"])
     # values no MEMS IMU reads, and non-finite ones, in any axis: one line naming file:row: column
     for name, arr, k, v, words in (("gx_1e200", g, 0, 1e200, ["beyond what a MEMS gyro reads", "--bad-gyro skip"]),
                                    ("gy_spike", g, 1, -1e4, ["-10000.0 deg/s", "4000"]),
