@@ -88,7 +88,7 @@ def c_doc_comment(cls, note: str = "") -> str:
     fields = inspect.cleandoc(cls.__doc__).split("\n\n", 1)[1]
     name = cls.__name__
     head = (f"The tuned values: fields of tiltfusion's {name}, same names upper-cased, same units (inf is "
-            f"INFINITY here).{' ' + note if note else ''} What each means ({name}' own documentation):")
+            f"INFINITY here).{' ' + note if note else ''} What each means ({name}'s own documentation):")
     lines = textwrap.wrap(head, 92) + [""] + fields.splitlines()
     return "/* " + "\n".join(f" * {line}".rstrip() for line in lines).replace("*/", "* /")[3:] + "\n */"
 
